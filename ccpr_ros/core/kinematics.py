@@ -1,0 +1,168 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Kinematics of the four-rope carrier: rope lengths, winch angles, Jacobian, FK, workspace.
+
+Conventions (DESIGN.md section 3): frame ``world`` z up, origin at the anchor of rope k (winch 4,
+paper eq. 17), anchors in the plane z = 0, carrier below. Ropes are straight and massless. A winch
+angle is the drum angle after the gear with +theta paying rope out, and its zero is a rope wound
+up to its anchor: ``theta_i = l_i / R``. Homing on hardware (the CAN driver) makes encoder angles
+absolute in this convention.
+
+Every function takes positions of shape ``(..., 3)`` and works on any number of points at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ccpr_ros.core.config import Rig
+from ccpr_ros.core.errors import WorkspaceError
+
+_MIN_LENGTH = 1e-9  # [m] guards the division by a rope length at an anchor
+
+
+def rope_vectors(p: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Vectors from each anchor to the carrier, shape ``(..., 4, 3)`` [m]."""
+    return np.asarray(p, dtype=float)[..., None, :] - anchors
+
+
+def rope_lengths(p: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Straight rope lengths ``l_i = |p - A_i|``, shape ``(..., 4)`` [m]."""
+    return np.linalg.norm(rope_vectors(p, anchors), axis=-1)
+
+
+def rope_directions(p: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Unit vectors from anchor to carrier, ``u_i = (p - A_i) / l_i``, shape ``(..., 4, 3)``."""
+    d = rope_vectors(p, anchors)
+    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), _MIN_LENGTH)
+
+
+def winch_angles(p: np.ndarray, rig: Rig) -> np.ndarray:
+    """Inverse kinematics: winch angles ``theta_i = l_i / R`` of carrier positions [rad]."""
+    return rope_lengths(p, rig.anchors) / rig.winch_radius
+
+
+def jacobian(p: np.ndarray, rig: Rig) -> np.ndarray:
+    """J of eqs. 1-2, ``theta_dot = J p_dot``; row i is ``u_i^T / R``. Shape ``(..., 4, 3)``."""
+    return rope_directions(p, rig.anchors) / rig.winch_radius
+
+
+def jacobian_dot(p: np.ndarray, v: np.ndarray, rig: Rig) -> np.ndarray:
+    """Time derivative of J along a motion with velocity ``v``, shape ``(..., 4, 3)``.
+
+    ``dJ_i/dt = (v - u_i (u_i . v)) / (R l_i)``: the rate of change of a unit vector is the part
+    of the velocity normal to it, over the rope length.
+    """
+    d = rope_vectors(p, rig.anchors)
+    length = np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), _MIN_LENGTH)
+    u = d / length
+    v = np.asarray(v, dtype=float)[..., None, :]
+    return (v - u * np.sum(u * v, axis=-1, keepdims=True)) / (rig.winch_radius * length)
+
+
+def winch_rates(p: np.ndarray, v: np.ndarray, rig: Rig) -> np.ndarray:
+    """``theta_dot = J p_dot`` (eq. 1), shape ``(..., 4)`` [rad/s]."""
+    return np.einsum('...ij,...j->...i', jacobian(p, rig), v)
+
+
+def winch_accelerations(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Rig) -> np.ndarray:
+    """``theta_ddot = J p_ddot + dJ/dt p_dot``, shape ``(..., 4)`` [rad/s^2]."""
+    return (np.einsum('...ij,...j->...i', jacobian(p, rig), a)
+            + np.einsum('...ij,...j->...i', jacobian_dot(p, v, rig), v))
+
+
+@dataclasses.dataclass(frozen=True)
+class FkResult:
+    """Forward kinematics of four winch angles.
+
+    :ivar position: least-squares carrier position [m], shape ``(..., 3)``.
+    :ivar residual: RMS mismatch between the four rope lengths and those of ``position`` [m]:
+        zero for consistent ropes; a measure of how far the four angles disagree.
+    :ivar converged: whether Gauss-Newton met its tolerance.
+    :ivar iterations: iterations used.
+    """
+
+    position: np.ndarray
+    residual: np.ndarray
+    converged: bool
+    iterations: int
+
+
+def forward_kinematics(theta: np.ndarray, rig: Rig, guess: np.ndarray | None = None,
+                       tol: float = 1e-12, max_iterations: int = 50) -> FkResult:
+    """Carrier position from four winch angles by least squares on the rope lengths.
+
+    Four lengths over-determine three coordinates, so this minimises
+    ``sum_i (|p - A_i| - R theta_i)^2`` by Gauss-Newton from ``guess`` (default: the box centre),
+    and reports the residual as a rope-consistency measure.
+
+    :param theta: winch angles [rad], shape ``(..., 4)``.
+    :param guess: start point [m], shape ``(..., 3)`` or ``(3,)``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    target = theta * rig.winch_radius
+    centre = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
+    p = np.broadcast_to(centre if guess is None else np.asarray(guess, dtype=float),
+                        theta.shape[:-1] + (3,)).copy()
+    converged = False
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):
+        d = rope_vectors(p, rig.anchors)
+        length = np.maximum(np.linalg.norm(d, axis=-1), _MIN_LENGTH)
+        r = length - target
+        jac = d / length[..., None]  # d l_i / d p
+        jtj = np.einsum('...ki,...kj->...ij', jac, jac)
+        jtr = np.einsum('...ki,...k->...i', jac, r)
+        step = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        p -= step
+        if np.max(np.abs(step), initial=0.0) < tol:
+            converged = True
+            break
+    residual = rope_lengths(p, rig.anchors) - target
+    rms = np.sqrt(np.mean(residual * residual, axis=-1))
+    return FkResult(position=p, residual=rms, converged=converged, iterations=iterations)
+
+
+def workspace_violation(p: np.ndarray, rig: Rig) -> str | None:
+    """Say which workspace limit a single point breaks, or ``None`` if it is inside.
+
+    The workspace is the box shrunk by ``workspace.margin`` (so also below the anchor plane by
+    the margin) and at least ``workspace.anchor_clearance`` from every anchor.
+    """
+    p = np.asarray(p, dtype=float)
+    if p.shape != (3,):
+        return f'position must have 3 coordinates, got shape {p.shape}'
+    if not np.all(np.isfinite(p)):
+        return f'position {p.tolist()} is not finite'
+    m = rig.workspace_margin
+    lows = (m, m, -rig.box[2] + m)
+    highs = (rig.box[0] - m, rig.box[1] - m, -m)
+    for axis, name in enumerate('xyz'):
+        if not lows[axis] <= p[axis] <= highs[axis]:
+            where = 'below the anchor plane' if axis == 2 else 'inside the box'
+            return (f'{name} = {p[axis]:.4g} m is outside [{lows[axis]:.4g}, {highs[axis]:.4g}] m '
+                    f'({where}, margin {m} m)')
+    distances = rope_lengths(p, rig.anchors)
+    i = int(np.argmin(distances))
+    if distances[i] < rig.anchor_clearance:
+        return (f'{distances[i]:.4g} m from the anchor of {rig.cables[i]}, '
+                f'closer than workspace.anchor_clearance = {rig.anchor_clearance} m')
+    return None
+
+
+def check_workspace(p: np.ndarray, rig: Rig) -> None:
+    """Raise :class:`WorkspaceError` naming the broken limit if ``p`` is outside the workspace."""
+    reason = workspace_violation(p, rig)
+    if reason is not None:
+        raise WorkspaceError(f'point {np.asarray(p).tolist()} is outside the workspace: {reason}')
+
+
+def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
+    """Vectorised workspace test, shape ``(...)`` of bool."""
+    p = np.asarray(p, dtype=float)
+    m = rig.workspace_margin
+    lows = np.array([m, m, -rig.box[2] + m])
+    highs = np.array([rig.box[0] - m, rig.box[1] - m, -m])
+    inside = np.all((p >= lows) & (p <= highs) & np.isfinite(p), axis=-1)
+    return inside & np.all(rope_lengths(p, rig.anchors) >= rig.anchor_clearance, axis=-1)

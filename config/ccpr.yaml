@@ -1,0 +1,96 @@
+# ccpr_ros: the one source of truth for the rig (geometry, carrier, motors, gears, ropes, limits,
+# gains, rates). Every node reads it through the `/**` wildcard; the headless scenario runner reads
+# the same file. SI units, angles in rad (REP-103).
+#
+# The paper (Filipovic et al., CCPR / ARRO) gives almost no numbers. Every value below that the
+# paper does not state is marked "assumed" with the reason; see shared research notes
+# paper_model.md section 2 for where the proposals come from.
+#
+# Frame `world`: right-handed, z up, origin at the anchor of rope k (motor 4, paper eq. 17). The
+# four anchors lie in the plane z = 0 at the top corners of the box; the carrier hangs below.
+# Winch angle convention: theta_i = l_i / R (rope length paid out over the drum radius), so
+# +theta pays rope out and theta = 0 would be a rope wound up to its anchor.
+/**:
+  ros__parameters:
+    joints: [winch_1, winch_2, winch_3, winch_4]   # fixes the order of every per-winch array
+    cables: [cable_1, cable_2, cable_3, cable_4]   # rope i is wound by winch i
+    world_frame: world
+
+    geometry:
+      # assumed: 3.0 x 1.2 x 1.2 m; the paper's start and end points are symmetric about the
+      # centre (1.5, 0.6, -0.6) of such a box with its top face at z = 0.
+      box: [3.0, 1.2, 1.2]                  # [m] extent in x, y and depth below the anchors
+      anchors:
+        # assumed corner assignment: rope k (winch 4) at the origin is from the paper (eqs. 13,
+        # 17); winches 1-3 were placed so that winch 1 has the fastest rope on the paper's path
+        # (the paper's saturating motor).
+        winch_1: [3.0, 0.0, 0.0]            # [m]
+        winch_2: [3.0, 1.2, 0.0]            # [m]
+        winch_3: [0.0, 1.2, 0.0]            # [m]
+        winch_4: [0.0, 0.0, 0.0]            # [m]
+
+    workspace:
+      margin: 0.05                          # [m] keep-out band inside the box walls and below z = 0 (assumed)
+      anchor_clearance: 0.20                # [m] minimum carrier distance to any anchor (assumed)
+
+    winch:
+      radius: 0.05                          # [m] drum radius R (assumed: 18 N m HFUC-14 peak / R ~ 360 N > 260 N wind)
+      inertia: 1.0e-3                       # [kg m^2] drum inertia J_w (assumed: aluminium drum, 0.05 m)
+      friction: 0.0                         # [N m s/rad] drum viscous friction b_w (assumed negligible)
+
+    gear:
+      harmonic_drive_ratio: 50.0            # HFUC-14-50: ratio 50 (from the paper's part number)
+      belt_ratio: 1.0                       # assumed: the paper names a belt but not its ratio
+
+    carrier:
+      mass: 5.0                             # [kg] camera, gimbal and frame (assumed)
+
+    gravity: 9.81                           # [m/s^2] a_cc of eq. 6 is read as gravity, +z
+
+    motor:
+      # Heinzmann SL100F: no datasheet found. Values are assumed for a ~200 W brushed DC motor
+      # (no-load speed 400 rad/s and stall torque 2.9 N m at 24 V).
+      armature_resistance: 0.5              # [ohm] R_a (assumed)
+      torque_constant: 0.06                 # [N m/A] k_t (assumed)
+      back_emf_constant: 0.06               # [V s/rad] k_e (assumed, = k_t in SI)
+      rotor_inertia: 1.5e-4                 # [kg m^2] J_m incl. wave generator and pulley (assumed)
+      viscous_friction: 1.0e-4              # [N m s/rad] b_m (assumed)
+      # Chosen so that the paper model reproduces the paper's Fig. 8: the PD voltage of winch 1
+      # (fastest rope on the path, about 24 V at cruise) saturates while winches 2-4 (at most
+      # about 17 V) never do. 24 V (the nominal supply) saturates nothing; 12 V saturates three.
+      voltage_limit: 22.0                   # [V] U_max, |u_i| <= U_max (chosen, see above)
+      current_limit: 0.0                    # [A] drive current limit; 0 disables it (the paper has none)
+
+    rope:
+      # Elastic rope model only (the paper's ropes are rigid; elastic ropes are its future work).
+      axial_stiffness: 1.0e+5               # [N] EA; stiffness of a rope of free length L is EA/L (assumed: 2.5 mm Dyneema, conservative)
+      axial_damping: 50.0                   # [N s] damping per unit strain rate; c = axial_damping/L (assumed, about 2 % of critical)
+      tension_min: 5.0                      # [N] least tension a rope must keep to stay taut (assumed)
+      tension_max: 360.0                    # [N] most tension: 18 N m repeated peak of HFUC-14 over R (assumed)
+
+    trajectory:
+      max_speed: 0.417                      # [m/s] path speed of the trapezoid (paper, section III)
+      max_acceleration: 0.834               # [m/s^2] assumed: reaches 0.417 m/s in 0.5 s
+      max_jerk: 0.0                         # [m/s^3] 0 = unlimited (trapezoidal, as the paper)
+      goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
+
+    control:
+      rate_hz: 500.0                        # [Hz] PD rate; what a 1 Mbit/s CAN bus carries for 4 drives
+      command_interface: voltage            # u_i is a voltage [V] (paper eq. 20)
+      # assumed gains (paper gives none), the same for every winch: closed-loop w_n ~ 100 rad/s.
+      kp: [600.0, 600.0, 600.0, 600.0]      # [V/rad] K_lp of eq. 20
+      kd: [10.0, 10.0, 10.0, 10.0]          # [V s/rad] K_lv of eq. 20
+      feedforward: false                    # model feedforward (inertia, back-EMF, static load); off = the paper
+
+    plant:
+      model: elastic                        # paper | elastic (sim_plant default: the physically consistent one)
+      step: 0.0005                          # [s] fixed RK4 step; 4 steps per 2 ms control period
+
+    disturbance:
+      wind:
+        enabled: false                      # the paper's wind is on in config/scenarios/paper.yaml
+        amplitudes: [200.0, 100.0]          # [N] paper: 200 sin(4 pi t) + 100 sin(8 pi t)
+        frequencies: [2.0, 4.0]             # [Hz]
+        phases: [0.0, 0.0]                  # [rad]
+        axis: [1.0, 0.0, 0.0]               # direction in world (normalised); paper: x only
+      csv: ''                               # optional time series t,fx,fy,fz [s, N]; '' = none; replaces the wind

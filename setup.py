@@ -1,0 +1,41 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""ament_python build of ccpr_ros: console scripts land in lib/ccpr_ros for `ros2 run`."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'ccpr_ros'
+
+NODES = ['trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant', 'can_driver']
+TOOLS = {
+    'ccpr_bringup': 'ccpr_ros.tools.bringup:main',
+    'ccpr_goto': 'ccpr_ros.tools.goto:main',
+    'ccpr_scenario': 'ccpr_ros.tools.scenario:main',
+    'ccpr_demo': 'ccpr_ros.tools.demo:main',
+    'ccpr_drive_emulator': 'ccpr_ros.tools.drive_emulator:main',
+}
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['tests', 'tests.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ccpr_ros authors',
+    maintainer_email='ccpr-ros@example.org',
+    description='ROS 2 node suite for a four-cable camera robot (CCPR): model, sim and CAN driver.',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [f'{name} = ccpr_ros.nodes.{name}:main' for name in NODES]
+        + [f'{name} = {target}' for name, target in TOOLS.items()],
+    },
+)
