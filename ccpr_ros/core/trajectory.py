@@ -1,0 +1,563 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Carrier reference trajectories: the paper's straight-line trapezoid and online re-planning.
+
+The paper (section III) moves the carrier on a straight line from p_start = [1.8, 0.3, -0.3] m
+to p_end = [1.2, 0.9, -0.9] m with a trapezoidal speed profile of at most 0.417 m/s; it gives
+neither the acceleration nor the total time (paper_model.md section 1.6). Here 0.417 m/s is read
+as the *path* speed, and the acceleration comes from ``trajectory.max_acceleration``; with the
+shipped 0.834 m/s^2 the move accelerates for 0.5 s and lasts 1.0392/0.417 + 0.5 = 2.99 s.
+
+:class:`TrapezoidalMove` is that move in closed form. :class:`OnlinePlanner` follows a stream of
+goals (a moving object): every goal is planned from the current reference state, so position
+and velocity stay continuous. From rest it uses the paper's straight trapezoid exactly; from a
+moving state it asks ``ruckig`` for a time-optimal trajectory.
+
+How path limits become ruckig's per-axis limits: ruckig bounds each axis separately (a box),
+while the rig's limits bound the Euclidean norms |v| <= v_max, |a| <= a_max, |j| <= j_max. A box
+with half-widths ``v_max * w_i`` and ``sum(w_i^2) = 1`` lies inside the ball, so any trajectory
+inside the box keeps |v| <= v_max. Norms do not depend on the frame, so the plan is made in a
+frame turned to the motion: axis 1 points at the goal, axis 2 along the part of the current
+velocity across that line (axis 3 along the rest of the current acceleration when jerk is
+limited). Each axis first gets the share it needs to contain its current state (so ruckig never
+starts outside its limits and never needs a braking phase), and the rest of the budget is split
+between the along-track and the cross-track axes; a few splits are planned and the fastest
+kept. When the current velocity already points at the goal the cross-track axes have nothing
+to do, axis 1 gets the whole budget and the plan is the exact straight-line trapezoid of the
+paper, with limits reached. Otherwise the plan curves back onto the goal within the limits, a
+little slower than a true norm-limited optimum would (the box is a subset of the ball).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization
+from ruckig import Trajectory
+
+from ccpr_ros.core.config import TrajectoryLimits
+from ccpr_ros.core.errors import CcprError
+
+_DOF = 3
+_TINY = 1e-12  # [m, m/s, m/s^2] a state component below this counts as zero (rounding noise)
+# Shares of the remaining velocity and acceleration budget given to the along-track axis when
+# the plan also has to turn the carrier; the fastest combination wins. 16 plans cost ~0.1 ms.
+_ALONG_SHARES = (0.9, 0.7, 0.5, 0.3)
+
+
+class TrajectoryError(CcprError, ValueError):
+    """A trajectory input (point, limit, time step) is invalid, or no plan could be made."""
+
+
+def _vector3(name: str, value: Any) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TrajectoryError(f'{name} must be 3 numbers [x, y, z] in m, got {value!r}') from exc
+    if array.shape != (_DOF,):
+        raise TrajectoryError(
+            f'{name} must be 3 numbers [x, y, z] in m, got shape {array.shape}: {value!r}')
+    if not np.all(np.isfinite(array)):
+        raise TrajectoryError(f'{name} must be finite, got {array.tolist()}')
+    return array
+
+
+def _number(name: str, value: Any, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TrajectoryError(f'{name} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise TrajectoryError(f'{name} must be finite, got {value}')
+    if positive and value <= 0.0:
+        raise TrajectoryError(f'{name} must be > 0, got {value}')
+    if not positive and value < 0.0:
+        raise TrajectoryError(f'{name} must be >= 0, got {value}')
+    return value
+
+
+def check_limits(limits: TrajectoryLimits) -> TrajectoryLimits:
+    """Validate path limits: speed and acceleration > 0, jerk >= 0 (0 = unlimited).
+
+    :raises TrajectoryError: naming the bad field and its value.
+    """
+    if not isinstance(limits, TrajectoryLimits):
+        raise TrajectoryError(f'limits must be a TrajectoryLimits, got {limits!r}')
+    _number('trajectory.max_speed', limits.max_speed)
+    _number('trajectory.max_acceleration', limits.max_acceleration)
+    _number('trajectory.max_jerk', limits.max_jerk, positive=False)
+    _number('trajectory.goal_tolerance', limits.goal_tolerance)
+    return limits
+
+
+class TrapezoidalMove:
+    """Straight line from ``start`` to ``end`` with a trapezoidal path-speed profile.
+
+    The path coordinate s (distance from ``start``) accelerates at ``max_acceleration`` up to
+    ``max_speed``, cruises, and brakes symmetrically (paper section III). If the line is shorter
+    than ``max_speed**2 / max_acceleration`` the cruise vanishes and the profile is a triangle
+    peaking at ``sqrt(length * max_acceleration)``. Durations:
+
+    - trapezoid: ``T = L / v_max + v_max / a_max``, accelerating for ``t_a = v_max / a_max``;
+    - triangle: ``T = 2 sqrt(L / a_max)``, ``t_a = T / 2``;
+    - zero length: ``T = 0``.
+
+    :param start: start point (3,) [m].
+    :param end: end point (3,) [m].
+    :param max_speed: path speed limit v_max [m/s], > 0.
+    :param max_acceleration: path acceleration limit a_max [m/s^2], > 0.
+    :raises TrajectoryError: for a non-finite point, a wrong shape or a limit <= 0.
+    """
+
+    def __init__(self, start: Any, end: Any, max_speed: float, max_acceleration: float):
+        self._start = _vector3('start', start)
+        self._end = _vector3('end', end)
+        self._v_max = _number('max_speed', max_speed)
+        self._a_max = _number('max_acceleration', max_acceleration)
+        delta = self._end - self._start
+        self._length = float(np.linalg.norm(delta))
+        self._direction = delta / self._length if self._length > 0.0 else np.zeros(_DOF)
+        if self._length >= self._v_max ** 2 / self._a_max:
+            self._t_a = self._v_max / self._a_max
+            self._peak = self._v_max
+            self._duration = self._length / self._v_max + self._t_a
+        else:
+            self._t_a = math.sqrt(self._length / self._a_max)
+            self._peak = self._a_max * self._t_a
+            self._duration = 2.0 * self._t_a
+
+    @property
+    def start(self) -> np.ndarray:
+        """Start point (3,) [m]."""
+        return self._start.copy()
+
+    @property
+    def end(self) -> np.ndarray:
+        """End point (3,) [m]."""
+        return self._end.copy()
+
+    @property
+    def max_speed(self) -> float:
+        """Path speed limit [m/s]."""
+        return self._v_max
+
+    @property
+    def max_acceleration(self) -> float:
+        """Path acceleration limit [m/s^2]."""
+        return self._a_max
+
+    @property
+    def length(self) -> float:
+        """Length of the line [m]."""
+        return self._length
+
+    @property
+    def direction(self) -> np.ndarray:
+        """Unit vector from start to end (3,); zeros for a zero-length move."""
+        return self._direction.copy()
+
+    @property
+    def duration(self) -> float:
+        """Total time T [s]."""
+        return self._duration
+
+    @property
+    def accel_time(self) -> float:
+        """Time t_a spent accelerating (and, symmetrically, braking) [s]."""
+        return self._t_a
+
+    @property
+    def cruise_time(self) -> float:
+        """Time at constant peak speed [s]; 0 for a triangular profile."""
+        return self._duration - 2.0 * self._t_a
+
+    @property
+    def peak_speed(self) -> float:
+        """Highest path speed reached [m/s]: v_max, or sqrt(L a_max) when triangular."""
+        return self._peak
+
+    def path(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Path coordinate s(t) [m], its rate [m/s] and its acceleration [m/s^2], shape of t.
+
+        Piecewise: ``a t^2 / 2`` while accelerating, ``a t_a^2 / 2 + v_p (t - t_a)`` while
+        cruising, ``L - a (T - t)^2 / 2`` while braking; 0 before 0, L after T. The
+        acceleration is taken from the phase that starts at a switching instant.
+        """
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)):
+            raise TrajectoryError(f'sample times must be finite, got {t.tolist()}')
+        a, t_a, T, v_p, L = self._a_max, self._t_a, self._duration, self._peak, self._length
+        accel = (t >= 0.0) & (t < t_a)
+        brake = (t >= T - t_a) & (t < T) & ~accel
+        cruise = (t >= t_a) & (t < T - t_a)
+        after = t >= T
+        tb = T - t
+        s = np.select([accel, cruise, brake, after],
+                      [0.5 * a * t * t, 0.5 * a * t_a * t_a + v_p * (t - t_a),
+                       L - 0.5 * a * tb * tb, np.full_like(t, L)], 0.0)
+        ds = np.select([accel, cruise, brake], [a * t, np.full_like(t, v_p), a * tb], 0.0)
+        dds = np.select([accel, brake], [np.full_like(t, a), np.full_like(t, -a)], 0.0)
+        return s, ds, dds
+
+    def sample(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at time(s) t [s], each of shape ``t.shape + (3,)``.
+
+        Before 0 the start is held and after the duration the end is held, both at rest.
+        Every position lies on the segment: ``p = start + s(t) * direction``.
+        """
+        s, ds, dds = self.path(t)
+        d = self._direction
+        p = self._start + s[..., None] * d
+        p = np.where((np.asarray(t, dtype=float) >= self._duration)[..., None], self._end, p)
+        return p, ds[..., None] * d, dds[..., None] * d
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceState:
+    """Carrier reference at one instant, in ``world``.
+
+    ``done`` is true while the planner holds still: the last goal is reached (or a stop is
+    complete) and velocity and acceleration are zero.
+    """
+
+    position: np.ndarray  # (3,) [m]
+    velocity: np.ndarray  # (3,) [m/s]
+    acceleration: np.ndarray  # (3,) [m/s^2]
+    done: bool
+
+
+class _Hold:
+    """Stand still at a point."""
+
+    duration = 0.0
+
+    def __init__(self, position: np.ndarray):
+        self.end = position.copy()
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+
+
+class _Line:
+    """The paper's straight trapezoid, used whenever a plan starts at rest and jerk is free."""
+
+    def __init__(self, move: TrapezoidalMove):
+        self.move = move
+        self.duration = move.duration
+        self.end = move.end
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.move.sample(t)
+
+
+class _Turned:
+    """A ruckig trajectory computed in a turned frame: ``world = origin + basis.T @ local``."""
+
+    def __init__(self, trajectory: Trajectory, basis: np.ndarray, origin: np.ndarray,
+                 end: np.ndarray):
+        self.trajectory = trajectory
+        self.basis = basis
+        self.origin = origin
+        self.duration = float(trajectory.duration)
+        self.end = end
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if t >= self.duration:
+            return self.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+        x, v, a = self.trajectory.at_time(max(float(t), 0.0))
+        b = self.basis.T
+        return self.origin + b @ np.asarray(x), b @ np.asarray(v), b @ np.asarray(a)
+
+
+def _turned_basis(first: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
+    """Orthonormal rows: ``first`` normalised, then Gram-Schmidt of ``others``, then fill-up."""
+    rows = [first / np.linalg.norm(first)]
+    for vector in [*others, *np.eye(_DOF)]:
+        if len(rows) == _DOF:
+            break
+        rest = vector - sum(float(vector @ r) * r for r in rows)
+        norm = float(np.linalg.norm(rest))
+        if norm > 1e-9 * max(float(np.linalg.norm(vector)), _TINY):
+            rows.append(rest / norm)
+    return np.array(rows)
+
+
+def _shares(base: np.ndarray, along: float, cross_active: np.ndarray) -> np.ndarray:
+    """Half-widths (as fractions of the norm limit) of a box inside the unit ball.
+
+    Every axis first gets ``base`` (what its current state needs); what remains of
+    ``sum(w^2) = 1`` goes to axis 0 with the fraction ``along`` and to the active cross axes
+    with the rest, evenly. ``base`` beyond the ball is scaled back onto it (the state is already
+    outside the limits; ruckig then brakes to them).
+    """
+    squares = base ** 2
+    total = float(squares.sum())
+    if total >= 1.0:
+        return np.sqrt(squares / total)
+    rest = 1.0 - total
+    n_cross = int(cross_active.sum())
+    if n_cross == 0:
+        along = 1.0
+    squares = squares.copy()
+    squares[0] += along * rest
+    if n_cross:
+        squares[cross_active] += (1.0 - along) * rest / n_cross
+    return np.sqrt(squares)
+
+
+def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                 target: np.ndarray | None, limits: TrajectoryLimits) -> _Turned:
+    """Time-optimal plan to ``target`` at rest (or, for ``target=None``, to rest anywhere).
+
+    Made in a frame turned to the motion, with per-axis limits from :func:`_shares` so that the
+    norms of velocity, acceleration and jerk stay within the path limits (module docstring).
+    """
+    v_max, a_max = limits.max_speed, limits.max_acceleration
+    jerk_free = limits.max_jerk == 0.0
+    if target is not None and np.linalg.norm(target - position) > _TINY:
+        first = target - position
+    elif np.linalg.norm(velocity) > _TINY:
+        first = velocity
+    else:
+        first = acceleration if np.linalg.norm(acceleration) > _TINY else np.array([1., 0., 0.])
+    basis = _turned_basis(first, [velocity] if jerk_free else [velocity, acceleration])
+    origin = target if target is not None else position
+    x = basis @ (position - origin)
+    v = basis @ velocity
+    # With unlimited jerk the acceleration may jump, and ruckig ignores the current one.
+    a = np.zeros(_DOF) if jerk_free else basis @ acceleration
+    x[1:] = 0.0  # by construction; this removes rounding noise (below 1e-15 m)
+    v[np.abs(v) < _TINY] = 0.0
+    a[np.abs(a) < _TINY] = 0.0
+    cross_active = np.array([False, *((v[1:] != 0.0) | (a[1:] != 0.0))])
+    along_shares = _ALONG_SHARES if cross_active.any() else (1.0,)
+
+    inp = InputParameter(_DOF)
+    inp.current_position = x.tolist()
+    inp.current_velocity = v.tolist()
+    inp.current_acceleration = a.tolist()
+    inp.target_position = [0.0] * _DOF
+    inp.target_velocity = [0.0] * _DOF
+    inp.target_acceleration = [0.0] * _DOF
+    inp.synchronization = Synchronization.Time
+    if target is None:
+        inp.control_interface = ControlInterface.Velocity
+    otg = Ruckig(_DOF)
+    best: Trajectory | None = None
+    failure = ''
+    for acc_share in along_shares:
+        c = _shares(np.abs(a) / a_max, acc_share, cross_active)
+        if jerk_free:
+            jerk = np.full(_DOF, math.inf)
+            v_need = np.abs(v)
+        else:
+            jerk = limits.max_jerk * c
+            # A current acceleration carries the velocity on by a^2 / (2 j) before jerk stops it.
+            with np.errstate(divide='ignore', invalid='ignore'):
+                v_need = np.abs(v) + np.where(jerk > 0.0, a * a / (2.0 * jerk), 0.0)
+        for vel_share in along_shares:
+            w = _shares(v_need / v_max, vel_share, cross_active)
+            inp.max_velocity = (v_max * w).tolist()
+            inp.max_acceleration = (a_max * c).tolist()
+            inp.max_jerk = jerk.tolist()
+            trajectory = Trajectory(_DOF)
+            try:
+                result = otg.calculate(inp, trajectory)
+            except RuckigError as exc:
+                failure = str(exc)
+                continue
+            if result not in (Result.Working, Result.Finished):
+                failure = str(result)
+                continue
+            if best is None or trajectory.duration < best.duration:
+                best = trajectory
+    if best is None:
+        raise TrajectoryError(
+            f'ruckig found no trajectory from p={position.tolist()}, v={velocity.tolist()}, '
+            f'a={acceleration.tolist()} to {None if target is None else target.tolist()} '
+            f'with {limits}: {failure}')
+    if target is None:
+        x_end = np.asarray(best.at_time(best.duration)[0])
+        end = origin + basis.T @ x_end
+    else:
+        end = target.copy()
+    return _Turned(best, basis, origin, end)
+
+
+def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+          target: np.ndarray | None, limits: TrajectoryLimits):
+    """Choose the plan: hold, the paper's straight trapezoid from rest, or ruckig."""
+    at_rest = float(np.linalg.norm(velocity)) == 0.0 and (
+        limits.max_jerk == 0.0 or float(np.linalg.norm(acceleration)) == 0.0)
+    if target is None:
+        if at_rest:
+            return _Hold(position)
+        return _ruckig_plan(position, velocity, acceleration, None, limits)
+    if at_rest and float(np.linalg.norm(target - position)) == 0.0:
+        return _Hold(target)
+    if at_rest and limits.max_jerk == 0.0:
+        return _Line(TrapezoidalMove(position, target, limits.max_speed,
+                                     limits.max_acceleration))
+    return _ruckig_plan(position, velocity, acceleration, target, limits)
+
+
+class OnlinePlanner:
+    """Online re-planning of the carrier reference for streamed goals.
+
+    Each :meth:`update` advances the reference by ``dt`` along the current plan. A new goal
+    (:meth:`set_target`) is planned from the current reference position, velocity and
+    acceleration, so the reference stays continuous in position and velocity (and in
+    acceleration when jerk is limited) however often goals arrive. From rest with unlimited jerk
+    the plan is the paper's straight trapezoid (:class:`TrapezoidalMove`); otherwise it is a
+    ruckig trajectory whose path speed, acceleration and jerk stay within ``limits`` (module
+    docstring). Every plan ends at rest; the reference then holds still until the next goal.
+
+    :param dt: time step of :meth:`update` [s] (the control period), > 0.
+    :param limits: path limits; ``max_jerk == 0`` means unlimited jerk (trapezoidal profiles).
+    :param start_position: where the reference starts, at rest (3,) [m]; use the measured
+        carrier position so that the first command does not jump.
+    :raises TrajectoryError: for a bad time step, limit or position.
+    """
+
+    def __init__(self, dt: float, limits: TrajectoryLimits, start_position: Any):
+        self._dt = _number('dt', dt)
+        self._limits = check_limits(limits)
+        self._target: np.ndarray | None = None
+        self.reset(start_position)
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def dt(self) -> float:
+        """Time step of :meth:`update` [s]."""
+        return self._dt
+
+    @property
+    def limits(self) -> TrajectoryLimits:
+        """Path limits in use."""
+        return self._limits
+
+    @property
+    def state(self) -> ReferenceState:
+        """Current reference (the last value :meth:`update` returned, or the held start)."""
+        return ReferenceState(self._p.copy(), self._v.copy(), self._a.copy(), self.done)
+
+    @property
+    def target(self) -> np.ndarray | None:
+        """Goal being followed or held (3,) [m]; ``None`` after :meth:`stop` or :meth:`reset`."""
+        return None if self._target is None else self._target.copy()
+
+    @property
+    def done(self) -> bool:
+        """True while holding still (goal reached, stop complete, or nothing to do)."""
+        return isinstance(self._segment, _Hold)
+
+    @property
+    def stopping(self) -> bool:
+        """True while a :meth:`stop` is braking."""
+        return self._stopping and not self.done
+
+    @property
+    def time_to_go(self) -> float:
+        """Time until the current plan comes to rest [s]; 0 while holding."""
+        return max(self._segment.duration - self._t, 0.0)
+
+    @property
+    def distance_to_go(self) -> float:
+        """Straight distance from the reference to where the current plan ends [m]."""
+        return float(np.linalg.norm(self._segment.end - self._p))
+
+    @property
+    def plan_duration(self) -> float:
+        """Duration of the current plan from its start [s]; 0 while holding."""
+        return self._segment.duration
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def reset(self, position: Any) -> ReferenceState:
+        """Hold still at ``position`` (3,) [m], dropping any plan and goal; returns the state."""
+        p = _vector3('position', position)
+        self._p, self._v, self._a = p, np.zeros(_DOF), np.zeros(_DOF)
+        self._target = None
+        self._stopping = False
+        self._hold(p)
+        return self.state
+
+    def set_target(self, target: Any) -> float:
+        """Plan from the current reference to ``target`` (3,) [m], arriving at rest.
+
+        :returns: the planned duration [s].
+        :raises TrajectoryError: for a non-finite target or one not of shape (3,).
+        """
+        goal = _vector3('target', target)
+        self._replan(goal)
+        self._target = goal
+        self._stopping = False
+        return self._segment.duration
+
+    def stop(self) -> float:
+        """Brake within the limits to rest and hold where the reference comes to rest.
+
+        With unlimited jerk this is a straight-line deceleration at ``max_acceleration``
+        against the current velocity.
+
+        :returns: the time to rest [s].
+        """
+        self._replan(None)
+        self._target = None
+        self._stopping = True
+        return self._segment.duration
+
+    def set_limits(self, limits: TrajectoryLimits) -> None:
+        """Change the limits live; a plan under way is re-planned from the current state.
+
+        If the reference moves faster than a lowered speed limit, the new plan first brakes
+        each axis to its new bound (ruckig's braking phase) at the new acceleration limit.
+        """
+        self._limits = check_limits(limits)
+        if not self.done:
+            self._replan(None if self._stopping else self._target)
+
+    def update(self) -> ReferenceState:
+        """Advance the reference by one ``dt`` and return it.
+
+        The returned state is the plan at the new time; once the plan's duration has passed it
+        is the plan's end point exactly, at rest, with ``done`` true.
+        """
+        self._t += self._dt
+        p, v, a = self._segment.sample(self._t)
+        if self._t >= self._segment.duration:
+            self._hold(self._segment.end)
+            p, v, a = self._segment.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+        self._p, self._v, self._a = p, v, a
+        return self.state
+
+    def preview(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample the current plan ``t`` seconds ahead of now (scalar or array, t >= 0).
+
+        ``preview(0)`` is the current state; useful for drawing the planned path.
+
+        :returns: positions, velocities, accelerations, each of shape ``t.shape + (3,)``.
+        """
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)) or np.any(t < 0.0):
+            raise TrajectoryError(f'preview times must be finite and >= 0, got {t.tolist()}')
+        samples = [(self._p, self._v, self._a) if ti == 0.0 or self.done
+                   else self._segment.sample(self._t + ti) for ti in t.reshape(-1)]
+        out = [np.array([s[k] for s in samples]).reshape(t.shape + (_DOF,)) for k in range(3)]
+        return out[0], out[1], out[2]
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _hold(self, position: np.ndarray) -> None:
+        self._segment = _Hold(position)
+        self._t = 0.0
+
+    def _replan(self, target: np.ndarray | None) -> None:
+        self._segment = _plan(self._p, self._v, self._a, target, self._limits)
+        self._t = 0.0
+
+
+__all__: list[str] = ['OnlinePlanner', 'ReferenceState', 'TrajectoryError', 'TrapezoidalMove',
+                      'check_limits']
