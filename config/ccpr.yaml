@@ -14,7 +14,7 @@
   ros__parameters:
     joints: [winch_1, winch_2, winch_3, winch_4]   # fixes the order of every per-winch array
     cables: [cable_1, cable_2, cable_3, cable_4]   # rope i is wound by winch i
-    world_frame: world
+    world_frame: world                             # fixed frame of every position (REP-103)
 
     geometry:
       # assumed: 3.0 x 1.2 x 1.2 m; the paper's start and end points are symmetric about the
