@@ -341,6 +341,9 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
     inp.target_velocity = [0.0] * _DOF
     inp.target_acceleration = [0.0] * _DOF
     inp.synchronization = Synchronization.Time
+    # Axes with nothing to do get no budget; ruckig refuses zero limits on the velocity
+    # interface, so they are switched off instead (they keep their zero state).
+    inp.enabled = [True, *cross_active[1:].tolist()]
     if target is None:
         inp.control_interface = ControlInterface.Velocity
     otg = Ruckig(_DOF)
