@@ -206,11 +206,32 @@ class TrapezoidalMove:
         Before 0 the start is held and after the duration the end is held, both at rest.
         Every position lies on the segment: ``p = start + s(t) * direction``.
         """
+        if np.ndim(t) == 0:
+            return self._sample_scalar(float(t))
         s, ds, dds = self.path(t)
         d = self._direction
         p = self._start + s[..., None] * d
         p = np.where((np.asarray(t, dtype=float) >= self._duration)[..., None], self._end, p)
         return p, ds[..., None] * d, dds[..., None] * d
+
+    def _sample_scalar(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # Same formulas as path() without array machinery: ~10x faster per control step.
+        if not math.isfinite(t):
+            raise TrajectoryError(f'sample times must be finite, got {t}')
+        a, t_a, T, v_p, L = self._a_max, self._t_a, self._duration, self._peak, self._length
+        d = self._direction
+        if t >= T:
+            return self._end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+        if t < 0.0:
+            return self._start.copy(), np.zeros(_DOF), np.zeros(_DOF)
+        if t < t_a:
+            s, ds, dds = 0.5 * a * t * t, a * t, a
+        elif t < T - t_a:
+            s, ds, dds = 0.5 * a * t_a * t_a + v_p * (t - t_a), v_p, 0.0
+        else:
+            tb = T - t
+            s, ds, dds = L - 0.5 * a * tb * tb, a * tb, -a
+        return self._start + s * d, ds * d, dds * d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,18 +370,21 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
     otg = Ruckig(_DOF)
     best: Trajectory | None = None
     failure = ''
+    def velocity_boxes(need: np.ndarray) -> list[np.ndarray]:
+        return [_shares(need / v_max, share, cross_active) for share in along_shares]
+
+    if jerk_free:
+        jerk = np.full(_DOF, math.inf)
+        boxes = velocity_boxes(np.abs(v))
     for acc_share in along_shares:
         c = _shares(np.abs(a) / a_max, acc_share, cross_active)
-        if jerk_free:
-            jerk = np.full(_DOF, math.inf)
-            v_need = np.abs(v)
-        else:
+        if not jerk_free:
             jerk = limits.max_jerk * c
             # A current acceleration carries the velocity on by a^2 / (2 j) before jerk stops it.
             with np.errstate(divide='ignore', invalid='ignore'):
-                v_need = np.abs(v) + np.where(jerk > 0.0, a * a / (2.0 * jerk), 0.0)
-        for vel_share in along_shares:
-            w = _shares(v_need / v_max, vel_share, cross_active)
+                boxes = velocity_boxes(
+                    np.abs(v) + np.where(jerk > 0.0, a * a / (2.0 * jerk), 0.0))
+        for w in boxes:
             inp.max_velocity = (v_max * w).tolist()
             inp.max_acceleration = (a_max * c).tolist()
             inp.max_jerk = jerk.tolist()

@@ -285,10 +285,10 @@ def circle(t: np.ndarray | float) -> np.ndarray:
     return np.stack([1.5 + 0.2 * np.cos(t), 0.6 + 0.2 * np.sin(t), np.full_like(t, -0.6)], -1)
 
 
-# Lag of the reference behind a goal stream at 20 Hz on that circle, measured 0.055 m. Each goal
-# is planned to be reached at rest, so the reference trails by about the braking distance
-# v^2 / (2 a_max) plus the goal period times the speed.
-CIRCLE_LAG_BOUND = 0.07  # [m]
+# Lag of the reference behind a goal stream at 20 Hz on that circle: measured 0.0325 m in steady
+# state. Each goal is planned to be reached at rest, so the reference trails by about the braking
+# distance v^2 / (2 a_max) = 0.024 m plus the distance the object moves in one goal period, 0.01 m.
+CIRCLE_LAG_BOUND = 0.04  # [m]
 
 
 def test_follows_a_goal_stream_on_a_moving_circle(limits):
