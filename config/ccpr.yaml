@@ -94,3 +94,23 @@
         phases: [0.0, 0.0]                  # [rad]
         axis: [1.0, 0.0, 0.0]               # direction in world (normalised); paper: x only
       csv: ''                               # optional time series t,fx,fy,fz [s, N]; '' = none; replaces the wind
+
+# Per-node settings (not constants of the rig). `/**/<node>` matches the node in any namespace.
+/**/trajectory_generator:
+  ros__parameters:
+    path_step: 0.05                         # [s] time between poses of planned_path
+
+/**/pd_controller:
+  ros__parameters:
+    setpoint_timeout: 0.1                   # [s] older winch_setpoint is stale: hold its position
+    state_timeout: 0.05                     # [s] no joint_states this long: stop commanding, error
+
+/**/sim_plant:
+  ros__parameters:
+    initial_position: [1.8, 0.3, -0.3]      # [m] start at rest in equilibrium (the paper's start point)
+    command_timeout: 0.1                    # [s] no valid motor_commands this long: zero voltage, error
+    real_time_factor: 1.0                   # simulated s per wall s; not 1 publishes /clock (use_sim_time elsewhere)
+    lockstep: false                         # advance one control period per motor_commands, publish /clock
+    publish_clock: false                    # publish /clock even at real time
+    start_enabled: true                     # sim motors enabled at start (false: zero voltage until ~/enable)
+    markers_rate_hz: 20.0                   # [Hz] markers publication rate

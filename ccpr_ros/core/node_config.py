@@ -1,0 +1,172 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Per-node settings (timeouts, sim clock) that are not constants of the rig.
+
+Rig constants live in the ``/**`` section of ``config/ccpr.yaml`` and :mod:`ccpr_ros.core.config`.
+The few values that belong to one node (how long a setpoint stays fresh, how fast the simulator
+runs) live in that node's own section (``/**/sim_plant: ros__parameters:``) and are described and
+checked here, with the same :class:`~ccpr_ros.core.config.ParamSpec` table format, so that the ROS
+adapter declares every parameter of a node from one table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from ccpr_ros.core.config import ParamSpec, Rig
+from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.kinematics import workspace_violation
+
+NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
+    'trajectory_generator': (
+        ParamSpec('path_step', 'float', 'time between poses of planned_path [s]',
+                  positive=True),
+    ),
+    'inverse_kinematics': (),
+    'pd_controller': (
+        ParamSpec('setpoint_timeout', 'float',
+                  'a winch_setpoint older than this is stale: hold its position [s]',
+                  positive=True),
+        ParamSpec('state_timeout', 'float',
+                  'no joint_states for this long: stop commanding, diagnostics error [s]',
+                  positive=True),
+    ),
+    'sim_plant': (
+        ParamSpec('initial_position', 'float_list',
+                  'carrier start position in world, at rest in equilibrium [m]', length=3),
+        ParamSpec('command_timeout', 'float',
+                  'no valid motor_commands for this long: zero voltage, diagnostics error [s]',
+                  positive=True),
+        ParamSpec('real_time_factor', 'float',
+                  'simulated seconds per wall second (1 = real time); not 1 publishes /clock',
+                  positive=True),
+        ParamSpec('lockstep', 'bool',
+                  'advance one control period per motor_commands message and publish /clock '
+                  '(the other nodes then run with use_sim_time)'),
+        ParamSpec('publish_clock', 'bool',
+                  'publish /clock from the plant time even at real time'),
+        ParamSpec('start_enabled', 'bool',
+                  'motors enabled at start (false: zero voltage until ~/enable)'),
+        ParamSpec('markers_rate_hz', 'float', 'markers publication rate [Hz]', positive=True),
+    ),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryNodeSettings:
+    """Settings of the trajectory generator node."""
+
+    path_step: float
+
+
+@dataclasses.dataclass(frozen=True)
+class PdNodeSettings:
+    """Settings of the PD controller node."""
+
+    setpoint_timeout: float
+    state_timeout: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SimPlantSettings:
+    """Settings of the simulated plant node."""
+
+    initial_position: np.ndarray  # (3,) [m]
+    command_timeout: float
+    real_time_factor: float
+    lockstep: bool
+    publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
+    start_enabled: bool
+    markers_rate_hz: float
+
+
+def check_spec_value(spec: ParamSpec, value: Any) -> Any:
+    """Validate a value against a :class:`ParamSpec`; return it in its canonical type.
+
+    :raises ConfigError: naming the key, the bad value and what would be valid.
+    """
+    key = spec.key
+    if spec.kind == 'float':
+        return _check_float(spec, key, value)
+    if spec.kind == 'bool':
+        if not isinstance(value, (bool, np.bool_)):
+            raise ConfigError(f'{key} must be true or false, got {value!r}')
+        return bool(value)
+    if spec.kind == 'str':
+        if not isinstance(value, str):
+            raise ConfigError(f'{key} must be a string, got {value!r}')
+        if spec.choices is not None and value not in spec.choices:
+            raise ConfigError(f'{key} must be one of {list(spec.choices)}, got {value!r}')
+        return value
+    if spec.kind == 'float_list':
+        if not isinstance(value, (list, tuple, np.ndarray)):
+            raise ConfigError(f'{key} must be a list of numbers, got {value!r}')
+        if spec.length is not None and len(value) != spec.length:
+            raise ConfigError(f'{key} must have {spec.length} elements, got {len(value)}')
+        elem = dataclasses.replace(spec, kind='float')
+        return np.array([_check_float(elem, f'{key}[{i}]', v) for i, v in enumerate(value)])
+    raise ConfigError(f'{key}: unsupported parameter kind {spec.kind!r}')
+
+
+def _check_float(spec: ParamSpec, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigError(f'{key} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f'{key} must be finite, got {value}')
+    if spec.positive and value <= 0.0:
+        raise ConfigError(f'{key} must be > 0, got {value}')
+    if spec.low is not None and value < spec.low:
+        raise ConfigError(f'{key} must be >= {spec.low}, got {value}')
+    if spec.high is not None and value > spec.high:
+        raise ConfigError(f'{key} must be <= {spec.high}, got {value}')
+    return value
+
+
+def check_node_params(node_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """Validate every setting of one node.
+
+    :raises ConfigError: naming the first missing or invalid key.
+    """
+    specs = NODE_PARAMETERS.get(node_name)
+    if specs is None:
+        raise ConfigError(f'unknown node {node_name!r}; nodes: {sorted(NODE_PARAMETERS)}')
+    checked = {}
+    for spec in specs:
+        if spec.key not in params:
+            raise ConfigError(f'{node_name}: missing parameter {spec.key!r}')
+        checked[spec.key] = check_spec_value(spec, params[spec.key])
+    return checked
+
+
+def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
+    """Build the trajectory generator settings. :raises ConfigError: naming the bad key."""
+    p = check_node_params('trajectory_generator', params)
+    return TrajectoryNodeSettings(path_step=p['path_step'])
+
+
+def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:
+    """Build the PD controller settings. :raises ConfigError: naming the bad key."""
+    p = check_node_params('pd_controller', params)
+    return PdNodeSettings(setpoint_timeout=p['setpoint_timeout'],
+                          state_timeout=p['state_timeout'])
+
+
+def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
+    """Build the simulated plant settings; the start must lie inside the workspace.
+
+    :raises ConfigError: naming the bad key.
+    """
+    p = check_node_params('sim_plant', params)
+    reason = workspace_violation(p['initial_position'], rig)
+    if reason is not None:
+        raise ConfigError(f"initial_position = {p['initial_position'].tolist()} is outside the "
+                          f'workspace: {reason}')
+    return SimPlantSettings(
+        initial_position=p['initial_position'], command_timeout=p['command_timeout'],
+        real_time_factor=p['real_time_factor'], lockstep=p['lockstep'],
+        publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
+        start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'])

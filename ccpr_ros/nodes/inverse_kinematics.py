@@ -1,0 +1,81 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""inverse_kinematics: ``carrier_setpoint`` (p, p_dot, p_ddot) -> ``winch_setpoint`` (theta refs).
+
+Each setpoint is converted as it arrives (no timer): theta = l / R, theta_dot = J p_dot (eq. 1),
+theta_ddot = J p_ddot + J_dot p_dot (:mod:`ccpr_ros.core.kinematics`). The output keeps the
+input's stamp, so the age of a reference can be traced from the trajectory generator onwards.
+A setpoint with the wrong joint, frame or a non-finite value is dropped and counted.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros.core import kinematics
+from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.nodes.common import run
+
+NAME = 'inverse_kinematics'
+
+
+class InverseKinematicsNode(Node):
+    """Map the carrier reference to winch references, one message in, one message out."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NAME, **kwargs)
+        self._rig = params.declare_rig(self)
+        params.declare_node_settings(self, NAME)
+        self._monitor = LoopMonitor(self._rig.control.period)
+        self._dropped = 0
+        self._last_error = ''
+        self._pub = self.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
+        self.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', self._on_setpoint,
+                                 qos.LOOP_SUB)
+        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _on_setpoint(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            p, v, a = conversions.carrier_setpoint_from_msg(msg, self._rig.world_frame)
+        except conversions.MessageError as exc:
+            self._dropped += 1
+            self._last_error = str(exc)
+            self.get_logger().warning(f'dropped carrier_setpoint: {exc}',
+                                      throttle_duration_sec=1.0)
+            return
+        rig = self._rig
+        self._pub.publish(conversions.winch_setpoint_msg(
+            rig.joints, kinematics.winch_angles(p, rig), kinematics.winch_rates(p, v, rig),
+            kinematics.winch_accelerations(p, v, a, rig), msg.header.stamp))
+        self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _on_set_parameters(self, parameters):
+        try:
+            self._rig = params.live_rig_update(self._rig, parameters)
+        except ConfigError as exc:
+            return params.refuse(str(exc))
+        return params.accept()
+
+    def _statuses(self):
+        stats = self._monitor.take()
+        level = diagnostics.OK if self._dropped == 0 else diagnostics.WARN
+        message = 'ok' if stats.count else 'no carrier_setpoint'
+        if self._dropped:
+            message = f'{self._dropped} setpoints dropped, last: {self._last_error}'
+        values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
+        values['dropped setpoints'] = self._dropped
+        yield 'setpoints', level, message, values
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``inverse_kinematics``."""
+    return run(NAME, InverseKinematicsNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,194 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""pd_controller: ``winch_setpoint`` + ``joint_states`` -> ``motor_commands`` (eq. 20).
+
+The loop is clocked by the plant or drive: every ``joint_states`` sample is answered at once with
+one ``motor_commands`` message (one DDS hop each way, no timer in the loop). The command's
+``effort`` holds u_i in the unit of ``control.command_interface`` (``voltage``: V); its stamp is
+the stamp of the ``joint_states`` sample it answers, so the plant or driver can measure the loop
+delay.
+
+Reference choice per sample:
+
+* no ``winch_setpoint`` received yet: hold the first measured position (a restarted controller
+  resumes without a jump);
+* a setpoint older than ``setpoint_timeout``: hold its position with zero rate (a dead trajectory
+  generator must not leave the winches chasing an old velocity);
+* otherwise the setpoint itself.
+
+A watchdog timer reports an ERROR when ``joint_states`` stop for ``state_timeout``; as commands
+are only sent in answer to a state, commanding stops with them. Gains (``control.kp``,
+``control.kd``) and ``control.feedforward`` may change live.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros.core.control import PdController
+from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.joint_feedforward import winch_feedforward
+from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.node_config import pd_settings
+from ccpr_ros.nodes.common import run
+
+NAME = 'pd_controller'
+
+
+class PdControllerNode(Node):
+    """Answer each joint state with the PD voltage of eq. 20 per winch."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NAME, **kwargs)
+        self._rig = params.declare_rig(self)
+        self._settings = pd_settings(params.declare_node_settings(self, NAME))
+        self._controller = PdController.from_rig(self._rig)
+        n = len(self._rig.joints)
+        self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._setpoint_time: int | None = None  # [ns] node clock at reception
+        self._hold: np.ndarray | None = None
+        self._last_state_time: int | None = None
+        self._state_stale = False
+        self._ff_guess: np.ndarray | None = None
+        self._zero = np.zeros(n)
+        self._monitor = LoopMonitor(self._rig.control.period)
+        self._saturated_count = np.zeros(n, dtype=int)
+        self._saturated_now = np.zeros(n, dtype=bool)
+        self._last_u = np.zeros(n)
+        self._commands = 0
+        self._mode = 'waiting for joint_states'
+        self._dropped = {'joint_states': 0, 'winch_setpoint': 0}
+        self._last_error = ''
+
+        self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
+        self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
+                                 qos.LOOP_SUB)
+        self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB)
+        self._watchdog = self.create_timer(self._settings.state_timeout / 2.0, self._on_watchdog)
+        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # -- callbacks ------------------------------------------------------------------------------
+
+    def _on_setpoint(self, msg: JointTrajectory) -> None:
+        try:
+            self._setpoint = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
+        except conversions.MessageError as exc:
+            self._drop('winch_setpoint', exc)
+            return
+        self._setpoint_time = self.get_clock().now().nanoseconds
+
+    def _on_state(self, msg: JointState) -> None:
+        try:
+            theta, theta_dot = conversions.joint_state_values(
+                msg, self._rig.joints, ('position', 'velocity'), 'joint_states')
+        except conversions.MessageError as exc:
+            self._drop('joint_states', exc)
+            return
+        now = self.get_clock().now().nanoseconds
+        self._last_state_time = now
+        if self._state_stale:
+            self._state_stale = False
+            self.get_logger().info('joint_states resumed: commanding again')
+        theta_ref, rate_ref, accel_ref = self._reference(now, theta)
+        feedforward = None
+        if self._controller.use_feedforward:
+            feedforward, self._ff_guess = winch_feedforward(theta_ref, rate_ref, accel_ref,
+                                                            self._rig, self._ff_guess)
+        u, saturated = self._controller.command(theta_ref, rate_ref, theta, theta_dot,
+                                                feedforward)
+        self._pub.publish(conversions.joint_state_msg(self._rig.joints, msg.header.stamp,
+                                                      effort=u))
+        self._last_u = u
+        self._saturated_now = saturated
+        self._saturated_count += saturated
+        self._commands += 1
+        self._monitor.tick(now * 1e-9)
+
+    def _reference(self, now: int, theta: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._setpoint is None:
+            if self._hold is None:
+                self._hold = theta.copy()
+                self.get_logger().info(f'no winch_setpoint yet: holding {theta.round(4).tolist()}')
+            self._mode = 'holding measured position (no setpoint yet)'
+            return self._hold, self._zero, self._zero
+        age = (now - self._setpoint_time) * 1e-9
+        if age > self._settings.setpoint_timeout:
+            if self._mode != 'holding stale setpoint':
+                self.get_logger().warning(f'winch_setpoint is {age:.3f} s old (timeout '
+                                          f'{self._settings.setpoint_timeout} s): holding it')
+            self._mode = 'holding stale setpoint'
+            return self._setpoint[0], self._zero, self._zero
+        self._mode = 'tracking'
+        return self._setpoint
+
+    def _on_watchdog(self) -> None:
+        if self._last_state_time is None or self._state_stale:
+            return
+        age = (self.get_clock().now().nanoseconds - self._last_state_time) * 1e-9
+        if age > self._settings.state_timeout:
+            self._state_stale = True
+            self.get_logger().error(f'no joint_states for {age:.3f} s (state_timeout '
+                                    f'{self._settings.state_timeout} s): not commanding')
+            self._diagnostics.publish()
+
+    def _drop(self, topic: str, exc: Exception) -> None:
+        self._dropped[topic] += 1
+        self._last_error = str(exc)
+        self.get_logger().warning(f'dropped {topic}: {exc}', throttle_duration_sec=1.0)
+
+    def _on_set_parameters(self, parameters):
+        try:
+            rig = params.live_rig_update(self._rig, parameters)
+            controller = self._controller.with_gains(rig.control.kp, rig.control.kd)
+            controller = controller.with_feedforward(rig.control.feedforward)
+        except ConfigError as exc:
+            return params.refuse(str(exc))
+        self._rig, self._controller = rig, controller
+        self.get_logger().info(f'gains kp={rig.control.kp.tolist()} kd={rig.control.kd.tolist()} '
+                               f'feedforward={rig.control.feedforward}')
+        return params.accept()
+
+    # -- diagnostics ------------------------------------------------------------------------------
+
+    def _statuses(self):
+        stats = self._monitor.take()
+        if self._state_stale:
+            level, message = diagnostics.ERROR, 'joint_states stale: not commanding'
+        elif self._last_state_time is None:
+            level, message = diagnostics.WARN, 'waiting for joint_states'
+        elif self._mode != 'tracking':
+            level, message = diagnostics.WARN, self._mode
+        else:
+            level, message = diagnostics.OK, 'tracking winch_setpoint'
+        values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
+        values.update({'mode': self._mode, 'commands': self._commands,
+                       'dropped joint_states': self._dropped['joint_states'],
+                       'dropped winch_setpoint': self._dropped['winch_setpoint'],
+                       'feedforward': self._controller.use_feedforward})
+        if self._last_error:
+            values['last drop'] = self._last_error
+        yield 'control loop', level, message, values
+
+        for i, joint in enumerate(self._rig.joints):
+            saturated = bool(self._saturated_now[i])
+            yield (f'{joint} saturation', diagnostics.WARN if saturated else diagnostics.OK,
+                   'saturated' if saturated else 'ok',
+                   {'u [V]': float(self._last_u[i]),
+                    'saturated samples': int(self._saturated_count[i]),
+                    'voltage limit [V]': self._rig.motor.voltage_limit})
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``pd_controller``."""
+    return run(NAME, PdControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,293 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""sim_plant: ``motor_commands`` -> simulated rig -> ``joint_states`` and ground truth.
+
+A drop-in replacement for can_driver (same topics, QoS and services). The plant model is
+``plant.model`` (``elastic`` by default, ``paper`` selectable; :func:`~ccpr_ros.core.plants.make_plant`),
+integrated with its fixed RK4 step, one control period per tick with the last valid voltages held
+(ZOH). It starts at rest in static equilibrium at ``initial_position`` and, until the first
+command arrives, holds the equilibrium voltages (like a brake), so nothing moves before a
+controller is up.
+
+Clocking (parameters of the ``sim_plant`` section):
+
+* default: a steady-clock timer ticks every control period; stamps are ROS time. If the host
+  cannot keep up, the plant runs slower than real time (diagnostics show the achieved factor),
+  never with coarser steps.
+* ``real_time_factor`` != 1: the timer ticks every ``period / real_time_factor`` and ``/clock``
+  is published from the plant time; run the other nodes with ``use_sim_time:=true``.
+* ``lockstep: true``: the plant advances one control period for each valid ``motor_commands``
+  message and publishes ``/clock``: as fast as the loop goes, and every control period gets
+  exactly one command. A lost sample is recovered by re-publishing the state after
+  ``command_timeout / 4`` of wall time.
+
+Safety: ``~/enable`` (std_srvs/SetBool; enabled at start unless ``start_enabled: false``),
+disabled = zero voltage; a command watchdog applies zero voltage (the motors coast against their
+friction and back-EMF) when no valid command came for ``command_timeout`` and reports an ERROR;
+a command with missing or unknown joint names, wrong array lengths or a NaN is never applied:
+it is dropped and counted. ``~/reset_faults`` (std_srvs/Trigger) clears the drop counters.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from geometry_msgs.msg import PointStamped, WrenchStamped
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
+
+from ccpr_ros import conversions, diagnostics, markers, params, qos
+from ccpr_ros.core.disturbance import ConstantForce, disturbance_from_rig
+from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.node_config import sim_plant_settings
+from ccpr_ros.core.plants import make_plant
+from ccpr_ros.core.sim_readout import cable_readout
+from ccpr_ros.nodes.common import run
+
+NAME = 'sim_plant'
+
+
+class _TotalForce:
+    """Configured disturbance plus the force from the ``disturbance`` topic (held)."""
+
+    def __init__(self, configured, extra: np.ndarray) -> None:
+        self._configured = configured
+        self._extra = extra
+
+    def __call__(self, t):
+        return self._configured.force(t) + self._extra
+
+
+class SimPlantNode(Node):
+    """Integrate the chosen plant model in real time (or faster) and publish its state."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NAME, **kwargs)
+        self._rig = params.declare_rig(self)
+        self._settings = sim_plant_settings(params.declare_node_settings(self, NAME), self._rig)
+        rig, settings = self._rig, self._settings
+        self._model = rig.plant.model
+        self._period = rig.control.period
+        self._plant = make_plant(self._model, rig)
+        self._u = self._plant.reset(settings.initial_position, hold_voltage=True)
+        self._state = self._plant.state
+        self._wind = disturbance_from_rig(rig)
+        self._extra_force = np.zeros(3)
+        self._force = self._wind
+        self._enabled = settings.start_enabled
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_command: float | None = None  # [s] steady time of the last valid command
+        self._last_step = time.monotonic()
+        self._watchdog_tripped = False
+        self._dropped = 0
+        self._drop_reasons: dict[str, int] = {}
+        self._last_drop = ''
+        self._commands = 0
+        self._monitor = LoopMonitor(self._period / settings.real_time_factor)
+        self._wall_start = time.monotonic()
+        self._sim_start = 0.0
+
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
+        self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
+        self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
+                                                   qos.STATE_PUB)
+        self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
+                           if settings.publish_clock else None)
+        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB)
+        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
+                                 qos.STATE_SUB)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
+        if settings.lockstep:
+            self._timer = self.create_timer(settings.command_timeout / 4.0, self._on_kick,
+                                            clock=self._steady)
+        else:
+            self._timer = self.create_timer(self._period / settings.real_time_factor,
+                                            self._on_tick, clock=self._steady)
+        self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
+                                                self._publish_markers, clock=self._steady)
+        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'{self._model} plant at {settings.initial_position.tolist()}, '
+            f"{'lockstep' if settings.lockstep else f'real time x{settings.real_time_factor}'}"
+            f"{', publishing /clock' if self._clock_pub else ''}, "
+            f"{'enabled' if self._enabled else 'disabled'}")
+        self._publish_state()
+
+    # -- inputs --------------------------------------------------------------------------------
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            (u,) = conversions.joint_state_values(msg, self._rig.joints, ('effort',),
+                                                  'motor_commands', strict=True)
+        except conversions.MessageError as exc:
+            self._drop(exc)
+            return
+        self._u = u
+        self._last_command = time.monotonic()
+        self._commands += 1
+        if self._watchdog_tripped:
+            self._watchdog_tripped = False
+            self.get_logger().info('motor_commands resumed: applying them again')
+        if self._settings.lockstep:
+            self._advance()
+
+    def _drop(self, exc: conversions.MessageError) -> None:
+        self._dropped += 1
+        reason = str(exc).split(':')[0] if ':' in str(exc) else str(exc)
+        self._drop_reasons[reason] = self._drop_reasons.get(reason, 0) + 1
+        self._last_drop = str(exc)
+        self.get_logger().warning(f'dropped motor_commands (never applied): {exc}',
+                                  throttle_duration_sec=1.0)
+
+    def _on_disturbance(self, msg: WrenchStamped) -> None:
+        force = conversions.vector(msg.wrench.force)
+        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(
+                np.isfinite(force)):
+            self.get_logger().warning(
+                f'ignored disturbance {force.tolist()} in frame {msg.header.frame_id!r}: it must '
+                f'be finite and in {self._rig.world_frame!r}', throttle_duration_sec=1.0)
+            return
+        self._extra_force = force
+        self._force = self._wind if not np.any(force) else _TotalForce(
+            self._wind if self._wind is not None else ConstantForce(), force)
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response
+                   ) -> SetBool.Response:
+        self._enabled = bool(request.data)
+        response.success = True
+        response.message = 'enabled' if self._enabled else 'disabled: zero voltage'
+        self.get_logger().info(f'motors {response.message}')
+        return response
+
+    def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
+                         ) -> Trigger.Response:
+        cleared = self._dropped
+        self._dropped = 0
+        self._drop_reasons.clear()
+        self._last_drop = ''
+        response.success = True
+        response.message = (f'cleared {cleared} dropped-command counts'
+                            + ('; the command watchdog is still tripped'
+                               if self._watchdog_tripped else ''))
+        self.get_logger().info(response.message)
+        return response
+
+    # -- stepping ------------------------------------------------------------------------------
+
+    def _applied_voltage(self) -> np.ndarray:
+        now = time.monotonic()
+        if self._last_command is not None and not self._watchdog_tripped \
+                and now - self._last_command > self._settings.command_timeout:
+            self._watchdog_tripped = True
+            self.get_logger().error(
+                f'no valid motor_commands for {now - self._last_command:.3f} s (command_timeout '
+                f'{self._settings.command_timeout} s): zero voltage')
+        if not self._enabled or self._watchdog_tripped:
+            return np.zeros(len(self._rig.joints))
+        return self._u
+
+    def _on_tick(self) -> None:
+        self._advance()
+
+    def _on_kick(self) -> None:
+        """Lockstep only: recover a lost sample, or coast at zero voltage when commands stop."""
+        if time.monotonic() - self._last_step < self._settings.command_timeout / 4.0:
+            return
+        self._applied_voltage()  # trips the watchdog when commands have stopped
+        if self._watchdog_tripped:
+            self._advance()
+        else:
+            self._publish_state()
+
+    def _advance(self) -> None:
+        self._state = self._plant.step(self._applied_voltage(), self._period, self._force)
+        self._last_step = time.monotonic()
+        self._monitor.tick(self._last_step)
+        self._publish_state()
+
+    # -- outputs --------------------------------------------------------------------------------
+
+    def _stamp(self):
+        if self._clock_pub is not None:
+            return conversions.time_msg(self._plant.time)
+        return self.get_clock().now().to_msg()
+
+    def _publish_state(self) -> None:
+        rig, state = self._rig, self._state
+        stamp = self._stamp()
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp))
+        self._joint_pub.publish(conversions.joint_state_msg(
+            rig.joints, stamp, state.theta, state.theta_dot, state.winch_torque))
+        lengths, rates, tensions = cable_readout(state, rig, self._model)
+        self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths, rates,
+                                                            tensions))
+        self._position_pub.publish(conversions.point_stamped(state.position, rig.world_frame,
+                                                             stamp))
+
+    def _publish_markers(self) -> None:
+        _, _, tensions = cable_readout(self._state, self._rig, self._model)
+        self._markers_pub.publish(markers.rig_markers(self._rig, self._state.position, tensions,
+                                                      self._stamp()))
+
+    def _on_set_parameters(self, parameters):
+        try:
+            params.live_rig_update(self._rig, parameters)
+        except ConfigError as exc:
+            return params.refuse(str(exc))
+        # Gains and limits concern the controller and planner; the plant keeps its rig.
+        return params.accept()
+
+    def _statuses(self):
+        stats = self._monitor.take()
+        wall = time.monotonic() - self._wall_start
+        values = diagnostics.loop_values(stats, 1.0 / self._monitor_period())
+        values.update({
+            'plant model': self._model, 'plant time [s]': self._plant.time,
+            'real time factor (achieved)': self._plant.time / wall if wall > 0.0 else 0.0,
+            'enabled': self._enabled, 'valid commands': self._commands,
+            'dropped commands': self._dropped, 'applied u [V]': self._applied_voltage(),
+            'carrier [m]': self._state.position, 'slack ropes': int(np.sum(self._state.slack)),
+            'extra force [N]': self._extra_force})
+        for reason, count in self._drop_reasons.items():
+            values[f'dropped: {reason}'] = count
+        if self._watchdog_tripped:
+            yield ('command watchdog', diagnostics.ERROR,
+                   f'no motor_commands for > {self._settings.command_timeout} s: zero voltage',
+                   values)
+        elif self._dropped:
+            yield ('command watchdog', diagnostics.WARN,
+                   f'{self._dropped} bad motor_commands dropped, last: {self._last_drop}', values)
+        elif not self._enabled:
+            yield 'command watchdog', diagnostics.WARN, 'disabled: zero voltage', values
+        elif self._last_command is None:
+            yield ('command watchdog', diagnostics.OK,
+                   'holding equilibrium until the first motor_commands', values)
+        else:
+            yield 'command watchdog', diagnostics.OK, 'applying motor_commands', values
+        if np.any(self._state.slack):
+            yield ('ropes', diagnostics.WARN,
+                   f'slack: {[c for c, s in zip(self._rig.cables, self._state.slack) if s]}', {})
+        else:
+            yield 'ropes', diagnostics.OK, 'taut', {}
+
+    def _monitor_period(self) -> float:
+        return self._period / self._settings.real_time_factor
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``sim_plant``."""
+    return run(NAME, SimPlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,238 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""trajectory_generator: ``carrier_goal`` -> reference (p, p_dot, p_ddot) at the control rate.
+
+It starts by holding where the carrier is (first ``carrier_position``, or forward kinematics of
+the first ``joint_states``) and publishes nothing before that, so the first setpoint never jumps.
+From rest a goal is the paper's straight trapezoid; a goal arriving while moving is planned from
+the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`), so a stream of
+goals follows a moving object.
+
+A goal is refused, and the current motion kept, if it is not in ``world``, not finite, outside
+the workspace or where no static tension distribution holds the carrier
+(:func:`~ccpr_ros.core.goal_check.goal_rejection`).
+
+Outputs: ``carrier_setpoint`` every control period, ``planned_path`` for each accepted goal and
+``~/goal_status`` (diagnostic_msgs/DiagnosticStatus, latched): ``values`` hold ``state``
+(``waiting`` | ``holding`` | ``accepted`` | ``reached`` | ``rejected`` | ``stopping`` |
+``stopped``), the goal's ``x``, ``y``, ``z`` and ``stamp``, and ``duration`` of the plan;
+``message`` says why a goal was refused. ``~/stop`` (std_srvs/Trigger) brakes within the limits
+and holds. The ``trajectory.*`` limits may change live (a plan under way is re-planned).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Path
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros.core import kinematics
+from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.goal_check import goal_rejection
+from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.node_config import trajectory_settings
+from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
+from ccpr_ros.nodes.common import run
+
+NAME = 'trajectory_generator'
+_FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
+
+
+class TrajectoryGeneratorNode(Node):
+    """Plan carrier motions to streamed goals and publish the reference at the control rate."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NAME, **kwargs)
+        self._rig = params.declare_rig(self)
+        self._settings = trajectory_settings(params.declare_node_settings(self, NAME))
+        self._planner: OnlinePlanner | None = None
+        self._pending: PointStamped | None = None
+        self._goal: np.ndarray | None = None
+        self._goal_msg: PointStamped | None = None
+        self._measured: np.ndarray | None = None
+        self._state = 'waiting'
+        self._accepted = 0
+        self._rejected = 0
+        self._last_rejection = ''
+        self._monitor = LoopMonitor(self._rig.control.period)
+
+        self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
+                                                   qos.COMMAND_PUB)
+        self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
+        self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
+        self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
+        self.create_subscription(PointStamped, 'carrier_position', self._on_position,
+                                 qos.LOOP_SUB)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos.LOOP_SUB)
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        self._timer = self.create_timer(self._rig.control.period, self._on_tick)
+        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
+
+    # -- where the carrier is -----------------------------------------------------------------
+
+    def _on_position(self, msg: PointStamped) -> None:
+        p = conversions.vector(msg.point)
+        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(np.isfinite(p)):
+            return
+        self._measured = p
+        self._start_at(p, 'carrier_position')
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        if self._planner is not None:
+            return
+        try:
+            (theta,) = conversions.joint_state_values(msg, self._rig.joints, ('position',),
+                                                      'joint_states')
+        except conversions.MessageError:
+            return
+        fk = kinematics.forward_kinematics(theta, self._rig)
+        if fk.converged and float(fk.residual) < _FK_TOLERANCE:
+            self._start_at(fk.position, 'forward kinematics of joint_states')
+
+    def _start_at(self, p: np.ndarray, source: str) -> None:
+        if self._planner is not None:
+            return
+        self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
+        self._state = 'holding'
+        self.get_logger().info(f'carrier at {np.round(p, 4).tolist()} ({source}): holding')
+        self._publish_status(diagnostics.OK, f'holding at {np.round(p, 4).tolist()}')
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            self._on_goal(pending)
+
+    # -- goals ----------------------------------------------------------------------------------
+
+    def _on_goal(self, msg: PointStamped) -> None:
+        p = conversions.vector(msg.point)
+        reason = goal_rejection(p, msg.header.frame_id, self._rig)
+        if reason is not None:
+            self._reject(msg, reason)
+            return
+        if self._planner is None:
+            self._pending = msg
+            self.get_logger().info(f'goal {p.tolist()} waits until the carrier position is known')
+            return
+        try:
+            duration = self._planner.set_target(p)
+        except TrajectoryError as exc:
+            self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
+            return
+        self._goal, self._goal_msg = p, msg
+        self._accepted += 1
+        self._state = 'accepted'
+        self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+        self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
+                             duration=duration)
+        self._publish_path()
+
+    def _reject(self, msg: PointStamped, reason: str) -> None:
+        self._rejected += 1
+        self._last_rejection = reason
+        self.get_logger().error(f'goal rejected, keeping the current motion: {reason}')
+        self._publish_status(diagnostics.ERROR, f'rejected: {reason}', goal=msg, state='rejected')
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._planner is None:
+            response.success = False
+            response.message = 'carrier position unknown: nothing to stop'
+            return response
+        duration = self._planner.stop()
+        self._goal = None
+        self._state = 'stopping' if duration > 0.0 else 'stopped'
+        response.success = True
+        response.message = f'stopping within the limits in {duration:.3f} s, then holding'
+        self.get_logger().info(response.message)
+        self._publish_status(diagnostics.OK, response.message, duration=duration)
+        self._publish_path()
+        return response
+
+    # -- the reference ------------------------------------------------------------------------------
+
+    def _on_tick(self) -> None:
+        if self._planner is None:
+            return
+        ref = self._planner.update()
+        stamp = self.get_clock().now().to_msg()
+        self._setpoint_pub.publish(conversions.carrier_setpoint_msg(
+            ref.position, ref.velocity, ref.acceleration, self._rig.world_frame, stamp))
+        self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
+        if not ref.done:
+            return
+        if self._state == 'accepted':
+            self._state = 'reached'
+            self.get_logger().info(f'goal {np.round(self._goal, 4).tolist()} reached')
+            self._publish_status(diagnostics.OK, f'reached {np.round(self._goal, 4).tolist()}')
+        elif self._state == 'stopping':
+            self._state = 'stopped'
+            self._publish_status(diagnostics.OK,
+                                 f'stopped at {np.round(ref.position, 4).tolist()}')
+
+    def _publish_path(self) -> None:
+        planner = self._planner
+        steps = int(np.ceil(planner.time_to_go / self._settings.path_step))
+        times = np.append(np.arange(steps) * self._settings.path_step, planner.time_to_go)
+        positions, _, _ = planner.preview(times)
+        self._path_pub.publish(conversions.path_msg(positions, self._rig.world_frame,
+                                                    self.get_clock().now().to_msg()))
+
+    def _publish_status(self, level: bytes, message: str, goal: PointStamped | None = None,
+                        state: str | None = None, duration: float = 0.0) -> None:
+        goal = goal if goal is not None else self._goal_msg
+        values: dict[str, Any] = {'state': state or self._state, 'duration': duration}
+        if goal is not None:
+            values.update({'x': goal.point.x, 'y': goal.point.y, 'z': goal.point.z,
+                           'frame_id': goal.header.frame_id,
+                           'stamp': f'{goal.header.stamp.sec}.{goal.header.stamp.nanosec:09d}'})
+        self._status_pub.publish(diagnostics.status(NAME, 'goal', level, message, values))
+
+    # -- parameters and diagnostics -----------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters):
+        try:
+            rig = params.live_rig_update(self._rig, parameters)
+            if self._planner is not None and rig.trajectory != self._rig.trajectory:
+                self._planner.set_limits(rig.trajectory)
+        except (ConfigError, TrajectoryError) as exc:
+            return params.refuse(str(exc))
+        self._rig = rig
+        return params.accept()
+
+    def _statuses(self):
+        stats = self._monitor.take()
+        if self._planner is None:
+            level, message = diagnostics.WARN, 'waiting for carrier_position or joint_states'
+        else:
+            level, message = diagnostics.OK, self._state
+        values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
+        if self._planner is not None:
+            ref = self._planner.state
+            values.update({'reference [m]': ref.position, 'speed [m/s]':
+                           float(np.linalg.norm(ref.velocity)),
+                           'time to go [s]': self._planner.time_to_go})
+            if self._measured is not None:
+                values['tracking error [m]'] = float(np.linalg.norm(ref.position
+                                                                    - self._measured))
+        yield 'reference', level, message, values
+        goal_level = diagnostics.WARN if self._state == 'rejected' or (
+            self._rejected and self._last_rejection) else diagnostics.OK
+        yield ('goals', goal_level,
+               f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
+               {'accepted': self._accepted, 'rejected': self._rejected})
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``trajectory_generator``."""
+    return run(NAME, TrajectoryGeneratorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

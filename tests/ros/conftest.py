@@ -1,0 +1,76 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Fixtures for in-process node tests: a private DDS domain per test process, bounded spinning.
+
+DDS must stay on this host and parallel test runs must not hear each other, so the discovery
+range and a domain id derived from the process id are set here, before rclpy initialises.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable
+
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+
+class Harness:
+    """One rclpy context, one executor and a probe node that tests publish and listen with."""
+
+    def __init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.probe = Node('probe', context=self.context)
+        self.executor.add_node(self.probe)
+        self.nodes: list[Node] = [self.probe]
+
+    def add(self, node: Node) -> Node:
+        """Spin ``node`` with the probe."""
+        self.executor.add_node(node)
+        self.nodes.append(node)
+        return node
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float = 5.0) -> bool:
+        """Spin until ``condition()`` holds or ``timeout`` [s] passes; return whether it held."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def spin_for(self, duration: float) -> None:
+        """Spin for ``duration`` [s] of wall time."""
+        deadline = time.monotonic() + duration
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def listen(self, msg_type, topic: str, qos=10) -> list:
+        """Subscribe the probe to ``topic``; received messages are appended to the list returned."""
+        received: list = []
+        self.probe.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for node in self.nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros():
+    """A :class:`Harness` for one test."""
+    harness = Harness()
+    yield harness
+    harness.close()

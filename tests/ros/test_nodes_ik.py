@@ -1,0 +1,52 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""inverse_kinematics node: its output equals the core's inverse kinematics."""
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+import numpy as np  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory  # noqa: E402
+
+from ccpr_ros import conversions  # noqa: E402
+from ccpr_ros.core import kinematics  # noqa: E402
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.nodes.inverse_kinematics import InverseKinematicsNode  # noqa: E402
+
+
+def test_winch_setpoint_equals_core_ik(ros):
+    rig = load_rig()
+    node = ros.add(InverseKinematicsNode(context=ros.context))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and node.count_publishers(
+        'winch_setpoint') == 1 and node.count_subscribers('winch_setpoint') >= 1)
+    p = np.array([1.4, 0.5, -0.7])
+    v = np.array([0.2, -0.1, 0.05])
+    a = np.array([-0.3, 0.4, 0.1])
+    stamp = conversions.time_msg(12.5)
+    pub.publish(conversions.carrier_setpoint_msg(p, v, a, rig.world_frame, stamp))
+    assert ros.spin_until(lambda: len(out) == 1)
+    msg = out[0]
+    assert list(msg.joint_names) == list(rig.joints)
+    assert msg.header.stamp == stamp
+    point = msg.points[0]
+    np.testing.assert_allclose(point.positions, kinematics.winch_angles(p, rig), rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(point.velocities, kinematics.winch_rates(p, v, rig), atol=1e-12)
+    np.testing.assert_allclose(point.accelerations,
+                               kinematics.winch_accelerations(p, v, a, rig), atol=1e-12)
+
+
+def test_bad_setpoint_is_dropped_and_counted(ros):
+    rig = load_rig()
+    node = ros.add(InverseKinematicsNode(context=ros.context))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    bad = conversions.carrier_setpoint_msg(np.array([1.0, np.nan, -0.5]), np.zeros(3),
+                                           np.zeros(3), rig.world_frame, conversions.time_msg(0))
+    pub.publish(bad)
+    assert ros.spin_until(lambda: node._dropped == 1)
+    ros.spin_for(0.1)
+    assert out == []
