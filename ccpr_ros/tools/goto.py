@@ -1,0 +1,257 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""``ccpr_goto X Y Z``: send the carrier to a point and wait until it is there.
+
+Examples::
+
+    ccpr_goto 1.2 0.9 -0.9
+    ccpr_goto 1.5 0.6 -0.6 --timeout 20 --namespace ccpr
+
+It publishes one ``carrier_goal`` (``geometry_msgs/PointStamped`` in the world frame) once the
+trajectory generator has subscribed (so the goal is not lost), shows the distance left from
+``carrier_position``, and exits
+
+* 0 when the carrier is within ``trajectory.goal_tolerance`` of the goal,
+* 1 when the trajectory generator rejects the goal (its reason is printed),
+* 3 on timeout (the carrier did not arrive in time),
+* 4 when nothing subscribes to ``carrier_goal`` (no graph running in this ROS domain).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+EXIT_ARRIVED = 0
+EXIT_REJECTED = 1
+EXIT_TIMEOUT = 3
+EXIT_NO_GRAPH = 4
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='ccpr_goto', description=__doc__.split('\n')[0].strip('`: ').split('`')[-1] or None,
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
+    for axis in 'XYZ':
+        parser.add_argument(axis, type=float, help=f'goal {axis.lower()} in the world frame [m]')
+    parser.add_argument('--timeout', type=float, default=None,
+                        help='seconds to wait for arrival (default: move time + 10 s)')
+    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--params-file', default=None,
+                        help='rig file for the tolerance and limits (default: shipped ccpr.yaml)')
+    parser.add_argument('--frame', default=None, help='frame of the goal (default: world frame)')
+    parser.add_argument('--wait', type=float, default=10.0,
+                        help='seconds to wait for the trajectory generator (default: 10)')
+    parser.add_argument('--quiet', action='store_true', help='no progress output')
+    return parser
+
+
+def move_time(distance: float, max_speed: float, max_acceleration: float) -> float:
+    """Duration of a trapezoidal (or triangular) move from rest to rest [s]."""
+    ramp = max_speed / max_acceleration
+    if distance <= max_speed * ramp:
+        return 2.0 * math.sqrt(distance / max_acceleration)
+    return distance / max_speed + ramp
+
+
+def stamp_text(stamp) -> str:
+    """A stamp as the trajectory generator writes it in ``goal_status`` (``sec.nanosec``)."""
+    return f'{stamp.sec}.{stamp.nanosec:09d}'
+
+
+class GoalStatusListener:
+    """Follows ``trajectory_generator/goal_status`` for one goal (matched by its stamp).
+
+    The status is latched, so a status about an older goal arrives first; it is ignored because
+    its ``stamp`` value differs.
+    """
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from ccpr_ros import qos
+        self._stamp: str | None = None
+        self.state: str | None = None
+        self.message = ''
+        self.available = False
+        self.topic = node.resolve_topic_name('trajectory_generator/goal_status')
+        node.create_subscription(DiagnosticStatus, self.topic, self._on_status, qos.LATCHED)
+
+    def expect(self, goal) -> None:
+        """Listen for the status of ``goal`` (a PointStamped about to be published)."""
+        self._stamp = stamp_text(goal.header.stamp)
+        self.state = None
+
+    def _on_status(self, msg) -> None:
+        self.available = True
+        values = {kv.key: kv.value for kv in msg.values}
+        if self._stamp is None:
+            return
+        if values.get('stamp') != self._stamp:
+            if self.accepted and values.get('state') == 'accepted':
+                self.state, self.message = 'superseded', (
+                    f"another goal ({values.get('x')}, {values.get('y')}, {values.get('z')}) "
+                    'replaced this one')
+            return
+        self.state = values.get('state')
+        self.message = msg.message
+
+    @property
+    def accepted(self) -> bool:
+        return self.state in ('accepted', 'reached')
+
+    def rejection(self) -> str | None:
+        """The generator's reason if it refused the goal, else ``None``."""
+        if self.state == 'rejected':
+            return self.message.removeprefix('rejected: ') or 'no reason given'
+        if self.state in ('stopping', 'stopped'):
+            return f'the move was stopped (~/stop): {self.message}'
+        if self.state == 'superseded':
+            return self.message
+        return None
+
+
+class Progress:
+    """One updating line on a terminal, a line a second otherwise."""
+
+    def __init__(self, quiet: bool, stream=sys.stderr) -> None:
+        self.quiet = quiet
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last = 0.0
+
+    def show(self, text: str) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if self.tty:
+            if now - self._last >= 0.1:
+                self.stream.write('\r' + text.ljust(78))
+                self.stream.flush()
+                self._last = now
+        elif now - self._last >= 1.0:
+            self.stream.write(text + '\n')
+            self.stream.flush()
+            self._last = now
+
+    def done(self, text: str) -> None:
+        if self.tty and not self.quiet:
+            self.stream.write('\r' + ' ' * 78 + '\r')
+        print(text, file=sys.stderr if text.startswith('ccpr_goto: ') else sys.stdout)
+
+
+def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | None = None,
+         params_file: str | None = None, frame: str | None = None, wait: float = 10.0,
+         quiet: bool = False) -> int:
+    """Send one goal and wait for arrival; return the exit code (see the module docstring)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ccpr_ros.core.config import load_rig
+
+    rig = load_rig(params_file)
+    tolerance = rig.trajectory.goal_tolerance
+    frame = frame or rig.world_frame
+    target = np.asarray(goal, dtype=float)
+    progress = Progress(quiet)
+
+    rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
+    node = rclpy.create_node(f'ccpr_goto_{os.getpid()}', namespace=namespace,
+                             start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        from geometry_msgs.msg import PointStamped
+
+        from ccpr_ros import qos
+
+        latest: dict[str, np.ndarray] = {}
+
+        def on_position(msg: PointStamped) -> None:
+            latest['p'] = np.array([msg.point.x, msg.point.y, msg.point.z])
+
+        publisher = node.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+        node.create_subscription(PointStamped, 'carrier_position', on_position, qos.STATE_SUB)
+        status = GoalStatusListener(node)
+        topic = publisher.topic_name
+
+        deadline = time.monotonic() + wait
+        while publisher.get_subscription_count() == 0 or 'p' not in latest:
+            if time.monotonic() > deadline:
+                missing = (f'nothing subscribes to {topic}'
+                           if publisher.get_subscription_count() == 0
+                           else f'nothing publishes {node.resolve_topic_name("carrier_position")}')
+                progress.done(f'ccpr_goto: error: {missing} after {wait:.0f} s: is the graph '
+                              f'running in namespace {namespace!r} and ROS_DOMAIN_ID '
+                              f"{os.environ.get('ROS_DOMAIN_ID', '0')}? (ccpr_bringup sim)")
+                return EXIT_NO_GRAPH
+            executor.spin_once(timeout_sec=0.05)
+
+        start = latest['p']
+        distance0 = float(np.linalg.norm(target - start)) if np.all(np.isfinite(target)) else 0.0
+        if timeout is None:
+            timeout = move_time(distance0, rig.trajectory.max_speed,
+                                rig.trajectory.max_acceleration) + 10.0
+
+        msg = PointStamped()
+        msg.header.frame_id = frame
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.point.x, msg.point.y, msg.point.z = (float(v) for v in target)
+        status.expect(msg)
+        publisher.publish(msg)
+        sent = time.monotonic()
+        if not quiet:
+            print(f'goal {np.round(target, 4).tolist()} m sent on {topic}, '
+                  f'{distance0:.3f} m away (tolerance {tolerance * 1e3:.1f} mm)', file=sys.stderr)
+
+        while True:
+            executor.spin_once(timeout_sec=0.02)
+            elapsed = time.monotonic() - sent
+            rejection = status.rejection()
+            if rejection is not None:
+                progress.done(f'ccpr_goto: goal not reached: {rejection}'
+                              if status.state != 'rejected'
+                              else f'ccpr_goto: goal rejected: {rejection}')
+                return EXIT_REJECTED
+            left = float(np.linalg.norm(target - latest['p']))
+            if left <= tolerance and (status.accepted or elapsed > 1.0 or not status.available):
+                progress.done(f'arrived at {np.round(latest["p"], 4).tolist()} m in '
+                              f'{elapsed:.2f} s ({left * 1e3:.2f} mm from the goal)')
+                return EXIT_ARRIVED
+            if elapsed > timeout:
+                progress.done(f'ccpr_goto: timeout: the carrier is still {left * 1e3:.1f} mm '
+                              f'from the goal after {timeout:.1f} s (tolerance '
+                              f'{tolerance * 1e3:.1f} mm)')
+                return EXIT_TIMEOUT
+            done = 1.0 - left / distance0 if distance0 > 0 else 1.0
+            bar = '#' * int(20 * min(max(done, 0.0), 1.0))
+            progress.show(f'[{bar:<20}] {left:.3f} m left, {elapsed:4.1f} s')
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ccpr_goto``; returns the process exit code."""
+    args = _parser().parse_args(argv)
+    from ccpr_ros.core.errors import CcprError
+    try:
+        return goto((args.X, args.Y, args.Z), namespace=args.namespace, timeout=args.timeout,
+                    params_file=args.params_file, frame=args.frame, wait=args.wait,
+                    quiet=args.quiet)
+    except CcprError as exc:
+        print(f'ccpr_goto: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('ccpr_goto: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
