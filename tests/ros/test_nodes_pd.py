@@ -1,0 +1,122 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""pd_controller node: one command per joint_states with the eq. 20 voltage; live gains."""
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+import numpy as np  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.nodes.pd_controller import PdControllerNode  # noqa: E402
+
+
+def _setup(ros, **overrides):
+    node = ros.add(PdControllerNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+    commands = ros.listen(JointState, 'motor_commands')
+    setpoints = ros.probe.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
+    states = ros.probe.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
+    assert ros.spin_until(lambda: setpoints.get_subscription_count() > 0
+                          and states.get_subscription_count() > 0
+                          and node.count_subscribers('motor_commands') > 0)
+    return node, commands, setpoints, states
+
+
+def _state(joints, theta, dtheta, t):
+    return conversions.joint_state_msg(joints, conversions.time_msg(t), theta, dtheta,
+                                       np.zeros(4))
+
+
+def test_holds_measured_position_without_setpoint(ros):
+    rig = load_rig()
+    node, commands, _, states = _setup(ros)
+    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.0))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    np.testing.assert_allclose(commands[0].effort, np.zeros(4), atol=1e-12)
+    # the hold target is the first measured position, so an offset now pulls back to it
+    states.publish(_state(rig.joints, theta + 1e-3, np.zeros(4), 1.002))
+    assert ros.spin_until(lambda: len(commands) == 2)
+    np.testing.assert_allclose(commands[1].effort, -rig.control.kp * 1e-3, rtol=1e-9)
+
+
+def test_one_command_per_state_with_eq20_value(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    joints = list(rig.joints)
+    theta_ref = np.array([40.0, 50.0, 60.0, 45.0])
+    rate_ref = np.array([0.5, -0.2, 0.1, 0.0])
+    # the setpoint is sent in a different joint order: the node must reorder by name
+    order = [2, 0, 3, 1]
+    msg = conversions.winch_setpoint_msg([joints[i] for i in order], theta_ref[order],
+                                         rate_ref[order], np.zeros(4), conversions.time_msg(0))
+    setpoints.publish(msg)
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    rng = np.random.default_rng(3)
+    expected = []
+    for k in range(5):
+        theta = theta_ref + rng.normal(0.0, 0.005, 4)
+        dtheta = rng.normal(0.0, 0.3, 4)
+        states.publish(_state(joints, theta, dtheta, 1.0 + k * 0.002))
+        assert ros.spin_until(lambda: len(commands) == k + 1)
+        u = rig.control.kp * (theta_ref - theta) + rig.control.kd * (rate_ref - dtheta)
+        expected.append(np.clip(u, -rig.motor.voltage_limit, rig.motor.voltage_limit))
+    assert len(commands) == 5
+    for msg, u in zip(commands, expected):
+        assert list(msg.name) == joints
+        np.testing.assert_allclose(msg.effort, u, rtol=1e-12, atol=1e-12)
+    assert commands[-1].header.stamp == conversions.time_msg(1.008)
+
+
+def test_saturation_is_reported_per_motor(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    setpoints.publish(conversions.winch_setpoint_msg(
+        rig.joints, theta + np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(4), np.zeros(4),
+        conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.0))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    assert commands[0].effort[0] == pytest.approx(rig.motor.voltage_limit)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    assert statuses['pd_controller: winch_1 saturation'].level == b'\x01'
+    assert statuses['pd_controller: winch_2 saturation'].level == b'\x00'
+
+
+def test_bad_live_gain_refused_and_old_kept(ros):
+    node, _, _, _ = _setup(ros)
+    old = node.get_parameter('control.kp').value
+    result = node.set_parameters([Parameter('control.kp', value=[600.0, -1.0, 600.0, 600.0])])[0]
+    assert not result.successful
+    assert 'control.kp[1]' in result.reason and '-1.0' in result.reason
+    assert list(node.get_parameter('control.kp').value) == list(old)
+    np.testing.assert_allclose(node._controller.kp, old)
+    # a good change is applied to the controller
+    result = node.set_parameters([Parameter('control.kd', value=[5.0, 5.0, 5.0, 5.0])])[0]
+    assert result.successful
+    np.testing.assert_allclose(node._controller.kd, 5.0)
+    # geometry is read-only at run time
+    result = node.set_parameters([Parameter('carrier.mass', value=6.0)])[0]
+    assert not result.successful
+
+
+def test_stale_state_raises_error_and_stale_setpoint_holds(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros, state_timeout=0.05, setpoint_timeout=0.05)
+    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta, np.full(4, 0.5),
+                                                     np.zeros(4), conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    ros.spin_for(0.1)  # the setpoint is now stale: its rate must no longer be commanded
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.0))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    np.testing.assert_allclose(commands[0].effort, np.zeros(4), atol=1e-12)
+    assert ros.spin_until(lambda: node._state_stale, timeout=2.0)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    assert statuses['pd_controller: control loop'].level == b'\x02'

@@ -1,0 +1,114 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""sim_plant node: equilibrium start, bad commands dropped and counted, watchdog, enable, lockstep."""
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PointStamped  # noqa: E402
+import numpy as np  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import SetBool  # noqa: E402
+
+from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
+
+START = np.array([1.8, 0.3, -0.3])
+
+
+def _setup(ros, **overrides):
+    node = ros.add(SimPlantNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+    commands = ros.probe.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: commands.get_subscription_count() > 0)
+    return node, commands
+
+
+def _command(names, u):
+    return conversions.joint_state_msg(names, conversions.time_msg(0), effort=np.asarray(u))
+
+
+def test_starts_at_rest_in_equilibrium(ros):
+    rig = load_rig()
+    node, _ = _setup(ros)
+    positions = ros.listen(PointStamped, 'carrier_position')
+    states = ros.listen(JointState, 'joint_states')
+    assert ros.spin_until(lambda: len(positions) > 50)
+    p = conversions.vector(positions[-1].point)
+    np.testing.assert_allclose(p, START, atol=1e-6)
+    assert positions[-1].header.frame_id == rig.world_frame
+    assert list(states[-1].name) == list(rig.joints)
+    np.testing.assert_allclose(states[-1].velocity, 0.0, atol=1e-6)
+
+
+def test_bad_commands_are_dropped_and_counted(ros):
+    rig = load_rig()
+    node, commands = _setup(ros)
+    joints = list(rig.joints)
+    hold = node._u.copy()
+    bad = [
+        _command(joints[:3], [1.0, 1.0, 1.0]),                            # missing joint
+        _command(joints[:3] + ['winch_9'], [1.0] * 4),                    # unknown joint
+        _command(joints + ['winch_9'], [1.0] * 5),                        # extra joint
+        _command(joints, [1.0, 1.0, 1.0]),                                # wrong length
+        _command(joints, [1.0, np.nan, 1.0, 1.0]),                        # NaN
+    ]
+    for k, msg in enumerate(bad, start=1):
+        commands.publish(msg)
+        assert ros.spin_until(lambda: node._dropped == k), f'command {k} not dropped'
+    assert node._commands == 0
+    np.testing.assert_allclose(node._u, hold)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    watchdog = statuses['sim_plant: command watchdog']
+    assert watchdog.level == b'\x01'
+    assert {kv.key: kv.value for kv in watchdog.values}['dropped commands'] == '5'
+    # a good command in another joint order is applied by name
+    order = [3, 2, 1, 0]
+    commands.publish(_command([joints[i] for i in order], np.array([1.0, 2.0, 3.0, 4.0])[order]))
+    assert ros.spin_until(lambda: node._commands == 1)
+    np.testing.assert_allclose(node._u, [1.0, 2.0, 3.0, 4.0])
+
+
+def test_watchdog_zeroes_voltage(ros):
+    rig = load_rig()
+    node, commands = _setup(ros, command_timeout=0.05)
+    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
+    assert ros.spin_until(lambda: node._commands == 1)
+    np.testing.assert_allclose(node._applied_voltage(), 2.0)
+    assert ros.spin_until(lambda: node._watchdog_tripped, timeout=2.0)
+    np.testing.assert_allclose(node._applied_voltage(), 0.0)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    assert statuses['sim_plant: command watchdog'].level == b'\x02'
+    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
+    assert ros.spin_until(lambda: not node._watchdog_tripped)
+
+
+def test_disable_gives_zero_voltage(ros):
+    rig = load_rig()
+    node, commands = _setup(ros)
+    client = ros.probe.create_client(SetBool, 'sim_plant/enable')
+    assert ros.spin_until(client.service_is_ready)
+    future = client.call_async(SetBool.Request(data=False))
+    assert ros.spin_until(future.done)
+    assert future.result().success
+    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
+    assert ros.spin_until(lambda: node._commands == 1)
+    np.testing.assert_allclose(node._applied_voltage(), 0.0)
+
+
+def test_lockstep_advances_one_period_per_command(ros):
+    rig = load_rig()
+    node, commands = _setup(ros, lockstep=True)
+    clocks = ros.listen(Clock, '/clock')
+    states = ros.listen(JointState, 'joint_states')
+    assert ros.spin_until(lambda: len(states) > 0)
+    t0 = node._plant.time
+    for k in range(1, 11):
+        commands.publish(_command(rig.joints, node._plant.hold_voltage))
+        assert ros.spin_until(lambda: node._commands == k)
+    assert node._plant.time == pytest.approx(t0 + 10 * rig.control.period)
+    assert ros.spin_until(lambda: conversions.seconds(clocks[-1].clock)
+                          == pytest.approx(node._plant.time))
