@@ -1,0 +1,80 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Computed CAN bus load of the cyclic traffic (classical CAN 2.0A, 11-bit identifiers).
+
+Frame lengths follow Davis, Burns, Bril and Lukkien, "Controller Area Network (CAN)
+schedulability analysis: refuted, revisited and revised", Real-Time Systems 35(3), 2007: a data
+frame of ``s`` bytes takes ``47 + 8 s`` bits including the 3-bit interframe space, and at most
+``floor((34 + 8 s - 1) / 4)`` stuff bits more. Heartbeats and EMCY (a few per second) are left
+out: below 0.1 % at the rates used here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ccpr_ros.core.errors import ConfigError
+
+
+def frame_bits(data_bytes: int, worst_case: bool = True) -> int:
+    """Bits one standard data frame of ``data_bytes`` payload bytes occupies on the bus.
+
+    :param worst_case: add the most stuff bits the frame can carry.
+    :raises ConfigError: if the payload is not 0..8 bytes.
+    """
+    if not 0 <= data_bytes <= 8:
+        raise ConfigError(f'a classical CAN frame carries 0..8 data bytes, got {data_bytes}')
+    bits = 47 + 8 * data_bytes
+    if worst_case:
+        bits += (34 + 8 * data_bytes - 1) // 4
+    return bits
+
+
+@dataclasses.dataclass(frozen=True)
+class BusLoad:
+    """Bus load of one SYNC cycle: 1 SYNC plus one RPDO and one TPDO per drive.
+
+    :ivar nominal: fraction of the bus time without stuff bits.
+    :ivar worst_case: fraction with the most stuff bits (the figure the limit applies to).
+    :ivar bits_nominal: bits per cycle without stuffing; ``bits_worst_case`` likewise.
+    :ivar frames_per_cycle: CAN frames per cycle.
+    """
+
+    rate_hz: float
+    bitrate: int
+    drives: int
+    rpdo_bytes: int
+    tpdo_bytes: int
+    frames_per_cycle: int
+    bits_nominal: int
+    bits_worst_case: int
+    nominal: float
+    worst_case: float
+
+    def describe(self) -> str:
+        """One line for the start-up log."""
+        return (f'CAN bus load {100 * self.worst_case:.1f} % worst case '
+                f'({100 * self.nominal:.1f} % nominal) at {self.rate_hz:g} Hz, '
+                f'{self.bitrate / 1e6:g} Mbit/s: {self.frames_per_cycle} frames per cycle '
+                f'(SYNC + {self.drives} x {self.rpdo_bytes}-byte RPDO '
+                f'+ {self.drives} x {self.tpdo_bytes}-byte TPDO), '
+                f'{self.bits_worst_case} bits per {1e3 / self.rate_hz:g} ms cycle')
+
+
+def cyclic_bus_load(rate_hz: float, bitrate: int, drives: int, rpdo_bytes: int,
+                    tpdo_bytes: int) -> BusLoad:
+    """Bus load of the SYNC cycle at ``rate_hz`` on a ``bitrate`` bus.
+
+    :raises ConfigError: for a non-positive rate or bitrate or a bad payload size.
+    """
+    if rate_hz <= 0 or bitrate <= 0 or drives < 0:
+        raise ConfigError(f'bus load needs rate_hz > 0, bitrate > 0 and drives >= 0, got '
+                          f'{rate_hz}, {bitrate}, {drives}')
+    nominal = frame_bits(0, False) + drives * (frame_bits(rpdo_bytes, False)
+                                               + frame_bits(tpdo_bytes, False))
+    worst = frame_bits(0, True) + drives * (frame_bits(rpdo_bytes, True)
+                                            + frame_bits(tpdo_bytes, True))
+    return BusLoad(rate_hz=float(rate_hz), bitrate=int(bitrate), drives=drives,
+                   rpdo_bytes=rpdo_bytes, tpdo_bytes=tpdo_bytes,
+                   frames_per_cycle=1 + 2 * drives, bits_nominal=nominal,
+                   bits_worst_case=worst, nominal=nominal * rate_hz / bitrate,
+                   worst_case=worst * rate_hz / bitrate)
