@@ -462,9 +462,9 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
     :param rig: :class:`ccpr_ros.core.config.Rig` for joint/cable order and the voltage limit
         (default: the shipped ``ccpr.yaml``).
     :param namespace: the graph's namespace (default: any; topics matched by their last name).
-    :param start_ns: ``t = 0`` and first sample kept [ns since the epoch]; default: the first
-        ``joint_states`` stamp.
-    :param end_ns: last sample kept [ns since the epoch].
+    :param start_ns: ``t = 0`` [ns, the graph's ROS time, as in the header stamps]: samples
+        stamped before it are dropped. Default: the first ``joint_states`` stamp.
+    :param end_ns: samples stamped after this are dropped [ns].
     :raises ValueError: if a needed topic is missing from the recording.
     """
     from ccpr_ros.core.config import load_rig
@@ -511,13 +511,15 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
                          f'(namespace {namespace!r}); recorded: {sorted(topic_summary(path))}')
 
     t_js, theta = series['joint_states'].arrays()
-    t0 = int(start_ns) if start_ns is not None else int(t_js[0])
-    keep = t_js >= t0
+    keep = np.ones(len(t_js), dtype=bool)
+    if start_ns is not None:
+        keep &= t_js >= int(start_ns)
     if end_ns is not None:
-        keep &= t_js <= end_ns
+        keep &= t_js <= int(end_ns)
     t_js, theta = t_js[keep], theta[keep]
     if len(t_js) < 2:
         raise ValueError(f'recording {path} has fewer than 2 joint_states in the time window')
+    t0 = int(start_ns) if start_ns is not None else int(t_js[0])
     t = (t_js - t0) * 1e-9
 
     def interp(name: str) -> np.ndarray:

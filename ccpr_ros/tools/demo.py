@@ -1,0 +1,466 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""``ccpr_demo --out DIR``: the paper's move through the full ROS graph, recorded and plotted.
+
+What it does, one line per phase:
+
+1. writes the run's parameter file (``ccpr.yaml`` with the scenario's overrides: the paper's
+   wind on, the plant starting at the scenario's start point);
+2. starts the MCAP recorder and the sim graph (``ccpr_bringup sim``: trajectory_generator,
+   inverse_kinematics, pd_controller and sim_plant, each in its own process, namespace
+   ``ccpr``), and waits until ``carrier_position`` arrives and the recorder has subscribed;
+3. sends the scenario's goal on ``carrier_goal`` and shows the distance left;
+4. runs on for ``--settle`` seconds after arrival, then stops the recorder and the graph;
+5. rebuilds the time series from the recording and writes ``DIR/timeseries.csv``, the paper's
+   Figs. 6-8 (``DIR/fig*.png``) and prints the summary.
+
+DDS stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in the ``ROS_DOMAIN_ID``
+of the environment. The recording (``DIR/recording``) opens in Foxglove and ``ros2 bag``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+NODES = ('sim_plant', 'pd_controller', 'inverse_kinematics', 'trajectory_generator')
+
+
+def ros_environment(domain_id: int | str | None = None) -> dict[str, str]:
+    """The environment for graph processes: localhost-only DDS, the given (or current) domain."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('MPLBACKEND', 'Agg')
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+def executable(name: str) -> str:
+    """Path of a console script of this package (next to the interpreter, else on PATH)."""
+    local = Path(sys.executable).with_name(name)
+    if local.exists():
+        return str(local)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f'{name} is not installed (pip install -e . or colcon build)')
+    return found
+
+
+def write_params_file(path: Path, overrides: Mapping[str, Any],
+                      node_overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                      source: Path | None = None) -> Path:
+    """Copy a ROS parameter file with some flat keys changed (``disturbance.wind.enabled``)."""
+    from ccpr_ros.core.config import default_config_path
+
+    doc = yaml.safe_load((source or default_config_path()).read_text())
+
+    def put(section: dict, key: str, value: Any) -> None:
+        *parents, leaf = key.split('.')
+        for part in parents:
+            section = section.setdefault(part, {})
+        section[leaf] = value.tolist() if isinstance(value, np.ndarray) else value
+
+    for key, value in overrides.items():
+        put(doc['/**']['ros__parameters'], key, value)
+    for node, values in (node_overrides or {}).items():
+        section = doc.setdefault(f'/**/{node}', {}).setdefault('ros__parameters', {})
+        for key, value in values.items():
+            put(section, key, value)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT the process group of ``proc``, then SIGKILL it after ``timeout``; return code."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait(timeout=5.0)
+    else:
+        # The leader is gone; children of its group may not be.
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    return proc.returncode
+
+
+class Graph:
+    """The sim graph as child processes in their own process groups.
+
+    ``bringup=True`` runs ``ccpr_bringup sim`` (one process group for the graph); otherwise each
+    node is started directly (``ros2 run``-style), so a test can kill and restart one node.
+    """
+
+    def __init__(self, namespace: str, params_file: Path, model: str | None, env: dict,
+                 log_dir: Path, bringup: bool = True) -> None:
+        self.namespace = namespace
+        self.params_file = Path(params_file)
+        self.model = model
+        self.env = env
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.bringup = bringup
+        self.processes: dict[str, subprocess.Popen] = {}
+        self._logs: list[Any] = []
+
+    def _spawn(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        log = (self.log_dir / f'{name}.log').open('a')
+        self._logs.append(log)
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        self.processes[name] = proc
+        return proc
+
+    def node_command(self, name: str, extra: Sequence[str] = ()) -> list[str]:
+        cmd = [executable(name), '--ros-args', '-r', f'__ns:=/{self.namespace}',
+               '--params-file', str(self.params_file)]
+        if self.model:
+            cmd += ['-p', f'plant.model:={self.model}']
+        return cmd + list(extra)
+
+    def start(self) -> None:
+        if self.bringup:
+            cmd = [executable('ccpr_bringup'), 'sim', '--namespace', self.namespace,
+                   '--params-file', str(self.params_file)]
+            if self.model:
+                cmd += ['--model', self.model]
+            self._spawn('graph', cmd)
+        else:
+            for name in NODES:
+                self.start_node(name)
+
+    def start_node(self, name: str, extra: Sequence[str] = ()) -> subprocess.Popen:
+        return self._spawn(name, self.node_command(name, extra))
+
+    def kill_node(self, name: str) -> None:
+        """SIGKILL one node (a crash, no clean shutdown)."""
+        proc = self.processes.pop(name)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=5.0)
+
+    def failed(self) -> str | None:
+        """Name and exit code of a process that ended, if any."""
+        for name, proc in self.processes.items():
+            if proc.poll() is not None:
+                return f'{name} exited with code {proc.returncode}'
+        return None
+
+    def log_tail(self, lines: int = 20) -> str:
+        out = []
+        for path in sorted(self.log_dir.glob('*.log')):
+            text = path.read_text(errors='replace').splitlines()[-lines:]
+            out.append(f'--- {path.name}\n' + '\n'.join(text))
+        return '\n'.join(out)
+
+    def stop(self, timeout: float = 10.0) -> dict[str, int]:
+        codes = {name: stop_process(proc, timeout) for name, proc in self.processes.items()}
+        self.processes.clear()
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
+        return codes
+
+    def __enter__(self) -> 'Graph':
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+
+class Phases:
+    """``[k/n] text ... done (1.2 s)`` lines for a new user."""
+
+    def __init__(self, total: int, quiet: bool = False) -> None:
+        self.total = total
+        self.k = 0
+        self.quiet = quiet
+        self.start = time.monotonic()
+        self._phase_start = self.start
+
+    def begin(self, text: str) -> None:
+        self.k += 1
+        self._phase_start = time.monotonic()
+        if not self.quiet:
+            print(f'[{self.k}/{self.total}] {text} ...', flush=True)
+
+    def note(self, text: str) -> None:
+        if not self.quiet:
+            print(f'      {text}', flush=True)
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.start
+
+
+class GraphClient:
+    """A node in this process that watches the graph and sends goals."""
+
+    def __init__(self, namespace: str) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from geometry_msgs.msg import PointStamped
+
+        from ccpr_ros import qos
+        from ccpr_ros.tools.goto import GoalStatusListener
+
+        self._rclpy = rclpy
+        if not rclpy.ok():
+            rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
+        self.node = rclpy.create_node(f'ccpr_demo_{os.getpid()}', namespace=namespace,
+                                      start_parameter_services=False)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.position: np.ndarray | None = None
+        self.positions: list[tuple[float, np.ndarray]] = []
+        self.goal_pub = self.node.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+        self.node.create_subscription(PointStamped, 'carrier_position', self._on_position,
+                                      qos.STATE_SUB)
+        self.status = GoalStatusListener(self.node)
+
+    def _on_position(self, msg: Any) -> None:
+        self.position = np.array([msg.point.x, msg.point.y, msg.point.z])
+        self.positions.append((time.monotonic(), self.position))
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.02, max(end - time.monotonic(), 0.0)))
+
+    def streaming(self, rate_hz: float, window: float = 0.5) -> bool:
+        """Whether ``carrier_position`` arrives at half the control rate or more (plant live)."""
+        now = time.monotonic()
+        recent = sum(1 for t, _ in self.positions[-int(rate_hz * window) - 1:] if now - t <= window)
+        del self.positions[:-int(rate_hz * window) - 1]
+        return recent >= 0.5 * rate_hz * window
+
+    def spin_until(self, condition, timeout: float, what: str, check=None) -> float:
+        """Spin until ``condition()``; raise ``TimeoutError`` naming ``what`` after ``timeout``."""
+        start = time.monotonic()
+        while not condition():
+            if check is not None:
+                problem = check()
+                if problem:
+                    raise RuntimeError(f'while waiting for {what}: {problem}')
+            if time.monotonic() - start > timeout:
+                raise TimeoutError(f'no {what} after {timeout:.0f} s')
+            self.executor.spin_once(timeout_sec=0.02)
+        return time.monotonic() - start
+
+    def subscribed(self, topics: Sequence[str], node_name: str) -> bool:
+        """Whether ``node_name`` has subscribed to every topic (fully qualified)."""
+        return all(any(info.node_name == node_name
+                       for info in self.node.get_subscriptions_info_by_topic(t))
+                   for t in topics)
+
+    def send_goal(self, goal: Sequence[float], frame: str) -> Any:
+        from geometry_msgs.msg import PointStamped
+        msg = PointStamped()
+        msg.header.frame_id = frame
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.point.x, msg.point.y, msg.point.z = (float(v) for v in goal)
+        self.status.expect(msg)
+        self.goal_pub.publish(msg)
+        return msg
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='ccpr_demo', description='The paper\'s move through the full ROS graph: '
+        'recording (MCAP), time series, Figs. 6-8 and a summary.',
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--out', default='out/demo', help='output folder (default: %(default)s)')
+    parser.add_argument('--scenario', default=None,
+                        help='scenario YAML (default: the shipped scenarios/paper.yaml)')
+    parser.add_argument('--model', choices=('paper', 'elastic'), default=None,
+                        help="plant model (default: the scenario's)")
+    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--settle', type=float, default=1.0,
+                        help='seconds to run on after arrival (default: 1)')
+    parser.add_argument('--timeout', type=float, default=30.0,
+                        help='seconds allowed for the move (default: 30)')
+    parser.add_argument('--no-bringup', action='store_true',
+                        help='start the four nodes directly instead of through ccpr_bringup')
+    return parser
+
+
+def _clean_outputs(out: Path) -> None:
+    if (out / 'recording').exists():
+        shutil.rmtree(out / 'recording')
+    for name in ('timeseries.csv', 'summary.txt'):
+        (out / name).unlink(missing_ok=True)
+    for figure in out.glob('fig*.png'):
+        figure.unlink()
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """The demo; returns the process exit code."""
+    from ccpr_ros import recording
+    from ccpr_ros.core import report
+    from ccpr_ros.core.config import default_config_dir, load_rig
+    from ccpr_ros.core.scenario import load_scenario, scenario_rig
+    from ccpr_ros.tools.goto import move_time, Progress
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _clean_outputs(out)
+    scenario_path = Path(args.scenario or default_config_dir() / 'scenarios' / 'paper.yaml')
+    scenario = load_scenario(scenario_path)
+    rig = scenario_rig(scenario, load_rig())
+    model = args.model or scenario.model
+    ns = args.namespace.strip('/')
+    phases = Phases(5)
+    domain = os.environ.get('ROS_DOMAIN_ID', '0')
+
+    phases.begin(f'parameters: {scenario_path.name} ({scenario.name}), model {model}, '
+                 f'wind {"on" if rig.disturbance.wind_enabled else "off"}')
+    params_file = write_params_file(out / 'params.yaml',
+                                    {**scenario.parameters, 'plant.model': model},
+                                    {'sim_plant': {'initial_position': scenario.start}})
+    phases.note(f'{params_file}')
+
+    env = ros_environment()
+    phases.begin(f'starting the recorder and the sim graph (namespace /{ns}, '
+                 f'ROS_DOMAIN_ID {domain}, localhost only)')
+    log_dir = out / 'logs'
+    if log_dir.exists():
+        shutil.rmtree(log_dir)
+    log_dir.mkdir(parents=True)
+    with (log_dir / 'recorder.log').open('w') as recorder_log:
+        recorder = subprocess.Popen(
+            [sys.executable, '-m', 'ccpr_ros.recording', str(out / 'recording')], env=env,
+            stdout=subprocess.DEVNULL, stderr=recorder_log, stdin=subprocess.DEVNULL,
+            start_new_session=True)
+    graph = Graph(ns, params_file, model, env, log_dir, bringup=not args.no_bringup)
+    client = None
+    try:
+        graph.start()
+        client = GraphClient(ns)
+        # The plant publishes its initial state at once, before its first (possibly
+        # JIT-compiling) step: the graph is up when carrier_position streams at the loop rate.
+        waited = client.spin_until(lambda: client.streaming(rig.control.rate_hz), 90.0,
+                                   f'carrier_position streaming on /{ns}/carrier_position',
+                                   check=graph.failed)
+        needed = recording.relevant_topics(ns)
+        client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
+                          'recorder subscriptions', check=lambda: (
+                              f'the recorder exited ({recorder.returncode})'
+                              if recorder.poll() is not None else graph.failed()))
+        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
+                          'subscriber on carrier_goal', check=graph.failed)
+        client.spin_for(0.3)  # let the recorder's readers match every writer
+        phases.note(f'graph up in {waited:.1f} s, carrier at '
+                    f'{np.round(client.position, 4).tolist()} m; recording '
+                    f'{len(needed)}+ topics to {out / "recording"}')
+
+        goal = scenario.goal
+        distance0 = float(np.linalg.norm(goal - client.position))
+        expected = move_time(distance0, rig.trajectory.max_speed,
+                             rig.trajectory.max_acceleration)
+        phases.begin(f'moving {np.round(client.position, 3).tolist()} -> {goal.tolist()} m '
+                     f'({distance0:.3f} m, about {expected:.1f} s)')
+        goal_msg = client.send_goal(goal, rig.world_frame)
+        start_ns = goal_msg.header.stamp.sec * 10**9 + goal_msg.header.stamp.nanosec
+        sent = time.monotonic()
+        progress = Progress(quiet=False, stream=sys.stdout)
+        tolerance = rig.trajectory.goal_tolerance
+        while True:
+            client.spin_for(0.02)
+            elapsed = time.monotonic() - sent
+            rejection = client.status.rejection()
+            if rejection:
+                raise RuntimeError(f'the goal was refused: {rejection}')
+            problem = graph.failed()
+            if problem:
+                raise RuntimeError(problem)
+            left = float(np.linalg.norm(goal - client.position))
+            if left <= tolerance and client.status.accepted:
+                break
+            if elapsed > args.timeout:
+                raise TimeoutError(f'the carrier is still {left * 1e3:.1f} mm from the goal '
+                                   f'after {args.timeout:.0f} s')
+            done = min(max(1.0 - left / distance0, 0.0), 1.0) if distance0 else 1.0
+            progress.show(f'      [{"#" * int(30 * done):<30}] {left:.3f} m left, '
+                          f'{elapsed:4.1f} s')
+        progress.done(f'      arrived in {elapsed:.2f} s ({left * 1e3:.2f} mm from the goal); '
+                      f'running on {args.settle:.1f} s')
+        client.spin_for(args.settle)
+        end_ns = client.node.get_clock().now().nanoseconds
+    finally:
+        phases.begin('stopping the recorder and the graph')
+        recorder_code = stop_process(recorder, timeout=15.0)
+        codes = graph.stop()
+        if client is not None:
+            client.close()
+        bad = {k: v for k, v in codes.items() if v not in (0, -signal.SIGINT, 130)}
+        if bad:
+            phases.note(f'unclean exit: {bad} (logs in {log_dir})')
+        if recorder_code not in (0, -signal.SIGINT):
+            phases.note(f'recorder exit code {recorder_code} (log {log_dir / "recorder.log"})')
+
+    phases.begin('time series, figures and summary from the recording')
+    counts = recording.topic_summary(out / 'recording')
+    total = sum(n for _, n in counts.values())
+    phases.note(f'{total} messages on {len(counts)} topics in {out / "recording"}')
+    ts = recording.read_timeseries(out / 'recording', rig, ns, start_ns=start_ns, end_ns=end_ns)
+    csv_path = report.write_csv(ts, out / 'timeseries.csv')
+    figures = report.save_figures(ts, out, voltage_limit=rig.motor.voltage_limit,
+                                  title=f'(ROS graph, {model} model)')
+    summary = report.format_summary(report.summarize(ts))
+    (out / 'summary.txt').write_text(summary + '\n')
+    phases.note(f'{csv_path} ({recording.timeseries_summary(ts)})')
+    for figure in figures:
+        phases.note(str(figure))
+    print()
+    print(summary)
+    print(f'\ndone in {phases.elapsed():.1f} s; outputs in {out}/')
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ccpr_demo``; returns the process exit code."""
+    from ccpr_ros.core.errors import CcprError
+
+    args = _parser().parse_args(argv)
+    try:
+        return run_demo(args)
+    except (CcprError, RuntimeError, TimeoutError, FileNotFoundError, ValueError) as exc:
+        print(f'ccpr_demo: error: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('ccpr_demo: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
