@@ -241,42 +241,29 @@ class DriveEmulator:
         if word is not None:
             self._apply_controlword(word)
 
-    def voltage(self, theta_raw: float, theta_dot: float) -> float:
-        """Motor voltage this drive applies over the next SYNC period [V]."""
-        gains = self.profile.emulator
-        if self.state is State.OPERATION_ENABLED and self.mode == Mode.CST:
-            tau = float(self.units.torque_from_dev(
-                np.full(4, self.targets.get('target_torque', 0)))[self.winch])
-            self.hold_angle = theta_raw
-            return float(self.actuator.voltage_for_torque(tau, theta_dot))
-        if self.state is State.OPERATION_ENABLED and self.mode == Mode.CSV:
-            target = float(self.units.velocity_from_dev(
-                np.full(4, self.targets.get('target_velocity', 0)))[self.winch])
-            self.hold_angle = theta_raw
-            return float(self.actuator.L[self.winch] * target
-                         + gains.get('velocity_gain', 2.0) * (target - theta_dot))
-        if self.state is State.OPERATION_ENABLED and self.mode == Mode.CSP:
-            target = float(self.units.position_from_dev(
-                np.full(4, self.targets.get('target_position', 0)))[self.winch])
-            self.hold_angle = theta_raw
-            return float(gains.get('position_gain', 600.0) * (target - theta_raw)
-                         - gains.get('position_damping', 10.0) * theta_dot)
-        if self.state is State.QUICK_STOP_ACTIVE:
-            return float(gains.get('brake_gain', 2000.0) * (self.hold_angle - theta_raw)
-                         - gains.get('quick_stop_damping', 20.0) * theta_dot)
-        # brake: hold where the winch was when power went off
-        return float(gains.get('brake_gain', 2000.0) * (self.hold_angle - theta_raw)
-                     - gains.get('brake_damping', 20.0) * theta_dot)
+    def voltage(self, theta_raw: float, theta_dot: float, target: dict[str, float]) -> float:
+        """Motor voltage this drive applies over the next SYNC period [V].
 
-    def sample(self, theta_raw: float, theta_dot: float, torque: float) -> None:
-        """Actual values at this SYNC, in device units."""
-        one = np.zeros(4)
-        one[self.winch] = theta_raw
-        self.position_counts = int(self.units.position_to_dev(one)[self.winch])
-        one[self.winch] = theta_dot
-        self.velocity_units = int(self.units.velocity_to_dev(one)[self.winch])
-        one[self.winch] = torque
-        self.torque_permille = int(self.units.torque_to_dev(one)[self.winch])
+        :param target: this drive's targets in SI (``torque`` [N m] at the drum, ``velocity``
+            [rad/s], ``position`` [rad] raw encoder angle).
+        """
+        gains = self.profile.emulator
+        if self.state is State.OPERATION_ENABLED and self.mode in (Mode.CST, Mode.CSV,
+                                                                   Mode.CSP):
+            self.hold_angle = theta_raw
+            if self.mode == Mode.CST:
+                return float(self.actuator.voltage_for_torque(target['torque'], theta_dot))
+            if self.mode == Mode.CSV:
+                return float(self.actuator.L[self.winch] * target['velocity']
+                             + gains.get('velocity_gain', 2.0)
+                             * (target['velocity'] - theta_dot))
+            return float(gains.get('position_gain', 600.0) * (target['position'] - theta_raw)
+                         - gains.get('position_damping', 10.0) * theta_dot)
+        damping = gains.get('quick_stop_damping' if self.state is State.QUICK_STOP_ACTIVE
+                            else 'brake_damping', 20.0)
+        # holding brake: hold where the winch was when operation stopped
+        return float(gains.get('brake_gain', 2000.0) * (self.hold_angle - theta_raw)
+                     - damping * theta_dot)
 
     def transmit_tpdos(self) -> None:
         """Send the TPDOs due at this SYNC (synchronous types) or on change (254/255)."""
@@ -435,15 +422,29 @@ class EmulatedRig:
         state = self.plant.state
         raw = state.theta - self.theta_zero
         torque = self.actuator.winch_torque(self.u, state.theta_dot)
+        counts = self.units.position_to_dev(raw)
+        speed = self.units.velocity_to_dev(state.theta_dot)
+        permille = self.units.torque_to_dev(torque)
+        targets = np.zeros((3, 4))
         for drive in self.drives.values():
             i = drive.winch
             if drive.nmt_state == NMT_OPERATIONAL:
                 drive.on_sync()
-            drive.sample(raw[i], state.theta_dot[i], torque[i])
+            drive.position_counts = int(counts[i])
+            drive.velocity_units = int(speed[i])
+            drive.torque_permille = int(permille[i])
             drive.transmit_tpdos()
+            targets[0, i] = drive.targets.get('target_torque', 0)
+            targets[1, i] = drive.targets.get('target_velocity', 0)
+            targets[2, i] = drive.targets.get('target_position', 0)
+        tau = self.units.torque_from_dev(targets[0])
+        velocity = self.units.velocity_from_dev(targets[1])
+        position = self.units.position_from_dev(targets[2])
         u = self.plant.hold_voltage.copy()
         for drive in self.drives.values():
-            u[drive.winch] = drive.voltage(raw[drive.winch], state.theta_dot[drive.winch])
+            i = drive.winch
+            u[i] = drive.voltage(raw[i], state.theta_dot[i], {
+                'torque': tau[i], 'velocity': velocity[i], 'position': position[i]})
         self.u, _ = self.actuator.saturate(u, state.theta_dot)
         force = self.force(self.plant.time) if callable(self.force) else self.force
         self.plant.step(self.u, self.period, force)

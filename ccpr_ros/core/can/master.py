@@ -117,15 +117,13 @@ class Feedback:
     :ivar theta: winch angles [rad] (absolute after homing, else encoder angles from power-on).
     :ivar theta_dot: winch speeds [rad/s] from successive positions one SYNC apart.
     :ivar torque: drum torque [N m]: measured (torque actual, if mapped) else NaN.
-    :ivar position: carrier position from forward kinematics [m], ``None`` before homing.
-    :ivar fk_residual: RMS rope-length mismatch of the forward kinematics [m].
+    :ivar homed: whether ``theta`` is absolute.
+    :ivar sync: number of the SYNC the newest sample belongs to.
     """
 
     theta: np.ndarray
     theta_dot: np.ndarray
     torque: np.ndarray
-    position: np.ndarray | None
-    fk_residual: float
     homed: bool
     sync: int
 
@@ -246,6 +244,7 @@ class CanMaster:
         self._theta_raw = np.zeros(n)
         self._theta_dot = np.zeros(n)
         self._fk_guess = settings.home_position.copy()
+        self._fk_cache: tuple[Feedback, tuple[np.ndarray, float]] | None = None
         self.home_message = ''
         self.offsets: np.ndarray | None = None
         try:
@@ -645,16 +644,24 @@ class CanMaster:
             torque = np.full(len(self.drives), np.nan)
         homed = self.offsets is not None
         theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
-        position, residual = None, float('nan')
-        if homed:
-            fk = kinematics.forward_kinematics(theta, self.rig, guess=self._fk_guess,
-                                               tol=1e-9, max_iterations=10)
-            position, residual = fk.position, float(fk.residual)
-            if np.all(np.isfinite(position)):
-                self._fk_guess = position
         self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
-                                  position=position, fk_residual=residual, homed=homed,
-                                  sync=int(sync.max()))
+                                  homed=homed, sync=int(sync.max()))
+
+    def carrier_position(self) -> tuple[np.ndarray, float] | None:
+        """Carrier position [m] by forward kinematics of the latest winch angles, and the RMS
+        rope-length mismatch [m]; ``None`` before homing. Warm-started, about 0.1 ms."""
+        fb = self._feedback
+        if fb is None or not fb.homed:
+            return None
+        if self._fk_cache is not None and self._fk_cache[0] is fb:
+            return self._fk_cache[1]
+        fk = kinematics.forward_kinematics(fb.theta, self.rig, guess=self._fk_guess, tol=1e-9,
+                                           max_iterations=10)
+        if np.all(np.isfinite(fk.position)):
+            self._fk_guess = fk.position
+        result = (fk.position, float(fk.residual))
+        self._fk_cache = (fb, result)
+        return result
 
     def _check(self, now: float) -> None:
         """Every safety condition; each trips all drives."""
