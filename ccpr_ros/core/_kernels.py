@@ -171,7 +171,7 @@ def saturate(u_in, theta_dot, par, u_out, sat):
 
 # --------------------------------------------------------------------------- elastic plant
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def elastic_rates(y, u, f, par, locked, dy, tension, slack):
     """Derivative of the elastic model; also fills ``tension`` (4) [N] and ``slack`` (4).
 
@@ -287,7 +287,7 @@ _W_T = 52  # 4: FK target lengths
 N_WORK = 56
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True)
 def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     """Derivative of the paper's model (eq. 19 with paper_model.md section 1.7 A).
 
@@ -401,54 +401,62 @@ def rates(model, y, u, f, par, locked, guess, dy, force, slack, info):
         elastic_rates(y, u, f, par, locked, dy, force, slack)
 
 
+# RK4 stage table: stage s evaluates at y + _RK_C[s] h k_{s-1}, force row 2 n + _RK_ROW[s].
+# One call site per model keeps the compiled code (and the compile time) small.
+_RK_C = (0.0, 0.5, 0.5, 1.0)
+_RK_ROW = (0, 1, 1, 2)
+_RK_W = (1.0, 2.0, 2.0, 1.0)
+
+
 @njit(cache=True)
 def _rk4_elastic(y, u, fgrid, j0, nsteps, par, locked, work, force, slack):
     h = par[I_H]
     n = y.shape[0]
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    yt = work[4]
+    k = work[0]
+    acc = work[1]
+    yt = work[2]
     for s in range(nsteps):
         row = 2 * (j0 + s)
-        elastic_rates(y, u, fgrid[row], par, locked, k1, force, slack)
         for i in range(n):
-            yt[i] = y[i] + 0.5 * h * k1[i]
-        elastic_rates(yt, u, fgrid[row + 1], par, locked, k2, force, slack)
+            yt[i] = y[i]
+            acc[i] = 0.0
+        for stage in range(4):
+            if stage > 0:
+                c = _RK_C[stage] * h
+                for i in range(n):
+                    yt[i] = y[i] + c * k[i]
+            elastic_rates(yt, u, fgrid[row + _RK_ROW[stage]], par, locked, k, force, slack)
+            w = _RK_W[stage]
+            for i in range(n):
+                acc[i] += w * k[i]
         for i in range(n):
-            yt[i] = y[i] + 0.5 * h * k2[i]
-        elastic_rates(yt, u, fgrid[row + 1], par, locked, k3, force, slack)
-        for i in range(n):
-            yt[i] = y[i] + h * k3[i]
-        elastic_rates(yt, u, fgrid[row + 2], par, locked, k4, force, slack)
-        for i in range(n):
-            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            y[i] += h / 6.0 * acc[i]
 
 
 @njit(cache=True)
 def _rk4_paper(y, u, fgrid, j0, nsteps, par, locked, guess, work, force, info, ws):
     h = par[I_H]
     n = y.shape[0]
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    yt = work[4]
+    k = work[0]
+    acc = work[1]
+    yt = work[2]
     for s in range(nsteps):
         row = 2 * (j0 + s)
-        paper_rates(y, u, fgrid[row], par, locked, guess, k1, force, info, ws)
         for i in range(n):
-            yt[i] = y[i] + 0.5 * h * k1[i]
-        paper_rates(yt, u, fgrid[row + 1], par, locked, guess, k2, force, info, ws)
+            yt[i] = y[i]
+            acc[i] = 0.0
+        for stage in range(4):
+            if stage > 0:
+                c = _RK_C[stage] * h
+                for i in range(n):
+                    yt[i] = y[i] + c * k[i]
+            paper_rates(yt, u, fgrid[row + _RK_ROW[stage]], par, locked, guess, k, force, info,
+                        ws)
+            w = _RK_W[stage]
+            for i in range(n):
+                acc[i] += w * k[i]
         for i in range(n):
-            yt[i] = y[i] + 0.5 * h * k2[i]
-        paper_rates(yt, u, fgrid[row + 1], par, locked, guess, k3, force, info, ws)
-        for i in range(n):
-            yt[i] = y[i] + h * k3[i]
-        paper_rates(yt, u, fgrid[row + 2], par, locked, guess, k4, force, info, ws)
-        for i in range(n):
-            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            y[i] += h / 6.0 * acc[i]
 
 
 @njit(cache=True)

@@ -208,6 +208,7 @@ def simulate_batch(rigs: Sequence[Rig], model: str | None, t: np.ndarray, theta_
     dth, dref_index = stack('dtheta_ref', dtheta_ref, (k, 4))
     if p0 is None:
         p0 = kinematics.forward_kinematics(th[:, 0], base).position
+        p0 = p0[0] if p0.shape[0] == 1 else p0
     p0s, p_index = stack('p0', p0, (3,))
     uff_src = np.zeros((k, 4)) if u_ff is None else u_ff
     uffs, u_index = stack('u_ff', uff_src, (k, 4))
