@@ -840,11 +840,23 @@ class CanMaster:
         self._bus = None
 
 
+def cable_estimate(feedback: Feedback, rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(lengths [m], rates [m/s], tensions [N])`` of the ropes from the winch feedback.
+
+    Lengths and rates are ``R theta`` and ``R theta_dot`` (theta = l / R after homing). The
+    tension is the static estimate ``-tau / R`` from the drum torque (the drive holds the rope
+    with a winding torque; drum inertia and friction are neglected); NaN where no torque is
+    measured (csp, csv).
+    """
+    r = rig.winch_radius
+    return r * feedback.theta, r * feedback.theta_dot, -feedback.torque / r
+
+
 def raise_for(master: CanMaster) -> None:
     """Raise :class:`DriveFaultError` listing the latched faults (for scripts)."""
     if master.faults:
         raise DriveFaultError('; '.join(f.describe() for f in master.faults))
 
 
-__all__ = ['CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Fault', 'Feedback', 'open_bus',
+__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Fault', 'Feedback', 'open_bus',
            'raise_for']

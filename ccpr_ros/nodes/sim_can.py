@@ -1,0 +1,122 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""sim_can: can_driver with four emulated CiA 402 drives and the plant, in one process.
+
+The real driver logic (:class:`~ccpr_ros.core.can.master.CanMaster`: boot by SDO, PDOs, SYNC,
+heartbeats, CiA 402, safety) talks over python-can's in-process ``virtual`` bus to an
+:class:`~ccpr_ros.core.can.emulator.EmulatedRig`: four drive emulators whose motor, gear and
+winch are the core actuator model, moving one ``plant.model`` plant. Each timer tick runs the
+master's cycle and then the emulator on the SYNC it just sent, synchronously (no thread
+wake-ups in the loop), so the state published is the drives' answer to that SYNC.
+
+Differences from can_driver: the bus is virtual (a channel private to this process), the
+winch offsets go to a temporary file (never the hardware's), the emulated carrier starts at
+``can.homing.position`` and, with ``start_enabled`` (default true), the node sets the home and
+enables by itself once the drives have answered, as sim_plant starts enabled. ``disturbance``
+(geometry_msgs/WrenchStamped) adds a force on the emulated carrier, as in sim_plant.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Any
+
+import can
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+
+from ccpr_ros import conversions, qos
+from ccpr_ros.core.can.emulator import EmulatedRig
+from ccpr_ros.core.can.master import CanMaster
+from ccpr_ros.core.can.profile import load_profile
+from ccpr_ros.core.can.settings import CanSettings
+from ccpr_ros.core.config import Rig
+from ccpr_ros.core.disturbance import disturbance_from_rig
+from ccpr_ros.nodes.can_driver import CanDriverNode
+from ccpr_ros.nodes.common import run
+
+NAME = 'sim_can'
+
+
+class SimCanNode(CanDriverNode):
+    """can_driver on a virtual bus against four emulated drives and a plant."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        self._emulator: EmulatedRig | None = None
+        self._extra_force = np.zeros(3)
+        self._auto_start = False
+        super().__init__(NAME, **kwargs)
+        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
+                                 qos.STATE_SUB)
+
+    def _setting_overrides(self) -> dict[str, Any]:
+        tag = f'{os.getpid()}_{id(self):x}'
+        return {'can.interface': 'virtual', 'can.channel': f'ccpr_sim_can_{tag}',
+                'can.homing.file': os.path.join(tempfile.gettempdir(),
+                                                f'ccpr_sim_can_home_{tag}.yaml')}
+
+    def _make_master(self, rig: Rig, settings: CanSettings) -> CanMaster:
+        self._auto_start = bool(self.declare_parameter(
+            'start_enabled', True, ParameterDescriptor(
+                description='set the home and enable once the emulated drives answer',
+                read_only=True)).value)
+        profile = load_profile(settings.drive_profile or None)
+        wind = disturbance_from_rig(rig)
+
+        def force(t: float) -> np.ndarray:
+            base = wind.force(t) if wind is not None else np.zeros(3)
+            return base + self._extra_force
+
+        self._emulator = EmulatedRig(rig, settings, profile,
+                                     can.Bus(interface='virtual', channel=settings.channel),
+                                     force=force)
+        self._emulator.start()  # serves the SDO requests of the boot from a thread
+        self._master_bus = can.Bus(interface='virtual', channel=settings.channel)
+        return CanMaster(rig, settings, profile, bus=self._master_bus,
+                         after_sync=self._emulator.service)
+
+    def _after_boot(self) -> None:
+        self._emulator.stop()  # from now on stepped by the master's cycle
+
+    def _on_tick(self) -> None:
+        super()._on_tick()
+        if self._auto_start and self._master.feedback is not None:
+            self._auto_start = False
+            for action in (self._master.set_home, lambda: self._master.request_enable(True)):
+                ok, message = action()
+                (self.get_logger().info if ok else self.get_logger().error)(message)
+
+    def _on_disturbance(self, msg: WrenchStamped) -> None:
+        force = conversions.vector(msg.wrench.force)
+        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(
+                np.isfinite(force)):
+            self.get_logger().warning(
+                f'ignored disturbance {force.tolist()} in frame {msg.header.frame_id!r}: it must '
+                f'be finite and in {self._rig.world_frame!r}', throttle_duration_sec=1.0)
+            return
+        self._extra_force = force
+
+    def destroy_node(self) -> None:
+        """Stop the drives, then the emulator and its bus."""
+        try:
+            super().destroy_node()
+        finally:
+            if self._emulator is not None:
+                self._master_bus.shutdown()
+                self._emulator.close()
+                path = self._settings.home_file
+                if path.is_file():
+                    path.unlink()
+
+
+NODE_CLASS = SimCanNode
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``sim_can`` (started by ``ccpr_bringup sim_can``)."""
+    return run(NAME, SimCanNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
