@@ -207,11 +207,11 @@ class Phases:
         self.k += 1
         self._phase_start = time.monotonic()
         if not self.quiet:
-            print(f'[{self.k}/{self.total}] {text} ...', flush=True)
+            print(f'[{self.k}/{self.total}] {self.elapsed():5.1f} s  {text} ...', flush=True)
 
     def note(self, text: str) -> None:
         if not self.quiet:
-            print(f'      {text}', flush=True)
+            print(f'               {text}', flush=True)
 
     def elapsed(self) -> float:
         return time.monotonic() - self.start
@@ -220,8 +220,9 @@ class Phases:
 class GraphClient:
     """A node in this process that watches the graph and sends goals."""
 
-    def __init__(self, namespace: str) -> None:
+    def __init__(self, namespace: str, use_sim_time: bool = False) -> None:
         import rclpy
+        from rclpy.parameter import Parameter
         from rclpy.executors import SingleThreadedExecutor
         from geometry_msgs.msg import PointStamped
 
@@ -231,8 +232,9 @@ class GraphClient:
         self._rclpy = rclpy
         if not rclpy.ok():
             rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
-        self.node = rclpy.create_node(f'ccpr_demo_{os.getpid()}', namespace=namespace,
-                                      start_parameter_services=False)
+        self.node = rclpy.create_node(
+            f'ccpr_demo_{os.getpid()}', namespace=namespace, start_parameter_services=False,
+            parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)])
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.position: np.ndarray | None = None
@@ -251,12 +253,29 @@ class GraphClient:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.02, max(end - time.monotonic(), 0.0)))
 
-    def streaming(self, rate_hz: float, window: float = 0.5) -> bool:
-        """Whether ``carrier_position`` arrives at half the control rate or more (plant live)."""
+    def watch_commands(self) -> None:
+        """Count ``motor_commands`` (raw, not deserialized) until :meth:`loop_closed` holds."""
+        from sensor_msgs.msg import JointState
+
+        from ccpr_ros import qos
+        self._commands: list[float] = []
+        self._command_sub = self.node.create_subscription(
+            JointState, 'motor_commands', lambda _: self._commands.append(time.monotonic()),
+            qos.LOOP_SUB, raw=True)
+
+    def loop_closed(self, count: int = 20, window: float = 0.5) -> bool:
+        """Whether the controller answers the plant: ``count`` commands in the last ``window``.
+
+        The plant publishes its initial state at once, before its first (possibly
+        JIT-compiling) step, so ``carrier_position`` alone does not say that the loop runs.
+        """
         now = time.monotonic()
-        recent = sum(1 for t, _ in self.positions[-int(rate_hz * window) - 1:] if now - t <= window)
-        del self.positions[:-int(rate_hz * window) - 1]
-        return recent >= 0.5 * rate_hz * window
+        del self._commands[:-count]
+        closed = (self.position is not None and len(self._commands) >= count
+                  and now - self._commands[0] <= window)
+        if closed:
+            self.node.destroy_subscription(self._command_sub)
+        return closed
 
     def spin_until(self, condition, timeout: float, what: str, check=None) -> float:
         """Spin until ``condition()``; raise ``TimeoutError`` naming ``what`` after ``timeout``."""
@@ -308,6 +327,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='seconds to run on after arrival (default: 1)')
     parser.add_argument('--timeout', type=float, default=30.0,
                         help='seconds allowed for the move (default: 30)')
+    parser.add_argument('--real-time', action='store_true',
+                        help='run sim_plant on the wall clock (default: lockstep, one control '
+                             'period per command on /clock, so a loaded host slows the run '
+                             'down instead of changing its result)')
     parser.add_argument('--no-bringup', action='store_true',
                         help='start the four nodes directly instead of through ccpr_bringup')
     return parser
@@ -344,9 +367,12 @@ def run_demo(args: argparse.Namespace) -> int:
 
     phases.begin(f'parameters: {scenario_path.name} ({scenario.name}), model {model}, '
                  f'wind {"on" if rig.disturbance.wind_enabled else "off"}')
-    params_file = write_params_file(out / 'params.yaml',
-                                    {**scenario.parameters, 'plant.model': model},
-                                    {'sim_plant': {'initial_position': scenario.start}})
+    overrides = {**scenario.parameters, 'plant.model': model}
+    plant = {'initial_position': scenario.start}
+    if not args.real_time:
+        overrides['use_sim_time'] = True
+        plant.update(lockstep=True, publish_clock=True)
+    params_file = write_params_file(out / 'params.yaml', overrides, {'sim_plant': plant})
     phases.note(f'{params_file}')
 
     env = ros_environment()
@@ -365,12 +391,11 @@ def run_demo(args: argparse.Namespace) -> int:
     client = None
     try:
         graph.start()
-        client = GraphClient(ns)
-        # The plant publishes its initial state at once, before its first (possibly
-        # JIT-compiling) step: the graph is up when carrier_position streams at the loop rate.
-        waited = client.spin_until(lambda: client.streaming(rig.control.rate_hz), 90.0,
-                                   f'carrier_position streaming on /{ns}/carrier_position',
-                                   check=graph.failed)
+        client = GraphClient(ns, use_sim_time=not args.real_time)
+        client.watch_commands()
+        waited = client.spin_until(client.loop_closed, 90.0,
+                                   f'closed control loop (carrier_position and motor_commands '
+                                   f'flowing in /{ns})', check=graph.failed)
         needed = recording.relevant_topics(ns)
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=lambda: (
@@ -410,11 +435,17 @@ def run_demo(args: argparse.Namespace) -> int:
                 raise TimeoutError(f'the carrier is still {left * 1e3:.1f} mm from the goal '
                                    f'after {args.timeout:.0f} s')
             done = min(max(1.0 - left / distance0, 0.0), 1.0) if distance0 else 1.0
-            progress.show(f'      [{"#" * int(30 * done):<30}] {left:.3f} m left, '
+            progress.show(f'               [{"#" * int(30 * done):<30}] {left:.3f} m left, '
                           f'{elapsed:4.1f} s')
-        progress.done(f'      arrived in {elapsed:.2f} s ({left * 1e3:.2f} mm from the goal); '
+        arrived_ns = client.node.get_clock().now().nanoseconds
+        graph_time = (arrived_ns - start_ns) * 1e-9
+        progress.done(f'               arrived after {graph_time:.2f} s of graph time '
+                      f'({elapsed:.1f} s wall), {left * 1e3:.2f} mm from the goal; '
                       f'running on {args.settle:.1f} s')
-        client.spin_for(args.settle)
+        # Settle in graph time (sim time in lockstep), bounded in wall time.
+        client.spin_until(lambda: client.node.get_clock().now().nanoseconds - arrived_ns
+                          >= args.settle * 1e9, 30.0 + 10.0 * args.settle,
+                          'graph time passing after arrival', check=graph.failed)
         end_ns = client.node.get_clock().now().nanoseconds
     finally:
         phases.begin('stopping the recorder and the graph')
