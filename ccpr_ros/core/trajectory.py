@@ -14,17 +14,29 @@ moving state it asks ``ruckig`` for a time-optimal trajectory.
 
 How path limits become ruckig's per-axis limits: ruckig bounds each axis separately (a box),
 while the rig's limits bound the Euclidean norms |v| <= v_max, |a| <= a_max, |j| <= j_max. A box
-with half-widths ``v_max * w_i`` and ``sum(w_i^2) = 1`` lies inside the ball, so any trajectory
-inside the box keeps |v| <= v_max. Norms do not depend on the frame, so the plan is made in a
-frame turned to the motion: axis 1 points at the goal, axis 2 along the part of the current
-velocity across that line (axis 3 along the rest of the current acceleration when jerk is
-limited). Each axis first gets the share it needs to contain its current state (so ruckig never
-starts outside its limits and never needs a braking phase), and the rest of the budget is split
-between the along-track and the cross-track axes; a few splits are planned and the fastest
-kept. When the current velocity already points at the goal the cross-track axes have nothing
-to do, axis 1 gets the whole budget and the plan is the exact straight-line trapezoid of the
-paper, with limits reached. Otherwise the plan curves back onto the goal within the limits, a
-little slower than a true norm-limited optimum would (the box is a subset of the ball).
+with half-widths ``v_max * w_i`` and ``sum(w_i^2) = 1`` lies inside the ball, so a trajectory
+inside the box keeps |v| <= v_max (the same for a and j). Norms do not depend on the frame, so
+the plan is made in a frame turned to the motion: axis 1 points at the goal, axis 2 along the
+part of the current velocity across that line (axis 3 along the rest of the current
+acceleration when jerk is limited). Each axis first gets the share it needs to contain its
+current state, so ruckig starts inside its limits and needs no braking phase; the rest of the
+budget is split between the along-track and the cross-track axes, a few splits are planned and
+the fastest is kept. When the velocity already points at the goal the cross-track axes have
+nothing to do, axis 1 gets the whole budget and the plan is the exact straight trapezoid, with
+limits reached. Otherwise the plan curves onto the goal within the limits, a little slower than
+a true norm-limited optimum (the box is a subset of the ball).
+
+At high speed the current velocity takes most of the budget and leaves the along-track axis
+little room for a goal to the side. With unlimited jerk the planner then also tries braking
+straight against the velocity (at a_max) to half, a quarter or zero speed before turning, and
+keeps the fastest candidate; braking only lowers the speed, so every candidate holds the
+limits, and the plan is never slower than stopping and going straight. This is also how a speed
+limit lowered below the current speed is met.
+
+With a jerk limit (``max_jerk > 0``, not the paper's setting) the same boxes are used, sized for
+the velocity the current acceleration still adds (``a^2 / 2j``). When a state after a sharp turn
+needs more than the whole budget, ruckig brakes the axes that start outside their bounds and the
+path speed overshoots v_max for a moment: over 1200 random re-plans up to 8 % with j = 5 m/s^3.
 """
 
 from __future__ import annotations
@@ -43,8 +55,16 @@ from ccpr_ros.core.errors import CcprError
 _DOF = 3
 _TINY = 1e-12  # [m, m/s, m/s^2] a state component below this counts as zero (rounding noise)
 # Shares of the remaining velocity and acceleration budget given to the along-track axis when
-# the plan also has to turn the carrier; the fastest combination wins. 16 plans cost ~0.1 ms.
-_ALONG_SHARES = (0.9, 0.7, 0.5, 0.3)
+# the plan also has to turn the carrier; the fastest of the 3 x 3 combinations wins. A finer grid
+# gained < 1 % in plan duration over random re-plans.
+_ALONG_SHARES = (0.85, 0.6, 0.35)
+# Least squared share of the along-track axis when the current state alone needs more than the
+# whole budget (a speed limit lowered live, or a sharp turn under a jerk limit).
+_OVERLOAD_ALONG = 0.25
+# With unlimited jerk and a speed above this fraction of v_max, also try braking straight to
+# these fractions of v_max before turning (see _ruckig_plan); below it only to rest.
+_BRAKE_FIRST_ABOVE = 0.6
+_BRAKE_TO = (0.5, 0.25, 0.0)
 
 
 class TrajectoryError(CcprError, ValueError):
@@ -312,27 +332,49 @@ def _shares(base: np.ndarray, along: float, cross_active: np.ndarray) -> np.ndar
     with the rest, evenly. ``base`` beyond the ball is scaled back onto it (the state is already
     outside the limits; ruckig then brakes to them).
     """
-    squares = base ** 2
-    total = float(squares.sum())
+    # Plain floats: three axes, called ~30 times per plan, numpy overhead would dominate.
+    squares = [float(x) * float(x) for x in base]
+    total = sum(squares)
     if total >= 1.0:
-        return np.sqrt(squares / total)
+        squares = [q / total for q in squares]
+        if total > 1.0 + 1e-9 and squares[0] < _OVERLOAD_ALONG:
+            # Keep the along-track axis moving (else the plan could take hours); the cross axes
+            # then start beyond their bounds and ruckig brakes them.
+            scale = (1.0 - _OVERLOAD_ALONG) / max(sum(squares[1:]), _TINY)
+            squares = [_OVERLOAD_ALONG] + [q * scale for q in squares[1:]]
+        return np.sqrt(squares)
     rest = 1.0 - total
-    n_cross = int(cross_active.sum())
+    active = [bool(x) for x in cross_active]
+    n_cross = sum(active)
     if n_cross == 0:
         along = 1.0
-    squares = squares.copy()
     squares[0] += along * rest
-    if n_cross:
-        squares[cross_active] += (1.0 - along) * rest / n_cross
+    for i in range(1, _DOF):
+        if active[i]:
+            squares[i] += (1.0 - along) * rest / n_cross
     return np.sqrt(squares)
 
 
-def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-                 target: np.ndarray | None, limits: TrajectoryLimits) -> _Turned:
+def _jerk_limited_speed(v: np.ndarray, a: np.ndarray, jerk: np.ndarray) -> np.ndarray:
+    """Largest |v| per axis while jerk ``j`` takes the current acceleration to zero.
+
+    The velocity moves on by ``a^2 / (2 j)`` in the direction of ``a`` before the acceleration
+    is gone: beyond |v| when ``a`` pushes |v| up, and past zero to the other side otherwise.
+    """
+    with np.errstate(divide='ignore', invalid='ignore'):
+        carry = np.where(jerk > 0.0, a * a / (2.0 * jerk), 0.0)
+    speed = np.abs(v)
+    return np.where(v * a >= 0.0, speed + carry, np.maximum(speed, carry - speed))
+
+
+def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+              target: np.ndarray | None, limits: TrajectoryLimits) -> _Turned | str:
     """Time-optimal plan to ``target`` at rest (or, for ``target=None``, to rest anywhere).
 
     Made in a frame turned to the motion, with per-axis limits from :func:`_shares` so that the
     norms of velocity, acceleration and jerk stay within the path limits (module docstring).
+
+    :returns: the plan, or ruckig's complaint if no candidate box gave one.
     """
     v_max, a_max = limits.max_speed, limits.max_acceleration
     jerk_free = limits.max_jerk == 0.0
@@ -369,7 +411,9 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
         inp.control_interface = ControlInterface.Velocity
     otg = Ruckig(_DOF)
     best: Trajectory | None = None
+    scratch = Trajectory(_DOF)
     failure = ''
+
     def velocity_boxes(need: np.ndarray) -> list[np.ndarray]:
         return [_shares(need / v_max, share, cross_active) for share in along_shares]
 
@@ -380,36 +424,103 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
         c = _shares(np.abs(a) / a_max, acc_share, cross_active)
         if not jerk_free:
             jerk = limits.max_jerk * c
-            # A current acceleration carries the velocity on by a^2 / (2 j) before jerk stops it.
-            with np.errstate(divide='ignore', invalid='ignore'):
-                boxes = velocity_boxes(
-                    np.abs(v) + np.where(jerk > 0.0, a * a / (2.0 * jerk), 0.0))
+            boxes = velocity_boxes(_jerk_limited_speed(v, a, jerk))
         for w in boxes:
             inp.max_velocity = (v_max * w).tolist()
             inp.max_acceleration = (a_max * c).tolist()
             inp.max_jerk = jerk.tolist()
-            trajectory = Trajectory(_DOF)
             try:
-                result = otg.calculate(inp, trajectory)
-            except RuckigError as exc:
+                result = otg.calculate(inp, scratch)
+            except (RuckigError, ValueError) as exc:  # ValueError: a code Result lacks
                 failure = str(exc)
                 continue
             if result not in (Result.Working, Result.Finished):
                 failure = str(result)
                 continue
-            if best is None or trajectory.duration < best.duration:
-                best = trajectory
+            if best is None or scratch.duration < best.duration:
+                best, scratch = scratch, Trajectory(_DOF)
     if best is None:
-        raise TrajectoryError(
-            f'ruckig found no trajectory from p={position.tolist()}, v={velocity.tolist()}, '
-            f'a={acceleration.tolist()} to {None if target is None else target.tolist()} '
-            f'with {limits}: {failure}')
+        return failure or 'no candidate'
     if target is None:
         x_end = np.asarray(best.at_time(best.duration)[0])
         end = origin + basis.T @ x_end
     else:
         end = target.copy()
     return _Turned(best, basis, origin, end)
+
+
+class _Brake:
+    """Straight deceleration at ``a_max`` against the velocity, from ``speed`` to ``final``."""
+
+    def __init__(self, position: np.ndarray, velocity: np.ndarray, a_max: float, final: float):
+        self.speed = float(np.linalg.norm(velocity))
+        self.unit = velocity / self.speed
+        self.start = position.copy()
+        self.a_max = a_max
+        self.duration = (self.speed - final) / a_max
+        self.end, self.end_velocity, _ = self._at(self.duration)
+
+    def _at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = self.speed * t - 0.5 * self.a_max * t * t
+        return (self.start + s * self.unit, (self.speed - self.a_max * t) * self.unit,
+                -self.a_max * self.unit)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._at(min(max(float(t), 0.0), self.duration))
+
+
+class _Chain:
+    """One segment after another."""
+
+    def __init__(self, first: Any, second: Any):
+        self.first, self.second = first, second
+        self.duration = first.duration + second.duration
+        self.end = second.end
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if t < self.first.duration:
+            return self.first.sample(t)
+        return self.second.sample(t - self.first.duration)
+
+
+def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                 target: np.ndarray | None, limits: TrajectoryLimits) -> Any:
+    """Plan from a moving state: a turned-box ruckig plan, maybe after a straight brake.
+
+    At high speed the current velocity takes most of the ball, so a box that contains it leaves
+    the along-track axis little room when the goal lies to the side, and the plan would crawl.
+    With unlimited jerk the planner therefore also tries braking straight (at a_max, against
+    the velocity) to a lower speed first and planning from there, and keeps the fastest
+    candidate. Braking lowers the speed, so every candidate keeps |v| <= v_max; this is also how
+    a speed limit lowered below the current speed is met.
+    """
+    v_max, a_max = limits.max_speed, limits.max_acceleration
+    speed = float(np.linalg.norm(velocity))
+    overloaded = speed > v_max * (1.0 + 1e-9)
+    candidates = []
+    if not (overloaded and limits.max_jerk == 0.0):
+        direct = _box_plan(position, velocity, acceleration, target, limits)
+        if not isinstance(direct, str):
+            candidates.append(direct)
+    else:
+        direct = 'the current speed exceeds max_speed'
+    if limits.max_jerk == 0.0 and target is not None:
+        # Stopping first and going straight costs no ruckig call: always a candidate.
+        fast = overloaded or speed > _BRAKE_FIRST_ABOVE * v_max
+        for fraction in _BRAKE_TO if fast else (0.0,):
+            brake = _Brake(position, velocity, a_max, fraction * v_max)
+            if fraction == 0.0:
+                rest = _plan(brake.end, np.zeros(_DOF), np.zeros(_DOF), target, limits)
+            else:
+                rest = _box_plan(brake.end, brake.end_velocity, np.zeros(_DOF), target, limits)
+            if not isinstance(rest, str):
+                candidates.append(_Chain(brake, rest))
+    if not candidates:
+        raise TrajectoryError(
+            f'ruckig found no trajectory from p={position.tolist()}, v={velocity.tolist()}, '
+            f'a={acceleration.tolist()} to {None if target is None else target.tolist()} '
+            f'with {limits}: {direct}')
+    return min(candidates, key=lambda plan: plan.duration)
 
 
 def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,

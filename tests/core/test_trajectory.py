@@ -23,9 +23,13 @@ DT = 0.002  # [s] the configured 500 Hz control period
 SPEED_TOL = 1 + 1e-6  # relative slack on limits for rounding in ruckig and the frame turn
 
 
-@pytest.fixture(scope='module')
-def limits() -> TrajectoryLimits:
-    return load_rig().trajectory
+@pytest.fixture(scope='module', params=['configured', 'half-second ramp'])
+def limits(request) -> TrajectoryLimits:
+    """The shipped limits, and the 0.5 s ramp proposed in paper_model.md section 1.6."""
+    configured = load_rig().trajectory
+    if request.param == 'configured':
+        return configured
+    return dataclasses.replace(configured, max_acceleration=2 * configured.max_speed)
 
 
 def run(planner: OnlinePlanner, steps: int) -> dict[str, np.ndarray]:
@@ -64,16 +68,24 @@ def assert_within_limits(track: dict[str, np.ndarray], lim: TrajectoryLimits) ->
 
 
 def test_paper_move_with_configured_limits(limits):
-    move = TrapezoidalMove(START, END, limits.max_speed, limits.max_acceleration)
-    assert limits.max_speed == pytest.approx(0.417)
+    v, a = limits.max_speed, limits.max_acceleration
+    move = TrapezoidalMove(START, END, v, a)
+    assert v == pytest.approx(0.417)  # paper section III, read as the path speed
     assert move.length == pytest.approx(0.6 * math.sqrt(3), abs=1e-15)
     np.testing.assert_allclose(move.direction, np.array([-1, 1, -1]) / math.sqrt(3), atol=1e-15)
-    # T = L / v + v / a = 1.0392 / 0.417 + 0.5 (paper_model.md section 1.6)
+    assert move.length > v * v / a  # long enough to cruise: a trapezoid, not a triangle
+    assert move.accel_time == pytest.approx(v / a, rel=1e-14)
+    assert move.duration == pytest.approx(1.0392304845 / v + v / a, abs=1e-9)
+    assert move.peak_speed == v
+    assert move.cruise_time == pytest.approx(move.duration - 2 * v / a, abs=1e-12)
+
+
+def test_paper_move_with_the_proposed_half_second_ramp():
+    # paper_model.md section 1.6: t_a = t_d = 0.5 s gives T = 1.0392 / 0.417 + 0.5 = 2.99 s.
+    move = TrapezoidalMove(START, END, 0.417, 0.834)
     assert move.accel_time == pytest.approx(0.5, abs=1e-12)
-    assert move.duration == pytest.approx(1.0392304845 / 0.417 + 0.5, abs=1e-9)
     assert move.duration == pytest.approx(2.99, abs=0.005)
-    assert move.peak_speed == limits.max_speed
-    assert move.cruise_time == pytest.approx(move.duration - 1.0, abs=1e-12)
+    assert move.duration == pytest.approx(1.0392304845 / 0.417 + 0.5, abs=1e-9)
 
 
 @pytest.mark.parametrize('length', [1e-4, 0.05, 0.2085, 0.2086, 0.5, 1.0392, 3.0])
@@ -285,18 +297,24 @@ def circle(t: np.ndarray | float) -> np.ndarray:
     return np.stack([1.5 + 0.2 * np.cos(t), 0.6 + 0.2 * np.sin(t), np.full_like(t, -0.6)], -1)
 
 
-# Lag of the reference behind a goal stream at 20 Hz on that circle: measured 0.0325 m in steady
-# state. Each goal is planned to be reached at rest, so the reference trails by about the braking
-# distance v^2 / (2 a_max) = 0.024 m plus the distance the object moves in one goal period, 0.01 m.
-CIRCLE_LAG_BOUND = 0.04  # [m]
+# Each goal is planned to be reached at rest, so in steady state the reference trails the object
+# by about its braking distance v^2 / (2 a_max) plus the distance the object moves in one goal
+# period. Measured at v = 0.2 m/s with goals at 20 Hz: 0.0332 m for a_max = 0.834 m/s^2 (bound
+# 0.0340), 0.0207 m for 1.668 (0.0220), 0.0492 m for 0.5 (0.0500).
+GOAL_PERIOD = 0.05  # [s]
+OBJECT_SPEED = 0.2  # [m/s]
+
+
+def circle_lag_bound(max_acceleration: float) -> float:
+    return OBJECT_SPEED ** 2 / (2 * max_acceleration) + OBJECT_SPEED * GOAL_PERIOD
 
 
 def test_follows_a_goal_stream_on_a_moving_circle(limits):
     planner = OnlinePlanner(DT, limits, circle(0.0))
-    per_goal = round(0.05 / DT)  # goals at 20 Hz
+    per_goal = round(GOAL_PERIOD / DT)  # goals at 20 Hz
     steps, lags, tracks = 0, [], []
     for k in range(300):  # 15 s
-        goal_time = k * 0.05
+        goal_time = k * GOAL_PERIOD
         before = planner.state
         planner.set_target(circle(goal_time))
         p0, v0, _ = planner.preview(np.array([1e-12]))
@@ -310,11 +328,11 @@ def test_follows_a_goal_stream_on_a_moving_circle(limits):
             lags.append(np.linalg.norm(track['p'] - circle(t), axis=-1).max())
     whole = {key: np.concatenate([tr[key] for tr in tracks]) for key in ('p', 'v', 'a')}
     assert_within_limits(whole, limits)
-    assert max(lags) < CIRCLE_LAG_BOUND
+    assert max(lags) < circle_lag_bound(limits.max_acceleration)
     # The reference really travels with the object: mean speed close to the object's 0.2 m/s.
     assert np.linalg.norm(whole['v'][2500:], axis=-1).mean() == pytest.approx(0.2, rel=0.05)
     # The stream ends: the last goal is reached and held.
-    last = circle(299 * 0.05)
+    last = circle(299 * GOAL_PERIOD)
     run_until_done(planner)
     np.testing.assert_array_equal(planner.state.position, last)
 
