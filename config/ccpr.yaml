@@ -55,10 +55,12 @@
       back_emf_constant: 0.06               # [V s/rad] k_e (assumed, = k_t in SI)
       rotor_inertia: 1.5e-4                 # [kg m^2] J_m incl. wave generator and pulley (assumed)
       viscous_friction: 1.0e-4              # [N m s/rad] b_m (assumed)
-      # Chosen so that the paper model reproduces the paper's Fig. 8: the PD voltage of winch 1
-      # (fastest rope on the path, about 24 V at cruise) saturates while winches 2-4 (at most
-      # about 17 V) never do. 24 V (the nominal supply) saturates nothing; 12 V saturates three.
-      voltage_limit: 22.0                   # [V] U_max, |u_i| <= U_max (chosen, see above)
+      # Chosen so that the paper model reproduces the paper's Fig. 8: winch 1 (the fastest rope
+      # on the path, it needs about 24 V at cruise) saturates from 0.37 s into the move until
+      # the deceleration, and winches 2-4 (at most about 18 V) never do. Measured on the paper
+      # scenario: 24 V saturates 15 % of the time with 3.8 mm error, 22.0 V gives 28 mm error,
+      # 21 V 51 mm, 12 V saturates three motors. 22.5 V keeps the error at 17 mm (RMS 6 mm).
+      voltage_limit: 22.5                   # [V] U_max, |u_i| <= U_max (chosen, see above)
       current_limit: 0.0                    # [A] drive current limit; 0 disables it (the paper has none)
 
     rope:
@@ -70,7 +72,7 @@
 
     trajectory:
       max_speed: 0.417                      # [m/s] path speed of the trapezoid (paper, section III)
-      max_acceleration: 0.834               # [m/s^2] assumed: reaches 0.417 m/s in 0.5 s
+      max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)
       max_jerk: 0.0                         # [m/s^3] 0 = unlimited (trapezoidal, as the paper)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
 

@@ -198,10 +198,14 @@ def scenario_rig(scenario: Scenario, rig: Rig, variant: Mapping[str, Any] | None
     """The rig with the scenario's (and a sweep variant's) overrides applied and validated."""
     try:
         out = rig.replace({**scenario.parameters, **(variant or {})})
-        kinematics.check_workspace(scenario.start, out)
-        kinematics.check_workspace(scenario.goal, out)
     except CcprError as exc:
         raise ScenarioError(f'scenario {scenario.name}: {exc}') from exc
+    for name in ('start', 'goal'):
+        reason = kinematics.workspace_violation(getattr(scenario, name), out)
+        if reason is not None:
+            raise ScenarioError(f'scenario {scenario.name}: scenario.{name} = '
+                                f'{getattr(scenario, name).tolist()} is outside the workspace: '
+                                f'{reason}')
     return out
 
 

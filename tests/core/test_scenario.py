@@ -42,37 +42,47 @@ def _oscillation_amplitude(signal, t, f_low=1.5, f_high=5.0):
 
 def test_paper_motor_1_saturates_from_the_start_of_the_move(paper_run):
     s = paper_run.summary
-    move_end = 2.99
+    move_end = 2.74  # 1.0392 m at 0.417 m/s plus the 0.25 s ramp
     ts = paper_run.timeseries
     t = ts['t']
-    cruise = (t > 0.5) & (t < move_end - 0.5)
+    cruise = (t > 0.25) & (t < move_end - 0.25)
     sat1 = ts['sat_1'] > 0.5
-    # Motor 1 enters saturation early in the move and is saturated most of the cruise.
-    assert s['first_saturation'][0] < 0.6
-    assert np.mean(sat1[cruise]) > 0.5
+    # Motor 1 enters saturation early in the move and is saturated most of the cruise ...
+    assert s['first_saturation'][0] < 0.5
+    assert np.mean(sat1[cruise]) > 0.6
+    # ... and leaves it when the move decelerates.
+    assert not np.any(sat1[t > move_end])
     # Motors 2-4 never saturate.
     assert np.all(s['saturation_fraction'][1:] == 0.0)
 
 
 def test_paper_tracking_stays_good(paper_run):
     s = paper_run.summary
-    # "very good tracking" in the figures: a few mm on a 1.04 m move at 0.417 m/s.
+    # "very good tracking" in the figures: under 2 % of the 1.04 m move while saturated.
     assert s['cartesian_error_max'] < 0.02
-    assert s['cartesian_error_rms'] < 0.01
+    assert s['cartesian_error_rms'] < 0.008
     ts = paper_run.timeseries
     end = np.array([ts['x'][-1], ts['y'][-1], ts['z'][-1]])
     assert np.linalg.norm(end - np.array([1.2, 0.9, -0.9])) < 0.01
 
 
-def test_paper_xyz_all_oscillate_and_still_do_at_the_end(paper_run):
+def test_paper_xyz_all_oscillate_and_x_still_does_at_the_end(paper_run):
     ts = paper_run.timeseries
     t = ts['t']
-    tail = t > 3.0  # after the move ended at 2.99 s
+    move = (t > 0.3) & (t < 2.7)
+    tail = t > 3.0  # after the move ended at 2.74 s
     for c in 'xyz':
         dev = ts[c] - ts[f'{c}_ref']
-        # Wind only in x, but every axis shows the 2-4 Hz response (coupling, paper Fig. 7a).
-        assert _oscillation_amplitude(dev, t) > 1e-5, c
-        assert _oscillation_amplitude(dev[tail], t[tail]) > 1e-6, c
+        # Wind only in x, but every axis shows the 2-4 Hz response during the move (coupling
+        # through the saturated winch 1, paper Fig. 7a): measured 0.5-1.1 mm.
+        assert _oscillation_amplitude(dev[move], t[move]) > 2e-4, c
+    # At the end the x oscillation remains (measured 0.11 mm) ...
+    assert _oscillation_amplitude(ts['x'][tail] - ts['x_ref'][tail], t[tail]) > 5e-5
+    # ... but, unlike the paper's text, y and z calm down: with no winch saturated and four
+    # identical winches the linear response of eq. 19 is dl = k C F, whose least-squares FK is
+    # dp = k F, along the wind. This is the paper model's own physics, kept as published.
+    for c in 'yz':
+        assert _oscillation_amplitude(ts[c][tail] - ts[f'{c}_ref'][tail], t[tail]) < 1e-6
     # The rope forces oscillate strongly with the wind (Fig. 8).
     assert np.ptp(ts['force_1']) > 200.0
 
