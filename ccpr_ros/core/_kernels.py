@@ -617,6 +617,7 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
     n = N_STATE[model]
     y = np.empty(n)
     guess = np.empty(3)
+    probe = np.empty(3)
     bias = np.empty(4)
     for i in range(4):
         bias[i] = par[I_KD + i] * dtheta_ref[0, i] + uff[0, i]
@@ -643,12 +644,14 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
         saturate(ucmd, y[4:8], par, u, sat)
         if k % every == 0 and rec < out_t.shape[0]:
             # Outputs at the tick: the state, and the rope force with this tick's voltage.
-            frow = fgrid[2 * k * nsub]
-            rates(model, y, u, frow, par, False, guess, dy, force, slack, info)
+            # A copy of the FK warm start, so recording does not change the integrated path.
+            for a in range(3):
+                probe[a] = guess[a]
+            rates(model, y, u, fgrid[2 * k * nsub], par, False, probe, dy, force, slack, info)
             out_t[rec] = k * period
             if model == PAPER:
                 for a in range(3):
-                    out_p[rec, a] = guess[a]
+                    out_p[rec, a] = probe[a]
                 out_fkres[rec] = info[3]
             else:
                 for a in range(3):
