@@ -226,7 +226,8 @@ class CanMaster:
         self.last_trip: float | None = None
         self._enable_started: float | None = None
         self._active = False  # all drives in Operation Enabled: commands go through
-        self._reset_cycles = 0
+        self._reset_cycles = 0  # cycles left in which drives in Fault get the reset edge
+        self._reset_tried = False
         self._command: np.ndarray | None = None  # cst: voltages [V]
         self._setpoint: tuple[np.ndarray, np.ndarray] | None = None  # csp/csv: theta, theta_dot
         self._command_time: float | None = None
@@ -504,6 +505,7 @@ class CanMaster:
         self._active = False
         self._enable_started = None
         self._reset_cycles = FAULT_RESET_CYCLES
+        self._reset_tried = True
         if not cleared:
             return True, 'no faults latched'
         return True, 'cleared: ' + '; '.join(cleared)
@@ -672,8 +674,12 @@ class CanMaster:
                            f'no heartbeat for {now - drive.last_heartbeat:.3f} s '
                            f'(timeout {timeout:g} s)', now)
             if drive.statusword & cia402.SW_FAULT:
-                self._trip(drive.node_id, Cause.DRIVE_FAULT,
-                           f'statusword 0x{drive.statusword:04X} has the fault bit set', now)
+                if self._reset_cycles == 0:
+                    self._trip(drive.node_id, Cause.DRIVE_FAULT,
+                               f'statusword 0x{drive.statusword:04X} has the fault bit set'
+                               + (' after a fault reset' if self._reset_tried else ''), now)
+            elif self._reset_cycles == 0:
+                self._reset_tried = False
             if drive.consecutive_lost >= self.settings.max_lost_tpdo:
                 self._trip(drive.node_id, Cause.TPDO_LOST,
                            f'no TPDO for {drive.consecutive_lost} SYNC cycles', now)
