@@ -467,3 +467,58 @@ def test_bad_time_step_raises(limits, dt):
 def test_bad_start_raises(limits):
     with pytest.raises(TrajectoryError, match='position'):
         OnlinePlanner(DT, limits, [0.0, math.nan, 0.0])
+
+
+@pytest.mark.parametrize('side', [[0.0, 0.0, -0.3], [0.3, 0.3, 0.3], [0.5, -0.5, 0.5]])
+def test_turn_at_full_speed_is_never_slower_than_stop_and_go(limits, side):
+    """Goal across (or behind) the motion while cruising: braking first keeps the limits exact."""
+    planner = OnlinePlanner(DT, limits, START)
+    planner.set_target(END)
+    run(planner, round(1.5 / DT))
+    moving = planner.state
+    speed = np.linalg.norm(moving.velocity)
+    assert speed == pytest.approx(limits.max_speed, rel=1e-12)
+    goal = moving.position + np.array(side)
+    duration = planner.set_target(goal)
+    stop_point = moving.position + moving.velocity * speed / (2 * limits.max_acceleration)
+    stop_and_go = speed / limits.max_acceleration + TrapezoidalMove(
+        stop_point, goal, limits.max_speed, limits.max_acceleration).duration
+    assert duration <= stop_and_go + 1e-12
+    track = run_until_done(planner)
+    assert_within_limits(track, limits)
+    np.testing.assert_array_equal(track['p'][-1], goal)
+
+
+def test_random_replans_hold_the_limits_exactly(limits):
+    """Seeded stress: goals and stops at random instants, limits checked on every plan."""
+    rng = np.random.default_rng(2026)
+    low, high = np.array([0.3, 0.2, -1.0]), np.array([2.7, 1.0, -0.2])
+    planner = OnlinePlanner(DT, limits, rng.uniform(low, high))
+    track = {'p': [], 'v': [], 'a': []}
+    for _ in range(60):
+        before = planner.state
+        if rng.random() < 0.2:
+            planner.stop()
+        else:
+            planner.set_target(rng.uniform(low, high))
+        p0, v0, _ = planner.preview(np.array([1e-12]))
+        assert np.abs(p0[0] - before.position).max() < 1e-9
+        assert np.abs(v0[0] - before.velocity).max() < 1e-9
+        _, v, a = planner.preview(np.linspace(0.0, planner.time_to_go, 300))
+        assert np.linalg.norm(v, axis=-1).max() <= limits.max_speed * SPEED_TOL
+        assert np.linalg.norm(a, axis=-1).max() <= limits.max_acceleration * SPEED_TOL
+        part = run(planner, int(rng.integers(1, 400)))
+        for key in track:
+            track[key].append(part[key])
+    assert_within_limits({k: np.concatenate(v) for k, v in track.items()}, limits)
+
+
+def test_core_module_imports_no_ros():
+    import subprocess
+    import sys
+    code = ('import sys, ccpr_ros.core.trajectory; '
+            "print([m for m in sys.modules if m.startswith(('rclpy', 'rosidl')) "
+            "or m.endswith(('_msgs', '_srvs'))])")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == '[]'
