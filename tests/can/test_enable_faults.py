@@ -224,7 +224,7 @@ def test_winch_limits_come_from_the_workspace():
     points = points[in_workspace(points, rig)]
     theta = rope_lengths(points, rig.anchors) / rig.winch_radius
     assert np.all(theta <= limits.theta_max) and np.all(theta >= limits.theta_min)
-    far = np.linalg.norm(rig.box - 2 * m * np.ones(3))  # anchor 4 to the opposite corner
+    far = np.linalg.norm(rig.box - rig.workspace_margin)  # anchor 4 to the far corner
     assert limits.theta_max[3] == pytest.approx((far + 0.05) / rig.winch_radius)
     assert limits.violation(winch_angles(np.array([1.8, 0.3, -0.3]), rig), np.zeros(4)) is None
     high = limits.theta_max + 0.1
