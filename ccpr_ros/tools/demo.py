@@ -220,22 +220,25 @@ class Phases:
 class GraphClient:
     """A node in this process that watches the graph and sends goals."""
 
-    def __init__(self, namespace: str, use_sim_time: bool = False) -> None:
+    def __init__(self, namespace: str, use_sim_time: bool = False,
+                 name: str = 'ccpr_demo') -> None:
         import rclpy
-        from rclpy.parameter import Parameter
+        from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
         from geometry_msgs.msg import PointStamped
 
         from ccpr_ros import qos
         from ccpr_ros.tools.goto import GoalStatusListener
 
         self._rclpy = rclpy
-        if not rclpy.ok():
-            rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
+        self.context = Context()
+        rclpy.init(args=['--ros-args', '--disable-rosout-logs'], context=self.context)
         self.node = rclpy.create_node(
-            f'ccpr_demo_{os.getpid()}', namespace=namespace, start_parameter_services=False,
+            f'{name}_{os.getpid()}', namespace=namespace, context=self.context,
+            start_parameter_services=False,
             parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)])
-        self.executor = SingleThreadedExecutor()
+        self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.position: np.ndarray | None = None
         self.positions: list[tuple[float, np.ndarray]] = []
@@ -306,10 +309,14 @@ class GraphClient:
         self.goal_pub.publish(msg)
         return msg
 
+    def now_ns(self) -> int:
+        """The graph's ROS time [ns] (sim time when ``use_sim_time``)."""
+        return self.node.get_clock().now().nanoseconds
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
-        self._rclpy.try_shutdown()
+        self._rclpy.try_shutdown(context=self.context)
 
 
 def _parser() -> argparse.ArgumentParser:
