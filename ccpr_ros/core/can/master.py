@@ -526,6 +526,8 @@ class CanMaster:
         self.offsets = offsets
         self.home_message = ''
         self._fk_guess = self.settings.home_position.copy()
+        self._feedback = None  # republish at once in absolute angles
+        self._update_feedback()
         return True, (f'home set at {self.settings.home_position.tolist()} m; offsets '
                       f'{np.round(offsets, 4).tolist()} rad saved to {self.settings.home_file}')
 
