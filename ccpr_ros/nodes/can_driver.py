@@ -147,6 +147,13 @@ class CanDriverNode(Node):
             return
         self._master.set_setpoint(theta, theta_dot)
 
+    def _log(self, ok: bool, message: str) -> None:
+        # rclpy wants one severity per call site
+        if ok:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().error(message)
+
     def _drop(self, exc: Exception) -> None:
         self._dropped += 1
         self._last_drop = str(exc)
@@ -156,8 +163,7 @@ class CanDriverNode(Node):
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:
         response.success, response.message = self._master.request_enable(bool(request.data))
-        (self.get_logger().info if response.success else self.get_logger().error)(
-            response.message)
+        self._log(response.success, response.message)
         return response
 
     def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
@@ -171,8 +177,7 @@ class CanDriverNode(Node):
     def _on_set_home(self, request: Trigger.Request, response: Trigger.Response
                      ) -> Trigger.Response:
         response.success, response.message = self._master.set_home()
-        (self.get_logger().info if response.success else self.get_logger().error)(
-            response.message)
+        self._log(response.success, response.message)
         return response
 
     # -- the cycle ------------------------------------------------------------------------------

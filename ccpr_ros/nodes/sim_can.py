@@ -84,8 +84,7 @@ class SimCanNode(CanDriverNode):
         if self._auto_start and self._master.feedback is not None:
             self._auto_start = False
             for action in (self._master.set_home, lambda: self._master.request_enable(True)):
-                ok, message = action()
-                (self.get_logger().info if ok else self.get_logger().error)(message)
+                self._log(*action())
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         force = conversions.vector(msg.wrench.force)
