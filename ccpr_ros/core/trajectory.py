@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -65,6 +66,18 @@ _OVERLOAD_ALONG = 0.25
 # these fractions of v_max before turning (see _ruckig_plan); below it only to rest.
 _BRAKE_FIRST_ABOVE = 0.6
 _BRAKE_TO = (0.5, 0.25, 0.0)
+
+
+_AXES = np.eye(_DOF)
+_LOCAL = threading.local()
+
+
+def _ruckig() -> Ruckig:
+    """One ruckig calculator per thread (it keeps scratch memory; building one costs ~25 us)."""
+    otg = getattr(_LOCAL, 'otg', None)
+    if otg is None:
+        otg = _LOCAL.otg = Ruckig(_DOF)
+    return otg
 
 
 class TrajectoryError(CcprError, ValueError):
@@ -311,16 +324,26 @@ class _Turned:
         return self.origin + b @ np.asarray(x), b @ np.asarray(v), b @ np.asarray(a)
 
 
+def _norm(vector: np.ndarray) -> float:
+    # math on three floats: np.linalg.norm costs ~5 us a call, which adds up over 27 plans.
+    x, y, z = vector
+    return math.sqrt(x * x + y * y + z * z)
+
+
 def _turned_basis(first: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
     """Orthonormal rows: ``first`` normalised, then Gram-Schmidt of ``others``, then fill-up."""
-    rows = [first / np.linalg.norm(first)]
-    for vector in [*others, *np.eye(_DOF)]:
-        if len(rows) == _DOF:
-            break
-        rest = vector - sum(float(vector @ r) * r for r in rows)
-        norm = float(np.linalg.norm(rest))
-        if norm > 1e-9 * max(float(np.linalg.norm(vector)), _TINY):
-            rows.append(rest / norm)
+    rows: list[tuple[float, float, float]] = []
+    for vector in [first, *others, *_AXES]:
+        x, y, z = (float(c) for c in vector)
+        size = math.sqrt(x * x + y * y + z * z)
+        for a, b, c in rows:
+            dot = x * a + y * b + z * c
+            x, y, z = x - dot * a, y - dot * b, z - dot * c
+        norm = math.sqrt(x * x + y * y + z * z)
+        if norm > 1e-9 * max(size, _TINY):
+            rows.append((x / norm, y / norm, z / norm))
+            if len(rows) == _DOF:
+                break
     return np.array(rows)
 
 
@@ -378,12 +401,12 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
     """
     v_max, a_max = limits.max_speed, limits.max_acceleration
     jerk_free = limits.max_jerk == 0.0
-    if target is not None and np.linalg.norm(target - position) > _TINY:
+    if target is not None and _norm(target - position) > _TINY:
         first = target - position
-    elif np.linalg.norm(velocity) > _TINY:
+    elif _norm(velocity) > _TINY:
         first = velocity
     else:
-        first = acceleration if np.linalg.norm(acceleration) > _TINY else np.array([1., 0., 0.])
+        first = acceleration if _norm(acceleration) > _TINY else _AXES[0]
     basis = _turned_basis(first, [velocity] if jerk_free else [velocity, acceleration])
     origin = target if target is not None else position
     x = basis @ (position - origin)
@@ -409,7 +432,7 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
     inp.enabled = [True, *cross_active[1:].tolist()]
     if target is None:
         inp.control_interface = ControlInterface.Velocity
-    otg = Ruckig(_DOF)
+    otg = _ruckig()
     best: Trajectory | None = None
     scratch = Trajectory(_DOF)
     failure = ''
@@ -453,7 +476,7 @@ class _Brake:
     """Straight deceleration at ``a_max`` against the velocity, from ``speed`` to ``final``."""
 
     def __init__(self, position: np.ndarray, velocity: np.ndarray, a_max: float, final: float):
-        self.speed = float(np.linalg.norm(velocity))
+        self.speed = _norm(velocity)
         self.unit = velocity / self.speed
         self.start = position.copy()
         self.a_max = a_max
@@ -495,7 +518,7 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
     a speed limit lowered below the current speed is met.
     """
     v_max, a_max = limits.max_speed, limits.max_acceleration
-    speed = float(np.linalg.norm(velocity))
+    speed = _norm(velocity)
     overloaded = speed > v_max * (1.0 + 1e-9)
     candidates = []
     if not (overloaded and limits.max_jerk == 0.0):
@@ -526,13 +549,12 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
 def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
           target: np.ndarray | None, limits: TrajectoryLimits):
     """Choose the plan: hold, the paper's straight trapezoid from rest, or ruckig."""
-    at_rest = float(np.linalg.norm(velocity)) == 0.0 and (
-        limits.max_jerk == 0.0 or float(np.linalg.norm(acceleration)) == 0.0)
+    at_rest = not velocity.any() and (limits.max_jerk == 0.0 or not acceleration.any())
     if target is None:
         if at_rest:
             return _Hold(position)
         return _ruckig_plan(position, velocity, acceleration, None, limits)
-    if at_rest and float(np.linalg.norm(target - position)) == 0.0:
+    if at_rest and np.array_equal(target, position):
         return _Hold(target)
     if at_rest and limits.max_jerk == 0.0:
         return _Line(TrapezoidalMove(position, target, limits.max_speed,
