@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Compiled (numba ``@njit(cache=True)``) kernels of the plant models and the closed loop.
+"""Compiled (numba ``@njit(cache=True, error_model='numpy')``) kernels of the plant models and the closed loop.
 
 Nothing here is public API: :mod:`ccpr_ros.core.plants` and :mod:`ccpr_ros.core.simulation` wrap
 it. The readable physics lives in :func:`ccpr_ros.core.plants.elastic_derivative_numpy` and
@@ -59,7 +59,7 @@ FK_MAX_ITER = 50
 
 # --------------------------------------------------------------------------- small linear algebra
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def solve_inplace(a, b, n):
     """Solve ``a x = b`` for the leading ``n x n`` block by Gaussian elimination with partial
     pivoting; ``b`` is overwritten with ``x``, ``a`` is destroyed. Returns False if singular."""
@@ -94,7 +94,7 @@ def solve_inplace(a, b, n):
     return True
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, error_model='numpy', inline='always')
 def _inv3_sym(m00, m01, m02, m11, m12, m22):
     """Inverse of a symmetric 3x3 matrix by cofactors, as its six distinct entries."""
     c00 = m11 * m22 - m12 * m12
@@ -105,7 +105,7 @@ def _inv3_sym(m00, m01, m02, m11, m12, m22):
             (m01 * m02 - m00 * m12) * inv, (m00 * m11 - m01 * m01) * inv)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, error_model='numpy', inline='always')
 def _solve4_flat(ws, a0, b0):
     """Solve the 4x4 system stored row-major at ``ws[a0:a0 + 16]`` with right-hand side
     ``ws[b0:b0 + 4]`` (overwritten by the solution); partial pivoting, no allocation."""
@@ -138,7 +138,7 @@ def _solve4_flat(ws, a0, b0):
 
 # --------------------------------------------------------------------------- actuator
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def saturate(u_in, theta_dot, par, u_out, sat):
     """Clip voltages to the drive's window; ``sat[i]`` is True exactly where clipping happened.
 
@@ -171,7 +171,7 @@ def saturate(u_in, theta_dot, par, u_out, sat):
 
 # --------------------------------------------------------------------------- elastic plant
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def elastic_rates(y, u, f, par, locked, dy, tension, slack):
     """Derivative of the elastic model; also fills ``tension`` (4) [N] and ``slack`` (4).
 
@@ -229,25 +229,36 @@ def elastic_rates(y, u, f, par, locked, dy, tension, slack):
 
 # --------------------------------------------------------------------------- paper plant
 
-@njit(cache=True)
-def fk_gauss_newton(target, t0, par, p):
-    """Least-squares carrier position for four rope lengths ``target[t0:t0 + 4]``; ``p`` is the warm start
-    and receives the solution. Returns the RMS length mismatch [m] at the solution.
+@njit(cache=True, error_model='numpy')
+def fk_gauss_newton(target, t0, par, p, ws):
+    """Least-squares carrier position for four rope lengths ``target[t0:t0 + 4]``; ``p`` is the
+    warm start and receives the solution. Returns the RMS length mismatch [m].
 
-    Same iteration and tolerance as :func:`ccpr_ros.core.kinematics.forward_kinematics`.
+    Same iteration and tolerance as :func:`ccpr_ros.core.kinematics.forward_kinematics`. The
+    last iteration's rope directions, lengths and ``(C^T C)^-1`` are left in ``ws`` (offsets
+    ``_W_C``, ``_W_LEN``, ``_W_INV``) for the caller: they belong to the point before the final
+    step, which is shorter than the tolerance (1e-12 m; in practice about 1e-15 m).
     """
+    acc = 0.0
     for _ in range(FK_MAX_ITER):
         m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         g0 = g1 = g2 = 0.0
+        acc = 0.0
         for i in range(4):
             dx = p[0] - par[I_ANCHORS + 3 * i]
             dyy = p[1] - par[I_ANCHORS + 3 * i + 1]
             dz = p[2] - par[I_ANCHORS + 3 * i + 2]
             length = max(math.sqrt(dx * dx + dyy * dyy + dz * dz), _MIN_LENGTH)
-            ux = dx / length
-            uy = dyy / length
-            uz = dz / length
+            inv_l = 1.0 / length
+            ux = dx * inv_l
+            uy = dyy * inv_l
+            uz = dz * inv_l
+            ws[_W_LEN + i] = length
+            ws[_W_C + 3 * i] = ux
+            ws[_W_C + 3 * i + 1] = uy
+            ws[_W_C + 3 * i + 2] = uz
             res = length - target[t0 + i]
+            acc += res * res
             m00 += ux * ux
             m01 += ux * uy
             m02 += ux * uz
@@ -264,15 +275,16 @@ def fk_gauss_newton(target, t0, par, p):
         p[0] -= s0
         p[1] -= s1
         p[2] -= s2
+        ws[_W_INV] = i00
+        ws[_W_INV + 1] = i01
+        ws[_W_INV + 2] = i02
+        ws[_W_INV + 3] = i11
+        ws[_W_INV + 4] = i12
+        ws[_W_INV + 5] = i22
         if max(abs(s0), abs(s1), abs(s2)) < FK_TOL:
             break
-    acc = 0.0
-    for i in range(4):
-        dx = p[0] - par[I_ANCHORS + 3 * i]
-        dyy = p[1] - par[I_ANCHORS + 3 * i + 1]
-        dz = p[2] - par[I_ANCHORS + 3 * i + 2]
-        res = math.sqrt(dx * dx + dyy * dyy + dz * dz) - target[t0 + i]
-        acc += res * res
+    # At the least-squares point the residual is orthogonal to the step, so the residual before
+    # a sub-tolerance step equals the one after it to second order.
     return math.sqrt(acc / 4.0)
 
 
@@ -284,10 +296,11 @@ _W_A = 28  # 16: system matrix
 _W_B = 44  # 4: right-hand side, then phi_dd
 _W_Q = 48  # 4: J_dot p_dot
 _W_T = 52  # 4: FK target lengths
-N_WORK = 56
+_W_INV = 56  # 6: (C^T C)^-1 entries 00, 01, 02, 11, 12, 22
+N_WORK = 62
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     """Derivative of the paper's model (eq. 19 with paper_model.md section 1.7 A).
 
@@ -300,27 +313,13 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     mass = par[I_MASS]
     for i in range(4):
         ws[_W_T + i] = r * y[i]
-    fkres = fk_gauss_newton(ws, _W_T, par, guess)
-    m00 = m01 = m02 = m11 = m12 = m22 = 0.0
-    for i in range(4):
-        dx = guess[0] - par[I_ANCHORS + 3 * i]
-        dyy = guess[1] - par[I_ANCHORS + 3 * i + 1]
-        dz = guess[2] - par[I_ANCHORS + 3 * i + 2]
-        length = max(math.sqrt(dx * dx + dyy * dyy + dz * dz), _MIN_LENGTH)
-        ws[_W_LEN + i] = length
-        cx = dx / length
-        cy = dyy / length
-        cz = dz / length
-        ws[_W_C + 3 * i] = cx
-        ws[_W_C + 3 * i + 1] = cy
-        ws[_W_C + 3 * i + 2] = cz
-        m00 += cx * cx
-        m01 += cx * cy
-        m02 += cx * cz
-        m11 += cy * cy
-        m12 += cy * cz
-        m22 += cz * cz
-    i00, i01, i02, i11, i12, i22 = _inv3_sym(m00, m01, m02, m11, m12, m22)
+    fkres = fk_gauss_newton(ws, _W_T, par, guess, ws)  # also leaves C, l, (C^T C)^-1 in ws
+    i00 = ws[_W_INV]
+    i01 = ws[_W_INV + 1]
+    i02 = ws[_W_INV + 2]
+    i11 = ws[_W_INV + 3]
+    i12 = ws[_W_INV + 4]
+    i22 = ws[_W_INV + 5]
     # J+ = (J^T J)^-1 J^T = R (C^T C)^-1 C^T (3 x 4); p_dot = J+ phi_dot
     v0 = v1 = v2 = 0.0
     for i in range(4):
@@ -388,7 +387,7 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
 
 # --------------------------------------------------------------------------- RK4
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def rates(model, y, u, f, par, locked, guess, dy, force, slack, info):
     """One derivative evaluation of either model (used outside the hot loop). Fills ``force``
     (rope force), ``slack`` and, for the paper model, ``info`` = (p_dot, fk residual)."""
@@ -408,7 +407,7 @@ _RK_ROW = (0, 1, 1, 2)
 _RK_W = (1.0, 2.0, 2.0, 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _rk4_elastic(y, u, fgrid, j0, nsteps, par, locked, work, force, slack):
     h = par[I_H]
     n = y.shape[0]
@@ -433,7 +432,7 @@ def _rk4_elastic(y, u, fgrid, j0, nsteps, par, locked, work, force, slack):
             y[i] += h / 6.0 * acc[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _rk4_paper(y, u, fgrid, j0, nsteps, par, locked, guess, work, force, info, ws):
     h = par[I_H]
     n = y.shape[0]
@@ -459,7 +458,7 @@ def _rk4_paper(y, u, fgrid, j0, nsteps, par, locked, guess, work, force, info, w
             y[i] += h / 6.0 * acc[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def integrate(model, y, u, fgrid, j0, nsteps, par, locked, guess, work, force, slack, info):
     """``nsteps`` classical RK4 steps of size ``par[I_H]`` with ``u`` held, in place on ``y``.
 
@@ -476,7 +475,7 @@ def integrate(model, y, u, fgrid, j0, nsteps, par, locked, guess, work, force, s
 
 # --------------------------------------------------------------------------- closed-loop rest
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _elastic_rest_residual(x, par, theta_ref, bias, res):
     """Residual of the held closed-loop rest of the elastic model, ``x = [p(3), theta(4)]``.
 
@@ -503,7 +502,7 @@ def _elastic_rest_residual(x, par, theta_ref, bias, res):
             + par[I_SV + i] * r * t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def elastic_rest(par, theta_ref, bias, p0, y):
     """Rest state of the elastic closed loop; writes ``y`` (14). Returns the Newton residual.
 
@@ -558,7 +557,7 @@ def elastic_rest(par, theta_ref, bias, p0, y):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def paper_rest(par, theta_ref, bias, p0, y, guess):
     """Rest state of the paper's closed loop; writes ``y`` (8) and ``guess`` (3).
 
@@ -574,11 +573,12 @@ def paper_rest(par, theta_ref, bias, p0, y, guess):
     for i in range(4):
         phi[i] = theta_ref[i]
     target = np.empty(4)
+    ws = np.empty(N_WORK)
     change = 0.0
     for _ in range(200):
         for i in range(4):
             target[i] = r * phi[i]
-        fk_gauss_newton(target, 0, par, guess)
+        fk_gauss_newton(target, 0, par, guess, ws)
         change = 0.0
         for i in range(4):
             kp = par[I_KP + i]
@@ -598,13 +598,13 @@ def paper_rest(par, theta_ref, bias, p0, y, guess):
         target[i] = r * phi[i]
         y[i] = phi[i]
         y[4 + i] = 0.0
-    fk_gauss_newton(target, 0, par, guess)
+    fk_gauss_newton(target, 0, par, guess, ws)
     return change
 
 
 # --------------------------------------------------------------------------- closed loop
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
                 out_t, out_p, out_theta, out_dtheta, out_u, out_ucmd, out_sat, out_force,
                 out_slack, out_fkres):
@@ -671,7 +671,7 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
     return rest
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model='numpy', parallel=True)
 def closed_loop_batch(model, pars, nsub, theta_ref, dtheta_ref, uff, ref_index, fgrid, f_index,
                       p0, every, out_t, out_p, out_theta, out_dtheta, out_u, out_ucmd, out_sat,
                       out_force, out_slack, out_fkres, rest):

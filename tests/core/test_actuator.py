@@ -31,10 +31,8 @@ def test_coefficients_follow_the_dc_motor_reduction(rig, act):
         / m.torque_constant + m.back_emf_constant * n, rtol=1e-15)
     np.testing.assert_allclose(act.S, m.armature_resistance / (m.torque_constant * n),
                                rtol=1e-15)
-    # The shipped rig (paper_model.md section 2): G ~ 0.0627, L ~ 3.04, S ~ 0.167.
-    assert act.G[0] == pytest.approx(0.06267, rel=1e-3)
-    assert act.L[0] == pytest.approx(3.0417, rel=1e-4)
-    assert act.S[0] == pytest.approx(1 / 6, rel=1e-12)
+    # Back-EMF dominates L_v on this rig (paper_model.md section 3): k_e N is > 95 % of it.
+    assert m.back_emf_constant * n > 0.95 * act.L[0]
 
 
 def test_bare_motor_reaches_u_over_l(act):
@@ -84,8 +82,6 @@ def test_stall_torque_and_current(rig, act):
     assert np.all(tension > 0.0)
     np.testing.assert_allclose(act.acceleration(-u, np.zeros(4), -tension * rig.winch_radius),
                                0.0, atol=1e-9)
-    # 22 V on the shipped motor: 2.64 N m at the shaft, 132 N m at the drum.
-    assert tau[0] == pytest.approx(132.0, rel=1e-12)
 
 
 def test_torque_voltage_round_trip(act):

@@ -1,0 +1,186 @@
+#!/usr/bin/env python3
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Speed of the compiled plant models and closed loop, against a solve_ivp baseline.
+
+Prints, for both plant models:
+
+* the cost of one RK4 step of the compiled kernel [us];
+* the paper's scenario (4 s, 500 Hz PD, wind on) through :func:`simulate`: wall time and
+  real-time factor;
+* the same closed loop written as a researcher would: ``scipy.integrate.solve_ivp`` (RK45,
+  rtol 1e-6) between the control ticks on the numpy right-hand side, and the speed ratio;
+* a parameter sweep through :func:`simulate_batch` with numba ``prange`` against a
+  multiprocessing pool of single runs (which is faster on this machine);
+* resident memory (``resource.getrusage``).
+
+Goals: RTF >= 200 at 500 Hz and >= 50x faster than solve_ivp. JIT compilation is excluded (one
+warm-up call first; the kernels are cached on disk).
+
+    .venv/bin/python scripts/bench_model.py [--variants 200] [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import resource
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ccpr_ros.core import _kernels as K
+from ccpr_ros.core import kinematics
+from ccpr_ros.core.config import load_rig, Rig
+from ccpr_ros.core.control import PdController
+from ccpr_ros.core.disturbance import disturbance_from_rig
+from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant, pack_params,
+                                  paper_derivative_numpy)
+from ccpr_ros.core.simulation import simulate, simulate_batch
+from ccpr_ros.core.trajectory import TrapezoidalMove
+
+START = np.array([1.8, 0.3, -0.3])
+END = np.array([1.2, 0.9, -0.9])
+DURATION = 4.0
+MODELS = ('paper', 'elastic')
+
+
+def scenario(rig: Rig) -> dict[str, np.ndarray]:
+    move = TrapezoidalMove(START, END, rig.trajectory.max_speed, rig.trajectory.max_acceleration)
+    t = np.arange(int(round(DURATION * rig.control.rate_hz)) + 1) * rig.control.period
+    p, v, _ = move.sample(t)
+    return {'t': t, 'p': p, 'theta': kinematics.winch_angles(p, rig),
+            'dtheta': kinematics.winch_rates(p, v, rig)}
+
+
+def best_of(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def step_cost(rig: Rig, model: str, steps: int = 200_000) -> float:
+    """Microseconds per RK4 step of the compiled kernel (holding still at rest)."""
+    plant = make_plant(model, rig)
+    plant.reset(START)
+    grid = np.zeros((2 * steps + 1, 3))
+
+    def run():
+        K.integrate(plant.model, plant._y, plant._u, grid, 0, steps, plant.par, False,
+                    plant._guess, plant._work, plant._force, plant._slack, plant._info)
+
+    run()
+    return best_of(run, 3) / steps * 1e6
+
+
+def solve_ivp_loop(rig: Rig, model: str, ref: dict[str, np.ndarray], start_y: np.ndarray
+                   ) -> tuple[float, np.ndarray]:
+    """The closed loop with solve_ivp between ticks; returns (wall time, carrier positions)."""
+    pd = PdController.from_rig(rig)
+    wind = disturbance_from_rig(rig)
+    y = start_y.copy()
+    guess = START.copy()
+    out = np.zeros((ref['t'].size, 3))
+    t0 = time.perf_counter()
+    for k, tk in enumerate(ref['t']):
+        if model == 'paper':
+            out[k] = kinematics.forward_kinematics(y[:4], rig, guess=guess).position
+            guess = out[k]
+        else:
+            out[k] = y[8:11]
+        u, _ = pd.command(ref['theta'][k], ref['dtheta'][k], y[:4], y[4:8])
+        if model == 'paper':
+            def rhs(t, yy):
+                return paper_derivative_numpy(yy, u, wind.force(t), rig, guess=guess)[0]
+        else:
+            def rhs(t, yy):
+                return elastic_derivative_numpy(yy, u, wind.force(t), rig)[0]
+        sol = solve_ivp(rhs, (tk, tk + rig.control.period), y, method='RK45', rtol=1e-6)
+        y = sol.y[:, -1]
+    return time.perf_counter() - t0, out
+
+
+def start_state(rig: Rig, model: str, ref: dict[str, np.ndarray]) -> np.ndarray:
+    """The closed loop's own rest state (what :func:`simulate` starts from)."""
+    par = pack_params(rig)
+    bias = par[K.I_KD:K.I_KD + 4] * ref['dtheta'][0]
+    if model == 'paper':
+        y = np.zeros(8)
+        K.paper_rest(par, ref['theta'][0], bias, START, y, START.copy())
+    else:
+        y = np.zeros(14)
+        K.elastic_rest(par, ref['theta'][0], bias, START, y)
+    return y
+
+
+def _pool_job(args):
+    rig, model, ref = args
+    sim = simulate(rig, model, ref['t'], ref['theta'], ref['dtheta'], None,
+                   disturbance_from_rig(rig), START)
+    return float(np.max(np.linalg.norm(sim.p - ref['p'], axis=1)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--variants', type=int, default=200, help='sweep size')
+    parser.add_argument('--repeat', type=int, default=5, help='timing repeats (best of)')
+    args = parser.parse_args()
+
+    rig = load_rig(overrides={'disturbance.wind.enabled': True})
+    ref = scenario(rig)
+    wind = disturbance_from_rig(rig)
+    sim_time = float(ref['t'][-1])
+    ticks = ref['t'].size
+    nsub = int(round(rig.control.period / rig.plant.step))
+    print(f'paper scenario: {sim_time:.1f} s, {rig.control.rate_hz:.0f} Hz PD ({ticks} ticks), '
+          f'RK4 h = {rig.plant.step * 1e3:.2f} ms ({nsub} steps/tick), wind on')
+    print(f'{"model":8s} {"us/RK4 step":>12s} {"sim [ms]":>9s} {"RTF":>8s} '
+          f'{"solve_ivp [s]":>14s} {"RTF":>6s} {"speed-up":>9s} {"|dp| max [m]":>13s}')
+    for model in MODELS:
+        us = step_cost(rig, model)
+        sim = simulate(rig, model, ref['t'], ref['theta'], ref['dtheta'], None, wind, START)
+
+        def run(model=model):
+            simulate(rig, model, ref['t'], ref['theta'], ref['dtheta'], None, wind, START)
+
+        wall = best_of(run, args.repeat)
+        ivp_wall, ivp_p = solve_ivp_loop(rig, model, ref, start_state(rig, model, ref))
+        diff = np.max(np.abs(ivp_p - sim.p))
+        print(f'{model:8s} {us:12.3f} {wall * 1e3:9.2f} {sim_time / wall:8.0f} '
+              f'{ivp_wall:14.2f} {sim_time / ivp_wall:6.2f} {ivp_wall / wall:8.0f}x '
+              f'{diff:13.2e}')
+    print('  (|dp| max: solve_ivp vs compiled carrier path; the elastic 5 kg carrier flies on '
+          'slack ropes under the 260 N wind, a chaotic motion, so there it differs by cm)')
+
+    n = args.variants
+    masses = np.linspace(3.0, 20.0, n)
+    rigs = [rig.replace({'carrier.mass': float(m)}) for m in masses]
+    print(f'\nsweep: {n} variants of carrier.mass, the same {sim_time:.0f} s scenario')
+    for model in MODELS:
+        simulate_batch(rigs[:2], model, ref['t'], ref['theta'], ref['dtheta'], None, wind,
+                       START, record_every=ticks)  # warm-up (JIT)
+        t_prange = best_of(lambda: simulate_batch(rigs, model, ref['t'], ref['theta'],
+                                                  ref['dtheta'], None, wind, START,
+                                                  record_every=10), 1)
+        t_serial = best_of(lambda: simulate_batch(rigs, model, ref['t'], ref['theta'],
+                                                  ref['dtheta'], None, wind, START,
+                                                  record_every=10, parallel=False), 1)
+        ctx = multiprocessing.get_context('forkserver')
+        with ctx.Pool(2) as pool:
+            pool.map(_pool_job, [(rigs[0], model, ref)] * 2)  # load the cached kernels
+            t0 = time.perf_counter()
+            pool.map(_pool_job, [(r, model, ref) for r in rigs], chunksize=8)
+            t_pool = time.perf_counter() - t0
+        print(f'  {model:8s} prange {t_prange:6.2f} s ({t_prange / n * 1e3:5.2f} ms/run)   '
+              f'serial {t_serial:6.2f} s   multiprocessing pool(2) {t_pool:6.2f} s   '
+              f'-> {"prange" if t_prange < t_pool else "pool"} is faster')
+
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f'\nresident memory (max RSS of this process): {rss:.0f} MiB')
+
+
+if __name__ == '__main__':
+    main()
