@@ -347,6 +347,9 @@ class EmulatedRig:
         self.actuator = ActuatorModel.from_rig(rig)
         self.plant = make_plant(plant_model or rig.plant.model, rig)
         start = settings.home_position if start_position is None else start_position
+        # one step now compiles the plant's kernels, so the first SYNC is answered in time
+        self.plant.reset(np.asarray(start, dtype=float))
+        self.plant.step(self.plant.hold_voltage, self.period, None)
         self.plant.reset(np.asarray(start, dtype=float))
         self.theta_zero = self.plant.state.theta.copy()  # encoders read 0 at power-on
         self.force = force
