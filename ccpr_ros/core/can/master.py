@@ -254,7 +254,9 @@ class CanMaster:
             self.home_message = str(exc)
         self._feedback: Feedback | None = None
         self._monitoring = False
-        self.last_rpdo_send: float | None = None  # perf_counter of the last RPDO (bench)
+        self.last_rpdo_send: float | None = None  # time.monotonic() of the last RPDO sent
+        self.last_sync_send: float | None = None  # time.monotonic() of the last SYNC sent
+        self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
 
     # ------------------------------------------------------------------ boot
     @property
@@ -694,7 +696,7 @@ class CanMaster:
                 self._trip(None, Cause.WATCHDOG, f'no {stream} for '
                            f'{age if np.isfinite(age) else now - started:.3f} s (timeout '
                            f'{self.settings.command_timeout:g} s)', now)
-            if not self._active and now - started > ENABLE_TIMEOUT:
+            elif not self._active and now - started > ENABLE_TIMEOUT:
                 stuck = [f'{d.node_id}: {d.state.value if d.state else "unknown"}'
                          for d in self.drives if d.state is not State.OPERATION_ENABLED]
                 self._trip(None, Cause.ENABLE, f'not all drives reached Operation Enabled '
@@ -789,9 +791,11 @@ class CanMaster:
                 continue
             self._frames_out += 1
             if k == 0:
-                self.last_rpdo_send = time.perf_counter()
+                self.last_rpdo_send = time.monotonic()
+                self.last_rpdo_command_time = self._command_time if self._active else None
             if msg.arbitration_id == SYNC_ID:
                 self._sync_no += 1
+                self.last_sync_send = time.monotonic()
 
     def _check_setpoint_jump(self, now: float) -> None:
         if self.mode is Mode.CST or self._setpoint is None or self.offsets is None:
