@@ -59,9 +59,10 @@ _TINY = 1e-12  # [m, m/s, m/s^2] a state component below this counts as zero (ro
 # the plan also has to turn the carrier; the fastest of the 3 x 3 combinations wins. A finer grid
 # gained < 1 % in plan duration over random re-plans.
 _ALONG_SHARES = (0.85, 0.6, 0.35)
-# Least squared share of the along-track axis when the current state alone needs more than the
-# whole budget (a speed limit lowered live, or a sharp turn under a jerk limit).
-_OVERLOAD_ALONG = 0.25
+# Relative slack before a state counts as beyond the limits (rounding of |v| at cruise).
+_OVERLOAD_TOL = 1e-9
+# A waiting goal (jerk limit only) is tried again every this many update() steps.
+_RETRY_STEPS = 5
 # With unlimited jerk and a speed above this fraction of v_max, also try braking straight to
 # these fractions of v_max before turning (see _ruckig_plan); below it only to rest.
 _BRAKE_FIRST_ABOVE = 0.6
@@ -309,18 +310,23 @@ class _Turned:
     """A ruckig trajectory computed in a turned frame: ``world = origin + basis.T @ local``."""
 
     def __init__(self, trajectory: Trajectory, basis: np.ndarray, origin: np.ndarray,
-                 end: np.ndarray):
+                 target: np.ndarray | None):
         self.trajectory = trajectory
         self.basis = basis
         self.origin = origin
         self.duration = float(trajectory.duration)
-        self.end = end
+        x, v, a = (np.asarray(q) for q in trajectory.at_time(self.duration))
+        # A plan to a target ends on it exactly, at rest; a speed change ends where ruckig says.
+        if target is not None:
+            self.end, self._final = target.copy(), (np.zeros(_DOF), np.zeros(_DOF))
+        else:
+            self.end, self._final = origin + basis.T @ x, (basis.T @ v, basis.T @ a)
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if t >= self.duration:
-            return self.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
-        x, v, a = self.trajectory.at_time(max(float(t), 0.0))
         b = self.basis.T
+        if t >= self.duration:
+            return self.end.copy(), self._final[0].copy(), self._final[1].copy()
+        x, v, a = self.trajectory.at_time(max(float(t), 0.0))
         return self.origin + b @ np.asarray(x), b @ np.asarray(v), b @ np.asarray(a)
 
 
@@ -352,21 +358,13 @@ def _shares(base: np.ndarray, along: float, cross_active: np.ndarray) -> np.ndar
 
     Every axis first gets ``base`` (what its current state needs); what remains of
     ``sum(w^2) = 1`` goes to axis 0 with the fraction ``along`` and to the active cross axes
-    with the rest, evenly. ``base`` beyond the ball is scaled back onto it (the state is already
-    outside the limits; ruckig then brakes to them).
+    with the rest, evenly. A ``base`` beyond the ball is returned as it is (callers check).
     """
     # Plain floats: three axes, called ~30 times per plan, numpy overhead would dominate.
     squares = [float(x) * float(x) for x in base]
-    total = sum(squares)
-    if total >= 1.0:
-        squares = [q / total for q in squares]
-        if total > 1.0 + 1e-9 and squares[0] < _OVERLOAD_ALONG:
-            # Keep the along-track axis moving (else the plan could take hours); the cross axes
-            # then start beyond their bounds and ruckig brakes them.
-            scale = (1.0 - _OVERLOAD_ALONG) / max(sum(squares[1:]), _TINY)
-            squares = [_OVERLOAD_ALONG] + [q * scale for q in squares[1:]]
+    rest = 1.0 - sum(squares)
+    if rest <= 0.0:
         return np.sqrt(squares)
-    rest = 1.0 - total
     active = [bool(x) for x in cross_active]
     n_cross = sum(active)
     if n_cross == 0:
@@ -376,6 +374,10 @@ def _shares(base: np.ndarray, along: float, cross_active: np.ndarray) -> np.ndar
         if active[i]:
             squares[i] += (1.0 - along) * rest / n_cross
     return np.sqrt(squares)
+
+
+def _beyond_ball(w: np.ndarray) -> bool:
+    return float(w @ w) > 1.0 + _OVERLOAD_TOL
 
 
 def _jerk_limited_speed(v: np.ndarray, a: np.ndarray, jerk: np.ndarray) -> np.ndarray:
@@ -390,14 +392,22 @@ def _jerk_limited_speed(v: np.ndarray, a: np.ndarray, jerk: np.ndarray) -> np.nd
     return np.where(v * a >= 0.0, speed + carry, np.maximum(speed, carry - speed))
 
 
+_OVERLOADED = 'the current state needs more than the path limits allow'
+
+
 def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-              target: np.ndarray | None, limits: TrajectoryLimits) -> _Turned | str:
-    """Time-optimal plan to ``target`` at rest (or, for ``target=None``, to rest anywhere).
+              target: np.ndarray | None, limits: TrajectoryLimits, final_speed: float = 0.0,
+              over_limits: bool = False) -> _Turned | str:
+    """Time-optimal plan to ``target`` at rest, or (``target=None``) to ``final_speed``.
 
     Made in a frame turned to the motion, with per-axis limits from :func:`_shares` so that the
     norms of velocity, acceleration and jerk stay within the path limits (module docstring).
+    Without a target the plan changes speed along the current velocity (ruckig's velocity
+    interface). A box that cannot contain the current state (its needs lie beyond the ball)
+    is skipped, unless ``over_limits``: then the box grows to contain the state, so ruckig
+    needs no braking phase and the path speed exceeds v_max only by what the state carries.
 
-    :returns: the plan, or ruckig's complaint if no candidate box gave one.
+    :returns: the plan, or why there is none (:data:`_OVERLOADED` or ruckig's complaint).
     """
     v_max, a_max = limits.max_speed, limits.max_acceleration
     jerk_free = limits.max_jerk == 0.0
@@ -424,7 +434,7 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
     inp.current_velocity = v.tolist()
     inp.current_acceleration = a.tolist()
     inp.target_position = [0.0] * _DOF
-    inp.target_velocity = [0.0] * _DOF
+    inp.target_velocity = [final_speed if target is None else 0.0, 0.0, 0.0]
     inp.target_acceleration = [0.0] * _DOF
     inp.synchronization = Synchronization.Time
     # Axes with nothing to do get no budget; ruckig refuses zero limits on the velocity
@@ -437,18 +447,24 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
     scratch = Trajectory(_DOF)
     failure = ''
 
-    def velocity_boxes(need: np.ndarray) -> list[np.ndarray]:
-        return [_shares(need / v_max, share, cross_active) for share in along_shares]
+    def fit(box: np.ndarray, need: np.ndarray) -> np.ndarray | None:
+        if not _beyond_ball(need):
+            return box
+        return np.maximum(box, need) if over_limits else None
 
-    if jerk_free:
-        jerk = np.full(_DOF, math.inf)
-        boxes = velocity_boxes(np.abs(v))
     for acc_share in along_shares:
-        c = _shares(np.abs(a) / a_max, acc_share, cross_active)
-        if not jerk_free:
-            jerk = limits.max_jerk * c
-            boxes = velocity_boxes(_jerk_limited_speed(v, a, jerk))
-        for w in boxes:
+        a_need = np.abs(a) / a_max
+        c = fit(_shares(a_need, acc_share, cross_active), a_need)
+        if c is None:
+            failure = _OVERLOADED
+            continue
+        jerk = np.full(_DOF, math.inf) if jerk_free else limits.max_jerk * c
+        v_need = (np.abs(v) if jerk_free else _jerk_limited_speed(v, a, jerk)) / v_max
+        for vel_share in along_shares:
+            w = fit(_shares(v_need, vel_share, cross_active), v_need)
+            if w is None:
+                failure = _OVERLOADED
+                continue
             inp.max_velocity = (v_max * w).tolist()
             inp.max_acceleration = (a_max * c).tolist()
             inp.max_jerk = jerk.tolist()
@@ -464,12 +480,7 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
                 best, scratch = scratch, Trajectory(_DOF)
     if best is None:
         return failure or 'no candidate'
-    if target is None:
-        x_end = np.asarray(best.at_time(best.duration)[0])
-        end = origin + basis.T @ x_end
-    else:
-        end = target.copy()
-    return _Turned(best, basis, origin, end)
+    return _Turned(best, basis, origin, target)
 
 
 class _Brake:
@@ -482,6 +493,7 @@ class _Brake:
         self.a_max = a_max
         self.duration = (self.speed - final) / a_max
         self.end, self.end_velocity, _ = self._at(self.duration)
+        self.end_acceleration = np.zeros(_DOF)
 
     def _at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s = self.speed * t - 0.5 * self.a_max * t * t
@@ -506,44 +518,77 @@ class _Chain:
         return self.second.sample(t - self.first.duration)
 
 
+class _Deferred(Exception):
+    """No plan within the limits from this state yet (jerk-limited only); try again later."""
+
+
 def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
                  target: np.ndarray | None, limits: TrajectoryLimits) -> Any:
-    """Plan from a moving state: a turned-box ruckig plan, maybe after a straight brake.
+    """Plan from a moving state: a turned-box ruckig plan, maybe after slowing down straight.
 
     At high speed the current velocity takes most of the ball, so a box that contains it leaves
     the along-track axis little room when the goal lies to the side, and the plan would crawl.
-    With unlimited jerk the planner therefore also tries braking straight (at a_max, against
-    the velocity) to a lower speed first and planning from there, and keeps the fastest
-    candidate. Braking lowers the speed, so every candidate keeps |v| <= v_max; this is also how
-    a speed limit lowered below the current speed is met.
+    The planner therefore also tries slowing down along the velocity first (to half, a quarter
+    or zero of v_max; with unlimited jerk a straight brake at a_max, else a jerk-limited ruckig
+    speed change) and planning the turn from there, and keeps the fastest candidate. Slowing
+    down lowers the speed, so every candidate keeps the limits; this is also how a speed limit
+    lowered below the current speed is met.
+
+    A stop (``target=None``) is planned at once and may carry a jerk-limited state a little
+    past the limits (see :func:`_box_plan`, ``over_limits``).
+
+    :raises _Deferred: when jerk is limited and no candidate holds the limits from this state.
+    :raises TrajectoryError: when ruckig fails otherwise.
     """
     v_max, a_max = limits.max_speed, limits.max_acceleration
+    jerk_free = limits.max_jerk == 0.0
+    if target is None:
+        stop = _box_plan(position, velocity, acceleration, None, limits, over_limits=True)
+        if isinstance(stop, str):
+            raise TrajectoryError(f'ruckig found no stop from v={velocity.tolist()}, '
+                                  f'a={acceleration.tolist()} with {limits}: {stop}')
+        return stop
     speed = _norm(velocity)
-    overloaded = speed > v_max * (1.0 + 1e-9)
+    overloaded = speed > v_max * (1.0 + _OVERLOAD_TOL)
     candidates = []
-    if not (overloaded and limits.max_jerk == 0.0):
+    direct = _OVERLOADED
+    if not (overloaded and jerk_free):
         direct = _box_plan(position, velocity, acceleration, target, limits)
         if not isinstance(direct, str):
             candidates.append(direct)
-    else:
-        direct = 'the current speed exceeds max_speed'
-    if limits.max_jerk == 0.0 and target is not None:
-        # Stopping first and going straight costs no ruckig call: always a candidate.
-        fast = overloaded or speed > _BRAKE_FIRST_ABOVE * v_max
-        for fraction in _BRAKE_TO if fast else (0.0,):
-            brake = _Brake(position, velocity, a_max, fraction * v_max)
-            if fraction == 0.0:
-                rest = _plan(brake.end, np.zeros(_DOF), np.zeros(_DOF), target, limits)
-            else:
-                rest = _box_plan(brake.end, brake.end_velocity, np.zeros(_DOF), target, limits)
-            if not isinstance(rest, str):
-                candidates.append(_Chain(brake, rest))
-    if not candidates:
-        raise TrajectoryError(
-            f'ruckig found no trajectory from p={position.tolist()}, v={velocity.tolist()}, '
-            f'a={acceleration.tolist()} to {None if target is None else target.tolist()} '
-            f'with {limits}: {direct}')
-    return min(candidates, key=lambda plan: plan.duration)
+    fast = overloaded or speed > _BRAKE_FIRST_ABOVE * v_max or not candidates
+    # Stopping first and going straight costs no ruckig call without a jerk limit: always tried.
+    fractions = _BRAKE_TO if fast else ((0.0,) if jerk_free else ())
+    for fraction in fractions:
+        final = fraction * v_max
+        if jerk_free:
+            first: Any = _Brake(position, velocity, a_max, final)
+            end_velocity, end_acceleration = first.end_velocity, first.end_acceleration
+        else:
+            if speed <= final:
+                continue
+            # Already too fast (a speed limit lowered live): slow down even if the state's
+            # acceleration carries it a little further first; waiting would keep the old speed.
+            first = _box_plan(position, velocity, acceleration, None, limits, final_speed=final,
+                              over_limits=overloaded)
+            if isinstance(first, str):
+                continue
+            _, end_velocity, end_acceleration = first.sample(first.duration)
+        if fraction == 0.0 or not end_velocity.any():
+            end_velocity = np.zeros(_DOF)
+        if jerk_free and not end_velocity.any():
+            rest: Any = _Line(TrapezoidalMove(first.end, target, v_max, a_max))
+        else:
+            rest = _box_plan(first.end, end_velocity, end_acceleration, target, limits)
+        if not isinstance(rest, str):
+            candidates.append(_Chain(first, rest))
+    if candidates:
+        return min(candidates, key=lambda plan: plan.duration)
+    if direct == _OVERLOADED and not jerk_free:
+        raise _Deferred(direct)
+    raise TrajectoryError(
+        f'ruckig found no trajectory from p={position.tolist()}, v={velocity.tolist()}, '
+        f'a={acceleration.tolist()} to {target.tolist()} with {limits}: {direct}')
 
 
 def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
@@ -573,6 +618,11 @@ class OnlinePlanner:
     ruckig trajectory whose path speed, acceleration and jerk stay within ``limits`` (module
     docstring). Every plan ends at rest; the reference then holds still until the next goal.
 
+    With a jerk limit, a goal that arrives while the current state cannot turn within the
+    limits (its acceleration still carries it too fast) waits: the current plan goes on and
+    the goal is planned again every few steps, at the latest when the current plan has come
+    to rest. With unlimited jerk a goal is always planned at once.
+
     :param dt: time step of :meth:`update` [s] (the control period), > 0.
     :param limits: path limits; ``max_jerk == 0`` means unlimited jerk (trapezoidal profiles).
     :param start_position: where the reference starts, at rest (3,) [m]; use the measured
@@ -584,6 +634,8 @@ class OnlinePlanner:
         self._dt = _number('dt', dt)
         self._limits = check_limits(limits)
         self._target: np.ndarray | None = None
+        self._pending: np.ndarray | None = None
+        self._since_retry = 0
         self.reset(start_position)
 
     # -- state ---------------------------------------------------------------------------------
@@ -611,7 +663,12 @@ class OnlinePlanner:
     @property
     def done(self) -> bool:
         """True while holding still (goal reached, stop complete, or nothing to do)."""
-        return isinstance(self._segment, _Hold)
+        return isinstance(self._segment, _Hold) and self._pending is None
+
+    @property
+    def waiting(self) -> bool:
+        """True while a goal waits for a state it can be planned from (jerk limit only)."""
+        return self._pending is not None
 
     @property
     def stopping(self) -> bool:
@@ -620,7 +677,10 @@ class OnlinePlanner:
 
     @property
     def time_to_go(self) -> float:
-        """Time until the current plan comes to rest [s]; 0 while holding."""
+        """Time until the current plan comes to rest [s]; 0 while holding.
+
+        While a goal is :attr:`waiting` this is the time left on the plan still followed.
+        """
         return max(self._segment.duration - self._t, 0.0)
 
     @property
@@ -640,6 +700,7 @@ class OnlinePlanner:
         p = _vector3('position', position)
         self._p, self._v, self._a = p, np.zeros(_DOF), np.zeros(_DOF)
         self._target = None
+        self._pending = None
         self._stopping = False
         self._hold(p)
         return self.state
@@ -647,14 +708,19 @@ class OnlinePlanner:
     def set_target(self, target: Any) -> float:
         """Plan from the current reference to ``target`` (3,) [m], arriving at rest.
 
-        :returns: the planned duration [s].
+        :returns: the planned duration [s]; for a goal that has to wait (:attr:`waiting`), an
+            estimate: the time left on the current plan plus a straight move from its end.
         :raises TrajectoryError: for a non-finite target or one not of shape (3,).
         """
         goal = _vector3('target', target)
-        self._replan(goal)
+        planned = self._replan(goal)
         self._target = goal
         self._stopping = False
-        return self._segment.duration
+        if planned:
+            return self._segment.duration
+        return self.time_to_go + TrapezoidalMove(
+            self._segment.end, goal, self._limits.max_speed, self._limits.max_acceleration
+        ).duration
 
     def stop(self) -> float:
         """Brake within the limits to rest and hold where the reference comes to rest.
@@ -664,6 +730,7 @@ class OnlinePlanner:
 
         :returns: the time to rest [s].
         """
+        self._pending = None
         self._replan(None)
         self._target = None
         self._stopping = True
@@ -673,17 +740,21 @@ class OnlinePlanner:
         """Change the limits live; a plan under way is re-planned from the current state.
 
         If the reference moves faster than a lowered speed limit, the new plan first brakes
-        each axis to its new bound (ruckig's braking phase) at the new acceleration limit.
+        straight to the new limit at the new acceleration limit (with a jerk limit: ruckig's
+        braking phase, or the goal waits).
         """
         self._limits = check_limits(limits)
-        if not self.done:
+        if self._pending is not None:
+            self._replan(self._pending)
+        elif not self.done:
             self._replan(None if self._stopping else self._target)
 
     def update(self) -> ReferenceState:
         """Advance the reference by one ``dt`` and return it.
 
         The returned state is the plan at the new time; once the plan's duration has passed it
-        is the plan's end point exactly, at rest, with ``done`` true.
+        is the plan's end point exactly, at rest, with ``done`` true (unless a waiting goal
+        is planned from there).
         """
         self._t += self._dt
         p, v, a = self._segment.sample(self._t)
@@ -691,6 +762,10 @@ class OnlinePlanner:
             self._hold(self._segment.end)
             p, v, a = self._segment.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
         self._p, self._v, self._a = p, v, a
+        if self._pending is not None:
+            self._since_retry += 1
+            if isinstance(self._segment, _Hold) or self._since_retry >= _RETRY_STEPS:
+                self._replan(self._pending)
         return self.state
 
     def preview(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -714,9 +789,16 @@ class OnlinePlanner:
         self._segment = _Hold(position)
         self._t = 0.0
 
-    def _replan(self, target: np.ndarray | None) -> None:
-        self._segment = _plan(self._p, self._v, self._a, target, self._limits)
+    def _replan(self, target: np.ndarray | None) -> bool:
+        """Plan from the current state; a goal that cannot be planned yet becomes pending."""
+        try:
+            self._segment = _plan(self._p, self._v, self._a, target, self._limits)
+        except _Deferred:
+            self._pending, self._since_retry = target, 0
+            return False
+        self._pending = None
         self._t = 0.0
+        return True
 
 
 __all__: list[str] = ['OnlinePlanner', 'ReferenceState', 'TrajectoryError', 'TrapezoidalMove',
