@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import resource
 import time
 
@@ -54,26 +55,38 @@ def scenario(rig: Rig) -> dict[str, np.ndarray]:
 
 
 def best_of(fn, repeat: int) -> float:
-    best = np.inf
+    """Least wall time of ``repeat`` calls [s]."""
+    return timed(fn, repeat)[0]
+
+
+def timed(fn, repeat: int) -> tuple[float, float]:
+    """Least wall time and least CPU time of this process over ``repeat`` calls [s].
+
+    On a shared machine the CPU time is the fairer figure for single-threaded code.
+    """
+    wall = cpu = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall = min(wall, time.perf_counter() - w0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def step_cost(rig: Rig, model: str, steps: int = 200_000) -> float:
-    """Microseconds per RK4 step of the compiled kernel (holding still at rest)."""
+    """CPU microseconds per RK4 step of the compiled kernel (winches turning, no input)."""
     plant = make_plant(model, rig)
     plant.reset(START)
+    plant.set_state(theta_dot=np.array([1.0, -0.5, 0.3, -0.7]))
     grid = np.zeros((2 * steps + 1, 3))
 
     def run():
         K.integrate(plant.model, plant._y, plant._u, grid, 0, steps, plant.par, False,
-                    plant._guess, plant._work, plant._force, plant._slack, plant._info)
+                    plant._guess, plant._work, plant._force, plant._slack, plant._info,
+                    plant._ws)
 
     run()
-    return best_of(run, 3) / steps * 1e6
+    return timed(run, 3)[1] / steps * 1e6
 
 
 def solve_ivp_loop(rig: Rig, model: str, ref: dict[str, np.ndarray], start_y: np.ndarray
@@ -84,7 +97,7 @@ def solve_ivp_loop(rig: Rig, model: str, ref: dict[str, np.ndarray], start_y: np
     y = start_y.copy()
     guess = START.copy()
     out = np.zeros((ref['t'].size, 3))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k, tk in enumerate(ref['t']):
         if model == 'paper':
             out[k] = kinematics.forward_kinematics(y[:4], rig, guess=guess).position
@@ -100,7 +113,7 @@ def solve_ivp_loop(rig: Rig, model: str, ref: dict[str, np.ndarray], start_y: np
                 return elastic_derivative_numpy(yy, u, wind.force(t), rig)[0]
         sol = solve_ivp(rhs, (tk, tk + rig.control.period), y, method='RK45', rtol=1e-6)
         y = sol.y[:, -1]
-    return time.perf_counter() - t0, out
+    return time.process_time() - t0, out
 
 
 def start_state(rig: Rig, model: str, ref: dict[str, np.ndarray]) -> np.ndarray:
@@ -137,7 +150,9 @@ def main() -> None:
     nsub = int(round(rig.control.period / rig.plant.step))
     print(f'paper scenario: {sim_time:.1f} s, {rig.control.rate_hz:.0f} Hz PD ({ticks} ticks), '
           f'RK4 h = {rig.plant.step * 1e3:.2f} ms ({nsub} steps/tick), wind on')
-    print(f'{"model":8s} {"us/RK4 step":>12s} {"sim [ms]":>9s} {"RTF":>8s} '
+    print(f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; times are CPU '
+          f'seconds of this process (wall in brackets)')
+    print(f'{"model":8s} {"us/RK4 step":>12s} {"sim [ms]":>16s} {"RTF":>6s} '
           f'{"solve_ivp [s]":>14s} {"RTF":>6s} {"speed-up":>9s} {"|dp| max [m]":>13s}')
     for model in MODELS:
         us = step_cost(rig, model)
@@ -146,14 +161,15 @@ def main() -> None:
         def run(model=model):
             simulate(rig, model, ref['t'], ref['theta'], ref['dtheta'], None, wind, START)
 
-        wall = best_of(run, args.repeat)
-        ivp_wall, ivp_p = solve_ivp_loop(rig, model, ref, start_state(rig, model, ref))
+        wall, cpu = timed(run, args.repeat)
+        ivp_cpu, ivp_p = solve_ivp_loop(rig, model, ref, start_state(rig, model, ref))
         diff = np.max(np.abs(ivp_p - sim.p))
-        print(f'{model:8s} {us:12.3f} {wall * 1e3:9.2f} {sim_time / wall:8.0f} '
-              f'{ivp_wall:14.2f} {sim_time / ivp_wall:6.2f} {ivp_wall / wall:8.0f}x '
+        print(f'{model:8s} {us:12.3f} {cpu * 1e3:7.2f} ({wall * 1e3:6.2f}) {sim_time / cpu:6.0f} '
+              f'{ivp_cpu:14.2f} {sim_time / ivp_cpu:6.2f} {ivp_cpu / cpu:8.0f}x '
               f'{diff:13.2e}')
-    print('  (|dp| max: solve_ivp vs compiled carrier path; the elastic 5 kg carrier flies on '
-          'slack ropes under the 260 N wind, a chaotic motion, so there it differs by cm)')
+    print('  (|dp| max: solve_ivp vs compiled carrier path. The elastic 5 kg carrier flies on '
+          'slack ropes under the 260 N wind,\n   a chaotic motion, so there the two differ by '
+          'decimetres; the paper model agrees to rounding.)')
 
     n = args.variants
     masses = np.linspace(3.0, 20.0, n)
@@ -176,7 +192,7 @@ def main() -> None:
             t_pool = time.perf_counter() - t0
         print(f'  {model:8s} prange {t_prange:6.2f} s ({t_prange / n * 1e3:5.2f} ms/run)   '
               f'serial {t_serial:6.2f} s   multiprocessing pool(2) {t_pool:6.2f} s   '
-              f'-> {"prange" if t_prange < t_pool else "pool"} is faster')
+              f'-> {"prange" if t_prange < t_pool else "pool"} is faster (wall times)')
 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f'\nresident memory (max RSS of this process): {rss:.0f} MiB')

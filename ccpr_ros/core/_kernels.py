@@ -238,7 +238,23 @@ def fk_gauss_newton(target, t0, par, p, ws):
     last iteration's rope directions, lengths and ``(C^T C)^-1`` are left in ``ws`` (offsets
     ``_W_C``, ``_W_LEN``, ``_W_INV``) for the caller: they belong to the point before the final
     step, which is shorter than the tolerance (1e-12 m; in practice about 1e-15 m).
+
+    When ``ws[_W_VALID]`` is 1 (set here; callers zero ``ws`` when ``p`` was moved by anyone
+    else) those cached values predict the first Gauss-Newton step without a square root: the
+    warm start of the next RK4 stage then needs two full iterations instead of three. The
+    predictor only improves the start point; convergence is still decided by full iterations.
     """
+    if ws[_W_VALID] == 1.0:
+        g0 = g1 = g2 = 0.0
+        for i in range(4):
+            res = ws[_W_LEN + i] - target[t0 + i]
+            g0 += ws[_W_C + 3 * i] * res
+            g1 += ws[_W_C + 3 * i + 1] * res
+            g2 += ws[_W_C + 3 * i + 2] * res
+        p[0] -= ws[_W_INV] * g0 + ws[_W_INV + 1] * g1 + ws[_W_INV + 2] * g2
+        p[1] -= ws[_W_INV + 1] * g0 + ws[_W_INV + 3] * g1 + ws[_W_INV + 4] * g2
+        p[2] -= ws[_W_INV + 2] * g0 + ws[_W_INV + 4] * g1 + ws[_W_INV + 5] * g2
+    ws[_W_VALID] = 1.0
     acc = 0.0
     for _ in range(FK_MAX_ITER):
         m00 = m01 = m02 = m11 = m12 = m22 = 0.0
@@ -297,7 +313,8 @@ _W_B = 44  # 4: right-hand side, then phi_dd
 _W_Q = 48  # 4: J_dot p_dot
 _W_T = 52  # 4: FK target lengths
 _W_INV = 56  # 6: (C^T C)^-1 entries 00, 01, 02, 11, 12, 22
-N_WORK = 62
+_W_VALID = 62  # 1 when C, l, (C^T C)^-1 above belong to the current FK warm start
+N_WORK = 63
 
 
 @njit(cache=True, error_model='numpy')
@@ -307,7 +324,9 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     ``guess`` (3) is the FK warm start, updated to the carrier position. ``force`` (4) receives
     the paper's rope forces ``F_nabla = C F`` with ``F = m (p_dd + a_cc) + P_p`` (eqs. 5, 6, 18;
     the wind added as the paper writes it). ``info`` (4) receives ``p_dot`` (3) and the FK
-    residual. ``ws`` is scratch of length ``N_WORK``.
+    residual. ``ws`` is scratch of length ``N_WORK``, zeroed before the first call and whenever
+    ``guess`` is changed from outside (it caches the FK linearisation, see
+    :func:`fk_gauss_newton`).
     """
     r = par[I_R]
     mass = par[I_MASS]
@@ -388,11 +407,11 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
 # --------------------------------------------------------------------------- RK4
 
 @njit(cache=True, error_model='numpy')
-def rates(model, y, u, f, par, locked, guess, dy, force, slack, info):
+def rates(model, y, u, f, par, locked, guess, dy, force, slack, info, ws):
     """One derivative evaluation of either model (used outside the hot loop). Fills ``force``
-    (rope force), ``slack`` and, for the paper model, ``info`` = (p_dot, fk residual)."""
+    (rope force), ``slack`` and, for the paper model, ``info`` = (p_dot, fk residual); ``ws``
+    is the paper model's scratch (see :func:`paper_rates`)."""
     if model == PAPER:
-        ws = np.empty(N_WORK)
         paper_rates(y, u, f, par, locked, guess, dy, force, info, ws)
         for i in range(4):
             slack[i] = force[i] > 0.0  # the projection would need the rope to push
@@ -459,15 +478,15 @@ def _rk4_paper(y, u, fgrid, j0, nsteps, par, locked, guess, work, force, info, w
 
 
 @njit(cache=True, error_model='numpy')
-def integrate(model, y, u, fgrid, j0, nsteps, par, locked, guess, work, force, slack, info):
+def integrate(model, y, u, fgrid, j0, nsteps, par, locked, guess, work, force, slack, info, ws):
     """``nsteps`` classical RK4 steps of size ``par[I_H]`` with ``u`` held, in place on ``y``.
 
     ``fgrid`` rows ``2 (j0 + n) .. 2 (j0 + n) + 2`` are the external force at the start, middle
-    and end of step n. ``work`` is scratch of shape (5, len(y)); ``guess`` the paper model's FK
-    warm start. ``force``/``slack``/``info`` hold the last stage's outputs (not the end state's).
+    and end of step n. ``work`` is scratch of shape (5, len(y)); ``guess`` and ``ws`` are the
+    paper model's FK warm start and scratch (:func:`paper_rates`). ``force``/``slack``/``info``
+    hold the last stage's outputs (not the end state's).
     """
     if model == PAPER:
-        ws = np.empty(N_WORK)
         _rk4_paper(y, u, fgrid, j0, nsteps, par, locked, guess, work, force, info, ws)
     else:
         _rk4_elastic(y, u, fgrid, j0, nsteps, par, locked, work, force, slack)
@@ -573,7 +592,7 @@ def paper_rest(par, theta_ref, bias, p0, y, guess):
     for i in range(4):
         phi[i] = theta_ref[i]
     target = np.empty(4)
-    ws = np.empty(N_WORK)
+    ws = np.zeros(N_WORK)
     change = 0.0
     for _ in range(200):
         for i in range(4):
@@ -628,6 +647,8 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
         for a in range(3):
             guess[a] = y[8 + a]
     work = np.empty((5, n))
+    ws = np.zeros(N_WORK)
+    ws_probe = np.zeros(N_WORK)
     dy = np.empty(n)
     force = np.empty(4)
     slack = np.zeros(4, dtype=numba.boolean)
@@ -647,7 +668,9 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
             # A copy of the FK warm start, so recording does not change the integrated path.
             for a in range(3):
                 probe[a] = guess[a]
-            rates(model, y, u, fgrid[2 * k * nsub], par, False, probe, dy, force, slack, info)
+            ws_probe[_W_VALID] = 0.0
+            rates(model, y, u, fgrid[2 * k * nsub], par, False, probe, dy, force, slack, info,
+                  ws_probe)
             out_t[rec] = k * period
             if model == PAPER:
                 for a in range(3):
@@ -667,7 +690,7 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
                 out_slack[rec, i] = slack[i]
             rec += 1
         integrate(model, y, u, fgrid, k * nsub, nsub, par, False, guess, work, force, slack,
-                  info)
+                  info, ws)
     return rest
 
 

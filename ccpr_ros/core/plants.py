@@ -135,6 +135,7 @@ class Plant:
         self._y = np.zeros(n)
         self._guess = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
         self._work = np.empty((5, n))
+        self._ws = np.zeros(K.N_WORK)  # paper FK cache; zeroed whenever _guess is moved
         self._force = np.zeros(4)
         self._slack = np.zeros(4, dtype=bool)
         self._info = np.zeros(4)
@@ -160,7 +161,7 @@ class Plant:
         dy = np.empty_like(self._y)
         guess = self._guess.copy()
         K.rates(self.model, self._y, self._u, self._f, self.par, self.locked, guess, dy,
-                self._force, self._slack, self._info)
+                self._force, self._slack, self._info, np.zeros(K.N_WORK))
         theta = self._y[:4].copy()
         dtheta = self._y[4:8].copy()
         if self.model == K.PAPER:
@@ -177,6 +178,7 @@ class Plant:
                   t: float | None = None) -> None:
         """Overwrite parts of the state (tests, initial conditions). ``paper`` takes only the
         winch states; its position follows from FK."""
+        self._ws[:] = 0.0  # the FK cache no longer matches
         if theta is not None:
             self._y[:4] = np.asarray(theta, dtype=float)
         if theta_dot is not None:
@@ -223,7 +225,8 @@ class Plant:
         grid = half_step_grid(force, self._t, self.h, n)
         if n > 0:
             K.integrate(self.model, self._y, self._u, grid, 0, n, self.par, self.locked,
-                        self._guess, self._work, self._force, self._slack, self._info)
+                        self._guess, self._work, self._force, self._slack, self._info,
+                        self._ws)
         self._t += n * self.h
         self._f = grid[-1].copy()
         return self.state
@@ -242,6 +245,7 @@ class PaperPlant(Plant):
         self._y[:4] = kinematics.winch_angles(p, self.rig)
         self._y[4:8] = 0.0
         self._guess[:] = p
+        self._ws[:] = 0.0
         self._t = 0.0
         self._f = np.zeros(3)
         rope = statics.paper_rope_forces(p, np.array([0.0, 0.0, self.rig.carrier_mass

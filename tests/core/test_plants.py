@@ -108,13 +108,12 @@ def test_paper_kernel_matches_numpy(rig):
     dy = np.empty(8)
     force = np.empty(4)
     info = np.empty(4)
-    ws = np.empty(K.N_WORK)
     for p, theta, dtheta, _, u, f in random_states(rig, rng, 200):
         theta = kinematics.winch_angles(p, rig) + rng.normal(0, 1e-3, 4)  # inconsistent ropes
         y = np.concatenate([theta, dtheta])
         guess = p + 0.01
         ref, ref_f, ref_p, ref_res = paper_derivative_numpy(y, u, f, rig, guess=guess.copy())
-        K.paper_rates(y, u, f, par, False, guess, dy, force, info, ws)
+        K.paper_rates(y, u, f, par, False, guess, dy, force, info, np.zeros(K.N_WORK))
         np.testing.assert_allclose(guess, ref_p, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(dy, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
         np.testing.assert_allclose(force, ref_f, rtol=1e-12, atol=1e-12 * np.abs(ref_f).max())
