@@ -254,6 +254,7 @@ class CanMaster:
             self.home_message = str(exc)
         self._feedback: Feedback | None = None
         self._monitoring = False
+        self._new_sample = False
         self.last_rpdo_send: float | None = None  # time.monotonic() of the last RPDO sent
         self.last_sync_send: float | None = None  # time.monotonic() of the last SYNC sent
         self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
@@ -569,7 +570,9 @@ class CanMaster:
                 break
             self._frames_in += 1
             self._handle(msg, now)
-        self._update_feedback()
+        if self._new_sample:
+            self._new_sample = False
+            self._update_feedback()
 
     def _handle(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:
@@ -602,6 +605,7 @@ class CanMaster:
                 drive.late_tpdo += 1  # two in one SYNC: the previous one came late
             drive.fresh = True
             drive.sync_of_sample = self._sync_no
+            self._new_sample = True
         elif kind == 'emcy':
             if len(data) != 8:
                 self._malformed += 1
