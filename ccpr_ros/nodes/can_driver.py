@@ -29,7 +29,6 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -46,9 +45,6 @@ from ccpr_ros.nodes.common import run
 
 NAME = 'can_driver'
 MARKERS_PERIOD = 0.1  # [s] markers are for viewers only
-_KINDS = {'str': Parameter.Type.STRING, 'int': Parameter.Type.INTEGER,
-          'float': Parameter.Type.DOUBLE, 'int_list': Parameter.Type.INTEGER_ARRAY,
-          'float_list': Parameter.Type.DOUBLE_ARRAY}
 
 
 def declare_can_settings(node: Node, overrides: dict[str, Any] | None = None) -> CanSettings:

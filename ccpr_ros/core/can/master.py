@@ -874,5 +874,5 @@ def raise_for(master: CanMaster) -> None:
         raise DriveFaultError('; '.join(f.describe() for f in master.faults))
 
 
-__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Fault', 'Feedback', 'open_bus',
-           'raise_for']
+__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Fault',
+           'Feedback', 'open_bus', 'raise_for']

@@ -30,7 +30,10 @@ class WinchLimits:
     speed: np.ndarray
 
     def violation(self, theta: np.ndarray | None, theta_dot: np.ndarray) -> tuple[int, str] | None:
-        """First (winch index, reason) outside the limits, or ``None``; ``theta`` None = unhomed."""
+        """First ``(winch index, reason)`` outside the limits, else ``None``.
+
+        :param theta: winch angles [rad], or ``None`` before homing (speed check only).
+        """
         for i in range(len(theta_dot)):
             if abs(theta_dot[i]) > self.speed[i]:
                 return i, (f'winch speed {theta_dot[i]:+.3f} rad/s exceeds the limit '
