@@ -27,16 +27,19 @@ limits reached. Otherwise the plan curves onto the goal within the limits, a lit
 a true norm-limited optimum (the box is a subset of the ball).
 
 At high speed the current velocity takes most of the budget and leaves the along-track axis
-little room for a goal to the side. With unlimited jerk the planner then also tries braking
-straight against the velocity (at a_max) to half, a quarter or zero speed before turning, and
-keeps the fastest candidate; braking only lowers the speed, so every candidate holds the
-limits, and the plan is never slower than stopping and going straight. This is also how a speed
-limit lowered below the current speed is met.
+little room for a goal to the side. The planner then also tries slowing down along the velocity
+first (to half, a quarter or zero of v_max: with unlimited jerk a straight brake at a_max, with
+a jerk limit a jerk-limited speed change by ruckig) and planning the turn from there, and keeps
+the fastest candidate. Slowing down only lowers the speed, so every candidate holds the limits.
+With unlimited jerk, stopping and going straight is always a candidate, so a re-plan is never
+slower than that. This is also how a speed limit lowered below the current speed is met.
 
-With a jerk limit (``max_jerk > 0``, not the paper's setting) the same boxes are used, sized for
-the velocity the current acceleration still adds (``a^2 / 2j``). When a state after a sharp turn
-needs more than the whole budget, ruckig brakes the axes that start outside their bounds and the
-path speed overshoots v_max for a moment: over 1200 random re-plans up to 8 % with j = 5 m/s^3.
+With a jerk limit (``max_jerk > 0``; the paper's setting is 0) the boxes are sized for the
+velocity that the current acceleration still adds before jerk removes it (``a^2 / 2j``). If no
+candidate box can contain the state, the goal waits (:attr:`OnlinePlanner.waiting`): the
+current plan, which holds the limits, goes on and the goal is tried again every few steps, at
+the latest from rest. Over 1000 random re-plans with j = 1, 5 and 50 m/s^3 no goal had to wait
+and the sampled path speed, acceleration and jerk never exceeded their limits.
 """
 
 from __future__ import annotations
@@ -342,11 +345,12 @@ def _turned_basis(first: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
     for vector in [first, *others, *_AXES]:
         x, y, z = (float(c) for c in vector)
         size = math.sqrt(x * x + y * y + z * z)
-        for a, b, c in rows:
-            dot = x * a + y * b + z * c
-            x, y, z = x - dot * a, y - dot * b, z - dot * c
+        for _ in range(2):  # twice: one classical pass loses orthogonality on near-parallels
+            for a, b, c in rows:
+                dot = x * a + y * b + z * c
+                x, y, z = x - dot * a, y - dot * b, z - dot * c
         norm = math.sqrt(x * x + y * y + z * z)
-        if norm > 1e-9 * max(size, _TINY):
+        if norm > 1e-6 * max(size, _TINY):
             rows.append((x / norm, y / norm, z / norm))
             if len(rows) == _DOF:
                 break

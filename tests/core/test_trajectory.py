@@ -522,3 +522,80 @@ def test_core_module_imports_no_ros():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == '[]'
+
+
+@pytest.mark.parametrize('max_jerk', [1.0, 5.0, 50.0])
+def test_jerk_limited_random_replans_hold_every_limit(limits, max_jerk):
+    """Seeded stream of goals and stops under a jerk limit: |v|, |a| and |j| all within limits."""
+    jerky = dataclasses.replace(limits, max_jerk=max_jerk)
+    rng = np.random.default_rng(7)
+    low, high = np.array([0.3, 0.2, -1.0]), np.array([2.7, 1.0, -0.2])
+    planner = OnlinePlanner(DT, jerky, rng.uniform(low, high))
+    parts = []
+    for _ in range(40):
+        before = planner.state
+        if rng.random() < 0.15:
+            planner.stop()
+        else:
+            planner.set_target(rng.uniform(low, high))
+        p0, v0, a0 = planner.preview(np.array([1e-12]))
+        assert np.abs(p0[0] - before.position).max() < 1e-9
+        assert np.abs(v0[0] - before.velocity).max() < 1e-9
+        # ruckig solves jerk-limited profiles to ~1e-8 in acceleration (seen: 4e-8 m/s^2)
+        assert np.abs(a0[0] - before.acceleration).max() < 1e-6
+        parts.append(run(planner, int(rng.integers(1, 400))))
+    goal = planner.target
+    parts.append(run_until_done(planner))
+    track = {k: np.concatenate([part[k] for part in parts]) for k in ('p', 'v', 'a')}
+    assert_within_limits(track, jerky)
+    jerk = np.linalg.norm(np.diff(track['a'], axis=0), axis=-1) / DT
+    assert jerk.max() <= max_jerk * SPEED_TOL
+    if goal is not None:
+        np.testing.assert_array_equal(track['p'][-1], goal)
+
+
+def test_jerk_limited_lowered_speed_limit(limits):
+    jerky = dataclasses.replace(limits, max_jerk=5.0)
+    planner = OnlinePlanner(DT, jerky, START)
+    planner.set_target(END)
+    run(planner, round(1.2 / DT))
+    planner.set_limits(dataclasses.replace(jerky, max_speed=0.2))
+    assert not planner.waiting
+    speed = np.linalg.norm(run_until_done(planner)['v'], axis=-1)
+    slow = np.argmax(speed <= 0.2 * SPEED_TOL)
+    assert 0 < slow and speed[slow:].max() <= 0.2 * SPEED_TOL
+    assert np.all(np.diff(speed[:slow]) <= 1e-12)  # cruising (a = 0): it only slows down
+    np.testing.assert_array_equal(planner.state.position, END)
+
+
+def test_a_goal_that_cannot_be_planned_yet_waits_on_the_current_plan(limits, monkeypatch):
+    """The waiting mechanism (jerk limit only): old plan goes on, retries, then the new goal."""
+    import ccpr_ros.core.trajectory as trajectory
+    planner = OnlinePlanner(DT, limits, START)
+    planner.set_target(END)
+    run(planner, 300)
+    real_plan, calls = trajectory._plan, []
+
+    def refuse_twice(*args):
+        calls.append(args[0].copy())
+        if len(calls) <= 2:
+            raise trajectory._Deferred('test')
+        return real_plan(*args)
+
+    monkeypatch.setattr(trajectory, '_plan', refuse_twice)
+    move = TrapezoidalMove(START, END, limits.max_speed, limits.max_acceleration)
+    goal = np.array([1.5, 0.2, -0.5])
+    estimate = planner.set_target(goal)
+    assert planner.waiting and not planner.done
+    np.testing.assert_array_equal(planner.target, goal)
+    assert estimate > planner.time_to_go
+    # Until the retry succeeds the reference stays on the old straight move.
+    old = run(planner, trajectory._RETRY_STEPS)
+    p, _, _ = move.sample(DT * np.arange(301, 301 + trajectory._RETRY_STEPS))
+    np.testing.assert_allclose(old['p'], p, atol=1e-12)
+    assert len(calls) == 2 and planner.waiting  # retried once after _RETRY_STEPS, refused
+    rest = run(planner, trajectory._RETRY_STEPS)
+    assert len(calls) == 3 and not planner.waiting
+    track = {k: np.concatenate([old[k], rest[k], v]) for k, v in run_until_done(planner).items()}
+    assert_within_limits(track, limits)
+    np.testing.assert_array_equal(planner.state.position, goal)
