@@ -105,7 +105,9 @@
 /**/pd_controller:
   ros__parameters:
     setpoint_timeout: 0.1                   # [s] older winch_setpoint is stale: hold its position
-    state_timeout: 0.05                     # [s] no joint_states this long: stop commanding, error
+    state_timeout: 0.1                      # [s] no joint_states this long: stop commanding, error
+    wait_for_setpoint: auto                 # auto | always | never: answer joint_states(t) once winch_setpoint(t) is in (auto: under use_sim_time)
+    setpoint_wait: 0.05                     # [s] wall time to wait for that setpoint before answering anyway
 
 /**/sim_plant:
   ros__parameters:

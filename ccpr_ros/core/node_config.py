@@ -33,6 +33,13 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('state_timeout', 'float',
                   'no joint_states for this long: stop commanding, diagnostics error [s]',
                   positive=True),
+        ParamSpec('wait_for_setpoint', 'str',
+                  'answer a joint_states sample stamped t only once a winch_setpoint stamped '
+                  '>= t is in (a lockstep graph then equals the headless loop); auto = when '
+                  'use_sim_time', choices=('auto', 'always', 'never')),
+        ParamSpec('setpoint_wait', 'float',
+                  'longest wall time to wait for that setpoint before answering anyway [s]',
+                  positive=True),
     ),
     'sim_plant': (
         ParamSpec('initial_position', 'float_list',
@@ -68,6 +75,8 @@ class PdNodeSettings:
 
     setpoint_timeout: float
     state_timeout: float
+    wait_for_setpoint: str  # 'auto' | 'always' | 'never'
+    setpoint_wait: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +161,9 @@ def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:
     """Build the PD controller settings. :raises ConfigError: naming the bad key."""
     p = check_node_params('pd_controller', params)
     return PdNodeSettings(setpoint_timeout=p['setpoint_timeout'],
-                          state_timeout=p['state_timeout'])
+                          state_timeout=p['state_timeout'],
+                          wait_for_setpoint=p['wait_for_setpoint'],
+                          setpoint_wait=p['setpoint_wait'])
 
 
 def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:

@@ -15,6 +15,13 @@ Reference choice per sample:
   generator must not leave the winches chasing an old velocity);
 * otherwise the setpoint itself.
 
+Lockstep (``wait_for_setpoint``; ``auto`` = under ``use_sim_time``): the plant then waits for
+every command, so the controller may wait too. A ``joint_states`` sample stamped t is answered
+once a ``winch_setpoint`` stamped >= t has arrived (the reference the trajectory generator made at
+the same simulated instant), so the graph computes exactly the headless closed loop however
+slowly the reference chain runs. If that setpoint is not in within ``setpoint_wait`` of wall time
+the sample is answered with the latest setpoint, and waiting resumes with the next fresh one.
+
 A watchdog timer reports an ERROR when ``joint_states`` stop for ``state_timeout``; as commands
 are only sent in answer to a state, commanding stops with them. Gains (``control.kp``,
 ``control.kd``) and ``control.feedforward`` may change live.
@@ -24,7 +31,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import time
+
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -64,12 +74,25 @@ class PdControllerNode(Node):
         self._mode = 'waiting for joint_states'
         self._dropped = {'joint_states': 0, 'winch_setpoint': 0}
         self._last_error = ''
+        mode = self._settings.wait_for_setpoint
+        use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._sync = mode == 'always' or (mode == 'auto' and use_sim_time)
+        self._setpoint_stamp = -1  # [ns] stamp of the latest setpoint
+        self._state_stamp = -1  # [ns] stamp of the latest joint_states
+        self._stream = False  # a setpoint stream keeps up with the states: wait for it
+        self._pending: tuple | None = None  # (msg, theta, theta_dot, wall time) waiting
+        self._sync_waits = 0
+        self._sync_timeouts = 0
 
         self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
                                  qos.LOOP_SUB)
         self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB)
         self._watchdog = self.create_timer(self._settings.state_timeout / 2.0, self._on_watchdog)
+        if self._sync:
+            self._sync_timer = self.create_timer(self._settings.setpoint_wait / 5.0,
+                                                 self._on_sync_timer,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -82,6 +105,12 @@ class PdControllerNode(Node):
             self._drop('winch_setpoint', exc)
             return
         self._setpoint_time = self.get_clock().now().nanoseconds
+        self._setpoint_stamp = _ns(msg.header.stamp)
+        if self._setpoint_stamp >= self._state_stamp:
+            self._stream = True
+        if self._pending is not None and self._setpoint_stamp >= _ns(self._pending[0].header.stamp):
+            pending, self._pending = self._pending, None
+            self._answer(*pending[:3])
 
     def _on_state(self, msg: JointState) -> None:
         try:
@@ -90,11 +119,36 @@ class PdControllerNode(Node):
         except conversions.MessageError as exc:
             self._drop('joint_states', exc)
             return
-        now = self.get_clock().now().nanoseconds
-        self._last_state_time = now
+        self._last_state_time = self.get_clock().now().nanoseconds
         if self._state_stale:
             self._state_stale = False
             self.get_logger().info('joint_states resumed: commanding again')
+        stamp = _ns(msg.header.stamp)
+        self._state_stamp = stamp
+        if self._sync and self._stream and self._setpoint_stamp < stamp:
+            # keep the first wall time of a re-sent sample, so that waiting stays bounded
+            since = self._pending[3] if self._pending is not None and _ns(
+                self._pending[0].header.stamp) == stamp else time.monotonic()
+            self._pending = (msg, theta, theta_dot, since)
+            self._sync_waits += 1
+            return
+        self._answer(msg, theta, theta_dot)
+
+    def _on_sync_timer(self) -> None:
+        if self._pending is None or time.monotonic() - self._pending[3] \
+                < self._settings.setpoint_wait:
+            return
+        pending, self._pending = self._pending, None
+        self._stream = False
+        self._sync_timeouts += 1
+        self.get_logger().warning(
+            f'no winch_setpoint for the joint_states of t = {_ns(pending[0].header.stamp) * 1e-9:.3f}'
+            f' s within {self._settings.setpoint_wait} s: answering with the latest one',
+            throttle_duration_sec=1.0)
+        self._answer(*pending[:3])
+
+    def _answer(self, msg: JointState, theta: np.ndarray, theta_dot: np.ndarray) -> None:
+        now = self.get_clock().now().nanoseconds
         theta_ref, rate_ref, accel_ref = self._reference(now, theta)
         feedforward = None
         if self._controller.use_feedforward:
@@ -171,7 +225,9 @@ class PdControllerNode(Node):
         values.update({'mode': self._mode, 'commands': self._commands,
                        'dropped joint_states': self._dropped['joint_states'],
                        'dropped winch_setpoint': self._dropped['winch_setpoint'],
-                       'feedforward': self._controller.use_feedforward})
+                       'feedforward': self._controller.use_feedforward,
+                       'wait for setpoint': self._sync, 'waited samples': self._sync_waits,
+                       'wait timeouts': self._sync_timeouts})
         if self._last_error:
             values['last drop'] = self._last_error
         yield 'control loop', level, message, values
@@ -183,6 +239,10 @@ class PdControllerNode(Node):
                    {'u [V]': float(self._last_u[i]),
                     'saturated samples': int(self._saturated_count[i]),
                     'voltage limit [V]': self._rig.motor.voltage_limit})
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def main(args: list[str] | None = None) -> int:

@@ -43,6 +43,7 @@ from ccpr_ros.nodes.common import run
 
 NAME = 'trajectory_generator'
 _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
+_MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
 
 
 class TrajectoryGeneratorNode(Node):
@@ -62,6 +63,7 @@ class TrajectoryGeneratorNode(Node):
         self._rejected = 0
         self._last_rejection = ''
         self._monitor = LoopMonitor(self._rig.control.period)
+        self._last_tick: int | None = None  # [ns] node clock at the last tick
 
         self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
                                                    qos.COMMAND_PUB)
@@ -160,11 +162,20 @@ class TrajectoryGeneratorNode(Node):
     def _on_tick(self) -> None:
         if self._planner is None:
             return
-        ref = self._planner.update()
-        stamp = self.get_clock().now().to_msg()
+        now = self.get_clock().now()
+        # A late timer (a loaded host, or /clock jumping by several periods under
+        # use_sim_time) would otherwise slow the reference down: advance by the time elapsed.
+        periods = 1
+        if self._last_tick is not None:
+            periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
+                                    / self._rig.control.period), 1), _MAX_CATCH_UP)
+        self._last_tick = now.nanoseconds
+        for _ in range(periods):
+            ref = self._planner.update()
+        stamp = now.to_msg()
         self._setpoint_pub.publish(conversions.carrier_setpoint_msg(
             ref.position, ref.velocity, ref.acceleration, self._rig.world_frame, stamp))
-        self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
+        self._monitor.tick(now.nanoseconds * 1e-9)
         if not ref.done:
             return
         if self._state == 'accepted':

@@ -120,3 +120,28 @@ def test_stale_state_raises_error_and_stale_setpoint_holds(ros):
     assert ros.spin_until(lambda: node._state_stale, timeout=2.0)
     statuses = {s.name: s for s in node._diagnostics.publish().status}
     assert statuses['pd_controller: control loop'].level == b'\x02'
+
+
+def test_lockstep_waits_for_the_setpoint_of_the_same_instant(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros, wait_for_setpoint='always',
+                                               setpoint_wait=0.05)
+    theta = np.array([40.0, 50.0, 60.0, 45.0])
+
+    def setpoint(offset, t):
+        return conversions.winch_setpoint_msg(rig.joints, theta + offset, np.zeros(4),
+                                              np.zeros(4), conversions.time_msg(t))
+
+    setpoints.publish(setpoint(0.0, 1.0))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.002))
+    ros.spin_for(0.02)
+    assert commands == []  # waits for the reference of t = 1.002
+    setpoints.publish(setpoint(0.01, 1.002))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    np.testing.assert_allclose(commands[0].effort, rig.control.kp * 0.01, rtol=1e-12)
+    # no setpoint for t = 1.004: answered with the latest one after setpoint_wait
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.004))
+    assert ros.spin_until(lambda: len(commands) == 2, timeout=2.0)
+    np.testing.assert_allclose(commands[1].effort, rig.control.kp * 0.01, rtol=1e-12)
+    assert node._sync_timeouts == 1

@@ -1,0 +1,251 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""ccpr_bringup: start the CCPR node graph without ``ros2 launch`` (the wheel environment).
+
+::
+
+    ccpr_bringup sim [--single-process] [--params-file F] [--namespace ccpr]
+                     [--model elastic|paper] [--log-level L] [--lockstep | --real-time-factor X]
+                     [--set KEY=VALUE ...]
+    ccpr_bringup sim_can ...     # sim_can (drives emulated on a virtual CAN bus) instead of sim_plant
+    ccpr_bringup hardware ...    # can_driver (SocketCAN) instead of sim_plant
+
+By default every node runs in its own process (``python -m ccpr_ros.nodes.<name>``, what the
+console scripts run); ``--single-process`` builds them all in this process on one executor.
+Ctrl-C or SIGTERM stops every node; if one node exits on its own, the others are stopped too,
+the one that died is named and the exit code is non-zero.
+
+``--lockstep`` and ``--real-time-factor`` (sim only) make sim_plant publish ``/clock``; the other
+nodes then get ``use_sim_time:=true``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any, Sequence
+
+import yaml
+
+from ccpr_ros.core.config import default_config_path
+
+PLANT = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
+CONTROL = ('trajectory_generator', 'inverse_kinematics', 'pd_controller')
+_STOP_GRACE = 5.0  # [s] after SIGINT before SIGTERM, and after SIGTERM before SIGKILL
+_POLL = 0.1  # [s]
+
+
+def node_names(mode: str) -> list[str]:
+    """Executables of a mode, the plant or driver first (it publishes the state others wait for)."""
+    return [PLANT[mode], *CONTROL]
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='ccpr_bringup', description=__doc__.split('\n')[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('mode', choices=sorted(PLANT), help='which plant or driver to run')
+    parser.add_argument('--single-process', action='store_true',
+                        help='run every node in this process on one executor')
+    parser.add_argument('--params-file', default=str(default_config_path()),
+                        help='ROS 2 parameter file (default: the shipped ccpr.yaml)')
+    parser.add_argument('--namespace', default='ccpr', help='namespace of every node')
+    parser.add_argument('--model', choices=('elastic', 'paper'),
+                        help='plant.model (default: from the parameter file)')
+    parser.add_argument('--log-level', default='info',
+                        choices=('debug', 'info', 'warn', 'error', 'fatal'))
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument('--lockstep', action='store_true',
+                       help='sim: advance the plant one control period per command (/clock)')
+    clock.add_argument('--real-time-factor', type=float,
+                       help='sim: simulated seconds per wall second (/clock)')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='extra parameter for every node (ROS -p syntax), repeatable')
+    args = parser.parse_args(argv)
+    if not os.path.isfile(args.params_file):
+        parser.error(f'--params-file {args.params_file!r} is not a file')
+    if (args.lockstep or args.real_time_factor is not None) and args.mode != 'sim':
+        parser.error('--lockstep and --real-time-factor apply to mode sim only')
+    if args.real_time_factor is not None and args.real_time_factor <= 0.0:
+        parser.error(f'--real-time-factor must be > 0, got {args.real_time_factor}')
+    for item in args.set:
+        if '=' not in item:
+            parser.error(f'--set takes KEY=VALUE, got {item!r}')
+    return args
+
+
+def _sim_clock(args: argparse.Namespace) -> bool:
+    return args.lockstep or (args.real_time_factor is not None and args.real_time_factor != 1.0)
+
+
+def node_overrides(args: argparse.Namespace, name: str) -> dict[str, Any]:
+    """Parameters bringup sets on one node (``--set``, ``--model``, the sim clock)."""
+    items: dict[str, Any] = {}
+    for item in args.set:
+        key, text = item.split('=', 1)
+        items[key] = yaml.safe_load(text)
+    if args.model:
+        items['plant.model'] = args.model
+    if name == 'sim_plant':
+        if args.lockstep:
+            items['lockstep'] = True
+        if args.real_time_factor is not None:
+            items['real_time_factor'] = float(args.real_time_factor)
+    elif _sim_clock(args):
+        items['use_sim_time'] = True
+    return items
+
+
+def write_overrides(args: argparse.Namespace, path: str) -> None:
+    """A second parameter file with bringup's overrides, one section per node.
+
+    It is given after ``--params-file``, so it wins over the node sections of that file (a ``-p``
+    on the command line would not: rcl ranks a file's node section above a ``-p`` wildcard).
+    """
+    document = {f'/**/{name}': {'ros__parameters': node_overrides(args, name)}
+                for name in node_names(args.mode) if node_overrides(args, name)}
+    with open(path, 'w') as stream:
+        yaml.safe_dump(document or {'/**': {'ros__parameters': {}}}, stream)
+
+
+def ros_arguments(args: argparse.Namespace, overrides_file: str) -> list[str]:
+    """The ``--ros-args`` of one node process."""
+    return ['--ros-args', '-r', f'__ns:=/{args.namespace.strip("/")}', '--params-file',
+            args.params_file, '--params-file', overrides_file, '--log-level', args.log_level]
+
+
+def _say(text: str) -> None:
+    print(f'ccpr_bringup: {text}', file=sys.stderr, flush=True)
+
+
+def _stop(processes: dict[str, subprocess.Popen]) -> None:
+    """SIGINT every running node, then SIGTERM, then SIGKILL the ones that linger."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        running = {n: p for n, p in processes.items() if p.poll() is None}
+        if not running:
+            return
+        for process in running.values():
+            try:
+                os.killpg(process.pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + _STOP_GRACE
+        while time.monotonic() < deadline and any(p.poll() is None for p in running.values()):
+            time.sleep(_POLL)
+        for name, process in running.items():
+            if process.poll() is None and sig != signal.SIGKILL:
+                _say(f'{name} did not stop on {signal.Signals(sig).name}')
+
+
+class _Stop(Exception):
+    pass
+
+
+def _raise_stop(signum, frame) -> None:
+    raise _Stop(signal.Signals(signum).name)
+
+
+def run_processes(args: argparse.Namespace) -> int:
+    """Run each node as a child process until a signal or a node exits."""
+    processes: dict[str, subprocess.Popen] = {}
+    overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
+                                            delete=False)
+    overrides.close()
+    write_overrides(args, overrides.name)
+    previous = {s: signal.signal(s, _raise_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    try:
+        for name in node_names(args.mode):
+            command = [sys.executable, '-m', f'ccpr_ros.nodes.{name}',
+                       *ros_arguments(args, overrides.name)]
+            # own session: a terminal's Ctrl-C reaches only bringup, which stops nodes in order
+            processes[name] = subprocess.Popen(command, start_new_session=True)
+            _say(f'started {name} (pid {processes[name].pid})')
+        while True:
+            for name, process in processes.items():
+                if process.poll() is not None:
+                    code = process.returncode or 1
+                    _say(f'{name} (pid {process.pid}) exited with code {process.returncode}; '
+                         f'stopping the others')
+                    raise _Stop(name)
+            time.sleep(_POLL)
+    except _Stop:
+        pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_IGN)
+        _stop(processes)
+        os.unlink(overrides.name)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    _say('all nodes stopped' + (f' (exit code {code})' if code else ''))
+    return code
+
+
+def node_class(name: str):
+    """The node class of ``ccpr_ros.nodes.<name>`` (``NODE_CLASS`` or its one Node subclass)."""
+    from rclpy.node import Node
+    module = importlib.import_module(f'ccpr_ros.nodes.{name}')
+    cls = getattr(module, 'NODE_CLASS', None)
+    if cls is not None:
+        return cls
+    candidates = [obj for obj in vars(module).values() if inspect.isclass(obj)
+                  and issubclass(obj, Node) and obj.__module__ == module.__name__]
+    if len(candidates) != 1:
+        raise RuntimeError(f'ccpr_ros.nodes.{name} must define NODE_CLASS for --single-process')
+    return candidates[0]
+
+
+def run_single_process(args: argparse.Namespace) -> int:
+    """Build every node in this process and spin them on one executor."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from ccpr_ros.core.errors import CcprError
+    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, make_executor
+
+    overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
+                                            delete=False)
+    overrides.close()
+    write_overrides(args, overrides.name)
+    rclpy.init(args=['--ros-args', '--params-file', args.params_file, '--params-file',
+                     overrides.name, '--log-level', args.log_level])
+    os.unlink(overrides.name)  # rcl has read it
+    nodes = []
+    executor = make_executor()
+    try:
+        for name in node_names(args.mode):
+            try:
+                node = node_class(name)(namespace=args.namespace)
+            except CcprError as exc:
+                rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
+                return EXIT_BAD_CONFIG
+            nodes.append(node)
+            executor.add_node(node)
+        _say(f"running {', '.join(n.get_name() for n in nodes)} in one process")
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``ccpr_bringup``."""
+    args = parse_args(argv)
+    if args.single_process:
+        return run_single_process(args)
+    return run_processes(args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
