@@ -10,9 +10,11 @@ wake-ups in the loop), so the state published is the drives' answer to that SYNC
 
 Differences from can_driver: the bus is virtual (a channel private to this process), the
 winch offsets go to a temporary file (never the hardware's), the emulated carrier starts at
-``can.homing.position`` and, with ``start_enabled`` (default true), the node sets the home and
-enables by itself once the drives have answered, as sim_plant starts enabled. ``disturbance``
-(geometry_msgs/WrenchStamped) adds a force on the emulated carrier, as in sim_plant.
+``can.homing.position`` and, with ``start_enabled`` (default true), the node sets the home once
+the drives have answered and enables once ``motor_commands`` (in csp and csv:
+``winch_setpoint``) arrive, as sim_plant starts enabled and holds until the first command.
+``disturbance`` (geometry_msgs/WrenchStamped) adds a force on the emulated carrier, as in
+sim_plant.
 """
 
 from __future__ import annotations
@@ -81,10 +83,15 @@ class SimCanNode(CanDriverNode):
 
     def _on_tick(self) -> None:
         super()._on_tick()
-        if self._auto_start and self._master.feedback is not None:
+        if not self._auto_start or self._master.feedback is None:
+            return
+        master = self._master
+        if master.offsets is None:
+            self._log(*master.set_home())
+        elif master.command_age() < self._settings.command_timeout:
+            # enable once a controller answers, so the watchdog does not trip on an idle node
             self._auto_start = False
-            for action in (self._master.set_home, lambda: self._master.request_enable(True)):
-                self._log(*action())
+            self._log(*master.request_enable(True))
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         force = conversions.vector(msg.wrench.force)

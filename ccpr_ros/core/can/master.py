@@ -459,6 +459,12 @@ class CanMaster:
         if self.mode is not Mode.CST:
             self._command_time = self.clock() if now is None else now
 
+    def command_age(self, now: float | None = None) -> float:
+        """Seconds since the last command of the mode's stream (inf if none came yet)."""
+        if self._command_time is None:
+            return float('inf')
+        return (self.clock() if now is None else now) - self._command_time
+
     @property
     def uses_setpoint(self) -> bool:
         """Whether the mode takes ``winch_setpoint`` (csp, csv) instead of voltages (cst)."""
