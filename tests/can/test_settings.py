@@ -53,7 +53,7 @@ def test_profile_errors_name_the_entry():
     document['pdo']['csv']['rpdo'] = ['controlword', 'target_velocity']
     document['pdo']['cst']['tpdo'] = ['statusword', 'position_actual', 'velocity_actual',
                                       'torque_actual']
-    with pytest.raises(ConfigError, match='10 bytes'):
+    with pytest.raises(ConfigError, match='12 bytes; a classical CAN frame carries at most 8'):
         profile_from_dict(document)
 
 
