@@ -105,37 +105,6 @@ def _inv3_sym(m00, m01, m02, m11, m12, m22):
             (m01 * m02 - m00 * m12) * inv, (m00 * m11 - m01 * m01) * inv)
 
 
-@njit(cache=True, error_model='numpy', inline='always')
-def _solve4_flat(ws, a0, b0):
-    """Solve the 4x4 system stored row-major at ``ws[a0:a0 + 16]`` with right-hand side
-    ``ws[b0:b0 + 4]`` (overwritten by the solution); partial pivoting, no allocation."""
-    for k in range(4):
-        piv = k
-        big = abs(ws[a0 + 4 * k + k])
-        for i in range(k + 1, 4):
-            if abs(ws[a0 + 4 * i + k]) > big:
-                big = abs(ws[a0 + 4 * i + k])
-                piv = i
-        if piv != k:
-            for j in range(4):
-                tmp = ws[a0 + 4 * k + j]
-                ws[a0 + 4 * k + j] = ws[a0 + 4 * piv + j]
-                ws[a0 + 4 * piv + j] = tmp
-            tmp = ws[b0 + k]
-            ws[b0 + k] = ws[b0 + piv]
-            ws[b0 + piv] = tmp
-        for i in range(k + 1, 4):
-            f = ws[a0 + 4 * i + k] / ws[a0 + 4 * k + k]
-            for j in range(k, 4):
-                ws[a0 + 4 * i + j] -= f * ws[a0 + 4 * k + j]
-            ws[b0 + i] -= f * ws[b0 + k]
-    for k in range(3, -1, -1):
-        acc = ws[b0 + k]
-        for j in range(k + 1, 4):
-            acc -= ws[a0 + 4 * k + j] * ws[b0 + j]
-        ws[b0 + k] = acc / ws[a0 + 4 * k + k]
-
-
 # --------------------------------------------------------------------------- actuator
 
 @njit(cache=True, error_model='numpy')
@@ -255,15 +224,18 @@ def fk_gauss_newton(target, t0, par, p, ws):
         p[1] -= ws[_W_INV + 1] * g0 + ws[_W_INV + 3] * g1 + ws[_W_INV + 4] * g2
         p[2] -= ws[_W_INV + 2] * g0 + ws[_W_INV + 4] * g1 + ws[_W_INV + 5] * g2
     ws[_W_VALID] = 1.0
+    px = p[0]
+    py = p[1]
+    pz = p[2]
     acc = 0.0
     for _ in range(FK_MAX_ITER):
         m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         g0 = g1 = g2 = 0.0
         acc = 0.0
         for i in range(4):
-            dx = p[0] - par[I_ANCHORS + 3 * i]
-            dyy = p[1] - par[I_ANCHORS + 3 * i + 1]
-            dz = p[2] - par[I_ANCHORS + 3 * i + 2]
+            dx = px - par[I_ANCHORS + 3 * i]
+            dyy = py - par[I_ANCHORS + 3 * i + 1]
+            dz = pz - par[I_ANCHORS + 3 * i + 2]
             length = max(math.sqrt(dx * dx + dyy * dyy + dz * dz), _MIN_LENGTH)
             inv_l = 1.0 / length
             ux = dx * inv_l
@@ -288,9 +260,9 @@ def fk_gauss_newton(target, t0, par, p, ws):
         s0 = i00 * g0 + i01 * g1 + i02 * g2
         s1 = i01 * g0 + i11 * g1 + i12 * g2
         s2 = i02 * g0 + i12 * g1 + i22 * g2
-        p[0] -= s0
-        p[1] -= s1
-        p[2] -= s2
+        px -= s0
+        py -= s1
+        pz -= s2
         ws[_W_INV] = i00
         ws[_W_INV + 1] = i01
         ws[_W_INV + 2] = i02
@@ -299,22 +271,24 @@ def fk_gauss_newton(target, t0, par, p, ws):
         ws[_W_INV + 5] = i22
         if max(abs(s0), abs(s1), abs(s2)) < FK_TOL:
             break
+    p[0] = px
+    p[1] = py
+    p[2] = pz
     # At the least-squares point the residual is orthogonal to the step, so the residual before
     # a sub-tolerance step equals the one after it to second order.
     return math.sqrt(acc / 4.0)
 
 
 # Offsets into the paper model's scratch vector ``ws`` (no allocation per evaluation).
-_W_C = 0  # 12: C rows u_i (index 3 i + a)
-_W_LEN = 12  # 4: rope lengths
-_W_JP = 16  # 12: J+ (index 4 a + i)
-_W_A = 28  # 16: system matrix
-_W_B = 44  # 4: right-hand side, then phi_dd
-_W_Q = 48  # 4: J_dot p_dot
-_W_T = 52  # 4: FK target lengths
-_W_INV = 56  # 6: (C^T C)^-1 entries 00, 01, 02, 11, 12, 22
-_W_VALID = 62  # 1 when C, l, (C^T C)^-1 above belong to the current FK warm start
-N_WORK = 63
+_W_C = 0  # 12: C rows u_i (index 3 i + a), left by the FK
+_W_LEN = 12  # 4: rope lengths, left by the FK
+_W_A = 16  # 4: s_i / G_i = m S_i R^2 / G_i (Woodbury weights)
+_W_B = 20  # 4: beta = b / G
+_W_Q = 24  # 4: J_dot p_dot
+_W_T = 28  # 4: FK target lengths
+_W_INV = 32  # 6: (C^T C)^-1 entries 00, 01, 02, 11, 12, 22, left by the FK
+_W_VALID = 38  # 1 when C, l, (C^T C)^-1 above belong to the current FK warm start
+N_WORK = 39
 
 
 @njit(cache=True, error_model='numpy')
@@ -339,65 +313,86 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     i11 = ws[_W_INV + 3]
     i12 = ws[_W_INV + 4]
     i22 = ws[_W_INV + 5]
-    # J+ = (J^T J)^-1 J^T = R (C^T C)^-1 C^T (3 x 4); p_dot = J+ phi_dot
-    v0 = v1 = v2 = 0.0
+    # J+ = (J^T J)^-1 J^T = R M C^T with M = (C^T C)^-1, never formed: p_dot = R M C^T phi_dot
+    t0 = t1 = t2 = 0.0
+    for i in range(4):
+        t0 += ws[_W_C + 3 * i] * y[4 + i]
+        t1 += ws[_W_C + 3 * i + 1] * y[4 + i]
+        t2 += ws[_W_C + 3 * i + 2] * y[4 + i]
+    v0 = r * (i00 * t0 + i01 * t1 + i02 * t2)
+    v1 = r * (i01 * t0 + i11 * t1 + i12 * t2)
+    v2 = r * (i02 * t0 + i12 * t1 + i22 * t2)
+    # q = J_dot p_dot with J_dot_i = (v - u_i (u_i . v)) / (R l_i); w = J+ q
+    vv = v0 * v0 + v1 * v1 + v2 * v2
+    t0 = t1 = t2 = 0.0
     for i in range(4):
         cx = ws[_W_C + 3 * i]
         cy = ws[_W_C + 3 * i + 1]
         cz = ws[_W_C + 3 * i + 2]
-        j0 = r * (i00 * cx + i01 * cy + i02 * cz)
-        j1 = r * (i01 * cx + i11 * cy + i12 * cz)
-        j2 = r * (i02 * cx + i12 * cy + i22 * cz)
-        ws[_W_JP + i] = j0
-        ws[_W_JP + 4 + i] = j1
-        ws[_W_JP + 8 + i] = j2
-        v0 += j0 * y[4 + i]
-        v1 += j1 * y[4 + i]
-        v2 += j2 * y[4 + i]
-    # q = J_dot p_dot with J_dot_i = (v - u_i (u_i . v)) / (R l_i); w = J+ q
-    vv = v0 * v0 + v1 * v1 + v2 * v2
-    w0 = w1 = w2 = 0.0
-    for i in range(4):
-        uv = ws[_W_C + 3 * i] * v0 + ws[_W_C + 3 * i + 1] * v1 + ws[_W_C + 3 * i + 2] * v2
+        uv = cx * v0 + cy * v1 + cz * v2
         qi = (vv - uv * uv) / (r * ws[_W_LEN + i])
         ws[_W_Q + i] = qi
-        w0 += ws[_W_JP + i] * qi
-        w1 += ws[_W_JP + 4 + i] * qi
-        w2 += ws[_W_JP + 8 + i] * qi
+        t0 += cx * qi
+        t1 += cy * qi
+        t2 += cz * qi
+    w0 = r * (i00 * t0 + i01 * t1 + i02 * t2)
+    w1 = r * (i01 * t0 + i11 * t1 + i12 * t2)
+    w2 = r * (i02 * t0 + i12 * t1 + i22 * t2)
     # The part of F that does not depend on phi_dd: m (a_cc - J+ q) + P_p
     fb0 = -mass * w0 + f[0]
     fb1 = -mass * w1 + f[1]
     fb2 = mass * (par[I_GRAV] - w2) + f[2]
-    # (G + m S R C J+) phi_dd = u - L phi_dot - S R C fb
+    # (G + m S R C J+) phi_dd = b with b = u - L phi_dot - S R C fb. C J+ = R C M C^T, so the
+    # matrix is D + diag(s) C M C^T (D = diag(G), s_i = m S_i R^2) and Woodbury gives
+    # phi_dd = beta - (s / G) C N^-1 C^T beta, beta = b / G, N = C^T diag(1 + s / G) C
+    # (3 x 3): the same solution as the 4 x 4 system, without eliminating it.
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+    t0 = t1 = t2 = 0.0
     for i in range(4):
         sr = par[I_SV + i] * r
         cx = ws[_W_C + 3 * i]
         cy = ws[_W_C + 3 * i + 1]
         cz = ws[_W_C + 3 * i + 2]
-        for j in range(4):
-            ws[_W_A + 4 * i + j] = mass * sr * (cx * ws[_W_JP + j] + cy * ws[_W_JP + 4 + j]
-                                                + cz * ws[_W_JP + 8 + j])
-        ws[_W_A + 5 * i] += par[I_GV + i]
-        ws[_W_B + i] = u[i] - par[I_LV + i] * y[4 + i] - sr * (cx * fb0 + cy * fb1 + cz * fb2)
-    _solve4_flat(ws, _W_A, _W_B)
-    if locked:
-        for i in range(4):
-            ws[_W_B + i] = 0.0
+        g = par[I_GV + i]
+        beta = (u[i] - par[I_LV + i] * y[4 + i] - sr * (cx * fb0 + cy * fb1 + cz * fb2)) / g
+        ws[_W_B + i] = beta
+        ratio = mass * sr * r / g
+        ws[_W_A + i] = ratio
+        wgt = 1.0 + ratio
+        n00 += wgt * cx * cx
+        n01 += wgt * cx * cy
+        n02 += wgt * cx * cz
+        n11 += wgt * cy * cy
+        n12 += wgt * cy * cz
+        n22 += wgt * cz * cz
+        t0 += cx * beta
+        t1 += cy * beta
+        t2 += cz * beta
+    k00, k01, k02, k11, k12, k22 = _inv3_sym(n00, n01, n02, n11, n12, n22)
+    d0 = k00 * t0 + k01 * t1 + k02 * t2
+    d1 = k01 * t0 + k11 * t1 + k12 * t2
+    d2 = k02 * t0 + k12 * t1 + k22 * t2
     # p_dd = J+ (phi_dd - q); F = m (p_dd + a_cc) + P_p; F_nabla = C F
-    a0 = a1 = a2 = 0.0
+    t0 = t1 = t2 = 0.0
     for i in range(4):
-        e = ws[_W_B + i] - ws[_W_Q + i]
-        a0 += ws[_W_JP + i] * e
-        a1 += ws[_W_JP + 4 + i] * e
-        a2 += ws[_W_JP + 8 + i] * e
-    big0 = mass * a0 + f[0]
-    big1 = mass * a1 + f[1]
-    big2 = mass * (a2 + par[I_GRAV]) + f[2]
+        cx = ws[_W_C + 3 * i]
+        cy = ws[_W_C + 3 * i + 1]
+        cz = ws[_W_C + 3 * i + 2]
+        acc = ws[_W_B + i] - ws[_W_A + i] * (cx * d0 + cy * d1 + cz * d2)
+        if locked:
+            acc = 0.0
+        dy[4 + i] = acc
+        dy[i] = 0.0 if locked else y[4 + i]
+        e = acc - ws[_W_Q + i]
+        t0 += cx * e
+        t1 += cy * e
+        t2 += cz * e
+    big0 = mass * r * (i00 * t0 + i01 * t1 + i02 * t2) + f[0]
+    big1 = mass * r * (i01 * t0 + i11 * t1 + i12 * t2) + f[1]
+    big2 = mass * (r * (i02 * t0 + i12 * t1 + i22 * t2) + par[I_GRAV]) + f[2]
     for i in range(4):
         force[i] = ws[_W_C + 3 * i] * big0 + ws[_W_C + 3 * i + 1] * big1 \
             + ws[_W_C + 3 * i + 2] * big2
-        dy[i] = 0.0 if locked else y[4 + i]
-        dy[4 + i] = ws[_W_B + i]
     info[0] = v0
     info[1] = v1
     info[2] = v2
