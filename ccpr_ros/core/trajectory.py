@@ -50,8 +50,8 @@ import threading
 from typing import Any
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization
-from ruckig import Trajectory
+from ruckig import (ControlInterface, InputParameter, Result, Ruckig, RuckigError,
+                    Synchronization, Trajectory)
 
 from ccpr_ros.core.config import TrajectoryLimits
 from ccpr_ros.core.errors import CcprError
@@ -70,7 +70,6 @@ _RETRY_STEPS = 5
 # these fractions of v_max before turning (see _ruckig_plan); below it only to rest.
 _BRAKE_FIRST_ABOVE = 0.6
 _BRAKE_TO = (0.5, 0.25, 0.0)
-
 
 _AXES = np.eye(_DOF)
 _LOCAL = threading.local()
