@@ -49,12 +49,13 @@ def main() -> int:
         'can.homing.file': os.path.join(tempfile.mkdtemp(), 'home.yaml')})
     profile = load_profile()
     emulator = EmulatedRig(rig, settings, profile, can.Bus(interface='virtual', channel=channel))
-    emulator_time = [0.0]
+    emulator_time = [0.0, 0.0]  # wall, CPU of this thread
 
     def serve() -> None:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         emulator.service()
         emulator_time[0] += time.perf_counter() - t
+        emulator_time[1] += time.thread_time() - c
 
     master_bus = can.Bus(interface='virtual', channel=channel)
     master = CanMaster(rig, settings, profile, bus=master_bus, after_sync=serve)
@@ -89,7 +90,7 @@ def main() -> int:
     feeder = threading.Thread(target=commands, daemon=True)
     feeder.start()
     n = int(args.seconds / period)
-    costs, syncs, latency = [], [], []
+    costs, cpu, syncs, latency = [], [], [], []
     frames_before = master.counters
     lost_before = [d.lost_tpdo for d in master.drives]
     next_t = time.monotonic()
@@ -97,10 +98,11 @@ def main() -> int:
         next_t += period
         # sleep (releasing the GIL for the command thread) to the absolute deadline
         time.sleep(max(0.0, next_t - time.monotonic()))
-        emulator_time[0] = 0.0
-        t0 = time.perf_counter()
+        emulator_time[:] = [0.0, 0.0]
+        t0, c0 = time.perf_counter(), time.thread_time()
         master.cycle()
         costs.append(time.perf_counter() - t0 - emulator_time[0])
+        cpu.append(time.thread_time() - c0 - emulator_time[1])
         syncs.append(master.last_sync_send)
         if master.last_rpdo_command_time is not None:
             latency.append(master.last_rpdo_send - master.last_rpdo_command_time)
@@ -115,8 +117,14 @@ def main() -> int:
     late = sum(d.late_tpdo for d in master.drives)
     print(f'{cycles} cycles at {rig.control.rate_hz:g} Hz ({args.seconds:g} s), mode '
           f'{args.mode}; faults: {[f.describe() for f in master.faults] or "none"}')
-    print(f'driver cost per cycle: p50 {1e6 * _pct(costs, 50):.0f} us, '
+    print(f'driver cost per cycle (wall): p50 {1e6 * _pct(costs, 50):.0f} us, '
           f'p99 {1e6 * _pct(costs, 99):.0f} us, max {1e6 * max(costs):.0f} us')
+    print(f'driver cost per cycle (CPU of the loop thread): p50 {1e6 * _pct(cpu, 50):.0f} us, '
+          f'p99 {1e6 * _pct(cpu, 99):.0f} us')
+    print(f'emulated drives + plant per SYNC (not the driver): '
+          f'{1e6 * emulator_time[1]:.0f} us CPU in the last cycle')
+    print(f'host load average (1 min): {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs '
+          f'(timing figures are only meaningful on a quiet host)')
     print(f'SYNC period error: p50 {1e6 * _pct(jitter, 50):.0f} us, '
           f'p99 {1e6 * _pct(jitter, 99):.0f} us, max {1e6 * jitter.max():.0f} us; '
           f'periods > 1.5 T: {int(np.sum(np.diff(syncs) > 1.5 * period))}')
