@@ -85,6 +85,7 @@ def process_label(pid: int) -> str:
     except OSError:
         return str(pid)
     words = [Path(a.decode()).name for a in argv if a]
+    words = [w.rsplit('.', 1)[-1] if w.startswith('ccpr_ros.nodes.') else w for w in words]
     for w in words:
         if w in ('trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant',
                  'can_driver', 'ccpr_bringup'):
