@@ -169,7 +169,8 @@ def test_silent_drive_is_detected(bench):
 @pytest.mark.parametrize('frame, words', [
     (can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)), 'bus-off'),
     (can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes([0, 0x10]) + bytes(6)),
-     'controller error')])
+     'error-passive'),
+    (can.Message(arbitration_id=0x020, is_error_frame=True, data=bytes(8)), 'no acknowledge')])
 def test_bus_error_stops_all(bench, frame, words):
     bench.home_and_enable()
     other = bench.new_bus()
@@ -178,6 +179,17 @@ def test_bus_error_stops_all(bench, frame, words):
     _assert_all_stopped(bench, None, Cause.BUS_ERROR)
     assert words in bench.master.faults[0].detail
     _recover(bench, lambda: None)
+
+
+def test_error_warnings_are_counted_not_tripped(bench):
+    bench.home_and_enable()
+    other = bench.new_bus()
+    # controller RX warning (error counter > 96): a warning, not a stop
+    other.send(can.Message(arbitration_id=0x004, is_error_frame=True,
+                           data=bytes([0, 0x04]) + bytes(6)))
+    bench.run(3)
+    assert not bench.master.faults and bench.master.enabled
+    assert bench.master.counters.bus_errors == 1
 
 
 def test_send_failure_is_a_bus_error(bench):

@@ -54,8 +54,12 @@ SYNC_ID = 0x080
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 FAULT_RESET_CYCLES = 50  # cycles to keep trying a fault reset before giving up
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
-CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bits (linux/can/error.h)
+# SocketCAN error classes (linux/can/error.h): these stop the rig; warnings are only counted
+CAN_ERR_TX_TIMEOUT = 0x001
 CAN_ERR_CRTL = 0x004
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_CRTL_SERIOUS = 0x33  # data[1]: RX/TX overflow (0x01, 0x02), error-passive (0x10, 0x20)
 _EMCY = struct.Struct('<HB5s')
 
 
@@ -584,9 +588,17 @@ class CanMaster:
         if msg.is_error_frame:
             self._bus_errors += 1
             cls = msg.arbitration_id
-            what = 'bus-off' if cls & CAN_ERR_BUSOFF else \
-                'controller error' if cls & CAN_ERR_CRTL else 'error frame'
-            self._trip(None, Cause.BUS_ERROR, f'{what} (class 0x{cls:X}, data '
+            ctrl = msg.data[1] if len(msg.data) > 1 else 0
+            if cls & CAN_ERR_BUSOFF:
+                what = 'bus-off'
+            elif cls & CAN_ERR_CRTL and ctrl & CAN_ERR_CRTL_SERIOUS:
+                what = 'controller error-passive or overflow'
+            elif cls & (CAN_ERR_ACK | CAN_ERR_TX_TIMEOUT):
+                what = 'no acknowledge (no drive listening?)' if cls & CAN_ERR_ACK \
+                    else 'transmit timeout'
+            else:
+                return  # warnings, single bit errors, lost arbitration: counted only
+            self._trip(None, Cause.BUS_ERROR, f'{what} (error class 0x{cls:X}, data '
                        f'{bytes(msg.data).hex()})', now)
             return
         entry = self._rx.get(msg.arbitration_id)
