@@ -59,9 +59,9 @@ from ccpr_ros.core.errors import CcprError
 _DOF = 3
 _TINY = 1e-12  # [m, m/s, m/s^2] a state component below this counts as zero (rounding noise)
 # Shares of the remaining velocity and acceleration budget given to the along-track axis when
-# the plan also has to turn the carrier; the fastest of the 3 x 3 combinations wins. A finer grid
-# gained < 1 % in plan duration over random re-plans.
-_ALONG_SHARES = (0.85, 0.6, 0.35)
+# the plan also has to turn the carrier; the fastest of the 2 x 2 combinations wins. Over 300
+# random re-plans a 10 x 10 grid was 1.4 % faster on average (9 % at worst) at 12 x the cost.
+_ALONG_SHARES = (0.85, 0.5)
 # Relative slack before a state counts as beyond the limits (rounding of |v| at cruise).
 _OVERLOAD_TOL = 1e-9
 # A waiting goal (jerk limit only) is tried again every this many update() steps.
