@@ -311,3 +311,35 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
     dist = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
     span = (times[-1] - times[0]) * 1e-9
     assert dist / span == pytest.approx(RADIUS * OMEGA, rel=0.15)
+
+
+# --- ccpr_goto --------------------------------------------------------------------------------
+
+def _goto(namespace: str, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    from ccpr_ros.tools.demo import executable
+    return subprocess.run([executable('ccpr_goto'), *args, '--namespace', namespace],
+                          env=ros_environment(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_goto_arrives_and_reports_rejections(graph):
+    graph, client = graph
+    rig = load_rig()
+    target = np.array([1.5, 0.6, -0.7])
+    result = _goto(graph.namespace, *map(str, target), '--timeout', '90')
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'arrived at' in result.stdout
+    client.spin_for(0.2)
+    assert np.linalg.norm(client.position - target) <= 2 * rig.trajectory.goal_tolerance
+
+    result = _goto(graph.namespace, '5.0', '0.6', '-0.6')
+    assert result.returncode == 1
+    assert 'goal rejected' in result.stderr and 'outside the workspace' in result.stderr
+    result = _goto(graph.namespace, '1.5', '0.6', '-0.6', '--frame', 'map')
+    assert result.returncode == 1 and "frame 'map'" in result.stderr
+
+
+def test_goto_without_a_graph_says_so():
+    result = _goto(f'nobody{os.getpid()}', '1.5', '0.6', '-0.6', '--wait', '1', timeout=60.0)
+    assert result.returncode == 4
+    assert 'nothing subscribes to' in result.stderr and 'ccpr_bringup sim' in result.stderr
