@@ -1,5 +1,9 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Compiled (numba ``@njit(cache=True, error_model='numpy')``) kernels of the plant models and the closed loop.
+"""Compiled (numba ``@njit``) kernels of the plant models and the closed loop.
+
+``cache=True`` keeps the compiled code on disk between runs; ``error_model='numpy'`` drops the
+zero-division checks (each one a branch; a division by zero gives inf/nan as in numpy, and
+every denominator here is guarded or physically non-zero).
 
 Nothing here is public API: :mod:`ccpr_ros.core.plants` and :mod:`ccpr_ros.core.simulation` wrap
 it. The readable physics lives in :func:`ccpr_ros.core.plants.elastic_derivative_numpy` and

@@ -27,12 +27,14 @@ its tension is a unilateral spring-damper
 force ON the carrier).
 
 Integration: classical RK4 with the fixed step ``plant.step`` in numba kernels
-(:mod:`ccpr_ros.core._kernels`). Stability at the configured rope (EA = 1e5 N, 5 kg, ropes about
-1 m): the stiffest elastic mode has ``|lambda|max`` about 230 rad/s (carrier on the rope
-springs; the winch and PD poles are slower, about 50-130 rad/s), so ``|lambda|max h`` is about
-0.12 at h = 0.5 ms, far inside RK4's stability limit of 2.8 and accurate to better than 1 um over
-the paper's move (``tests/core/test_plants.py`` halves the step). The paper model has no rope
-spring; its stiffest pole is the PD loop (about 130 rad/s), ``|lambda| h`` about 0.07.
+(:mod:`ccpr_ros.core._kernels`). Stability at the configured rope (EA = 1e5 N, 5 kg): the
+eigenvalues of the closed loop linearised at rest (PD of eq. 20 included) have
+``|lambda|max`` = 201 rad/s at the paper's start point (188 at the box centre, 167 at the end
+point): the carrier on the rope springs, with the ropes nearly horizontal there. So
+``|lambda|max h`` = 0.10 at h = 0.5 ms, far inside RK4's stability limit of 2.8; the slowest mode
+(carrier swing, Re = -0.9 1/s) is lightly damped. The paper model has no rope spring; its
+stiffest pole is the PD loop, ``|lambda|max`` = 140 rad/s, ``|lambda|max h`` = 0.07.
+``tests/core/test_plants.py`` halves the step along the paper's move (changes below 1e-7 m).
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ import numpy as np
 from ccpr_ros.core import _kernels as K
 from ccpr_ros.core import kinematics, statics
 from ccpr_ros.core.actuator import ActuatorModel
-from ccpr_ros.core.config import N_WINCHES, Rig
+from ccpr_ros.core.config import Rig
 from ccpr_ros.core.disturbance import half_step_grid
 from ccpr_ros.core.errors import ConfigError
 
