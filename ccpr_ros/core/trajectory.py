@@ -564,12 +564,12 @@ def _ruckig_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.nd
     fractions = _BRAKE_TO if fast else ((0.0,) if jerk_free else ())
     for fraction in fractions:
         final = fraction * v_max
+        if speed <= final:
+            continue
         if jerk_free:
             first: Any = _Brake(position, velocity, a_max, final)
             end_velocity, end_acceleration = first.end_velocity, first.end_acceleration
         else:
-            if speed <= final:
-                continue
             # Already too fast (a speed limit lowered live): slow down even if the state's
             # acceleration carries it a little further first; waiting would keep the old speed.
             first = _box_plan(position, velocity, acceleration, None, limits, final_speed=final,
