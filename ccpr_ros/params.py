@@ -56,6 +56,14 @@ def _shipped_sections(path: str) -> dict[str, dict[str, Any]]:
     return sections
 
 
+def file_sections(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Flat parameters of every section of a parameter file, by node name (``'/**'`` too).
+
+    :raises ConfigError: if the file cannot be read.
+    """
+    return {name: dict(values) for name, values in _shipped_sections(str(path)).items()}
+
+
 def shipped_rig_defaults() -> dict[str, Any]:
     """Flat ``/**`` parameters of the shipped ``ccpr.yaml`` (the defaults of every node)."""
     return dict(read_parameter_file(default_config_path()))

@@ -124,8 +124,9 @@ def _say(text: str) -> None:
 
 
 def _stop(processes: dict[str, subprocess.Popen]) -> None:
-    """SIGINT every running node, then SIGTERM, then SIGKILL the ones that linger."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+    """SIGTERM every running node (the nodes treat it as Ctrl-C, and a node still importing
+    dies quietly), then SIGKILL the ones that linger."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
         running = {n: p for n, p in processes.items() if p.poll() is None}
         if not running:
             return
@@ -169,7 +170,7 @@ def run_processes(args: argparse.Namespace) -> int:
         while True:
             for name, process in processes.items():
                 if process.poll() is not None:
-                    code = process.returncode or 1
+                    code = process.returncode if process.returncode > 0 else 1
                     _say(f'{name} (pid {process.pid}) exited with code {process.returncode}; '
                          f'stopping the others')
                     raise _Stop(name)
@@ -207,14 +208,14 @@ def run_single_process(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from ccpr_ros.core.errors import CcprError
-    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, make_executor
+    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, init, make_executor
 
     overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
                                             delete=False)
     overrides.close()
     write_overrides(args, overrides.name)
-    rclpy.init(args=['--ros-args', '--params-file', args.params_file, '--params-file',
-                     overrides.name, '--log-level', args.log_level])
+    init(['--ros-args', '--params-file', args.params_file, '--params-file', overrides.name,
+          '--log-level', args.log_level])
     os.unlink(overrides.name)  # rcl has read it
     nodes = []
     executor = make_executor()
@@ -232,6 +233,8 @@ def run_single_process(args: argparse.Namespace) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         executor.shutdown()
         for node in nodes:
             node.destroy_node()
@@ -239,9 +242,44 @@ def run_single_process(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_parameters(args: argparse.Namespace) -> str | None:
+    """Validate the parameter file and overrides with the core before starting anything.
+
+    :returns: the core's message naming the bad key, or ``None``.
+    """
+    from ccpr_ros.core.config import rig_from_params, SPEC_BY_KEY
+    from ccpr_ros.core.errors import CcprError
+    from ccpr_ros.core.node_config import NODE_PARAMETERS, check_spec_value
+    from ccpr_ros.params import file_sections, shipped_rig_defaults
+
+    try:
+        sections = file_sections(args.params_file)
+        # What the nodes will see: shipped defaults, then the file, then bringup's overrides.
+        params = shipped_rig_defaults()
+        given = {**sections.get('/**', {}), **node_overrides(args, '')}
+        unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time')
+        if unknown:
+            _say(f'warning: {args.params_file} sets unknown parameters {unknown} (ignored)')
+        params.update({k: v for k, v in given.items() if k in SPEC_BY_KEY})
+        rig_from_params(params)
+        for name in node_names(args.mode):
+            specs = {spec.key: spec for spec in NODE_PARAMETERS.get(name, ())}
+            given = {**sections.get(name, {}), **node_overrides(args, name)}
+            for key, value in given.items():
+                if key in specs:
+                    check_spec_value(specs[key], value)
+    except CcprError as exc:
+        return str(exc)
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``ccpr_bringup``."""
     args = parse_args(argv)
+    problem = check_parameters(args)
+    if problem is not None:
+        _say(f'refusing to start: {problem}')
+        return 2
     if args.single_process:
         return run_single_process(args)
     return run_processes(args)

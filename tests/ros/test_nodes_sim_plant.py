@@ -112,3 +112,19 @@ def test_lockstep_advances_one_period_per_command(ros):
     assert node._plant.time == pytest.approx(t0 + 10 * rig.control.period)
     assert ros.spin_until(lambda: conversions.seconds(clocks[-1].clock)
                           == pytest.approx(node._plant.time))
+
+
+def test_markers_show_anchors_ropes_carrier_and_box(ros):
+    from visualization_msgs.msg import MarkerArray
+    rig = load_rig()
+    _setup(ros, markers_rate_hz=50.0)
+    markers = ros.listen(MarkerArray, 'markers')
+    assert ros.spin_until(lambda: len(markers) > 0)
+    by_ns = {m.ns: m for m in markers[-1].markers}
+    assert set(by_ns) == {'anchors', 'ropes', 'carrier', 'workspace'}
+    assert len(by_ns['anchors'].points) == 4
+    assert len(by_ns['ropes'].points) == 8 and len(by_ns['ropes'].colors) == 8
+    assert len(by_ns['workspace'].points) == 24
+    assert by_ns['carrier'].header.frame_id == rig.world_frame
+    np.testing.assert_allclose(conversions.vector(by_ns['carrier'].pose.position), START,
+                               atol=1e-6)
