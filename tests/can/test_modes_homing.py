@@ -75,6 +75,24 @@ def test_csp_refuses_a_setpoint_far_from_the_winch(make_bench):
     assert bench.master.faults[0].node_id == 2
 
 
+def test_csp_watchdog_guards_the_setpoint_stream(make_bench):
+    bench = make_bench(overrides={'can.mode': 'csp'})
+    bench.boot()
+    bench.run(3)
+    assert bench.master.set_home()[0]
+    theta = bench.master.feedback.theta
+    bench.command = lambda: (bench.master.set_setpoint(theta, np.zeros(4), bench.clock.t),
+                             bench.emulator.plant.hold_voltage)[1]
+    assert bench.master.request_enable(True)[0]
+    bench.run(20, until=lambda: bench.master.enabled)
+    bench.run(20)
+    assert not bench.master.faults
+    # motor_commands keep coming, winch_setpoint stops: that is a dead command stream in csp
+    bench.command = lambda: bench.emulator.plant.hold_voltage
+    bench.run(200, until=lambda: bool(bench.master.faults))
+    assert 'no winch_setpoint' in bench.master.faults[0].detail
+
+
 def test_homing_survives_a_driver_restart(bench):
     bench.run(3)
     ok, message = bench.master.set_home()

@@ -453,7 +453,8 @@ class CanMaster:
     def set_voltage_command(self, u: np.ndarray, now: float | None = None) -> None:
         """Latest PD voltages [V] (4,) from ``motor_commands`` (cst)."""
         self._command = np.asarray(u, dtype=float).reshape(len(self.node_ids))
-        self._command_time = self.clock() if now is None else now
+        if self.mode is Mode.CST:  # in csp and csv the watchdog guards winch_setpoint
+            self._command_time = self.clock() if now is None else now
 
     def set_setpoint(self, theta: np.ndarray, theta_dot: np.ndarray,
                      now: float | None = None) -> None:
