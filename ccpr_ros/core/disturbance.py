@@ -44,9 +44,12 @@ class Disturbance:
 def half_step_grid(force_at, t0: float, step: float, n_steps: int) -> np.ndarray:
     """Sample ``force_at`` (a :class:`Disturbance`, a callable t -> (3,) or vectorised
     t (n,) -> (n, 3), or a constant (3,)) on the half-step grid, shape ``(2 n_steps + 1, 3)``."""
-    t = t0 + 0.5 * step * np.arange(2 * n_steps + 1)
+    rows = 2 * n_steps + 1
     if force_at is None:
-        return np.zeros((t.size, 3))
+        return np.zeros((rows, 3))
+    if isinstance(force_at, np.ndarray) and force_at.shape == (3,):
+        return np.repeat(force_at.astype(float)[None], rows, axis=0)
+    t = t0 + 0.5 * step * np.arange(rows)
     if isinstance(force_at, Disturbance):
         return np.ascontiguousarray(force_at.force(t), dtype=float)
     if callable(force_at):

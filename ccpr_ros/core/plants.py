@@ -142,6 +142,7 @@ class Plant:
         self._slack = np.zeros(4, dtype=bool)
         self._info = np.zeros(4)
         self._u = np.zeros(4)
+        self._sat = np.zeros(4, dtype=bool)
         self._f = np.zeros(3)
         self._t = 0.0
         self.hold_voltage = np.zeros(4)
@@ -222,8 +223,8 @@ class Plant:
             raise ConfigError(f'duration {duration} s must be a whole number of plant steps '
                               f'({self.h} s)')
         if u is not None:
-            u_in = np.asarray(u, dtype=float).reshape(4)
-            self._u, _ = self.actuator.saturate(u_in, self._y[4:8])
+            u_in = np.ascontiguousarray(u, dtype=float).reshape(4)
+            K.saturate(u_in, self._y[4:8], self.par, self._u, self._sat)
         grid = half_step_grid(force, self._t, self.h, n)
         if n > 0:
             K.integrate(self.model, self._y, self._u, grid, 0, n, self.par, self.locked,
