@@ -13,10 +13,11 @@ from ccpr_ros.core import _kernels as K
 from ccpr_ros.core import kinematics, statics
 from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import load_rig
+from ccpr_ros.core.control import feedforward_voltage
 from ccpr_ros.core.disturbance import disturbance_from_rig, Wind
 from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant, pack_params,
-                                  paper_derivative_numpy)
+from ccpr_ros.core.plants import (elastic_derivative_numpy, elastic_winch_angles, make_plant,
+                                  pack_params, paper_derivative_numpy)
 from ccpr_ros.core.simulation import simulate, simulate_batch
 from ccpr_ros.core.trajectory import TrapezoidalMove
 
@@ -308,3 +309,22 @@ def test_batch_matches_single_runs(windy):
         every = simulate_batch(rigs, model, t, th, dth, None, wind, START, record_every=10)
         np.testing.assert_array_equal(every.p[1], single[1].p[::10])
         np.testing.assert_allclose(every.t[1], t[::10], atol=1e-12)
+
+
+def test_stretch_compensated_reference_rests_exactly_on_target(rig):
+    # Elastic model with feedforward (the holding voltage) and the stretch-compensated reference
+    # of elastic_winch_angles: the closed-loop rest is the target itself, with the statics
+    # tensions; the plain IK reference sags by millimetres.
+    r = rig.replace({'control.feedforward': True})
+    t = np.arange(501) * r.control.period
+    ones = np.ones((t.size, 1))
+    u_ff = feedforward_voltage(r, START, np.zeros(3), np.zeros(3), 'elastic') * ones
+    theta = elastic_winch_angles(START, r) * ones
+    sim = simulate(r, 'elastic', t, theta, np.zeros_like(theta), u_ff, None, START)
+    assert np.max(np.abs(sim.p - START)) < 1e-9
+    wanted = statics.tension_distribution(
+        START, statics.required_rope_force(np.zeros(3), np.zeros(3), r), r).tensions
+    np.testing.assert_allclose(sim.force[-1], wanted, rtol=1e-6)
+    plain = kinematics.winch_angles(START, r) * ones
+    sagged = simulate(r, 'elastic', t, plain, np.zeros_like(plain), u_ff, None, START)
+    assert np.linalg.norm(sagged.p[0] - START) > 1e-3
