@@ -136,3 +136,55 @@ def test_enable_refused_without_home_and_with_a_bad_home_file(make_bench):
     assert bench.states() == [State.SWITCH_ON_DISABLED] * 4
     assert master.set_home()[0]
     assert master.request_enable(True)[0]
+
+
+def test_cst_through_can_behaves_like_the_voltage_plant(bench):
+    """The PD voltage converted to torque by the motor model and back in the drive moves the
+    carrier as the same voltage on the simulated plant does (same one-period feedback delay),
+    so gains tuned in simulation carry over."""
+    from ccpr_ros.core.plants import make_plant
+    rig, period = bench.rig, bench.period
+    bench.home_and_enable()
+    bench.run(100)
+    start = bench.settings.home_position
+    move = TrapezoidalMove(start, start + STEP, rig.trajectory.max_speed,
+                           rig.trajectory.max_acceleration)
+    from ccpr_ros.core.kinematics import winch_rates
+    pd = PdController.from_rig(rig)
+
+    def ref(t):
+        p, v, _ = move.sample(t)
+        return winch_angles(p, rig), winch_rates(p, v, rig)
+
+    # the twin: plain plant, voltage in, state one period old out (as the drives report it)
+    state = bench.emulator.plant.state
+    twin = make_plant(rig.plant.model, rig)
+    twin.set_state(theta=state.theta, theta_dot=state.theta_dot, position=state.position,
+                   velocity=state.velocity)
+    to_abs = bench.master.offsets - bench.emulator.theta_zero  # theta = plant theta + to_abs
+    fb = bench.master.feedback
+    last, before = fb.theta.copy(), fb.theta - fb.theta_dot * period
+    t0 = bench.clock.t
+    k = [0]
+
+    def command():
+        feedback = bench.master.feedback
+        theta_ref, dtheta_ref = ref(k[0] * period)
+        return pd.command(theta_ref, dtheta_ref, feedback.theta, feedback.theta_dot)[0]
+
+    bench.command = command
+    gap = 0.0
+    for k[0] in range(int((move.duration + 0.5) / period)):
+        bench.run(1)
+        theta_ref, dtheta_ref = ref(k[0] * period)
+        u, _ = pd.command(theta_ref, dtheta_ref, last, (last - before) / period)
+        before, last = last, twin.state.theta + to_abs
+        twin.step(u, period, None)
+        gap = max(gap, float(np.linalg.norm(twin.state.position - bench.emulator.position())))
+    assert bench.clock.t - t0 > move.duration
+    assert not bench.master.faults
+    moved = float(np.linalg.norm(bench.emulator.position() - start))
+    assert moved > 0.9 * float(np.linalg.norm(STEP))
+    # [m] along a 62 mm move (measured 38 um): encoder counts, per-mille torque steps and the
+    # back-EMF term evaluated with the measured instead of the true speed
+    assert gap < 0.2e-3
