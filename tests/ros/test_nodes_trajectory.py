@@ -107,7 +107,8 @@ def test_rejects_each_bad_goal_class_and_keeps_the_motion(ros, generator):
         assert words[kind] in statuses[-1].message, statuses[-1].message
         np.testing.assert_allclose(node._planner.target, GOAL)
     # the accepted motion goes on and arrives at GOAL
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
+    assert ros.spin_until(lambda: node._state == 'reached' and not np.any(
+        _reference(setpoints[-1])[1]), timeout=6.0)
     p, v, _ = _reference(setpoints[-1])
     np.testing.assert_allclose(p, GOAL, atol=1e-9)
     speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints]
