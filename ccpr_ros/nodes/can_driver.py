@@ -28,6 +28,7 @@ from geometry_msgs.msg import PointStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -39,7 +40,7 @@ from ccpr_ros.core.can.master import cable_estimate, CanMaster
 from ccpr_ros.core.can.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
                                         settings_from_params)
 from ccpr_ros.core.config import read_parameter_file, Rig
-from ccpr_ros.core.errors import DriveError
+from ccpr_ros.core.errors import ConfigError, DriveError
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.nodes.common import run
 
@@ -62,7 +63,11 @@ def declare_can_settings(node: Node, overrides: dict[str, Any] | None = None) ->
         elif spec.kind == 'float_list':
             default = [float(v) for v in default]
         desc = ParameterDescriptor(description=spec.description, read_only=True)
-        value = params.python_value(node.declare_parameter(spec.key, default, desc).value)
+        try:
+            value = params.python_value(node.declare_parameter(spec.key, default, desc).value)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise ConfigError(f'{spec.key} must be of type {spec.kind} like the default '
+                              f'{default!r}: {exc}') from None
         values[spec.key] = value
     values.update(overrides or {})
     return settings_from_params(values)
