@@ -35,6 +35,11 @@ def test_shipped_layout_is_below_half_the_bus_at_500_hz(mode):
     # 975 worst-case bits per 2 ms cycle for both the 4+8 and the 6+6 byte layouts
     assert load.bits_worst_case == 975
     assert load.worst_case == pytest.approx(0.4875)
+    # with the shipped heartbeats (driver and 4 drives at 20 Hz, 65-bit frames): 49.4 %
+    with_hb = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size,
+                              profile.tpdo[mode].size, heartbeats_per_s=100.0)
+    assert with_hb.worst_case == pytest.approx(0.4875 + 100 * 65 / 1e6)
+    assert with_hb.worst_case <= 0.5
 
 
 def test_eight_byte_pdos_at_1_khz_do_not_fit():

@@ -4,8 +4,8 @@
 Frame lengths follow Davis, Burns, Bril and Lukkien, "Controller Area Network (CAN)
 schedulability analysis: refuted, revisited and revised", Real-Time Systems 35(3), 2007: a data
 frame of ``s`` bytes takes ``47 + 8 s`` bits including the 3-bit interframe space, and at most
-``floor((34 + 8 s - 1) / 4)`` stuff bits more. Heartbeats and EMCY (a few per second) are left
-out: below 0.1 % at the rates used here.
+``floor((34 + 8 s - 1) / 4)`` stuff bits more. Heartbeats (1-byte frames, given as a rate) are
+included; EMCY and SDO are rare events and left out.
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ class BusLoad:
     :ivar nominal: fraction of the bus time without stuff bits.
     :ivar worst_case: fraction with the most stuff bits (the figure the limit applies to).
     :ivar bits_nominal: bits per cycle without stuffing; ``bits_worst_case`` likewise.
-    :ivar frames_per_cycle: CAN frames per cycle.
+    :ivar frames_per_cycle: CAN frames per cycle (heartbeats not included).
+    :ivar heartbeats_per_s: heartbeat frames per second of all nodes together.
     """
 
     rate_hz: float
@@ -49,6 +50,7 @@ class BusLoad:
     bits_worst_case: int
     nominal: float
     worst_case: float
+    heartbeats_per_s: float = 0.0
 
     def describe(self) -> str:
         """One line for the start-up log."""
@@ -57,12 +59,14 @@ class BusLoad:
                 f'{self.bitrate / 1e6:g} Mbit/s: {self.frames_per_cycle} frames per cycle '
                 f'(SYNC + {self.drives} x {self.rpdo_bytes}-byte RPDO '
                 f'+ {self.drives} x {self.tpdo_bytes}-byte TPDO), '
-                f'{self.bits_worst_case} bits per {1e3 / self.rate_hz:g} ms cycle')
+                f'{self.bits_worst_case} bits per {1e3 / self.rate_hz:g} ms cycle'
+                + (f', plus {self.heartbeats_per_s:g} heartbeats/s'
+                   if self.heartbeats_per_s else ''))
 
 
 def cyclic_bus_load(rate_hz: float, bitrate: int, drives: int, rpdo_bytes: int,
-                    tpdo_bytes: int) -> BusLoad:
-    """Bus load of the SYNC cycle at ``rate_hz`` on a ``bitrate`` bus.
+                    tpdo_bytes: int, heartbeats_per_s: float = 0.0) -> BusLoad:
+    """Bus load of the SYNC cycle at ``rate_hz`` on a ``bitrate`` bus, plus heartbeats.
 
     :raises ConfigError: for a non-positive rate or bitrate or a bad payload size.
     """
@@ -73,8 +77,11 @@ def cyclic_bus_load(rate_hz: float, bitrate: int, drives: int, rpdo_bytes: int,
                                                + frame_bits(tpdo_bytes, False))
     worst = frame_bits(0, True) + drives * (frame_bits(rpdo_bytes, True)
                                             + frame_bits(tpdo_bytes, True))
+    hb_nominal = heartbeats_per_s * frame_bits(1, False)
+    hb_worst = heartbeats_per_s * frame_bits(1, True)
     return BusLoad(rate_hz=float(rate_hz), bitrate=int(bitrate), drives=drives,
                    rpdo_bytes=rpdo_bytes, tpdo_bytes=tpdo_bytes,
                    frames_per_cycle=1 + 2 * drives, bits_nominal=nominal,
-                   bits_worst_case=worst, nominal=nominal * rate_hz / bitrate,
-                   worst_case=worst * rate_hz / bitrate)
+                   bits_worst_case=worst, nominal=(nominal * rate_hz + hb_nominal) / bitrate,
+                   worst_case=(worst * rate_hz + hb_worst) / bitrate,
+                   heartbeats_per_s=float(heartbeats_per_s))

@@ -190,9 +190,12 @@ class CanMaster:
         self.mode: Mode = settings.mode
         self.rpdo_layout = self.profile.rpdo[self.mode]
         self.tpdo_layout = self.profile.tpdo[self.mode]
+        heartbeats = 1.0 / settings.master_heartbeat_period + \
+            len(settings.node_ids) / settings.drive_heartbeat_period
         self.bus_load: BusLoad = cyclic_bus_load(rig.control.rate_hz, settings.bitrate,
                                                  len(settings.node_ids),
-                                                 self.rpdo_layout.size, self.tpdo_layout.size)
+                                                 self.rpdo_layout.size, self.tpdo_layout.size,
+                                                 heartbeats)
         if self.bus_load.worst_case > settings.max_bus_load:
             raise ConfigError(f'{self.bus_load.describe()} exceeds can.max_bus_load = '
                               f'{settings.max_bus_load:g}; lower control.rate_hz, raise '
