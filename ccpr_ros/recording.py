@@ -289,7 +289,8 @@ class GraphRecorder:
         self.only = set(topics) if topics else None
         self._subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
-        self.discover()
+        # Discovery runs from the timer only: rclpy's EventsExecutor picks up entities created
+        # inside its callbacks, not ones created on a node already added but not yet spinning.
         self._timer = node.create_timer(discovery_period, self.discover)
 
     @property
@@ -331,7 +332,10 @@ class GraphRecorder:
 
 def record(folder: str | Path, topics: Iterable[str] | None = None,
            stop: threading.Event | None = None, ready_file: str | Path | None = None) -> Path:
-    """Record until ``stop`` is set or SIGINT/SIGTERM arrives; return the bag folder."""
+    """Record until ``stop`` is set or SIGINT/SIGTERM arrives; return the bag folder.
+
+    :param ready_file: written (with the pid) once the first message is recorded.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
@@ -352,11 +356,12 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     executor = Executor()
     executor.add_node(node)
     GraphRecorder(node, writer, topics)
-    if ready_file:
-        Path(ready_file).write_text(str(os.getpid()))
     try:
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            if ready_file and writer.message_count:
+                Path(ready_file).write_text(str(os.getpid()))
+                ready_file = None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -373,7 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      .split('\n\n')[0])
     parser.add_argument('folder', help='bag folder to create (must not exist or be empty)')
     parser.add_argument('--topics', nargs='*', help='fully qualified topics (default: all)')
-    parser.add_argument('--ready-file', help='write the pid here once subscribed')
+    parser.add_argument('--ready-file', help='write the pid here once the first message is in')
     args = parser.parse_args(argv)
     try:
         folder = record(args.folder, args.topics, ready_file=args.ready_file)
@@ -511,7 +516,11 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
                          f'(namespace {namespace!r}); recorded: {sorted(topic_summary(path))}')
 
     t_js, theta = series['joint_states'].arrays()
-    keep = np.ones(len(t_js), dtype=bool)
+    # Only where every topic has samples on both sides (the recording starts and stops between
+    # the messages of one control tick): no extrapolation.
+    first = max(min(s.t) for s in series.values())
+    last = min(max(s.t) for s in series.values())
+    keep = (t_js >= first) & (t_js <= last)
     if start_ns is not None:
         keep &= t_js >= int(start_ns)
     if end_ns is not None:
