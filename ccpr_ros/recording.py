@@ -447,10 +447,14 @@ class _Series:
         self.v.append(v)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Samples sorted by stamp, one per stamp (the last received: a plant in lockstep
+        re-publishes an unchanged state while it waits for a command)."""
         t = np.array(self.t, dtype=np.int64)
         v = np.array(self.v, dtype=float)
         order = np.argsort(t, kind='stable')
-        return t[order], v[order]
+        t, v = t[order], v[order]
+        last = np.append(t[1:] != t[:-1], True)
+        return t[last], v[last]
 
 
 def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = None,
