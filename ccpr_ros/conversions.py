@@ -33,7 +33,7 @@ class MessageError(CcprError, ValueError):
 
 
 def doubles(values: np.ndarray | Sequence[float]) -> array.array:
-    """A float sequence as the ``array('d')`` rclpy stores (assigned without per-element checks)."""
+    """A float sequence as the ``array('d')`` rclpy stores (assigned without element checks)."""
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
     return out
@@ -73,7 +73,7 @@ def _vector3(v: np.ndarray) -> Vector3:
 
 def carrier_setpoint_msg(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
                          frame_id: str, stamp: Time) -> MultiDOFJointTrajectory:
-    """``carrier_setpoint``: one point, translation = p, velocities.linear = v, accelerations = a."""
+    """``carrier_setpoint``: one point; translation p, velocities.linear v, accelerations a."""
     point = MultiDOFJointTrajectoryPoint(
         transforms=[Transform(translation=_vector3(position))],
         velocities=[Twist(linear=_vector3(velocity))],
@@ -177,7 +177,7 @@ def joint_state_msg(names: Sequence[str], stamp: Time, position: np.ndarray | No
 
 def joint_state_values(msg: JointState, joints: Sequence[str], fields: Sequence[str],
                        topic: str, strict: bool = False) -> list[np.ndarray]:
-    """Fields (``'position'``, ``'velocity'``, ``'effort'``) of a ``JointState`` in ``joints`` order.
+    """Fields (``'position'``, ``'velocity'``, ``'effort'``) of a ``JointState``, ``joints`` order.
 
     :param strict: refuse names other than ``joints`` (a command must not name unknown joints).
     :raises MessageError: for missing or unknown joints, wrong lengths or a non-finite value.

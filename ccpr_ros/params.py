@@ -89,8 +89,8 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
         high = spec.high if spec.high is not None else _HUGE
         desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
     if spec.kind in ('float', 'float_list') and spec.low is not None:
-        desc.additional_constraints = f'>= {spec.low}' + (f', <= {spec.high}'
-                                                           if spec.high is not None else '')
+        upper = f', <= {spec.high}' if spec.high is not None else ''
+        desc.additional_constraints = f'>= {spec.low}{upper}'
     return desc
 
 

@@ -108,7 +108,8 @@ class PdControllerNode(Node):
         self._setpoint_stamp = _ns(msg.header.stamp)
         if self._setpoint_stamp >= self._state_stamp:
             self._stream = True
-        if self._pending is not None and self._setpoint_stamp >= _ns(self._pending[0].header.stamp):
+        if self._pending is not None \
+                and self._setpoint_stamp >= _ns(self._pending[0].header.stamp):
             pending, self._pending = self._pending, None
             self._answer(*pending[:3])
 
@@ -142,8 +143,9 @@ class PdControllerNode(Node):
         self._stream = False
         self._sync_timeouts += 1
         self.get_logger().warning(
-            f'no winch_setpoint for the joint_states of t = {_ns(pending[0].header.stamp) * 1e-9:.3f}'
-            f' s within {self._settings.setpoint_wait} s: answering with the latest one',
+            f'no winch_setpoint for the joint_states of t = '
+            f'{_ns(pending[0].header.stamp) * 1e-9:.3f} s within '
+            f'{self._settings.setpoint_wait} s: answering with the latest one',
             throttle_duration_sec=1.0)
         self._answer(*pending[:3])
 

@@ -2,11 +2,11 @@
 """sim_plant: ``motor_commands`` -> simulated rig -> ``joint_states`` and ground truth.
 
 A drop-in replacement for can_driver (same topics, QoS and services). The plant model is
-``plant.model`` (``elastic`` by default, ``paper`` selectable; :func:`~ccpr_ros.core.plants.make_plant`),
-integrated with its fixed RK4 step, one control period per tick with the last valid voltages held
-(ZOH). It starts at rest in static equilibrium at ``initial_position`` and, until the first
-command arrives, holds the equilibrium voltages (like a brake), so nothing moves before a
-controller is up.
+``plant.model`` (``elastic`` by default, ``paper`` selectable;
+:func:`~ccpr_ros.core.plants.make_plant`), integrated with its fixed RK4 step, one control
+period per tick with the last valid voltages held (ZOH). It starts at rest in static
+equilibrium at ``initial_position`` and, until the first command arrives, holds the equilibrium
+voltages (like a brake), so nothing moves before a controller is up.
 
 Clocking (parameters of the ``sim_plant`` section):
 
@@ -42,7 +42,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ccpr_ros import conversions, diagnostics, markers, params, qos
-from ccpr_ros.core.disturbance import ConstantForce, disturbance_from_rig
+from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import sim_plant_settings
@@ -157,8 +157,7 @@ class SimPlantNode(Node):
                 f'be finite and in {self._rig.world_frame!r}', throttle_duration_sec=1.0)
             return
         self._extra_force = force
-        self._force = self._wind if not np.any(force) else _TotalForce(
-            self._wind if self._wind is not None else ConstantForce(), force)
+        self._force = self._wind if not np.any(force) else _TotalForce(self._wind, force)
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:

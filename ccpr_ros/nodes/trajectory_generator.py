@@ -62,6 +62,7 @@ class TrajectoryGeneratorNode(Node):
         self._accepted = 0
         self._rejected = 0
         self._last_rejection = ''
+        self._last_goal_rejected = False
         self._monitor = LoopMonitor(self._rig.control.period)
         self._last_tick: int | None = None  # [ns] node clock at the last tick
 
@@ -130,6 +131,7 @@ class TrajectoryGeneratorNode(Node):
             return
         self._goal, self._goal_msg = p, msg
         self._accepted += 1
+        self._last_goal_rejected = False
         self._state = 'accepted'
         self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
         self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
@@ -139,6 +141,7 @@ class TrajectoryGeneratorNode(Node):
     def _reject(self, msg: PointStamped, reason: str) -> None:
         self._rejected += 1
         self._last_rejection = reason
+        self._last_goal_rejected = True
         self.get_logger().error(f'goal rejected, keeping the current motion: {reason}')
         self._publish_status(diagnostics.ERROR, f'rejected: {reason}', goal=msg, state='rejected')
 
@@ -157,7 +160,7 @@ class TrajectoryGeneratorNode(Node):
         self._publish_path()
         return response
 
-    # -- the reference ------------------------------------------------------------------------------
+    # -- the reference ----------------------------------------------------------------------------
 
     def _on_tick(self) -> None:
         if self._planner is None:
@@ -205,7 +208,7 @@ class TrajectoryGeneratorNode(Node):
                            'stamp': f'{goal.header.stamp.sec}.{goal.header.stamp.nanosec:09d}'})
         self._status_pub.publish(diagnostics.status(NAME, 'goal', level, message, values))
 
-    # -- parameters and diagnostics -----------------------------------------------------------------
+    # -- parameters and diagnostics ---------------------------------------------------------------
 
     def _on_set_parameters(self, parameters):
         try:
@@ -233,8 +236,7 @@ class TrajectoryGeneratorNode(Node):
                 values['tracking error [m]'] = float(np.linalg.norm(ref.position
                                                                     - self._measured))
         yield 'reference', level, message, values
-        goal_level = diagnostics.WARN if self._state == 'rejected' or (
-            self._rejected and self._last_rejection) else diagnostics.OK
+        goal_level = diagnostics.WARN if self._last_goal_rejected else diagnostics.OK
         yield ('goals', goal_level,
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
                {'accepted': self._accepted, 'rejected': self._rejected})

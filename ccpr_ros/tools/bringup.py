@@ -6,7 +6,7 @@
     ccpr_bringup sim [--single-process] [--params-file F] [--namespace ccpr]
                      [--model elastic|paper] [--log-level L] [--lockstep | --real-time-factor X]
                      [--set KEY=VALUE ...]
-    ccpr_bringup sim_can ...     # sim_can (drives emulated on a virtual CAN bus) instead of sim_plant
+    ccpr_bringup sim_can ...     # sim_can (drives emulated on virtual CAN) instead of sim_plant
     ccpr_bringup hardware ...    # can_driver (SocketCAN) instead of sim_plant
 
 By default every node runs in its own process (``python -m ccpr_ros.nodes.<name>``, what the
@@ -42,7 +42,7 @@ _POLL = 0.1  # [s]
 
 
 def node_names(mode: str) -> list[str]:
-    """Executables of a mode, the plant or driver first (it publishes the state others wait for)."""
+    """Executables of a mode; the plant or driver first (it publishes what the others wait for)."""
     return [PLANT[mode], *CONTROL]
 
 

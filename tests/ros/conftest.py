@@ -56,7 +56,7 @@ class Harness:
             self.executor.spin_once(timeout_sec=0.005)
 
     def listen(self, msg_type, topic: str, qos=10) -> list:
-        """Subscribe the probe to ``topic``; received messages are appended to the list returned."""
+        """Subscribe the probe to ``topic``; messages are appended to the list returned."""
         received: list = []
         self.probe.create_subscription(msg_type, topic, received.append, qos)
         return received

@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""sim_plant node: equilibrium start, bad commands dropped and counted, watchdog, enable, lockstep."""
+"""sim_plant node: equilibrium start, bad commands dropped and counted, watchdog, lockstep."""
 
 import pytest
 
@@ -101,7 +101,7 @@ def test_disable_gives_zero_voltage(ros):
 
 def test_lockstep_advances_one_period_per_command(ros):
     rig = load_rig()
-    node, commands = _setup(ros, lockstep=True)
+    node, commands = _setup(ros, lockstep=True, command_timeout=5.0)  # no watchdog coasting
     clocks = ros.listen(Clock, '/clock')
     states = ros.listen(JointState, 'joint_states')
     assert ros.spin_until(lambda: len(states) > 0)
@@ -128,3 +128,23 @@ def test_markers_show_anchors_ropes_carrier_and_box(ros):
     assert by_ns['carrier'].header.frame_id == rig.world_frame
     np.testing.assert_allclose(conversions.vector(by_ns['carrier'].pose.position), START,
                                atol=1e-6)
+
+
+def test_disturbance_topic_pushes_the_carrier(ros):
+    from geometry_msgs.msg import Vector3, WrenchStamped
+    node, _ = _setup(ros)
+    pub = ros.probe.create_publisher(WrenchStamped, 'disturbance', qos.STATE_PUB)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    y0 = node._state.position[1]
+    msg = WrenchStamped()
+    msg.header.frame_id = 'world'
+    msg.wrench.force = Vector3(x=0.0, y=40.0, z=0.0)
+    pub.publish(msg)
+    assert ros.spin_until(lambda: np.any(node._extra_force))
+    assert ros.spin_until(lambda: node._state.position[1] - y0 > 2e-3, timeout=3.0)
+    # a force in another frame is ignored
+    msg.header.frame_id = 'map'
+    msg.wrench.force = Vector3(x=0.0, y=-400.0, z=0.0)
+    pub.publish(msg)
+    ros.spin_for(0.1)
+    np.testing.assert_allclose(node._extra_force, [0.0, 40.0, 0.0])

@@ -43,9 +43,8 @@ def test_bad_parameter_file_exits_nonzero_naming_the_key(tmp_path, key):
 
 def test_bad_override_raises_config_error_naming_the_key(ros):
     with pytest.raises(ConfigError, match='control.kd'):
-        PdControllerNode(context=ros.context,
-                         parameter_overrides=[Parameter('control.kd', value=[1.0, -2.0, 1.0,
-                                                                            1.0])])
+        kd = Parameter('control.kd', value=[1.0, -2.0, 1.0, 1.0])
+        PdControllerNode(context=ros.context, parameter_overrides=[kd])
     with pytest.raises(ConfigError, match='command_timeout'):
         SimPlantNode(context=ros.context,
                      parameter_overrides=[Parameter('command_timeout', value=0.0)])

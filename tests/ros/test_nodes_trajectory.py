@@ -67,7 +67,7 @@ def test_waits_for_position_then_holds_without_jump(ros, generator):
 
 def test_starts_from_forward_kinematics_of_joint_states(ros):
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context))
+    ros.add(TrajectoryGeneratorNode(context=ros.context))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     states = ros.probe.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
     assert ros.spin_until(lambda: states.get_subscription_count() > 0)
