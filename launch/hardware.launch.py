@@ -36,7 +36,7 @@ def generate_launch_description():
             'can_bus_file',
             default_value=PathJoinSubstitution(
                 [FindPackageShare(PACKAGE), 'config', 'can_bus.yaml']),
-            description='CAN bus file (interface, channel, node ids, scale factors) of can_driver'),
+            description='CAN bus file of can_driver (interface, channel, node ids, scales)'),
         DeclareLaunchArgument(
             'namespace', default_value='ccpr', description='Namespace of every node and topic'),
         DeclareLaunchArgument(

@@ -41,7 +41,7 @@ def generate_launch_description():
             description='Log level of every node (debug, info, warn, error)'),
         DeclareLaunchArgument(
             'model', default_value='elastic',
-            description='Plant model of sim_plant: elastic (elastic ropes) or paper (as published)'),
+            description='Plant model: elastic (elastic ropes) or paper (as published)'),
     ]
     # plant.model goes to every node: the controller's feedforward uses the same model.
     nodes = [

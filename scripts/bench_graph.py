@@ -42,7 +42,7 @@ PAGE = os.sysconf('SC_PAGE_SIZE')
 GOALS = {'rate_fraction': 0.99, 'rtt_factor': 1.3, 'graph_cores': 1.0, 'rss_mb': 150.0}
 
 
-# --- /proc ----------------------------------------------------------------------------------------
+# --- /proc ---------------------------------------------------------------------------------------
 
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process [s] (``/proc/<pid>/stat`` fields 14 and 15)."""
@@ -128,7 +128,7 @@ class Usage:
         return out
 
 
-# --- roles (run in their own processes) -----------------------------------------------------------
+# --- roles (run in their own processes) ----------------------------------------------------------
 
 def _ros_setup(name: str, namespace: str):
     import rclpy
@@ -227,7 +227,7 @@ def _spin_until_signal(executor) -> None:
         executor.spin_once(timeout_sec=0.05)
 
 
-# --- orchestration --------------------------------------------------------------------------------
+# --- orchestration -------------------------------------------------------------------------------
 
 def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
@@ -362,7 +362,8 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
     env = _env(domain)
     ns = f'bench{int(rate)}'
     bringup = Path(sys.executable).with_name('ccpr_bringup')
-    cmd = [str(bringup), 'sim', '--namespace', ns, '--params-file', str(_params_file(rate, folder))]
+    cmd = [str(bringup), 'sim', '--namespace', ns, '--params-file',
+           str(_params_file(rate, folder))]
     graph = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True)
     probe = _spawn(_role_cmd('probe', ns, rate), env, capture=True)

@@ -131,7 +131,7 @@ def _go(client: GraphClient, graph, goal, wall_limit: float = 90.0) -> None:
                       wall_limit, f'arrival at {list(goal)}', check=graph.failed)
 
 
-# --- the paper's move through ccpr_demo ---------------------------------------------------------
+# --- the paper's move through ccpr_demo ----------------------------------------------------------
 
 @pytest.fixture(scope='module')
 def demo_run(tmp_path_factory):
@@ -178,7 +178,7 @@ def test_paper_move_tracks_like_the_headless_run(demo_run):
     assert graph_summary['cartesian_error_max'] >= 0.2 * reference['cartesian_error_max']
 
 
-# --- bad goals while moving -----------------------------------------------------------------------
+# --- bad goals while moving ----------------------------------------------------------------------
 
 def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
     graph, client = graph
@@ -235,7 +235,7 @@ def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
     assert step.max() / rig.control.period == pytest.approx(rig.trajectory.max_speed, rel=0.02)
 
 
-# --- a moving object ----------------------------------------------------------------------------
+# --- a moving object -----------------------------------------------------------------------------
 
 RADIUS = 0.2        # [m]
 OMEGA = 1.0         # [rad/s]: 0.2 m/s, 0.2 m/s^2 centripetal
@@ -313,7 +313,7 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
     assert dist / span == pytest.approx(RADIUS * OMEGA, rel=0.15)
 
 
-# --- ccpr_goto --------------------------------------------------------------------------------
+# --- ccpr_goto -----------------------------------------------------------------------------------
 
 def _goto(namespace: str, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     from ccpr_ros.tools.demo import executable

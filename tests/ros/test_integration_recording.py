@@ -148,8 +148,8 @@ def test_bag_layout_and_metadata(bag):
     ns = f'/{namespace}'
     assert summary[f'{ns}/joint_states'][0] == 'sensor_msgs/msg/JointState'
     assert summary[f'{ns}/carrier_setpoint'][0] == 'trajectory_msgs/msg/MultiDOFJointTrajectory'
-    # 3 s at 100 Hz, less discovery (slow on a loaded host): samples, and about as many on each loop
-    # topic (each is subscribed at its own discovery round).
+    # 3 s at 100 Hz, less discovery (slow on a loaded host): samples, and about as many on each
+    # loop topic (each is subscribed at its own discovery round).
     loop = [summary[f'{ns}/{t}'][1] for t in ('joint_states', 'motor_commands', 'cable_states',
                                                'carrier_position', 'carrier_setpoint',
                                                'winch_setpoint')]
