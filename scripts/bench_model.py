@@ -171,6 +171,23 @@ def main() -> None:
           'slack ropes under the 260 N wind,\n   a chaotic motion, so there the two differ by '
           'decimetres; the paper model agrees to rounding.)')
 
+    print('\nPlant.step() per control tick from Python (what sim_plant calls; includes .state):')
+    for model in MODELS:
+        plant = make_plant(model, rig)
+        hold = plant.reset(START)
+        force = np.zeros(3)
+        for _ in range(50):
+            plant.step(hold, rig.control.period, force)
+
+        def ticks_fn(plant=plant, hold=hold, force=force):
+            for _ in range(2000):
+                plant.step(hold, rig.control.period, force)
+
+        _, cpu = timed(ticks_fn, 3)
+        print(f'  {model:8s} {cpu / 2000 * 1e6:6.1f} us per {rig.control.period * 1e3:.0f} ms tick '
+              f'({cpu / 2000 / rig.control.period * 100:.1f} % of one core at '
+              f'{rig.control.rate_hz:.0f} Hz)')
+
     n = args.variants
     masses = np.linspace(3.0, 20.0, n)
     rigs = [rig.replace({'carrier.mass': float(m)}) for m in masses]
