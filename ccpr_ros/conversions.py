@@ -50,6 +50,11 @@ def seconds(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def nanoseconds(stamp: Time) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * _NS + stamp.nanosec
+
+
 def clock_msg(t: float) -> Clock:
     """``rosgraph_msgs/Clock`` at time ``t`` [s]."""
     return Clock(clock=time_msg(t))

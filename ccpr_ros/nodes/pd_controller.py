@@ -105,11 +105,11 @@ class PdControllerNode(Node):
             self._drop('winch_setpoint', exc)
             return
         self._setpoint_time = self.get_clock().now().nanoseconds
-        self._setpoint_stamp = _ns(msg.header.stamp)
+        self._setpoint_stamp = conversions.nanoseconds(msg.header.stamp)
         if self._setpoint_stamp >= self._state_stamp:
             self._stream = True
         if self._pending is not None \
-                and self._setpoint_stamp >= _ns(self._pending[0].header.stamp):
+                and self._setpoint_stamp >= conversions.nanoseconds(self._pending[0].header.stamp):
             pending, self._pending = self._pending, None
             self._answer(*pending[:3])
 
@@ -124,11 +124,11 @@ class PdControllerNode(Node):
         if self._state_stale:
             self._state_stale = False
             self.get_logger().info('joint_states resumed: commanding again')
-        stamp = _ns(msg.header.stamp)
+        stamp = conversions.nanoseconds(msg.header.stamp)
         self._state_stamp = stamp
         if self._sync and self._stream and self._setpoint_stamp < stamp:
             # keep the first wall time of a re-sent sample, so that waiting stays bounded
-            since = self._pending[3] if self._pending is not None and _ns(
+            since = self._pending[3] if self._pending is not None and conversions.nanoseconds(
                 self._pending[0].header.stamp) == stamp else time.monotonic()
             self._pending = (msg, theta, theta_dot, since)
             self._sync_waits += 1
@@ -144,7 +144,7 @@ class PdControllerNode(Node):
         self._sync_timeouts += 1
         self.get_logger().warning(
             f'no winch_setpoint for the joint_states of t = '
-            f'{_ns(pending[0].header.stamp) * 1e-9:.3f} s within '
+            f'{conversions.nanoseconds(pending[0].header.stamp) * 1e-9:.3f} s within '
             f'{self._settings.setpoint_wait} s: answering with the latest one',
             throttle_duration_sec=1.0)
         self._answer(*pending[:3])
@@ -241,10 +241,6 @@ class PdControllerNode(Node):
                    {'u [V]': float(self._last_u[i]),
                     'saturated samples': int(self._saturated_count[i]),
                     'voltage limit [V]': self._rig.motor.voltage_limit})
-
-
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def main(args: list[str] | None = None) -> int:

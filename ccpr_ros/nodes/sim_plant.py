@@ -89,6 +89,7 @@ class SimPlantNode(Node):
         self._drop_reasons: dict[str, int] = {}
         self._last_drop = ''
         self._commands = 0
+        self._delays: list[float] = []  # [s] joint_states -> motor_commands, this window
         self._monitor = LoopMonitor(self._period / settings.real_time_factor)
         self._wall_start = time.monotonic()
         self._sim_start = 0.0
@@ -134,6 +135,10 @@ class SimPlantNode(Node):
         self._u = u
         self._last_command = time.monotonic()
         self._commands += 1
+        # The command carries the stamp of the joint_states it answers: the loop's round trip.
+        delay = (self.get_clock().now().nanoseconds - conversions.nanoseconds(msg.header.stamp))
+        if self._clock_pub is None and 0 <= delay < 10**9:
+            self._delays.append(delay * 1e-9)
         if self._watchdog_tripped:
             self._watchdog_tripped = False
             self.get_logger().info('motor_commands resumed: applying them again')
@@ -257,6 +262,10 @@ class SimPlantNode(Node):
             'dropped commands': self._dropped, 'applied u [V]': self._applied_voltage(),
             'carrier [m]': self._state.position, 'slack ropes': int(np.sum(self._state.slack)),
             'extra force [N]': self._extra_force})
+        if self._delays:
+            values['loop round trip mean [s]'] = float(np.mean(self._delays))
+            values['loop round trip max [s]'] = float(np.max(self._delays))
+            self._delays = []
         for reason, count in self._drop_reasons.items():
             values[f'dropped: {reason}'] = count
         if self._watchdog_tripped:

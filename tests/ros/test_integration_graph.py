@@ -230,9 +230,13 @@ def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
                  and {kv.key: kv.value for kv in st.values}.get('stamp')
                  == f'{accepted.header.stamp.sec}.{accepted.header.stamp.nanosec:09d}']
     assert announced, 'no accepted status for the goal'
-    moving = np.count_nonzero(step > 1e-12)
+    # A tick that comes late (a /clock sample lost) advances the reference by the graph time
+    # that passed, so the move is measured in graph time, not in ticks.
+    periods = np.maximum(np.round(dt / rig.control.period), 1.0)
+    moving = periods[step > 1e-12].sum()
     assert moving * rig.control.period == pytest.approx(announced[0], abs=3 * rig.control.period)
-    assert step.max() / rig.control.period == pytest.approx(rig.trajectory.max_speed, rel=0.02)
+    assert (step / (periods * rig.control.period)).max() == pytest.approx(
+        rig.trajectory.max_speed, rel=0.02)
 
 
 # --- a moving object -----------------------------------------------------------------------------
