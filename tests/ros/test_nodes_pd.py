@@ -145,3 +145,27 @@ def test_lockstep_waits_for_the_setpoint_of_the_same_instant(ros):
     assert ros.spin_until(lambda: len(commands) == 2, timeout=2.0)
     np.testing.assert_allclose(commands[1].effort, rig.control.kp * 0.01, rtol=1e-12)
     assert node._sync_timeouts == 1
+
+
+def test_feedforward_adds_the_core_model_voltage(ros):
+    from ccpr_ros.core import kinematics
+    from ccpr_ros.core.joint_feedforward import winch_feedforward
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    assert node.set_parameters([Parameter('control.feedforward', value=True)])[0].successful
+    p = np.array([1.5, 0.6, -0.6])
+    v = np.array([0.2, -0.2, 0.1])
+    a = np.array([0.5, 0.3, -0.2])
+    theta_ref = kinematics.winch_angles(p, rig)
+    rate_ref = kinematics.winch_rates(p, v, rig)
+    accel_ref = kinematics.winch_accelerations(p, v, a, rig)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta_ref, rate_ref, accel_ref,
+                                                     conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    states.publish(_state(rig.joints, theta_ref, rate_ref, 1.0))  # on the reference: PD = 0
+    assert ros.spin_until(lambda: len(commands) == 1)
+    expected, p_used = winch_feedforward(theta_ref, rate_ref, accel_ref, rig)
+    np.testing.assert_allclose(p_used, p, atol=1e-9)  # the Cartesian reference is recovered
+    np.testing.assert_allclose(commands[0].effort, np.clip(expected, -rig.motor.voltage_limit,
+                                                           rig.motor.voltage_limit), rtol=1e-9)
+    assert np.any(np.abs(commands[0].effort) > 0.1)
