@@ -494,12 +494,12 @@ def integrate(model, y, u, fgrid, j0, nsteps, par, locked, guess, work, force, s
 # --------------------------------------------------------------------------- closed-loop rest
 
 @njit(cache=True, error_model='numpy')
-def _elastic_rest_residual(x, par, theta_ref, bias, res):
+def _elastic_rest_residual(x, par, theta_ref, bias, res, unilateral):
     """Residual of the held closed-loop rest of the elastic model, ``x = [p(3), theta(4)]``.
 
     Rows 0-2: force on the carrier ``-sum T_i u_i - m g e_z`` [N]; rows 3-6: winch balance
-    ``kp (theta_ref - theta) + bias + S R T`` [V], with the taut linear tension (smooth, so
-    Newton converges; tautness is checked afterwards).
+    ``kp (theta_ref - theta) + bias + S R T`` [V]. Newton uses the linear tension (smooth, so it
+    converges); ``unilateral`` clips it at 0 as the plant does, for the final check.
     """
     r = par[I_R]
     ea = par[I_EA]
@@ -513,6 +513,8 @@ def _elastic_rest_residual(x, par, theta_ref, bias, res):
         length = math.sqrt(dx * dx + dyy * dyy + dz * dz)
         free = r * x[3 + i]
         t = ea * (length - free) / free
+        if unilateral and t < 0.0:
+            t = 0.0
         res[0] -= t * dx / length
         res[1] -= t * dyy / length
         res[2] -= t * dz / length
@@ -522,7 +524,9 @@ def _elastic_rest_residual(x, par, theta_ref, bias, res):
 
 @njit(cache=True, error_model='numpy')
 def elastic_rest(par, theta_ref, bias, p0, y):
-    """Rest state of the elastic closed loop; writes ``y`` (14). Returns the Newton residual.
+    """Rest state of the elastic closed loop; writes ``y`` (14). Returns the residual [N or V]
+    with the plant's unilateral ropes: about 1e-11 at a true rest, large when the rest would
+    need a rope to push (then there is no rest, and the run starts off balance).
 
     Unknowns: carrier position p and winch angles theta, such that the carrier is in force
     balance with the rope tensions AND each winch's PD voltage ``kp (theta_ref - theta) + bias``
@@ -541,15 +545,15 @@ def elastic_rest(par, theta_ref, bias, p0, y):
     xp = np.empty(7)
     norm = 0.0
     for _ in range(60):
-        _elastic_rest_residual(x, par, theta_ref, bias, res)
+        _elastic_rest_residual(x, par, theta_ref, bias, res, False)
         for j in range(7):
             hstep = 1e-7 * max(1.0, abs(x[j]))
             for k in range(7):
                 xp[k] = x[k]
             xp[j] = x[j] + hstep
-            _elastic_rest_residual(xp, par, theta_ref, bias, rp)
+            _elastic_rest_residual(xp, par, theta_ref, bias, rp, False)
             xp[j] = x[j] - hstep
-            _elastic_rest_residual(xp, par, theta_ref, bias, rm)
+            _elastic_rest_residual(xp, par, theta_ref, bias, rm, False)
             for k in range(7):
                 jac[k, j] = (rp[k] - rm[k]) / (2.0 * hstep)
         for k in range(7):
@@ -562,7 +566,7 @@ def elastic_rest(par, theta_ref, bias, p0, y):
             norm = max(norm, abs(res[k]))
         if norm < 1e-14 * max(1.0, abs(x[3])):
             break
-    _elastic_rest_residual(x, par, theta_ref, bias, res)
+    _elastic_rest_residual(x, par, theta_ref, bias, res, True)
     for i in range(4):
         y[i] = x[3 + i]
         y[4 + i] = 0.0

@@ -51,7 +51,9 @@ class SimResult:
     :ivar slack: ``paper``: F_i > 0; ``elastic``: rope not longer than its free length (K, 4).
     :ivar fk_residual: RMS FK length mismatch [m] (K,) (0 for ``elastic``).
     :ivar model: plant model name.
-    :ivar rest_residual: residual of the start-state solver (V or N; about 1e-12).
+    :ivar rest_residual: residual of the start-state solver: ``elastic`` the force/voltage
+        balance [N or V] with unilateral ropes (about 1e-11; large if the rest would need a rope
+        to push), ``paper`` the last fixed-point change of phi [rad].
     """
 
     t: np.ndarray
@@ -163,7 +165,7 @@ def simulate(rig: Rig, model: str | None, t: np.ndarray, theta_ref: np.ndarray,
     out = _allocate((n_rec,))
     rest = K.closed_loop(code, pack_params(rig), _steps_per_tick(rig), theta_ref, dtheta_ref,
                          uff, grid, p0, every, *(out[key] for key in _OUT_ORDER))
-    out['t'] += t[0]
+    out['t'] = t[::every].copy()
     return SimResult(model=name, rest_residual=float(rest), **out)
 
 
@@ -251,5 +253,5 @@ def simulate_batch(rigs: Sequence[Rig], model: str | None, t: np.ndarray, theta_
             ri, fi = index[i], f_index[i]
             rest[i] = K.closed_loop(code, pars[i], nsub, th[ri], dth[ri], uffs[ri], grids[fi],
                                     p0s[ri], every, *(out[key][i] for key in _OUT_ORDER))
-    out['t'] += t[0]
+    out['t'][:] = t[::every]
     return SimResult(model=name, rest_residual=rest, **out)

@@ -262,6 +262,7 @@ def test_closed_loop_holds_a_constant_reference(rig, model):
     t = np.arange(1001) * rig.control.period  # 2 s
     theta = np.tile(kinematics.winch_angles(START, rig), (t.size, 1))
     sim = simulate(rig, model, t, theta, np.zeros_like(theta), None, None, START)
+    assert sim.rest_residual < 1e-8  # N, V (elastic) or rad (paper): a true rest
     assert np.max(np.abs(sim.p - sim.p[0])) < 1e-6
     assert np.max(np.abs(sim.dtheta)) < 1e-9
     # The rest is the PD's own equilibrium: u = the holding voltage, the carrier sagged a little.
