@@ -668,10 +668,11 @@ def closed_loop(model, par, nsub, theta_ref, dtheta_ref, uff, fgrid, p0, every,
         saturate(ucmd, y[4:8], par, u, sat)
         if k % every == 0 and rec < out_t.shape[0]:
             # Outputs at the tick: the state, and the rope force with this tick's voltage.
-            # A copy of the FK warm start, so recording does not change the integrated path.
+            # Copies of the FK warm start and cache, so recording does not change the path.
             for a in range(3):
                 probe[a] = guess[a]
-            ws_probe[_W_VALID] = 0.0
+            for a in range(N_WORK):
+                ws_probe[a] = ws[a]
             rates(model, y, u, fgrid[2 * k * nsub], par, False, probe, dy, force, slack, info,
                   ws_probe)
             out_t[rec] = k * period
