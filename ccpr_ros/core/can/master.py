@@ -176,8 +176,9 @@ class CanMaster:
 
     :param bus: an open python-can bus (default: :func:`open_bus` from the settings).
     :param clock: monotonic time source [s]; tests pass a stepped clock.
-    :param after_sync: called right after each SYNC is sent (the in-process emulator's
-        ``service``); the master then reads the answers within the same cycle.
+    :param after_sync: the in-process emulator's ``service``: called at the start of each cycle
+        and right after each SYNC is sent; the master then reads the answers within the same
+        cycle.
     """
 
     def __init__(self, rig: Rig, settings: CanSettings, profile: DriveProfile | None = None,
@@ -562,6 +563,10 @@ class CanMaster:
             self._monitoring = True
             for drive in self.drives:
                 drive.last_heartbeat = now
+        if self.after_sync is not None:
+            # an in-process emulator runs only when called: let it send what fell due since
+            # the last cycle (heartbeats), as real drives would have while this process slept
+            self.after_sync()
         self._drain(now)
         self._check(now)
         self._send_cycle(now)
