@@ -90,7 +90,7 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
         except ProcessLookupError:
             pass
         try:
-            proc.wait(timeout=timeout)
+            proc.wait(timeout=max(timeout, 0.01))
         except subprocess.TimeoutExpired:
             try:
                 os.killpg(proc.pid, signal.SIGKILL)
@@ -178,7 +178,18 @@ class Graph:
         return '\n'.join(out)
 
     def stop(self, timeout: float = 10.0) -> dict[str, int]:
-        codes = {name: stop_process(proc, timeout) for name, proc in self.processes.items()}
+        """SIGINT every process group at once, wait up to ``timeout`` in all, then SIGKILL."""
+        for proc in self.processes.values():
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and any(
+                p.poll() is None for p in self.processes.values()):
+            time.sleep(0.05)
+        codes = {name: stop_process(proc, 0.0) for name, proc in self.processes.items()}
         self.processes.clear()
         for log in self._logs:
             log.close()

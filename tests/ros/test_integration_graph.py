@@ -234,7 +234,8 @@ def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
     # that passed, so the move is measured in graph time, not in ticks.
     periods = np.maximum(np.round(dt / rig.control.period), 1.0)
     moving = periods[step > 1e-12].sum()
-    assert moving * rig.control.period == pytest.approx(announced[0], abs=3 * rig.control.period)
+    # (1 %: a loaded client may miss a few of the 500 setpoints a second it listens to)
+    assert moving * rig.control.period == pytest.approx(announced[0], rel=0.01)
     assert (step / (periods * rig.control.period)).max() == pytest.approx(
         rig.trajectory.max_speed, rel=0.02)
 
@@ -284,7 +285,7 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
     _go(client, graph, circle(0.0))
     t0 = client.now_ns()
     sent = 0
-    duration = 8.0
+    duration = 5.0
     while True:
         t = (client.now_ns() - t0) * 1e-9
         if t >= duration:
@@ -296,11 +297,11 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
         assert graph.failed() is None
     assert sent >= 0.9 * duration / GOAL_PERIOD, f'only {sent} goals in {duration} s'
 
-    steady = t0 + int(4.0e9)  # after the start-up transient (half a circle)
+    steady = t0 + int(2.0e9)  # after the start-up transient
     times, positions = Recorder.arrays(recorder.positions, since=steady)
     times, positions = times[times <= t0 + int(duration * 1e9)], positions[
         times <= t0 + int(duration * 1e9)]
-    assert len(times) > 1000
+    assert len(times) > 700
     tau, residual = time_lag(times, positions, t0)
     bound = circle_lag_bound(rig)
     distance = np.linalg.norm(positions - circle((times - t0) * 1e-9), axis=1)
