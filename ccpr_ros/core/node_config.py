@@ -24,6 +24,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
     'trajectory_generator': (
         ParamSpec('path_step', 'float', 'time between poses of planned_path [s]',
                   positive=True),
+        ParamSpec('replan_error', 'float',
+                  'reference this far from the measured carrier (a dead or restarted loop): '
+                  'restart the plan from the measured position [m]; 0 = never', low=0.0),
     ),
     'inverse_kinematics': (),
     'pd_controller': (
@@ -67,6 +70,7 @@ class TrajectoryNodeSettings:
     """Settings of the trajectory generator node."""
 
     path_step: float
+    replan_error: float  # [m], 0 = off
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +158,7 @@ def check_node_params(node_name: str, params: Mapping[str, Any]) -> dict[str, An
 def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
     """Build the trajectory generator settings. :raises ConfigError: naming the bad key."""
     p = check_node_params('trajectory_generator', params)
-    return TrajectoryNodeSettings(path_step=p['path_step'])
+    return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:

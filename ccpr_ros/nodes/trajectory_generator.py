@@ -44,6 +44,8 @@ from ccpr_ros.nodes.common import run
 NAME = 'trajectory_generator'
 _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
 _MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
+_REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
+_FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
 
 
 class TrajectoryGeneratorNode(Node):
@@ -65,6 +67,9 @@ class TrajectoryGeneratorNode(Node):
         self._last_goal_rejected = False
         self._monitor = LoopMonitor(self._rig.control.period)
         self._last_tick: int | None = None  # [ns] node clock at the last tick
+        self._measured_time: int | None = None  # [ns] node clock at the last carrier_position
+        self._last_replan: int | None = None  # [ns]
+        self._replans = 0
 
         self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
                                                    qos.COMMAND_PUB)
@@ -87,6 +92,7 @@ class TrajectoryGeneratorNode(Node):
         if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(np.isfinite(p)):
             return
         self._measured = p
+        self._measured_time = self.get_clock().now().nanoseconds
         self._start_at(p, 'carrier_position')
 
     def _on_joint_states(self, msg: JointState) -> None:
@@ -173,6 +179,7 @@ class TrajectoryGeneratorNode(Node):
             periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
                                     / self._rig.control.period), 1), _MAX_CATCH_UP)
         self._last_tick = now.nanoseconds
+        self._restart_if_left_behind(now.nanoseconds)
         for _ in range(periods):
             ref = self._planner.update()
         stamp = now.to_msg()
@@ -189,6 +196,35 @@ class TrajectoryGeneratorNode(Node):
             self._state = 'stopped'
             self._publish_status(diagnostics.OK,
                                  f'stopped at {np.round(ref.position, 4).tolist()}')
+
+    def _restart_if_left_behind(self, now: int) -> None:
+        """Restart the plan from the measured carrier when the loop has let it fall far behind.
+
+        While a controller is dead the reference would run on to the goal; the restarted
+        controller would then chase it, saturated, faster than the trajectory limits allow.
+        Restarting the reference where the carrier is, towards the same goal, keeps every
+        resumed motion within the limits.
+        """
+        limit = self._settings.replan_error
+        if limit == 0.0 or self._measured is None or (now - self._measured_time) * 1e-9 > _FRESH:
+            return
+        if self._last_replan is not None and (now - self._last_replan) * 1e-9 < _REPLAN_HOLDOFF:
+            return
+        error = float(np.linalg.norm(self._planner.state.position - self._measured))
+        if error <= limit:
+            return
+        self._last_replan = now
+        self._replans += 1
+        self._planner.reset(self._measured)
+        goal = self._goal if self._state in ('accepted', 'reached') else None
+        if goal is not None:
+            self._planner.set_target(goal)
+            self._state = 'accepted'  # 'reached' is announced again on arrival
+        self.get_logger().warning(
+            f'reference {error:.3f} m from the carrier (replan_error {limit} m): restarting the '
+            f'plan from {np.round(self._measured, 4).tolist()}'
+            + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'),
+            throttle_duration_sec=1.0)
 
     def _publish_path(self) -> None:
         planner = self._planner
@@ -239,7 +275,8 @@ class TrajectoryGeneratorNode(Node):
         goal_level = diagnostics.WARN if self._last_goal_rejected else diagnostics.OK
         yield ('goals', goal_level,
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
-               {'accepted': self._accepted, 'rejected': self._rejected})
+               {'accepted': self._accepted, 'rejected': self._rejected,
+                'restarts from the carrier': self._replans})
 
 
 def main(args: list[str] | None = None) -> int:

@@ -3,7 +3,7 @@
 
 ::
 
-    ccpr_bringup sim [--single-process] [--params-file F] [--namespace ccpr]
+    ccpr_bringup sim [--single-process] [--params-file F ...] [--namespace ccpr]
                      [--model elastic|paper] [--log-level L] [--lockstep | --real-time-factor X]
                      [--set KEY=VALUE ...]
     ccpr_bringup sim_can ...     # sim_can (drives emulated on virtual CAN) instead of sim_plant
@@ -52,8 +52,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('mode', choices=sorted(PLANT), help='which plant or driver to run')
     parser.add_argument('--single-process', action='store_true',
                         help='run every node in this process on one executor')
-    parser.add_argument('--params-file', default=str(default_config_path()),
-                        help='ROS 2 parameter file (default: the shipped ccpr.yaml)')
+    parser.add_argument('--params-file', action='append', dest='params_files', metavar='F',
+                        help='ROS 2 parameter file, repeatable (later files win; default: the '
+                        'shipped ccpr.yaml; e.g. add can_bus.yaml for hardware)')
     parser.add_argument('--namespace', default='ccpr', help='namespace of every node')
     parser.add_argument('--model', choices=('elastic', 'paper'),
                         help='plant.model (default: from the parameter file)')
@@ -67,8 +68,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='extra parameter for every node (ROS -p syntax), repeatable')
     args = parser.parse_args(argv)
-    if not os.path.isfile(args.params_file):
-        parser.error(f'--params-file {args.params_file!r} is not a file')
+    args.params_files = args.params_files or [str(default_config_path())]
+    for path in args.params_files:
+        if not os.path.isfile(path):
+            parser.error(f'--params-file {path!r} is not a file')
     if (args.lockstep or args.real_time_factor is not None) and args.mode != 'sim':
         parser.error('--lockstep and --real-time-factor apply to mode sim only')
     if args.real_time_factor is not None and args.real_time_factor <= 0.0:
@@ -113,10 +116,12 @@ def write_overrides(args: argparse.Namespace, path: str) -> None:
         yaml.safe_dump(document or {'/**': {'ros__parameters': {}}}, stream)
 
 
-def ros_arguments(args: argparse.Namespace, overrides_file: str) -> list[str]:
-    """The ``--ros-args`` of one node process."""
-    return ['--ros-args', '-r', f'__ns:=/{args.namespace.strip("/")}', '--params-file',
-            args.params_file, '--params-file', overrides_file, '--log-level', args.log_level]
+def ros_arguments(args: argparse.Namespace, overrides_file: str,
+                  namespace: bool = True) -> list[str]:
+    """The ``--ros-args`` of a node process (``namespace``: with the ``__ns`` remap)."""
+    files = [x for path in [*args.params_files, overrides_file] for x in ('--params-file', path)]
+    remap = ['-r', f'__ns:=/{args.namespace.strip("/")}'] if namespace else []
+    return ['--ros-args', *remap, *files, '--log-level', args.log_level]
 
 
 def _say(text: str) -> None:
@@ -214,8 +219,7 @@ def run_single_process(args: argparse.Namespace) -> int:
                                             delete=False)
     overrides.close()
     write_overrides(args, overrides.name)
-    init(['--ros-args', '--params-file', args.params_file, '--params-file', overrides.name,
-          '--log-level', args.log_level])
+    init(ros_arguments(args, overrides.name, namespace=False))
     os.unlink(overrides.name)  # rcl has read it
     nodes = []
     executor = make_executor()
@@ -253,13 +257,17 @@ def check_parameters(args: argparse.Namespace) -> str | None:
     from ccpr_ros.params import file_sections, shipped_rig_defaults
 
     try:
-        sections = file_sections(args.params_file)
-        # What the nodes will see: shipped defaults, then the file, then bringup's overrides.
+        sections: dict[str, dict[str, Any]] = {}
+        for path in args.params_files:
+            for name, values in file_sections(path).items():
+                sections.setdefault(name, {}).update(values)
+        # What the nodes will see: shipped defaults, then the files, then bringup's overrides.
         params = shipped_rig_defaults()
         given = {**sections.get('/**', {}), **node_overrides(args, '')}
-        unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time')
+        unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time'
+                         and not k.startswith('can.'))
         if unknown:
-            _say(f'warning: {args.params_file} sets unknown parameters {unknown} (ignored)')
+            _say(f'warning: the parameter files set unknown parameters {unknown} (ignored)')
         params.update({k: v for k, v in given.items() if k in SPEC_BY_KEY})
         rig_from_params(params)
         for name in node_names(args.mode):

@@ -152,3 +152,22 @@ def test_bad_live_limit_refused_and_old_kept(ros, generator):
     result = node.set_parameters([Parameter('trajectory.max_speed', value=0.3)])[0]
     assert result.successful
     assert node._rig.trajectory.max_speed == pytest.approx(0.3)
+
+
+def test_restarts_from_the_carrier_when_left_behind(ros, generator):
+    node, setpoints, statuses, _, position, goals = generator
+    limit = node._settings.replan_error
+    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: len(setpoints) > 0)
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._state == 'accepted')
+
+    # the carrier does not follow (a dead controller): it stays at START
+    def left_behind():
+        position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+        return node._replans >= 1
+    assert ros.spin_until(left_behind, timeout=5.0)
+    ref = node._planner.state
+    assert np.linalg.norm(ref.position - START) < 0.5 * limit
+    np.testing.assert_allclose(node._planner.target, GOAL)  # still heading for the goal
+    assert node._state == 'accepted'
