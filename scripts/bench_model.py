@@ -184,8 +184,9 @@ def main() -> None:
                 plant.step(hold, rig.control.period, force)
 
         _, cpu = timed(ticks_fn, 3)
-        print(f'  {model:8s} {cpu / 2000 * 1e6:6.1f} us per {rig.control.period * 1e3:.0f} ms tick '
-              f'({cpu / 2000 / rig.control.period * 100:.1f} % of one core at '
+        per_tick = cpu / 2000
+        print(f'  {model:8s} {per_tick * 1e6:6.1f} us per {rig.control.period * 1e3:.0f} ms tick '
+              f'({per_tick / rig.control.period * 100:.1f} % of one core at '
               f'{rig.control.rate_hz:.0f} Hz)')
 
     n = args.variants
