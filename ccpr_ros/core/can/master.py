@@ -224,6 +224,12 @@ class CanMaster:
             self._rx[0x700 + nid] = ('heartbeat', i)
             self._rx[0x580 + nid] = ('sdo', i)
         self._rpdo_ids = [0x200 + nid for nid in self.node_ids]
+        self._rpdo_values = [0] * len(self.rpdo_layout.objects)
+        self._rpdo_msgs = [can.Message(arbitration_id=cob, data=bytes(self.rpdo_layout.size),
+                                       is_extended_id=False) for cob in self._rpdo_ids]
+        self._sync_msg = can.Message(arbitration_id=SYNC_ID, data=b'', is_extended_id=False)
+        self._heartbeat_msg = can.Message(arbitration_id=0x700 + settings.master_node_id,
+                                          data=b'\x05', is_extended_id=False)  # operational
         self._bus = bus
         self._owns_bus = bus is None
         self.network: canopen.Network | None = None
@@ -248,8 +254,12 @@ class CanMaster:
         self._unknown = 0
         self._bus_errors = 0
         self._last_master_heartbeat = -np.inf
-        self._prev_counts = np.zeros(n)
-        self._prev_sync = np.full(n, -1)
+        # unit conversions are linear: their per-drive scale, from units.py, as plain floats
+        self._count_scale = self.units.position_from_dev(np.ones(n)).tolist()
+        self._torque_scale = self.units.torque_from_dev(np.ones(n)).tolist()
+        self._raw = [0.0] * n
+        self._rate = [0.0] * n
+        self._prev_sync = [-1] * n
         self._theta_raw = np.zeros(n)
         self._theta_dot = np.zeros(n)
         self._fk_guess = settings.home_position.copy()
@@ -659,30 +669,33 @@ class CanMaster:
         # 'sdo': a late SDO answer after boot is harmless
 
     def _update_feedback(self) -> None:
-        if any(d.sync_of_sample < 0 for d in self.drives):
+        """Feedback from the newest TPDO of each drive (plain floats: this runs every cycle)."""
+        drives = self.drives
+        if any(d.sync_of_sample < 0 for d in drives):
             return
-        counts = np.array([d.counts for d in self.drives], dtype=float)
-        sync = np.array([d.sync_of_sample for d in self.drives])
-        if self._feedback is not None and np.all(sync == self._feedback.sync) and \
-                np.all(counts == self._prev_counts):
+        raw, rate, prev = self._raw, self._rate, self._prev_sync
+        changed = self._feedback is None
+        for i, drive in enumerate(drives):
+            sync = drive.sync_of_sample
+            if sync == prev[i]:
+                continue  # nothing newer from this drive
+            theta = drive.counts * self._count_scale[i]
+            if prev[i] >= 0:
+                rate[i] = (theta - raw[i]) / ((sync - prev[i]) * self.period)
+            raw[i], prev[i] = theta, sync
+            changed = True
+        if not changed:
             return
-        theta_raw = self.units.position_from_dev(counts)
-        steps = sync - self._prev_sync
-        moved = (self._prev_sync >= 0) & (steps > 0)
-        self._theta_dot = np.where(moved, (theta_raw - self._theta_raw)
-                                   / (np.maximum(steps, 1) * self.period), self._theta_dot)
-        new = steps > 0
-        self._theta_raw = np.where(new | (self._prev_sync < 0), theta_raw, self._theta_raw)
-        self._prev_sync = np.where(new | (self._prev_sync < 0), sync, self._prev_sync)
-        self._prev_counts = counts
+        self._theta_raw = np.array(raw)
+        self._theta_dot = np.array(rate)
         if self._torque_slot is not None:
-            torque = self.units.torque_from_dev(np.array([d.torque_dev for d in self.drives]))
+            torque = np.array([d.torque_dev * k for d, k in zip(drives, self._torque_scale)])
         else:
-            torque = np.full(len(self.drives), np.nan)
+            torque = np.full(len(drives), np.nan)
         homed = self.offsets is not None
         theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
         self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
-                                  homed=homed, sync=int(sync.max()))
+                                  homed=homed, sync=max(prev))
 
     def carrier_position(self) -> tuple[np.ndarray, float] | None:
         """Carrier position [m] by forward kinematics of the latest winch angles, and the RMS
@@ -801,16 +814,16 @@ class CanMaster:
                 word = cia402.CW_FAULT_RESET if self._reset_cycles % 2 == 0 else 0
             else:
                 word = cia402.next_controlword(drive.state, self.goal)
-            values = [0] * len(self.rpdo_layout.objects)
+            values = self._rpdo_values
             values[0] = word
             values[self._target_slot] = int(targets[i])
-            frames.append(can.Message(arbitration_id=self._rpdo_ids[i],
-                                      data=self._rpdo_codec.pack(*values), is_extended_id=False))
-        frames.append(can.Message(arbitration_id=SYNC_ID, data=b'', is_extended_id=False))
+            msg = self._rpdo_msgs[i]  # reused: every interface copies or packs it on send
+            msg.data = bytearray(self._rpdo_codec.pack(*values))
+            frames.append(msg)
+        frames.append(self._sync_msg)
         if now - self._last_master_heartbeat >= self.settings.master_heartbeat_period - 1e-9:
             self._last_master_heartbeat = now
-            frames.append(can.Message(arbitration_id=0x700 + self.settings.master_node_id,
-                                      data=b'\x05', is_extended_id=False))
+            frames.append(self._heartbeat_msg)
         bus = self.bus
         for k, msg in enumerate(frames):
             try:
