@@ -291,16 +291,23 @@ class GraphClient:
             self.node.destroy_subscription(self._command_sub)
         return closed
 
-    def spin_until(self, condition, timeout: float, what: str, check=None) -> float:
-        """Spin until ``condition()``; raise ``TimeoutError`` naming ``what`` after ``timeout``."""
+    def spin_until(self, condition, timeout: float, what: str, check=None,
+                   progress=None) -> float:
+        """Spin until ``condition()``; raise ``TimeoutError`` naming ``what`` after ``timeout``.
+
+        :param progress: called with the seconds waited so far (for a progress line).
+        """
         start = time.monotonic()
         while not condition():
+            waited = time.monotonic() - start
             if check is not None:
                 problem = check()
                 if problem:
                     raise RuntimeError(f'while waiting for {what}: {problem}')
-            if time.monotonic() - start > timeout:
+            if waited > timeout:
                 raise TimeoutError(f'no {what} after {timeout:.0f} s')
+            if progress is not None:
+                progress(waited)
             self.executor.spin_once(timeout_sec=0.02)
         return time.monotonic() - start
 
@@ -411,9 +418,14 @@ def run_demo(args: argparse.Namespace) -> int:
         graph.start()
         client = GraphClient(ns, use_sim_time=not args.real_time)
         client.watch_commands()
-        waited = client.spin_until(client.loop_closed, 90.0,
-                                   f'closed control loop (carrier_position and motor_commands '
-                                   f'flowing in /{ns})', check=graph.failed)
+        waiting = Progress(quiet=False, stream=sys.stdout)
+        waited = client.spin_until(
+            client.loop_closed, 90.0,
+            f'closed control loop (carrier_position and motor_commands flowing in /{ns})',
+            check=graph.failed, progress=lambda s: waiting.show(
+                f'               waiting for the control loop (the plant compiles its model '
+                f'on first use) {s:4.1f} s'))
+        waiting.done('')
         needed = recording.relevant_topics(ns)
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=lambda: (

@@ -124,6 +124,7 @@ class Progress:
         self.stream = stream
         self.tty = stream.isatty()
         self._last = 0.0
+        self._width = 0
 
     def show(self, text: str) -> None:
         if self.quiet:
@@ -131,8 +132,9 @@ class Progress:
         now = time.monotonic()
         if self.tty:
             if now - self._last >= 0.1:
-                self.stream.write('\r' + text.ljust(78))
+                self.stream.write('\r' + text.ljust(self._width))
                 self.stream.flush()
+                self._width = len(text)
                 self._last = now
         elif now - self._last >= 1.0:
             self.stream.write(text + '\n')
@@ -140,9 +142,12 @@ class Progress:
             self._last = now
 
     def done(self, text: str) -> None:
+        """Clear the progress line and print ``text`` (errors to stderr)."""
         if self.tty and not self.quiet:
-            self.stream.write('\r' + ' ' * 78 + '\r')
-        print(text, file=sys.stderr if text.startswith('ccpr_goto: ') else sys.stdout)
+            self.stream.write('\r' + ' ' * self._width + '\r')
+            self.stream.flush()
+        if text:
+            print(text, file=sys.stderr if text.startswith('ccpr_goto: ') else sys.stdout)
 
 
 def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | None = None,
