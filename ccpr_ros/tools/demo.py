@@ -418,7 +418,7 @@ def run_demo(args: argparse.Namespace) -> int:
         graph.start()
         client = GraphClient(ns, use_sim_time=not args.real_time)
         client.watch_commands()
-        waiting = Progress(quiet=False, stream=sys.stdout)
+        waiting = Progress(quiet=False, stream=sys.stdout, every=5.0)
         waited = client.spin_until(
             client.loop_closed, 90.0,
             f'closed control loop (carrier_position and motor_commands flowing in /{ns})',

@@ -119,8 +119,9 @@ class GoalStatusListener:
 class Progress:
     """One updating line on a terminal, a line a second otherwise."""
 
-    def __init__(self, quiet: bool, stream=sys.stderr) -> None:
+    def __init__(self, quiet: bool, stream=sys.stderr, every: float = 1.0) -> None:
         self.quiet = quiet
+        self.every = every  # [s] between lines when not on a terminal
         self.stream = stream
         self.tty = stream.isatty()
         self._last = 0.0
@@ -136,7 +137,7 @@ class Progress:
                 self.stream.flush()
                 self._width = len(text)
                 self._last = now
-        elif now - self._last >= 1.0:
+        elif now - self._last >= self.every:
             self.stream.write(text + '\n')
             self.stream.flush()
             self._last = now
