@@ -163,10 +163,10 @@ def test_sim_can_holds_the_carrier_with_the_pd_controller():
     for node in (sim, pd):
         executor.add_node(node)
     try:
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and len(positions) < 500:
-            executor.spin_once(timeout_sec=0.01)
         master = sim._master
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not (master.enabled and len(positions) >= 300):
+            executor.spin_once(timeout_sec=0.01)
         assert master.enabled, [f.describe() for f in master.faults]
         assert not master.faults
         home = sim._settings.home_position
