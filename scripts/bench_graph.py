@@ -9,14 +9,15 @@ Usage::
 
 Baseline: two processes exchange a ``JointState`` at the control rate, ``joint_states`` out
 (stamped with the send time) and ``motor_commands`` back with the same stamp, the loop shape of
-sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: ``ccpr_bringup
-sim`` (every node its own process). In both a probe process records, per ``joint_states``
-stamp, when the answering ``motor_commands`` (same stamp) arrives. The baseline's plant also
-measures it where it happens (its own subscription), which is what sim_plant sees.
+sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: the four nodes,
+each in its own process with the arguments ``ccpr_bringup sim`` gives them; sim_plant runs with
+its ``motor_commands`` callback wrapped to time the round trip where it happens (receive time
+minus the stamp of the ``joint_states`` it answers, which pd_controller copies). A probe
+process also records the same round trip from outside, for both.
 
-Reported: achieved control rate (``joint_states`` per second), round trip p50/p99, timer
-lateness against the ideal grid (p50/p99, from the stamps), CPU [% of one core] and resident
-memory per process (``/proc/<pid>/stat`` and ``status``), and the same at 1 kHz. Goals: loop
+Reported: achieved control rate (``joint_states`` stamps per second), round trip p50/p99,
+timer lateness against the ideal grid (p50/p99, from the stamps), CPU [% of one core] and
+resident memory per process (``/proc/<pid>/stat`` and ``status``), and the same at 1 kHz. Goals: loop
 >= 99 % of 500 Hz; round trip within 1.3x the ping-pong at p50 and p99; graph <= 1 core;
 <= 150 MB per node. The numbers are noisy on a shared 2-core VM: rerun before using them as
 gates.
@@ -167,7 +168,8 @@ def role_plant(args) -> None:
     ticks: list[int] = []
 
     def on_command(msg) -> None:
-        rtts.append(time.time_ns() - _stamp(msg))
+        now = time.time_ns()
+        rtts.append((now, now - _stamp(msg)))
 
     def on_timer() -> None:
         now = time.time_ns()
@@ -217,6 +219,23 @@ def role_probe(args) -> None:
     _spin_until_signal(executor)
     print(json.dumps({'states_ns': states, 'commands_ns': commands}))
     rclpy.try_shutdown()
+
+
+def role_sim_plant(args, ros_args: list[str]) -> None:
+    """The project's sim_plant, with its motor_commands callback timed where it runs."""
+    from ccpr_ros.nodes import sim_plant
+
+    samples: list[tuple[int, int]] = []
+    original = sim_plant.SimPlantNode._on_command
+
+    def on_command(self, msg) -> None:
+        now = time.time_ns()
+        samples.append((now, now - _stamp(msg)))
+        original(self, msg)
+
+    sim_plant.SimPlantNode._on_command = on_command
+    code = sim_plant.main(ros_args)
+    Path(args.out).write_text(json.dumps({'rtt': samples, 'code': code}))
 
 
 def _spin_until_signal(executor) -> None:
@@ -343,8 +362,9 @@ def run_pingpong(rate: float, duration: float, domain: int, warmup: float) -> di
     stats = _stamp_stats(ticks, rate, window)
     rtt_probe, answered = _round_trips(probe_data['states_ns'],
                                        [tuple(c) for c in probe_data['commands_ns']], window)
+    rtt = [d for received, d in plant_data['rtt_ns'] if window[0] <= received <= window[1]]
     return {'rate': stats['rate'], 'lateness_ms': stats['lateness_ms'], 'missed': stats['missed'],
-            'rtt_ms': _percentiles(plant_data['rtt_ns']), 'rtt_probe_ms': _percentiles(rtt_probe),
+            'rtt_ms': _percentiles(rtt), 'rtt_probe_ms': _percentiles(rtt_probe),
             'answered': answered, 'processes': processes}
 
 
@@ -359,20 +379,23 @@ def _params_file(rate: float, folder: Path) -> Path:
 
 
 def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: Path) -> dict:
+    """The sim graph as ``ccpr_bringup sim`` starts it (each node its own process), with the
+    sim_plant process timing the round trip in its own motor_commands callback."""
     env = _env(domain)
     ns = f'bench{int(rate)}'
-    bringup = Path(sys.executable).with_name('ccpr_bringup')
-    cmd = [str(bringup), 'sim', '--namespace', ns, '--params-file',
-           str(_params_file(rate, folder))]
-    graph = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+    ros_args = ['--ros-args', '-r', f'__ns:=/{ns}', '--params-file',
+                str(_params_file(rate, folder))]
+    rtt_file = folder / f'sim_plant_{int(rate)}.json'
+    nodes = {'sim_plant': _spawn([sys.executable, str(Path(__file__).resolve()), '--role',
+                                  'sim_plant', '--out', str(rtt_file), *ros_args], env)}
+    for name in ('trajectory_generator', 'inverse_kinematics', 'pd_controller'):
+        nodes[name] = _spawn([sys.executable, '-m', f'ccpr_ros.nodes.{name}', *ros_args], env)
     probe = _spawn(_role_cmd('probe', ns, rate), env, capture=True)
     try:
-        _wait_for_traffic(ns, env, 60.0)
+        _wait_for_traffic(ns, env, 90.0)
         time.sleep(warmup)
         window0 = time.time_ns()
-        pids = [p for p in children(graph.pid) if process_label(p) != str(p)]
-        usage = Usage(pids)
+        usage = Usage([p.pid for p in nodes.values()])
         end = time.monotonic() + duration
         while time.monotonic() < end:
             usage.sample()
@@ -381,31 +404,33 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
         processes = usage.finish()
     finally:
         probe_out = _stop(probe)
-        _stop(graph, timeout=20.0)
+        for proc in nodes.values():
+            _stop(proc, timeout=20.0)
     data = json.loads(probe_out.strip().splitlines()[-1])
     stats = _stamp_stats(data['states_ns'], rate, window)
-    rtt, answered = _round_trips(data['states_ns'], [tuple(c) for c in data['commands_ns']],
-                                 window)
+    rtt_probe, answered = _round_trips(data['states_ns'],
+                                       [tuple(c) for c in data['commands_ns']], window)
+    at_plant = json.loads(rtt_file.read_text())['rtt'] if rtt_file.exists() else []
+    rtt = [d for received, d in at_plant if window[0] <= received <= window[1]]
     return {'rate': stats['rate'], 'lateness_ms': stats['lateness_ms'], 'missed': stats['missed'],
-            'rtt_probe_ms': _percentiles(rtt), 'answered': answered, 'processes': processes}
+            'rtt_ms': _percentiles(rtt), 'rtt_probe_ms': _percentiles(rtt_probe),
+            'answered': answered, 'processes': processes}
 
 
 def _table(results: dict) -> str:
     lines = []
-    header = (f"{'run':<16}{'rate [Hz]':>11}{'late p50/p99 [ms]':>20}{'RTT p50/p99 [ms]':>19}"
-              f"{'answered':>10}{'CPU [%]':>9}{'max RSS [MB]':>14}")
-    lines += [header, '-' * len(header)]
+    header = (f"{'run':<15}{'rate [Hz]':>10}{'late p50/p99':>16}{'RTT plant p50/p99':>20}"
+              f"{'RTT probe p50/p99':>20}{'answered':>9}{'CPU %':>7}")
+    lines += [header + '   (times in ms)', '-' * len(header)]
     for name, r in results.items():
         procs = r['processes']
         cpu = sum(p['cpu_percent'] for p in procs.values())
-        rss = max((p['rss_mb'] for p in procs.values()), default=float('nan'))
-        rtt = r['rtt_probe_ms']
-        late = r['lateness_ms']
-        lines.append(f"{name:<16}{r['rate']:>11.1f}{late['p50']:>10.3f}/{late['p99']:<9.3f}"
-                     f"{rtt['p50']:>9.3f}/{rtt['p99']:<9.3f}{r['answered'] * 100:>9.1f}%"
-                     f'{cpu:>9.1f}{rss:>14.1f}')
+        late, rtt, probe = r['lateness_ms'], r['rtt_ms'], r['rtt_probe_ms']
+        lines.append(f"{name:<15}{r['rate']:>10.1f}{late['p50']:>8.3f}/{late['p99']:<7.3f}"
+                     f"{rtt['p50']:>10.3f}/{rtt['p99']:<9.3f}{probe['p50']:>10.3f}/"
+                     f"{probe['p99']:<9.3f}{r['answered'] * 100:>8.1f}%{cpu:>7.1f}")
     lines.append('')
-    lines.append('per process (CPU % of one core, peak RSS MB):')
+    lines.append('per process (CPU % of one core / peak RSS):')
     for name, r in results.items():
         parts = ', '.join(f"{label} {p['cpu_percent']:.0f}%/{p['rss_mb']:.0f} MB"
                           for label, p in r['processes'].items())
@@ -422,7 +447,7 @@ def _verdicts(results: dict, rate: float) -> list[tuple[str, bool, str]]:
                 f"{graph['rate']:.1f} Hz of {rate:.0f} Hz"))
     if base is not None:
         for q in ('p50', 'p99'):
-            g, b = graph['rtt_probe_ms'][q], base['rtt_probe_ms'][q]
+            g, b = graph['rtt_ms'][q], base['rtt_ms'][q]
             out.append((f'round trip {q} <= 1.3x ping-pong', g <= GOALS['rtt_factor'] * b,
                         f'{g:.3f} ms vs {b:.3f} ms ({g / b:.2f}x)'))
     cpu = sum(p['cpu_percent'] for p in graph['processes'].values()) / 100.0
@@ -442,7 +467,13 @@ def main(argv=None) -> int:
     parser.add_argument('--role', help=argparse.SUPPRESS)
     parser.add_argument('--namespace', default='bench', help=argparse.SUPPRESS)
     parser.add_argument('--rate', type=float, default=500.0, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    parser.add_argument('--out', help=argparse.SUPPRESS)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    args = parser.parse_args(argv[:len(argv) - len(ros_args)])
+    if args.role == 'sim_plant':
+        role_sim_plant(args, ros_args)
+        return 0
     if args.role:
         {'plant': role_plant, 'echo': role_echo, 'probe': role_probe}[args.role](args)
         return 0
@@ -464,10 +495,6 @@ def main(argv=None) -> int:
     verdicts = _verdicts(results, args.rates[0])
     for name, ok, detail in verdicts:
         print(f"  [{'ok' if ok else 'MISS'}] {name}: {detail}")
-    for name, r in results.items():
-        if name.startswith('pingpong'):
-            print(f"  {name}: round trip measured at the plant p50 {r['rtt_ms']['p50']:.3f} ms, "
-                  f"p99 {r['rtt_ms']['p99']:.3f} ms")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(results, indent=2))
