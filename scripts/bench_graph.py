@@ -19,8 +19,8 @@ Reported: achieved control rate (``joint_states`` stamps per second), round trip
 timer lateness against the ideal grid (p50/p99, from the stamps), CPU [% of one core] and
 resident memory per process (``/proc/<pid>/stat`` and ``status``), and the same at 1 kHz.
 Goals: loop >= 99 % of 500 Hz; round trip within 1.3x the ping-pong at p50 and p99; graph
-<= 1 core; <= 150 MB per node. The numbers are noisy on a shared 2-core VM: rerun before using them as
-gates.
+<= 1 core; <= 150 MB per node. The numbers are noisy on a shared 2-core VM: rerun before using
+them as gates.
 """
 
 from __future__ import annotations
