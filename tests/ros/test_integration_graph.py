@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 200 + 20))
+os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
 
 import subprocess  # noqa: E402
 import sys  # noqa: E402
