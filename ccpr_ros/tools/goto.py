@@ -11,7 +11,9 @@ trajectory generator has subscribed (so the goal is not lost), shows the distanc
 ``carrier_position``, and exits
 
 * 0 when the carrier is within ``trajectory.goal_tolerance`` of the goal,
-* 1 when the trajectory generator rejects the goal (its reason is printed),
+* 1 when the trajectory generator rejects the goal (its reason is printed), or the move is
+  stopped (``~/stop``) or replaced by another goal before arrival,
+* 2 on bad arguments or a bad parameter file,
 * 3 on timeout (the carrier did not arrive in time),
 * 4 when nothing subscribes to ``carrier_goal`` (no graph running in this ROS domain).
 """
@@ -35,7 +37,7 @@ EXIT_NO_GRAPH = 4
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='ccpr_goto', description=__doc__.split('\n')[0].strip('`: ').split('`')[-1] or None,
+        prog='ccpr_goto', description='Send the carrier to a point and wait until it is there.',
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
     for axis in 'XYZ':
         parser.add_argument(axis, type=float, help=f'goal {axis.lower()} in the world frame [m]')
