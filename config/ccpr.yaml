@@ -86,7 +86,7 @@
 
     plant:
       model: elastic                        # paper | elastic (sim_plant default: the physically consistent one)
-      step: 0.0005                          # [s] fixed RK4 step; 4 steps per 2 ms control period
+      step: 0.001                           # [s] fixed RK4 step, 2 per 2 ms control period: |lambda|max h = 0.2 (RK4 limit 2.8); halving it moves the paper run by 6e-11 m
 
     disturbance:
       wind:

@@ -27,7 +27,7 @@ from ccpr_ros.core.config import check_value, parse_value, Rig, SPEC_BY_KEY
 from ccpr_ros.core.control import feedforward_voltage
 from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import CcprError, ConfigError, ScenarioError
-from ccpr_ros.core.simulation import simulate
+from ccpr_ros.core.simulation import simulate, simulate_batch
 from ccpr_ros.core.trajectory import TrapezoidalMove
 
 MODELS = ('paper', 'elastic')
@@ -233,6 +233,35 @@ def reference(scenario: Scenario, rig: Rig) -> dict[str, np.ndarray]:
             'theta_ddot': kinematics.winch_accelerations(p, v, a, rig)}
 
 
+def _timeseries(ref: Mapping[str, np.ndarray], sim: Any, v: int | None = None
+                ) -> dict[str, np.ndarray]:
+    """Lay out a simulation (variant ``v`` of a batch, or a single run) as report.COLUMNS."""
+    def pick(name: str) -> np.ndarray:
+        arr = getattr(sim, name)
+        return arr if v is None else arr[v]
+
+    p, theta, u = pick('p'), pick('theta'), pick('u')
+    sat, force, slack = pick('sat'), pick('force'), pick('slack')
+    ts = {'t': ref['t']}
+    for k, c in enumerate('xyz'):
+        ts[f'{c}_ref'] = ref['p'][:, k]
+        ts[c] = p[:, k]
+    for i in range(4):
+        ts[f'theta_ref_{i + 1}'] = ref['theta'][:, i]
+        ts[f'theta_{i + 1}'] = theta[:, i]
+        ts[f'u_{i + 1}'] = u[:, i]
+        ts[f'sat_{i + 1}'] = sat[:, i].astype(float)
+        ts[f'force_{i + 1}'] = force[:, i]
+        ts[f'slack_{i + 1}'] = slack[:, i].astype(float)
+    return ts
+
+
+def _feedforward(rig: Rig, ref: Mapping[str, np.ndarray], model: str) -> np.ndarray | None:
+    if not rig.control.feedforward:
+        return None
+    return feedforward_voltage(rig, ref['p'], ref['v'], ref['a'], model)
+
+
 def run_scenario(scenario: Scenario, rig: Rig, model: str | None = None) -> ScenarioResult:
     """Run the closed loop of one scenario on ``rig`` (already including its overrides).
 
@@ -240,55 +269,70 @@ def run_scenario(scenario: Scenario, rig: Rig, model: str | None = None) -> Scen
     """
     model = model or scenario.model
     ref = reference(scenario, rig)
-    u_ff = None
-    if rig.control.feedforward:
-        u_ff = feedforward_voltage(rig, ref['p'], ref['v'], ref['a'], model)
-    sim = simulate(rig, model, ref['t'], ref['theta'], ref['theta_dot'], u_ff,
-                   disturbance_from_rig(rig), scenario.start)
-    ts = {'t': ref['t']}
-    for k, c in enumerate('xyz'):
-        ts[f'{c}_ref'] = ref['p'][:, k]
-        ts[c] = sim.p[:, k]
-    for i in range(4):
-        ts[f'theta_ref_{i + 1}'] = ref['theta'][:, i]
-        ts[f'theta_{i + 1}'] = sim.theta[:, i]
-        ts[f'u_{i + 1}'] = sim.u[:, i]
-        ts[f'sat_{i + 1}'] = sim.sat[:, i].astype(float)
-        ts[f'force_{i + 1}'] = sim.force[:, i]
-        ts[f'slack_{i + 1}'] = sim.slack[:, i].astype(float)
+    sim = simulate(rig, model, ref['t'], ref['theta'], ref['theta_dot'],
+                   _feedforward(rig, ref, model), disturbance_from_rig(rig), scenario.start)
+    ts = _timeseries(ref, sim)
     return ScenarioResult(timeseries=ts, summary=report.summarize(ts), rig=rig,
                           scenario=scenario, fk_residual=sim.fk_residual)
 
 
-def _run_variant(job: tuple[Scenario, Rig, dict[str, Any], str | None]) -> dict[str, float]:
-    scenario, base, variant, model = job
-    result = run_scenario(scenario, scenario_rig(scenario, base, variant), model)
-    return report.summary_row(result.summary)
+# Parameters that the reference trajectory and the external force depend on: variants that agree
+# on them share one reference and one force grid in a sweep.
+_REFERENCE_KEYS = ('trajectory.', 'control.rate_hz', 'geometry.', 'winch.radius')
+_FORCE_KEYS = ('disturbance.', 'plant.step', 'control.rate_hz')
 
 
-def run_sweep(scenario: Scenario, rig: Rig, model: str | None = None, workers: int = 2,
-              progress: Callable[[Iterable[Any], int], Iterable[Any]] | None = None,
-              ) -> list[dict[str, Any]]:
+def _key(rig: Rig, prefixes: tuple[str, ...]) -> str:
+    return repr([(k, np.asarray(v).tolist()) for k, v in sorted(rig.params.items())
+                 if k.startswith(prefixes)])
+
+
+def run_sweep(scenario: Scenario, rig: Rig, model: str | None = None, chunk: int = 100,
+              progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
     """Run every sweep variant; one row (variant values + scalar summary) per variant.
 
-    Every variant's rig is validated before the first run. ``workers`` processes share the
-    work (the compiled kernels are cached on disk, so each worker loads them once).
+    Every variant's rig is validated before the first run. Variants run compiled and in
+    parallel on all cores (:func:`simulate_batch`), ``chunk`` at a time so memory stays
+    bounded; variants that change the control rate or the plant step run in groups of their
+    own, and variants that share trajectory and disturbance parameters share one reference.
+    ``progress`` is called with the number of variants finished after each chunk.
     """
+    model = model or scenario.model
     variants = scenario.variants()
-    for variant in variants:
-        scenario_rig(scenario, rig, variant)
-    jobs = [(scenario, rig, v, model) for v in variants]
-    if workers > 1 and len(jobs) > 1:
-        import multiprocessing
-        ctx = multiprocessing.get_context('forkserver')
-        with ctx.Pool(workers) as pool:
-            it: Iterable[dict[str, float]] = pool.imap(_run_variant, jobs, chunksize=8)
-            rows = list(progress(it, len(jobs)) if progress else it)
-    else:
-        it = map(_run_variant, jobs)
-        rows = list(progress(it, len(jobs)) if progress else it)
-    return [{**{k: _scalar(v) for k, v in variant.items()}, **row}
-            for variant, row in zip(variants, rows)]
+    rigs = [scenario_rig(scenario, rig, v) for v in variants]
+    refs: dict[str, dict[str, np.ndarray]] = {}
+    rows: list[tuple[int, dict[str, Any]]] = []
+    groups: dict[tuple[float, float], list[int]] = {}
+    for i, r in enumerate(rigs):
+        groups.setdefault((r.control.rate_hz, r.plant.step), []).append(i)
+    batches = [members[k:k + chunk] for members in groups.values()
+               for k in range(0, len(members), chunk)]
+    for batch in batches:
+        ref_keys = [_key(rigs[i], _REFERENCE_KEYS) for i in batch]
+        for i, key in zip(batch, ref_keys):
+            if key not in refs:
+                refs[key] = reference(scenario, rigs[i])
+        batch_refs = [refs[key] for key in ref_keys]
+        shared = len(set(ref_keys)) == 1
+        theta = batch_refs[0]['theta'] if shared else np.stack([r['theta'] for r in batch_refs])
+        dtheta = batch_refs[0]['theta_dot'] if shared else np.stack(
+            [r['theta_dot'] for r in batch_refs])
+        uffs = [_feedforward(rigs[i], ref, model) for i, ref in zip(batch, batch_refs)]
+        uff = None if all(u is None for u in uffs) else np.stack(
+            [np.zeros_like(ref['theta']) if u is None else u for u, ref in zip(uffs, batch_refs)])
+        if len({_key(rigs[i], _FORCE_KEYS) for i in batch}) == 1:
+            force: Any = disturbance_from_rig(rigs[batch[0]])
+        else:
+            force = [disturbance_from_rig(rigs[i]) for i in batch]
+        sim = simulate_batch([rigs[i] for i in batch], model, batch_refs[0]['t'], theta, dtheta,
+                             uff, force, scenario.start)
+        for j, (i, ref) in enumerate(zip(batch, batch_refs)):
+            summary = report.summarize(_timeseries(ref, sim, j))
+            rows.append((i, {**{k: _scalar(v) for k, v in variants[i].items()},
+                             **report.summary_row(summary)}))
+        if progress is not None:
+            progress(len(batch))
+    return [row for _, row in sorted(rows, key=lambda item: item[0])]
 
 
 def _scalar(value: Any) -> Any:

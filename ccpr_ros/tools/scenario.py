@@ -39,7 +39,6 @@ def _parser() -> argparse.ArgumentParser:
                         help='sweep a key over values (grid with other --sweep keys); repeatable')
     parser.add_argument('--params-file', help='rig parameter file (default: the shipped ccpr.yaml)')
     parser.add_argument('--out', default='out/scenario', help='output folder (default: %(default)s)')
-    parser.add_argument('--workers', type=int, default=2, help='sweep worker processes')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     return parser
 
@@ -52,11 +51,6 @@ def _prepare(args: argparse.Namespace) -> tuple[Scenario, object]:
     rig = load_rig(args.params_file)
     scenario_rig(scenario, rig)  # validates the overrides before anything runs
     return scenario, rig
-
-
-def _progress(iterable, total):
-    from tqdm import tqdm
-    return tqdm(iterable, total=total, unit='run', desc='sweep', file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,8 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     if scenario.sweep:
         variants = len(scenario.variants())
         print(f'sweep of {variants} variants ({", ".join(scenario.sweep)}), model {model}')
+        from tqdm import tqdm
         start = time.perf_counter()
-        rows = run_sweep(scenario, rig, args.model, workers=args.workers, progress=_progress)
+        with tqdm(total=variants, unit='run', desc='sweep', file=sys.stderr) as bar:
+            rows = run_sweep(scenario, rig, args.model, progress=bar.update)
         elapsed = time.perf_counter() - start
         path = out / 'sweep.csv'
         with path.open('w', newline='') as handle:

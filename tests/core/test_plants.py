@@ -154,7 +154,10 @@ def test_elastic_energy_is_conserved_without_damping(rig):
         energies[step] = (drift, 0.5 * r.carrier_mass * speed ** 2)
     drift, oscillation = energies[rig.plant.step]
     assert oscillation > 1e-3  # J: a real oscillation (~7 mJ), not a carrier at rest
-    assert drift < 1e-6  # J (measured 2e-7 J, i.e. 3e-5 of the oscillation energy)
+    # Over 3 s (about 100 periods of the 32 Hz rope mode) the energy stays within 0.5 % of the
+    # oscillation energy: measured 6.4e-6 J = 1.3e-3 of it at h = 1 ms, as RK4's amplitude
+    # error (w h)^6 / 144 per step predicts for w h = 0.2 over 3000 steps.
+    assert drift < 5e-3 * oscillation
     # RK4 energy error ~ h^4..h^5: halving the step must cut it by > 16x (measured 32x).
     assert energies[rig.plant.step / 2][0] < drift / 16
 

@@ -129,13 +129,13 @@ def test_sweep_gives_one_row_per_variant(tmp_path):
     scenario = apply_sets(load_scenario(PAPER), ['scenario.duration=0.5'])
     scenario = dataclasses.replace(scenario, sweep={'carrier.mass': [2.0, 10.0],
                                                     'motor.voltage_limit': [20.0, 24.0]})
-    rows = run_sweep(scenario, load_rig(), workers=1)
+    rows = run_sweep(scenario, load_rig())
     assert len(rows) == 4
     assert [(r['carrier.mass'], r['motor.voltage_limit']) for r in rows] == [
         (2.0, 20.0), (2.0, 24.0), (10.0, 20.0), (10.0, 24.0)]
     assert all('cartesian_error_max' in r and 'saturation_fraction_1' in r for r in rows)
     assert scenario_main([str(SCENARIOS / 'paper_sweep.yaml'), '--out', str(tmp_path),
-                          '--set', 'scenario.duration=0.2', '--workers', '1']) == 0
+                          '--set', 'scenario.duration=0.2']) == 0
     lines = (tmp_path / 'sweep.csv').read_text().splitlines()
     assert len(lines) == 1 + 4 * 4 * 3
 
