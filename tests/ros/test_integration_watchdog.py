@@ -102,7 +102,9 @@ def lockstep_graph(tmp_path_factory):
     finally:
         if client is not None:
             client.close()
-        graph.stop()
+        started = time.monotonic()
+        codes = graph.stop()
+        print(f'graph stopped in {time.monotonic() - started:.1f} s: {codes}')
 
 
 def test_shipped_command_timeout():
