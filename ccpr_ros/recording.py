@@ -426,9 +426,8 @@ def topic_summary(path: str | Path) -> dict[str, tuple[str, int]]:
             for c in summary.channels.values()}
 
 
-def _stamp_ns(header: Any, fallback: int) -> int:
-    ns = int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
-    return ns if ns > 0 else fallback
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
 
 
 def _ordered(names: Sequence[str], values: Sequence[float], order: Sequence[str]) -> list:
@@ -443,6 +442,8 @@ class _Series:
     v: list = dataclasses.field(default_factory=list)
 
     def add(self, t: int, v: Sequence[float]) -> None:
+        if t <= 0:
+            return  # a node on sim time before its first /clock: no time to put it at
         self.t.append(t)
         self.v.append(v)
 
@@ -487,7 +488,7 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
     series = {name: _Series() for name in wanted}
     u_limit = float(rig.motor.voltage_limit)
 
-    for topic, log_time, msg in read_messages(path):
+    for topic, _, msg in read_messages(path):
         base = topic.rsplit('/', 1)[-1]
         if base not in series or (prefix is not None and not topic.startswith(prefix)):
             continue
@@ -495,23 +496,23 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
             if not msg.points or not msg.points[0].transforms:
                 continue
             p = msg.points[0].transforms[0].translation
-            series[base].add(_stamp_ns(msg.header, log_time), [p.x, p.y, p.z])
+            series[base].add(_stamp_ns(msg.header), [p.x, p.y, p.z])
         elif base == 'carrier_position':
-            series[base].add(_stamp_ns(msg.header, log_time),
+            series[base].add(_stamp_ns(msg.header),
                              [msg.point.x, msg.point.y, msg.point.z])
         elif base == 'winch_setpoint':
             if not msg.points:
                 continue
-            series[base].add(_stamp_ns(msg.header, log_time),
+            series[base].add(_stamp_ns(msg.header),
                              _ordered(msg.joint_names, msg.points[0].positions, joints))
         elif base == 'joint_states':
-            series[base].add(_stamp_ns(msg.header, log_time),
+            series[base].add(_stamp_ns(msg.header),
                              _ordered(msg.name, msg.position, joints))
         elif base == 'motor_commands':
-            series[base].add(_stamp_ns(msg.header, log_time),
+            series[base].add(_stamp_ns(msg.header),
                              _ordered(msg.name, msg.effort, joints))
         elif base == 'cable_states':
-            series[base].add(_stamp_ns(msg.header, log_time),
+            series[base].add(_stamp_ns(msg.header),
                              _ordered(msg.name, msg.effort, cables))
 
     missing = [name for name, s in series.items() if not s.t]
