@@ -3,7 +3,7 @@
 
 A node whose parameters are refused by the core raises :class:`~ccpr_ros.core.errors.CcprError`
 from its constructor; :func:`run` then logs one FATAL line naming the key and returns exit code
-1, without a traceback.
+:data:`EXIT_BAD_CONFIG`, without a traceback.
 """
 
 from __future__ import annotations
@@ -19,39 +19,58 @@ from rclpy.signals import SignalHandlerOptions
 
 from ccpr_ros.core.errors import CcprError
 
-#: ``CCPR_EXECUTOR=events`` spins with rclpy's experimental EventsExecutor. Not the default: in
-#: the rclpy 7.1.5 wheel its timers never fired (measured), which stops every timer-driven node.
+#: ``CCPR_EXECUTOR=single`` spins with rclpy's SingleThreadedExecutor instead of the default
+#: EventsExecutor (rclpy.experimental). Measured on this 2-core host: a 500 Hz timer costs 4x
+#: less CPU with EventsExecutor, and the lockstep graph runs the paper's move 5x faster (5.0 s
+#: instead of 24.6 s wall) with the same result. Its ``spin()`` ignores signals and callback
+#: exceptions, so :func:`spin` loops on ``spin_once`` instead.
 EXECUTOR_ENV = 'CCPR_EXECUTOR'
+DEFAULT_EXECUTOR = 'events'
+_SPIN_TIMEOUT = 0.1  # [s] longest time between two looks at the stop flag
 #: exit code of a node that refused its parameters.
 EXIT_BAD_CONFIG = 2
 
 
-def make_executor(kind: str | None = None):
-    """The executor to spin nodes with: ``'single'`` (default) or ``'events'``."""
-    kind = kind or os.environ.get(EXECUTOR_ENV, 'single')
+def make_executor(kind: str | None = None, context=None):
+    """The executor to spin nodes with: ``'events'`` (default) or ``'single'``."""
+    kind = kind or os.environ.get(EXECUTOR_ENV, DEFAULT_EXECUTOR)
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
+        return EventsExecutor(context=context)
     if kind != 'single':
-        raise ValueError(f'{EXECUTOR_ENV} must be single or events, got {kind!r}')
-    return SingleThreadedExecutor()
+        raise ValueError(f'{EXECUTOR_ENV} must be events or single, got {kind!r}')
+    return SingleThreadedExecutor(context=context)
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks."""
+
+    raised = False
+
+    @classmethod
+    def set(cls, signum, frame) -> None:
+        cls.raised = True
 
 
 def init(args: Sequence[str] | None = None) -> None:
-    """``rclpy.init`` with SIGINT and SIGTERM turned into ``KeyboardInterrupt``.
+    """``rclpy.init`` with SIGINT and SIGTERM only setting a flag that :func:`spin` checks.
 
     rclpy's own handler shuts the context down from inside the signal handler, i.e. possibly in
-    the middle of a callback, whose next ``publish`` then raises. Raising
-    ``KeyboardInterrupt`` instead unwinds to ``main()``, which destroys the node and shuts down
-    in order: Ctrl-C and SIGTERM (ccpr_bringup, launch) exit cleanly with code 0.
+    the middle of a callback, whose next ``publish`` then raises; raising ``KeyboardInterrupt``
+    there instead is logged by the executor as a failed callback. A flag lets the callback
+    finish, and ``main()`` then destroys the node and shuts down in order: Ctrl-C and SIGTERM
+    (ccpr_bringup, launch) exit cleanly with code 0.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    _StopFlag.raised = False
+    signal.signal(signal.SIGINT, _StopFlag.set)
+    signal.signal(signal.SIGTERM, _StopFlag.set)
+
+
+def spin(executor) -> None:
+    """Spin until SIGINT/SIGTERM (see :func:`init`) or until the context shuts down."""
+    while not _StopFlag.raised and rclpy.ok():
+        executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
 
 
 def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
@@ -69,7 +88,7 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
     executor = make_executor()
     executor.add_node(node)
     try:
-        executor.spin()
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

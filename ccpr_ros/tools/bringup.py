@@ -213,7 +213,7 @@ def run_single_process(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from ccpr_ros.core.errors import CcprError
-    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, init, make_executor
+    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, init, make_executor, spin
 
     overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
                                             delete=False)
@@ -233,7 +233,7 @@ def run_single_process(args: argparse.Namespace) -> int:
             nodes.append(node)
             executor.add_node(node)
         _say(f"running {', '.join(n.get_name() for n in nodes)} in one process")
-        executor.spin()
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -19,8 +19,9 @@ os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)
 rclpy = pytest.importorskip('rclpy')
 
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+
+from ccpr_ros.nodes.common import make_executor  # noqa: E402
 
 
 class Harness:
@@ -29,7 +30,8 @@ class Harness:
     def __init__(self) -> None:
         self.context = Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # the executor the nodes run with (CCPR_EXECUTOR, default events)
+        self.executor = make_executor(context=self.context)
         self.probe = Node('probe', context=self.context)
         self.executor.add_node(self.probe)
         self.nodes: list[Node] = [self.probe]
