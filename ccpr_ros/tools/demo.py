@@ -311,6 +311,29 @@ class GraphClient:
             self.executor.spin_once(timeout_sec=0.02)
         return time.monotonic() - start
 
+    def watch_setpoints(self) -> None:
+        """Keep the stamp of the newest ``carrier_setpoint`` until :meth:`reference_live`."""
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+        from ccpr_ros import qos
+        self._setpoint_stamp = 0
+
+        def on_setpoint(msg: Any) -> None:
+            self._setpoint_stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self._setpoint_sub = self.node.create_subscription(
+            MultiDOFJointTrajectory, 'carrier_setpoint', on_setpoint, qos.LOOP_SUB)
+
+    def reference_live(self, lag: float = 0.02) -> bool:
+        """Whether the trajectory generator publishes on the graph's clock (within ``lag`` s).
+
+        On sim time a node stamps 0 until its first ``/clock``; a goal sent before it is live
+        would start the move late.
+        """
+        live = self._setpoint_stamp > 0 and self.now_ns() - self._setpoint_stamp <= lag * 1e9
+        if live:
+            self.node.destroy_subscription(self._setpoint_sub)
+        return live
+
     def subscribed(self, topics: Sequence[str], node_name: str) -> bool:
         """Whether ``node_name`` has subscribed to every topic (fully qualified)."""
         return all(any(info.node_name == node_name
@@ -418,6 +441,7 @@ def run_demo(args: argparse.Namespace) -> int:
         graph.start()
         client = GraphClient(ns, use_sim_time=not args.real_time)
         client.watch_commands()
+        client.watch_setpoints()
         waiting = Progress(quiet=False, stream=sys.stdout, every=5.0)
         waited = client.spin_until(
             client.loop_closed, 90.0,
@@ -426,6 +450,8 @@ def run_demo(args: argparse.Namespace) -> int:
                 f'               waiting for the control loop (the plant compiles its model '
                 f'on first use) {s:4.1f} s'))
         waiting.done('')
+        client.spin_until(client.reference_live, 30.0, 'carrier_setpoint on the graph clock',
+                          check=graph.failed)
         needed = recording.relevant_topics(ns)
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=lambda: (
