@@ -175,13 +175,12 @@ def test_controller_crash_mid_move(lockstep_graph):
     print(f'restart: at the goal {arrived - restarted:.2f} s (graph time) after the restart, '
           f'peak speed {v.max():.3f} m/s (trajectory.max_speed {rig.trajectory.max_speed}), '
           f'{overshoot * 1e3:.1f} mm from the goal after arrival')
-    if v.max() > 1.5 * rig.trajectory.max_speed or overshoot > 2 * rig.trajectory.goal_tolerance:
-        # Known gap (reported): the reference ran on while the controller was dead, so the
-        # restarted controller chases it, saturated, faster than the trajectory limits. Fix in
-        # the nodes: replan from the measured position when the loop comes back.
-        pytest.xfail(f'restarted pd_controller chases a reference that ran on: peak carrier '
-                     f'speed {v.max():.2f} m/s (limit 1.5 x {rig.trajectory.max_speed}), '
-                     f'{overshoot * 1e3:.1f} mm from the goal after arriving')
+    # The trajectory generator re-plans from the carrier when the reference ran away from it
+    # (trajectory replan_error), so the restarted controller follows a fresh plan instead of
+    # chasing the old reference saturated (measured peak 0.51-0.55 m/s over 50 ms windows,
+    # with the elastic ropes ringing; 1.16 m/s before the re-plan existed).
+    assert v.max() <= 1.5 * rig.trajectory.max_speed, f'rushed at {v.max():.2f} m/s'
+    assert overshoot <= 2 * rig.trajectory.goal_tolerance, f'{overshoot * 1e3:.1f} mm off'
 
 
 def test_bringup_with_a_bad_parameter_file_names_the_key(tmp_path):
