@@ -15,7 +15,8 @@ Reference choice per sample:
   generator must not leave the winches chasing an old velocity);
 * otherwise the setpoint itself.
 
-Lockstep (``wait_for_setpoint``; ``auto`` = under ``use_sim_time``): the plant then waits for
+Lockstep (``wait_for_setpoint``; ``auto`` = under ``use_sim_time``, until a newer state arrives
+while one still waits, which shows the plant is not in lockstep): the plant then waits for
 every command, so the controller may wait too. A ``joint_states`` sample stamped t is answered
 once a ``winch_setpoint`` stamped >= t has arrived (the reference the trajectory generator made at
 the same simulated instant), so the graph computes exactly the headless closed loop however
@@ -126,6 +127,16 @@ class PdControllerNode(Node):
             self.get_logger().info('joint_states resumed: commanding again')
         stamp = conversions.nanoseconds(msg.header.stamp)
         self._state_stamp = stamp
+        if self._pending is not None and conversions.nanoseconds(
+                self._pending[0].header.stamp) < stamp:
+            # A newer state while one waits: the plant does not wait for us (not lockstep).
+            pending, self._pending = self._pending, None
+            if self._settings.wait_for_setpoint == 'auto':
+                self._sync = False
+                self.get_logger().info('joint_states come without waiting for commands (the '
+                                       'plant is not in lockstep): answering each at once')
+            else:
+                self._answer(*pending[:3])
         if self._sync and self._stream and self._setpoint_stamp < stamp:
             # keep the first wall time of a re-sent sample, so that waiting stays bounded
             since = self._pending[3] if self._pending is not None and conversions.nanoseconds(

@@ -16,9 +16,10 @@ Clocking (parameters of the ``sim_plant`` section):
 * ``real_time_factor`` != 1: the timer ticks every ``period / real_time_factor`` and ``/clock``
   is published from the plant time; run the other nodes with ``use_sim_time:=true``.
 * ``lockstep: true``: the plant advances one control period for each valid ``motor_commands``
-  message and publishes ``/clock``: as fast as the loop goes, and every control period gets
-  exactly one command. A lost sample is recovered by re-publishing the state after
-  ``command_timeout / 4`` of wall time.
+  message that answers its latest ``joint_states`` (command stamp >= state stamp; pd_controller
+  stamps each command with the state it answers) and publishes ``/clock``: as fast as the loop
+  goes, and every control period gets exactly one command. A lost sample is recovered by
+  re-publishing the state after ``command_timeout / 4`` of wall time.
 
 Safety: ``~/enable`` (std_srvs/SetBool; enabled at start unless ``start_enabled: false``),
 disabled = zero voltage; a command watchdog applies zero voltage (the motors coast against their
@@ -90,6 +91,8 @@ class SimPlantNode(Node):
         self._last_drop = ''
         self._commands = 0
         self._delays: list[float] = []  # [s] joint_states -> motor_commands, this window
+        self._published_stamp = 0  # [ns] stamp of the last joint_states
+        self._late_answers = 0  # lockstep: commands answering an older state (not stepped)
         self._monitor = LoopMonitor(self._period / settings.real_time_factor)
         self._wall_start = time.monotonic()
         self._sim_start = 0.0
@@ -143,7 +146,12 @@ class SimPlantNode(Node):
             self._watchdog_tripped = False
             self.get_logger().info('motor_commands resumed: applying them again')
         if self._settings.lockstep:
-            self._advance()
+            # One step per state: a second answer to the same (re-sent) state must not advance
+            # the plant again. The controller stamps its command with the state it answers.
+            if conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
+                self._advance()
+            else:
+                self._late_answers += 1
 
     def _drop(self, exc: conversions.MessageError) -> None:
         self._dropped += 1
@@ -228,6 +236,7 @@ class SimPlantNode(Node):
     def _publish_state(self) -> None:
         rig, state = self._rig, self._state
         stamp = self._stamp()
+        self._published_stamp = conversions.nanoseconds(stamp)
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp))
         self._joint_pub.publish(conversions.joint_state_msg(
@@ -260,6 +269,7 @@ class SimPlantNode(Node):
             'real time factor (achieved)': self._plant.time / wall if wall > 0.0 else 0.0,
             'enabled': self._enabled, 'valid commands': self._commands,
             'dropped commands': self._dropped, 'applied u [V]': self._applied_voltage(),
+            'answers to an older state (lockstep)': self._late_answers,
             'carrier [m]': self._state.position, 'slack ropes': int(np.sum(self._state.slack)),
             'extra force [N]': self._extra_force})
         if self._delays:

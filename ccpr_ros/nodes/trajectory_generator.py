@@ -27,7 +27,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path
 import numpy as np
+from rclpy.clock import ClockType
 from rclpy.node import Node
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -80,7 +83,13 @@ class TrajectoryGeneratorNode(Node):
                                  qos.LOOP_SUB)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos.LOOP_SUB)
         self.create_service(Trigger, '~/stop', self._on_stop)
-        self._timer = self.create_timer(self._rig.control.period, self._on_tick)
+        if self.get_parameter('use_sim_time').value:
+            # Under sim time every /clock sample is a tick: rclpy's sim-time timers fire late
+            # and coarsely (measured: 50-360 Hz instead of 500 with real_time_factor 2).
+            self._timer = None
+            self.create_subscription(ClockMsg, '/clock', self._on_clock, qos.LOOP_SUB)
+        else:
+            self._timer = self.create_timer(self._rig.control.period, self._on_tick)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
@@ -168,10 +177,16 @@ class TrajectoryGeneratorNode(Node):
 
     # -- the reference ----------------------------------------------------------------------------
 
-    def _on_tick(self) -> None:
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t = conversions.nanoseconds(msg.clock)
+        # a re-sent /clock (lockstep kick) ticks only if that instant was missed
+        if self._last_tick is None or t - self._last_tick >= self._rig.control.period * 0.5e9:
+            self._on_tick(Time(nanoseconds=t, clock_type=ClockType.ROS_TIME))
+
+    def _on_tick(self, now: Time | None = None) -> None:
         if self._planner is None:
             return
-        now = self.get_clock().now()
+        now = now if now is not None else self.get_clock().now()
         # A late timer (a loaded host, or /clock jumping by several periods under
         # use_sim_time) would otherwise slow the reference down: advance by the time elapsed.
         periods = 1

@@ -169,3 +169,22 @@ def test_feedforward_adds_the_core_model_voltage(ros):
     np.testing.assert_allclose(commands[0].effort, np.clip(expected, -rig.motor.voltage_limit,
                                                            rig.motor.voltage_limit), rtol=1e-9)
     assert np.any(np.abs(commands[0].effort) > 0.1)
+
+
+def test_auto_wait_stops_when_the_plant_does_not_wait(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros, use_sim_time=True)
+    assert node._sync  # auto + use_sim_time
+    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta, np.zeros(4), np.zeros(4),
+                                                     conversions.time_msg(1.0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.002))
+    ros.spin_for(0.01)
+    assert commands == []
+    # the plant goes on without a command (real_time_factor mode): answer at once from now on
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.004))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    assert not node._sync
+    states.publish(_state(rig.joints, theta, np.zeros(4), 1.006))
+    assert ros.spin_until(lambda: len(commands) == 2)

@@ -107,8 +107,17 @@ def test_lockstep_advances_one_period_per_command(ros):
     assert ros.spin_until(lambda: len(states) > 0)
     t0 = node._plant.time
     for k in range(1, 11):
-        commands.publish(_command(rig.joints, node._plant.hold_voltage))
-        assert ros.spin_until(lambda: node._commands == k)
+        # answer the latest state, stamped with it, as pd_controller does
+        msg = _command(rig.joints, node._plant.hold_voltage)
+        msg.header.stamp = states[-1].header.stamp
+        commands.publish(msg)
+        assert ros.spin_until(lambda: node._commands == k and len(states) > k)
+    assert node._plant.time == pytest.approx(t0 + 10 * rig.control.period)
+    # a second answer to the same state is applied but does not step the plant again
+    stale = _command(rig.joints, node._plant.hold_voltage)
+    stale.header.stamp = states[-2].header.stamp
+    commands.publish(stale)
+    assert ros.spin_until(lambda: node._late_answers == 1)
     assert node._plant.time == pytest.approx(t0 + 10 * rig.control.period)
     assert ros.spin_until(lambda: conversions.seconds(clocks[-1].clock)
                           == pytest.approx(node._plant.time))

@@ -171,3 +171,33 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
     assert np.linalg.norm(ref.position - START) < 0.5 * limit
     np.testing.assert_allclose(node._planner.target, GOAL)  # still heading for the goal
     assert node._state == 'accepted'
+
+
+def test_under_sim_time_every_clock_sample_is_a_tick(ros):
+    from rosgraph_msgs.msg import Clock
+    rig = load_rig()
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
+    clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
+    position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: clock.get_subscription_count() > 0
+                          and position.get_subscription_count() > 0
+                          and goals.get_subscription_count() > 0)
+    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._state == 'accepted')
+    period = rig.control.period
+    times = [1.0, 1.0 + period, 1.0 + period, 1.0 + 4 * period]  # a re-sent and a late sample
+    for k, t in enumerate(times):
+        clock.publish(conversions.clock_msg(t))
+        ros.spin_for(0.03)
+    assert [conversions.seconds(m.header.stamp) for m in setpoints] == pytest.approx(
+        [1.0, 1.0 + period, 1.0 + 4 * period])
+    # the late sample advanced the reference by the three periods that passed
+    moved = [np.linalg.norm(_reference(m)[0] - START) for m in setpoints]
+    accel = rig.trajectory.max_acceleration
+    np.testing.assert_allclose(moved, [0.5 * accel * (n * period) ** 2 for n in (1, 2, 5)],
+                               rtol=1e-6)
