@@ -10,9 +10,10 @@ voltages (like a brake), so nothing moves before a controller is up.
 
 Clocking (parameters of the ``sim_plant`` section):
 
-* default: a steady-clock timer ticks every control period; stamps are ROS time. If the host
-  cannot keep up, the plant runs slower than real time (diagnostics show the achieved factor),
-  never with coarser steps.
+* default: a steady-clock timer ticks every control period; stamps are ROS time. A late tick
+  steps every period that has come due (up to 10, with the last voltages held, as a late
+  controller would leave them) and publishes once, so simulated time keeps up with the wall;
+  beyond 10 periods behind, time slips (counted in diagnostics).
 * ``real_time_factor`` != 1: the timer ticks every ``period / real_time_factor`` and ``/clock``
   is published from the plant time; run the other nodes with ``use_sim_time:=true``.
 * ``lockstep: true``: the plant advances one control period for each valid ``motor_commands``
@@ -52,6 +53,7 @@ from ccpr_ros.core.sim_readout import cable_readout
 from ccpr_ros.nodes.common import run
 
 NAME = 'sim_plant'
+_MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
 
 
 class _TotalForce:
@@ -95,7 +97,8 @@ class SimPlantNode(Node):
         self._late_answers = 0  # lockstep: commands answering an older state (not stepped)
         self._monitor = LoopMonitor(self._period / settings.real_time_factor)
         self._wall_start = time.monotonic()
-        self._sim_start = 0.0
+        self._ticks_done = 0  # control periods stepped since _wall_start (timer mode)
+        self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
         self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
@@ -208,7 +211,17 @@ class SimPlantNode(Node):
         return self._u
 
     def _on_tick(self) -> None:
-        self._advance()
+        # Physics does not wait for a late timer: step every period that has come due (the
+        # voltage held over them, as a late controller would leave it), then publish once.
+        due = int((time.monotonic() - self._wall_start) * self._settings.real_time_factor
+                  / self._period) - self._ticks_done
+        if due > _MAX_CATCH_UP:
+            self._overruns += due - _MAX_CATCH_UP
+            self._ticks_done += due - _MAX_CATCH_UP
+            due = _MAX_CATCH_UP
+        if due >= 1:
+            self._ticks_done += due
+            self._advance(due)
 
     def _on_kick(self) -> None:
         """Lockstep only: recover a lost sample, or coast at zero voltage when commands stop."""
@@ -220,8 +233,9 @@ class SimPlantNode(Node):
         else:
             self._publish_state()
 
-    def _advance(self) -> None:
-        self._state = self._plant.step(self._applied_voltage(), self._period, self._force)
+    def _advance(self, periods: int = 1) -> None:
+        self._state = self._plant.step(self._applied_voltage(), periods * self._period,
+                                       self._force)
         self._last_step = time.monotonic()
         self._monitor.tick(self._last_step)
         self._publish_state()
@@ -270,6 +284,7 @@ class SimPlantNode(Node):
             'enabled': self._enabled, 'valid commands': self._commands,
             'dropped commands': self._dropped, 'applied u [V]': self._applied_voltage(),
             'answers to an older state (lockstep)': self._late_answers,
+            'skipped periods (host too slow)': self._overruns,
             'carrier [m]': self._state.position, 'slack ropes': int(np.sum(self._state.slack)),
             'extra force [N]': self._extra_force})
         if self._delays:
