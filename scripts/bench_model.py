@@ -22,10 +22,12 @@ warm-up call first; the kernels are cached on disk).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import multiprocessing
 import os
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -38,20 +40,39 @@ from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant, pack_params,
                                   paper_derivative_numpy)
 from ccpr_ros.core.simulation import simulate, simulate_batch
-from ccpr_ros.core.trajectory import TrapezoidalMove
+from ccpr_ros.core.scenario import load_scenario, reference, run_sweep
 
 START = np.array([1.8, 0.3, -0.3])
-END = np.array([1.2, 0.9, -0.9])
-DURATION = 4.0
 MODELS = ('paper', 'elastic')
 
 
+PAPER = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'paper.yaml'
+
+
 def scenario(rig: Rig) -> dict[str, np.ndarray]:
-    move = TrapezoidalMove(START, END, rig.trajectory.max_speed, rig.trajectory.max_acceleration)
-    t = np.arange(int(round(DURATION * rig.control.rate_hz)) + 1) * rig.control.period
-    p, v, _ = move.sample(t)
-    return {'t': t, 'p': p, 'theta': kinematics.winch_angles(p, rig),
-            'dtheta': kinematics.winch_rates(p, v, rig)}
+    """The paper scenario's reference at the control ticks (what ccpr_scenario runs)."""
+    ref = reference(load_scenario(PAPER), rig)
+    return {**ref, 'dtheta': ref['theta_dot']}
+
+
+def product_sweep(ivp_cpu_per_run: dict[str, float]) -> None:
+    """1000 variants through the product path (run_sweep: references, batch, summaries)."""
+    base = load_scenario(PAPER)
+    grid = {'carrier.mass': [float(m) for m in np.linspace(2.0, 20.0, 10)],
+            'motor.voltage_limit': [float(u) for u in np.linspace(18.0, 27.0, 10)],
+            'control.kp': [float(k) for k in np.linspace(300.0, 1200.0, 10)]}
+    rig = load_rig()
+    for model in MODELS:
+        sc = dataclasses.replace(base, model=model, sweep=grid)
+        run_sweep(dataclasses.replace(sc, sweep={'carrier.mass': [5.0, 6.0]}), rig)  # JIT warm
+        w0 = time.perf_counter()
+        rows = run_sweep(sc, rig)
+        wall = time.perf_counter() - w0
+        ivp = ivp_cpu_per_run[model] * len(rows)
+        print(f'  {model:8s} {len(rows)} variants (mass x U_max x kp) in {wall:6.2f} s wall '
+              f'({wall / len(rows) * 1e3:5.2f} ms/variant); solve_ivp baseline '
+              f'{ivp_cpu_per_run[model]:.2f} s/run x {len(rows)} = {ivp / 3600:.1f} h '
+              f'(extrapolated) -> {ivp / wall:,.0f}x')
 
 
 def best_of(fn, repeat: int) -> float:
@@ -154,6 +175,7 @@ def main() -> None:
           f'seconds of this process (wall in brackets)')
     print(f'{"model":8s} {"us/RK4 step":>12s} {"sim [ms]":>16s} {"RTF":>6s} '
           f'{"solve_ivp [s]":>14s} {"RTF":>6s} {"speed-up":>9s} {"|dp| max [m]":>13s}')
+    ivp_per_run = {}
     for model in MODELS:
         us = step_cost(rig, model)
         sim = simulate(rig, model, ref['t'], ref['theta'], ref['dtheta'], None, wind, START)
@@ -163,6 +185,7 @@ def main() -> None:
 
         wall, cpu = timed(run, args.repeat)
         ivp_cpu, ivp_p = solve_ivp_loop(rig, model, ref, start_state(rig, model, ref))
+        ivp_per_run[model] = ivp_cpu
         diff = np.max(np.abs(ivp_p - sim.p))
         print(f'{model:8s} {us:12.3f} {cpu * 1e3:7.2f} ({wall * 1e3:6.2f}) {sim_time / cpu:6.0f} '
               f'{ivp_cpu:14.2f} {sim_time / ivp_cpu:6.2f} {ivp_cpu / cpu:8.0f}x '
@@ -211,6 +234,10 @@ def main() -> None:
         print(f'  {model:8s} prange {t_prange:6.2f} s ({t_prange / n * 1e3:5.2f} ms/run)   '
               f'serial {t_serial:6.2f} s   multiprocessing pool(2) {t_pool:6.2f} s   '
               f'-> {"prange" if t_prange < t_pool else "pool"} is faster (wall times)')
+
+    print('\nproduct sweep (ccpr_scenario --sweep path), the paper scenario, goal <= 10 s, '
+          '>= 50x solve_ivp:')
+    product_sweep(ivp_per_run)
 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f'\nresident memory (max RSS of this process): {rss:.0f} MiB')

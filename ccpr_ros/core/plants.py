@@ -324,6 +324,19 @@ def make_plant(name: str, rig: Rig, locked_winches: bool = False) -> Plant:
     return _PLANTS[name](rig, locked_winches=locked_winches)
 
 
+def warm_up(name: str, rig: Rig) -> None:
+    """Load a model's compiled kernels before a real-time loop starts.
+
+    The first step of a process loads the machine code from numba's disk cache (about 0.5 s,
+    or compiles it on a fresh checkout); done inside a control loop that stalls it long enough
+    to trip heartbeat and command watchdogs. This steps a throwaway plant once.
+    """
+    plant = make_plant(name, rig)
+    centre = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
+    plant.step(plant.reset(centre), rig.plant.step)
+    plant.state  # noqa: B018 (the output kernels load too)
+
+
 # ---------------------------------------------------------------------- readable reference physics
 
 def elastic_derivative_numpy(y: np.ndarray, u: np.ndarray, force: np.ndarray, rig: Rig,

@@ -48,7 +48,7 @@ from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import sim_plant_settings
-from ccpr_ros.core.plants import make_plant
+from ccpr_ros.core.plants import make_plant, warm_up
 from ccpr_ros.core.sim_readout import cable_readout
 from ccpr_ros.nodes.common import run
 
@@ -78,6 +78,7 @@ class SimPlantNode(Node):
         self._model = rig.plant.model
         self._period = rig.control.period
         self._plant = make_plant(self._model, rig)
+        warm_up(self._model, rig)  # load the kernels now, not in the first control tick
         self._u = self._plant.reset(settings.initial_position, hold_voltage=True)
         self._state = self._plant.state
         self._wind = disturbance_from_rig(rig)

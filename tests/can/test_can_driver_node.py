@@ -47,6 +47,11 @@ def graph(tmp_path):
     executor = SingleThreadedExecutor(context=context)
     driver = CanDriverNode(namespace='hw', context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()])
+    # After the boot (served from the emulator's thread) the driver's own cycle steps the
+    # emulated drives on each SYNC, as sim_can does: a thread that shares the GIL with the
+    # executor answers late by milliseconds on this host (performance.md P5).
+    emulator.stop()
+    driver._master.after_sync = emulator.service
     plant = SimPlantNode(namespace='sim', context=context)
     probe = Node('probe', context=context)
     for node in (driver, plant, probe):
@@ -131,6 +136,8 @@ def test_services_home_enable_and_a_fault_on_diagnostics(graph):
     refused = call(SetBool, '/hw/can_driver/enable', SetBool.Request(data=True))
     assert not refused.success and 'set_home' in refused.message
     assert not states  # nothing is published before homing
+    # Homing needs one position sample from every drive (the first TPDOs after boot).
+    assert spin_until(lambda: all(d.sync_of_sample >= 0 for d in driver._master.drives))
     homed = call(Trigger, '/hw/can_driver/set_home', Trigger.Request())
     assert homed.success, homed.message
     assert spin_until(lambda: len(states) > 5)
