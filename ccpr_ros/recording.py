@@ -465,7 +465,8 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
     ``carrier_setpoint`` gives the reference position, ``carrier_position`` the carrier,
     ``winch_setpoint`` the winch references, ``joint_states`` the winch angles,
     ``motor_commands`` the control signals (saturated when ``|u| >= voltage_limit - 1e-9``) and
-    ``cable_states`` the rope tensions (slack when the tension is ``<= 0``). Everything is
+    ``cable_states`` the rope tensions (slack when the tension is ``<= 0``; ``force_i`` is the
+    paper's ``F_i = -tension`` when ``rig.plant.model`` is ``paper``). Everything is
     resampled on the ``joint_states`` stamps (the control ticks): positions and angles by linear
     interpolation, control signals and flags by the latest sample (what the plant held).
 
@@ -549,7 +550,10 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
     p_ref, p = interp('carrier_setpoint'), interp('carrier_position')
     theta_ref = interp('winch_setpoint')
     u = hold('motor_commands')
-    force = hold('cable_states')
+    tension = hold('cable_states')
+    # The CSV's force_i is the rope force the model uses (as ccpr_scenario writes it): the
+    # paper's F_i = -tension for the paper model (core/sim_readout.py), the tension otherwise.
+    force = -tension if rig.plant.model == 'paper' else tension
     out = {'t': t}
     for k, c in enumerate('xyz'):
         out[f'{c}_ref'] = p_ref[:, k]
@@ -560,7 +564,7 @@ def read_timeseries(path: str | Path, rig: Any = None, namespace: str | None = N
         out[f'u_{i + 1}'] = u[:, i]
         out[f'sat_{i + 1}'] = (np.abs(u[:, i]) >= u_limit - 1e-9).astype(float)
         out[f'force_{i + 1}'] = force[:, i]
-        out[f'slack_{i + 1}'] = (force[:, i] <= 0.0).astype(float)
+        out[f'slack_{i + 1}'] = (tension[:, i] <= 0.0).astype(float)
     return {c: out[c] for c in COLUMNS}
 
 

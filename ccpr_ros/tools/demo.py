@@ -407,8 +407,8 @@ def run_demo(args: argparse.Namespace) -> int:
     _clean_outputs(out)
     scenario_path = Path(args.scenario or default_config_dir() / 'scenarios' / 'paper.yaml')
     scenario = load_scenario(scenario_path)
-    rig = scenario_rig(scenario, load_rig())
     model = args.model or scenario.model
+    rig = scenario_rig(scenario, load_rig(), {'plant.model': model})
     ns = args.namespace.strip('/')
     phases = Phases(5)
     domain = os.environ.get('ROS_DOMAIN_ID', '0')

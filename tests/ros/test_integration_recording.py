@@ -216,6 +216,10 @@ def test_timeseries_from_the_recording(bag):
     # A rope is slack when its tension is <= 0.
     assert not ts['slack_1'].any() and ts['slack_2'].all() and ts['slack_3'].all()
     assert not ts['slack_4'].any()
+    # For the paper model force_i is its F_i = -tension, as ccpr_scenario writes it.
+    paper = recording.read_timeseries(folder, rig.replace({'plant.model': 'paper'}), namespace)
+    np.testing.assert_allclose(paper['force_1'], -(10.0 + tt), atol=1e-9)
+    np.testing.assert_array_equal(paper['slack_2'], ts['slack_2'])
     # A window in header-stamp time: t = 0 at start_ns.
     start = t0 + round((first + 0.1) * RATE) * int(1e9 / RATE)  # a publication stamp
     window = recording.read_timeseries(folder, rig, namespace, start_ns=start,
