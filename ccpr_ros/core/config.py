@@ -293,13 +293,22 @@ def check_value(key: str, value: Any) -> Any:
     """Validate one flat parameter against :data:`PARAMETERS`; return it in its canonical type.
 
     Used by the rig loader and by nodes when a parameter changes at run time, so a bad value is
-    refused the same way everywhere. A scalar given for a per-winch list is broadcast.
+    refused the same way everywhere. A scalar given for a per-winch list is used for all four.
 
     :raises ConfigError: naming the key, the bad value and what would be valid.
     """
     spec = SPEC_BY_KEY.get(key)
     if spec is None:
         raise ConfigError(f'unknown parameter {key!r}; valid keys: {_key_list()}')
+    return check_spec_value(spec, value)
+
+
+def check_spec_value(spec: ParamSpec, value: Any) -> Any:
+    """Validate a value against a :class:`ParamSpec` (of the rig or of a node's own table).
+
+    :raises ConfigError: naming the key, the bad value and what would be valid.
+    """
+    key = spec.key
     if spec.kind == 'float':
         return _check_float(spec, key, value)
     if spec.kind == 'bool':
@@ -314,8 +323,8 @@ def check_value(key: str, value: Any) -> Any:
         return value
     if spec.kind == 'float_list':
         if isinstance(value, (int, float)) and not isinstance(value, bool) \
-                and spec.length is not None:
-            value = [value] * spec.length
+                and spec.length == N_WINCHES:
+            value = [value] * N_WINCHES  # one value for every winch
         if not isinstance(value, (list, tuple, np.ndarray)):
             raise ConfigError(f'{key} must be a list of numbers, got {value!r}')
         if spec.length is not None and len(value) != spec.length:
@@ -330,7 +339,7 @@ def check_value(key: str, value: Any) -> Any:
         if len(set(value)) != len(value):
             raise ConfigError(f'{key} must not repeat a name, got {list(value)}')
         return tuple(value)
-    raise AssertionError(f'unhandled kind {spec.kind}')  # pragma: no cover
+    raise ConfigError(f'{key}: unsupported parameter kind {spec.kind!r}')
 
 
 def _check_anchors(box: np.ndarray, anchors: np.ndarray) -> None:

@@ -11,12 +11,11 @@ adapter declares every parameter of a node from one table.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from ccpr_ros.core.config import ParamSpec, Rig
+from ccpr_ros.core.config import check_spec_value, ParamSpec, Rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.kinematics import workspace_violation
 
@@ -94,49 +93,6 @@ class SimPlantSettings:
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
-
-
-def check_spec_value(spec: ParamSpec, value: Any) -> Any:
-    """Validate a value against a :class:`ParamSpec`; return it in its canonical type.
-
-    :raises ConfigError: naming the key, the bad value and what would be valid.
-    """
-    key = spec.key
-    if spec.kind == 'float':
-        return _check_float(spec, key, value)
-    if spec.kind == 'bool':
-        if not isinstance(value, (bool, np.bool_)):
-            raise ConfigError(f'{key} must be true or false, got {value!r}')
-        return bool(value)
-    if spec.kind == 'str':
-        if not isinstance(value, str):
-            raise ConfigError(f'{key} must be a string, got {value!r}')
-        if spec.choices is not None and value not in spec.choices:
-            raise ConfigError(f'{key} must be one of {list(spec.choices)}, got {value!r}')
-        return value
-    if spec.kind == 'float_list':
-        if not isinstance(value, (list, tuple, np.ndarray)):
-            raise ConfigError(f'{key} must be a list of numbers, got {value!r}')
-        if spec.length is not None and len(value) != spec.length:
-            raise ConfigError(f'{key} must have {spec.length} elements, got {len(value)}')
-        elem = dataclasses.replace(spec, kind='float')
-        return np.array([_check_float(elem, f'{key}[{i}]', v) for i, v in enumerate(value)])
-    raise ConfigError(f'{key}: unsupported parameter kind {spec.kind!r}')
-
-
-def _check_float(spec: ParamSpec, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigError(f'{key} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f'{key} must be finite, got {value}')
-    if spec.positive and value <= 0.0:
-        raise ConfigError(f'{key} must be > 0, got {value}')
-    if spec.low is not None and value < spec.low:
-        raise ConfigError(f'{key} must be >= {spec.low}, got {value}')
-    if spec.high is not None and value > spec.high:
-        raise ConfigError(f'{key} must be <= {spec.high}, got {value}')
-    return value
 
 
 def check_node_params(node_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
