@@ -15,6 +15,8 @@ $(STAMP): requirements.txt requirements-ros.txt setup.py setup.cfg package.xml
 	$(VENV)/bin/python -m pip install --quiet --upgrade 'pip>=24'
 	$(VENV)/bin/python -m pip install --quiet -r requirements.txt
 	$(VENV)/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	@echo 'compiling the plant kernels (numba, cached on disk; about a minute the first time) ...'
+	$(VENV)/bin/python -c 'from ccpr_ros.core.simulation import compile_kernels; compile_kernels()'
 	touch $(STAMP)
 
 # The simulated rig doing the paper's move: figures, summary and a recording under out/demo.

@@ -255,3 +255,21 @@ def simulate_batch(rigs: Sequence[Rig], model: str | None, t: np.ndarray, theta_
                                     p0s[ri], every, *(out[key][i] for key in _OUT_ORDER))
     out['t'][:] = t[::every]
     return SimResult(model=name, rest_residual=rest, **out)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's disk cache) every kernel of both models.
+
+    ``make venv`` calls this once after installing, so that no test and no node compiles
+    inside a timed loop on a fresh checkout (a cold compile takes tens of seconds).
+    """
+    from ccpr_ros.core.config import load_rig
+    from ccpr_ros.core.plants import warm_up
+    rig = load_rig()
+    p0 = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
+    t = np.arange(3) * rig.control.period
+    theta = np.tile(kinematics.winch_angles(p0, rig), (3, 1))
+    for model in ('paper', 'elastic'):
+        warm_up(model, rig)
+        simulate(rig, model, t, theta, np.zeros_like(theta), None, None, p0)
+        simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)

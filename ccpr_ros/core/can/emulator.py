@@ -42,7 +42,7 @@ from ccpr_ros.core.can.profile import (DriveProfile, PDO_NOT_VALID, RPDO_COM, RP
 from ccpr_ros.core.can.settings import CanSettings
 from ccpr_ros.core.can.units import DeviceUnits
 from ccpr_ros.core.config import Rig
-from ccpr_ros.core.plants import make_plant
+from ccpr_ros.core.plants import make_plant, warm_up
 
 logger = logging.getLogger(__name__)
 
@@ -346,10 +346,8 @@ class EmulatedRig:
         self.units = DeviceUnits.from_settings(settings, rig)
         self.actuator = ActuatorModel.from_rig(rig)
         self.plant = make_plant(plant_model or rig.plant.model, rig)
+        warm_up(self.plant.name, rig)  # no kernel loading or compiling inside the SYNC loop
         start = settings.home_position if start_position is None else start_position
-        # one step now compiles the plant's kernels, so the first SYNC is answered in time
-        self.plant.reset(np.asarray(start, dtype=float))
-        self.plant.step(self.plant.hold_voltage, self.period, None)
         self.plant.reset(np.asarray(start, dtype=float))
         self.theta_zero = self.plant.state.theta.copy()  # encoders read 0 at power-on
         self.force = force
