@@ -40,12 +40,15 @@ from ccpr_ros.nodes.common import run
 
 NAME = 'sim_can'
 
+_STEADY_BEFORE_ENABLE = 1.0  # [s] of fresh motor_commands before the auto-start enables
+
 
 class SimCanNode(CanDriverNode):
     """can_driver on a virtual bus against four emulated drives and a plant."""
 
     def __init__(self, **kwargs: Any) -> None:
         self._emulator: EmulatedRig | None = None
+        self._steady_since: float | None = None
         self._extra_force = np.zeros(3)
         self._auto_start = False
         super().__init__(NAME, **kwargs)
@@ -88,10 +91,16 @@ class SimCanNode(CanDriverNode):
         master = self._master
         if master.offsets is None:
             self._log(*master.set_home())
-        elif master.command_age() < self._settings.command_timeout:
-            # enable once a controller answers, so the watchdog does not trip on an idle node
-            self._auto_start = False
-            self._log(*master.request_enable(True))
+        elif master.command_age() < self._settings.command_timeout / 2:
+            # Enable once a controller has answered steadily for a while (not at its first
+            # command: processes still starting up can stall it past the watchdog timeout).
+            now = master.clock()
+            self._steady_since = now if self._steady_since is None else self._steady_since
+            if now - self._steady_since >= _STEADY_BEFORE_ENABLE:
+                self._auto_start = False
+                self._log(*master.request_enable(True))
+        else:
+            self._steady_since = None
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         force = conversions.vector(msg.wrench.force)
