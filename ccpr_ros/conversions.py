@@ -12,7 +12,8 @@ import array
 from typing import Sequence
 
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import (Point, PointStamped, PoseStamped, Transform, Twist, Vector3)
+from geometry_msgs.msg import (Point, PointStamped, PoseStamped, Transform, Twist, Vector3,
+                               WrenchStamped)
 from nav_msgs.msg import Path
 import numpy as np
 from rosgraph_msgs.msg import Clock
@@ -63,6 +64,18 @@ def clock_msg(t: float) -> Clock:
 def vector(msg: Point | Vector3) -> np.ndarray:
     """A ``Point`` or ``Vector3`` as an array of shape (3,)."""
     return np.array([msg.x, msg.y, msg.z], dtype=float)
+
+
+def disturbance_force(msg: WrenchStamped, world_frame: str) -> np.ndarray:
+    """The force of a ``disturbance`` message [N] (3,).
+
+    :raises MessageError: if it is not finite or not in ``world_frame`` ('' counts as world).
+    """
+    force = vector(msg.wrench.force)
+    if msg.header.frame_id not in ('', world_frame) or not np.all(np.isfinite(force)):
+        raise MessageError(f'disturbance {force.tolist()} in frame {msg.header.frame_id!r}: it '
+                           f'must be finite and in {world_frame!r}')
+    return force
 
 
 def point_stamped(position: np.ndarray, frame_id: str, stamp: Time) -> PointStamped:

@@ -103,12 +103,10 @@ class SimCanNode(CanDriverNode):
             self._steady_since = None
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
-        force = conversions.vector(msg.wrench.force)
-        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(
-                np.isfinite(force)):
-            self.get_logger().warning(
-                f'ignored disturbance {force.tolist()} in frame {msg.header.frame_id!r}: it must '
-                f'be finite and in {self._rig.world_frame!r}', throttle_duration_sec=1.0)
+        try:
+            force = conversions.disturbance_force(msg, self._rig.world_frame)
+        except conversions.MessageError as exc:
+            self.get_logger().warning(f'ignored {exc}', throttle_duration_sec=1.0)
             return
         self._extra_force = force
 

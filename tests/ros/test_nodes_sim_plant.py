@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import PointStamped  # noqa: E402
+from geometry_msgs.msg import PointStamped, WrenchStamped  # noqa: E402
 import numpy as np  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -157,3 +157,17 @@ def test_disturbance_topic_pushes_the_carrier(ros):
     pub.publish(msg)
     ros.spin_for(0.1)
     np.testing.assert_allclose(node._extra_force, [0.0, 40.0, 0.0])
+
+
+@pytest.mark.parametrize('frame, force, ok', [
+    ('world', (50.0, 0.0, 0.0), True), ('', (0.0, -20.0, 5.0), True),
+    ('map', (50.0, 0.0, 0.0), False), ('world', (float('nan'), 0.0, 0.0), False)])
+def test_disturbance_message_is_checked(frame, force, ok):
+    msg = WrenchStamped()
+    msg.header.frame_id = frame
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = force
+    if ok:
+        np.testing.assert_array_equal(conversions.disturbance_force(msg, 'world'), force)
+    else:
+        with pytest.raises(conversions.MessageError, match="must be finite and in 'world'"):
+            conversions.disturbance_force(msg, 'world')
