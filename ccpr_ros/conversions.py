@@ -205,6 +205,17 @@ def joint_state_values(msg: JointState, joints: Sequence[str], fields: Sequence[
     return [_field(getattr(msg, field), n, order, topic, field, True) for field in fields]
 
 
+def motor_voltages(msg: JointState, joints: Sequence[str]) -> np.ndarray:
+    """The control signals u [V] of a ``motor_commands`` message, in ``joints`` order.
+
+    The one check both sim_plant and can_driver apply before a command may move a motor.
+
+    :raises MessageError: for missing or unknown joints, a wrong length or a non-finite value.
+    """
+    (u,) = joint_state_values(msg, joints, ('effort',), 'motor_commands', strict=True)
+    return u
+
+
 def path_msg(positions: np.ndarray, frame_id: str, stamp: Time) -> Path:
     """``nav_msgs/Path`` through positions of shape (K, 3)."""
     header = Header(stamp=stamp, frame_id=frame_id)

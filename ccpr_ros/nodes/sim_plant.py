@@ -134,8 +134,7 @@ class SimPlantNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            (u,) = conversions.joint_state_values(msg, self._rig.joints, ('effort',),
-                                                  'motor_commands', strict=True)
+            u = conversions.motor_voltages(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop(exc)
             return
