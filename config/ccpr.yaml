@@ -108,7 +108,7 @@
     setpoint_timeout: 0.1                   # [s] older winch_setpoint is stale: hold its position
     state_timeout: 0.1                      # [s] no joint_states this long: stop commanding, error
     wait_for_setpoint: auto                 # auto | always | never: answer joint_states(t) once winch_setpoint(t) is in (auto: under use_sim_time)
-    setpoint_wait: 0.05                     # [s] wall time to wait for that setpoint before answering anyway
+    setpoint_wait: 0.5                      # [s] wall time to wait for that setpoint before answering anyway (a loaded host; waiting stops after one miss)
 
 /**/sim_plant:
   ros__parameters:
