@@ -112,7 +112,7 @@ class CanDriverNode(Node):
         except DriveError as exc:
             log.error(f'boot failed, nothing will enable: {exc}')
         self._after_boot()
-        self._timer = self.create_timer(rig.control.period, self._on_tick, clock=self._steady)
+        self._timer = self._make_cycle_timer()
         self._markers_timer = self.create_timer(MARKERS_PERIOD, self._publish_markers,
                                                 clock=self._steady)
 
@@ -129,15 +129,24 @@ class CanDriverNode(Node):
     def _after_boot(self) -> None:
         pass
 
+    def _make_cycle_timer(self):
+        return self.create_timer(self._rig.control.period, self._on_tick, clock=self._steady)
+
+    def _stamp(self):
+        """Stamp of this cycle's state messages."""
+        return self.get_clock().now().to_msg()
+
     # -- inputs ---------------------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointState) -> bool:
+        """Hand a valid command to the master; returns whether it was valid."""
         try:
             u = conversions.motor_voltages(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop(exc)
-            return
+            return False
         self._master.set_voltage_command(u)
+        return True
 
     def _on_setpoint(self, msg: JointTrajectory) -> None:
         try:
@@ -189,7 +198,7 @@ class CanDriverNode(Node):
         if feedback is None or not feedback.homed:
             return
         rig = self._rig
-        stamp = self.get_clock().now().to_msg()
+        stamp = self._stamp()
         self._joint_pub.publish(conversions.joint_state_msg(
             rig.joints, stamp, feedback.theta, feedback.theta_dot, feedback.torque))
         lengths, rates, tensions = cable_estimate(feedback, rig)
@@ -249,7 +258,7 @@ class CanDriverNode(Node):
         else:
             yield ('safety', diagnostics.OK,
                    'enabled' if master.enabled else f'ready ({master.goal.value})', {})
-        now = time.monotonic()
+        now = master.clock()
         for drive in master.drives:
             faults = [f for f in master.faults if f.node_id == drive.node_id]
             values = {'statusword': f'0x{drive.statusword:04X}',

@@ -15,18 +15,30 @@ the drives have answered and enables once ``motor_commands`` (in csp and csv:
 ``winch_setpoint``) arrive, as sim_plant starts enabled and holds until the first command.
 ``disturbance`` (geometry_msgs/WrenchStamped) adds a force on the emulated carrier, as in
 sim_plant.
+
+``lockstep: true`` (``ccpr_bringup sim_can --lockstep``) runs the master, the drives and the
+plant on a simulated clock, as sim_plant's lockstep does: one CAN cycle (RPDOs, SYNC, the
+drives' answer, one control period of plant motion) for each valid ``motor_commands`` message
+that answers the latest ``joint_states``, with ``/clock`` published before each state. Every
+timeout of the protocol (command watchdog, heartbeats both ways, enable sequence) then counts
+simulated time, so a slow host slows the run down instead of tripping them. Until commands
+flow (boot, homing) and when they stop, a cycle runs after ``command_timeout / 4`` of wall time
+without one, so the watchdog still trips in simulated time.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import time
 from typing import Any
 
 import can
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
 
 from ccpr_ros import conversions, qos
 from ccpr_ros.core.can.emulator import EmulatedRig
@@ -51,6 +63,10 @@ class SimCanNode(CanDriverNode):
         self._steady_since: float | None = None
         self._extra_force = np.zeros(3)
         self._auto_start = False
+        self._lockstep = False
+        self._sim_time = 0.0  # [s] lockstep: time of the latest cycle
+        self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
+        self._last_cycle = time.monotonic()
         super().__init__(NAME, **kwargs)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
                                  qos.STATE_SUB)
@@ -66,6 +82,12 @@ class SimCanNode(CanDriverNode):
             'start_enabled', True, ParameterDescriptor(
                 description='set the home and enable once the emulated drives answer',
                 read_only=True)).value)
+        self._lockstep = bool(self.declare_parameter(
+            'lockstep', False, ParameterDescriptor(
+                description='one CAN cycle per motor_commands on a simulated clock, '
+                            'publishing /clock (the other nodes then run with use_sim_time)',
+                read_only=True)).value)
+        clock = (lambda: self._sim_time) if self._lockstep else time.monotonic
         profile = load_profile(settings.drive_profile or None)
         wind = disturbance_from_rig(rig)
 
@@ -75,14 +97,50 @@ class SimCanNode(CanDriverNode):
 
         self._emulator = EmulatedRig(rig, settings, profile,
                                      can.Bus(interface='virtual', channel=settings.channel),
-                                     force=force)
+                                     clock=clock, force=force)
         self._emulator.start()  # serves the SDO requests of the boot from a thread
         self._master_bus = can.Bus(interface='virtual', channel=settings.channel)
-        return CanMaster(rig, settings, profile, bus=self._master_bus,
+        return CanMaster(rig, settings, profile, bus=self._master_bus, clock=clock,
                          after_sync=self._emulator.service)
 
     def _after_boot(self) -> None:
         self._emulator.stop()  # from now on stepped by the master's cycle
+
+    # -- lockstep -------------------------------------------------------------------------------
+
+    def _make_cycle_timer(self):
+        if not self._lockstep:
+            return super()._make_cycle_timer()
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
+        return self.create_timer(self._settings.command_timeout / 4.0, self._on_kick,
+                                 clock=self._steady)
+
+    def _stamp(self):
+        return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
+
+    def _on_command(self, msg: JointState) -> bool:
+        valid = super()._on_command(msg)
+        # One cycle per state: a second answer to the same state must not advance time again
+        # (pd_controller stamps each command with the state it answers).
+        if valid and self._lockstep \
+                and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
+            self._lockstep_cycle()
+        return valid
+
+    def _on_kick(self) -> None:
+        """Lockstep: cycle when commands have not come (boot, homing, a dead controller)."""
+        if time.monotonic() - self._last_cycle >= self._settings.command_timeout / 4.0:
+            self._lockstep_cycle()
+
+    def _lockstep_cycle(self) -> None:
+        self._sim_time += self._rig.control.period
+        self._last_cycle = time.monotonic()
+        stamp = conversions.time_msg(self._sim_time)
+        self._published_stamp = conversions.nanoseconds(stamp)
+        self._clock_pub.publish(ClockMsg(clock=stamp))
+        self._on_tick()
+
+    # -- the cycle ------------------------------------------------------------------------------
 
     def _on_tick(self) -> None:
         super()._on_tick()

@@ -14,8 +14,8 @@ console scripts run); ``--single-process`` builds them all in this process on on
 Ctrl-C or SIGTERM stops every node; if one node exits on its own, the others are stopped too,
 the one that died is named and the exit code is non-zero.
 
-``--lockstep`` and ``--real-time-factor`` (sim only) make sim_plant publish ``/clock``; the other
-nodes then get ``use_sim_time:=true``.
+``--lockstep`` (sim, sim_can) and ``--real-time-factor`` (sim) make sim_plant or sim_can publish
+``/clock``; the other nodes then get ``use_sim_time:=true``.
 """
 
 from __future__ import annotations
@@ -62,24 +62,36 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         choices=('debug', 'info', 'warn', 'error', 'fatal'))
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument('--lockstep', action='store_true',
-                       help='sim: advance the plant one control period per command (/clock)')
+                       help='sim, sim_can: advance the plant one control period per command '
+                       '(/clock)')
     clock.add_argument('--real-time-factor', type=float,
                        help='sim: simulated seconds per wall second (/clock)')
-    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
-                        help='extra parameter for every node (ROS -p syntax), repeatable')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY:=VALUE',
+                        help='extra parameter for every node (ROS -p syntax; KEY=VALUE works '
+                        'too), repeatable')
     args = parser.parse_args(argv)
     args.params_files = args.params_files or [str(default_config_path())]
     for path in args.params_files:
         if not os.path.isfile(path):
             parser.error(f'--params-file {path!r} is not a file')
-    if (args.lockstep or args.real_time_factor is not None) and args.mode != 'sim':
-        parser.error('--lockstep and --real-time-factor apply to mode sim only')
+    if args.lockstep and args.mode == 'hardware':
+        parser.error('--lockstep applies to modes sim and sim_can only (hardware runs on the '
+                     'wall clock)')
+    if args.real_time_factor is not None and args.mode != 'sim':
+        parser.error('--real-time-factor applies to mode sim only')
     if args.real_time_factor is not None and args.real_time_factor <= 0.0:
         parser.error(f'--real-time-factor must be > 0, got {args.real_time_factor}')
     for item in args.set:
         if '=' not in item:
-            parser.error(f'--set takes KEY=VALUE, got {item!r}')
+            parser.error(f'--set takes KEY:=VALUE, got {item!r}')
     return args
+
+
+def _split_set(item: str) -> tuple[str, str]:
+    """``KEY:=VALUE`` (ROS -p) or ``KEY=VALUE``."""
+    sep = ':=' if ':=' in item else '='
+    key, text = item.split(sep, 1)
+    return key, text
 
 
 def _sim_clock(args: argparse.Namespace) -> bool:
@@ -90,11 +102,11 @@ def node_overrides(args: argparse.Namespace, name: str) -> dict[str, Any]:
     """Parameters bringup sets on one node (``--set``, ``--model``, the sim clock)."""
     items: dict[str, Any] = {}
     for item in args.set:
-        key, text = item.split('=', 1)
+        key, text = _split_set(item)
         items[key] = yaml.safe_load(text)
     if args.model:
         items['plant.model'] = args.model
-    if name == 'sim_plant':
+    if name in ('sim_plant', 'sim_can'):
         if args.lockstep:
             items['lockstep'] = True
         if args.real_time_factor is not None:

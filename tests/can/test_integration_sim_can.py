@@ -1,10 +1,13 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """The paper's move through the ROS graph with can_driver talking CANopen to emulated drives.
 
-``ccpr_bringup sim_can`` runs trajectory_generator, inverse_kinematics and pd_controller in
-processes of their own and can_driver with four emulated CiA 402 drives and the plant in one
-process (python-can's virtual bus is in-process only). The move must arrive like the sim_plant
-graph's does (tests/ros/test_integration_graph.py): within ``trajectory.goal_tolerance``.
+``ccpr_bringup sim_can --lockstep`` runs trajectory_generator, inverse_kinematics and
+pd_controller in processes of their own and can_driver with four emulated CiA 402 drives and the
+plant in one process (python-can's virtual bus is in-process only), on a simulated clock: one
+CAN cycle per controller answer, so a loaded host cannot starve the drives past their watchdog
+and heartbeat timeouts (in real time on 2 cores it did in 3 of 5 runs). The move must arrive
+like the sim_plant graph's does (tests/ros/test_integration_graph.py): within
+``trajectory.goal_tolerance``, with the paper's wind on.
 """
 
 from __future__ import annotations
@@ -25,17 +28,7 @@ pytest.importorskip('rclpy')
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.tools.demo import executable, GraphClient, ros_environment  # noqa: E402
 
-pytestmark = [
-    pytest.mark.ros, pytest.mark.slow,
-    # Known gap (issue 4 stays open): sim_can runs only in real time, and on a 2-core host with
-    # five Python processes the emulated rig is starved past its 0.1-0.2 s watchdog and
-    # heartbeat timeouts in about half of the runs (measured 3 failures in 5 on 2026-12-13), which
-    # latches a quick stop as it should. It passes when the host keeps up (4.6 mm at arrival).
-    # Run it with CCPR_REALTIME_TESTS=1; a lockstep mode for sim_can would make it deterministic.
-    pytest.mark.skipif(not os.environ.get('CCPR_REALTIME_TESTS'),
-                       reason='real-time CAN graph is not reliable on this host; '
-                              'set CCPR_REALTIME_TESTS=1 to run it'),
-]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 START = np.array([1.8, 0.3, -0.3])
 END = np.array([1.2, 0.9, -0.9])
@@ -46,8 +39,8 @@ def test_paper_move_through_can_driver_and_emulated_drives(tmp_path):
     env = ros_environment()
     log = (tmp_path / 'graph.log').open('w')
     graph = subprocess.Popen(
-        [executable('ccpr_bringup'), 'sim_can', '--namespace', namespace, '--model', 'paper',
-         '--set', 'disturbance.wind.enabled:=true', '--log-level', 'error'],
+        [executable('ccpr_bringup'), 'sim_can', '--lockstep', '--namespace', namespace,
+         '--model', 'paper', '--set', 'disturbance.wind.enabled:=true', '--log-level', 'warn'],
         env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         start_new_session=True)
     client = None
@@ -61,9 +54,18 @@ def test_paper_move_through_can_driver_and_emulated_drives(tmp_path):
              '--timeout', '60'], env=env, capture_output=True, text=True, timeout=90)
         assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
         assert 'arrived at' in result.stdout
-        client.spin_for(1.0)
+        since = len(client.positions)
+        client.spin_for(2.0)
         rig = load_rig()
         assert np.linalg.norm(client.position - END) <= rig.trajectory.goal_tolerance
+        held = np.array([p for _, p in client.positions[since:]])
+        # The wind is on: the carrier still sways in x at the goal, as in the paper's Fig. 6.
+        sway = np.ptp(held, axis=0)
+        print('sway after arrival [m]', sway)
+        assert sway[0] > 2e-5, f'no wind sway in x: {sway}'
+        log.flush()
+        text = (tmp_path / 'graph.log').read_text()
+        assert 'quick stop' not in text and 'watchdog' not in text, text[-3000:]
     except Exception:
         log.flush()
         print((tmp_path / 'graph.log').read_text()[-4000:], file=sys.stderr)

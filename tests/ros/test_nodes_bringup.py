@@ -29,6 +29,20 @@ def test_lockstep_overrides_go_to_the_right_nodes(tmp_path):
     assert 'carrier.mass must be > 0' in bringup.check_parameters(bad)
 
 
+def test_sim_can_lockstep_and_ros_style_set(capsys):
+    args = bringup.parse_args(['sim_can', '--lockstep', '--set', 'disturbance.wind.enabled:=true',
+                               '--set', 'control.kp=900'])
+    assert bringup.node_overrides(args, 'sim_can') == {
+        'disturbance.wind.enabled': True, 'control.kp': 900, 'lockstep': True}
+    assert bringup.node_overrides(args, 'trajectory_generator')['use_sim_time'] is True
+    assert bringup.check_parameters(args) is None
+    for argv, message in ((['hardware', '--lockstep'], 'modes sim and sim_can only'),
+                          (['sim_can', '--real-time-factor', '2'], 'mode sim only')):
+        with pytest.raises(SystemExit):
+            bringup.parse_args(argv)
+        assert message in capsys.readouterr().err
+
+
 def test_bad_parameter_file_is_refused_before_start(tmp_path):
     path = tmp_path / 'bad.yaml'
     path.write_text('/**:\n  ros__parameters:\n    carrier:\n      mass: -1.0\n'
