@@ -78,27 +78,37 @@ def disturbance_force(msg: WrenchStamped, world_frame: str) -> np.ndarray:
     return force
 
 
-def point_stamped(position: np.ndarray, frame_id: str, stamp: Time) -> PointStamped:
-    """``PointStamped`` of a position [m]."""
-    x, y, z = (float(c) for c in position)
-    return PointStamped(header=Header(stamp=stamp, frame_id=frame_id), point=Point(x=x, y=y, z=z))
-
-
-def _vector3(v: np.ndarray) -> Vector3:
-    x, y, z = (float(c) for c in v)
-    return Vector3(x=x, y=y, z=z)
+def point_stamped(position: np.ndarray, frame_id: str, stamp: Time,
+                  reuse: PointStamped | None = None) -> PointStamped:
+    """``PointStamped`` of a position [m] (``reuse``: as for :func:`joint_state_msg`)."""
+    msg = reuse if reuse is not None else PointStamped(header=Header(frame_id=frame_id))
+    msg.header.stamp = stamp
+    point = msg.point
+    point.x, point.y, point.z = (float(c) for c in position)
+    return msg
 
 
 def carrier_setpoint_msg(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-                         frame_id: str, stamp: Time) -> MultiDOFJointTrajectory:
-    """``carrier_setpoint``: one point; translation p, velocities.linear v, accelerations a."""
-    point = MultiDOFJointTrajectoryPoint(
-        transforms=[Transform(translation=_vector3(position))],
-        velocities=[Twist(linear=_vector3(velocity))],
-        accelerations=[Twist(linear=_vector3(acceleration))],
-        time_from_start=Duration())
-    return MultiDOFJointTrajectory(header=Header(stamp=stamp, frame_id=frame_id),
-                                   joint_names=[CARRIER_JOINT], points=[point])
+                         frame_id: str, stamp: Time,
+                         reuse: MultiDOFJointTrajectory | None = None) -> MultiDOFJointTrajectory:
+    """``carrier_setpoint``: one point; translation p, velocities.linear v, accelerations a.
+
+    :param reuse: a message made by this function to overwrite instead of building a new one
+        (publish serialises at once, so a 500 Hz publisher can keep one).
+    """
+    if reuse is None:
+        point = MultiDOFJointTrajectoryPoint(
+            transforms=[Transform()], velocities=[Twist()], accelerations=[Twist()],
+            time_from_start=Duration())
+        reuse = MultiDOFJointTrajectory(header=Header(frame_id=frame_id),
+                                        joint_names=[CARRIER_JOINT], points=[point])
+    reuse.header.stamp = stamp
+    point = reuse.points[0]
+    for target, values in ((point.transforms[0].translation, position),
+                           (point.velocities[0].linear, velocity),
+                           (point.accelerations[0].linear, acceleration)):
+        target.x, target.y, target.z = (float(c) for c in values)
+    return reuse
 
 
 def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
@@ -126,15 +136,25 @@ def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
 
 
 def winch_setpoint_msg(joints: Sequence[str], theta: np.ndarray, theta_dot: np.ndarray,
-                       theta_ddot: np.ndarray, stamp: Time) -> JointTrajectory:
-    """``winch_setpoint``: one point with positions, velocities, accelerations per winch."""
-    point = JointTrajectoryPoint(positions=doubles(theta), velocities=doubles(theta_dot),
-                                 accelerations=doubles(theta_ddot), time_from_start=Duration())
-    return JointTrajectory(header=Header(stamp=stamp), joint_names=list(joints), points=[point])
+                       theta_ddot: np.ndarray, stamp: Time,
+                       reuse: JointTrajectory | None = None) -> JointTrajectory:
+    """``winch_setpoint``: one point with positions, velocities, accelerations per winch
+    (``reuse``: as for :func:`joint_state_msg`)."""
+    if reuse is None:
+        reuse = JointTrajectory(joint_names=list(joints),
+                                points=[JointTrajectoryPoint(time_from_start=Duration())])
+    reuse.header.stamp = stamp
+    point = reuse.points[0]
+    point.positions, point.velocities = doubles(theta), doubles(theta_dot)
+    point.accelerations = doubles(theta_ddot)
+    return reuse
 
 
-def _order(names: Sequence[str], joints: Sequence[str], topic: str, strict: bool) -> np.ndarray:
+def _order(names: Sequence[str], joints: Sequence[str], topic: str,
+           strict: bool) -> np.ndarray | slice:
     """Index of each of ``joints`` in ``names``; strict: no other names allowed."""
+    if len(names) == len(joints) and all(a == b for a, b in zip(names, joints)):
+        return slice(None)  # the usual case at 500 Hz: already in order, nothing to look up
     index = {name: i for i, name in enumerate(names)}
     missing = [j for j in joints if j not in index]
     if missing:
@@ -148,8 +168,8 @@ def _order(names: Sequence[str], joints: Sequence[str], topic: str, strict: bool
     return np.array([index[j] for j in joints])
 
 
-def _field(values: Sequence[float], n_names: int, order: np.ndarray, topic: str, field: str,
-           required: bool) -> np.ndarray | None:
+def _field(values: Sequence[float], n_names: int, order: np.ndarray | slice, topic: str,
+           field: str, required: bool) -> np.ndarray | None:
     if len(values) == 0 and not required:
         return None
     if len(values) != n_names:
@@ -180,10 +200,18 @@ def winch_setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]
 
 
 def joint_state_msg(names: Sequence[str], stamp: Time, position: np.ndarray | None = None,
-                    velocity: np.ndarray | None = None,
-                    effort: np.ndarray | None = None) -> JointState:
-    """A named, stamped ``JointState``; fields left out stay empty."""
-    msg = JointState(header=Header(stamp=stamp), name=list(names))
+                    velocity: np.ndarray | None = None, effort: np.ndarray | None = None,
+                    reuse: JointState | None = None) -> JointState:
+    """A named, stamped ``JointState``; fields left out stay empty.
+
+    :param reuse: a message this function made for the same names and fields, overwritten
+        instead of building a new one (publish serialises at once: a 500 Hz publisher keeps one).
+    """
+    if reuse is not None:
+        msg = reuse
+        msg.header.stamp = stamp
+    else:
+        msg = JointState(header=Header(stamp=stamp), name=list(names))
     if position is not None:
         msg.position = doubles(position)
     if velocity is not None:

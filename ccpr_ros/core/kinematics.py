@@ -72,6 +72,28 @@ def winch_accelerations(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Rig) -
             + np.einsum('...ij,...j->...i', jacobian_dot(p, v, rig), v))
 
 
+def winch_reference(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Rig
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Winch angles, rates and accelerations of a carrier reference ``(p, v, a)``, each
+    ``(..., 4)``: :func:`winch_angles`, :func:`winch_rates` and :func:`winch_accelerations` in
+    one pass over the rope vectors (the 500 Hz path of inverse_kinematics).
+
+    With ``u_i`` the rope direction and ``l_i`` its length, ``theta_dot_i = (u_i . v) / R`` and,
+    since ``du_i/dt = (v - u_i (u_i . v)) / l_i``,
+    ``theta_ddot_i = (u_i . a + (|v|^2 - (u_i . v)^2) / l_i) / R``.
+    """
+    d = rope_vectors(p, rig.anchors)
+    length = np.sqrt(np.einsum('...ij,...ij->...i', d, d))
+    u = d / np.maximum(length, _MIN_LENGTH)[..., None]
+    v = np.asarray(v, dtype=float)
+    along = np.einsum('...ij,...j->...i', u, v)
+    speed2 = np.einsum('...j,...j->...', v, v)[..., None]
+    curvature = (speed2 - along * along) / np.maximum(length, _MIN_LENGTH)
+    r = rig.winch_radius
+    return (length / r, along / r,
+            (np.einsum('...ij,...j->...i', u, np.asarray(a, dtype=float)) + curvature) / r)
+
+
 @dataclasses.dataclass(frozen=True)
 class FkResult:
     """Forward kinematics of four winch angles.

@@ -227,10 +227,9 @@ def reference(scenario: Scenario, rig: Rig) -> dict[str, np.ndarray]:
     ticks = int(round(scenario.duration * rig.control.rate_hz))
     t = np.arange(ticks + 1) * rig.control.period
     p, v, a = move.sample(t - scenario.move_start)
+    theta, theta_dot, theta_ddot = kinematics.winch_reference(p, v, a, rig)
     return {'t': t, 'p': p, 'v': v, 'a': a,
-            'theta': kinematics.winch_angles(p, rig),
-            'theta_dot': kinematics.winch_rates(p, v, rig),
-            'theta_ddot': kinematics.winch_accelerations(p, v, a, rig)}
+            'theta': theta, 'theta_dot': theta_dot, 'theta_ddot': theta_ddot}
 
 
 def _timeseries(ref: Mapping[str, np.ndarray], sim: Any, v: int | None = None

@@ -33,6 +33,7 @@ class InverseKinematicsNode(Node):
         self._monitor = LoopMonitor(self._rig.control.period)
         self._dropped = 0
         self._last_error = ''
+        self._out = None  # the winch_setpoint message, reused at every setpoint
         self._pub = self.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
         self.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', self._on_setpoint,
                                  qos.LOOP_SUB)
@@ -49,9 +50,10 @@ class InverseKinematicsNode(Node):
                                       throttle_duration_sec=1.0)
             return
         rig = self._rig
-        self._pub.publish(conversions.winch_setpoint_msg(
-            rig.joints, kinematics.winch_angles(p, rig), kinematics.winch_rates(p, v, rig),
-            kinematics.winch_accelerations(p, v, a, rig), msg.header.stamp))
+        self._out = conversions.winch_setpoint_msg(
+            rig.joints, *kinematics.winch_reference(p, v, a, rig), msg.header.stamp,
+            reuse=self._out)
+        self._pub.publish(self._out)
         self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
 
     def _on_set_parameters(self, parameters):

@@ -85,6 +85,7 @@ class PdControllerNode(Node):
         self._sync_waits = 0
         self._sync_timeouts = 0
 
+        self._command_msg = None  # reused for every motor_commands (one per joint_states)
         self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
                                  qos.LOOP_SUB)
@@ -169,8 +170,9 @@ class PdControllerNode(Node):
                                                             self._rig, self._ff_guess)
         u, saturated = self._controller.command(theta_ref, rate_ref, theta, theta_dot,
                                                 feedforward)
-        self._pub.publish(conversions.joint_state_msg(self._rig.joints, msg.header.stamp,
-                                                      effort=u))
+        self._command_msg = conversions.joint_state_msg(self._rig.joints, msg.header.stamp,
+                                                        effort=u, reuse=self._command_msg)
+        self._pub.publish(self._command_msg)
         self._last_u = u
         self._saturated_now = saturated
         self._saturated_count += saturated

@@ -10,11 +10,14 @@ voltages (like a brake), so nothing moves before a controller is up.
 
 Clocking (parameters of the ``sim_plant`` section):
 
-* default: a steady-clock timer ticks every control period; stamps are ROS time. A late tick
-  steps every period that has come due (up to 10, with the last voltages held, as a late
-  controller would leave them) and publishes once, so simulated time keeps up with the wall;
-  beyond 10 periods behind, time slips (counted in diagnostics).
-* ``real_time_factor`` != 1: the timer ticks every ``period / real_time_factor`` and ``/clock``
+* default: a loop thread of its own wakes on an absolute grid of control periods (a sleep to
+  each deadline, not an executor timer: rclpy timers on a loaded 2-core host fired at 85-94 % of
+  500 Hz); stamps are ROS time. The executor thread only handles the inputs (commands,
+  services, parameters) and swaps in the new voltages; the loop thread owns the plant. A late
+  wake-up steps every period that has come due (up to 10, with the last voltages held, as a
+  late controller would leave them) and publishes once, so simulated time keeps up with the
+  wall; beyond 10 periods behind, time slips (counted in diagnostics).
+* ``real_time_factor`` != 1: the loop runs every ``period / real_time_factor`` and ``/clock``
   is published from the plant time; run the other nodes with ``use_sim_time:=true``.
 * ``lockstep: true``: the plant advances one control period for each valid ``motor_commands``
   message that answers its latest ``joint_states`` (command stamp >= state stamp; pd_controller
@@ -31,7 +34,10 @@ it is dropped and counted. ``~/reset_faults`` (std_srvs/Trigger) clears the drop
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
+import traceback
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -101,6 +107,7 @@ class SimPlantNode(Node):
         self._ticks_done = 0  # control periods stepped since _wall_start (timer mode)
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
+        self._out: dict[str, Any] = {}  # state messages, reused at every tick
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
         self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
@@ -113,12 +120,15 @@ class SimPlantNode(Node):
                                  qos.STATE_SUB)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
+        self._loop_stop = threading.Event()
+        self._loop_thread: threading.Thread | None = None
+        self._loop_error = ''
         if settings.lockstep:
             self._timer = self.create_timer(settings.command_timeout / 4.0, self._on_kick,
                                             clock=self._steady)
         else:
-            self._timer = self.create_timer(self._period / settings.real_time_factor,
-                                            self._on_tick, clock=self._steady)
+            self._loop_thread = threading.Thread(target=self._run_loop, daemon=True,
+                                                 name='sim_plant loop')
         self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
                                                 self._publish_markers, clock=self._steady)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
@@ -129,6 +139,8 @@ class SimPlantNode(Node):
             f"{', publishing /clock' if self._clock_pub else ''}, "
             f"{'enabled' if self._enabled else 'disabled'}")
         self._publish_state()
+        if self._loop_thread is not None:
+            self._loop_thread.start()
 
     # -- inputs --------------------------------------------------------------------------------
 
@@ -208,8 +220,28 @@ class SimPlantNode(Node):
             return np.zeros(len(self._rig.joints))
         return self._u
 
+    def _run_loop(self) -> None:
+        """The real-time loop thread: sleep to each deadline of the grid, then tick."""
+        period = self._monitor_period()
+        # The deadlines are _on_tick's own grid, so that a wake-up a little late still finds
+        # exactly one period due (a grid of its own would make late/early pairs step 2 and 0).
+        self._wall_start, self._ticks_done = time.monotonic(), 0
+        # A woken loop thread waits for the GIL while the executor thread runs Python, at worst
+        # a whole switch interval (5 ms by default: 2.5 periods at 500 Hz).
+        sys.setswitchinterval(min(sys.getswitchinterval(), period / 4.0))
+        try:
+            while not self._loop_stop.is_set():
+                delay = self._wall_start + (self._ticks_done + 1) * period - time.monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+                self._on_tick()
+        except Exception as exc:  # noqa: BLE001 (a dead loop must say why, in diagnostics too)
+            self._loop_error = f'{type(exc).__name__}: {exc}'
+            if not self._loop_stop.is_set():
+                self.get_logger().fatal(f'simulation loop died: {traceback.format_exc()}')
+
     def _on_tick(self) -> None:
-        # Physics does not wait for a late timer: step every period that has come due (the
+        # Physics does not wait for a late wake-up: step every period that has come due (the
         # voltage held over them, as a late controller would leave it), then publish once.
         due = int((time.monotonic() - self._wall_start) * self._settings.real_time_factor
                   / self._period) - self._ticks_done
@@ -251,13 +283,18 @@ class SimPlantNode(Node):
         self._published_stamp = conversions.nanoseconds(stamp)
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp))
-        self._joint_pub.publish(conversions.joint_state_msg(
-            rig.joints, stamp, state.theta, state.theta_dot, state.winch_torque))
+        out = self._out
+        out['joints'] = conversions.joint_state_msg(
+            rig.joints, stamp, state.theta, state.theta_dot, state.winch_torque,
+            reuse=out.get('joints'))
+        self._joint_pub.publish(out['joints'])
         lengths, rates, tensions = cable_readout(state, rig, self._model)
-        self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths, rates,
-                                                            tensions))
-        self._position_pub.publish(conversions.point_stamped(state.position, rig.world_frame,
-                                                             stamp))
+        out['cables'] = conversions.joint_state_msg(rig.cables, stamp, lengths, rates, tensions,
+                                                    reuse=out.get('cables'))
+        self._cable_pub.publish(out['cables'])
+        out['position'] = conversions.point_stamped(state.position, rig.world_frame, stamp,
+                                                    reuse=out.get('position'))
+        self._position_pub.publish(out['position'])
 
     def _publish_markers(self) -> None:
         _, _, tensions = cable_readout(self._state, self._rig, self._model)
@@ -272,7 +309,17 @@ class SimPlantNode(Node):
         # Gains and limits concern the controller and planner; the plant keeps its rig.
         return params.accept()
 
+    def destroy_node(self) -> None:
+        """Stop the loop thread before the publishers go."""
+        self._loop_stop.set()
+        if self._loop_thread is not None and self._loop_thread.is_alive():
+            self._loop_thread.join(timeout=2.0)
+        super().destroy_node()
+
     def _statuses(self):
+        if self._loop_error:
+            yield 'simulation loop', diagnostics.ERROR, f'died: {self._loop_error}', {}
+            return
         stats = self._monitor.take()
         wall = time.monotonic() - self._wall_start
         values = diagnostics.loop_values(stats, 1.0 / self._monitor_period())

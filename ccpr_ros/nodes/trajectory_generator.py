@@ -74,6 +74,7 @@ class TrajectoryGeneratorNode(Node):
         self._last_replan: int | None = None  # [ns]
         self._replans = 0
 
+        self._setpoint_msg = None  # reused for every carrier_setpoint (500 Hz)
         self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
                                                    qos.COMMAND_PUB)
         self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
@@ -81,7 +82,8 @@ class TrajectoryGeneratorNode(Node):
         self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                  qos.LOOP_SUB)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos.LOOP_SUB)
+        self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
+                                                          self._on_joint_states, qos.LOOP_SUB)
         self.create_service(Trigger, '~/stop', self._on_stop)
         if self.get_parameter('use_sim_time').value:
             # Under sim time every /clock sample is a tick: rclpy's sim-time timers fire late
@@ -120,6 +122,8 @@ class TrajectoryGeneratorNode(Node):
         if self._planner is not None:
             return
         self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
+        # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
+        self.destroy_subscription(self._joint_states_sub)
         self._state = 'holding'
         self.get_logger().info(f'carrier at {np.round(p, 4).tolist()} ({source}): holding')
         self._publish_status(diagnostics.OK, f'holding at {np.round(p, 4).tolist()}')
@@ -198,8 +202,10 @@ class TrajectoryGeneratorNode(Node):
         for _ in range(periods):
             ref = self._planner.update()
         stamp = now.to_msg()
-        self._setpoint_pub.publish(conversions.carrier_setpoint_msg(
-            ref.position, ref.velocity, ref.acceleration, self._rig.world_frame, stamp))
+        self._setpoint_msg = conversions.carrier_setpoint_msg(
+            ref.position, ref.velocity, ref.acceleration, self._rig.world_frame, stamp,
+            reuse=self._setpoint_msg)
+        self._setpoint_pub.publish(self._setpoint_msg)
         self._monitor.tick(now.nanoseconds * 1e-9)
         if not ref.done:
             return

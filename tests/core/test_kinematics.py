@@ -99,6 +99,18 @@ def test_winch_acceleration_is_second_derivative_along_a_path(rig):
           + kin.winch_angles(path(t - h), rig)) / h ** 2
     exact = kin.winch_accelerations(path(t), vel(t), acc(t), rig)
     np.testing.assert_allclose(exact, fd, rtol=1e-5, atol=1e-6)
+    # the one-pass form of inverse_kinematics: same derivatives of the same angles
+    theta, rate, accel = kin.winch_reference(path(t), vel(t), acc(t), rig)
+    fd_rate = (kin.winch_angles(path(t + h), rig) - kin.winch_angles(path(t - h), rig)) / (2 * h)
+    np.testing.assert_allclose(theta, kin.winch_angles(path(t), rig), rtol=1e-15)
+    np.testing.assert_allclose(rate, fd_rate, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(accel, fd, rtol=1e-5, atol=1e-6)
+    # and vectorised over points
+    ts = np.linspace(0.0, 2.0, 7)
+    batch = kin.winch_reference(np.array([path(x) for x in ts]), np.array([vel(x) for x in ts]),
+                                np.array([acc(x) for x in ts]), rig)
+    np.testing.assert_allclose(batch[2][3], kin.winch_accelerations(path(ts[3]), vel(ts[3]),
+                                                                    acc(ts[3]), rig), rtol=1e-12)
 
 
 def test_vectorised_jacobian_matches_pointwise(rig):
