@@ -18,8 +18,10 @@ process also records the same round trip from outside, for both.
 Reported: achieved control rate (``joint_states`` stamps per second), round trip p50/p99,
 timer lateness against the ideal grid (p50/p99, from the stamps), CPU [% of one core] and
 resident memory per process (``/proc/<pid>/stat`` and ``status``), and the same at 1 kHz.
-Goals: loop >= 99 % of 500 Hz; round trip within 1.3x the ping-pong at p50 and p99; graph
-<= 1 core; <= 150 MB per node. The numbers are noisy on a shared 2-core VM: rerun before using
+``--single-process`` adds the graph as ``ccpr_bringup sim --single-process`` runs it (one
+process, one executor; round trip from the probe). Goals (for the per-process graph): loop
+>= 99 % of 500 Hz; round trip within 1.3x the ping-pong at p50 and p99; graph <= 1 core;
+<= 150 MB per node. The numbers are noisy on a shared 2-core VM: rerun before using
 them as gates.
 """
 
@@ -89,7 +91,7 @@ def process_label(pid: int) -> str:
     words = [w.rsplit('.', 1)[-1] if w.startswith('ccpr_ros.nodes.') else w for w in words]
     for w in words:
         if w in ('trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant',
-                 'can_driver', 'ccpr_bringup'):
+                 'can_driver', 'ccpr_bringup', 'ccpr_ros.tools.bringup'):
             return w
     if '--role' in words:
         return words[words.index('--role') + 1]
@@ -378,18 +380,26 @@ def _params_file(rate: float, folder: Path) -> Path:
     return path
 
 
-def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: Path) -> dict:
+def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: Path,
+              single_process: bool = False) -> dict:
     """The sim graph as ``ccpr_bringup sim`` starts it (each node its own process), with the
-    sim_plant process timing the round trip in its own motor_commands callback."""
+    sim_plant process timing the round trip in its own motor_commands callback; or, with
+    ``single_process``, ``ccpr_bringup sim --single-process`` (round trip from the probe)."""
     env = _env(domain)
-    ns = f'bench{int(rate)}'
-    ros_args = ['--ros-args', '-r', f'__ns:=/{ns}', '--params-file',
-                str(_params_file(rate, folder))]
+    ns = f'bench{int(rate)}{"s" if single_process else ""}'
+    params = str(_params_file(rate, folder))
+    ros_args = ['--ros-args', '-r', f'__ns:=/{ns}', '--params-file', params]
     rtt_file = folder / f'sim_plant_{int(rate)}.json'
-    nodes = {'sim_plant': _spawn([sys.executable, str(Path(__file__).resolve()), '--role',
-                                  'sim_plant', '--out', str(rtt_file), *ros_args], env)}
-    for name in ('trajectory_generator', 'inverse_kinematics', 'pd_controller'):
-        nodes[name] = _spawn([sys.executable, '-m', f'ccpr_ros.nodes.{name}', *ros_args], env)
+    if single_process:
+        nodes = {'graph': _spawn([sys.executable, '-m', 'ccpr_ros.tools.bringup', 'sim',
+                                  '--single-process', '--namespace', ns, '--params-file',
+                                  params, '--log-level', 'warn'], env)}
+    else:
+        nodes = {'sim_plant': _spawn([sys.executable, str(Path(__file__).resolve()), '--role',
+                                      'sim_plant', '--out', str(rtt_file), *ros_args], env)}
+        for name in ('trajectory_generator', 'inverse_kinematics', 'pd_controller'):
+            nodes[name] = _spawn([sys.executable, '-m', f'ccpr_ros.nodes.{name}', *ros_args],
+                                 env)
     probe = _spawn(_role_cmd('probe', ns, rate), env, capture=True)
     try:
         _wait_for_traffic(ns, env, 90.0)
@@ -411,7 +421,8 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
     rtt_probe, answered = _round_trips(data['states_ns'],
                                        [tuple(c) for c in data['commands_ns']], window)
     at_plant = json.loads(rtt_file.read_text())['rtt'] if rtt_file.exists() else []
-    rtt = [d for received, d in at_plant if window[0] <= received <= window[1]]
+    rtt = ([d for received, d in at_plant if window[0] <= received <= window[1]]
+           if not single_process else rtt_probe)
     return {'rate': stats['rate'], 'lateness_ms': stats['lateness_ms'], 'missed': stats['missed'],
             'rtt_ms': _percentiles(rtt), 'rtt_probe_ms': _percentiles(rtt_probe),
             'answered': answered, 'processes': processes}
@@ -463,6 +474,8 @@ def main(argv=None) -> int:
     parser.add_argument('--warmup', type=float, default=1.0, help='seconds skipped per run')
     parser.add_argument('--rates', type=float, nargs='+', default=[500.0, 1000.0])
     parser.add_argument('--skip-graph', action='store_true', help='only the ping-pong baseline')
+    parser.add_argument('--single-process', action='store_true',
+                        help='also run the graph in one process (ccpr_bringup --single-process)')
     parser.add_argument('--json', help='also write the results here')
     parser.add_argument('--role', help=argparse.SUPPRESS)
     parser.add_argument('--namespace', default='bench', help=argparse.SUPPRESS)
@@ -490,6 +503,11 @@ def main(argv=None) -> int:
                 print(f'sim graph at {rate:.0f} Hz ({args.duration:.0f} s) ...', file=sys.stderr)
                 results[f'graph {int(rate)}'] = run_graph(rate, args.duration, domain,
                                                           args.warmup, Path(tmp))
+            if args.single_process:
+                print(f'sim graph in one process at {rate:.0f} Hz ({args.duration:.0f} s) ...',
+                      file=sys.stderr)
+                results[f'1-process {int(rate)}'] = run_graph(
+                    rate, args.duration, domain, args.warmup, Path(tmp), single_process=True)
     print(_table(results))
     print()
     verdicts = _verdicts(results, args.rates[0])
