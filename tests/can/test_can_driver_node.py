@@ -14,6 +14,7 @@ os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)
 rclpy = pytest.importorskip('rclpy')
 
 import can  # noqa: E402
+import numpy as np  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -180,6 +181,62 @@ def test_sim_can_holds_the_carrier_with_the_pd_controller():
         assert len(positions) >= 100
         last = positions[-1].point
         assert abs(last.x - home[0]) + abs(last.y - home[1]) + abs(last.z - home[2]) < 3e-3
+    finally:
+        executor.shutdown()
+        pd.destroy_node()
+        sim.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time():
+    """sim_can lockstep: each controller answer is one CAN cycle of one control period on /clock;
+    when the answers stop, the command watchdog trips after command_timeout of simulated time
+    (however long that takes on the wall)."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from ccpr_ros import conversions
+    from ccpr_ros.core.can.master import Cause
+    from ccpr_ros.nodes.pd_controller import PdControllerNode
+    from ccpr_ros.nodes.sim_can import SimCanNode
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    sim = SimCanNode(namespace='lockcan', context=context,
+                     parameter_overrides=[Parameter('lockstep', value=True)])
+    pd = PdControllerNode(namespace='lockcan', context=context,
+                          parameter_overrides=[Parameter('use_sim_time', value=True)])
+    clock, states = [], []
+    sim.create_subscription(ClockMsg, '/clock', lambda m: clock.append(
+        conversions.nanoseconds(m.clock)), 100)
+    sim.create_subscription(JointState, 'joint_states', lambda m: states.append(
+        conversions.nanoseconds(m.header.stamp)), 100)
+    for node in (sim, pd):
+        executor.add_node(node)
+    rig = load_rig()
+    period_ns = round(rig.control.period * 1e9)
+    try:
+        master = sim._master
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not (master.enabled and len(states) >= 700):
+            executor.spin_once(timeout_sec=0.01)
+        assert master.enabled and not master.faults, [f.describe() for f in master.faults]
+        # /clock advances by exactly one period per cycle, and every state has its own instant
+        steps = np.diff(clock)
+        assert np.all(steps == period_ns), np.unique(steps)
+        assert len(set(states)) == len(states) and np.all(np.diff(states) % period_ns == 0)
+        # the carrier holds at the home position through it all
+        home = sim._settings.home_position
+        assert np.linalg.norm(master.carrier_position()[0] - home) < 3e-3
+
+        executor.remove_node(pd)  # the controller dies: no more answers
+        last_command = master.clock() - master.command_age()
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not master.faults:
+            executor.spin_once(timeout_sec=0.01)
+        faults = master.faults
+        assert faults and faults[0].cause is Cause.WATCHDOG, [f.describe() for f in faults]
+        timeout = sim._settings.command_timeout
+        # detected within 2 cycles of the timeout, counted on the simulated clock
+        assert timeout <= faults[0].time - last_command <= timeout + 2 * rig.control.period
     finally:
         executor.shutdown()
         pd.destroy_node()
