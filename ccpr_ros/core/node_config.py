@@ -55,6 +55,11 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('lockstep', 'bool',
                   'advance one control period per motor_commands message and publish /clock '
                   '(the other nodes then run with use_sim_time)'),
+        ParamSpec('lockstep_timeout', 'float',
+                  'lockstep: no valid motor_commands for this long of wall time means a dead '
+                  'controller: zero voltage, keep stepping [s]; longer than '
+                  'pd_controller.setpoint_wait, which a live controller may wait for the '
+                  'reference chain while the plant waits for it', positive=True),
         ParamSpec('publish_clock', 'bool',
                   'publish /clock from the plant time even at real time'),
         ParamSpec('start_enabled', 'bool',
@@ -90,6 +95,7 @@ class SimPlantSettings:
     command_timeout: float
     real_time_factor: float
     lockstep: bool
+    lockstep_timeout: float  # [s] wall time, replaces command_timeout in lockstep
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
@@ -139,5 +145,6 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
     return SimPlantSettings(
         initial_position=p['initial_position'], command_timeout=p['command_timeout'],
         real_time_factor=p['real_time_factor'], lockstep=p['lockstep'],
+        lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
         start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'])

@@ -23,7 +23,9 @@ Clocking (parameters of the ``sim_plant`` section):
   message that answers its latest ``joint_states`` (command stamp >= state stamp; pd_controller
   stamps each command with the state it answers) and publishes ``/clock``: as fast as the loop
   goes, and every control period gets exactly one command. A lost sample is recovered by
-  re-publishing the state after ``command_timeout / 4`` of wall time.
+  re-publishing the state after ``command_timeout / 4`` of wall time. The watchdog then waits
+  ``lockstep_timeout`` of wall time: a live controller may wait that long (up to
+  ``pd_controller.setpoint_wait``) for the reference of the same instant on a loaded host.
 
 Safety: ``~/enable`` (std_srvs/SetBool; enabled at start unless ``start_enabled: false``),
 disabled = zero voltage; a command watchdog applies zero voltage (the motors coast against their
@@ -208,14 +210,21 @@ class SimPlantNode(Node):
 
     # -- stepping ------------------------------------------------------------------------------
 
+    def _watchdog_timeout(self) -> tuple[str, float]:
+        settings = self._settings
+        if settings.lockstep:
+            return 'lockstep_timeout', settings.lockstep_timeout
+        return 'command_timeout', settings.command_timeout
+
     def _applied_voltage(self) -> np.ndarray:
         now = time.monotonic()
+        name, timeout = self._watchdog_timeout()
         if self._last_command is not None and not self._watchdog_tripped \
-                and now - self._last_command > self._settings.command_timeout:
+                and now - self._last_command > timeout:
             self._watchdog_tripped = True
             self.get_logger().error(
-                f'no valid motor_commands for {now - self._last_command:.3f} s (command_timeout '
-                f'{self._settings.command_timeout} s): zero voltage')
+                f'no valid motor_commands for {now - self._last_command:.3f} s ({name} '
+                f'{timeout} s): zero voltage')
         if not self._enabled or self._watchdog_tripped:
             return np.zeros(len(self._rig.joints))
         return self._u
@@ -340,7 +349,7 @@ class SimPlantNode(Node):
             values[f'dropped: {reason}'] = count
         if self._watchdog_tripped:
             yield ('command watchdog', diagnostics.ERROR,
-                   f'no motor_commands for > {self._settings.command_timeout} s: zero voltage',
+                   f'no motor_commands for > {self._watchdog_timeout()[1]} s: zero voltage',
                    values)
         elif self._dropped:
             yield ('command watchdog', diagnostics.WARN,

@@ -61,12 +61,15 @@ def test_node_settings_refuse_bad_values(rig):
     with pytest.raises(ConfigError, match='state_timeout must be > 0'):
         pd_settings({**good, 'state_timeout': 0.0})
     plant = {'initial_position': [1.8, 0.3, -0.3], 'command_timeout': 0.1,
-             'real_time_factor': 1.0, 'lockstep': False, 'publish_clock': False,
+             'real_time_factor': 1.0, 'lockstep': False, 'lockstep_timeout': 1.0,
+             'publish_clock': False,
              'start_enabled': True, 'markers_rate_hz': 20.0}
     assert not sim_plant_settings(plant, rig).publish_clock
     assert sim_plant_settings({**plant, 'real_time_factor': 4.0}, rig).publish_clock
     with pytest.raises(ConfigError, match='initial_position'):
         sim_plant_settings({**plant, 'initial_position': [1.8, 0.3, 0.2]}, rig)
+    with pytest.raises(ConfigError, match='lockstep_timeout must be > 0'):
+        sim_plant_settings({**plant, 'lockstep_timeout': -1.0}, rig)
 
 
 @pytest.mark.parametrize('model', ['elastic', 'paper'])

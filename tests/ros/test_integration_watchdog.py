@@ -32,6 +32,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 START = np.array([1.8, 0.3, -0.3])
 END = np.array([1.2, 0.9, -0.9])
 COMMAND_TIMEOUT = 0.1  # [s] sim_plant command_timeout (shipped ccpr.yaml), checked below
+# [s] sim_plant lockstep_timeout: the wall-clock watchdog of a lockstep plant, longer than
+# pd_controller.setpoint_wait, which a live controller may wait for its reference
+LOCKSTEP_TIMEOUT = 1.0
 
 
 class Watch:
@@ -63,6 +66,28 @@ class Watch:
     def between(self, start: float, end: float = float('inf')) -> tuple[np.ndarray, np.ndarray]:
         kept = [(t, p) for t, p in self.samples if start <= t <= end]
         return np.array([t for t, _ in kept]), np.array([p for _, p in kept]).reshape(-1, 3)
+
+
+def step_response_peak_speed(gap: float, model: str = 'elastic') -> float:
+    """Peak carrier speed [m/s] (50 ms windows) of the PD holding a reference ``gap`` [m] away
+    from a carrier at rest: the headless model's answer to the largest jump the trajectory
+    generator leaves a restarted controller (``replan_error``)."""
+    from ccpr_ros.core import kinematics
+    from ccpr_ros.core.control import PdController
+    from ccpr_ros.core.plants import make_plant
+    rig = load_rig()
+    plant, controller = make_plant(model, rig), PdController.from_rig(rig)
+    plant.reset(START + 0.5 * (END - START))
+    target = plant.state.position + gap * (END - START) / np.linalg.norm(END - START)
+    theta_ref = kinematics.winch_angles(target, rig)
+    t, p = [], []
+    for k in range(int(1.0 / rig.control.period)):
+        state = plant.state
+        u, _ = controller.command(theta_ref, np.zeros(4), state.theta, state.theta_dot)
+        state = plant.step(u, rig.control.period)
+        t.append(state.t)
+        p.append(state.position)
+    return float(speeds(np.array(t), np.array(p)).max())
 
 
 def speeds(t: np.ndarray, p: np.ndarray, window: float = 0.05) -> np.ndarray:
@@ -110,6 +135,8 @@ def lockstep_graph(tmp_path_factory):
 def test_shipped_command_timeout():
     from ccpr_ros.params import shipped_node_defaults
     assert shipped_node_defaults('sim_plant')['command_timeout'] == COMMAND_TIMEOUT
+    assert shipped_node_defaults('sim_plant')['lockstep_timeout'] == LOCKSTEP_TIMEOUT
+    assert shipped_node_defaults('pd_controller')['setpoint_wait'] < LOCKSTEP_TIMEOUT
 
 
 def _graph_seconds(client: GraphClient, seconds: float, wall_limit: float, graph) -> float:
@@ -137,13 +164,13 @@ def test_controller_crash_mid_move(lockstep_graph):
 
     # sim_plant notices within its timeout (it reports how long commands had been missing).
     client.spin_until(lambda: 'no valid motor_commands' in log.read_text()[log_before:],
-                      5.0, 'the sim_plant watchdog', check=graph.failed)
+                      10.0, 'the sim_plant watchdog', check=graph.failed)
     text = log.read_text()[log_before:]
     silent = float(re.search(r'no valid motor_commands for ([0-9.]+) s', text).group(1))
     print(f'watchdog tripped after {silent:.3f} s without commands '
-          f'(command_timeout {COMMAND_TIMEOUT} s)')
+          f'(lockstep_timeout {LOCKSTEP_TIMEOUT} s)')
     # Checked every command_timeout / 4 in lockstep, plus scheduling slack on a loaded host.
-    assert COMMAND_TIMEOUT <= silent <= COMMAND_TIMEOUT * 1.25 + 0.25
+    assert LOCKSTEP_TIMEOUT <= silent <= LOCKSTEP_TIMEOUT + COMMAND_TIMEOUT / 4 + 0.25
     assert 'zero voltage' in text
 
     # Zero voltage: nothing drives the carrier; the back-EMF of the shorted motors brakes it.
@@ -176,10 +203,16 @@ def test_controller_crash_mid_move(lockstep_graph):
           f'peak speed {v.max():.3f} m/s (trajectory.max_speed {rig.trajectory.max_speed}), '
           f'{overshoot * 1e3:.1f} mm from the goal after arrival')
     # The trajectory generator re-plans from the carrier when the reference ran away from it
-    # (trajectory replan_error), so the restarted controller follows a fresh plan instead of
-    # chasing the old reference saturated (measured peak 0.51-0.55 m/s over 50 ms windows,
-    # with the elastic ropes ringing; 1.16 m/s before the re-plan existed).
-    assert v.max() <= 1.5 * rig.trajectory.max_speed, f'rushed at {v.max():.2f} m/s'
+    # (replan_error), so the restarted controller follows a fresh plan instead of chasing the
+    # old reference saturated (1.16 m/s before the re-plan existed). What it may still meet is
+    # a reference about replan_error away: no faster than the model's PD step response to that
+    # gap (0.58 m/s for 5 cm), with 25 % for the gap growing during the 0.2 s between two
+    # re-plans (measured 0.57-0.63 m/s; the bound stays far below the 1.16 m/s of a chase).
+    from ccpr_ros.params import shipped_node_defaults
+    gap = shipped_node_defaults('trajectory_generator')['replan_error']
+    bound = 1.25 * step_response_peak_speed(gap)
+    print(f'peak speed bound {bound:.3f} m/s (PD step response to {gap} m)')
+    assert v.max() <= bound, f'rushed at {v.max():.2f} m/s (bound {bound:.2f} m/s)'
     assert overshoot <= 2 * rig.trajectory.goal_tolerance, f'{overshoot * 1e3:.1f} mm off'
 
 

@@ -101,7 +101,8 @@ def test_disable_gives_zero_voltage(ros):
 
 def test_lockstep_advances_one_period_per_command(ros):
     rig = load_rig()
-    node, commands = _setup(ros, lockstep=True, command_timeout=5.0)  # no watchdog coasting
+    node, commands = _setup(ros, lockstep=True, command_timeout=5.0,
+                            lockstep_timeout=5.0)  # no watchdog coasting
     clocks = ros.listen(Clock, '/clock')
     states = ros.listen(JointState, 'joint_states')
     assert ros.spin_until(lambda: len(states) > 0)
