@@ -19,7 +19,8 @@ import sys
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                 SetParametersResult)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -32,6 +33,7 @@ from ccpr_ros.core.node_config import check_spec_value, NODE_PARAMETERS
 
 _ROS_TYPES = {
     'float': Parameter.Type.DOUBLE,
+    'int': Parameter.Type.INTEGER,
     'bool': Parameter.Type.BOOL,
     'str': Parameter.Type.STRING,
     'float_list': Parameter.Type.DOUBLE_ARRAY,
@@ -88,6 +90,9 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
         low = spec.low if spec.low is not None else (0.0 if spec.positive else -_HUGE)
         high = spec.high if spec.high is not None else _HUGE
         desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
+    if spec.kind == 'int' and spec.low is not None and spec.high is not None:
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                           step=1)]
     if spec.kind in ('float', 'float_list') and spec.low is not None:
         upper = f', <= {spec.high}' if spec.high is not None else ''
         desc.additional_constraints = f'>= {spec.low}{upper}'

@@ -17,6 +17,7 @@
       boot_timeout: 5.0                     # [s] wait for each drive's boot-up message after the NMT reset
       sdo_timeout: 0.3                      # [s] per SDO request during boot
       command_timeout: 0.1                  # [s] watchdog: quick-stop if no fresh command for this long while enabled (50 cycles at 500 Hz; as sim_plant)
+      realtime_priority: 50                 # SCHED_FIFO priority of the driver's threads (0 = normal; needs CAP_SYS_NICE or an rtprio limit)
       max_lost_tpdo: 3                      # consecutive SYNC cycles without a TPDO from a drive before it counts as lost
       csv_position_gain: 20.0               # [1/s] csv: target velocity = winch_setpoint velocity + gain * position error
       max_setpoint_jump: 0.2                # [rad] csp/csv: refuse to enable if winch_setpoint is farther than this from the winch

@@ -109,6 +109,7 @@
     state_timeout: 0.1                      # [s] no joint_states this long: stop commanding, error
     wait_for_setpoint: auto                 # auto | always | never: answer joint_states(t) once winch_setpoint(t) is in (auto: under use_sim_time)
     setpoint_wait: 0.5                      # [s] wall time to wait for that setpoint before answering anyway (a loaded host; waiting stops after one miss)
+    realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal; ros2_control asks for 50)
 
 /**/sim_plant:
   ros__parameters:
@@ -120,3 +121,4 @@
     publish_clock: false                    # publish /clock even at real time
     start_enabled: true                     # sim motors enabled at start (false: zero voltage until ~/enable)
     markers_rate_hz: 20.0                   # [Hz] markers publication rate
+    realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal)

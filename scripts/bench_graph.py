@@ -16,6 +16,7 @@ minus the stamp of the ``joint_states`` it answers, which pd_controller copies).
 process also records the same round trip from outside, for both.
 
 Reported: achieved control rate (``joint_states`` stamps per second), round trip p50/p99,
+the host's CPU steal over the window (a VM whose neighbours take its CPUs measures them),
 timer lateness against the ideal grid (p50/p99, from the stamps), CPU [% of one core] and
 resident memory per process (``/proc/<pid>/stat`` and ``status``), and the same at 1 kHz.
 ``--single-process`` adds the graph as ``ccpr_bringup sim --single-process`` runs it (one
@@ -98,14 +99,24 @@ def process_label(pid: int) -> str:
     return ' '.join(words[:3])
 
 
+def host_cpu_jiffies() -> tuple[int, int]:
+    """(all, steal) CPU time of the host since boot [jiffies], from ``/proc/stat``. Steal is time
+    the hypervisor gave this VM's virtual CPUs to someone else: a run with much of it measures
+    the neighbours, not the graph."""
+    fields = [int(v) for v in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:]]
+    return sum(fields[:8]), fields[7]
+
+
 class Usage:
-    """CPU share and peak RSS of a set of processes over a window."""
+    """CPU share and peak RSS of a set of processes over a window, and the host's CPU steal."""
 
     def __init__(self, pids: list[int]) -> None:
         self.pids = pids
         self.start = time.monotonic()
         self.cpu0 = {p: self._cpu(p) for p in pids}
         self.rss = {p: 0.0 for p in pids}
+        self.host0 = host_cpu_jiffies()
+        self.steal_percent = float('nan')
 
     @staticmethod
     def _cpu(pid: int) -> float:
@@ -123,6 +134,8 @@ class Usage:
 
     def finish(self) -> dict[str, dict[str, float]]:
         wall = time.monotonic() - self.start
+        total, steal = (b - a for a, b in zip(self.host0, host_cpu_jiffies()))
+        self.steal_percent = 100.0 * steal / total if total else 0.0
         out = {}
         for p in self.pids:
             label = process_label(p)
@@ -367,27 +380,30 @@ def run_pingpong(rate: float, duration: float, domain: int, warmup: float) -> di
     rtt = [d for received, d in plant_data['rtt_ns'] if window[0] <= received <= window[1]]
     return {'rate': stats['rate'], 'lateness_ms': stats['lateness_ms'], 'missed': stats['missed'],
             'rtt_ms': _percentiles(rtt), 'rtt_probe_ms': _percentiles(rtt_probe),
-            'answered': answered, 'processes': processes}
+            'answered': answered, 'processes': processes, 'steal_percent': usage.steal_percent}
 
 
-def _params_file(rate: float, folder: Path) -> Path:
+def _params_file(rate: float, folder: Path, realtime_priority: int | None = None) -> Path:
     import yaml
     source = REPO / 'config' / 'ccpr.yaml'
     doc = yaml.safe_load(source.read_text())
     doc['/**']['ros__parameters']['control']['rate_hz'] = float(rate)
+    if realtime_priority is not None:
+        for node in ('pd_controller', 'sim_plant'):
+            doc[f'/**/{node}']['ros__parameters']['realtime_priority'] = realtime_priority
     path = folder / f'ccpr_{int(rate)}hz.yaml'
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
 
 def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: Path,
-              single_process: bool = False) -> dict:
+              single_process: bool = False, realtime_priority: int | None = None) -> dict:
     """The sim graph as ``ccpr_bringup sim`` starts it (each node its own process), with the
     sim_plant process timing the round trip in its own motor_commands callback; or, with
     ``single_process``, ``ccpr_bringup sim --single-process`` (round trip from the probe)."""
     env = _env(domain)
     ns = f'bench{int(rate)}{"s" if single_process else ""}'
-    params = str(_params_file(rate, folder))
+    params = str(_params_file(rate, folder, realtime_priority))
     ros_args = ['--ros-args', '-r', f'__ns:=/{ns}', '--params-file', params]
     rtt_file = folder / f'sim_plant_{int(rate)}.json'
     if single_process:
@@ -425,13 +441,13 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
            if not single_process else rtt_probe)
     return {'rate': stats['rate'], 'lateness_ms': stats['lateness_ms'], 'missed': stats['missed'],
             'rtt_ms': _percentiles(rtt), 'rtt_probe_ms': _percentiles(rtt_probe),
-            'answered': answered, 'processes': processes}
+            'answered': answered, 'processes': processes, 'steal_percent': usage.steal_percent}
 
 
 def _table(results: dict) -> str:
     lines = []
     header = (f"{'run':<15}{'rate [Hz]':>10}{'late p50/p99':>16}{'RTT plant p50/p99':>20}"
-              f"{'RTT probe p50/p99':>20}{'answered':>9}{'CPU %':>7}")
+              f"{'RTT probe p50/p99':>20}{'answered':>9}{'CPU %':>7}{'steal %':>8}")
     lines += [header + '   (times in ms)', '-' * len(header)]
     for name, r in results.items():
         procs = r['processes']
@@ -439,7 +455,8 @@ def _table(results: dict) -> str:
         late, rtt, probe = r['lateness_ms'], r['rtt_ms'], r['rtt_probe_ms']
         lines.append(f"{name:<15}{r['rate']:>10.1f}{late['p50']:>8.3f}/{late['p99']:<7.3f}"
                      f"{rtt['p50']:>10.3f}/{rtt['p99']:<9.3f}{probe['p50']:>10.3f}/"
-                     f"{probe['p99']:<9.3f}{r['answered'] * 100:>8.1f}%{cpu:>7.1f}")
+                     f"{probe['p99']:<9.3f}{r['answered'] * 100:>8.1f}%{cpu:>7.1f}"
+                     f"{r['steal_percent']:>8.1f}")
     lines.append('')
     lines.append('per process (CPU % of one core / peak RSS):')
     for name, r in results.items():
@@ -474,6 +491,9 @@ def main(argv=None) -> int:
     parser.add_argument('--warmup', type=float, default=1.0, help='seconds skipped per run')
     parser.add_argument('--rates', type=float, nargs='+', default=[500.0, 1000.0])
     parser.add_argument('--skip-graph', action='store_true', help='only the ping-pong baseline')
+    parser.add_argument('--realtime-priority', type=int, default=None,
+                        help='SCHED_FIFO priority of sim_plant and pd_controller (default: the '
+                        "shipped config's; 0 = normal scheduling)")
     parser.add_argument('--single-process', action='store_true',
                         help='also run the graph in one process (ccpr_bringup --single-process)')
     parser.add_argument('--json', help='also write the results here')
@@ -501,8 +521,9 @@ def main(argv=None) -> int:
                                                             args.warmup)
             if not args.skip_graph:
                 print(f'sim graph at {rate:.0f} Hz ({args.duration:.0f} s) ...', file=sys.stderr)
-                results[f'graph {int(rate)}'] = run_graph(rate, args.duration, domain,
-                                                          args.warmup, Path(tmp))
+                results[f'graph {int(rate)}'] = run_graph(
+                    rate, args.duration, domain, args.warmup, Path(tmp),
+                    realtime_priority=args.realtime_priority)
             if args.single_process:
                 print(f'sim graph in one process at {rate:.0f} Hz ({args.duration:.0f} s) ...',
                       file=sys.stderr)

@@ -34,7 +34,7 @@ class ParamSpec:
     """How one flat parameter key is typed, described and bounded."""
 
     key: str
-    kind: str  # 'float', 'bool', 'str', 'float_list', 'str_list'
+    kind: str  # 'float', 'int', 'bool', 'str', 'float_list', 'str_list'
     description: str
     low: float | None = None  # inclusive bounds for floats and every element of float lists
     high: float | None = None
@@ -311,6 +311,14 @@ def check_spec_value(spec: ParamSpec, value: Any) -> Any:
     key = spec.key
     if spec.kind == 'float':
         return _check_float(spec, key, value)
+    if spec.kind == 'int':
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise ConfigError(f'{key} must be an integer, got {value!r}')
+        if spec.low is not None and value < spec.low:
+            raise ConfigError(f'{key} must be >= {spec.low:g}, got {value}')
+        if spec.high is not None and value > spec.high:
+            raise ConfigError(f'{key} must be <= {spec.high:g}, got {value}')
+        return int(value)
     if spec.kind == 'bool':
         if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(f'{key} must be true or false, got {value!r}')

@@ -19,6 +19,14 @@ from ccpr_ros.core.config import check_spec_value, ParamSpec, Rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.kinematics import workspace_violation
 
+#: The loop nodes (pd_controller, sim_plant; can_driver has ``can.realtime_priority``) ask
+#: for SCHED_FIFO, as ros2_control's controller manager does (priority 50).
+REALTIME_PRIORITY = ParamSpec(
+    'realtime_priority', 'int',
+    'SCHED_FIFO priority for every thread of this node (1-99; 0 = normal scheduling); if the '
+    'OS refuses (no CAP_SYS_NICE or rtprio limit) the node warns and runs normally',
+    low=0, high=99)
+
 NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
     'trajectory_generator': (
         ParamSpec('path_step', 'float', 'time between poses of planned_path [s]',
@@ -42,6 +50,7 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('setpoint_wait', 'float',
                   'longest wall time to wait for that setpoint before answering anyway [s]',
                   positive=True),
+        REALTIME_PRIORITY,
     ),
     'sim_plant': (
         ParamSpec('initial_position', 'float_list',
@@ -65,6 +74,7 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('start_enabled', 'bool',
                   'motors enabled at start (false: zero voltage until ~/enable)'),
         ParamSpec('markers_rate_hz', 'float', 'markers publication rate [Hz]', positive=True),
+        REALTIME_PRIORITY,
     ),
 }
 
@@ -85,6 +95,7 @@ class PdNodeSettings:
     state_timeout: float
     wait_for_setpoint: str  # 'auto' | 'always' | 'never'
     setpoint_wait: float
+    realtime_priority: int  # SCHED_FIFO priority, 0 = normal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +110,7 @@ class SimPlantSettings:
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
+    realtime_priority: int  # SCHED_FIFO priority, 0 = normal
 
 
 def check_node_params(node_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
@@ -129,7 +141,8 @@ def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:
     return PdNodeSettings(setpoint_timeout=p['setpoint_timeout'],
                           state_timeout=p['state_timeout'],
                           wait_for_setpoint=p['wait_for_setpoint'],
-                          setpoint_wait=p['setpoint_wait'])
+                          setpoint_wait=p['setpoint_wait'],
+                          realtime_priority=p['realtime_priority'])
 
 
 def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
@@ -147,4 +160,5 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
         real_time_factor=p['real_time_factor'], lockstep=p['lockstep'],
         lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
-        start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'])
+        start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'],
+        realtime_priority=p['realtime_priority'])

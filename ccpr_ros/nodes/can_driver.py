@@ -80,6 +80,7 @@ class CanDriverNode(Node):
         super().__init__(node_name, **kwargs)
         self._rig: Rig = params.declare_rig(self)
         self._settings = declare_can_settings(self, self._setting_overrides())
+        self.realtime_priority = self._settings.realtime_priority  # run() applies it
         rig = self._rig
         self._master = self._make_master(rig, self._settings)
         log = self.get_logger()

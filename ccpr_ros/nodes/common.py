@@ -18,6 +18,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from ccpr_ros.core.errors import CcprError
+from ccpr_ros.realtime import use_fifo
 
 #: ``CCPR_EXECUTOR=single`` spins with rclpy's SingleThreadedExecutor instead of the default
 #: EventsExecutor (rclpy.experimental). Measured on this 2-core host: a 500 Hz timer costs 4x
@@ -29,6 +30,19 @@ DEFAULT_EXECUTOR = 'events'
 _SPIN_TIMEOUT = 0.1  # [s] longest time between two looks at the stop flag
 #: exit code of a node that refused its parameters.
 EXIT_BAD_CONFIG = 2
+
+
+def request_realtime(node: Node, priority: int) -> bool:
+    """SCHED_FIFO for every thread of the node's process (:func:`ccpr_ros.realtime.use_fifo`),
+    logged; a refusal is a warning, not an error. Returns whether it took effect."""
+    if priority == 0:
+        return False
+    ok, message = use_fifo(priority)
+    if ok:
+        node.get_logger().info(message)
+    else:
+        node.get_logger().warning(message)
+    return ok
 
 
 def make_executor(kind: str | None = None, context=None):
@@ -85,6 +99,9 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
         rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
         rclpy.try_shutdown()
         return EXIT_BAD_CONFIG
+    # A loop node in a process of its own asks for SCHED_FIFO (its realtime_priority setting);
+    # nodes built elsewhere (tests, --single-process) keep the scheduling of their host process.
+    request_realtime(node, getattr(node, 'realtime_priority', 0))
     executor = make_executor()
     executor.add_node(node)
     try:

@@ -58,6 +58,7 @@ class PdControllerNode(Node):
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self)
         self._settings = pd_settings(params.declare_node_settings(self, NAME))
+        self.realtime_priority = self._settings.realtime_priority  # run() applies it
         self._controller = PdController.from_rig(self._rig)
         n = len(self._rig.joints)
         self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None

@@ -54,16 +54,23 @@ def test_loop_monitor_rate_and_late_ticks():
 
 def test_node_settings_refuse_bad_values(rig):
     good = {'setpoint_timeout': 0.1, 'state_timeout': 0.1, 'wait_for_setpoint': 'auto',
-            'setpoint_wait': 0.05}
+            'setpoint_wait': 0.05, 'realtime_priority': 50}
     assert pd_settings(good).state_timeout == 0.1
     with pytest.raises(ConfigError, match='wait_for_setpoint'):
         pd_settings({**good, 'wait_for_setpoint': 'sometimes'})
     with pytest.raises(ConfigError, match='state_timeout must be > 0'):
         pd_settings({**good, 'state_timeout': 0.0})
+    for bad, message in ((100, 'realtime_priority must be <= 99, got 100'),
+                         (-1, 'realtime_priority must be >= 0, got -1'),
+                         (50.0, 'realtime_priority must be an integer, got 50.0'),
+                         (True, 'realtime_priority must be an integer, got True')):
+        with pytest.raises(ConfigError, match=message):
+            pd_settings({**good, 'realtime_priority': bad})
+    assert pd_settings({**good, 'realtime_priority': 0}).realtime_priority == 0
     plant = {'initial_position': [1.8, 0.3, -0.3], 'command_timeout': 0.1,
              'real_time_factor': 1.0, 'lockstep': False, 'lockstep_timeout': 1.0,
              'publish_clock': False,
-             'start_enabled': True, 'markers_rate_hz': 20.0}
+             'start_enabled': True, 'markers_rate_hz': 20.0, 'realtime_priority': 0}
     assert not sim_plant_settings(plant, rig).publish_clock
     assert sim_plant_settings({**plant, 'real_time_factor': 4.0}, rig).publish_clock
     with pytest.raises(ConfigError, match='initial_position'):

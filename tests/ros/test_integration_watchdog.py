@@ -14,6 +14,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
 
 import re  # noqa: E402
+import resource  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -130,6 +131,30 @@ def lockstep_graph(tmp_path_factory):
         started = time.monotonic()
         codes = graph.stop()
         print(f'graph stopped in {time.monotonic() - started:.1f} s: {codes}')
+
+
+def _thread_policies(pid: int) -> set[tuple[int, int]]:
+    return {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+            for t in os.listdir(f'/proc/{pid}/task')}
+
+
+def test_loop_nodes_run_sched_fifo(lockstep_graph):
+    """sim_plant and pd_controller ask for SCHED_FIFO (realtime_priority, ros2_control's 50) for
+    all their threads; the reference chain keeps normal scheduling."""
+    from ccpr_ros.params import shipped_node_defaults
+    graph, _ = lockstep_graph
+    priority = shipped_node_defaults('pd_controller')['realtime_priority']
+    assert priority == shipped_node_defaults('sim_plant')['realtime_priority'] == 50
+    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
+    for name in ('sim_plant', 'pd_controller'):
+        log = (graph.log_dir / f'{name}.log').read_text()
+        if permitted:
+            assert _thread_policies(graph.processes[name].pid) == {(os.SCHED_FIFO, priority)}
+            assert f'SCHED_FIFO priority {priority} for' in log
+        else:
+            assert 'refused by the OS' in log  # and the node runs on: the fixture's loop closed
+    for name in ('trajectory_generator', 'inverse_kinematics'):
+        assert _thread_policies(graph.processes[name].pid) == {(os.SCHED_OTHER, 0)}
 
 
 def test_shipped_command_timeout():

@@ -49,6 +49,9 @@ CAN_PARAMETERS: tuple[CanParam, ...] = (
     CanParam('can.boot_timeout', 'float', 'boot-up wait per drive [s]', low=0.01),
     CanParam('can.sdo_timeout', 'float', 'SDO response timeout [s]', low=0.001),
     CanParam('can.command_timeout', 'float', 'command watchdog [s]', low=0.001),
+    CanParam('can.realtime_priority', 'int', 'SCHED_FIFO priority of the driver\'s threads '
+             '(0 = normal scheduling; the node warns and runs normally if the OS refuses)',
+             low=0, high=99),
     CanParam('can.max_lost_tpdo', 'int', 'consecutive cycles without TPDO before a drive is lost',
              low=1, high=1000),
     CanParam('can.csv_position_gain', 'float', 'csv position correction gain [1/s]', low=0.0),
@@ -92,6 +95,7 @@ class CanSettings:
     boot_timeout: float
     sdo_timeout: float
     command_timeout: float
+    realtime_priority: int  # SCHED_FIFO priority, 0 = normal
     max_lost_tpdo: int
     csv_position_gain: float
     max_setpoint_jump: float
@@ -200,6 +204,7 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
         mode=MODE_BY_NAME[p['can.mode']], drive_profile=p['can.drive_profile'],
         max_bus_load=p['can.max_bus_load'], boot_timeout=p['can.boot_timeout'],
         sdo_timeout=p['can.sdo_timeout'], command_timeout=p['can.command_timeout'],
+        realtime_priority=p['can.realtime_priority'],
         max_lost_tpdo=p['can.max_lost_tpdo'], csv_position_gain=p['can.csv_position_gain'],
         max_setpoint_jump=p['can.max_setpoint_jump'],
         master_heartbeat_period=p['can.heartbeat.master_period'],
