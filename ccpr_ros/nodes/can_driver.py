@@ -202,9 +202,10 @@ class CanDriverNode(Node):
         stamp = self._stamp()
         self._joint_pub.publish(conversions.joint_state_msg(
             rig.joints, stamp, feedback.theta, feedback.theta_dot, feedback.torque))
-        lengths, rates, tensions = cable_estimate(feedback, rig)
-        self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths, rates,
-                                                            tensions))
+        if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
+            lengths, rates, tensions = cable_estimate(feedback, rig)
+            self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths,
+                                                                rates, tensions))
         fk = self._master.carrier_position()
         if fk is not None:
             self._position_pub.publish(conversions.point_stamped(fk[0], rig.world_frame, stamp))

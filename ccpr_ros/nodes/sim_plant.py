@@ -298,10 +298,11 @@ class SimPlantNode(Node):
             rig.joints, stamp, state.theta, state.theta_dot, state.winch_torque,
             reuse=out.get('joints'))
         self._joint_pub.publish(out['joints'])
-        lengths, rates, tensions = cable_readout(state, rig, self._model)
-        out['cables'] = conversions.joint_state_msg(rig.cables, stamp, lengths, rates, tensions,
-                                                    reuse=out.get('cables'))
-        self._cable_pub.publish(out['cables'])
+        if self._cable_pub.get_subscription_count() > 0:  # 2 us to ask, ~60 us to build and send
+            lengths, rates, tensions = cable_readout(state, rig, self._model)
+            out['cables'] = conversions.joint_state_msg(rig.cables, stamp, lengths, rates,
+                                                        tensions, reuse=out.get('cables'))
+            self._cable_pub.publish(out['cables'])
         out['position'] = conversions.point_stamped(state.position, rig.world_frame, stamp,
                                                     reuse=out.get('position'))
         self._position_pub.publish(out['position'])
