@@ -15,6 +15,12 @@ from __future__ import annotations
 import os
 
 
+def thread_policies(pid: int | str = 'self') -> set[tuple[int, int]]:
+    """The distinct ``(policy, priority)`` pairs of the threads of process ``pid``."""
+    return {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+            for t in os.listdir(f'/proc/{pid}/task')}
+
+
 def use_fifo(priority: int) -> tuple[bool, str]:
     """Put every thread of this process under SCHED_FIFO at ``priority`` (0: leave it).
 

@@ -58,7 +58,10 @@ class PdControllerNode(Node):
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self)
         self._settings = pd_settings(params.declare_node_settings(self, NAME))
-        self.realtime_priority = self._settings.realtime_priority  # run() applies it
+        # run() applies it; on simulated time nothing has a wall-clock deadline, and a FIFO
+        # lockstep loop would starve the reference chain it waits for
+        self.realtime_priority = (0 if self.get_parameter('use_sim_time').value
+                                  else self._settings.realtime_priority)
         self._controller = PdController.from_rig(self._rig)
         n = len(self._rig.joints)
         self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None

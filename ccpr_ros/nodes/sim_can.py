@@ -88,6 +88,8 @@ class SimCanNode(CanDriverNode):
                             'publishing /clock (the other nodes then run with use_sim_time)',
                 read_only=True)).value)
         clock = (lambda: self._sim_time) if self._lockstep else time.monotonic
+        if self._lockstep:
+            self.realtime_priority = 0  # no wall-clock deadlines; FIFO would starve the graph
         profile = load_profile(settings.drive_profile or None)
         wind = disturbance_from_rig(rig)
 

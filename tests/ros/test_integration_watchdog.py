@@ -14,7 +14,6 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
 
 import re  # noqa: E402
-import resource  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -25,6 +24,7 @@ import pytest  # noqa: E402
 pytest.importorskip('rclpy')
 
 from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.realtime import thread_policies  # noqa: E402
 from ccpr_ros.tools.demo import (executable, Graph, GraphClient, ros_environment,  # noqa: E402
                                  write_params_file)
 
@@ -133,28 +133,14 @@ def lockstep_graph(tmp_path_factory):
         print(f'graph stopped in {time.monotonic() - started:.1f} s: {codes}')
 
 
-def _thread_policies(pid: int) -> set[tuple[int, int]]:
-    return {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
-            for t in os.listdir(f'/proc/{pid}/task')}
-
-
-def test_loop_nodes_run_sched_fifo(lockstep_graph):
-    """sim_plant and pd_controller ask for SCHED_FIFO (realtime_priority, ros2_control's 50) for
-    all their threads; the reference chain keeps normal scheduling."""
-    from ccpr_ros.params import shipped_node_defaults
+def test_lockstep_nodes_keep_normal_scheduling(lockstep_graph):
+    """On simulated time nothing has a wall-clock deadline: the loop nodes do not ask for
+    SCHED_FIFO (a FIFO lockstep loop would starve the reference chain it waits for). The
+    real-time graph's FIFO is tested in test_nodes_bringup."""
     graph, _ = lockstep_graph
-    priority = shipped_node_defaults('pd_controller')['realtime_priority']
-    assert priority == shipped_node_defaults('sim_plant')['realtime_priority'] == 50
-    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
-    for name in ('sim_plant', 'pd_controller'):
-        log = (graph.log_dir / f'{name}.log').read_text()
-        if permitted:
-            assert _thread_policies(graph.processes[name].pid) == {(os.SCHED_FIFO, priority)}
-            assert f'SCHED_FIFO priority {priority} for' in log
-        else:
-            assert 'refused by the OS' in log  # and the node runs on: the fixture's loop closed
-    for name in ('trajectory_generator', 'inverse_kinematics'):
-        assert _thread_policies(graph.processes[name].pid) == {(os.SCHED_OTHER, 0)}
+    for name in ('sim_plant', 'pd_controller', 'trajectory_generator', 'inverse_kinematics'):
+        assert thread_policies(graph.processes[name].pid) == {(os.SCHED_OTHER, 0)}, name
+        assert 'SCHED_FIFO' not in (graph.log_dir / f'{name}.log').read_text()
 
 
 def test_shipped_command_timeout():

@@ -79,3 +79,42 @@ def test_a_dying_node_is_named_and_stops_the_graph():
     assert proc.returncode != 0
     assert f'inverse_kinematics (pid {pid}) exited' in out
     assert 'all nodes stopped' in out
+
+
+def test_real_time_loop_nodes_ask_for_sched_fifo():
+    """In real time, sim_plant and pd_controller put all their threads under SCHED_FIFO at
+    realtime_priority (50, shipped); the reference chain keeps normal scheduling."""
+    import resource
+
+    from ccpr_ros.params import shipped_node_defaults
+    from ccpr_ros.realtime import thread_policies
+    priority = shipped_node_defaults('pd_controller')['realtime_priority']
+    assert priority == shipped_node_defaults('sim_plant')['realtime_priority'] == 50
+    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
+    proc = subprocess.Popen([sys.executable, '-m', 'ccpr_ros.tools.bringup', 'sim',
+                             '--namespace', f'fifo{os.getpid()}', '--log-level', 'warn'],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        pids, lines = {}, []
+        deadline = time.monotonic() + 30.0
+        while len(pids) < 4 and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            lines.append(line)
+            if 'started ' in line and '(pid ' in line:
+                name = line.split('started ')[1].split(' ')[0]
+                pids[name] = int(line.split('pid ')[1].rstrip(')\n'))
+        assert len(pids) == 4, ''.join(lines)
+        expected = {(os.SCHED_FIFO, priority)} if permitted else {(os.SCHED_OTHER, 0)}
+        deadline = time.monotonic() + 60.0  # the nodes switch once built (kernels loaded)
+        while time.monotonic() < deadline and not all(
+                thread_policies(pids[n]) == expected for n in ('sim_plant', 'pd_controller')):
+            time.sleep(0.2)
+        for name in ('sim_plant', 'pd_controller'):
+            assert thread_policies(pids[name]) == expected, name
+        for name in ('trajectory_generator', 'inverse_kinematics'):
+            assert thread_policies(pids[name]) == {(os.SCHED_OTHER, 0)}, name
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, rest = proc.communicate(timeout=30.0)
+    if not permitted:
+        assert 'refused by the OS' in ''.join(lines) + rest
