@@ -82,10 +82,9 @@ class SimPlantNode(Node):
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self)
         self._settings = sim_plant_settings(params.declare_node_settings(self, NAME), self._rig)
-        # run() applies it, in real time only: a FIFO lockstep loop would starve the nodes it
-        # waits for
-        self.realtime_priority = (0 if self._settings.publish_clock
-                                  else self._settings.realtime_priority)
+        # run() applies it, except in lockstep: a FIFO lockstep loop never sleeps long and would
+        # starve the nodes it waits for
+        self.realtime_priority = 0 if self._settings.lockstep else self._settings.realtime_priority
         rig, settings = self._rig, self._settings
         self._model = rig.plant.model
         self._period = rig.control.period
