@@ -151,10 +151,17 @@ def test_shipped_command_timeout():
 
 
 def _graph_seconds(client: GraphClient, seconds: float, wall_limit: float, graph) -> float:
+    """Spin until ``seconds`` of graph time have passed and the carrier_position samples up to
+    then are in (/clock can be taken before the positions queued behind it); return the time."""
     start = client.now_ns()
     client.spin_until(lambda: client.now_ns() - start >= seconds * 1e9, wall_limit,
                       f'{seconds} s of graph time', check=graph.failed)
-    return client.now_ns() * 1e-9
+    now = client.now_ns() * 1e-9
+    watch = getattr(client, 'watch', None)
+    if watch is not None:
+        client.spin_until(lambda: watch.samples and watch.samples[-1][0] >= now - 0.01,
+                          wall_limit, 'carrier_position up to now', check=graph.failed)
+    return now
 
 
 def test_controller_crash_mid_move(lockstep_graph):
