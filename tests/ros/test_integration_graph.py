@@ -31,7 +31,8 @@ pytest.importorskip('rclpy')
 from ccpr_ros.core import report  # noqa: E402
 from ccpr_ros.core.config import default_config_dir, load_rig  # noqa: E402
 from ccpr_ros.core.scenario import load_scenario, run_scenario, scenario_rig  # noqa: E402
-from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_params_file  # noqa
+from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
+from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -91,30 +92,11 @@ class Recorder:
 @pytest.fixture(scope='module')
 def graph(tmp_path_factory):
     """A lockstep sim graph (elastic model, no wind) in its own namespace, and a client."""
-    folder = tmp_path_factory.mktemp('graph')
-    namespace = f'itest{os.getpid()}'
-    params = write_params_file(folder / 'params.yaml', {'use_sim_time': True},
-                               {'sim_plant': {'initial_position': START, 'lockstep': True}})
-    graph = Graph(namespace, params, 'elastic', ros_environment(), folder / 'logs',
-                  bringup=True)
-    client = None
-    try:
-        graph.start()
-        client = GraphClient(namespace, use_sim_time=True, name='itest')
-        client.watch_commands()
-        client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
-        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                          'carrier_goal subscriber', check=graph.failed)
+    with lockstep_graph(tmp_path_factory.mktemp('graph'), f'itest{os.getpid()}', START,
+                        bringup=True, client_name='itest') as (graph, client):
         client.recorder = Recorder(client)
         client.spin_for(0.5)
         yield graph, client
-    except Exception:
-        print(graph.log_tail(), file=sys.stderr)
-        raise
-    finally:
-        if client is not None:
-            client.close()
-        graph.stop()
 
 
 def _spin_graph_time(client: GraphClient, seconds: float, wall_limit: float, graph) -> None:

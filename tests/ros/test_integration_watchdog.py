@@ -15,7 +15,6 @@ os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/confte
 
 import re  # noqa: E402
 import subprocess  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -25,8 +24,9 @@ pytest.importorskip('rclpy')
 
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.realtime import thread_policies  # noqa: E402
-from ccpr_ros.tools.demo import (executable, Graph, GraphClient, ros_environment,  # noqa: E402
+from ccpr_ros.tools.demo import (executable, GraphClient, ros_environment,  # noqa: E402
                                  write_params_file)
+from graph_harness import lockstep_graph as open_lockstep_graph  # noqa: E402  (tests/ros on path)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -105,32 +105,11 @@ def speeds(t: np.ndarray, p: np.ndarray, window: float = 0.05) -> np.ndarray:
 
 @pytest.fixture(scope='module')
 def lockstep_graph(tmp_path_factory):
-    folder = tmp_path_factory.mktemp('watchdog')
-    namespace = f'wtest{os.getpid()}'
-    params = write_params_file(folder / 'params.yaml', {'use_sim_time': True},
-                               {'sim_plant': {'initial_position': START, 'lockstep': True}})
-    graph = Graph(namespace, params, 'elastic', ros_environment(), folder / 'logs',
-                  bringup=False)
-    client = None
-    try:
-        graph.start()
-        client = GraphClient(namespace, use_sim_time=True, name='wtest')
-        client.watch_commands()
-        client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
-        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                          'carrier_goal subscriber', check=graph.failed)
+    with open_lockstep_graph(tmp_path_factory.mktemp('watchdog'), f'wtest{os.getpid()}', START,
+                             bringup=False, client_name='wtest') as (graph, client):
         client.watch = Watch(client)
         client.spin_for(0.5)
         yield graph, client
-    except Exception:
-        print(graph.log_tail(), file=sys.stderr)
-        raise
-    finally:
-        if client is not None:
-            client.close()
-        started = time.monotonic()
-        codes = graph.stop()
-        print(f'graph stopped in {time.monotonic() - started:.1f} s: {codes}')
 
 
 def test_lockstep_nodes_keep_normal_scheduling(lockstep_graph):
