@@ -4,6 +4,8 @@
 Per-winch arrays are always in ``rig.joints`` order. A message is read by joint *name*, never by
 position, so a publisher that orders its joints differently cannot swap two winches; a message
 whose names, lengths or values are unusable raises :class:`MessageError` naming the problem.
+The readers take an rclpy message or the same message decoded by :mod:`ccpr_ros.wire` (named
+tuples with the same field names), which is how the control-loop nodes receive theirs.
 """
 
 from __future__ import annotations
@@ -89,26 +91,21 @@ def point_stamped(position: np.ndarray, frame_id: str, stamp: Time,
 
 
 def carrier_setpoint_msg(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-                         frame_id: str, stamp: Time,
-                         reuse: MultiDOFJointTrajectory | None = None) -> MultiDOFJointTrajectory:
+                         frame_id: str, stamp: Time) -> MultiDOFJointTrajectory:
     """``carrier_setpoint``: one point; translation p, velocities.linear v, accelerations a.
 
-    :param reuse: a message made by this function to overwrite instead of building a new one
-        (publish serialises at once, so a 500 Hz publisher can keep one).
+    (trajectory_generator writes the same message as bytes: :class:`ccpr_ros.wire.
+    MultiDOFJointTrajectoryWriter`.)
     """
-    if reuse is None:
-        point = MultiDOFJointTrajectoryPoint(
-            transforms=[Transform()], velocities=[Twist()], accelerations=[Twist()],
-            time_from_start=Duration())
-        reuse = MultiDOFJointTrajectory(header=Header(frame_id=frame_id),
-                                        joint_names=[CARRIER_JOINT], points=[point])
-    reuse.header.stamp = stamp
-    point = reuse.points[0]
+    point = MultiDOFJointTrajectoryPoint(
+        transforms=[Transform()], velocities=[Twist()], accelerations=[Twist()],
+        time_from_start=Duration())
     for target, values in ((point.transforms[0].translation, position),
                            (point.velocities[0].linear, velocity),
                            (point.accelerations[0].linear, acceleration)):
         target.x, target.y, target.z = (float(c) for c in values)
-    return reuse
+    return MultiDOFJointTrajectory(header=Header(stamp=stamp, frame_id=frame_id),
+                                   joint_names=[CARRIER_JOINT], points=[point])
 
 
 def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
@@ -136,18 +133,12 @@ def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
 
 
 def winch_setpoint_msg(joints: Sequence[str], theta: np.ndarray, theta_dot: np.ndarray,
-                       theta_ddot: np.ndarray, stamp: Time,
-                       reuse: JointTrajectory | None = None) -> JointTrajectory:
+                       theta_ddot: np.ndarray, stamp: Time) -> JointTrajectory:
     """``winch_setpoint``: one point with positions, velocities, accelerations per winch
-    (``reuse``: as for :func:`joint_state_msg`)."""
-    if reuse is None:
-        reuse = JointTrajectory(joint_names=list(joints),
-                                points=[JointTrajectoryPoint(time_from_start=Duration())])
-    reuse.header.stamp = stamp
-    point = reuse.points[0]
-    point.positions, point.velocities = doubles(theta), doubles(theta_dot)
-    point.accelerations = doubles(theta_ddot)
-    return reuse
+    (inverse_kinematics writes it as bytes: :class:`ccpr_ros.wire.JointTrajectoryWriter`)."""
+    point = JointTrajectoryPoint(positions=doubles(theta), velocities=doubles(theta_dot),
+                                 accelerations=doubles(theta_ddot), time_from_start=Duration())
+    return JointTrajectory(header=Header(stamp=stamp), joint_names=list(joints), points=[point])
 
 
 def _order(names: Sequence[str], joints: Sequence[str], topic: str,

@@ -238,15 +238,16 @@ def role_probe(args) -> None:
 
 def role_sim_plant(args, ros_args: list[str]) -> None:
     """The project's sim_plant, with its motor_commands callback timed where it runs."""
+    from ccpr_ros import wire
     from ccpr_ros.nodes import sim_plant
 
     samples: list[tuple[int, int]] = []
     original = sim_plant.SimPlantNode._on_command
 
-    def on_command(self, msg) -> None:
+    def on_command(self, data: bytes) -> None:  # a raw subscription: the serialized message
         now = time.time_ns()
-        samples.append((now, now - _stamp(msg)))
-        original(self, msg)
+        samples.append((now, now - _stamp(wire.read_joint_state(data))))
+        original(self, data)
 
     sim_plant.SimPlantNode._on_command = on_command
     code = sim_plant.main(ros_args)

@@ -35,7 +35,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros import conversions, diagnostics, markers, params, qos
+from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
 from ccpr_ros.core.can.master import cable_estimate, CanMaster
 from ccpr_ros.core.can.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
                                         settings_from_params)
@@ -95,9 +95,12 @@ class CanDriverNode(Node):
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
                                                    qos.STATE_PUB)
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
-        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB)
+        # The loop topics travel as bytes (ccpr_ros.wire), as between sim_plant and the controller.
+        self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
+        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
+                                 raw=True)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
-                                 qos.LOOP_SUB)
+                                 qos.LOOP_SUB, raw=True)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self.create_service(Trigger, '~/set_home', self._on_set_home)
@@ -139,19 +142,21 @@ class CanDriverNode(Node):
 
     # -- inputs ---------------------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> bool:
-        """Hand a valid command to the master; returns whether it was valid."""
+    def _on_command(self, data: bytes) -> wire.JointState | None:
+        """Hand a valid command to the master; returns it, or None if it was dropped."""
         try:
+            msg = wire.read_joint_state(data)
             u = conversions.motor_voltages(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop(exc)
-            return False
+            return None
         self._master.set_voltage_command(u)
-        return True
+        return msg
 
-    def _on_setpoint(self, msg: JointTrajectory) -> None:
+    def _on_setpoint(self, data: bytes) -> None:
         try:
-            theta, theta_dot, _ = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
+            theta, theta_dot, _ = conversions.winch_setpoint_from_msg(
+                wire.read_joint_trajectory(data), self._rig.joints)
         except conversions.MessageError as exc:
             self._drop(exc)
             return
@@ -200,8 +205,8 @@ class CanDriverNode(Node):
             return
         rig = self._rig
         stamp = self._stamp()
-        self._joint_pub.publish(conversions.joint_state_msg(
-            rig.joints, stamp, feedback.theta, feedback.theta_dot, feedback.torque))
+        self._joint_pub.publish(self._joint_writer.write(stamp, feedback.theta,
+                                                         feedback.theta_dot, feedback.torque))
         if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
             lengths, rates, tensions = cable_estimate(feedback, rig)
             self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths,

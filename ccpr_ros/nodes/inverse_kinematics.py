@@ -14,7 +14,7 @@ from typing import Any
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
@@ -33,15 +33,17 @@ class InverseKinematicsNode(Node):
         self._monitor = LoopMonitor(self._rig.control.period)
         self._dropped = 0
         self._last_error = ''
-        self._out = None  # the winch_setpoint message, reused at every setpoint
+        # Both loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        self._writer = wire.JointTrajectoryWriter(self._rig.joints)
         self._pub = self.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
         self.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', self._on_setpoint,
-                                 qos.LOOP_SUB)
+                                 qos.LOOP_SUB, raw=True)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-    def _on_setpoint(self, msg: MultiDOFJointTrajectory) -> None:
+    def _on_setpoint(self, data: bytes) -> None:
         try:
+            msg = wire.read_multi_dof_joint_trajectory(data)
             p, v, a = conversions.carrier_setpoint_from_msg(msg, self._rig.world_frame)
         except conversions.MessageError as exc:
             self._dropped += 1
@@ -49,11 +51,8 @@ class InverseKinematicsNode(Node):
             self.get_logger().warning(f'dropped carrier_setpoint: {exc}',
                                       throttle_duration_sec=1.0)
             return
-        rig = self._rig
-        self._out = conversions.winch_setpoint_msg(
-            rig.joints, *kinematics.winch_reference(p, v, a, rig), msg.header.stamp,
-            reuse=self._out)
-        self._pub.publish(self._out)
+        self._pub.publish(self._writer.write(msg.header.stamp,
+                                             *kinematics.winch_reference(p, v, a, self._rig)))
         self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
 
     def _on_set_parameters(self, parameters):

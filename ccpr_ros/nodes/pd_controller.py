@@ -40,7 +40,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core.control import PdController
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.joint_feedforward import winch_feedforward
@@ -89,11 +89,13 @@ class PdControllerNode(Node):
         self._sync_waits = 0
         self._sync_timeouts = 0
 
-        self._command_msg = None  # reused for every motor_commands (one per joint_states)
+        # The loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        self._writer = wire.JointStateWriter(self._rig.joints, ('effort',))
         self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
-                                 qos.LOOP_SUB)
-        self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB)
+                                 qos.LOOP_SUB, raw=True)
+        self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB,
+                                 raw=True)
         self._watchdog = self.create_timer(self._settings.state_timeout / 2.0, self._on_watchdog)
         if self._sync:
             self._sync_timer = self.create_timer(self._settings.setpoint_wait / 5.0,
@@ -104,8 +106,9 @@ class PdControllerNode(Node):
 
     # -- callbacks ------------------------------------------------------------------------------
 
-    def _on_setpoint(self, msg: JointTrajectory) -> None:
+    def _on_setpoint(self, data: bytes) -> None:
         try:
+            msg = wire.read_joint_trajectory(data)
             self._setpoint = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop('winch_setpoint', exc)
@@ -119,8 +122,9 @@ class PdControllerNode(Node):
             pending, self._pending = self._pending, None
             self._answer(*pending[:3])
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
         try:
+            msg = wire.read_joint_state(data)
             theta, theta_dot = conversions.joint_state_values(
                 msg, self._rig.joints, ('position', 'velocity'), 'joint_states')
         except conversions.MessageError as exc:
@@ -165,7 +169,7 @@ class PdControllerNode(Node):
             throttle_duration_sec=1.0)
         self._answer(*pending[:3])
 
-    def _answer(self, msg: JointState, theta: np.ndarray, theta_dot: np.ndarray) -> None:
+    def _answer(self, msg: wire.JointState, theta: np.ndarray, theta_dot: np.ndarray) -> None:
         now = self.get_clock().now().nanoseconds
         theta_ref, rate_ref, accel_ref = self._reference(now, theta)
         feedforward = None
@@ -174,9 +178,7 @@ class PdControllerNode(Node):
                                                             self._rig, self._ff_guess)
         u, saturated = self._controller.command(theta_ref, rate_ref, theta, theta_dot,
                                                 feedforward)
-        self._command_msg = conversions.joint_state_msg(self._rig.joints, msg.header.stamp,
-                                                        effort=u, reuse=self._command_msg)
-        self._pub.publish(self._command_msg)
+        self._pub.publish(self._writer.write(msg.header.stamp, u))
         self._last_u = u
         self._saturated_now = saturated
         self._saturated_count += saturated

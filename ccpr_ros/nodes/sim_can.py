@@ -38,9 +38,8 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
 
-from ccpr_ros import conversions, qos
+from ccpr_ros import conversions, qos, wire
 from ccpr_ros.core.can.emulator import EmulatedRig
 from ccpr_ros.core.can.master import CanMaster
 from ccpr_ros.core.can.profile import load_profile
@@ -120,14 +119,14 @@ class SimCanNode(CanDriverNode):
     def _stamp(self):
         return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
 
-    def _on_command(self, msg: JointState) -> bool:
-        valid = super()._on_command(msg)
+    def _on_command(self, data: bytes) -> wire.JointState | None:
+        msg = super()._on_command(data)
         # One cycle per state: a second answer to the same state must not advance time again
         # (pd_controller stamps each command with the state it answers).
-        if valid and self._lockstep \
+        if msg is not None and self._lockstep \
                 and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
             self._lockstep_cycle()
-        return valid
+        return msg
 
     def _on_kick(self) -> None:
         """Lockstep: cycle when commands have not come (boot, homing, a dead controller)."""

@@ -51,7 +51,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros import conversions, diagnostics, markers, params, qos
+from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
 from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
@@ -120,7 +120,11 @@ class SimPlantNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
                            if settings.publish_clock else None)
-        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB)
+        # The loop topics travel as bytes (ccpr_ros.wire): rclpy's message conversion costs more
+        # than the plant step.
+        self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
+        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
+                                 raw=True)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
                                  qos.STATE_SUB)
         self.create_service(SetBool, '~/enable', self._on_enable)
@@ -149,8 +153,9 @@ class SimPlantNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         try:
+            msg = wire.read_joint_state(data)
             u = conversions.motor_voltages(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop(exc)
@@ -296,10 +301,8 @@ class SimPlantNode(Node):
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp))
         out = self._out
-        out['joints'] = conversions.joint_state_msg(
-            rig.joints, stamp, state.theta, state.theta_dot, state.winch_torque,
-            reuse=out.get('joints'))
-        self._joint_pub.publish(out['joints'])
+        self._joint_pub.publish(self._joint_writer.write(stamp, state.theta, state.theta_dot,
+                                                         state.winch_torque))
         if self._cable_pub.get_subscription_count() > 0:  # 2 us to ask, ~60 us to build and send
             lengths, rates, tensions = cable_readout(state, rig, self._model)
             out['cables'] = conversions.joint_state_msg(rig.cables, stamp, lengths, rates,

@@ -35,7 +35,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos
+from ccpr_ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.goal_check import goal_rejection
@@ -74,14 +74,16 @@ class TrajectoryGeneratorNode(Node):
         self._last_replan: int | None = None  # [ns]
         self._replans = 0
 
-        self._setpoint_msg = None  # reused for every carrier_setpoint (500 Hz)
+        # The 500 Hz topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        self._setpoint_writer = wire.MultiDOFJointTrajectoryWriter(conversions.CARRIER_JOINT,
+                                                                   self._rig.world_frame)
         self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
                                                    qos.COMMAND_PUB)
         self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
         self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                 qos.LOOP_SUB)
+                                 qos.LOOP_SUB, raw=True)
         self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
                                                           self._on_joint_states, qos.LOOP_SUB)
         self.create_service(Trigger, '~/stop', self._on_stop)
@@ -98,7 +100,11 @@ class TrajectoryGeneratorNode(Node):
 
     # -- where the carrier is -----------------------------------------------------------------
 
-    def _on_position(self, msg: PointStamped) -> None:
+    def _on_position(self, data: bytes) -> None:
+        try:
+            msg = wire.read_point_stamped(data)
+        except conversions.MessageError:
+            return
         p = conversions.vector(msg.point)
         if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(np.isfinite(p)):
             return
@@ -201,11 +207,9 @@ class TrajectoryGeneratorNode(Node):
         self._restart_if_left_behind(now.nanoseconds)
         for _ in range(periods):
             ref = self._planner.update()
-        stamp = now.to_msg()
-        self._setpoint_msg = conversions.carrier_setpoint_msg(
-            ref.position, ref.velocity, ref.acceleration, self._rig.world_frame, stamp,
-            reuse=self._setpoint_msg)
-        self._setpoint_pub.publish(self._setpoint_msg)
+        self._setpoint_pub.publish(self._setpoint_writer.write(
+            wire.Time(*divmod(now.nanoseconds, 1_000_000_000)), ref.position, ref.velocity,
+            ref.acceleration))
         self._monitor.tick(now.nanoseconds * 1e-9)
         if not ref.done:
             return
