@@ -126,7 +126,7 @@ def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
     p = vector(point.transforms[0].translation)
     v = vector(point.velocities[0].linear) if point.velocities else np.zeros(3)
     a = vector(point.accelerations[0].linear) if point.accelerations else np.zeros(3)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+    if not (np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(a).all()):
         raise MessageError(f'carrier_setpoint is not finite: p={p.tolist()}, v={v.tolist()}, '
                            f'a={a.tolist()}')
     return p, v, a
@@ -166,7 +166,7 @@ def _field(values: Sequence[float], n_names: int, order: np.ndarray | slice, top
     if len(values) != n_names:
         raise MessageError(f'{topic}.{field} has {len(values)} values for {n_names} names')
     out = np.asarray(values, dtype=float)[order]
-    if not np.all(np.isfinite(out)):
+    if not np.isfinite(out).all():
         raise MessageError(f'{topic}.{field} is not finite: {out.tolist()}')
     return out
 

@@ -93,6 +93,26 @@ class _Reader:
     def double_sequence(self) -> tuple[float, ...]:
         return self.doubles(self.u32())
 
+    def header_and_names(self, cache: list) -> tuple[Header, list[str]]:
+        """The header and the names sequence that follows it in every message here.
+
+        A stream repeats its frame and names: when the bytes they took in the last message of
+        this ``cache`` are the same again, their decoding is too (reading is a function of the
+        bytes read), so they are not decoded again. Writers here pad with zeros; a publisher
+        whose padding bytes vary only misses the cache.
+        """
+        stamp = self.time()
+        start = self._pos
+        if cache:
+            end, raw, frame_id, names = cache[0]
+            if self._data[_HEADER + start:_HEADER + end] == raw:
+                self._pos = end
+                return Header(stamp, frame_id), names
+        frame_id, names = self.string(), tuple(self.strings())
+        cache[:] = [(self._pos, bytes(self._data[_HEADER + start:_HEADER + self._pos]),
+                     frame_id, names)]
+        return Header(stamp, frame_id), names
+
     def header(self) -> Header:
         return Header(self.time(), self.string())
 
@@ -114,13 +134,19 @@ def _decode(kind: str, data: bytes, read) -> tuple:
         raise MessageError(f'{kind} of {len(data)} bytes is not valid CDR: {exc}') from None
 
 
+_JOINT_STATE_NAMES: list = []
+_JOINT_TRAJECTORY_NAMES: list = []
+_MULTI_DOF_NAMES: list = []
+
+
 def _read_joint_state(r: _Reader) -> JointState:
-    return JointState(r.header(), r.strings(), r.double_sequence(), r.double_sequence(),
+    header, names = r.header_and_names(_JOINT_STATE_NAMES)
+    return JointState(header, names, r.double_sequence(), r.double_sequence(),
                       r.double_sequence())
 
 
 def _read_joint_trajectory(r: _Reader) -> JointTrajectory:
-    header, names = r.header(), r.strings()
+    header, names = r.header_and_names(_JOINT_TRAJECTORY_NAMES)
     points = [JointTrajectoryPoint(r.double_sequence(), r.double_sequence(),
                                    r.double_sequence(), r.double_sequence(), r.time())
               for _ in range(r.u32())]
@@ -145,7 +171,7 @@ def _read_multi_dof_point(r: _Reader) -> MultiDOFJointTrajectoryPoint:
 
 
 def _read_multi_dof(r: _Reader) -> MultiDOFJointTrajectory:
-    header, names = r.header(), r.strings()
+    header, names = r.header_and_names(_MULTI_DOF_NAMES)
     return MultiDOFJointTrajectory(header, names,
                                    [_read_multi_dof_point(r) for _ in range(r.u32())])
 

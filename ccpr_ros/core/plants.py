@@ -50,6 +50,7 @@ from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.disturbance import half_step_grid
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.memory import release_library_pages
 
 PLANT_MODELS = ('paper', 'elastic')
 MODEL_CODE = {'paper': K.PAPER, 'elastic': K.ELASTIC}
@@ -329,12 +330,15 @@ def warm_up(name: str, rig: Rig) -> None:
 
     The first step of a process loads the machine code from numba's disk cache (about 0.5 s,
     or compiles it on a fresh checkout); done inside a control loop that stalls it long enough
-    to trip heartbeat and command watchdogs. This steps a throwaway plant once.
+    to trip heartbeat and command watchdogs. This steps a throwaway plant once, then gives back
+    the ~65 MB of LLVM pages that loading touched (:func:`ccpr_ros.core.memory.
+    release_library_pages`): the loop itself never enters LLVM.
     """
     plant = make_plant(name, rig)
     centre = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
     plant.step(plant.reset(centre), rig.plant.step)
     plant.state  # noqa: B018 (the output kernels load too)
+    release_library_pages('libllvmlite')
 
 
 # ---------------------------------------------------------------------- readable reference physics

@@ -106,7 +106,7 @@ class TrajectoryGeneratorNode(Node):
         except conversions.MessageError:
             return
         p = conversions.vector(msg.point)
-        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.all(np.isfinite(p)):
+        if msg.header.frame_id not in ('', self._rig.world_frame) or not np.isfinite(p).all():
             return
         self._measured = p
         self._measured_time = self.get_clock().now().nanoseconds

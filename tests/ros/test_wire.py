@@ -186,3 +186,18 @@ def test_malformed_bytes_are_a_message_error(data, problem):
 def test_a_writer_refuses_an_unknown_field():
     with pytest.raises(ValueError, match=r"no fields \['torque'\]"):
         wire.JointStateWriter(['winch_1'], ('position', 'torque'))
+
+
+def test_names_are_decoded_again_when_their_bytes_change():
+    """The names cache holds only while the bytes repeat: same length, other names, other frame."""
+    stamp = wire.Time(5, 6)
+    first = wire.JointStateWriter(['winch_1', 'winch_2'], ('effort',)).write(stamp, (1.0, 2.0))
+    again = wire.JointStateWriter(['winch_1', 'winch_2'], ('effort',)).write(stamp, (3.0, 4.0))
+    other = wire.JointStateWriter(['winch_2', 'winch_1'], ('effort',)).write(stamp, (5.0, 6.0))
+    framed = wire.JointStateWriter(['winch_2', 'winch_1'], ('effort',), 'x').write(stamp, (7.0,
+                                                                                        8.0))
+    a, b, c, d = (wire.read_joint_state(data) for data in (first, again, other, framed))
+    assert b.name is a.name and b.effort == (3.0, 4.0)
+    assert c.name == ('winch_2', 'winch_1') and c.effort == (5.0, 6.0)
+    assert d.header.frame_id == 'x' and d.name == ('winch_2', 'winch_1')
+    assert conversions.motor_voltages(c, ['winch_1', 'winch_2']).tolist() == [6.0, 5.0]
