@@ -80,14 +80,10 @@ def disturbance_force(msg: WrenchStamped, world_frame: str) -> np.ndarray:
     return force
 
 
-def point_stamped(position: np.ndarray, frame_id: str, stamp: Time,
-                  reuse: PointStamped | None = None) -> PointStamped:
-    """``PointStamped`` of a position [m] (``reuse``: as for :func:`joint_state_msg`)."""
-    msg = reuse if reuse is not None else PointStamped(header=Header(frame_id=frame_id))
-    msg.header.stamp = stamp
-    point = msg.point
-    point.x, point.y, point.z = (float(c) for c in position)
-    return msg
+def point_stamped(position: np.ndarray, frame_id: str, stamp: Time) -> PointStamped:
+    """``PointStamped`` of a position [m]."""
+    x, y, z = (float(c) for c in position)
+    return PointStamped(header=Header(stamp=stamp, frame_id=frame_id), point=Point(x=x, y=y, z=z))
 
 
 def carrier_setpoint_msg(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
@@ -191,18 +187,11 @@ def winch_setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]
 
 
 def joint_state_msg(names: Sequence[str], stamp: Time, position: np.ndarray | None = None,
-                    velocity: np.ndarray | None = None, effort: np.ndarray | None = None,
-                    reuse: JointState | None = None) -> JointState:
-    """A named, stamped ``JointState``; fields left out stay empty.
-
-    :param reuse: a message this function made for the same names and fields, overwritten
-        instead of building a new one (publish serialises at once: a 500 Hz publisher keeps one).
-    """
-    if reuse is not None:
-        msg = reuse
-        msg.header.stamp = stamp
-    else:
-        msg = JointState(header=Header(stamp=stamp), name=list(names))
+                    velocity: np.ndarray | None = None, effort: np.ndarray | None = None
+                    ) -> JointState:
+    """A named, stamped ``JointState``; fields left out stay empty (the loop nodes write theirs
+    as bytes: :class:`ccpr_ros.wire.JointStateWriter`)."""
+    msg = JointState(header=Header(stamp=stamp), name=list(names))
     if position is not None:
         msg.position = doubles(position)
     if velocity is not None:

@@ -347,3 +347,21 @@ class MultiDOFJointTrajectoryWriter:
         args[self._velocity.start:self._velocity.start + 3] = velocity
         args[self._acceleration.start:self._acceleration.start + 3] = acceleration
         return self._struct.pack(*args)
+
+
+class PointStampedWriter:
+    """Serialized ``geometry_msgs/PointStamped`` in a fixed frame."""
+
+    def __init__(self, frame_id: str) -> None:
+        layout = _Layout()
+        self._stamp = layout.stamp()
+        layout.string(frame_id)
+        self._point = layout.slot(3, 'd', 8)
+        self._args = layout.args
+        self._struct = layout.struct()
+
+    def write(self, stamp, point: Sequence[float]) -> bytes:
+        args = self._args.copy()
+        args[self._stamp] = _stamp_args(stamp)
+        args[self._point] = point
+        return self._struct.pack(*args)

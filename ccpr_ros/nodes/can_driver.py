@@ -97,6 +97,8 @@ class CanDriverNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
         # The loop topics travel as bytes (ccpr_ros.wire), as between sim_plant and the controller.
         self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
+        self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
+        self._position_writer = wire.PointStampedWriter(rig.world_frame)
         self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
                                  raw=True)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
@@ -209,11 +211,10 @@ class CanDriverNode(Node):
                                                          feedback.theta_dot, feedback.torque))
         if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
             lengths, rates, tensions = cable_estimate(feedback, rig)
-            self._cable_pub.publish(conversions.joint_state_msg(rig.cables, stamp, lengths,
-                                                                rates, tensions))
+            self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates, tensions))
         fk = self._master.carrier_position()
         if fk is not None:
-            self._position_pub.publish(conversions.point_stamped(fk[0], rig.world_frame, stamp))
+            self._position_pub.publish(self._position_writer.write(stamp, fk[0]))
 
     def _report_faults(self) -> None:
         new = [f for f in self._master.faults

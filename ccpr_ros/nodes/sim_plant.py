@@ -112,7 +112,6 @@ class SimPlantNode(Node):
         self._ticks_done = 0  # control periods stepped since _wall_start (timer mode)
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
-        self._out: dict[str, Any] = {}  # state messages, reused at every tick
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
         self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
@@ -123,6 +122,8 @@ class SimPlantNode(Node):
         # The loop topics travel as bytes (ccpr_ros.wire): rclpy's message conversion costs more
         # than the plant step.
         self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
+        self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
+        self._position_writer = wire.PointStampedWriter(rig.world_frame)
         self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
                                  raw=True)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
@@ -300,17 +301,12 @@ class SimPlantNode(Node):
         self._published_stamp = conversions.nanoseconds(stamp)
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp))
-        out = self._out
         self._joint_pub.publish(self._joint_writer.write(stamp, state.theta, state.theta_dot,
                                                          state.winch_torque))
         if self._cable_pub.get_subscription_count() > 0:  # 2 us to ask, ~60 us to build and send
             lengths, rates, tensions = cable_readout(state, rig, self._model)
-            out['cables'] = conversions.joint_state_msg(rig.cables, stamp, lengths, rates,
-                                                        tensions, reuse=out.get('cables'))
-            self._cable_pub.publish(out['cables'])
-        out['position'] = conversions.point_stamped(state.position, rig.world_frame, stamp,
-                                                    reuse=out.get('position'))
-        self._position_pub.publish(out['position'])
+            self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates, tensions))
+        self._position_pub.publish(self._position_writer.write(stamp, state.position))
 
     def _publish_markers(self) -> None:
         _, _, tensions = cable_readout(self._state, self._rig, self._model)

@@ -151,6 +151,10 @@ def test_rclpy_reads_what_the_writers_wrote(seed):
                                      accelerations=arrays[2].tolist())])
 
     p, v, a = (np.array(_values(rng, 3)) for _ in range(3))
+    data = wire.PointStampedWriter(header.frame_id).write(header.stamp, p)
+    assert deserialize_message(data, PointStamped) == PointStamped(
+        header=header, point=Point(x=p[0], y=p[1], z=p[2]))
+
     joint = _text(rng)
     data = wire.MultiDOFJointTrajectoryWriter(joint, header.frame_id).write(header.stamp, p, v, a)
     want = conversions.carrier_setpoint_msg(p, v, a, header.frame_id, header.stamp)
