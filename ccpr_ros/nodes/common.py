@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
+import threading
+import time
+import traceback
 from typing import Callable, Sequence
 
 import rclpy
@@ -30,6 +34,55 @@ DEFAULT_EXECUTOR = 'events'
 _SPIN_TIMEOUT = 0.1  # [s] longest time between two looks at the stop flag
 #: exit code of a node that refused its parameters.
 EXIT_BAD_CONFIG = 2
+
+
+class LoopThread:
+    """Call ``tick()`` at each deadline of an absolute grid, in a thread of its own.
+
+    For the control-rate loops. An rclpy timer at 500 Hz costs three times the CPU of a thread
+    that sleeps to its deadline (measured with EventsExecutor: 6 % against 2 % of a core) and
+    fires late (474-480 ticks/s instead of 500); and a deadline grid does not drift. The
+    executor thread keeps the subscriptions, services and parameters.
+
+    :param deadline: the monotonic time [s] of the next tick, given the number of ticks done;
+        by default the grid ``start + (ticks + 1) period``.
+    """
+
+    def __init__(self, node: Node, name: str, period: float, tick: Callable[[], None],
+                 deadline: Callable[[int], float] | None = None) -> None:
+        self._node, self._period, self._tick = node, period, tick
+        self._deadline = deadline or (lambda ticks: self.start_time + (ticks + 1) * period)
+        self.start_time = 0.0
+        self.error = ''  # why the loop died, for diagnostics; '' while it runs
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+
+    def start(self) -> None:
+        self.start_time = time.monotonic()
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        # A woken loop thread waits for the GIL while the executor thread runs Python, at worst
+        # a whole switch interval (5 ms by default: 2.5 periods at 500 Hz).
+        sys.setswitchinterval(min(sys.getswitchinterval(), self._period / 4.0))
+        ticks = 0
+        try:
+            while not self._stop.is_set():
+                delay = self._deadline(ticks) - time.monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+                self._tick()
+                ticks += 1
+        except Exception as exc:  # noqa: BLE001 (a dead loop must say why, in diagnostics too)
+            self.error = f'{type(exc).__name__}: {exc}'
+            if not self._stop.is_set():
+                self._node.get_logger().fatal(f'{self._thread.name} died: '
+                                              f'{traceback.format_exc()}')
 
 
 def request_realtime(node: Node, priority: int) -> bool:

@@ -36,10 +36,7 @@ it is dropped and counted. ``~/reset_faults`` (std_srvs/Trigger) clears the drop
 
 from __future__ import annotations
 
-import sys
-import threading
 import time
-import traceback
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -58,7 +55,7 @@ from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import sim_plant_settings
 from ccpr_ros.core.plants import make_plant, warm_up
 from ccpr_ros.core.sim_readout import cable_readout
-from ccpr_ros.nodes.common import run
+from ccpr_ros.nodes.common import LoopThread, run
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -109,7 +106,7 @@ class SimPlantNode(Node):
         self._late_answers = 0  # lockstep: commands answering an older state (not stepped)
         self._monitor = LoopMonitor(self._period / settings.real_time_factor)
         self._wall_start = time.monotonic()
-        self._ticks_done = 0  # control periods stepped since _wall_start (timer mode)
+        self._ticks_done = 0  # control periods stepped since _wall_start (real-time loop)
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
@@ -130,15 +127,17 @@ class SimPlantNode(Node):
                                  qos.STATE_SUB)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
-        self._loop_stop = threading.Event()
-        self._loop_thread: threading.Thread | None = None
-        self._loop_error = ''
+        self._loop: LoopThread | None = None
         if settings.lockstep:
             self._timer = self.create_timer(settings.command_timeout / 4.0, self._on_kick,
                                             clock=self._steady)
         else:
-            self._loop_thread = threading.Thread(target=self._run_loop, daemon=True,
-                                                 name='sim_plant loop')
+            # The deadlines are _on_tick's own grid, so that a wake-up a little late still finds
+            # exactly one period due (a grid of its own would make late/early pairs step 2, 0).
+            self._loop = LoopThread(
+                self, 'sim_plant loop', self._monitor_period(), self._on_tick,
+                deadline=lambda _: self._wall_start
+                + (self._ticks_done + 1) * self._monitor_period())
         self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
                                                 self._publish_markers, clock=self._steady)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
@@ -149,8 +148,9 @@ class SimPlantNode(Node):
             f"{', publishing /clock' if self._clock_pub else ''}, "
             f"{'enabled' if self._enabled else 'disabled'}")
         self._publish_state()
-        if self._loop_thread is not None:
-            self._loop_thread.start()
+        if self._loop is not None:
+            self._wall_start, self._ticks_done = time.monotonic(), 0
+            self._loop.start()
 
     # -- inputs --------------------------------------------------------------------------------
 
@@ -238,26 +238,6 @@ class SimPlantNode(Node):
             return np.zeros(len(self._rig.joints))
         return self._u
 
-    def _run_loop(self) -> None:
-        """The real-time loop thread: sleep to each deadline of the grid, then tick."""
-        period = self._monitor_period()
-        # The deadlines are _on_tick's own grid, so that a wake-up a little late still finds
-        # exactly one period due (a grid of its own would make late/early pairs step 2 and 0).
-        self._wall_start, self._ticks_done = time.monotonic(), 0
-        # A woken loop thread waits for the GIL while the executor thread runs Python, at worst
-        # a whole switch interval (5 ms by default: 2.5 periods at 500 Hz).
-        sys.setswitchinterval(min(sys.getswitchinterval(), period / 4.0))
-        try:
-            while not self._loop_stop.is_set():
-                delay = self._wall_start + (self._ticks_done + 1) * period - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
-                self._on_tick()
-        except Exception as exc:  # noqa: BLE001 (a dead loop must say why, in diagnostics too)
-            self._loop_error = f'{type(exc).__name__}: {exc}'
-            if not self._loop_stop.is_set():
-                self.get_logger().fatal(f'simulation loop died: {traceback.format_exc()}')
-
     def _on_tick(self) -> None:
         # Physics does not wait for a late wake-up: step every period that has come due (the
         # voltage held over them, as a late controller would leave it), then publish once.
@@ -323,14 +303,13 @@ class SimPlantNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the loop thread before the publishers go."""
-        self._loop_stop.set()
-        if self._loop_thread is not None and self._loop_thread.is_alive():
-            self._loop_thread.join(timeout=2.0)
+        if self._loop is not None:
+            self._loop.stop()
         super().destroy_node()
 
     def _statuses(self):
-        if self._loop_error:
-            yield 'simulation loop', diagnostics.ERROR, f'died: {self._loop_error}', {}
+        if self._loop is not None and self._loop.error:
+            yield 'simulation loop', diagnostics.ERROR, f'died: {self._loop.error}', {}
             return
         stats = self._monitor.take()
         wall = time.monotonic() - self._wall_start

@@ -21,6 +21,7 @@ and holds. The ``trajectory.*`` limits may change live (a plan under way is re-p
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -42,7 +43,7 @@ from ccpr_ros.core.goal_check import goal_rejection
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
-from ccpr_ros.nodes.common import run
+from ccpr_ros.nodes.common import LoopThread, run
 
 NAME = 'trajectory_generator'
 _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
@@ -73,6 +74,9 @@ class TrajectoryGeneratorNode(Node):
         self._measured_time: int | None = None  # [ns] node clock at the last carrier_position
         self._last_replan: int | None = None  # [ns]
         self._replans = 0
+        # The real-time loop thread ticks the planner; goals, stop and parameters change it
+        # from the executor thread (re-entrant: a pending goal is taken while starting).
+        self._lock = threading.RLock()
 
         # The 500 Hz topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
         self._setpoint_writer = wire.MultiDOFJointTrajectoryWriter(conversions.CARRIER_JOINT,
@@ -90,13 +94,16 @@ class TrajectoryGeneratorNode(Node):
         if self.get_parameter('use_sim_time').value:
             # Under sim time every /clock sample is a tick: rclpy's sim-time timers fire late
             # and coarsely (measured: 50-360 Hz instead of 500 with real_time_factor 2).
-            self._timer = None
+            self._loop = None
             self.create_subscription(ClockMsg, '/clock', self._on_clock, qos.LOOP_SUB)
         else:
-            self._timer = self.create_timer(self._rig.control.period, self._on_tick)
+            self._loop = LoopThread(self, 'trajectory_generator loop', self._rig.control.period,
+                                    self._on_tick)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
+        if self._loop is not None:
+            self._loop.start()
 
     # -- where the carrier is -----------------------------------------------------------------
 
@@ -125,17 +132,18 @@ class TrajectoryGeneratorNode(Node):
             self._start_at(fk.position, 'forward kinematics of joint_states')
 
     def _start_at(self, p: np.ndarray, source: str) -> None:
-        if self._planner is not None:
-            return
-        self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
-        # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
-        self.destroy_subscription(self._joint_states_sub)
-        self._state = 'holding'
-        self.get_logger().info(f'carrier at {np.round(p, 4).tolist()} ({source}): holding')
-        self._publish_status(diagnostics.OK, f'holding at {np.round(p, 4).tolist()}')
-        if self._pending is not None:
-            pending, self._pending = self._pending, None
-            self._on_goal(pending)
+        with self._lock:
+            if self._planner is not None:
+                return
+            self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
+            # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
+            self.destroy_subscription(self._joint_states_sub)
+            self._state = 'holding'
+            self.get_logger().info(f'carrier at {np.round(p, 4).tolist()} ({source}): holding')
+            self._publish_status(diagnostics.OK, f'holding at {np.round(p, 4).tolist()}')
+            if self._pending is not None:
+                pending, self._pending = self._pending, None
+                self._on_goal(pending)
 
     # -- goals ----------------------------------------------------------------------------------
 
@@ -145,23 +153,25 @@ class TrajectoryGeneratorNode(Node):
         if reason is not None:
             self._reject(msg, reason)
             return
-        if self._planner is None:
-            self._pending = msg
-            self.get_logger().info(f'goal {p.tolist()} waits until the carrier position is known')
-            return
-        try:
-            duration = self._planner.set_target(p)
-        except TrajectoryError as exc:
-            self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
-            return
-        self._goal, self._goal_msg = p, msg
-        self._accepted += 1
-        self._last_goal_rejected = False
-        self._state = 'accepted'
-        self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
-        self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
-                             duration=duration)
-        self._publish_path()
+        with self._lock:
+            if self._planner is None:
+                self._pending = msg
+                self.get_logger().info(f'goal {p.tolist()} waits until the carrier position is '
+                                       'known')
+                return
+            try:
+                duration = self._planner.set_target(p)
+            except TrajectoryError as exc:
+                self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
+                return
+            self._goal, self._goal_msg = p, msg
+            self._accepted += 1
+            self._last_goal_rejected = False
+            self._state = 'accepted'
+            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+            self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
+                                 duration=duration)
+            self._publish_path()
 
     def _reject(self, msg: PointStamped, reason: str) -> None:
         self._rejected += 1
@@ -171,19 +181,20 @@ class TrajectoryGeneratorNode(Node):
         self._publish_status(diagnostics.ERROR, f'rejected: {reason}', goal=msg, state='rejected')
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if self._planner is None:
-            response.success = False
-            response.message = 'carrier position unknown: nothing to stop'
+        with self._lock:
+            if self._planner is None:
+                response.success = False
+                response.message = 'carrier position unknown: nothing to stop'
+                return response
+            duration = self._planner.stop()
+            self._goal = None
+            self._state = 'stopping' if duration > 0.0 else 'stopped'
+            response.success = True
+            response.message = f'stopping within the limits in {duration:.3f} s, then holding'
+            self.get_logger().info(response.message)
+            self._publish_status(diagnostics.OK, response.message, duration=duration)
+            self._publish_path()
             return response
-        duration = self._planner.stop()
-        self._goal = None
-        self._state = 'stopping' if duration > 0.0 else 'stopped'
-        response.success = True
-        response.message = f'stopping within the limits in {duration:.3f} s, then holding'
-        self.get_logger().info(response.message)
-        self._publish_status(diagnostics.OK, response.message, duration=duration)
-        self._publish_path()
-        return response
 
     # -- the reference ----------------------------------------------------------------------------
 
@@ -194,33 +205,34 @@ class TrajectoryGeneratorNode(Node):
             self._on_tick(Time(nanoseconds=t, clock_type=ClockType.ROS_TIME))
 
     def _on_tick(self, now: Time | None = None) -> None:
-        if self._planner is None:
-            return
-        now = now if now is not None else self.get_clock().now()
-        # A late timer (a loaded host, or /clock jumping by several periods under
-        # use_sim_time) would otherwise slow the reference down: advance by the time elapsed.
-        periods = 1
-        if self._last_tick is not None:
-            periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
-                                    / self._rig.control.period), 1), _MAX_CATCH_UP)
-        self._last_tick = now.nanoseconds
-        self._restart_if_left_behind(now.nanoseconds)
-        for _ in range(periods):
-            ref = self._planner.update()
-        self._setpoint_pub.publish(self._setpoint_writer.write(
-            wire.Time(*divmod(now.nanoseconds, 1_000_000_000)), ref.position, ref.velocity,
-            ref.acceleration))
-        self._monitor.tick(now.nanoseconds * 1e-9)
-        if not ref.done:
-            return
-        if self._state == 'accepted':
-            self._state = 'reached'
-            self.get_logger().info(f'goal {np.round(self._goal, 4).tolist()} reached')
-            self._publish_status(diagnostics.OK, f'reached {np.round(self._goal, 4).tolist()}')
-        elif self._state == 'stopping':
-            self._state = 'stopped'
-            self._publish_status(diagnostics.OK,
-                                 f'stopped at {np.round(ref.position, 4).tolist()}')
+        with self._lock:
+            if self._planner is None:
+                return
+            now = now if now is not None else self.get_clock().now()
+            # A late timer (a loaded host, or /clock jumping by several periods under
+            # use_sim_time) would otherwise slow the reference down: advance by the time elapsed.
+            periods = 1
+            if self._last_tick is not None:
+                periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
+                                        / self._rig.control.period), 1), _MAX_CATCH_UP)
+            self._last_tick = now.nanoseconds
+            self._restart_if_left_behind(now.nanoseconds)
+            for _ in range(periods):
+                ref = self._planner.update()
+            self._setpoint_pub.publish(self._setpoint_writer.write(
+                wire.Time(*divmod(now.nanoseconds, 1_000_000_000)), ref.position, ref.velocity,
+                ref.acceleration))
+            self._monitor.tick(now.nanoseconds * 1e-9)
+            if not ref.done:
+                return
+            if self._state == 'accepted':
+                self._state = 'reached'
+                self.get_logger().info(f'goal {np.round(self._goal, 4).tolist()} reached')
+                self._publish_status(diagnostics.OK, f'reached {np.round(self._goal, 4).tolist()}')
+            elif self._state == 'stopping':
+                self._state = 'stopped'
+                self._publish_status(diagnostics.OK,
+                                     f'stopped at {np.round(ref.position, 4).tolist()}')
 
     def _restart_if_left_behind(self, now: int) -> None:
         """Restart the plan from the measured carrier when the loop has let it fall far behind.
@@ -274,25 +286,33 @@ class TrajectoryGeneratorNode(Node):
     def _on_set_parameters(self, parameters):
         try:
             rig = params.live_rig_update(self._rig, parameters)
-            if self._planner is not None and rig.trajectory != self._rig.trajectory:
-                self._planner.set_limits(rig.trajectory)
+            with self._lock:
+                if self._planner is not None and rig.trajectory != self._rig.trajectory:
+                    self._planner.set_limits(rig.trajectory)
         except (ConfigError, TrajectoryError) as exc:
             return params.refuse(str(exc))
         self._rig = rig
         return params.accept()
 
+    def destroy_node(self) -> None:
+        """Stop the loop thread before the publishers go."""
+        if self._loop is not None:
+            self._loop.stop()
+        super().destroy_node()
+
     def _statuses(self):
-        stats = self._monitor.take()
-        if self._planner is None:
+        with self._lock:  # a consistent picture of what the loop thread steps
+            stats = self._monitor.take()
+            ref = self._planner.state if self._planner is not None else None
+            time_to_go = self._planner.time_to_go if self._planner is not None else 0.0
+        if ref is None:
             level, message = diagnostics.WARN, 'waiting for carrier_position or joint_states'
         else:
             level, message = diagnostics.OK, self._state
         values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
-        if self._planner is not None:
-            ref = self._planner.state
+        if ref is not None:
             values.update({'reference [m]': ref.position, 'speed [m/s]':
-                           float(np.linalg.norm(ref.velocity)),
-                           'time to go [s]': self._planner.time_to_go})
+                           float(np.linalg.norm(ref.velocity)), 'time to go [s]': time_to_go})
             if self._measured is not None:
                 values['tracking error [m]'] = float(np.linalg.norm(ref.position
                                                                     - self._measured))
@@ -302,7 +322,6 @@ class TrajectoryGeneratorNode(Node):
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
                {'accepted': self._accepted, 'rejected': self._rejected,
                 'restarts from the carrier': self._replans})
-
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``trajectory_generator``."""
