@@ -82,16 +82,17 @@ def winch_reference(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Rig
     since ``du_i/dt = (v - u_i (u_i . v)) / l_i``,
     ``theta_ddot_i = (u_i . a + (|v|^2 - (u_i . v)^2) / l_i) / R``.
     """
+    # Elementwise products and sums rather than einsum: on one (4, 3) sample, at 500 Hz,
+    # einsum's subscript parsing costs more than the arithmetic.
     d = rope_vectors(p, rig.anchors)
-    length = np.sqrt(np.einsum('...ij,...ij->...i', d, d))
-    u = d / np.maximum(length, _MIN_LENGTH)[..., None]
-    v = np.asarray(v, dtype=float)
-    along = np.einsum('...ij,...j->...i', u, v)
-    speed2 = np.einsum('...j,...j->...', v, v)[..., None]
-    curvature = (speed2 - along * along) / np.maximum(length, _MIN_LENGTH)
+    v = np.asarray(v, dtype=float)[..., None, :]
+    a = np.asarray(a, dtype=float)[..., None, :]
+    length = np.sqrt((d * d).sum(axis=-1))
+    safe = np.maximum(length, _MIN_LENGTH)
+    along = (d * v).sum(axis=-1) / safe  # u_i . v
+    curvature = ((v * v).sum(axis=-1) - along * along) / safe
     r = rig.winch_radius
-    return (length / r, along / r,
-            (np.einsum('...ij,...j->...i', u, np.asarray(a, dtype=float)) + curvature) / r)
+    return length / r, along / r, ((d * a).sum(axis=-1) / safe + curvature) / r
 
 
 @dataclasses.dataclass(frozen=True)

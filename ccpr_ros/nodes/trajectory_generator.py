@@ -50,6 +50,7 @@ _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not lo
 _MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
 _REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
 _FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
+_REPLAN_CHECK = 0.02  # [s] between two looks at how far the reference is from the carrier
 
 
 class TrajectoryGeneratorNode(Node):
@@ -63,7 +64,7 @@ class TrajectoryGeneratorNode(Node):
         self._pending: PointStamped | None = None
         self._goal: np.ndarray | None = None
         self._goal_msg: PointStamped | None = None
-        self._measured: np.ndarray | None = None
+        self._position_data: bytes | None = None  # the last carrier_position, serialized
         self._state = 'waiting'
         self._accepted = 0
         self._rejected = 0
@@ -73,6 +74,7 @@ class TrajectoryGeneratorNode(Node):
         self._last_tick: int | None = None  # [ns] node clock at the last tick
         self._measured_time: int | None = None  # [ns] node clock at the last carrier_position
         self._last_replan: int | None = None  # [ns]
+        self._last_check: int | None = None  # [ns] the last look at how far the carrier lags
         self._replans = 0
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
         # from the executor thread (re-entrant: a pending goal is taken while starting).
@@ -108,16 +110,26 @@ class TrajectoryGeneratorNode(Node):
     # -- where the carrier is -----------------------------------------------------------------
 
     def _on_position(self, data: bytes) -> None:
+        # 500 Hz, and only read at the (slower) restart checks: keep the bytes, decode then.
+        self._position_data = data
+        self._measured_time = self.get_clock().now().nanoseconds
+        if self._planner is None:
+            p = self._measured()
+            if p is not None:
+                self._start_at(p, 'carrier_position')
+
+    def _measured(self) -> np.ndarray | None:
+        """The last carrier_position [m], or None (none yet, another frame, not finite)."""
+        if self._position_data is None:
+            return None
         try:
-            msg = wire.read_point_stamped(data)
+            msg = wire.read_point_stamped(self._position_data)
         except conversions.MessageError:
-            return
+            return None
         p = conversions.vector(msg.point)
         if msg.header.frame_id not in ('', self._rig.world_frame) or not np.isfinite(p).all():
-            return
-        self._measured = p
-        self._measured_time = self.get_clock().now().nanoseconds
-        self._start_at(p, 'carrier_position')
+            return None
+        return p
 
     def _on_joint_states(self, msg: JointState) -> None:
         if self._planner is not None:
@@ -243,23 +255,31 @@ class TrajectoryGeneratorNode(Node):
         resumed motion within the limits.
         """
         limit = self._settings.replan_error
-        if limit == 0.0 or self._measured is None or (now - self._measured_time) * 1e-9 > _FRESH:
+        if limit == 0.0 or self._measured_time is None \
+                or (now - self._measured_time) * 1e-9 > _FRESH:
             return
+        # Look every _REPLAN_CHECK, not every tick: restarts are _REPLAN_HOLDOFF apart anyway.
+        if self._last_check is not None and (now - self._last_check) * 1e-9 < _REPLAN_CHECK:
+            return
+        self._last_check = now
         if self._last_replan is not None and (now - self._last_replan) * 1e-9 < _REPLAN_HOLDOFF:
             return
-        error = float(np.linalg.norm(self._planner.state.position - self._measured))
+        measured = self._measured()
+        if measured is None:
+            return
+        error = float(np.linalg.norm(self._planner.state.position - measured))
         if error <= limit:
             return
         self._last_replan = now
         self._replans += 1
-        self._planner.reset(self._measured)
+        self._planner.reset(measured)
         goal = self._goal if self._state in ('accepted', 'reached') else None
         if goal is not None:
             self._planner.set_target(goal)
             self._state = 'accepted'  # 'reached' is announced again on arrival
         self.get_logger().warning(
             f'reference {error:.3f} m from the carrier (replan_error {limit} m): restarting the '
-            f'plan from {np.round(self._measured, 4).tolist()}'
+            f'plan from {np.round(measured, 4).tolist()}'
             + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'),
             throttle_duration_sec=1.0)
 
@@ -313,9 +333,9 @@ class TrajectoryGeneratorNode(Node):
         if ref is not None:
             values.update({'reference [m]': ref.position, 'speed [m/s]':
                            float(np.linalg.norm(ref.velocity)), 'time to go [s]': time_to_go})
-            if self._measured is not None:
-                values['tracking error [m]'] = float(np.linalg.norm(ref.position
-                                                                    - self._measured))
+            measured = self._measured()
+            if measured is not None:
+                values['tracking error [m]'] = float(np.linalg.norm(ref.position - measured))
         yield 'reference', level, message, values
         goal_level = diagnostics.WARN if self._last_goal_rejected else diagnostics.OK
         yield ('goals', goal_level,
