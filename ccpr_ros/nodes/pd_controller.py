@@ -130,7 +130,7 @@ class PdControllerNode(Node):
         except conversions.MessageError as exc:
             self._drop('joint_states', exc)
             return
-        self._last_state_time = self.get_clock().now().nanoseconds
+        now = self._last_state_time = self.get_clock().now().nanoseconds
         if self._state_stale:
             self._state_stale = False
             self.get_logger().info('joint_states resumed: commanding again')
@@ -153,7 +153,7 @@ class PdControllerNode(Node):
             self._pending = (msg, theta, theta_dot, since)
             self._sync_waits += 1
             return
-        self._answer(msg, theta, theta_dot)
+        self._answer(msg, theta, theta_dot, now)
 
     def _on_sync_timer(self) -> None:
         if self._pending is None or time.monotonic() - self._pending[3] \
@@ -169,8 +169,11 @@ class PdControllerNode(Node):
             throttle_duration_sec=1.0)
         self._answer(*pending[:3])
 
-    def _answer(self, msg: wire.JointState, theta: np.ndarray, theta_dot: np.ndarray) -> None:
-        now = self.get_clock().now().nanoseconds
+    def _answer(self, msg: wire.JointState, theta: np.ndarray, theta_dot: np.ndarray,
+                now: int | None = None) -> None:
+        """Command for the state ``msg``; ``now`` [ns]: the node clock, if just read."""
+        if now is None:
+            now = self.get_clock().now().nanoseconds
         theta_ref, rate_ref, accel_ref = self._reference(now, theta)
         feedforward = None
         if self._controller.use_feedforward:
