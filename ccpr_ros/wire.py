@@ -259,109 +259,104 @@ class _Layout:
         return struct.Struct(''.join(self._fmt))
 
 
-def _stamp_args(stamp) -> tuple[int, int]:
-    """``(sec, nanosec)`` of a ``builtin_interfaces/Time`` (or a :class:`Time`)."""
-    return stamp.sec, stamp.nanosec
+class _Writer:
+    """A message that starts with a ``std_msgs/Header``; subclasses lay out the rest, keeping
+    in ``_slots`` the slices :meth:`_write` fills with the values of one message, in order."""
+
+    def __init__(self, frame_id: str) -> None:
+        self._layout = _Layout()
+        self._stamp = self._layout.stamp()
+        self._layout.string(frame_id)
+        self._slots: list[slice] = []
+
+    def _done(self) -> None:
+        self._args = self._layout.args
+        self._struct = self._layout.struct()
+        del self._layout
+
+    def _write(self, stamp, values) -> bytes:
+        """``stamp``: a ``builtin_interfaces/Time`` or a :class:`Time`."""
+        args = self._args.copy()
+        args[self._stamp] = stamp.sec, stamp.nanosec
+        for slot, value in zip(self._slots, values):
+            args[slot] = value
+        return self._struct.pack(*args)
 
 
-class JointStateWriter:
+class JointStateWriter(_Writer):
     """Serialized ``sensor_msgs/JointState`` for fixed joint names and fields (empty ones left
     out, as :func:`ccpr_ros.conversions.joint_state_msg` does)."""
 
     def __init__(self, names: Sequence[str], fields: Sequence[str], frame_id: str = '') -> None:
-        unknown = set(fields) - {'position', 'velocity', 'effort'}
+        all_fields = ('position', 'velocity', 'effort')
+        unknown = set(fields) - set(all_fields)
         if unknown:
             raise ValueError(f'JointState has no fields {sorted(unknown)}')
-        layout = _Layout()
-        self._stamp = layout.stamp()
-        layout.string(frame_id)
-        layout.strings(names)
-        self._slots = [layout.double_sequence(len(names) if f in fields else 0)
-                       for f in ('position', 'velocity', 'effort')]
-        self._fields = [('position', 'velocity', 'effort').index(f) for f in fields]
-        self._args = layout.args
-        self._struct = layout.struct()
+        super().__init__(frame_id)
+        self._layout.strings(names)
+        slots = {f: self._layout.double_sequence(len(names) if f in fields else 0)
+                 for f in all_fields}
+        self._slots = [slots[f] for f in fields]
+        self._done()
 
     def write(self, stamp, *values: Sequence[float]) -> bytes:
         """The message with ``stamp`` and one array per field given to the constructor."""
-        args = self._args.copy()
-        args[self._stamp] = _stamp_args(stamp)
-        for field, array in zip(self._fields, values):
-            args[self._slots[field]] = array
-        return self._struct.pack(*args)
+        return self._write(stamp, values)
 
 
-class JointTrajectoryWriter:
+class JointTrajectoryWriter(_Writer):
     """Serialized ``trajectory_msgs/JointTrajectory`` with one point (positions, velocities,
     accelerations; no effort; ``time_from_start`` 0), as ``winch_setpoint`` carries."""
 
     def __init__(self, names: Sequence[str], frame_id: str = '') -> None:
-        layout = _Layout()
-        self._stamp = layout.stamp()
-        layout.string(frame_id)
+        super().__init__(frame_id)
+        layout = self._layout
         layout.strings(names)
-        layout.u32(1)
+        layout.u32(1)  # points
         self._slots = [layout.double_sequence(len(names)) for _ in range(3)]
         layout.double_sequence(0)  # effort
-        layout.slot(2, 'i', 4)  # time_from_start, always 0
-        self._args = layout.args
-        self._struct = layout.struct()
+        layout.slot(2, 'i', 4)  # time_from_start
+        self._done()
 
     def write(self, stamp, positions: Sequence[float], velocities: Sequence[float],
               accelerations: Sequence[float]) -> bytes:
-        args = self._args.copy()
-        args[self._stamp] = _stamp_args(stamp)
-        for slot, values in zip(self._slots, (positions, velocities, accelerations)):
-            args[slot] = values
-        return self._struct.pack(*args)
+        return self._write(stamp, (positions, velocities, accelerations))
 
 
-class MultiDOFJointTrajectoryWriter:
+class MultiDOFJointTrajectoryWriter(_Writer):
     """Serialized ``trajectory_msgs/MultiDOFJointTrajectory`` with one joint and one point: the
     translation, linear velocity and linear acceleration given, rotation identity, angular
     parts 0, ``time_from_start`` 0 (the shape of ``carrier_setpoint``)."""
 
     def __init__(self, joint: str, frame_id: str) -> None:
-        layout = _Layout()
-        self._stamp = layout.stamp()
-        layout.string(frame_id)
+        super().__init__(frame_id)
+        layout = self._layout
         layout.strings([joint])
         layout.u32(1)  # points
         layout.u32(1)  # transforms
-        self._translation = layout.slot(3, 'd', 8)
-        rotation = layout.slot(4, 'd', 8)
+        translation = layout.slot(3, 'd', 8)
+        layout.args[layout.slot(4, 'd', 8)] = (0.0, 0.0, 0.0, 1.0)  # rotation
         layout.u32(1)  # velocities
-        self._velocity = layout.slot(6, 'd', 8)
+        velocity = layout.slot(6, 'd', 8)  # linear, then angular (0)
         layout.u32(1)  # accelerations
-        self._acceleration = layout.slot(6, 'd', 8)
+        acceleration = layout.slot(6, 'd', 8)
         layout.slot(2, 'i', 4)  # time_from_start
-        layout.args[rotation] = (0.0, 0.0, 0.0, 1.0)
-        self._args = layout.args
-        self._struct = layout.struct()
+        self._slots = [translation, slice(velocity.start, velocity.start + 3),
+                       slice(acceleration.start, acceleration.start + 3)]
+        self._done()
 
     def write(self, stamp, position: Sequence[float], velocity: Sequence[float],
               acceleration: Sequence[float]) -> bytes:
-        args = self._args.copy()
-        args[self._stamp] = _stamp_args(stamp)
-        args[self._translation] = position
-        args[self._velocity.start:self._velocity.start + 3] = velocity
-        args[self._acceleration.start:self._acceleration.start + 3] = acceleration
-        return self._struct.pack(*args)
+        return self._write(stamp, (position, velocity, acceleration))
 
 
-class PointStampedWriter:
+class PointStampedWriter(_Writer):
     """Serialized ``geometry_msgs/PointStamped`` in a fixed frame."""
 
     def __init__(self, frame_id: str) -> None:
-        layout = _Layout()
-        self._stamp = layout.stamp()
-        layout.string(frame_id)
-        self._point = layout.slot(3, 'd', 8)
-        self._args = layout.args
-        self._struct = layout.struct()
+        super().__init__(frame_id)
+        self._slots = [self._layout.slot(3, 'd', 8)]
+        self._done()
 
     def write(self, stamp, point: Sequence[float]) -> bytes:
-        args = self._args.copy()
-        args[self._stamp] = _stamp_args(stamp)
-        args[self._point] = point
-        return self._struct.pack(*args)
+        return self._write(stamp, (point,))
