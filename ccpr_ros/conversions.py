@@ -11,6 +11,7 @@ tuples with the same field names), which is how the control-loop nodes receive t
 from __future__ import annotations
 
 import array
+import math
 from typing import Sequence
 
 from builtin_interfaces.msg import Duration, Time
@@ -119,12 +120,14 @@ def carrier_setpoint_from_msg(msg: MultiDOFJointTrajectory,
         raise MessageError(f'carrier_setpoint must hold one point with one transform, got '
                            f'{len(msg.points)} points')
     point = msg.points[0]
-    p = vector(point.transforms[0].translation)
-    v = vector(point.velocities[0].linear) if point.velocities else np.zeros(3)
-    a = vector(point.accelerations[0].linear) if point.accelerations else np.zeros(3)
-    if not (np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(a).all()):
-        raise MessageError(f'carrier_setpoint is not finite: p={p.tolist()}, v={v.tolist()}, '
-                           f'a={a.tolist()}')
+    numbers = [c for vec in (point.transforms[0].translation,
+                             point.velocities[0].linear if point.velocities else None,
+                             point.accelerations[0].linear if point.accelerations else None)
+               for c in ((vec.x, vec.y, vec.z) if vec is not None else (0.0, 0.0, 0.0))]
+    if not all(map(math.isfinite, numbers)):
+        raise MessageError(f'carrier_setpoint is not finite: p={numbers[:3]}, v={numbers[3:6]}, '
+                           f'a={numbers[6:]}')
+    p, v, a = np.array(numbers).reshape(3, 3)
     return p, v, a
 
 
@@ -161,10 +164,9 @@ def _field(values: Sequence[float], n_names: int, order: np.ndarray | slice, top
         return None
     if len(values) != n_names:
         raise MessageError(f'{topic}.{field} has {len(values)} values for {n_names} names')
-    out = np.asarray(values, dtype=float)[order]
-    if not np.isfinite(out).all():
-        raise MessageError(f'{topic}.{field} is not finite: {out.tolist()}')
-    return out
+    if not all(map(math.isfinite, values)):  # a few floats: cheaper in Python than in numpy
+        raise MessageError(f'{topic}.{field} is not finite: {list(values)}')
+    return np.asarray(values, dtype=float)[order]
 
 
 def winch_setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]

@@ -279,7 +279,8 @@ class _Writer:
         args = self._args.copy()
         args[self._stamp] = stamp.sec, stamp.nanosec
         for slot, value in zip(self._slots, values):
-            args[slot] = value
+            # a numpy array as a list first: packing numpy scalars one by one costs 3x more
+            args[slot] = value.tolist() if hasattr(value, 'tolist') else value
         return self._struct.pack(*args)
 
 
