@@ -110,10 +110,12 @@ class ActuatorModel:
         :returns: ``(u_sat, saturated)``; ``saturated`` is True exactly where u was changed.
         """
         u = np.asarray(u, dtype=float)
-        theta_dot = np.zeros_like(u) if theta_dot is None else theta_dot
-        lo, hi = self.voltage_window(theta_dot)
-        u_sat = np.clip(np.maximum(np.minimum(u, hi), lo), -self.voltage_limit,
-                        self.voltage_limit)
+        u_sat = u
+        if self.current_limit > 0.0:
+            lo, hi = self.voltage_window(np.zeros_like(u) if theta_dot is None else theta_dot)
+            u_sat = np.maximum(np.minimum(u, hi), lo)
+        # minimum/maximum rather than np.clip: a third of the cost on 4 values, at 500 Hz
+        u_sat = np.minimum(np.maximum(u_sat, -self.voltage_limit), self.voltage_limit)
         return u_sat, u_sat != u
 
     def current(self, u: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
