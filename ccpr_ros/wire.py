@@ -60,7 +60,7 @@ class _Reader:
     __slots__ = ('_data', '_pos')
 
     def __init__(self, data: bytes) -> None:
-        if len(data) < _HEADER or data[1] != 1:
+        if data[:2] != _ENCAPSULATION[:2]:  # plain CDR, little endian: what rmw_fastrtps sends
             raise MessageError(f'not a little-endian CDR message (starts {bytes(data[:4])!r})')
         self._data = data
         self._pos = 0  # counted from the end of the encapsulation header, as CDR aligns

@@ -179,6 +179,7 @@ def test_writers_and_readers_round_trip_the_loop_messages():
 @pytest.mark.parametrize('data, problem', [
     (b'', 'not a little-endian CDR message'),
     (b'\x00\x00\x00\x00' + bytes(40), 'not a little-endian CDR message'),  # big endian
+    (b'\x00\x03\x00\x00' + bytes(40), 'not a little-endian CDR message'),  # parameter list
     (b'\x00\x01\x00\x00\x01\x00\x00\x00', 'is not valid CDR'),  # cut off after the stamp sec
     (b'\x00\x01\x00\x00' + bytes(8) + b'\xff\xff\xff\x7f', 'does not fit the message'),
 ])
