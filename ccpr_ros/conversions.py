@@ -5,7 +5,9 @@ Per-winch arrays are always in ``rig.joints`` order. A message is read by joint 
 position, so a publisher that orders its joints differently cannot swap two winches; a message
 whose names, lengths or values are unusable raises :class:`MessageError` naming the problem.
 The readers take an rclpy message or the same message decoded by :mod:`ccpr_ros.wire` (named
-tuples with the same field names), which is how the control-loop nodes receive theirs.
+tuples with the same field names), which is how the control-loop nodes receive theirs. The
+builders make rclpy messages, for tools, tests and the topics off the loop; the loop nodes write
+theirs as bytes with :mod:`ccpr_ros.wire`.
 """
 
 from __future__ import annotations

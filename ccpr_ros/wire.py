@@ -1,20 +1,21 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""The serialized (CDR) form of the control-loop messages, read and written without rclpy.
+"""The serialized (CDR) form of the control-loop messages, read and written without rclpy's
+message conversion.
 
-Why: at 500 Hz the loop's cost is dominated by rclpy turning messages into Python objects and
-back, not by the math. Taking ``JointState`` from a raw subscription and reading it here costs
-about a third of what rclpy's conversion does, and ``MultiDOFJointTrajectory`` (five nested
-message objects per point) a tenth; publishing bytes packed here skips rclpy's conversion too.
-The nodes on the loop subscribe with ``raw=True`` and publish ``bytes``; every other topic keeps
-rclpy's messages.
+Why: at 500 Hz, rclpy turning messages into Python objects and back cost more than the math.
+Taking a ``JointState`` from a raw subscription and reading it here costs about a third of what
+rclpy's conversion does, a ``MultiDOFJointTrajectory`` (five nested message objects per point)
+a fifth; publishing bytes packed here skips rclpy's conversion too. The nodes on the loop
+subscribe with ``raw=True`` and publish ``bytes``; every other topic keeps rclpy's messages.
 
 Format: the payload rmw_fastrtps puts on the wire, i.e. a 4-byte encapsulation header
 (``00 01 00 00``: plain CDR, little endian) and then the fields in declaration order, each
 primitive aligned to its own size counted from the end of that header. A string is a ``uint32``
 length that includes the terminating NUL, then its bytes; a sequence is a ``uint32`` count, then
 its elements (an empty sequence adds no padding). rmw may append a few unused bytes, since it
-sizes the buffer before writing; readers ignore them. The tests check every reader and writer
-here against ``rclpy.serialization`` on many message shapes.
+sizes the buffer before writing; readers ignore them. A message in another encapsulation (big
+endian, XCDR2) is handed to ``rclpy.serialization`` instead. The tests check every reader and
+writer here against ``rclpy.serialization`` on many message shapes.
 
 A decoded message is a tree of named tuples with the field names of the ROS message
 (``msg.header.stamp.sec``, ``msg.points[0].positions``, ...), so that :mod:`ccpr_ros.conversions`
@@ -27,13 +28,18 @@ from collections import namedtuple
 import struct
 from typing import Sequence
 
+from geometry_msgs.msg import PointStamped as _PointStampedMsg
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState as _JointStateMsg
+from trajectory_msgs.msg import JointTrajectory as _JointTrajectoryMsg
+from trajectory_msgs.msg import MultiDOFJointTrajectory as _MultiDOFMsg
+
 from ccpr_ros.conversions import MessageError
 
 _ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR_LE, no options
 _HEADER = len(_ENCAPSULATION)
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
-_NS = 1_000_000_000
 
 Time = namedtuple('Time', 'sec nanosec')
 Header = namedtuple('Header', 'stamp frame_id')
@@ -60,8 +66,6 @@ class _Reader:
     __slots__ = ('_data', '_pos')
 
     def __init__(self, data: bytes) -> None:
-        if data[:2] != _ENCAPSULATION[:2]:  # plain CDR, little endian: what rmw_fastrtps sends
-            raise MessageError(f'not a little-endian CDR message (starts {bytes(data[:4])!r})')
         self._data = data
         self._pos = 0  # counted from the end of the encapsulation header, as CDR aligns
 
@@ -88,6 +92,9 @@ class _Reader:
         return [self.string() for _ in range(self.u32())]
 
     def doubles(self, count: int) -> tuple[float, ...]:
+        if 8 * count > len(self._data) - _HEADER - self._pos:
+            raise MessageError(f'{count} float64 values at byte {_HEADER + self._pos} do not '
+                               f'fit the message of {len(self._data)} bytes')
         return self._take(_doubles(count), 8 if count else 1)
 
     def double_sequence(self) -> tuple[float, ...]:
@@ -123,11 +130,21 @@ _DOUBLES: dict[int, struct.Struct] = {}
 def _doubles(count: int) -> struct.Struct:
     fmt = _DOUBLES.get(count)
     if fmt is None:
-        fmt = _DOUBLES[count] = struct.Struct(f'<{count}d')
+        fmt = struct.Struct(f'<{count}d')
+        if count <= 64:  # the lengths a stream uses, not every count a bad message claims
+            _DOUBLES[count] = fmt
     return fmt
 
 
-def _decode(kind: str, data: bytes, read) -> tuple:
+def _decode(kind: str, data: bytes, read, msg_type):
+    if data[:2] != _ENCAPSULATION[:2]:
+        # Another encapsulation (big endian, XCDR2, ...): rclpy reads it, into its own message
+        # type, which ccpr_ros.conversions checks the same way.
+        try:
+            return deserialize_message(data, msg_type)
+        except Exception as exc:  # noqa: BLE001 (rclpy raises RMWError, or others, on bad bytes)
+            raise MessageError(f'{kind} of {len(data)} bytes cannot be deserialized: '
+                               f'{exc}') from None
     try:
         return read(_Reader(data))
     except (struct.error, UnicodeDecodeError, MemoryError) as exc:
@@ -182,7 +199,7 @@ def _read_point_stamped(r: _Reader) -> PointStamped:
 
 def read_point_stamped(data: bytes) -> PointStamped:
     """``geometry_msgs/PointStamped`` from its serialized bytes."""
-    return _decode('PointStamped', data, _read_point_stamped)
+    return _decode('PointStamped', data, _read_point_stamped, _PointStampedMsg)
 
 
 def read_joint_state(data: bytes) -> JointState:
@@ -190,17 +207,17 @@ def read_joint_state(data: bytes) -> JointState:
 
     :raises MessageError: if the bytes are not a serialized ``JointState``.
     """
-    return _decode('JointState', data, _read_joint_state)
+    return _decode('JointState', data, _read_joint_state, _JointStateMsg)
 
 
 def read_joint_trajectory(data: bytes) -> JointTrajectory:
     """``trajectory_msgs/JointTrajectory`` from its serialized bytes (any number of points)."""
-    return _decode('JointTrajectory', data, _read_joint_trajectory)
+    return _decode('JointTrajectory', data, _read_joint_trajectory, _JointTrajectoryMsg)
 
 
 def read_multi_dof_joint_trajectory(data: bytes) -> MultiDOFJointTrajectory:
     """``trajectory_msgs/MultiDOFJointTrajectory`` from its serialized bytes."""
-    return _decode('MultiDOFJointTrajectory', data, _read_multi_dof)
+    return _decode('MultiDOFJointTrajectory', data, _read_multi_dof, _MultiDOFMsg)
 
 
 # --- writing -------------------------------------------------------------------------------------
@@ -248,14 +265,19 @@ class _Layout:
         return slice(start, start + count)
 
     def stamp(self) -> slice:
-        return self.slot(2, 'i', 4)  # sec, nanosec: int32 and uint32; 'i' holds both ranges
+        """``builtin_interfaces/Time``: sec (int32), nanosec (uint32)."""
+        self._align(4)
+        self._fmt.append('iI')
+        start = len(self.args)
+        self.args.extend([0, 0])
+        self._pos += 8
+        return slice(start, start + 2)
 
     def double_sequence(self, count: int) -> slice:
         self.u32(count)
         return self.slot(count, 'd', 8 if count else 1)
 
     def struct(self) -> struct.Struct:
-        # nanosec < 1e9 < 2**31, so packing it as int32 writes the same bytes as uint32
         return struct.Struct(''.join(self._fmt))
 
 
@@ -316,7 +338,7 @@ class JointTrajectoryWriter(_Writer):
         layout.u32(1)  # points
         self._slots = [layout.double_sequence(len(names)) for _ in range(3)]
         layout.double_sequence(0)  # effort
-        layout.slot(2, 'i', 4)  # time_from_start
+        layout.stamp()  # time_from_start (a Duration: the same two fields), 0
         self._done()
 
     def write(self, stamp, positions: Sequence[float], velocities: Sequence[float],
@@ -341,7 +363,7 @@ class MultiDOFJointTrajectoryWriter(_Writer):
         velocity = layout.slot(6, 'd', 8)  # linear, then angular (0)
         layout.u32(1)  # accelerations
         acceleration = layout.slot(6, 'd', 8)
-        layout.slot(2, 'i', 4)  # time_from_start
+        layout.stamp()  # time_from_start, 0
         self._slots = [translation, slice(velocity.start, velocity.start + 3),
                        slice(acceleration.start, acceleration.start + 3)]
         self._done()

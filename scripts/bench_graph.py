@@ -238,15 +238,19 @@ def role_probe(args) -> None:
 
 def role_sim_plant(args, ros_args: list[str]) -> None:
     """The project's sim_plant, with its motor_commands callback timed where it runs."""
-    from ccpr_ros import wire
+    import struct
+
     from ccpr_ros.nodes import sim_plant
 
     samples: list[tuple[int, int]] = []
     original = sim_plant.SimPlantNode._on_command
+    stamp = struct.Struct('<iI')  # header.stamp, right after the 4-byte CDR encapsulation
 
     def on_command(self, data: bytes) -> None:  # a raw subscription: the serialized message
         now = time.time_ns()
-        samples.append((now, now - _stamp(wire.read_joint_state(data))))
+        if len(data) >= 12:
+            sec, nanosec = stamp.unpack_from(data, 4)
+            samples.append((now, now - (sec * 10**9 + nanosec)))
         original(self, data)
 
     sim_plant.SimPlantNode._on_command = on_command

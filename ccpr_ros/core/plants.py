@@ -325,20 +325,23 @@ def make_plant(name: str, rig: Rig, locked_winches: bool = False) -> Plant:
     return _PLANTS[name](rig, locked_winches=locked_winches)
 
 
-def warm_up(name: str, rig: Rig) -> None:
+def warm_up(name: str, rig: Rig, release_compiler: bool = True) -> None:
     """Load a model's compiled kernels before a real-time loop starts.
 
     The first step of a process loads the machine code from numba's disk cache (about 0.5 s,
     or compiles it on a fresh checkout); done inside a control loop that stalls it long enough
-    to trip heartbeat and command watchdogs. This steps a throwaway plant once, then gives back
-    the ~65 MB of LLVM pages that loading touched (:func:`ccpr_ros.core.memory.
-    release_library_pages`): the loop itself never enters LLVM.
+    to trip heartbeat and command watchdogs. This steps a throwaway plant once.
+
+    :param release_compiler: then give back the ~65 MB of LLVM pages that loading touched
+        (:func:`ccpr_ros.core.memory.release_library_pages`), for a process that only steps
+        loaded kernels from now on; False where more kernels compile next.
     """
     plant = make_plant(name, rig)
     centre = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])
     plant.step(plant.reset(centre), rig.plant.step)
     plant.state  # noqa: B018 (the output kernels load too)
-    release_library_pages('libllvmlite')
+    if release_compiler:
+        release_library_pages('libllvmlite')
 
 
 # ---------------------------------------------------------------------- readable reference physics

@@ -270,6 +270,6 @@ def compile_kernels() -> None:
     t = np.arange(3) * rig.control.period
     theta = np.tile(kinematics.winch_angles(p0, rig), (3, 1))
     for model in ('paper', 'elastic'):
-        warm_up(model, rig)
+        warm_up(model, rig, release_compiler=False)  # more kernels compile next
         simulate(rig, model, t, theta, np.zeros_like(theta), None, None, p0)
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)

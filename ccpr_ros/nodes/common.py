@@ -44,18 +44,24 @@ class LoopThread:
     fires late (474-480 ticks/s instead of 500); and a deadline grid does not drift. The
     executor thread keeps the subscriptions, services and parameters.
 
-    :param deadline: the monotonic time [s] of the next tick, given the number of ticks done;
-        by default the grid ``start + (ticks + 1) period``.
+    :param deadline: the monotonic time [s] of the next tick. By default the next point of the
+        grid ``start + k period`` after the last tick: deadlines missed while a tick ran late
+        are skipped, not made up in a burst (as with an rcl timer), so a tick that must know
+        how much time passed measures it.
     """
 
     def __init__(self, node: Node, name: str, period: float, tick: Callable[[], None],
-                 deadline: Callable[[int], float] | None = None) -> None:
+                 deadline: Callable[[], float] | None = None) -> None:
         self._node, self._period, self._tick = node, period, tick
-        self._deadline = deadline or (lambda ticks: self.start_time + (ticks + 1) * period)
+        self._deadline = deadline or self._next_grid_point
         self.start_time = 0.0
+        self._next = 1  # index of the next grid point
         self.error = ''  # why the loop died, for diagnostics; '' while it runs
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+
+    def _next_grid_point(self) -> float:
+        return self.start_time + self._next * self._period
 
     def start(self) -> None:
         self.start_time = time.monotonic()
@@ -70,14 +76,14 @@ class LoopThread:
         # A woken loop thread waits for the GIL while the executor thread runs Python, at worst
         # a whole switch interval (5 ms by default: 2.5 periods at 500 Hz).
         sys.setswitchinterval(min(sys.getswitchinterval(), self._period / 4.0))
-        ticks = 0
         try:
             while not self._stop.is_set():
-                delay = self._deadline(ticks) - time.monotonic()
+                delay = self._deadline() - time.monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
                 self._tick()
-                ticks += 1
+                self._next = max(self._next + 1, int((time.monotonic() - self.start_time)
+                                                     / self._period) + 1)
         except Exception as exc:  # noqa: BLE001 (a dead loop must say why, in diagnostics too)
             self.error = f'{type(exc).__name__}: {exc}'
             if not self._stop.is_set():

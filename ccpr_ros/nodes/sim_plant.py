@@ -134,10 +134,10 @@ class SimPlantNode(Node):
         else:
             # The deadlines are _on_tick's own grid, so that a wake-up a little late still finds
             # exactly one period due (a grid of its own would make late/early pairs step 2, 0).
+            period = self._monitor_period()
             self._loop = LoopThread(
-                self, 'sim_plant loop', self._monitor_period(), self._on_tick,
-                deadline=lambda _: self._wall_start
-                + (self._ticks_done + 1) * self._monitor_period())
+                self, 'sim_plant loop', period, self._on_tick,
+                deadline=lambda: self._wall_start + (self._ticks_done + 1) * period)
         self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
                                                 self._publish_markers, clock=self._steady)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)

@@ -180,10 +180,12 @@ class TrajectoryGeneratorNode(Node):
             self._accepted += 1
             self._last_goal_rejected = False
             self._state = 'accepted'
-            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
-            self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
-                                 duration=duration)
-            self._publish_path()
+            path = self._path()
+        # messages built outside the lock: a stream of goals must not hold up the loop thread
+        self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+        self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
+                             duration=duration)
+        self._publish_path(path)
 
     def _reject(self, msg: PointStamped, reason: str) -> None:
         self._rejected += 1
@@ -201,12 +203,13 @@ class TrajectoryGeneratorNode(Node):
             duration = self._planner.stop()
             self._goal = None
             self._state = 'stopping' if duration > 0.0 else 'stopped'
-            response.success = True
-            response.message = f'stopping within the limits in {duration:.3f} s, then holding'
-            self.get_logger().info(response.message)
-            self._publish_status(diagnostics.OK, response.message, duration=duration)
-            self._publish_path()
-            return response
+            path = self._path()
+        response.success = True
+        response.message = f'stopping within the limits in {duration:.3f} s, then holding'
+        self.get_logger().info(response.message)
+        self._publish_status(diagnostics.OK, response.message, duration=duration)
+        self._publish_path(path)
+        return response
 
     # -- the reference ----------------------------------------------------------------------------
 
@@ -221,8 +224,9 @@ class TrajectoryGeneratorNode(Node):
             if self._planner is None:
                 return
             now = now if now is not None else self.get_clock().now()
-            # A late timer (a loaded host, or /clock jumping by several periods under
-            # use_sim_time) would otherwise slow the reference down: advance by the time elapsed.
+            # A late tick (a loaded host skips deadlines, or /clock jumps by several periods
+            # under use_sim_time) would otherwise slow the reference down: advance by the time
+            # elapsed.
             periods = 1
             if self._last_tick is not None:
                 periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
@@ -283,11 +287,15 @@ class TrajectoryGeneratorNode(Node):
             + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'),
             throttle_duration_sec=1.0)
 
-    def _publish_path(self) -> None:
+    def _path(self) -> np.ndarray:
+        """Positions along the rest of the plan, every ``path_step`` (hold the lock)."""
         planner = self._planner
         steps = int(np.ceil(planner.time_to_go / self._settings.path_step))
         times = np.append(np.arange(steps) * self._settings.path_step, planner.time_to_go)
         positions, _, _ = planner.preview(times)
+        return positions
+
+    def _publish_path(self, positions: np.ndarray) -> None:
         self._path_pub.publish(conversions.path_msg(positions, self._rig.world_frame,
                                                     self.get_clock().now().to_msg()))
 
@@ -325,7 +333,9 @@ class TrajectoryGeneratorNode(Node):
             stats = self._monitor.take()
             ref = self._planner.state if self._planner is not None else None
             time_to_go = self._planner.time_to_go if self._planner is not None else 0.0
-        if ref is None:
+        if self._loop is not None and self._loop.error:
+            level, message = diagnostics.ERROR, f'reference loop died: {self._loop.error}'
+        elif ref is None:
             level, message = diagnostics.WARN, 'waiting for carrier_position or joint_states'
         else:
             level, message = diagnostics.OK, self._state
@@ -342,6 +352,7 @@ class TrajectoryGeneratorNode(Node):
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
                {'accepted': self._accepted, 'rejected': self._rejected,
                 'restarts from the carrier': self._replans})
+
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``trajectory_generator``."""

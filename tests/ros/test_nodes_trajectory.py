@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 
-from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros import conversions, diagnostics, qos  # noqa: E402
 from ccpr_ros.core import kinematics  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
@@ -201,3 +201,21 @@ def test_under_sim_time_every_clock_sample_is_a_tick(ros):
     accel = rig.trajectory.max_acceleration
     np.testing.assert_allclose(moved, [0.5 * accel * (n * period) ** 2 for n in (1, 2, 5)],
                                rtol=1e-6)
+
+
+def test_a_reference_loop_that_dies_is_an_error_in_diagnostics(ros, generator):
+    node, setpoints, _, _, position, _ = generator
+    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: len(setpoints) > 5)
+
+    def broken(*args):
+        raise RuntimeError('writer broke')
+
+    node._setpoint_writer.write = broken  # the next tick raises inside the loop thread
+    assert ros.spin_until(lambda: node._loop.error != '', timeout=2.0)
+    count = len(setpoints)
+    ros.spin_for(0.1)
+    assert len(setpoints) == count, 'a dead loop publishes nothing'
+    level, message, _ = next(node._statuses())[1:]
+    assert level == diagnostics.ERROR
+    assert message == 'reference loop died: RuntimeError: writer broke'

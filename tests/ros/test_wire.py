@@ -177,15 +177,30 @@ def test_writers_and_readers_round_trip_the_loop_messages():
 
 
 @pytest.mark.parametrize('data, problem', [
-    (b'', 'not a little-endian CDR message'),
-    (b'\x00\x00\x00\x00' + bytes(40), 'not a little-endian CDR message'),  # big endian
-    (b'\x00\x03\x00\x00' + bytes(40), 'not a little-endian CDR message'),  # parameter list
+    (b'', 'cannot be deserialized'),  # not even an encapsulation header
     (b'\x00\x01\x00\x00\x01\x00\x00\x00', 'is not valid CDR'),  # cut off after the stamp sec
     (b'\x00\x01\x00\x00' + bytes(8) + b'\xff\xff\xff\x7f', 'does not fit the message'),
+    # stamp, frame '' (length 1, NUL, padding), no names, then 268 million positions claimed
+    (b'\x00\x01\x00\x00' + bytes(8) + b'\x01' + bytes(7) + bytes(4) + b'\xff\xff\xff\x0f',
+     'do not fit the message'),
 ])
 def test_malformed_bytes_are_a_message_error(data, problem):
     with pytest.raises(conversions.MessageError, match=problem):
         wire.read_joint_state(data)
+
+
+def test_another_encapsulation_is_read_by_rclpy_and_checked_alike():
+    big_endian = b'\x00\x00\x00\x00' + bytes(40)  # an empty JointState, CDR big endian
+    msg = wire.read_joint_state(big_endian)
+    assert isinstance(msg, JointState) and list(msg.name) == []
+    with pytest.raises(conversions.MessageError, match='lacks joints'):
+        conversions.motor_voltages(msg, ['winch_1'])
+
+
+def test_any_uint32_nanosec_is_written_back():
+    stamp = wire.Time(-5, 2**32 - 1)  # out of the normal range, but what the field can hold
+    data = wire.JointTrajectoryWriter(['a'], '').write(stamp, [1.0], [2.0], [3.0])
+    assert tuple(wire.read_joint_trajectory(data).header.stamp) == (-5, 2**32 - 1)
 
 
 def test_a_writer_refuses_an_unknown_field():
