@@ -50,7 +50,8 @@ _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not lo
 _MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
 _REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
 _FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
-_REPLAN_CHECK = 0.02  # [s] between two looks at how far the reference is from the carrier
+_SPEED_WINDOW = 0.05  # [s] over which the carrier's speed is measured (longer than a rope ring)
+_STILL = 0.25  # a carrier slower than this fraction of max_speed has been left behind
 
 
 class TrajectoryGeneratorNode(Node):
@@ -74,7 +75,7 @@ class TrajectoryGeneratorNode(Node):
         self._last_tick: int | None = None  # [ns] node clock at the last tick
         self._measured_time: int | None = None  # [ns] node clock at the last carrier_position
         self._last_replan: int | None = None  # [ns]
-        self._last_check: int | None = None  # [ns] the last look at how far the carrier lags
+        self._moving_check: tuple[int, np.ndarray] | None = None  # [ns], [m]: speed reference
         self._replans = 0
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
         # from the executor thread (re-entrant: a pending goal is taken while starting).
@@ -110,7 +111,7 @@ class TrajectoryGeneratorNode(Node):
     # -- where the carrier is -----------------------------------------------------------------
 
     def _on_position(self, data: bytes) -> None:
-        # 500 Hz, and only read at the (slower) restart checks: keep the bytes, decode then.
+        # 500 Hz: keep the bytes; the tick decodes the newest when it compares.
         self._position_data = data
         self._measured_time = self.get_clock().now().nanoseconds
         if self._planner is None:
@@ -262,14 +263,21 @@ class TrajectoryGeneratorNode(Node):
         if limit == 0.0 or self._measured_time is None \
                 or (now - self._measured_time) * 1e-9 > _FRESH:
             return
-        # Look every _REPLAN_CHECK, not every tick: restarts are _REPLAN_HOLDOFF apart anyway.
-        if self._last_check is not None and (now - self._last_check) * 1e-9 < _REPLAN_CHECK:
-            return
-        self._last_check = now
         if self._last_replan is not None and (now - self._last_replan) * 1e-9 < _REPLAN_HOLDOFF:
             return
         measured = self._measured()
         if measured is None:
+            return
+        # A carrier that moves is driven: a controller catching up (after a restart, or a gust)
+        # closes the gap itself, and a plan restarted at rest under a moving carrier would only
+        # be overtaken. Only a carrier that has nearly stopped was left behind.
+        before = self._moving_check
+        age = (now - before[0]) * 1e-9 if before is not None else np.inf
+        if age > 2 * _SPEED_WINDOW:
+            self._moving_check = (now, measured)
+        if not _SPEED_WINDOW <= age <= 2 * _SPEED_WINDOW:
+            return  # no speed over a window long enough yet
+        if np.linalg.norm(measured - before[1]) / age > _STILL * self._rig.trajectory.max_speed:
             return
         error = float(np.linalg.norm(self._planner.state.position - measured))
         if error <= limit:

@@ -69,10 +69,10 @@ class Watch:
         return np.array([t for t, _ in kept]), np.array([p for _, p in kept]).reshape(-1, 3)
 
 
-def step_response_peak_speed(gap: float, model: str = 'elastic') -> float:
-    """Peak carrier speed [m/s] (50 ms windows) of the PD holding a reference ``gap`` [m] away
-    from a carrier at rest: the headless model's answer to the largest jump the trajectory
-    generator leaves a restarted controller (``replan_error``)."""
+def step_response(gap: float, model: str = 'elastic', duration: float = 2.0):
+    """The PD holding a reference ``gap`` [m] away (along the move) from a carrier at rest, in
+    the headless model: the largest jump the trajectory generator leaves a restarted controller
+    (``replan_error``). Returns ``(t, p, target)``."""
     from ccpr_ros.core import kinematics
     from ccpr_ros.core.control import PdController
     from ccpr_ros.core.plants import make_plant
@@ -82,13 +82,28 @@ def step_response_peak_speed(gap: float, model: str = 'elastic') -> float:
     target = plant.state.position + gap * (END - START) / np.linalg.norm(END - START)
     theta_ref = kinematics.winch_angles(target, rig)
     t, p = [], []
-    for k in range(int(1.0 / rig.control.period)):
+    for k in range(int(duration / rig.control.period)):
         state = plant.state
         u, _ = controller.command(theta_ref, np.zeros(4), state.theta, state.theta_dot)
         state = plant.step(u, rig.control.period)
         t.append(state.t)
         p.append(state.position)
-    return float(speeds(np.array(t), np.array(p)).max())
+    return np.array(t), np.array(p), target
+
+
+def step_response_peak_speed(gap: float) -> float:
+    """Peak carrier speed [m/s] (50 ms windows) of :func:`step_response`."""
+    t, p, _ = step_response(gap)
+    return float(speeds(t, p).max())
+
+
+def step_response_overshoot(gap: float, tolerance: float) -> float:
+    """How far [m] the carrier of :func:`step_response` strays from the target from 0.1 s after
+    it first comes within ``tolerance`` of it (the elastic ropes ring under the PD)."""
+    t, p, target = step_response(gap)
+    distance = np.linalg.norm(p - target, axis=1)
+    arrived = t[np.argmax(distance <= tolerance)]
+    return float(distance[t >= arrived + 0.1].max())
 
 
 def speeds(t: np.ndarray, p: np.ndarray, window: float = 0.05) -> np.ndarray:
@@ -186,7 +201,7 @@ def test_controller_crash_mid_move(lockstep_graph):
     client.spin_until(lambda: np.linalg.norm(client.position - END)
                       <= rig.trajectory.goal_tolerance, 90.0, 'arrival after the restart',
                       check=graph.failed)
-    arrived = _graph_seconds(client, 0.5, 60.0, graph) - 0.5
+    arrived = _graph_seconds(client, 1.5, 60.0, graph) - 1.5
     t, p = watch.between(restarted)
     # No jump: the carrier moves continuously, no faster than the trajectory limits allow,
     # and settles on the held reference.
@@ -210,7 +225,14 @@ def test_controller_crash_mid_move(lockstep_graph):
     bound = 1.25 * step_response_peak_speed(gap)
     print(f'peak speed bound {bound:.3f} m/s (PD step response to {gap} m)')
     assert v.max() <= bound, f'rushed at {v.max():.2f} m/s (bound {bound:.2f} m/s)'
-    assert overshoot <= 2 * rig.trajectory.goal_tolerance, f'{overshoot * 1e3:.1f} mm off'
+    # The same gap bounds how far it strays once it first reached the goal: the headless PD's
+    # step response to replan_error rings out to 28 mm (measured here 5-11 mm, as the gap a
+    # restart meets is usually smaller); and it ends within goal_tolerance.
+    stray = 1.25 * step_response_overshoot(gap, rig.trajectory.goal_tolerance)
+    assert overshoot <= stray, f'{overshoot * 1e3:.1f} mm off (bound {stray * 1e3:.1f} mm)'
+    end = np.linalg.norm(p[t >= arrived + 1.2] - END, axis=1)
+    assert len(end) and end.max() <= rig.trajectory.goal_tolerance, \
+        f'not settled: {end.max() * 1e3:.1f} mm from the goal 1.2 s after arrival'
 
 
 def test_bringup_with_a_bad_parameter_file_names_the_key(tmp_path):
