@@ -101,7 +101,7 @@
 /**/trajectory_generator:
   ros__parameters:
     path_step: 0.05                         # [s] time between poses of planned_path
-    replan_error: 0.05                      # [m] reference this far from the carrier (dead loop): replan from the carrier; 0 = never
+    replan_error: 0.05                      # [m] reference this far from a carrier that has stopped (dead loop): replan from the carrier; 0 = never
 
 /**/pd_controller:
   ros__parameters:
