@@ -32,8 +32,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('path_step', 'float', 'time between poses of planned_path [s]',
                   positive=True),
         ParamSpec('replan_error', 'float',
-                  'reference this far from the measured carrier (a dead or restarted loop): '
-                  'restart the plan from the measured position [m]; 0 = never', low=0.0),
+                  'reference this far from a measured carrier that has (nearly) stopped, a '
+                  'dead loop: restart the plan from the measured position [m]; 0 = never',
+                  low=0.0),
     ),
     'inverse_kinematics': (),
     'pd_controller': (
