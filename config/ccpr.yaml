@@ -70,6 +70,25 @@
       tension_min: 5.0                      # [N] least tension a rope must keep to stay taut (assumed)
       tension_max: 360.0                    # [N] most tension: 18 N m repeated peak of HFUC-14 over R (assumed)
 
+    limits:
+      # The rig's hard limits of motion: the live trajectory.* limits may change only within them.
+      max_speed: 0.5                        # [m/s] assumed: winch 1 saturates at about 0.42 m/s on the paper's path at U_max; faster plans cannot be tracked
+      max_acceleration: 2.5                 # [m/s^2] assumed: well below g (ropes only pull: a downward acceleration near g slackens them all)
+
+    safety:
+      # The safety supervisor: the last stage before the motors in sim_plant, sim_can and
+      # can_driver. Any breach stops the carrier (a controlled stop at braking_deceleration,
+      # then hold), latches, and clears only by ~/reset_faults. See doc/safety.md.
+      envelope_margin: 0.02                 # [m] envelope = the box shrunk by this (less than workspace.margin: goals never lie on it)
+      min_depth: 0.03                       # [m] least carrier depth below the anchor plane (less than workspace.margin)
+      anchor_clearance: 0.10                # [m] least carrier distance to any anchor (less than workspace.anchor_clearance)
+      keep_out: []                          # [m] keep-out boxes, 6 numbers each: [x_min, y_min, z_min, x_max, y_max, z_max, ...]
+      braking_deceleration: 2.5             # [m/s^2] deceleration of the controlled stop and of the braking-distance check (>= limits.max_acceleration)
+      max_speed: 0.75                       # [m/s] carrier speed limit (1.5 x limits.max_speed); the elastic paper move peaks at 0.53 m/s
+      slack_timeout: 1.0                    # [s] a rope slack this long trips; the elastic paper move has one of 0.86 s (rope 4 while winch 1 saturates)
+      max_disturbance: 30.0                 # [N] most force the disturbance topic may add: about 0.6 m g, which the ropes hold in every direction
+      enable_ramp: 0.1                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this
+
     trajectory:
       max_speed: 0.417                      # [m/s] path speed of the trapezoid (paper, section III)
       max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)

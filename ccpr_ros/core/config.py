@@ -27,6 +27,9 @@ from ccpr_ros.core.errors import ConfigError
 N_WINCHES = 4
 _WILDCARD = '/**'
 _ANCHOR_TOL = 1e-9  # [m] anchors must sit on the box's top corners to this accuracy
+MAX_KP = 2.0e4  # [V/rad] static bound of K_lp (the winch loop of the shipped rig: unstable
+#                 above 1.3e4 at 500 Hz with K_lv = 10)
+MAX_KD = 200.0  # [V s/rad] static bound of K_lv (unstable above about 65 at 500 Hz)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,17 +85,39 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _f('rope.axial_damping', 'rope damping per strain rate [N s]; c = value/L', low=0.0),
     _f('rope.tension_min', 'least rope tension to stay taut [N]', low=0.0),
     _f('rope.tension_max', 'most rope tension [N]', positive=True),
-    _f('trajectory.max_speed', 'path speed limit [m/s]', positive=True, live=True),
-    _f('trajectory.max_acceleration', 'path acceleration limit [m/s^2]', positive=True, live=True),
-    _f('trajectory.max_jerk', 'jerk limit [m/s^3], 0 = unlimited (trapezoid)', low=0.0,
-       live=True),
-    _f('trajectory.goal_tolerance', 'distance at which a goal counts as reached [m]',
+    _f('limits.max_speed', 'hard limit of the path speed [m/s]; trajectory.max_speed <= it',
+       positive=True),
+    _f('limits.max_acceleration', 'hard limit of the path acceleration [m/s^2]; '
+       'trajectory.max_acceleration <= it', positive=True),
+    _f('safety.envelope_margin', 'safety envelope: the box shrunk by this [m]', low=0.0),
+    _f('safety.min_depth', 'safety envelope: least depth below the anchor plane [m]', low=0.0),
+    _f('safety.anchor_clearance', 'safety envelope: least distance to any anchor [m]', low=0.0),
+    ParamSpec('safety.keep_out', 'float_list',
+              'keep-out boxes [m], 6 numbers each: x_min, y_min, z_min, x_max, y_max, z_max'),
+    _f('safety.braking_deceleration', 'deceleration of the supervisor stop [m/s^2]',
+       positive=True),
+    _f('safety.max_speed', 'carrier speed limit of the supervisor [m/s]', positive=True),
+    _f('safety.slack_timeout', 'a rope slack this long trips the supervisor [s]', positive=True),
+    _f('safety.max_disturbance', 'most force the disturbance topic may add [N]', low=0.0),
+    _f('safety.enable_ramp', 'blend time from the supervisor hold to the controller [s]',
+       low=0.0),
+    _f('trajectory.max_speed', 'path speed limit [m/s], at most limits.max_speed',
        positive=True, live=True),
+    _f('trajectory.max_acceleration', 'path acceleration limit [m/s^2], at most '
+       'limits.max_acceleration', positive=True, live=True),
+    _f('trajectory.max_jerk', 'jerk limit [m/s^3], 0 = unlimited (trapezoid)', low=0.0,
+       high=1.0e4, live=True),
+    _f('trajectory.goal_tolerance', 'distance at which a goal counts as reached [m]',
+       positive=True, high=0.05, live=True),
     _f('control.rate_hz', 'control rate [Hz]', positive=True),
     ParamSpec('control.command_interface', 'str', 'quantity in motor_commands.effort',
               choices=('voltage',)),
-    _v('control.kp', 'K_lp of eq. 20 per winch [V/rad]', N_WINCHES, low=0.0, live=True),
-    _v('control.kd', 'K_lv of eq. 20 per winch [V s/rad]', N_WINCHES, low=0.0, live=True),
+    # Static bounds: beyond them the winch loop alone is unstable at any usual rate; the exact
+    # stable set for the rig and rate is checked by control.check_gain_stability.
+    _v('control.kp', 'K_lp of eq. 20 per winch [V/rad]', N_WINCHES, low=0.0, high=MAX_KP,
+       live=True),
+    _v('control.kd', 'K_lv of eq. 20 per winch [V s/rad]', N_WINCHES, low=0.0, high=MAX_KD,
+       live=True),
     ParamSpec('control.feedforward', 'bool', 'add model feedforward to the PD law', live=True),
     ParamSpec('plant.model', 'str', 'plant model', choices=('paper', 'elastic')),
     _f('plant.step', 'fixed integration step [s]', positive=True),
@@ -137,6 +162,33 @@ class TrajectoryLimits:
     max_acceleration: float
     max_jerk: float  # 0 = unlimited
     goal_tolerance: float
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionLimits:
+    """Hard limits of the carrier's path motion (the live trajectory limits stay within)."""
+
+    max_speed: float
+    max_acceleration: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyParams:
+    """Settings of the safety supervisor (:mod:`ccpr_ros.core.safety`).
+
+    :ivar keep_out: keep-out boxes, shape (K, 2, 3): ``[k, 0]`` the low corner, ``[k, 1]``
+        the high corner [m].
+    """
+
+    envelope_margin: float
+    min_depth: float
+    anchor_clearance: float
+    keep_out: np.ndarray
+    braking_deceleration: float
+    max_speed: float
+    slack_timeout: float
+    max_disturbance: float
+    enable_ramp: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,6 +247,8 @@ class Rig:
     gravity: float
     motor: MotorParams
     rope: RopeParams
+    limits: MotionLimits
+    safety: SafetyParams
     trajectory: TrajectoryLimits
     control: ControlParams
     plant: PlantParams
@@ -368,6 +422,44 @@ def _check_anchors(box: np.ndarray, anchors: np.ndarray) -> None:
         corners.discard(match[0])
 
 
+def _check_safety(p: Mapping[str, Any], box: np.ndarray) -> np.ndarray:
+    """Cross-checks of the limits and the safety envelope; returns the keep-out boxes (K, 2, 3).
+
+    The goal workspace must lie strictly inside the safety envelope (a goal on the envelope's
+    boundary would trip the supervisor with the first millimetre of tracking error), the live
+    trajectory limits within the hard limits, and the supervisor's speed limit and braking above
+    what the planner may command.
+    """
+    pairs = (('safety.envelope_margin', 'workspace.margin'),
+             ('safety.min_depth', 'workspace.margin'),
+             ('safety.anchor_clearance', 'workspace.anchor_clearance'))
+    for inner, outer in pairs:
+        if p[inner] >= p[outer]:
+            raise ConfigError(f'{inner} = {p[inner]} must be less than {outer} = {p[outer]}: '
+                              f'the goal workspace must lie inside the safety envelope')
+    for key in ('max_speed', 'max_acceleration'):
+        if p[f'trajectory.{key}'] > p[f'limits.{key}']:
+            raise ConfigError(f"trajectory.{key} = {p[f'trajectory.{key}']} must be <= "
+                              f"limits.{key} = {p[f'limits.{key}']}")
+    if p['safety.max_speed'] <= p['limits.max_speed']:
+        raise ConfigError(f"safety.max_speed = {p['safety.max_speed']} must be above "
+                          f"limits.max_speed = {p['limits.max_speed']}")
+    if p['safety.braking_deceleration'] < p['limits.max_acceleration']:
+        raise ConfigError(f"safety.braking_deceleration = {p['safety.braking_deceleration']} "
+                          f"must be >= limits.max_acceleration = {p['limits.max_acceleration']} "
+                          f'(else a planned stop near the envelope looks like a breach)')
+    flat = p['safety.keep_out']
+    if len(flat) % 6:
+        raise ConfigError(f'safety.keep_out must hold 6 numbers per box (x_min, y_min, z_min, '
+                          f'x_max, y_max, z_max), got {len(flat)} numbers')
+    boxes = np.asarray(flat, dtype=float).reshape(-1, 2, 3)
+    for k, (low, high) in enumerate(boxes):
+        if np.any(low >= high):
+            raise ConfigError(f'safety.keep_out box {k} = {boxes[k].reshape(6).tolist()}: each '
+                              f'minimum must be below its maximum')
+    return boxes
+
+
 def rig_from_params(params: Mapping[str, Any]) -> Rig:
     """Validate flat parameters and build the typed :class:`Rig`.
 
@@ -393,6 +485,7 @@ def rig_from_params(params: Mapping[str, Any]) -> Rig:
     if p['rope.tension_min'] >= p['rope.tension_max']:
         raise ConfigError(f"rope.tension_min = {p['rope.tension_min']} must be below "
                           f"rope.tension_max = {p['rope.tension_max']}")
+    keep_out = _check_safety(p, box)
     n_sines = len(p['disturbance.wind.amplitudes'])
     for key in ('disturbance.wind.frequencies', 'disturbance.wind.phases'):
         if len(p[key]) != n_sines:
@@ -428,6 +521,14 @@ def rig_from_params(params: Mapping[str, Any]) -> Rig:
         rope=RopeParams(
             axial_stiffness=p['rope.axial_stiffness'], axial_damping=p['rope.axial_damping'],
             tension_min=p['rope.tension_min'], tension_max=p['rope.tension_max']),
+        limits=MotionLimits(max_speed=p['limits.max_speed'],
+                            max_acceleration=p['limits.max_acceleration']),
+        safety=SafetyParams(
+            envelope_margin=p['safety.envelope_margin'], min_depth=p['safety.min_depth'],
+            anchor_clearance=p['safety.anchor_clearance'], keep_out=keep_out,
+            braking_deceleration=p['safety.braking_deceleration'],
+            max_speed=p['safety.max_speed'], slack_timeout=p['safety.slack_timeout'],
+            max_disturbance=p['safety.max_disturbance'], enable_ramp=p['safety.enable_ramp']),
         trajectory=TrajectoryLimits(
             max_speed=p['trajectory.max_speed'],
             max_acceleration=p['trajectory.max_acceleration'],

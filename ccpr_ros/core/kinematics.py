@@ -171,7 +171,22 @@ def workspace_violation(p: np.ndarray, rig: Rig) -> str | None:
     if distances[i] < rig.anchor_clearance:
         return (f'{distances[i]:.4g} m from the anchor of {rig.cables[i]}, '
                 f'closer than workspace.anchor_clearance = {rig.anchor_clearance} m')
+    for k, (low, high) in enumerate(keep_out_boxes(rig)):
+        if np.all(p >= low) and np.all(p <= high):
+            return (f'inside keep-out box {k} of safety.keep_out (grown by the planning '
+                    f'clearance to {np.round(low, 4).tolist()} .. {np.round(high, 4).tolist()} m)')
     return None
+
+
+def keep_out_boxes(rig: Rig) -> np.ndarray:
+    """The ``safety.keep_out`` boxes as goals must avoid them, shape (K, 2, 3) [m]: grown by
+    ``workspace.margin - safety.envelope_margin``, the band by which the goal workspace stays
+    inside the safety envelope at the box walls too."""
+    grow = rig.workspace_margin - rig.safety.envelope_margin
+    boxes = np.array(rig.safety.keep_out, dtype=float).reshape(-1, 2, 3)
+    boxes[:, 0] -= grow
+    boxes[:, 1] += grow
+    return boxes
 
 
 def check_workspace(p: np.ndarray, rig: Rig) -> None:
@@ -188,4 +203,7 @@ def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
     lows = np.array([m, m, -rig.box[2] + m])
     highs = np.array([rig.box[0] - m, rig.box[1] - m, -m])
     inside = np.all((p >= lows) & (p <= highs) & np.isfinite(p), axis=-1)
-    return inside & np.all(rope_lengths(p, rig.anchors) >= rig.anchor_clearance, axis=-1)
+    inside &= np.all(rope_lengths(p, rig.anchors) >= rig.anchor_clearance, axis=-1)
+    for low, high in keep_out_boxes(rig):
+        inside &= ~np.all((p >= low) & (p <= high), axis=-1)
+    return inside

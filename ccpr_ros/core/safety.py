@@ -1,0 +1,494 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The cable-robot safety supervisor: the last stage before the motors, one for every plant.
+
+``sim_plant``, ``sim_can`` and ``can_driver`` pass every command through a
+:class:`SafetySupervisor` and feed it, every control tick, the state they have: winch angles and
+speeds, the carrier position and velocity (forward kinematics of the winches on hardware; the
+plant's own carrier in simulation), rope tensions (the plant's, or the estimate from the drum
+torque) and which ropes are slack. It trips on
+
+* the carrier outside the **safety envelope** (:class:`Envelope`: the box shrunk by
+  ``safety.envelope_margin``, at least ``safety.min_depth`` below the anchor plane and
+  ``safety.anchor_clearance`` from every anchor, outside the ``safety.keep_out`` boxes), or
+  a carrier that could not stop inside it: braking at ``safety.braking_deceleration`` along
+  its velocity, the stopping path ``p + v |v| / (2 a)`` must stay inside;
+* a carrier faster than ``safety.max_speed``; a rope tension above ``rope.tension_max``; a rope
+  slack for longer than ``safety.slack_timeout``;
+* a non-finite state (the plant or the drives report something impossible);
+* no valid command for the command timeout while the plant kept asking (``watchdog``), and any
+  trip an adapter reports (a foreign publisher on the command topic, a drive fault).
+
+What a trip does: with the state known, a **controlled stop** that does not rely on anything
+upstream: the supervisor brakes the carrier along its current motion at
+``safety.braking_deceleration`` to rest (:class:`BrakingStop`), maps that reference through the
+inverse kinematics to the winches and closes the PD law of eq. 20 itself, then holds. Without a
+trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop). Every trip
+names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands then blend
+in from the supervisor's hold over ``safety.enable_ramp`` (as after :meth:`set_enabled`).
+
+Times: ``t`` is the plant's (control) time, in which the stop, the slack timers and the ramp
+run; the command watchdog runs on a separate clock given by the adapter (the wall clock for a
+lockstep simulation, where plant time stops with the commands).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import enum
+import math
+
+import numpy as np
+
+from ccpr_ros.core import kinematics
+from ccpr_ros.core.config import Rig
+from ccpr_ros.core.control import PdController
+
+
+class State(enum.Enum):
+    """What the supervisor lets through."""
+
+    WAITING = 'waiting'  # before the first valid command: the plant holds (brake or hold voltage)
+    FOLLOWING = 'following'  # commands are applied (blended in while ramping)
+    DISABLED = 'disabled'  # ~/enable false, nothing latched: brakes hold, no command applied
+    STOPPING = 'stopping'  # tripped: the supervisor brakes the carrier to rest
+    HOLDING = 'holding'  # tripped: at rest, the supervisor holds it
+    FAULTED = 'faulted'  # tripped without a usable state: brakes / quick stop
+
+    @property
+    def tripped(self) -> bool:
+        """Whether a latched trip is in force."""
+        return self in (State.STOPPING, State.HOLDING, State.FAULTED)
+
+
+# Causes the supervisor finds itself; adapters add their own (command source, drive faults).
+ENVELOPE = 'envelope'
+BRAKING = 'braking distance'
+SPEED = 'carrier speed'
+TENSION = 'rope tension'
+SLACK = 'rope slack'
+STATE = 'plant state'
+WATCHDOG = 'command watchdog'
+COMMAND_SOURCE = 'command source'
+
+
+@dataclasses.dataclass(frozen=True)
+class Trip:
+    """One latched trip: why, in words, and when [s of plant time]."""
+
+    cause: str
+    detail: str
+    time: float
+    controlled: bool  # a controlled stop (True) or brakes / quick stop (False)
+
+    def describe(self) -> str:
+        """One line for logs and diagnostics."""
+        return f'{self.cause}: {self.detail}'
+
+
+class Envelope:
+    """Where the carrier may be: the box shrunk by ``safety.envelope_margin``, at least
+    ``safety.min_depth`` below the anchors' plane and ``safety.anchor_clearance`` from every
+    anchor, and outside every ``safety.keep_out`` box.
+
+    The goal workspace (``workspace.*``) lies strictly inside it (checked by the config), so a
+    carrier tracking a plan never reaches it. Plain floats: this runs every control tick.
+
+    :param grow: widen every limit by this [m] (negative: shrink), e.g. for the planner's view.
+    """
+
+    def __init__(self, rig: Rig, grow: float = 0.0) -> None:
+        s = rig.safety
+        m = s.envelope_margin - grow
+        self.low = (m, m, -float(rig.box[2]) + m)
+        self.high = (float(rig.box[0]) - m, float(rig.box[1]) - m, -(s.min_depth - grow))
+        self.anchors = tuple(tuple(float(c) for c in a) for a in rig.anchors)
+        self.clearance = s.anchor_clearance - grow
+        self.boxes = tuple((tuple(float(c) - grow for c in lo), tuple(float(c) + grow for c in hi))
+                           for lo, hi in s.keep_out)
+        self.names = rig.cables
+
+    def violation(self, p) -> str | None:
+        """Which limit the point ``p`` (3 floats) breaks, in words, or ``None``."""
+        x, y, z = p
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return f'position ({x}, {y}, {z}) is not finite'
+        for value, lo, hi, name in ((x, self.low[0], self.high[0], 'x'),
+                                    (y, self.low[1], self.high[1], 'y'),
+                                    (z, self.low[2], self.high[2], 'z')):
+            if value < lo or value > hi:
+                return f'{name} = {value:.4f} m is outside the envelope [{lo:.4f}, {hi:.4f}] m'
+        for i, (ax, ay, az) in enumerate(self.anchors):
+            d = math.sqrt((x - ax) ** 2 + (y - ay) ** 2 + (z - az) ** 2)
+            if d < self.clearance:
+                return (f'{d:.4f} m from the anchor of {self.names[i]} (safety.anchor_clearance '
+                        f'{self.clearance:.4f} m)')
+        for k, (lo, hi) in enumerate(self.boxes):
+            if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]:
+                return f'inside keep-out box {k} {list(lo) + list(hi)}'
+        return None
+
+    def path_violation(self, p, q) -> str | None:
+        """Which limit the straight path from ``p`` to ``q`` breaks, or ``None``.
+
+        The box is convex, so its end points decide; a keep-out box is hit if the segment
+        crosses it (slab test); an anchor's clearance ball if the segment's nearest point is
+        inside it.
+        """
+        reason = self.violation(q)
+        if reason is not None:
+            return reason
+        d = (q[0] - p[0], q[1] - p[1], q[2] - p[2])
+        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        if dd == 0.0:
+            return None
+        for i, a in enumerate(self.anchors):
+            s = ((a[0] - p[0]) * d[0] + (a[1] - p[1]) * d[1] + (a[2] - p[2]) * d[2]) / dd
+            s = min(max(s, 0.0), 1.0)
+            c = [p[j] + s * d[j] - a[j] for j in range(3)]
+            if math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) < self.clearance:
+                return (f'it would pass within safety.anchor_clearance of the anchor of '
+                        f'{self.names[i]}')
+        for k, (lo, hi) in enumerate(self.boxes):
+            enter, leave = 0.0, 1.0
+            for j in range(3):
+                if d[j] == 0.0:
+                    if not lo[j] <= p[j] <= hi[j]:
+                        break
+                    continue
+                a, b = (lo[j] - p[j]) / d[j], (hi[j] - p[j]) / d[j]
+                enter, leave = max(enter, min(a, b)), min(leave, max(a, b))
+                if enter > leave:
+                    break
+            else:
+                return f'it would cross keep-out box {k} {list(lo) + list(hi)}'
+        return None
+
+
+class BrakingStop:
+    """Decelerate along the current velocity at ``a`` to rest, then hold.
+
+    A straight line at constant deceleration: ``p(tau) = p0 + d (s0 tau - a tau^2 / 2)`` with
+    ``d = v0 / |v0|``, ``s0 = |v0|``, until ``tau = s0 / a``; the stop point is
+    ``p0 + v0 |v0| / (2 a)``.
+    """
+
+    def __init__(self, position, velocity, deceleration: float, t0: float) -> None:
+        self.p0 = np.array(position, dtype=float)
+        v0 = np.array(velocity, dtype=float)
+        speed = float(np.linalg.norm(v0))
+        self.t0 = t0
+        self.a = deceleration
+        self.direction = v0 / speed if speed > 0.0 else np.zeros(3)
+        self.speed = speed
+        self.duration = speed / deceleration
+        self.stop_point = self.p0 + self.direction * (speed * speed / (2.0 * deceleration))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reference position, velocity and acceleration at plant time ``t``."""
+        tau = t - self.t0
+        if tau >= self.duration:
+            return self.stop_point, np.zeros(3), np.zeros(3)
+        tau = max(tau, 0.0)
+        along = self.speed * tau - 0.5 * self.a * tau * tau
+        return (self.p0 + self.direction * along, self.direction * (self.speed - self.a * tau),
+                -self.a * self.direction)
+
+    def done(self, t: float) -> bool:
+        """Whether the stop has come to rest."""
+        return t - self.t0 >= self.duration
+
+
+def stopping_point(p, v, deceleration: float) -> tuple[float, float, float]:
+    """Where a carrier at ``p`` with velocity ``v`` comes to rest braking at ``deceleration``."""
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    k = speed / (2.0 * deceleration)
+    return (p[0] + v[0] * k, p[1] + v[1] * k, p[2] + v[2] * k)
+
+
+class CommandGate:
+    """Command plausibility: a command must answer a state this plant published recently.
+
+    The controller stamps each command with the stamp of the state it answers (one DDS hop each
+    way), so a valid command's stamp is one of the last published state stamps: never later
+    than the newest (a stamp in the future) and not older than the command timeout. A publisher
+    that does not answer the states (a rogue, a replayed bag, a stuck node) cannot produce that.
+    """
+
+    def __init__(self, timeout: float, period: float) -> None:
+        self.timeout_ns = int(round(timeout * 1e9))
+        size = max(8, int(math.ceil(timeout / period)) + 8)
+        self._recent: collections.deque[int] = collections.deque(maxlen=size)
+        self._set: set[int] = set()
+        self.newest = -1
+
+    def published(self, stamp_ns: int) -> None:
+        """A state with this stamp went out."""
+        if stamp_ns == self.newest:
+            return  # re-sent (lockstep kick)
+        if len(self._recent) == self._recent.maxlen:
+            self._set.discard(self._recent[0])
+        self._recent.append(stamp_ns)
+        self._set.add(stamp_ns)
+        self.newest = stamp_ns
+
+    def rejection(self, stamp_ns: int) -> str | None:
+        """Why a command with this stamp must not be applied, or ``None``."""
+        if stamp_ns > self.newest:
+            return (f'stamp {stamp_ns * 1e-9:.6f} s is in the future (newest state '
+                    f'{self.newest * 1e-9:.6f} s)')
+        if self.newest - stamp_ns > self.timeout_ns:
+            return (f'stamp {stamp_ns * 1e-9:.6f} s is {(self.newest - stamp_ns) * 1e-9:.3f} s '
+                    f'older than the newest state (timeout {self.timeout_ns * 1e-9:g} s)')
+        if stamp_ns not in self._set:
+            return (f'stamp {stamp_ns * 1e-9:.6f} s answers no state this plant published '
+                    f'(not the controller of this plant)')
+        return None
+
+
+class SafetySupervisor:
+    """The checks and the stop of the module docstring, for one plant or drive set.
+
+    :param rig: the rig (envelope, limits, gains of the stop controller).
+    :param watchdog_timeout: no valid command for this long while states go out trips [s of
+        the watchdog clock].
+    """
+
+    def __init__(self, rig: Rig, watchdog_timeout: float) -> None:
+        self.rig = rig
+        s = rig.safety
+        self.envelope = Envelope(rig)
+        self.braking = s.braking_deceleration
+        self.max_speed = s.max_speed
+        self.tension_max = rig.rope.tension_max
+        self.slack_timeout = s.slack_timeout
+        self.ramp = s.enable_ramp
+        self.watchdog_timeout = watchdog_timeout
+        self.controller = PdController.from_rig(rig).with_feedforward(False)
+        self.state = State.WAITING
+        self.enabled = True
+        self.trips: list[Trip] = []
+        self._stop: BrakingStop | None = None
+        self._hold_ref: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ramp_start: float | None = None
+        self._slack_since = [None] * len(rig.cables)
+        self._unanswered_since: float | None = None
+        self._last_p = np.zeros(3)
+        self._last_v = np.zeros(3)
+        self._t = 0.0
+        self.checks = 0
+
+    # -- what the adapters tell it ----------------------------------------------------------
+
+    def state_published(self, wall: float) -> None:
+        """A state went out at ``wall`` (watchdog clock): a command should answer it."""
+        if self._unanswered_since is None:
+            self._unanswered_since = wall
+
+    def command_applied(self, t: float) -> None:
+        """A valid command arrived: it answers the states published so far."""
+        self._unanswered_since = None
+        if self.state is State.WAITING:
+            self.state = State.FOLLOWING
+
+    def check(self, t: float, position, velocity, tensions=None, slack=None,
+              wall: float | None = None) -> None:
+        """Every check of one control tick; a breach trips (latched).
+
+        :param position: carrier position [m] (3 floats; FK on hardware).
+        :param velocity: carrier velocity [m/s] (3 floats).
+        :param tensions: rope tensions [N] (4 floats) or None (not measured).
+        :param slack: which ropes are slack (4 bools) or None.
+        :param wall: watchdog clock [s]; None skips the watchdog.
+        """
+        self.checks += 1
+        self._t = t
+        x, y, z = position
+        vx, vy, vz = velocity
+        finite = all(map(math.isfinite, (x, y, z, vx, vy, vz)))
+        if not finite:
+            self.trip(STATE, f'carrier state not finite: p = ({x}, {y}, {z}), '
+                      f'v = ({vx}, {vy}, {vz})', t, controlled=False)
+            return
+        self._last_p[:] = position
+        self._last_v[:] = velocity
+        if self.state.tripped:
+            if self.state is State.STOPPING and self._stop is not None and self._stop.done(t):
+                self.state = State.HOLDING
+            return
+        reason = self.envelope.violation(position)
+        if reason is not None:
+            self.trip(ENVELOPE, reason, t)
+            return
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if speed > self.max_speed:
+            self.trip(SPEED, f'{speed:.3f} m/s exceeds safety.max_speed = {self.max_speed:g} '
+                      f'm/s', t)
+            return
+        if speed > 0.0:
+            stop = stopping_point(position, velocity, self.braking)
+            reason = self.envelope.path_violation(position, stop)
+            if reason is not None:
+                self.trip(BRAKING, f'braking at {self.braking:g} m/s^2 from {speed:.3f} m/s the '
+                          f'carrier would stop at ({stop[0]:.4f}, {stop[1]:.4f}, {stop[2]:.4f}) '
+                          f'm: {reason}', t)
+                return
+        if tensions is not None:
+            for i, tension in enumerate(tensions):
+                if tension > self.tension_max:
+                    self.trip(TENSION, f'{self.rig.cables[i]} at {tension:.1f} N exceeds '
+                              f'rope.tension_max = {self.tension_max:g} N', t)
+                    return
+                if not math.isfinite(tension):
+                    self.trip(STATE, f'{self.rig.cables[i]} tension {tension} is not finite',
+                              t, controlled=False)
+                    return
+        if slack is not None:
+            for i, is_slack in enumerate(slack):
+                if not is_slack:
+                    self._slack_since[i] = None
+                elif self._slack_since[i] is None:
+                    self._slack_since[i] = t
+                elif t - self._slack_since[i] > self.slack_timeout:
+                    self.trip(SLACK, f'{self.rig.cables[i]} slack for '
+                              f'{t - self._slack_since[i]:.3f} s (safety.slack_timeout '
+                              f'{self.slack_timeout:g} s)', t)
+                    return
+        if wall is not None and self.state is State.FOLLOWING \
+                and self._unanswered_since is not None \
+                and wall - self._unanswered_since > self.watchdog_timeout:
+            self.trip(WATCHDOG, f'no valid command for {wall - self._unanswered_since:.3f} s '
+                      f'(timeout {self.watchdog_timeout:g} s)', t)
+
+    # -- trips, reset, enable --------------------------------------------------------------
+
+    def trip(self, cause: str, detail: str, t: float | None = None,
+             controlled: bool = True) -> bool:
+        """Latch a trip and start the stop. Returns whether it is new (not already latched)."""
+        t = self._t if t is None else t
+        for trip in self.trips:
+            if trip.cause == cause:
+                if not controlled and self.state is not State.FAULTED:
+                    self.state = State.FAULTED  # a later, worse fault overrides the stop
+                return False
+        self.trips.append(Trip(cause, detail, t, controlled))
+        if not controlled or self.state is State.FAULTED:
+            self.state = State.FAULTED
+            self._stop = None
+        elif not self.state.tripped:
+            # A disabled rig is held by its brakes: its stop starts at rest.
+            velocity = self._last_v if self.enabled else np.zeros(3)
+            self._stop = BrakingStop(self._last_p, velocity, self.braking, t)
+            self.state = State.STOPPING if self._stop.duration > 0.0 else State.HOLDING
+        return True
+
+    def reset(self, t: float, blocked: str | None = None) -> tuple[bool, str]:
+        """Clear the latched trips (``~/reset_faults``).
+
+        :param blocked: a reason the adapter knows the cause persists (a foreign publisher
+            still on the graph): then nothing is cleared.
+        """
+        if not self.trips:
+            return True, 'no faults latched'
+        if blocked:
+            return False, f'not reset: {blocked}'
+        if not all(map(math.isfinite, self._last_p)):
+            return False, 'not reset: the carrier state is not finite'
+        cleared = '; '.join(trip.describe() for trip in self.trips)
+        self.trips.clear()
+        self._stop = None
+        self._slack_since = [None] * len(self._slack_since)
+        self._unanswered_since = None
+        if self.enabled:
+            self._start_ramp(t)
+        else:
+            self.state = State.DISABLED
+        return True, f'cleared: {cleared}'
+
+    def set_enabled(self, enabled: bool, t: float) -> tuple[bool, str]:
+        """``~/enable``: disabled = brakes hold; enabling blends commands in from a hold."""
+        if not enabled:
+            self.enabled = False
+            if self.state.tripped:
+                return True, f'disabled: brakes hold (faults stay latched: {self.fault_text()})'
+            self.state = State.DISABLED
+            return True, 'disabled: brakes hold, commands ignored'
+        if self.state.tripped:
+            return False, ('cannot enable: faults latched (call ~/reset_faults): '
+                           + self.fault_text())
+        if self.enabled:
+            return True, f'already enabled ({self.state.value})'
+        self.enabled = True
+        self._unanswered_since = None
+        self._start_ramp(t)
+        return True, 'enabled: commands blend in from a hold'
+
+    def _start_ramp(self, t: float) -> None:
+        p = self._last_p.copy()
+        self._hold_ref = kinematics.winch_reference(p, np.zeros(3), np.zeros(3), self.rig)
+        self._ramp_start = t
+        self.state = State.FOLLOWING
+
+    # -- what reaches the motors -------------------------------------------------------------
+
+    @property
+    def brakes(self) -> bool:
+        """Whether the winches should be held by their brakes (disabled, or a fault without a
+        usable state)."""
+        return not self.enabled or self.state is State.FAULTED
+
+    @property
+    def applies_commands(self) -> bool:
+        """Whether the controller's commands reach the motors (possibly blended in)."""
+        return self.state is State.FOLLOWING
+
+    def stop_reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The winch reference (theta, theta_dot, theta_ddot) of the supervisor's stop or hold."""
+        if self._stop is not None:
+            return kinematics.winch_reference(*self._stop.sample(t), self.rig)
+        return kinematics.winch_reference(self._last_p, np.zeros(3), np.zeros(3), self.rig)
+
+    def output(self, t: float, command: np.ndarray, theta: np.ndarray,
+               theta_dot: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
+        """The voltages to apply this tick [V] (4,).
+
+        :param command: the controller's latest valid command.
+        :param hold: what the plant holds with before the first command (its equilibrium
+            voltage); None = the supervisor's own hold at the current position.
+        """
+        state = self.state
+        if state is State.FOLLOWING:
+            if self._ramp_start is None:
+                return command
+            alpha = (t - self._ramp_start) / self.ramp if self.ramp > 0.0 else 1.0
+            if alpha >= 1.0:
+                self._ramp_start = None
+                return command
+            held, _ = self.controller.command(self._hold_ref[0], self._hold_ref[1], theta,
+                                              theta_dot)
+            return alpha * np.asarray(command) + (1.0 - alpha) * held
+        if not self.enabled or state is State.FAULTED:
+            return np.zeros(len(theta))
+        if state is State.WAITING:
+            if hold is not None:
+                return hold
+        ref = self.stop_reference(t)
+        u, _ = self.controller.command(ref[0], ref[1], theta, theta_dot)
+        return u
+
+    def fault_text(self) -> str:
+        """The latched trips in one line ('' when none)."""
+        return '; '.join(trip.describe() for trip in self.trips)
+
+
+def disturbance_rejection(force, rig: Rig) -> str | None:
+    """Why a force from the ``disturbance`` topic must be refused, or ``None``."""
+    fx, fy, fz = (float(v) for v in force)
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if not math.isfinite(norm):
+        return f'force ({fx}, {fy}, {fz}) N is not finite'
+    limit = rig.safety.max_disturbance
+    if norm > limit:
+        return (f'force ({fx:.4g}, {fy:.4g}, {fz:.4g}) N of {norm:.4g} N exceeds '
+                f'safety.max_disturbance = {limit:g} N')
+    return None
