@@ -27,6 +27,12 @@ REALTIME_PRIORITY = ParamSpec(
     'OS refuses (no CAP_SYS_NICE or rtprio limit) the node warns and runs normally',
     low=0, high=99)
 
+#: The one node that may publish the commands of a plant or driver (safety supervisor).
+COMMAND_SOURCE = ParamSpec(
+    'command_source', 'str',
+    'the only node allowed to publish motor_commands (in csp/csv: winch_setpoint) to this '
+    'plant, relative to its namespace or absolute; any other publisher stops the rig')
+
 NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
     'trajectory_generator': (
         ParamSpec('path_step', 'float', 'time between poses of planned_path [s]',
@@ -75,6 +81,7 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('start_enabled', 'bool',
                   'motors enabled at start (false: zero voltage until ~/enable)'),
         ParamSpec('markers_rate_hz', 'float', 'markers publication rate [Hz]', positive=True),
+        COMMAND_SOURCE,
         REALTIME_PRIORITY,
     ),
 }
@@ -111,6 +118,7 @@ class SimPlantSettings:
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
+    command_source: str
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
 
 
@@ -162,4 +170,4 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
         lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
         start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'],
-        realtime_priority=p['realtime_priority'])
+        command_source=p['command_source'], realtime_priority=p['realtime_priority'])

@@ -155,6 +155,11 @@ class Plant:
         return self._t
 
     @property
+    def voltage(self) -> np.ndarray:
+        """The voltages held now, after the drive's clipping [V] (4,)."""
+        return self._u.copy()
+
+    @property
     def y(self) -> np.ndarray:
         """A copy of the raw state vector (see :mod:`ccpr_ros.core._kernels`)."""
         return self._y.copy()
@@ -199,14 +204,22 @@ class Plant:
             self._t = float(t)
 
     # ------------------------------------------------------------------ motion
-    def reset(self, position, hold_voltage: bool = True) -> np.ndarray:
+    def reset(self, position, hold_voltage: bool = True, check: bool = True) -> np.ndarray:
         """Put the carrier at rest at ``position`` in static equilibrium, winches held.
 
         :param hold_voltage: if True, the held voltage becomes :attr:`hold_voltage`, so
             :meth:`step` with ``u=None`` keeps the carrier in place; else it is zero.
+        :param check: refuse a position outside the goal workspace (:class:`WorkspaceError`).
         :returns: the holding voltages [V] (4,).
         """
         raise NotImplementedError
+
+    def restore(self, position) -> None:
+        """After a fault: the carrier at rest at ``position`` (its last valid one, which may lie
+        outside the goal workspace), holding; the plant time goes on."""
+        t = self._t
+        self.reset(position, hold_voltage=True, check=False)
+        self._t = t
 
     def step(self, u=None, duration: float | None = None,
              force: np.ndarray | Callable | None = None) -> PlantState:
@@ -241,11 +254,12 @@ class PaperPlant(Plant):
 
     name = 'paper'
 
-    def reset(self, position, hold_voltage: bool = True) -> np.ndarray:
+    def reset(self, position, hold_voltage: bool = True, check: bool = True) -> np.ndarray:
         """``phi = IK(position)``, ``phi_dot = 0``; holding voltage ``S R F`` with
         ``F = C m a_cc`` (eq. 19 at rest)."""
         p = np.asarray(position, dtype=float).reshape(3)
-        kinematics.check_workspace(p, self.rig)
+        if check:
+            kinematics.check_workspace(p, self.rig)
         self._y[:4] = kinematics.winch_angles(p, self.rig)
         self._y[4:8] = 0.0
         self._guess[:] = p
@@ -264,12 +278,13 @@ class ElasticPlant(Plant):
 
     name = 'elastic'
 
-    def reset(self, position, hold_voltage: bool = True) -> np.ndarray:
+    def reset(self, position, hold_voltage: bool = True, check: bool = True) -> np.ndarray:
         """Tensions ``T = tension_distribution(position, m g e_z)``; free lengths
         ``L_i = l_i / (1 + T_i / EA)`` so the stretched ropes meet at ``position``;
         holding voltage ``-S R T``."""
         p = np.asarray(position, dtype=float).reshape(3)
-        kinematics.check_workspace(p, self.rig)
+        if check:
+            kinematics.check_workspace(p, self.rig)
         load = statics.required_rope_force(np.zeros(3), np.zeros(3), self.rig)
         tensions = statics.tension_distribution(p, load, self.rig).tensions
         lengths = kinematics.rope_lengths(p, self.rig.anchors)

@@ -492,3 +492,29 @@ def disturbance_rejection(force, rig: Rig) -> str | None:
         return (f'force ({fx:.4g}, {fy:.4g}, {fz:.4g}) N of {norm:.4g} N exceeds '
                 f'safety.max_disturbance = {limit:g} N')
     return None
+
+
+_PLAUSIBLE_REACH = 1.0  # [m] beyond the box by this the numbers, not the carrier, have run away
+_PLAUSIBLE_SPEED = 50.0  # [m/s] carrier; no rope robot of this size moves this fast
+_PLAUSIBLE_WINCH_SPEED = 1000.0  # [rad/s] drum
+
+
+def state_problem(theta, theta_dot, position, velocity, rig: Rig) -> str | None:
+    """Why a plant or drive state cannot be real (non-finite or out of any physical range), or
+    ``None``. Such a state is a fault, not a position to stop from."""
+    values = (*theta, *theta_dot, *position, *velocity)
+    if not all(map(math.isfinite, values)):
+        return (f'state not finite: theta {np.round(theta, 4).tolist()}, theta_dot '
+                f'{np.round(theta_dot, 4).tolist()}, p {np.round(position, 4).tolist()}')
+    box = rig.box
+    reach = _PLAUSIBLE_REACH
+    if not (-reach <= position[0] <= box[0] + reach and -reach <= position[1] <= box[1] + reach
+            and -box[2] - reach <= position[2] <= reach):
+        return f'carrier at {np.round(position, 3).tolist()} m, {reach} m or more out of the box'
+    speed = math.sqrt(sum(v * v for v in velocity))
+    if speed > _PLAUSIBLE_SPEED:
+        return f'carrier speed {speed:.3g} m/s is beyond any physical range'
+    fastest = max(abs(w) for w in theta_dot)
+    if fastest > _PLAUSIBLE_WINCH_SPEED:
+        return f'winch speed {fastest:.3g} rad/s is beyond any physical range'
+    return None

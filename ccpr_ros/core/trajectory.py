@@ -740,17 +740,14 @@ class OnlinePlanner:
         return self._segment.duration
 
     def set_limits(self, limits: TrajectoryLimits) -> None:
-        """Change the limits live; a plan under way is re-planned from the current state.
+        """Change the limits live; they apply from the next goal (or stop) on.
 
-        If the reference moves faster than a lowered speed limit, the new plan first brakes
-        straight to the new limit at the new acceleration limit (with a jerk limit: ruckig's
-        braking phase, or the goal waits).
+        A plan under way keeps the limits it was made with: a motion does not change its
+        character halfway. A goal planned from a state faster than a lowered speed limit first
+        brakes straight to the new limit at the new acceleration limit (with a jerk limit:
+        ruckig's braking phase, or the goal waits).
         """
         self._limits = check_limits(limits)
-        if self._pending is not None:
-            self._replan(self._pending)
-        elif not self.done:
-            self._replan(None if self._stopping else self._target)
 
     def update(self) -> ReferenceState:
         """Advance the reference by one ``dt`` and return it.

@@ -27,11 +27,28 @@ Clocking (parameters of the ``sim_plant`` section):
   ``lockstep_timeout`` of wall time: a live controller may wait that long (up to
   ``pd_controller.setpoint_wait``) for the reference of the same instant on a loaded host.
 
-Safety: ``~/enable`` (std_srvs/SetBool; enabled at start unless ``start_enabled: false``),
-disabled = zero voltage; a command watchdog applies zero voltage (the motors coast against their
-friction and back-EMF) when no valid command came for ``command_timeout`` and reports an ERROR;
-a command with missing or unknown joint names, wrong array lengths or a NaN is never applied:
-it is dropped and counted. ``~/reset_faults`` (std_srvs/Trigger) clears the drop counters.
+Safety: every command and every state goes through the safety supervisor
+(:class:`~ccpr_ros.core.safety.SafetySupervisor`, with :class:`~ccpr_ros.supervision.SupervisorAdapter`
+for the graph), the last stage before the motors, as in can_driver:
+
+* a command is applied only if it is well formed (names, lengths, finite), answers a state this
+  plant published within ``command_timeout`` (its stamp; a stamp in the future or unknown is
+  refused) and comes from ``command_source`` alone (another publisher on ``motor_commands``
+  trips a controlled stop);
+* each tick the carrier is checked against the safety envelope with braking distance, the speed
+  limit, the rope tensions and slack time (``safety.*``), and the state against NaN and any
+  physical range (then the plant restores the carrier at rest at its last valid position and
+  brakes the winches);
+* no valid command for ``command_timeout`` (lockstep: ``lockstep_timeout`` of wall time) while
+  states go out trips the watchdog;
+* a trip latches, brings the carrier to rest at ``safety.braking_deceleration`` under the
+  supervisor's own PD and holds it; ``~/reset_faults`` clears it (refused while a foreign
+  publisher remains), and commands blend in over ``safety.enable_ramp``;
+* ``~/enable`` false applies the winch brakes (the model's winches are held, as a disabled drive
+  with its brake); true blends commands in from a hold;
+* ``disturbance`` forces above ``safety.max_disturbance`` are refused, naming the limit.
+
+``safety_state`` tells the graph what the supervisor lets through.
 """
 
 from __future__ import annotations
@@ -49,13 +66,15 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
+from ccpr_ros.core import safety
 from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import sim_plant_settings
 from ccpr_ros.core.plants import make_plant, warm_up
-from ccpr_ros.core.sim_readout import cable_readout
+from ccpr_ros.core.sim_readout import cable_readout, rope_tensions
 from ccpr_ros.nodes.common import LoopThread, run
+from ccpr_ros.supervision import SupervisorAdapter
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -92,14 +111,9 @@ class SimPlantNode(Node):
         self._wind = disturbance_from_rig(rig)
         self._extra_force = np.zeros(3)
         self._force = self._wind
-        self._enabled = settings.start_enabled
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_command: float | None = None  # [s] steady time of the last valid command
         self._last_step = time.monotonic()
-        self._watchdog_tripped = False
-        self._dropped = 0
-        self._drop_reasons: dict[str, int] = {}
-        self._last_drop = ''
+        self._valid_position = self._state.position.copy()  # last state that passed the checks
         self._commands = 0
         self._delays: list[float] = []  # [s] joint_states -> motor_commands, this window
         self._published_stamp = 0  # [ns] stamp of the last joint_states
@@ -127,6 +141,12 @@ class SimPlantNode(Node):
                                  qos.STATE_SUB)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
+        self._supervisor = safety.SafetySupervisor(rig, self._watchdog_timeout()[1])
+        self._gate = safety.CommandGate(settings.command_timeout, self._period)
+        self._safety = SupervisorAdapter(self, self._supervisor, 'motor_commands',
+                                         settings.command_source)
+        if not settings.start_enabled:
+            self._supervisor.set_enabled(False, 0.0)
         self._loop: LoopThread | None = None
         if settings.lockstep:
             self._timer = self.create_timer(settings.command_timeout / 4.0, self._on_kick,
@@ -146,7 +166,7 @@ class SimPlantNode(Node):
             f'{self._model} plant at {settings.initial_position.tolist()}, '
             f"{'lockstep' if settings.lockstep else f'real time x{settings.real_time_factor}'}"
             f"{', publishing /clock' if self._clock_pub else ''}, "
-            f"{'enabled' if self._enabled else 'disabled'}")
+            f"{'enabled' if settings.start_enabled else 'disabled'}")
         self._publish_state()
         if self._loop is not None:
             self._wall_start, self._ticks_done = time.monotonic(), 0
@@ -159,62 +179,65 @@ class SimPlantNode(Node):
             msg = wire.read_joint_state(data)
             u = conversions.motor_voltages(msg, self._rig.joints)
         except conversions.MessageError as exc:
-            self._drop(exc)
+            self._reject('malformed', f'dropped motor_commands (never applied): {exc}')
             return
-        self._u = u
-        self._last_command = time.monotonic()
+        stamp = conversions.nanoseconds(msg.header.stamp)
+        with self._safety.lock:
+            reason = self._gate.rejection(stamp)
+            if reason is not None:
+                self._reject('stamp', f'ignored motor_commands: {reason}')
+                return
+            self._u = u
+            self._supervisor.command_applied(self._plant.time)
         self._commands += 1
         # The command carries the stamp of the joint_states it answers: the loop's round trip.
-        delay = (self.get_clock().now().nanoseconds - conversions.nanoseconds(msg.header.stamp))
+        delay = self.get_clock().now().nanoseconds - stamp
         if self._clock_pub is None and 0 <= delay < 10**9:
             self._delays.append(delay * 1e-9)
-        if self._watchdog_tripped:
-            self._watchdog_tripped = False
-            self.get_logger().info('motor_commands resumed: applying them again')
         if self._settings.lockstep:
             # One step per state: a second answer to the same (re-sent) state must not advance
             # the plant again. The controller stamps its command with the state it answers.
-            if conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
+            if stamp >= self._published_stamp:
                 self._advance()
             else:
                 self._late_answers += 1
 
-    def _drop(self, exc: conversions.MessageError) -> None:
-        self._dropped += 1
-        reason = str(exc).split(':')[0] if ':' in str(exc) else str(exc)
-        self._drop_reasons[reason] = self._drop_reasons.get(reason, 0) + 1
-        self._last_drop = str(exc)
-        self.get_logger().warning(f'dropped motor_commands (never applied): {exc}',
-                                  throttle_duration_sec=1.0)
+    def _reject(self, cause: str, text: str) -> None:
+        self._safety.log('warning', cause, text)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
             force = conversions.disturbance_force(msg, self._rig.world_frame)
         except conversions.MessageError as exc:
-            self.get_logger().warning(f'ignored {exc}', throttle_duration_sec=1.0)
+            self._reject('disturbance', f'ignored {exc}')
+            return
+        reason = safety.disturbance_rejection(force, self._rig)
+        if reason is not None:
+            self._reject('disturbance', f'refused disturbance, keeping '
+                         f'{self._extra_force.tolist()} N: {reason}')
             return
         self._extra_force = force
         self._force = self._wind if not np.any(force) else _TotalForce(self._wind, force)
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:
-        self._enabled = bool(request.data)
-        response.success = True
-        response.message = 'enabled' if self._enabled else 'disabled: zero voltage'
-        self.get_logger().info(f'motors {response.message}')
+        with self._safety.lock:
+            response.success, response.message = self._supervisor.set_enabled(
+                bool(request.data), self._plant.time)
+        self._safety.after_tick()
+        log = self.get_logger().info if response.success else self.get_logger().error
+        log(f'~/enable {bool(request.data)}: {response.message}')
         return response
 
     def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
                          ) -> Trigger.Response:
-        cleared = self._dropped
-        self._dropped = 0
-        self._drop_reasons.clear()
-        self._last_drop = ''
-        response.success = True
-        response.message = (f'cleared {cleared} dropped-command counts'
-                            + ('; the command watchdog is still tripped'
-                               if self._watchdog_tripped else ''))
-        self.get_logger().info(response.message)
+        blocked = self._safety.reset_blocker()
+        with self._safety.lock:
+            response.success, response.message = self._supervisor.reset(self._plant.time,
+                                                                        blocked)
+        self._safety.after_tick()
+        log = self.get_logger().info if response.success else self.get_logger().error
+        log(f'~/reset_faults: {response.message}')
         return response
 
     # -- stepping ------------------------------------------------------------------------------
@@ -224,19 +247,6 @@ class SimPlantNode(Node):
         if settings.lockstep:
             return 'lockstep_timeout', settings.lockstep_timeout
         return 'command_timeout', settings.command_timeout
-
-    def _applied_voltage(self) -> np.ndarray:
-        now = time.monotonic()
-        name, timeout = self._watchdog_timeout()
-        if self._last_command is not None and not self._watchdog_tripped \
-                and now - self._last_command > timeout:
-            self._watchdog_tripped = True
-            self.get_logger().error(
-                f'no valid motor_commands for {now - self._last_command:.3f} s ({name} '
-                f'{timeout} s): zero voltage')
-        if not self._enabled or self._watchdog_tripped:
-            return np.zeros(len(self._rig.joints))
-        return self._u
 
     def _on_tick(self) -> None:
         # Physics does not wait for a late wake-up: step every period that has come due (the
@@ -252,21 +262,53 @@ class SimPlantNode(Node):
             self._advance(due)
 
     def _on_kick(self) -> None:
-        """Lockstep only: recover a lost sample, or coast at zero voltage when commands stop."""
+        """Lockstep only: recover a lost sample, or step on when the controller is gone."""
         if time.monotonic() - self._last_step < self._settings.command_timeout / 4.0:
             return
-        self._applied_voltage()  # trips the watchdog when commands have stopped
-        if self._watchdog_tripped:
-            self._advance()
+        with self._safety.lock:
+            self._check()
+            controller_gone = any(t.cause == safety.WATCHDOG for t in self._supervisor.trips)
+        self._safety.after_tick()
+        if controller_gone:
+            self._advance()  # the supervisor's stop plays out, and the graph's clock goes on
         else:
             self._publish_state()
 
+    def _check(self) -> None:
+        """The supervisor's checks on the current state (hold the lock)."""
+        state = self._state
+        self._supervisor.check(state.t, state.position, state.velocity,
+                               rope_tensions(state, self._model), state.slack,
+                               wall=time.monotonic())
+
     def _advance(self, periods: int = 1) -> None:
-        self._state = self._plant.step(self._applied_voltage(), periods * self._period,
-                                       self._force)
+        plant, sup = self._plant, self._supervisor
+        with self._safety.lock:
+            self._check()
+            state = self._state
+            u = sup.output(plant.time, self._u, state.theta, state.theta_dot,
+                           hold=plant.hold_voltage)
+            plant.locked = sup.brakes
+        state = plant.step(u, periods * self._period, self._force)
+        problem = safety.state_problem(state.theta, state.theta_dot, state.position,
+                                       state.velocity, self._rig)
+        if problem is not None:
+            # The numbers ran away (a force no rig survives, an integrator blow-up): put the
+            # carrier back at rest where it last was valid, brakes on, and latch the fault.
+            plant.restore(self._valid_position)
+            plant.locked = True
+            state = plant.state
+            with self._safety.lock:
+                sup.trip(safety.STATE, f'{problem}; the carrier was put back at rest at its '
+                         f'last valid position {np.round(self._valid_position, 4).tolist()} m',
+                         plant.time, controlled=False)
+        else:
+            self._valid_position = state.position.copy()
+        self._state = state
         self._last_step = time.monotonic()
         self._monitor.tick(self._last_step)
         self._publish_state()
+        self._safety.after_tick()
 
     # -- outputs --------------------------------------------------------------------------------
 
@@ -279,6 +321,9 @@ class SimPlantNode(Node):
         rig, state = self._rig, self._state
         stamp = self._stamp()
         self._published_stamp = conversions.nanoseconds(stamp)
+        with self._safety.lock:
+            self._gate.published(self._published_stamp)
+            self._supervisor.state_published(time.monotonic())
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp))
         self._joint_pub.publish(self._joint_writer.write(stamp, state.theta, state.theta_dot,
@@ -317,8 +362,7 @@ class SimPlantNode(Node):
         values.update({
             'plant model': self._model, 'plant time [s]': self._plant.time,
             'real time factor (achieved)': self._plant.time / wall if wall > 0.0 else 0.0,
-            'enabled': self._enabled, 'valid commands': self._commands,
-            'dropped commands': self._dropped, 'applied u [V]': self._applied_voltage(),
+            'valid commands': self._commands, 'applied u [V]': self._plant.voltage,
             'answers to an older state (lockstep)': self._late_answers,
             'skipped periods (host too slow)': self._overruns,
             'carrier [m]': self._state.position, 'slack ropes': int(np.sum(self._state.slack)),
@@ -327,22 +371,10 @@ class SimPlantNode(Node):
             values['loop round trip mean [s]'] = float(np.mean(self._delays))
             values['loop round trip max [s]'] = float(np.max(self._delays))
             self._delays = []
-        for reason, count in self._drop_reasons.items():
-            values[f'dropped: {reason}'] = count
-        if self._watchdog_tripped:
-            yield ('command watchdog', diagnostics.ERROR,
-                   f'no motor_commands for > {self._watchdog_timeout()[1]} s: zero voltage',
-                   values)
-        elif self._dropped:
-            yield ('command watchdog', diagnostics.WARN,
-                   f'{self._dropped} bad motor_commands dropped, last: {self._last_drop}', values)
-        elif not self._enabled:
-            yield 'command watchdog', diagnostics.WARN, 'disabled: zero voltage', values
-        elif self._last_command is None:
-            yield ('command watchdog', diagnostics.OK,
-                   'holding equilibrium until the first motor_commands', values)
-        else:
-            yield 'command watchdog', diagnostics.OK, 'applying motor_commands', values
+        yield 'simulation', diagnostics.OK, f'{self._model} plant', values
+        with self._safety.lock:
+            supervision = list(self._safety.statuses())
+        yield from supervision
         if np.any(self._state.slack):
             yield ('ropes', diagnostics.WARN,
                    f'slack: {[c for c, s in zip(self._rig.cables, self._state.slack) if s]}', {})

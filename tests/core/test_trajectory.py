@@ -393,13 +393,25 @@ def test_reset_holds_without_jump(limits):
     assert planner.set_target(measured) == 0.0 and planner.done
 
 
-def test_live_limit_change_slows_down_within_the_new_limits(limits):
+def test_live_limit_change_applies_from_the_next_goal(limits):
+    reference = OnlinePlanner(DT, limits, START)
+    reference.set_target(END)
+    unchanged = run_until_done(reference)
     planner = OnlinePlanner(DT, limits, START)
     planner.set_target(END)
-    run(planner, 500)
+    before = run(planner, 500)
     slow = dataclasses.replace(limits, max_speed=0.2)
     planner.set_limits(slow)
     assert planner.limits is slow
+    # The move under way keeps its plan, sample for sample.
+    after = run_until_done(planner)
+    np.testing.assert_array_equal(np.concatenate([before['p'], after['p']]), unchanged['p'])
+    # The next goal, planned from the moving reference, brakes to the new limit and keeps it.
+    planner = OnlinePlanner(DT, limits, START)
+    planner.set_target(END)
+    run(planner, 500)
+    planner.set_limits(slow)
+    planner.set_target(END)
     track = run_until_done(planner)
     speed = np.linalg.norm(track['v'], axis=-1)
     # Brakes at a_max to the new speed, then never exceeds it.
@@ -560,6 +572,7 @@ def test_jerk_limited_lowered_speed_limit(limits):
     planner.set_target(END)
     run(planner, round(1.2 / DT))
     planner.set_limits(dataclasses.replace(jerky, max_speed=0.2))
+    planner.set_target(END)  # the new limits apply from the next goal
     assert not planner.waiting
     speed = np.linalg.norm(run_until_done(planner)['v'], axis=-1)
     slow = np.argmax(speed <= 0.2 * SPEED_TOL)

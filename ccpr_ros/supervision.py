@@ -1,0 +1,176 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The ROS side of the safety supervisor, shared by sim_plant, sim_can and can_driver.
+
+The checks and the stop are the core's :class:`~ccpr_ros.core.safety.SafetySupervisor`; this
+adapter adds what needs the graph:
+
+* ``safety_state`` (diagnostic_msgs/DiagnosticStatus, latched): the supervisor's state for the
+  rest of the graph (``values``: ``state`` = waiting | following | disabled | stopping | holding
+  | faulted, ``enabled``, ``trips``). The trajectory generator holds its reference at the
+  carrier whenever the plant does not follow commands, so nothing runs ahead of a stopped rig.
+* The command source: only the configured controller node (``command_source``, default
+  ``pd_controller`` in the plant's namespace) may publish the command topic. rclpy 7.1 gives no
+  publisher GID with a message, so the graph is asked (4 Hz): any other publisher, or two of
+  that name, trips a controlled stop that ``~/reset_faults`` clears only once it has gone. Until
+  discovery shows a newcomer, every command must still answer a state this plant published
+  (:class:`~ccpr_ros.core.safety.CommandGate`), which a publisher that does not listen to the
+  states cannot do.
+* Rejections logged at most once a second per cause, with the count in between.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Iterator
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from ccpr_ros import diagnostics, qos
+from ccpr_ros.core import safety
+from ccpr_ros.core.safety import SafetySupervisor, State
+
+SOURCE_CHECK_PERIOD = 0.25  # [s] how often the graph is asked who publishes the commands
+STATE_PERIOD = 0.5  # [s] safety_state is re-sent this often besides on every change
+_LEVEL = {State.WAITING: diagnostics.WARN, State.FOLLOWING: diagnostics.OK,
+          State.DISABLED: diagnostics.WARN, State.STOPPING: diagnostics.ERROR,
+          State.HOLDING: diagnostics.ERROR, State.FAULTED: diagnostics.ERROR}
+
+
+class ThrottledLog:
+    """Log a repeated condition at most once per ``period`` per cause, counting the rest."""
+
+    def __init__(self, logger, period: float = 1.0) -> None:
+        self._logger = logger
+        self._period = period
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def __call__(self, level: str, cause: str, text: str) -> None:
+        self.counts[cause] = self.counts.get(cause, 0) + 1
+        now = time.monotonic()
+        last = self._last.get(cause)
+        if last is not None and now - last < self._period:
+            self._suppressed[cause] = self._suppressed.get(cause, 0) + 1
+            return
+        self._last[cause] = now
+        more = self._suppressed.pop(cause, 0)
+        suffix = f' ({more} more since the last such line)' if more else ''
+        getattr(self._logger, level)(text + suffix)
+
+
+class SupervisorAdapter:
+    """Wire a :class:`SafetySupervisor` to a node (see the module docstring).
+
+    Thread safety: the plant's loop thread and the executor both use the supervisor; every
+    call goes through :attr:`lock`.
+
+    :param command_topic: the topic whose publishers are checked (relative name).
+    :param command_source: the one node allowed to publish it (relative to the namespace).
+    """
+
+    def __init__(self, node: Node, supervisor: SafetySupervisor, command_topic: str,
+                 command_source: str) -> None:
+        self.node = node
+        self.supervisor = supervisor
+        self.lock = threading.RLock()
+        self.log = ThrottledLog(node.get_logger())
+        self._topic = node.resolve_topic_name(command_topic)
+        ns = node.get_namespace().rstrip('/')
+        self.expected_source = command_source if command_source.startswith('/') \
+            else f'{ns}/{command_source}'
+        self.foreign: list[str] = []
+        self._reported_trips = 0
+        self._published: tuple | None = None
+        self._pub = node.create_publisher(DiagnosticStatus, 'safety_state', qos.LATCHED)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._source_timer = node.create_timer(SOURCE_CHECK_PERIOD, self.check_sources,
+                                               clock=steady)
+        self._state_timer = node.create_timer(STATE_PERIOD, lambda: self.publish(force=True),
+                                              clock=steady)
+
+    # -- the command source ------------------------------------------------------------------
+
+    def check_sources(self) -> None:
+        """Ask the graph who publishes the command topic; trip on anyone but the controller."""
+        names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                 for info in self.node.get_publishers_info_by_topic(self._topic)]
+        foreign = sorted({n for n in names if n != self.expected_source})
+        if names.count(self.expected_source) > 1:
+            foreign.append(f'{self.expected_source} (x{names.count(self.expected_source)}: '
+                           f'two nodes of that name)')
+        self.foreign = foreign
+        if foreign:
+            self.trip(safety.COMMAND_SOURCE,
+                      f'{", ".join(foreign)} also publish{"es" if len(foreign) == 1 else ""} '
+                      f'{self._topic}; only {self.expected_source} may command this plant')
+
+    def reset_blocker(self) -> str | None:
+        """Why a reset must wait (a foreign publisher still on the graph), or None."""
+        self.check_sources()
+        if self.foreign:
+            return (f'{", ".join(self.foreign)} still publish {self._topic}: stop '
+                    f'{"it" if len(self.foreign) == 1 else "them"} first')
+        return None
+
+    # -- trips and the state topic -----------------------------------------------------------
+
+    def trip(self, cause: str, detail: str, controlled: bool = True) -> None:
+        """Latch a trip found by the node (not by the core's checks), log it and tell the graph."""
+        with self.lock:
+            self.supervisor.trip(cause, detail, controlled=controlled)
+        self.after_tick()
+
+    def after_tick(self) -> None:
+        """Log new trips and publish ``safety_state`` if it changed (cheap when nothing did)."""
+        sup = self.supervisor
+        if len(sup.trips) > self._reported_trips:
+            for trip in sup.trips[self._reported_trips:]:
+                what = 'stopping the carrier' if trip.controlled else 'braking the winches'
+                self.node.get_logger().error(f'safety trip, {what}: {trip.describe()} '
+                                             f'(latched until ~/reset_faults)')
+            self._reported_trips = len(sup.trips)
+        elif len(sup.trips) < self._reported_trips:
+            self._reported_trips = len(sup.trips)
+        self.publish()
+
+    def publish(self, force: bool = False) -> None:
+        """Send ``safety_state`` when the state changed (or ``force``)."""
+        sup = self.supervisor
+        key = (sup.state, sup.enabled, len(sup.trips))
+        if not force and key == self._published:
+            return
+        self._published = key
+        self._pub.publish(diagnostics.status(
+            self.node.get_name(), 'safety', _LEVEL[sup.state], self.message(),
+            {'state': sup.state.value, 'enabled': sup.enabled, 'trips': sup.fault_text()}))
+
+    def message(self) -> str:
+        """The supervisor's state in words."""
+        sup = self.supervisor
+        if sup.state.tripped:
+            return f'{sup.state.value} (latched until ~/reset_faults): {sup.fault_text()}'
+        if not sup.enabled:
+            return 'disabled: brakes hold'
+        if sup.state is State.WAITING:
+            return 'holding until the first valid command'
+        return 'following commands'
+
+    def statuses(self) -> Iterator[tuple[str, bytes, str, dict[str, Any]]]:
+        """The diagnostics of the supervisor and of the command source."""
+        sup = self.supervisor
+        values: dict[str, Any] = {'state': sup.state.value, 'enabled': sup.enabled,
+                                  'checks': sup.checks}
+        for cause, count in sorted(self.log.counts.items()):
+            values[f'rejected: {cause}'] = count
+        yield 'safety', _LEVEL[sup.state], self.message(), values
+        if self.foreign:
+            yield ('command source', diagnostics.ERROR,
+                   f'foreign publishers on {self._topic}: {", ".join(self.foreign)}',
+                   {'expected': self.expected_source})
+        else:
+            yield ('command source', diagnostics.OK, f'{self.expected_source} only',
+                   {'expected': self.expected_source})
