@@ -39,6 +39,14 @@ _LEVEL = {State.WAITING: diagnostics.WARN, State.FOLLOWING: diagnostics.OK,
           State.HOLDING: diagnostics.ERROR, State.FAULTED: diagnostics.ERROR}
 
 
+def log_result(logger, ok: bool, text: str) -> None:
+    """INFO for a success, ERROR for a refusal (rclpy wants one severity per call site)."""
+    if ok:
+        logger.info(text)
+    else:
+        logger.error(text)
+
+
 class ThrottledLog:
     """Log a repeated condition at most once per ``period`` per cause, counting the rest."""
 

@@ -275,6 +275,8 @@ class SafetySupervisor:
         self._unanswered_since: float | None = None
         self._last_p = np.zeros(3)
         self._last_v = np.zeros(3)
+        self._last_theta = kinematics.winch_angles(self._last_p, rig)
+        self._offset = np.zeros(len(rig.joints))  # [rad] measured - IK at the stop's start
         self._t = 0.0
         self.checks = 0
 
@@ -291,10 +293,11 @@ class SafetySupervisor:
         if self.state is State.WAITING:
             self.state = State.FOLLOWING
 
-    def check(self, t: float, position, velocity, tensions=None, slack=None,
+    def check(self, t: float, theta, position, velocity, tensions=None, slack=None,
               wall: float | None = None) -> None:
         """Every check of one control tick; a breach trips (latched).
 
+        :param theta: measured winch angles [rad] (4,): the stop's reference starts from them.
         :param position: carrier position [m] (3 floats; FK on hardware).
         :param velocity: carrier velocity [m/s] (3 floats).
         :param tensions: rope tensions [N] (4 floats) or None (not measured).
@@ -312,6 +315,7 @@ class SafetySupervisor:
             return
         self._last_p[:] = position
         self._last_v[:] = velocity
+        self._last_theta = theta
         if self.state.tripped:
             if self.state is State.STOPPING and self._stop is not None and self._stop.done(t):
                 self.state = State.HOLDING
@@ -379,6 +383,7 @@ class SafetySupervisor:
             # A disabled rig is held by its brakes: its stop starts at rest.
             velocity = self._last_v if self.enabled else np.zeros(3)
             self._stop = BrakingStop(self._last_p, velocity, self.braking, t)
+            self._offset = self._anchor_offset()
             self.state = State.STOPPING if self._stop.duration > 0.0 else State.HOLDING
         return True
 
@@ -424,10 +429,17 @@ class SafetySupervisor:
         return True, 'enabled: commands blend in from a hold'
 
     def _start_ramp(self, t: float) -> None:
-        p = self._last_p.copy()
-        self._hold_ref = kinematics.winch_reference(p, np.zeros(3), np.zeros(3), self.rig)
+        zero = np.zeros(len(self.rig.joints))
+        self._hold_ref = (np.array(self._last_theta, dtype=float), zero, zero)
         self._ramp_start = t
         self.state = State.FOLLOWING
+
+    def _anchor_offset(self) -> np.ndarray:
+        """Measured winch angles minus the inverse kinematics of the measured carrier: added to
+        the stop's reference so that it starts exactly where the winches are (the elastic ropes'
+        stretch and an FK residual would otherwise make the PD jump at the trip)."""
+        return np.asarray(self._last_theta, dtype=float) - kinematics.winch_angles(
+            self._last_p, self.rig)
 
     # -- what reaches the motors -------------------------------------------------------------
 
@@ -445,8 +457,10 @@ class SafetySupervisor:
     def stop_reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The winch reference (theta, theta_dot, theta_ddot) of the supervisor's stop or hold."""
         if self._stop is not None:
-            return kinematics.winch_reference(*self._stop.sample(t), self.rig)
-        return kinematics.winch_reference(self._last_p, np.zeros(3), np.zeros(3), self.rig)
+            theta, rate, accel = kinematics.winch_reference(*self._stop.sample(t), self.rig)
+            return theta + self._offset, rate, accel
+        zero = np.zeros(len(self.rig.joints))
+        return np.array(self._last_theta, dtype=float), zero, zero
 
     def output(self, t: float, command: np.ndarray, theta: np.ndarray,
                theta_dot: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:

@@ -74,7 +74,7 @@ from ccpr_ros.core.node_config import sim_plant_settings
 from ccpr_ros.core.plants import make_plant, warm_up
 from ccpr_ros.core.sim_readout import cable_readout, rope_tensions
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.supervision import SupervisorAdapter
+from ccpr_ros.supervision import log_result, SupervisorAdapter
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -225,8 +225,8 @@ class SimPlantNode(Node):
             response.success, response.message = self._supervisor.set_enabled(
                 bool(request.data), self._plant.time)
         self._safety.after_tick()
-        log = self.get_logger().info if response.success else self.get_logger().error
-        log(f'~/enable {bool(request.data)}: {response.message}')
+        log_result(self.get_logger(), response.success,
+                   f'~/enable {bool(request.data)}: {response.message}')
         return response
 
     def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
@@ -236,8 +236,7 @@ class SimPlantNode(Node):
             response.success, response.message = self._supervisor.reset(self._plant.time,
                                                                         blocked)
         self._safety.after_tick()
-        log = self.get_logger().info if response.success else self.get_logger().error
-        log(f'~/reset_faults: {response.message}')
+        log_result(self.get_logger(), response.success, f'~/reset_faults: {response.message}')
         return response
 
     # -- stepping ------------------------------------------------------------------------------
@@ -277,7 +276,7 @@ class SimPlantNode(Node):
     def _check(self) -> None:
         """The supervisor's checks on the current state (hold the lock)."""
         state = self._state
-        self._supervisor.check(state.t, state.position, state.velocity,
+        self._supervisor.check(state.t, state.theta, state.position, state.velocity,
                                rope_tensions(state, self._model), state.slack,
                                wall=time.monotonic())
 

@@ -10,9 +10,12 @@ import numpy as np  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_srvs.srv import SetBool  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros.core import safety  # noqa: E402
+from ccpr_ros.core.safety import State  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 
@@ -20,6 +23,7 @@ START = np.array([1.8, 0.3, -0.3])
 
 
 def _setup(ros, **overrides):
+    overrides.setdefault('command_source', '/probe')  # the probe node plays the controller
     node = ros.add(SimPlantNode(context=ros.context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()]))
     commands = ros.probe.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
@@ -27,8 +31,27 @@ def _setup(ros, **overrides):
     return node, commands
 
 
-def _command(names, u):
-    return conversions.joint_state_msg(names, conversions.time_msg(0), effort=np.asarray(u))
+def _command(names, u, stamp=None):
+    return conversions.joint_state_msg(names, stamp if stamp is not None else
+                                       conversions.time_msg(0), effort=np.asarray(u))
+
+
+def _answer(node, u, names=None):
+    """A command answering the plant's newest state, stamped with it as pd_controller does."""
+    return _command(names or node._rig.joints, u, _time(node._published_stamp))
+
+
+def _time(ns):
+    from builtin_interfaces.msg import Time
+    return Time(sec=ns // 10**9, nanosec=ns % 10**9)
+
+
+def _call(ros, srv_type, name, request):
+    client = ros.probe.create_client(srv_type, name)
+    assert ros.spin_until(client.service_is_ready)
+    future = client.call_async(request)
+    assert ros.spin_until(future.done)
+    return future.result()
 
 
 def test_starts_at_rest_in_equilibrium(ros):
@@ -42,61 +65,139 @@ def test_starts_at_rest_in_equilibrium(ros):
     assert positions[-1].header.frame_id == rig.world_frame
     assert list(states[-1].name) == list(rig.joints)
     np.testing.assert_allclose(states[-1].velocity, 0.0, atol=1e-6)
+    assert node._supervisor.state is State.WAITING
 
 
-def test_bad_commands_are_dropped_and_counted(ros):
+def test_bad_commands_are_ignored_and_counted(ros):
     rig = load_rig()
     node, commands = _setup(ros)
     joints = list(rig.joints)
     hold = node._u.copy()
     bad = [
-        _command(joints[:3], [1.0, 1.0, 1.0]),                            # missing joint
-        _command(joints[:3] + ['winch_9'], [1.0] * 4),                    # unknown joint
-        _command(joints + ['winch_9'], [1.0] * 5),                        # extra joint
-        _command(joints, [1.0, 1.0, 1.0]),                                # wrong length
-        _command(joints, [1.0, np.nan, 1.0, 1.0]),                        # NaN
+        _answer(node, [1.0, 1.0, 1.0], joints[:3]),                       # missing joint
+        _answer(node, [1.0] * 4, joints[:3] + ['winch_9']),               # unknown joint
+        _answer(node, [1.0] * 5, joints + ['winch_9']),                   # extra joint
+        _answer(node, [1.0, 1.0, 1.0]),                                   # wrong length
+        _answer(node, [1.0, np.nan, 1.0, 1.0]),                           # NaN
     ]
+    counts = node._safety.log.counts
     for k, msg in enumerate(bad, start=1):
         commands.publish(msg)
-        assert ros.spin_until(lambda: node._dropped == k), f'command {k} not dropped'
+        assert ros.spin_until(lambda: counts.get('malformed') == k), f'command {k} not dropped'
+    # Well formed but not an answer to this plant's states: a stamp it never published, one in
+    # the future, one older than the command timeout.
+    newest = node._published_stamp
+    for k, stamp_ns in enumerate((newest - 1, newest + 10**9, newest - 10**9), start=1):
+        commands.publish(_command(joints, [9.0] * 4, _time(stamp_ns)))
+        assert ros.spin_until(lambda: counts.get('stamp') == k), f'stamp {k} not refused'
     assert node._commands == 0
     np.testing.assert_allclose(node._u, hold)
+    assert node._supervisor.state is State.WAITING
     statuses = {s.name: s for s in node._diagnostics.publish().status}
-    watchdog = statuses['sim_plant: command watchdog']
-    assert watchdog.level == b'\x01'
-    assert {kv.key: kv.value for kv in watchdog.values}['dropped commands'] == '5'
+    values = {kv.key: kv.value for kv in statuses['sim_plant: safety'].values}
+    assert values['rejected: malformed'] == '5' and values['rejected: stamp'] == '3'
     # a good command in another joint order is applied by name
     order = [3, 2, 1, 0]
-    commands.publish(_command([joints[i] for i in order], np.array([1.0, 2.0, 3.0, 4.0])[order]))
+    commands.publish(_answer(node, np.array([1.0, 2.0, 3.0, 4.0])[order],
+                             [joints[i] for i in order]))
     assert ros.spin_until(lambda: node._commands == 1)
     np.testing.assert_allclose(node._u, [1.0, 2.0, 3.0, 4.0])
+    assert node._supervisor.state is State.FOLLOWING
 
 
-def test_watchdog_zeroes_voltage(ros):
+def test_watchdog_trips_a_controlled_stop_that_latches(ros):
     rig = load_rig()
     node, commands = _setup(ros, command_timeout=0.05)
-    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
+    states = ros.listen(DiagnosticStatus, 'safety_state', qos.LATCHED)
+    commands.publish(_answer(node, node._plant.hold_voltage))
     assert ros.spin_until(lambda: node._commands == 1)
-    np.testing.assert_allclose(node._applied_voltage(), 2.0)
-    assert ros.spin_until(lambda: node._watchdog_tripped, timeout=2.0)
-    np.testing.assert_allclose(node._applied_voltage(), 0.0)
-    statuses = {s.name: s for s in node._diagnostics.publish().status}
-    assert statuses['sim_plant: command watchdog'].level == b'\x02'
-    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
-    assert ros.spin_until(lambda: not node._watchdog_tripped)
+    assert ros.spin_until(lambda: node._supervisor.state.tripped, timeout=2.0)
+    trip = node._supervisor.trips[0]
+    assert trip.cause == safety.WATCHDOG and trip.controlled
+    # The supervisor holds the carrier itself (not zero volts): it stays where it was.
+    ros.spin_for(0.5)
+    assert node._supervisor.state is State.HOLDING
+    np.testing.assert_allclose(node._state.position, START, atol=2e-3)
+    assert not node._plant.locked
+    assert ros.spin_until(lambda: states and _value(states[-1], 'state') == 'holding')
+    assert states[-1].level == DiagnosticStatus.ERROR and 'command watchdog' in states[-1].message
+    # Commands coming back do not clear it: only ~/reset_faults does.
+    commands.publish(_answer(node, node._plant.hold_voltage))
+    ros.spin_for(0.1)
+    assert node._supervisor.state is State.HOLDING
+    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert result.success and 'command watchdog' in result.message
+    assert node._supervisor.state is State.FOLLOWING
+    # With nothing latched, a reset changes nothing.
+    again = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert again.success and again.message == 'no faults latched'
 
 
-def test_disable_gives_zero_voltage(ros):
+def _value(status, key):
+    return {kv.key: kv.value for kv in status.values}[key]
+
+
+def test_disable_brakes_the_winches_and_enable_blends_in(ros):
     rig = load_rig()
     node, commands = _setup(ros)
-    client = ros.probe.create_client(SetBool, 'sim_plant/enable')
-    assert ros.spin_until(client.service_is_ready)
-    future = client.call_async(SetBool.Request(data=False))
-    assert ros.spin_until(future.done)
-    assert future.result().success
-    commands.publish(_command(rig.joints, [2.0, 2.0, 2.0, 2.0]))
+    result = _call(ros, SetBool, 'sim_plant/enable', SetBool.Request(data=False))
+    assert result.success
+    commands.publish(_answer(node, [2.0, 2.0, 2.0, 2.0]))
     assert ros.spin_until(lambda: node._commands == 1)
-    np.testing.assert_allclose(node._applied_voltage(), 0.0)
+    ros.spin_for(0.3)
+    assert node._plant.locked and node._supervisor.state is State.DISABLED
+    np.testing.assert_allclose(node._plant.voltage, 0.0)
+    # The brakes hold the winches: they do not turn.
+    theta = node._state.theta.copy()
+    ros.spin_for(0.3)
+    np.testing.assert_allclose(node._state.theta, theta, atol=1e-12)
+    result = _call(ros, SetBool, 'sim_plant/enable', SetBool.Request(data=True))
+    assert result.success and node._supervisor.state is State.FOLLOWING
+    assert ros.spin_until(lambda: not node._plant.locked)
+
+
+def test_a_foreign_publisher_on_motor_commands_stops_the_rig(ros):
+    from rclpy.node import Node
+    node, commands = _setup(ros, command_timeout=5.0)  # the probe answers once only
+    commands.publish(_answer(node, node._plant.hold_voltage))
+    assert ros.spin_until(lambda: node._commands == 1)
+    rogue = ros.add(Node('rogue', context=ros.context))
+    rogue_pub = rogue.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
+    # Its commands (0 V and 1e308 V, stamped "now") are never applied.
+    for u in (0.0, 1e308):
+        rogue_pub.publish(_command(node._rig.joints, [u] * 4, rogue.get_clock().now().to_msg()))
+    assert ros.spin_until(lambda: node._supervisor.state.tripped, timeout=3.0)
+    trip = node._supervisor.trips[0]
+    assert trip.cause == safety.COMMAND_SOURCE and '/rogue' in trip.detail
+    assert np.all(np.abs(node._plant.voltage) < 5.0)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    assert statuses['sim_plant: command source'].level == DiagnosticStatus.ERROR
+    assert '/rogue' in statuses['sim_plant: command source'].message
+    refused = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert not refused.success and '/rogue' in refused.message
+    rogue.destroy_publisher(rogue_pub)
+    assert ros.spin_until(lambda: not node._safety.reset_blocker(), timeout=5.0)
+    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert result.success
+
+
+def test_a_state_that_runs_away_is_restored_and_braked(ros):
+    node, commands = _setup(ros)
+    ros.spin_for(0.1)
+    before = node._state.position.copy()
+    node._plant.set_state(theta_dot=[np.nan] * 4)  # what a blown-up integration leaves
+    assert ros.spin_until(lambda: node._supervisor.state is State.FAULTED, timeout=2.0)
+    assert node._supervisor.trips[0].cause == safety.STATE
+    assert node._plant.locked
+    ros.spin_for(0.2)
+    state = node._state
+    assert np.all(np.isfinite(state.theta_dot)) and np.all(np.isfinite(state.position))
+    np.testing.assert_allclose(state.position, before, atol=1e-3)
+    statuses = {s.name: s for s in node._diagnostics.publish().status}
+    assert statuses['sim_plant: safety'].level == DiagnosticStatus.ERROR
+    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert result.success
+    assert ros.spin_until(lambda: not node._plant.locked)
 
 
 def test_lockstep_advances_one_period_per_command(ros):
@@ -109,9 +210,8 @@ def test_lockstep_advances_one_period_per_command(ros):
     t0 = node._plant.time
     for k in range(1, 11):
         # answer the latest state, stamped with it, as pd_controller does
-        msg = _command(rig.joints, node._plant.hold_voltage)
-        msg.header.stamp = states[-1].header.stamp
-        commands.publish(msg)
+        commands.publish(_command(rig.joints, node._plant.hold_voltage,
+                                  states[-1].header.stamp))
         assert ros.spin_until(lambda: node._commands == k and len(states) > k)
     assert node._plant.time == pytest.approx(t0 + 10 * rig.control.period)
     # a second answer to the same state is applied but does not step the plant again
@@ -148,16 +248,24 @@ def test_disturbance_topic_pushes_the_carrier(ros):
     y0 = node._state.position[1]
     msg = WrenchStamped()
     msg.header.frame_id = 'world'
-    msg.wrench.force = Vector3(x=0.0, y=40.0, z=0.0)
+    msg.wrench.force = Vector3(x=0.0, y=25.0, z=0.0)
     pub.publish(msg)
     assert ros.spin_until(lambda: np.any(node._extra_force))
-    assert ros.spin_until(lambda: node._state.position[1] - y0 > 2e-3, timeout=3.0)
+    assert ros.spin_until(lambda: node._state.position[1] - y0 > 1e-3, timeout=3.0)
+    counts = node._safety.log.counts
     # a force in another frame is ignored
     msg.header.frame_id = 'map'
-    msg.wrench.force = Vector3(x=0.0, y=-400.0, z=0.0)
+    msg.wrench.force = Vector3(x=0.0, y=-20.0, z=0.0)
     pub.publish(msg)
-    ros.spin_for(0.1)
-    np.testing.assert_allclose(node._extra_force, [0.0, 40.0, 0.0])
+    assert ros.spin_until(lambda: counts.get('disturbance') == 1)
+    # a force above safety.max_disturbance (finite or not) is refused
+    msg.header.frame_id = 'world'
+    for k, fy in enumerate((1e6, 1e308), start=2):
+        msg.wrench.force = Vector3(x=0.0, y=fy, z=0.0)
+        pub.publish(msg)
+        assert ros.spin_until(lambda: counts.get('disturbance') == k)
+    np.testing.assert_allclose(node._extra_force, [0.0, 25.0, 0.0])
+    assert node._supervisor.state is State.WAITING  # nothing tripped
 
 
 @pytest.mark.parametrize('frame, force, ok', [
