@@ -165,12 +165,16 @@ def declare_node_settings(node: Node, node_name: str) -> dict[str, Any]:
 def live_rig_update(rig: Rig, parameters: Iterable[Parameter]) -> Rig:
     """The rig after a run-time parameter change, or :class:`ConfigError` if it is refused.
 
-    Only keys marked ``live`` in :data:`PARAMETERS` may change; parameters this package does not
-    own (``use_sim_time``) pass through untouched. The whole new rig is validated by the core, so
+    Only keys marked ``live`` in :data:`PARAMETERS` may change; ``use_sim_time`` is read-only
+    after start (a clock switched under a running loop freezes its watchdogs); parameters this
+    package does not own pass through untouched. The whole new rig is validated by the core, so
     a change is refused with the same message as a bad file and the node keeps the old value.
     """
     changes = {}
     for parameter in parameters:
+        if parameter.name == 'use_sim_time':
+            raise ConfigError('use_sim_time is read-only after start: restart the node (with '
+                              '-p use_sim_time:=true) to change its clock')
         spec = SPEC_BY_KEY.get(parameter.name)
         if spec is None:
             continue

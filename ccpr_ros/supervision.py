@@ -47,6 +47,16 @@ def log_result(logger, ok: bool, text: str) -> None:
         logger.error(text)
 
 
+def foreign_publishers(node: Node, topic: str, allowed: tuple[str, ...]) -> list[str]:
+    """Fully qualified names of the nodes publishing ``topic`` that are not one of ``allowed``
+    (node names relative to ``node``'s namespace)."""
+    ns = node.get_namespace().rstrip('/')
+    expected = {name if name.startswith('/') else f'{ns}/{name}' for name in allowed}
+    names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+             for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))}
+    return sorted(names - expected)
+
+
 class ThrottledLog:
     """Log a repeated condition at most once per ``period`` per cause, counting the rest."""
 
@@ -55,7 +65,8 @@ class ThrottledLog:
         self._period = period
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
+        self.counts: dict[str, int] = {}  # occurrences per cause
+        self.lines = 0  # lines actually logged
 
     def __call__(self, level: str, cause: str, text: str) -> None:
         self.counts[cause] = self.counts.get(cause, 0) + 1
@@ -65,6 +76,7 @@ class ThrottledLog:
             self._suppressed[cause] = self._suppressed.get(cause, 0) + 1
             return
         self._last[cause] = now
+        self.lines += 1
         more = self._suppressed.pop(cause, 0)
         suffix = f' ({more} more since the last such line)' if more else ''
         getattr(self._logger, level)(text + suffix)

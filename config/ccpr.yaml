@@ -121,6 +121,8 @@
   ros__parameters:
     path_step: 0.05                         # [s] time between poses of planned_path
     replan_error: 0.05                      # [m] reference this far from a carrier that has stopped (dead loop): replan from the carrier; 0 = never
+    state_timeout: 0.1                      # [s] no carrier_position this long: a stall; the plan pauses and resumes from the carrier
+    arrival_timeout: 3.0                    # [s] after the plan ends, the carrier must be within goal_tolerance this soon or the goal failed
 
 /**/pd_controller:
   ros__parameters:

@@ -13,6 +13,7 @@ Every function takes positions of shape ``(..., 3)`` and works on any number of 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -207,3 +208,43 @@ def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
     for low, high in keep_out_boxes(rig):
         inside &= ~np.all((p >= low) & (p <= high), axis=-1)
     return inside
+
+
+def refine_position(lengths, anchors, guess, iterations: int = 2
+                    ) -> tuple[tuple[float, float, float], float]:
+    """Least-squares carrier position from four rope lengths, warm-started: a few Gauss-Newton
+    steps of :func:`forward_kinematics` in plain floats (about 10 us per step, for a check at
+    the control rate where the previous position is an excellent guess).
+
+    :returns: ``(position, rms length mismatch [m])`` at the last iterate.
+    """
+    x, y, z = (float(c) for c in guess)
+    for k in range(iterations + 1):
+        a11 = a12 = a13 = a22 = a23 = a33 = b1 = b2 = b3 = sq = 0.0
+        for (ax, ay, az), target in zip(anchors, lengths):
+            dx, dy, dz = x - ax, y - ay, z - az
+            length = math.sqrt(dx * dx + dy * dy + dz * dz) or _MIN_LENGTH
+            r = length - target
+            sq += r * r
+            ux, uy, uz = dx / length, dy / length, dz / length
+            a11 += ux * ux
+            a12 += ux * uy
+            a13 += ux * uz
+            a22 += uy * uy
+            a23 += uy * uz
+            a33 += uz * uz
+            b1 += ux * r
+            b2 += uy * r
+            b3 += uz * r
+        if k == iterations:
+            return (x, y, z), math.sqrt(sq / len(lengths))
+        # the 3x3 normal equations (symmetric), by Cramer's rule
+        c11, c12, c13 = a22 * a33 - a23 * a23, a13 * a23 - a12 * a33, a12 * a23 - a13 * a22
+        det = a11 * c11 + a12 * c12 + a13 * c13
+        if det == 0.0:
+            return (x, y, z), math.sqrt(sq / len(lengths))
+        c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
+        x -= (c11 * b1 + c12 * b2 + c13 * b3) / det
+        y -= (c12 * b1 + c22 * b2 + c23 * b3) / det
+        z -= (c13 * b1 + c23 * b2 + c33 * b3) / det
+    raise AssertionError('unreachable')

@@ -41,6 +41,12 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
                   'reference this far from a measured carrier that has (nearly) stopped, a '
                   'dead loop: restart the plan from the measured position [m]; 0 = never',
                   low=0.0),
+        ParamSpec('state_timeout', 'float',
+                  'no carrier_position for this long (wall clock) is a stall: the plan pauses '
+                  'and resumes from the carrier when the state returns [s]', positive=True),
+        ParamSpec('arrival_timeout', 'float',
+                  'a goal whose plan has ended counts as failed when the carrier is still not '
+                  'within trajectory.goal_tolerance this long after [s]', positive=True),
     ),
     'inverse_kinematics': (),
     'pd_controller': (
@@ -93,6 +99,8 @@ class TrajectoryNodeSettings:
 
     path_step: float
     replan_error: float  # [m], 0 = off
+    state_timeout: float  # [s]
+    arrival_timeout: float  # [s]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,7 +149,9 @@ def check_node_params(node_name: str, params: Mapping[str, Any]) -> dict[str, An
 def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
     """Build the trajectory generator settings. :raises ConfigError: naming the bad key."""
     p = check_node_params('trajectory_generator', params)
-    return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'])
+    return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'],
+                                  state_timeout=p['state_timeout'],
+                                  arrival_timeout=p['arrival_timeout'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:

@@ -532,3 +532,90 @@ def state_problem(theta, theta_dot, position, velocity, rig: Rig) -> str | None:
     if fastest > _PLAUSIBLE_WINCH_SPEED:
         return f'winch speed {fastest:.3g} rad/s is beyond any physical range'
     return None
+
+
+class StateJumpCheck:
+    """``joint_states`` plausibility for the controller: a winch cannot turn faster than its
+    motor can drive it.
+
+    The bound is ``factor`` times the winch's no-load speed at the voltage limit (eq. 3 with no
+    load: ``U_max / (k_e N)``, 7.5 rad/s for the shipped motor): a sample whose angle moved more
+    than that over the time since the last accepted sample (from the stamps), or whose speed
+    exceeds it, is refused. A second publisher with plausible but different angles (+2 rad)
+    therefore cannot steer the controller while the plant's own stream flows.
+    """
+
+    def __init__(self, rig: Rig, factor: float = 2.0, tolerance: float = 1e-3) -> None:
+        from ccpr_ros.core.actuator import ActuatorModel
+        act = ActuatorModel.from_rig(rig)
+        self.max_rate = factor * float(np.max(act.no_load_speed(np.full(
+            len(rig.joints), act.voltage_limit))))
+        self.tolerance = tolerance  # [rad] encoder quantisation and rounding
+        self._stamp: int | None = None
+        self._theta: list[float] | None = None
+
+    def rejection(self, stamp_ns: int, theta, theta_dot) -> str | None:
+        """Why this sample cannot be the winches' state, or ``None`` (then it is the new
+        reference for the next sample)."""
+        limit = self.max_rate
+        for i, rate in enumerate(theta_dot):
+            if not abs(rate) <= limit:
+                return (f'winch {i + 1} speed {rate:.4g} rad/s exceeds what the motor can turn it '
+                        f'({limit:.3g} rad/s)')
+        if self._stamp is not None:
+            dt = (stamp_ns - self._stamp) * 1e-9
+            if dt < 0.0:
+                return f'stamped {-dt:.4f} s before the previous sample'
+            allowed = limit * dt + self.tolerance
+            for i, (new, old) in enumerate(zip(theta, self._theta)):
+                if abs(new - old) > allowed:
+                    return (f'winch {i + 1} jumped {new - old:+.4f} rad in {dt:.4f} s: more than '
+                            f'the motor can turn it ({limit:.3g} rad/s)')
+        self._stamp = stamp_ns
+        self._theta = list(theta)
+        return None
+
+
+class SetpointCheck:
+    """Winch set-point plausibility for the controller: the reference must put the carrier
+    inside the safety envelope, with consistent rope lengths, at a rope speed the carrier
+    speed limit allows.
+
+    The carrier position of the four reference angles comes from a warm-started least-squares
+    fit (:func:`~ccpr_ros.core.kinematics.refine_position`): reference angles made by inverse
+    kinematics fit to a micrometre, a fabricated set does not.
+    """
+
+    def __init__(self, rig: Rig, consistency: float = 1e-3) -> None:
+        self.envelope = Envelope(rig)
+        self.radius = rig.winch_radius
+        self.anchors = self.envelope.anchors
+        self.max_rate = rig.safety.max_speed / rig.winch_radius
+        self.consistency = consistency  # [m] RMS rope-length mismatch
+        self._guess = tuple(float(c) for c in (rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2))
+
+    def rejection(self, theta, theta_dot) -> str | None:
+        """Why this winch reference must not be tracked, or ``None``."""
+        for i, rate in enumerate(theta_dot):
+            if not abs(rate) <= self.max_rate:
+                return (f'winch {i + 1} rate {rate:.4g} rad/s is faster than safety.max_speed '
+                        f'allows ({self.max_rate:.4g} rad/s)')
+        r = self.radius
+        position, mismatch = kinematics.refine_position([r * v for v in theta], self.anchors,
+                                                       self._guess)
+        if not mismatch <= self.consistency:
+            position, mismatch = kinematics.refine_position(  # a jump: start from the centre
+                [r * v for v in theta], self.anchors, self.envelope_centre(), iterations=8)
+            if not mismatch <= self.consistency:
+                return (f'the four angles fit no carrier position (rope lengths mismatch '
+                        f'{mismatch * 1e3:.3g} mm RMS)')
+        reason = self.envelope.violation(position)
+        if reason is not None:
+            return (f'it puts the carrier at ({position[0]:.4f}, {position[1]:.4f}, '
+                    f'{position[2]:.4f}) m: {reason}')
+        self._guess = position
+        return None
+
+    def envelope_centre(self) -> tuple[float, float, float]:
+        """The middle of the envelope's box [m]."""
+        return tuple((lo + hi) / 2.0 for lo, hi in zip(self.envelope.low, self.envelope.high))

@@ -95,11 +95,8 @@ def gain_problem(rig: Rig, kp=None, kd=None) -> str | None:
     """Why the gains (default: the rig's) are not stable at ``control.rate_hz``, or ``None``."""
     kp = rig.control.kp if kp is None else np.asarray(kp, dtype=float)
     kd = rig.control.kd if kd is None else np.asarray(kd, dtype=float)
-    worst, where = 0.0, None
     for point in check_points(rig):
         radius = spectral_radius(rig, kp, kd, point)
-        if not np.isfinite(radius) or radius > worst:
-            worst, where = radius, point
         if not np.isfinite(radius) or radius > STABLE_RADIUS:
             return (f'control.kp = {np.round(kp, 6).tolist()} V/rad with control.kd = '
                     f'{np.round(kd, 6).tolist()} V s/rad is unstable at {rig.control.rate_hz:g} '

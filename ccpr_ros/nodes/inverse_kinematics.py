@@ -4,21 +4,28 @@
 Each setpoint is converted as it arrives (no timer): theta = l / R, theta_dot = J p_dot (eq. 1),
 theta_ddot = J p_ddot + J_dot p_dot (:mod:`ccpr_ros.core.kinematics`). The output keeps the
 input's stamp, so the age of a reference can be traced from the trajectory generator onwards.
-A setpoint with the wrong joint, frame or a non-finite value is dropped and counted.
+A setpoint with the wrong joint, frame or a non-finite value is dropped and counted; one outside
+the safety envelope (:class:`~ccpr_ros.core.safety.Envelope`) or faster than ``safety.max_speed``
+is refused and the last good position is held (published with zero rate, stamped like the
+refused input, so the controller neither goes stale nor follows it). Refusals are logged at
+most once a second per cause.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 from ccpr_ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.safety import Envelope
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.nodes.common import run
+from ccpr_ros.supervision import ThrottledLog
 
 NAME = 'inverse_kinematics'
 
@@ -33,6 +40,10 @@ class InverseKinematicsNode(Node):
         self._monitor = LoopMonitor(self._rig.control.period)
         self._dropped = 0
         self._last_error = ''
+        self._envelope = Envelope(self._rig)
+        self._max_speed = self._rig.safety.max_speed
+        self._held = None  # the last good winch angles [rad]
+        self._log = ThrottledLog(self.get_logger())
         # Both loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointTrajectoryWriter(self._rig.joints)
         self._pub = self.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
@@ -46,14 +57,28 @@ class InverseKinematicsNode(Node):
             msg = wire.read_multi_dof_joint_trajectory(data)
             p, v, a = conversions.carrier_setpoint_from_msg(msg, self._rig.world_frame)
         except conversions.MessageError as exc:
-            self._dropped += 1
-            self._last_error = str(exc)
-            self.get_logger().warning(f'dropped carrier_setpoint: {exc}',
-                                      throttle_duration_sec=1.0)
+            self._refuse('malformed', f'dropped carrier_setpoint: {exc}')
             return
-        self._pub.publish(self._writer.write(msg.header.stamp,
-                                             *kinematics.winch_reference(p, v, a, self._rig)))
+        reason = self._envelope.violation(p)
+        speed = float(np.sqrt(v @ v))
+        if reason is None and not speed <= self._max_speed:
+            reason = f'speed {speed:.4g} m/s exceeds safety.max_speed = {self._max_speed:g} m/s'
+        if reason is not None:
+            self._refuse('outside the envelope', f'refused carrier_setpoint {np.round(p, 4).tolist()} '
+                         f'm, holding the last good one: {reason}')
+            if self._held is not None:
+                zero = np.zeros(len(self._held))
+                self._pub.publish(self._writer.write(msg.header.stamp, self._held, zero, zero))
+            return
+        reference = kinematics.winch_reference(p, v, a, self._rig)
+        self._held = reference[0]
+        self._pub.publish(self._writer.write(msg.header.stamp, *reference))
         self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _refuse(self, cause: str, text: str) -> None:
+        self._dropped += 1
+        self._last_error = text
+        self._log('warning', cause, text)
 
     def _on_set_parameters(self, parameters):
         try:
@@ -70,6 +95,8 @@ class InverseKinematicsNode(Node):
             message = f'{self._dropped} setpoints dropped, last: {self._last_error}'
         values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
         values['dropped setpoints'] = self._dropped
+        for cause, count in sorted(self._log.counts.items()):
+            values[f'refused: {cause}'] = count
         yield 'setpoints', level, message, values
 
 

@@ -25,7 +25,17 @@ the sample is answered with the latest setpoint, and waiting resumes with the ne
 
 A watchdog timer reports an ERROR when ``joint_states`` stop for ``state_timeout``; as commands
 are only sent in answer to a state, commanding stops with them. Gains (``control.kp``,
-``control.kd``) and ``control.feedforward`` may change live.
+``control.kd``) and ``control.feedforward`` may change live, within the range in which the
+sampled closed loop is stable at this rate (:mod:`ccpr_ros.core.stability`; the node also
+refuses to start with unstable gains).
+
+Checks on the inputs (:mod:`ccpr_ros.core.safety`): a ``joint_states`` sample whose winches
+moved more than their motors can turn them since the last accepted one is refused (not
+answered); a ``winch_setpoint`` that puts the carrier outside the safety envelope, fits no
+carrier position, or asks a rope speed above ``safety.max_speed`` is refused and the last good
+one is held (its position, zero rate). Any publisher of ``joint_states`` other than the plant
+(sim_plant, sim_can or can_driver in this namespace) is reported as an ERROR. Refusals are
+logged at most once a second per cause.
 """
 
 from __future__ import annotations
@@ -41,14 +51,18 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ccpr_ros import conversions, diagnostics, params, qos, wire
+from ccpr_ros.core import safety
 from ccpr_ros.core.control import PdController
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.joint_feedforward import winch_feedforward
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import pd_settings
+from ccpr_ros.core.stability import gain_problem
 from ccpr_ros.nodes.common import run
+from ccpr_ros.supervision import foreign_publishers, ThrottledLog
 
 NAME = 'pd_controller'
+_PLANTS = ('sim_plant', 'sim_can', 'can_driver')  # who may publish joint_states
 
 
 class PdControllerNode(Node):
@@ -62,7 +76,14 @@ class PdControllerNode(Node):
         # lockstep loop would starve the reference chain it waits for
         self.realtime_priority = (0 if self.get_parameter('use_sim_time').value
                                   else self._settings.realtime_priority)
+        problem = gain_problem(self._rig)
+        if problem is not None:
+            raise ConfigError(problem)
         self._controller = PdController.from_rig(self._rig)
+        self._jumps = safety.StateJumpCheck(self._rig)
+        self._setpoint_check = safety.SetpointCheck(self._rig)
+        self._log = ThrottledLog(self.get_logger())
+        self._foreign_states: list[str] = []
         n = len(self._rig.joints)
         self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._setpoint_time: int | None = None  # [ns] node clock at reception
@@ -97,6 +118,8 @@ class PdControllerNode(Node):
         self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB,
                                  raw=True)
         self._watchdog = self.create_timer(self._settings.state_timeout / 2.0, self._on_watchdog)
+        self._source_timer = self.create_timer(
+            0.5, self._check_state_sources, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self._sync:
             self._sync_timer = self.create_timer(self._settings.setpoint_wait / 5.0,
                                                  self._on_sync_timer,
@@ -109,10 +132,19 @@ class PdControllerNode(Node):
     def _on_setpoint(self, data: bytes) -> None:
         try:
             msg = wire.read_joint_trajectory(data)
-            self._setpoint = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
+            setpoint = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
         except conversions.MessageError as exc:
             self._drop('winch_setpoint', exc)
             return
+        reason = self._setpoint_check.rejection(setpoint[0], setpoint[1])
+        if reason is not None:
+            self._drop('winch_setpoint', f'refused, holding the last good one: {reason}',
+                       cause='setpoint outside the envelope')
+            if self._setpoint is None:
+                return
+            # hold the last good position (zero rate), as fresh as this message
+            setpoint = (self._setpoint[0], self._zero, self._zero)
+        self._setpoint = setpoint
         self._setpoint_time = self.get_clock().now().nanoseconds
         self._setpoint_stamp = conversions.nanoseconds(msg.header.stamp)
         if self._setpoint_stamp >= self._state_stamp:
@@ -130,11 +162,16 @@ class PdControllerNode(Node):
         except conversions.MessageError as exc:
             self._drop('joint_states', exc)
             return
+        stamp = conversions.nanoseconds(msg.header.stamp)
+        reason = self._jumps.rejection(stamp, theta, theta_dot)
+        if reason is not None:
+            self._drop('joint_states', f'refused (not answered): {reason}',
+                       cause='implausible joint_states')
+            return
         now = self._last_state_time = self.get_clock().now().nanoseconds
         if self._state_stale:
             self._state_stale = False
             self.get_logger().info('joint_states resumed: commanding again')
-        stamp = conversions.nanoseconds(msg.header.stamp)
         self._state_stamp = stamp
         if self._pending is not None and conversions.nanoseconds(
                 self._pending[0].header.stamp) < stamp:
@@ -216,14 +253,27 @@ class PdControllerNode(Node):
                                     f'{self._settings.state_timeout} s): not commanding')
             self._diagnostics.publish()
 
-    def _drop(self, topic: str, exc: Exception) -> None:
+    def _drop(self, topic: str, exc, cause: str | None = None) -> None:
         self._dropped[topic] += 1
         self._last_error = str(exc)
-        self.get_logger().warning(f'dropped {topic}: {exc}', throttle_duration_sec=1.0)
+        self._log('warning', cause or f'malformed {topic}', f'dropped {topic}: {exc}')
+
+    def _check_state_sources(self) -> None:
+        """Name any publisher of joint_states that is not this namespace's plant."""
+        foreign = foreign_publishers(self, 'joint_states', _PLANTS)
+        if foreign and foreign != self._foreign_states:
+            self.get_logger().error(f'foreign publishers on joint_states: {", ".join(foreign)}; '
+                                    f'implausible samples are refused')
+        self._foreign_states = foreign
 
     def _on_set_parameters(self, parameters):
         try:
             rig = params.live_rig_update(self._rig, parameters)
+            if not (np.array_equal(rig.control.kp, self._rig.control.kp)
+                    and np.array_equal(rig.control.kd, self._rig.control.kd)):
+                problem = gain_problem(rig)
+                if problem is not None:
+                    raise ConfigError(problem)
             controller = self._controller.with_gains(rig.control.kp, rig.control.kd)
             controller = controller.with_feedforward(rig.control.feedforward)
         except ConfigError as exc:
@@ -254,7 +304,14 @@ class PdControllerNode(Node):
                        'wait timeouts': self._sync_timeouts})
         if self._last_error:
             values['last drop'] = self._last_error
+        for cause, count in sorted(self._log.counts.items()):
+            values[f'refused: {cause}'] = count
         yield 'control loop', level, message, values
+        if self._foreign_states:
+            yield ('state source', diagnostics.ERROR, 'foreign publishers on joint_states: '
+                   + ', '.join(self._foreign_states), {})
+        else:
+            yield 'state source', diagnostics.OK, 'the plant only', {}
 
         for i, joint in enumerate(self._rig.joints):
             saturated = bool(self._saturated_now[i])

@@ -13,14 +13,29 @@ the workspace or where no static tension distribution holds the carrier
 
 Outputs: ``carrier_setpoint`` every control period, ``planned_path`` for each accepted goal and
 ``~/goal_status`` (diagnostic_msgs/DiagnosticStatus, latched): ``values`` hold ``state``
-(``waiting`` | ``holding`` | ``accepted`` | ``reached`` | ``rejected`` | ``stopping`` |
-``stopped``), the goal's ``x``, ``y``, ``z`` and ``stamp``, and ``duration`` of the plan;
-``message`` says why a goal was refused. ``~/stop`` (std_srvs/Trigger) brakes within the limits
-and holds. The ``trajectory.*`` limits may change live (a plan under way is re-planned).
+(``waiting`` | ``holding`` | ``accepted`` | ``reached`` | ``failed`` | ``rejected`` |
+``stopping`` | ``stopped`` | ``aborted``), the goal's ``x``, ``y``, ``z`` and ``stamp``, and
+``duration`` of the plan; ``message`` says why a goal was refused, failed or aborted. A goal is
+``reached`` when its plan has ended and the measured carrier is within
+``trajectory.goal_tolerance`` of it; ``failed`` if it is not ``arrival_timeout`` later.
+``~/stop`` (std_srvs/Trigger) brakes within the limits and holds. The ``trajectory.*`` limits may
+change live, within ``limits.*``; a change applies from the next goal.
+
+Never ahead of the rig:
+
+* the plant's ``safety_state`` (sim_plant, sim_can, can_driver): whenever the plant does not
+  follow commands (waiting, disabled, a safety stop), the reference holds at the measured carrier
+  and the goal under way is ``aborted``, so re-enabling or a fault reset starts from where the
+  carrier is, with nothing to catch up;
+* a stall: with no ``carrier_position`` for ``state_timeout`` (real time), or a tick of this
+  node's own loop more than a few periods late, the plan's time pauses (the reference holds);
+  when the state returns the plan resumes, from the carrier if the two have come more than
+  ``replan_error`` apart.
 """
 
 from __future__ import annotations
 
+import re
 import threading
 from typing import Any
 
@@ -44,6 +59,7 @@ from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
 from ccpr_ros.nodes.common import LoopThread, run
+from ccpr_ros.supervision import ThrottledLog
 
 NAME = 'trajectory_generator'
 _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
@@ -52,6 +68,7 @@ _REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
 _FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
 _SPEED_WINDOW = 0.05  # [s] over which the carrier's speed is measured (longer than a rope ring)
 _STILL = 0.25  # a carrier slower than this fraction of max_speed has been left behind
+_LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
 
 
 class TrajectoryGeneratorNode(Node):
@@ -77,6 +94,12 @@ class TrajectoryGeneratorNode(Node):
         self._last_replan: int | None = None  # [ns]
         self._moving_check: tuple[int, np.ndarray] | None = None  # [ns], [m]: speed reference
         self._replans = 0
+        self._log = ThrottledLog(self.get_logger())
+        self._plant_state: str | None = None  # the plant supervisor's state; None: not known
+        self._plant_message = ''
+        self._stalled_since: int | None = None  # [ns] node clock when the stall began
+        self._plan_end: int | None = None  # [ns] when the current plan came to rest
+        self._stalls = 0
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
         # from the executor thread (re-entrant: a pending goal is taken while starting).
         self._lock = threading.RLock()
@@ -94,6 +117,8 @@ class TrajectoryGeneratorNode(Node):
         self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
                                                           self._on_joint_states, qos.LOOP_SUB)
         self.create_service(Trigger, '~/stop', self._on_stop)
+        self.create_subscription(DiagnosticStatus, 'safety_state', self._on_safety_state,
+                                 qos.LATCHED)
         if self.get_parameter('use_sim_time').value:
             # Under sim time every /clock sample is a tick: rclpy's sim-time timers fire late
             # and coarsely (measured: 50-360 Hz instead of 500 with real_time_factor 2).
@@ -158,6 +183,35 @@ class TrajectoryGeneratorNode(Node):
                 pending, self._pending = self._pending, None
                 self._on_goal(pending)
 
+    def _on_safety_state(self, msg: DiagnosticStatus) -> None:
+        values = {kv.key: kv.value for kv in msg.values}
+        state = values.get('state')
+        if state == self._plant_state:
+            return
+        self._plant_state, self._plant_message = state, msg.message
+        if state != 'following':
+            with self._lock:
+                self._abort(f'{msg.name.split(":")[0]} does not follow commands: {msg.message}')
+        else:
+            self.get_logger().info('the plant follows commands again: the reference starts at '
+                                   'the carrier')
+
+    def _plant_follows(self) -> bool:
+        return self._plant_state in (None, 'following')
+
+    def _abort(self, reason: str) -> None:
+        """End the goal under way (hold the lock): the rig stopped without us."""
+        measured = self._measured()
+        if self._planner is not None and measured is not None:
+            self._planner.reset(measured)
+        if self._state not in ('accepted', 'stopping'):
+            return
+        goal, self._goal = self._goal, None
+        self._state = 'aborted'
+        self.get_logger().error(f'goal {np.round(goal, 4).tolist() if goal is not None else ""} '
+                                f'aborted: {reason}')
+        self._publish_status(diagnostics.ERROR, f'aborted: {reason}')
+
     # -- goals ----------------------------------------------------------------------------------
 
     def _on_goal(self, msg: PointStamped) -> None:
@@ -167,6 +221,10 @@ class TrajectoryGeneratorNode(Node):
             self._reject(msg, reason)
             return
         with self._lock:
+            if not self._plant_follows():
+                self._reject(msg, f'the plant does not follow commands ({self._plant_state}: '
+                             f'{self._plant_message})')
+                return
             if self._planner is None:
                 self._pending = msg
                 self.get_logger().info(f'goal {p.tolist()} waits until the carrier position is '
@@ -178,6 +236,7 @@ class TrajectoryGeneratorNode(Node):
                 self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
                 return
             self._goal, self._goal_msg = p, msg
+            self._plan_end = None
             self._accepted += 1
             self._last_goal_rejected = False
             self._state = 'accepted'
@@ -192,7 +251,9 @@ class TrajectoryGeneratorNode(Node):
         self._rejected += 1
         self._last_rejection = reason
         self._last_goal_rejected = True
-        self.get_logger().error(f'goal rejected, keeping the current motion: {reason}')
+        # at most a line a second per kind of reason (the numbers left out), however many come
+        self._log('error', re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                  f'goal rejected, keeping the current motion: {reason}')
         self._publish_status(diagnostics.ERROR, f'rejected: {reason}', goal=msg, state='rejected')
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -225,31 +286,97 @@ class TrajectoryGeneratorNode(Node):
             if self._planner is None:
                 return
             now = now if now is not None else self.get_clock().now()
-            # A late tick (a loaded host skips deadlines, or /clock jumps by several periods
-            # under use_sim_time) would otherwise slow the reference down: advance by the time
-            # elapsed.
+            # A little late (a loaded host skips a deadline, /clock steps by a few periods under
+            # use_sim_time): advance by the time elapsed. Much later: this node stalled; the
+            # plan's time pauses rather than jumping ahead of the carrier.
             periods = 1
             if self._last_tick is not None:
-                periods = min(max(round((now.nanoseconds - self._last_tick) * 1e-9
-                                        / self._rig.control.period), 1), _MAX_CATCH_UP)
+                periods = max(round((now.nanoseconds - self._last_tick) * 1e-9
+                                    / self._rig.control.period), 1)
+                if self._loop is not None and periods > _LATE_TICK:
+                    self._stall_began(self._last_tick)
+                    periods = 1
             self._last_tick = now.nanoseconds
-            self._restart_if_left_behind(now.nanoseconds)
-            for _ in range(periods):
+            if not self._plant_follows():
+                # The plant holds the carrier itself: hold the reference where it is.
+                measured = self._measured()
+                if measured is not None:
+                    self._planner.reset(measured)
+                periods = 0
+            elif self._loop is not None and self._state_stale(now.nanoseconds):
+                self._stall_began(now.nanoseconds)
+                periods = 0
+            elif self._stalled_since is not None:
+                self._resume(now.nanoseconds)
+            else:
+                self._restart_if_left_behind(now.nanoseconds)
+            ref = self._planner.state
+            for _ in range(min(periods, _MAX_CATCH_UP)):
                 ref = self._planner.update()
             self._setpoint_pub.publish(self._setpoint_writer.write(
                 wire.Time(*divmod(now.nanoseconds, 1_000_000_000)), ref.position, ref.velocity,
                 ref.acceleration))
             self._monitor.tick(now.nanoseconds * 1e-9)
-            if not ref.done:
+            if not ref.done or periods == 0:
                 return
             if self._state == 'accepted':
-                self._state = 'reached'
-                self.get_logger().info(f'goal {np.round(self._goal, 4).tolist()} reached')
-                self._publish_status(diagnostics.OK, f'reached {np.round(self._goal, 4).tolist()}')
+                self._check_arrival(now.nanoseconds)
             elif self._state == 'stopping':
                 self._state = 'stopped'
                 self._publish_status(diagnostics.OK,
                                      f'stopped at {np.round(ref.position, 4).tolist()}')
+
+    def _check_arrival(self, now: int) -> None:
+        """The plan has ended: 'reached' once the measured carrier is at the goal (hold the
+        lock); 'failed' if it is not there ``arrival_timeout`` later."""
+        goal = self._goal
+        measured = self._measured()
+        fresh = self._measured_time is not None and (now - self._measured_time) * 1e-9 <= _FRESH
+        if self._plan_end is None:
+            self._plan_end = now
+        distance = float(np.linalg.norm(measured - goal)) if measured is not None else 0.0
+        if measured is None or not fresh or distance <= self._rig.trajectory.goal_tolerance:
+            self._state = 'reached'
+            self.get_logger().info(f'goal {np.round(goal, 4).tolist()} reached')
+            self._publish_status(diagnostics.OK, f'reached {np.round(goal, 4).tolist()}')
+        elif (now - self._plan_end) * 1e-9 > self._settings.arrival_timeout:
+            self._state = 'failed'
+            text = (f'failed: the plan ended {self._settings.arrival_timeout:g} s ago but the '
+                    f'carrier is {distance * 1e3:.1f} mm from the goal (trajectory.goal_tolerance '
+                    f'{self._rig.trajectory.goal_tolerance * 1e3:g} mm)')
+            self.get_logger().error(f'goal {np.round(goal, 4).tolist()} {text}')
+            self._publish_status(diagnostics.ERROR, text)
+
+    def _state_stale(self, now: int) -> bool:
+        return self._measured_time is not None and \
+            (now - self._measured_time) * 1e-9 > self._settings.state_timeout
+
+    def _stall_began(self, since: int) -> None:
+        if self._stalled_since is None:
+            self._stalled_since = since
+            self._stalls += 1
+
+    def _resume(self, now: int) -> None:
+        """The state is back after a stall: go on, from the carrier if they came apart."""
+        stalled = (now - self._stalled_since) * 1e-9
+        self._stalled_since = None
+        self._moving_check = None
+        measured = self._measured()
+        if measured is None:
+            return
+        gap = float(np.linalg.norm(self._planner.state.position - measured))
+        if gap <= max(self._settings.replan_error, self._rig.trajectory.goal_tolerance):
+            self.get_logger().info(f'stalled {stalled:.3f} s: the plan resumes '
+                                   f'({gap * 1e3:.1f} mm from the carrier)')
+            return
+        goal = self._goal if self._state == 'accepted' else None
+        self._planner.reset(measured)
+        if goal is not None:
+            self._planner.set_target(goal)
+        self.get_logger().warning(
+            f'stalled {stalled:.3f} s with the reference {gap:.3f} m from the carrier: '
+            f'the plan restarts from {np.round(measured, 4).tolist()}'
+            + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'))
 
     def _restart_if_left_behind(self, now: int) -> None:
         """Restart the plan from the measured carrier when the loop has let it fall far behind.
@@ -359,7 +486,8 @@ class TrajectoryGeneratorNode(Node):
         yield ('goals', goal_level,
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
                {'accepted': self._accepted, 'rejected': self._rejected,
-                'restarts from the carrier': self._replans})
+                'restarts from the carrier': self._replans, 'stalls': self._stalls,
+                'plant': self._plant_state or 'unknown'})
 
 
 def main(args: list[str] | None = None) -> int:

@@ -113,6 +113,8 @@ class GoalStatusListener:
             return self.message.removeprefix('rejected: ') or 'no reason given'
         if self.state in ('stopping', 'stopped'):
             return f'the move was stopped (~/stop): {self.message}'
+        if self.state in ('aborted', 'failed'):
+            return f'the move {self.message}'
         if self.state == 'superseded':
             return self.message
         return None

@@ -1,6 +1,7 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """trajectory_generator node: start without a jump, reject bad goals keeping the motion, stop."""
 
+import dataclasses
 import math
 
 import pytest
@@ -31,6 +32,32 @@ def _goal(p, frame='world'):
 
 def _values(status):
     return {kv.key: kv.value for kv in status.values}
+
+
+class Follower:
+    """A perfect plant for the trajectory generator: publishes its latest reference position
+    as ``carrier_position`` every 5 ms (plus ``offset``) while ``running``."""
+
+    def __init__(self, ros, setpoints, position) -> None:
+        self.running = False
+        self.offset = np.zeros(3)
+        self._setpoints, self._position = setpoints, position
+        self._timer = ros.probe.create_timer(0.005, self._publish)
+
+    def _publish(self) -> None:
+        if self.running:
+            p = _reference(self._setpoints[-1])[0] if self._setpoints else START
+            self._position.publish(conversions.point_stamped(p + self.offset, 'world',
+                                                             conversions.time_msg(0)))
+
+
+@pytest.fixture
+def follower(ros, generator):
+    node, setpoints, statuses, paths, position, goals = generator
+    follower = Follower(ros, setpoints, position)
+    follower.running = True
+    assert ros.spin_until(lambda: len(setpoints) > 0)
+    return follower
 
 
 @pytest.fixture
@@ -78,11 +105,9 @@ def test_starts_from_forward_kinematics_of_joint_states(ros):
     np.testing.assert_allclose(_reference(setpoints[0])[0], START, atol=1e-9)
 
 
-def test_rejects_each_bad_goal_class_and_keeps_the_motion(ros, generator):
+def test_rejects_each_bad_goal_class_and_keeps_the_motion(ros, generator, follower):
     rig = load_rig()
     node, setpoints, statuses, paths, position, goals = generator
-    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: len(setpoints) > 0)
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'accepted' and paths)
     path = np.array([[ps.pose.position.x, ps.pose.position.y, ps.pose.position.z]
@@ -117,11 +142,9 @@ def test_rejects_each_bad_goal_class_and_keeps_the_motion(ros, generator):
     assert _values(goals_diag['trajectory_generator: goals'])['rejected'] == '5'
 
 
-def test_stop_decelerates_and_holds(ros, generator):
+def test_stop_decelerates_and_holds(ros, generator, follower):
     rig = load_rig()
     node, setpoints, statuses, _, position, goals = generator
-    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: len(setpoints) > 0)
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
         node._planner.state.velocity) > 0.3)
@@ -143,15 +166,118 @@ def test_stop_decelerates_and_holds(ros, generator):
     np.testing.assert_allclose(_reference(setpoints[-1])[0], stop_point, atol=1e-12)
 
 
-def test_bad_live_limit_refused_and_old_kept(ros, generator):
+@pytest.mark.parametrize('name, value, words', [
+    ('trajectory.max_speed', -0.5, 'trajectory.max_speed'),
+    ('trajectory.max_speed', 100.0, 'limits.max_speed'),
+    ('trajectory.max_acceleration', 1e4, 'limits.max_acceleration'),
+    ('trajectory.max_jerk', 1e308, 'trajectory.max_jerk'),
+    ('trajectory.goal_tolerance', 0.4, 'trajectory.goal_tolerance'),
+    ('use_sim_time', True, 'use_sim_time'),
+])
+def test_bad_live_parameters_are_refused_and_the_old_kept(ros, generator, name, value, words):
     node = generator[0]
-    result = node.set_parameters([Parameter('trajectory.max_speed', value=-0.5)])[0]
+    before = node.get_parameter(name).value
+    result = node.set_parameters([Parameter(name, value=value)])[0]
     assert not result.successful
-    assert 'trajectory.max_speed' in result.reason
-    assert node.get_parameter('trajectory.max_speed').value == pytest.approx(0.417)
+    assert words in result.reason, result.reason
+    assert node.get_parameter(name).value == before
+    assert node._rig.trajectory == load_rig().trajectory
+
+
+def test_a_live_limit_applies_from_the_next_goal(ros, generator, follower):
+    rig = load_rig()
+    node, setpoints, statuses, _, _, goals = generator
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._state == 'accepted')
     result = node.set_parameters([Parameter('trajectory.max_speed', value=0.3)])[0]
-    assert result.successful
-    assert node._rig.trajectory.max_speed == pytest.approx(0.3)
+    assert result.successful and node._rig.trajectory.max_speed == pytest.approx(0.3)
+    n = len(setpoints)
+    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
+    speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
+    assert max(speeds) == pytest.approx(rig.trajectory.max_speed, rel=1e-6)  # the old plan
+    goals.publish(_goal(START))
+    assert ros.spin_until(lambda: node._state == 'accepted')
+    n = len(setpoints)
+    assert ros.spin_until(lambda: node._state == 'reached', timeout=8.0)
+    speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
+    assert max(speeds) == pytest.approx(0.3, rel=1e-6)
+
+
+def _safety_state(state):
+    from diagnostic_msgs.msg import KeyValue
+    return DiagnosticStatus(name='sim_plant: safety', message=f'{state} for the test',
+                            values=[KeyValue(key='state', value=state)])
+
+
+def test_a_plant_that_stops_following_aborts_the_goal_and_holds_at_the_carrier(
+        ros, generator, follower):
+    node, setpoints, statuses, _, position, goals = generator
+    plant = ros.probe.create_publisher(DiagnosticStatus, 'safety_state', qos.LATCHED)
+    plant.publish(_safety_state('following'))
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
+        node._planner.state.velocity) > 0.3)
+    # The plant's supervisor stops the carrier: it stands still 2 cm off the reference.
+    follower.running = False
+    here = _reference(setpoints[-1])[0] + [0.02, 0.0, 0.0]
+    plant.publish(_safety_state('stopping'))
+    assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'aborted')
+    assert node._state == 'aborted' and 'stopping' in statuses[-1].message
+    for _ in range(20):
+        position.publish(conversions.point_stamped(here, 'world', conversions.time_msg(0)))
+        ros.spin_for(0.01)
+    p, v, _ = _reference(setpoints[-1])
+    np.testing.assert_allclose(p, here, atol=1e-12)
+    np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    # A goal while the plant holds is refused; once it follows again, a goal starts at the carrier.
+    goals.publish(_goal(START))
+    assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'rejected')
+    assert 'does not follow' in statuses[-1].message
+    plant.publish(_safety_state('following'))
+    assert ros.spin_until(lambda: node._plant_state == 'following')
+    goals.publish(_goal(START))
+    assert ros.spin_until(lambda: node._state == 'accepted')
+    first = _reference(setpoints[-1])[0]
+    assert np.linalg.norm(first - here) < 1e-4
+
+
+def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
+    node, setpoints, statuses, _, position, goals = generator
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
+        node._planner.state.velocity) > 0.3)
+    follower.running = False  # carrier_position stops: the plant stalled
+    ros.spin_for(0.3)
+    frozen = node._planner.state.position.copy()
+    ros.spin_for(0.3)
+    np.testing.assert_array_equal(node._planner.state.position, frozen)
+    assert node._stalls == 1 and node._state == 'accepted'
+    follower.running = True
+    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
+    steps = [np.linalg.norm(_reference(b)[0] - _reference(a)[0])
+             for a, b in zip(setpoints, setpoints[1:])]
+    assert max(steps) < 0.417 * 0.02  # no jump: at most the distance of a few periods
+
+
+def test_reached_means_the_carrier_is_there(ros, generator, follower):
+    node, setpoints, statuses, _, position, goals = generator
+    node._settings = dataclasses.replace(node._settings, arrival_timeout=0.3)
+    follower.offset = np.array([0.0, 0.0, 0.012])  # a carrier that sags 12 mm
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'failed', timeout=6.0)
+    assert '12.0 mm' in statuses[-1].message and statuses[-1].level == DiagnosticStatus.ERROR
+
+
+def test_a_flood_of_bad_goals_logs_a_line_a_second(ros, generator, follower):
+    node, setpoints, statuses, _, position, goals = generator
+    start = len(setpoints)
+    for k in range(2000):
+        goals.publish(_goal(np.array([1.0, 0.6, -1.5 - 1e-4 * k])))
+        ros.executor.spin_once(timeout_sec=0.0)
+    assert ros.spin_until(lambda: node._rejected > 1000)
+    assert node._log.lines <= 5
+    ros.spin_for(0.2)
+    assert len(setpoints) - start > 20  # the reference kept ticking
 
 
 def test_restarts_from_the_carrier_when_left_behind(ros, generator):
