@@ -50,3 +50,31 @@ def test_bad_setpoint_is_dropped_and_counted(ros):
     assert ros.spin_until(lambda: node._dropped == 1)
     ros.spin_for(0.1)
     assert out == []
+
+
+@pytest.mark.parametrize('p, v, words', [
+    ([1.5, 0.6, 0.14], [0.0, 0.0, 0.0], 'outside the envelope'),     # above the anchors
+    ([3.05, 0.6, -0.6], [0.0, 0.0, 0.0], 'outside the envelope'),    # through a wall
+    ([0.05, 0.05, -0.05], [0.0, 0.0, 0.0], 'anchor'),                # at an anchor
+    ([1.5, 0.6, -0.6], [2.0, 0.0, 0.0], 'safety.max_speed'),         # far too fast
+])
+def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, p, v, words):
+    rig = load_rig()
+    node = ros.add(InverseKinematicsNode(context=ros.context))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    good = np.array([1.4, 0.5, -0.7])
+    pub.publish(conversions.carrier_setpoint_msg(good, np.array([0.1, 0.0, 0.0]), np.zeros(3),
+                                                 rig.world_frame, conversions.time_msg(1.0)))
+    assert ros.spin_until(lambda: len(out) == 1)
+    pub.publish(conversions.carrier_setpoint_msg(np.array(p), np.array(v), np.zeros(3),
+                                                 rig.world_frame, conversions.time_msg(1.002)))
+    assert ros.spin_until(lambda: len(out) == 2)
+    assert node._dropped == 1 and words in node._last_error, node._last_error
+    held = out[1]
+    assert held.header.stamp == conversions.time_msg(1.002)  # fresh: pd_controller keeps going
+    np.testing.assert_allclose(held.points[0].positions, kinematics.winch_angles(good, rig),
+                               atol=1e-12)
+    np.testing.assert_allclose(held.points[0].velocities, 0.0)
+    np.testing.assert_allclose(held.points[0].accelerations, 0.0)

@@ -11,8 +11,13 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros.core import kinematics  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.pd_controller import PdControllerNode  # noqa: E402
+
+
+P = np.array([1.5, 0.6, -0.6])
+THETA = kinematics.winch_angles(P, load_rig())  # winch angles of a carrier in the box
 
 
 def _setup(ros, **overrides):
@@ -35,7 +40,7 @@ def _state(joints, theta, dtheta, t):
 def test_holds_measured_position_without_setpoint(ros):
     rig = load_rig()
     node, commands, _, states = _setup(ros)
-    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    theta = THETA.copy()
     states.publish(_state(rig.joints, theta, np.zeros(4), 1.0))
     assert ros.spin_until(lambda: len(commands) == 1)
     np.testing.assert_allclose(commands[0].effort, np.zeros(4), atol=1e-12)
@@ -49,7 +54,7 @@ def test_one_command_per_state_with_eq20_value(ros):
     rig = load_rig()
     node, commands, setpoints, states = _setup(ros)
     joints = list(rig.joints)
-    theta_ref = np.array([40.0, 50.0, 60.0, 45.0])
+    theta_ref = THETA.copy()
     rate_ref = np.array([0.5, -0.2, 0.1, 0.0])
     # the setpoint is sent in a different joint order: the node must reorder by name
     order = [2, 0, 3, 1]
@@ -76,12 +81,11 @@ def test_one_command_per_state_with_eq20_value(ros):
 def test_saturation_is_reported_per_motor(ros):
     rig = load_rig()
     node, commands, setpoints, states = _setup(ros)
-    theta = np.array([40.0, 50.0, 60.0, 45.0])
-    setpoints.publish(conversions.winch_setpoint_msg(
-        rig.joints, theta + np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(4), np.zeros(4),
-        conversions.time_msg(0)))
+    theta = THETA.copy()
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta, np.zeros(4),
+                                                     np.zeros(4), conversions.time_msg(0)))
     assert ros.spin_until(lambda: node._setpoint is not None)
-    states.publish(_state(rig.joints, theta, np.zeros(4), 1.0))
+    states.publish(_state(rig.joints, theta - np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(4), 1.0))
     assert ros.spin_until(lambda: len(commands) == 1)
     assert commands[0].effort[0] == pytest.approx(rig.motor.voltage_limit)
     statuses = {s.name: s for s in node._diagnostics.publish().status}
@@ -109,7 +113,7 @@ def test_bad_live_gain_refused_and_old_kept(ros):
 def test_stale_state_raises_error_and_stale_setpoint_holds(ros):
     rig = load_rig()
     node, commands, setpoints, states = _setup(ros, state_timeout=0.05, setpoint_timeout=0.05)
-    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    theta = THETA.copy()
     setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta, np.full(4, 0.5),
                                                      np.zeros(4), conversions.time_msg(0)))
     assert ros.spin_until(lambda: node._setpoint is not None)
@@ -126,7 +130,7 @@ def test_lockstep_waits_for_the_setpoint_of_the_same_instant(ros):
     rig = load_rig()
     node, commands, setpoints, states = _setup(ros, wait_for_setpoint='always',
                                                setpoint_wait=0.05)
-    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    theta = THETA.copy()
 
     def setpoint(offset, t):
         return conversions.winch_setpoint_msg(rig.joints, theta + offset, np.zeros(4),
@@ -175,7 +179,7 @@ def test_auto_wait_stops_when_the_plant_does_not_wait(ros):
     rig = load_rig()
     node, commands, setpoints, states = _setup(ros, use_sim_time=True)
     assert node._sync  # auto + use_sim_time
-    theta = np.array([40.0, 50.0, 60.0, 45.0])
+    theta = THETA.copy()
     setpoints.publish(conversions.winch_setpoint_msg(rig.joints, theta, np.zeros(4), np.zeros(4),
                                                      conversions.time_msg(1.0)))
     assert ros.spin_until(lambda: node._setpoint is not None)
@@ -188,3 +192,65 @@ def test_auto_wait_stops_when_the_plant_does_not_wait(ros):
     assert not node._sync
     states.publish(_state(rig.joints, theta, np.zeros(4), 1.006))
     assert ros.spin_until(lambda: len(commands) == 2)
+
+
+def test_implausible_joint_states_are_not_answered(ros):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    states.publish(_state(rig.joints, THETA, np.zeros(4), 1.0))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    # a rogue stream 2 rad off, 2 ms later, and a sample with an impossible speed
+    counts = node._log.counts
+    states.publish(_state(rig.joints, THETA + [2.0, 0.0, 0.0, 0.0], np.zeros(4), 1.002))
+    assert ros.spin_until(lambda: counts.get('implausible joint_states') == 1)
+    states.publish(_state(rig.joints, THETA, [0.0, 200.0, 0.0, 0.0], 1.004))
+    assert ros.spin_until(lambda: counts.get('implausible joint_states') == 2)
+    assert len(commands) == 1
+    # the plant's own next sample is answered (the winches moved what they can in 4 ms)
+    states.publish(_state(rig.joints, THETA + 0.01, np.zeros(4), 1.006))
+    assert ros.spin_until(lambda: len(commands) == 2)
+    assert commands[-1].header.stamp == conversions.time_msg(1.006)
+
+
+@pytest.mark.parametrize('where, words', [
+    ([1.5, 0.6, -0.01], 'envelope'),       # 1 cm below the anchor plane (a rogue setpoint)
+    ([1.5, 0.6, -1.19], 'envelope'),       # below the floor of the box
+    ([3.1, 0.6, -0.6], 'envelope'),        # outside the box
+    (None, 'fit no carrier'),              # four angles no point has
+])
+def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, where, words):
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, THETA, np.full(4, 0.1),
+                                                     np.zeros(4), conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    bad = THETA + [1.0, -1.0, 0.5, 0.0] if where is None else \
+        kinematics.winch_angles(np.array(where), rig)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, bad, np.zeros(4), np.zeros(4),
+                                                     conversions.time_msg(0.002)))
+    assert ros.spin_until(lambda: node._log.counts.get('setpoint outside the envelope') == 1)
+    assert words in node._last_error, node._last_error
+    theta_ref, rate_ref, _ = node._setpoint
+    np.testing.assert_allclose(theta_ref, THETA)
+    np.testing.assert_allclose(rate_ref, 0.0)  # held: no rate
+
+
+def test_unstable_gains_are_refused_live_and_at_start(ros):
+    from ccpr_ros.core.errors import ConfigError
+    node, _, _, _ = _setup(ros)
+    for kp, kd in (([13500.0] * 4, None), (None, [70.0] * 4)):
+        changes = [Parameter('control.kp', value=kp)] if kp else []
+        changes += [Parameter('control.kd', value=kd)] if kd else []
+        result = node.set_parameters_atomically(changes)
+        assert not result.successful
+        assert 'unstable at 500 Hz' in result.reason and 'spectral radius' in result.reason
+    np.testing.assert_allclose(node._controller.kp, 600.0)
+    np.testing.assert_allclose(node._controller.kd, 10.0)
+    # above the static bound the descriptor refuses it already
+    result = node.set_parameters([Parameter('control.kp', value=[1e308] * 4)])[0]
+    assert not result.successful
+    result = node.set_parameters([Parameter('use_sim_time', value=True)])[0]
+    assert not result.successful and 'read-only' in result.reason
+    with pytest.raises(ConfigError, match='unstable at 500 Hz'):
+        PdControllerNode(context=ros.context, parameter_overrides=[
+            Parameter('control.kd', value=[70.0] * 4)])
