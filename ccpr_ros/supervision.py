@@ -33,6 +33,8 @@ from ccpr_ros.core import safety
 from ccpr_ros.core.safety import SafetySupervisor, State
 
 SOURCE_CHECK_PERIOD = 0.25  # [s] how often the graph is asked who publishes the commands
+UNNAMED_GRACE = 2.0  # [s] a publisher may stay without a node name this long (discovery)
+_UNKNOWN = '_NODE_NAME_UNKNOWN_'  # rmw's node name of an endpoint not yet matched to its node
 STATE_PERIOD = 0.5  # [s] safety_state is re-sent this often besides on every change
 _LEVEL = {State.WAITING: diagnostics.WARN, State.FOLLOWING: diagnostics.OK,
           State.DISABLED: diagnostics.WARN, State.STOPPING: diagnostics.ERROR,
@@ -54,7 +56,7 @@ def foreign_publishers(node: Node, topic: str, allowed: tuple[str, ...]) -> list
     expected = {name if name.startswith('/') else f'{ns}/{name}' for name in allowed}
     names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
              for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))}
-    return sorted(names - expected)
+    return sorted(name for name in names - expected if _UNKNOWN not in name)
 
 
 class ThrottledLog:
@@ -103,6 +105,7 @@ class SupervisorAdapter:
         self.expected_source = command_source if command_source.startswith('/') \
             else f'{ns}/{command_source}'
         self.foreign: list[str] = []
+        self._unnamed_since: float | None = None
         self._reported_trips = 0
         self._published: tuple | None = None
         self._pub = node.create_publisher(DiagnosticStatus, 'safety_state', qos.LATCHED)
@@ -115,9 +118,20 @@ class SupervisorAdapter:
     # -- the command source ------------------------------------------------------------------
 
     def check_sources(self) -> None:
-        """Ask the graph who publishes the command topic; trip on anyone but the controller."""
+        """Ask the graph who publishes the command topic; trip on anyone but the controller.
+
+        DDS discovers an endpoint before the name of its node: such a publisher counts once
+        it has stayed nameless for ``UNNAMED_GRACE`` (a non-ROS DDS writer stays nameless).
+        """
         names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                  for info in self.node.get_publishers_info_by_topic(self._topic)]
+        now = time.monotonic()
+        if any(_UNKNOWN in name for name in names):
+            self._unnamed_since = self._unnamed_since or now
+            if now - self._unnamed_since < UNNAMED_GRACE:
+                names = [name for name in names if _UNKNOWN not in name]
+        else:
+            self._unnamed_since = None
         foreign = sorted({n for n in names if n != self.expected_source})
         if names.count(self.expected_source) > 1:
             foreign.append(f'{self.expected_source} (x{names.count(self.expected_source)}: '

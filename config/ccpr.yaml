@@ -86,11 +86,16 @@
       braking_deceleration: 2.5             # [m/s^2] deceleration of the controlled stop and of the braking-distance check (>= limits.max_acceleration)
       max_speed: 0.75                       # [m/s] carrier speed limit (1.5 x limits.max_speed); the elastic paper move peaks at 0.53 m/s
       slack_timeout: 1.0                    # [s] a rope slack this long trips; the elastic paper move has one of 0.86 s (rope 4 while winch 1 saturates)
-      max_disturbance: 30.0                 # [N] most force the disturbance topic may add: about 0.6 m g, which the ropes hold in every direction
-      enable_ramp: 0.1                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this
+      max_disturbance: 30.0                 # [N] most force the disturbance topic may add (about 0.6 m g; the paper's wind is disturbance.wind): mid-box the ropes hold 20 N in every direction, nearer the walls less, and a force they cannot hold slackens a rope and trips the stop
+      enable_ramp: 0.3                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this (spreads the settling onto the controller's reference: 3-4 mm with elastic ropes)
 
     trajectory:
-      max_speed: 0.417                      # [m/s] path speed of the trapezoid (paper, section III)
+      # [m/s] path speed of the trapezoid. Assumed below the paper's 0.417 m/s (which
+      # config/scenarios/paper.yaml sets): the shipped motor turns a winch at most
+      # U_max / (k_e N) = 7.5 rad/s, a rope speed of 0.375 m/s, so at 0.417 m/s winches saturate
+      # and, with elastic ropes, 30 of 40 random moves left a rope slack for over 1 s (up to 4.7
+      # s). At 0.3 m/s the longest slack over the same moves is 0.14 s and no two ropes are slack.
+      max_speed: 0.3
       max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)
       max_jerk: 0.0                         # [m/s^3] 0 = unlimited (trapezoidal, as the paper)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
@@ -138,7 +143,7 @@
     command_timeout: 0.1                    # [s] no valid motor_commands this long: zero voltage, error
     real_time_factor: 1.0                   # simulated s per wall s; not 1 publishes /clock (use_sim_time elsewhere)
     lockstep: false                         # advance one control period per motor_commands, publish /clock
-    lockstep_timeout: 1.0                   # [s] lockstep: wall time without commands = dead controller (> pd_controller.setpoint_wait)
+    lockstep_timeout: 3.0                   # [s] lockstep: wall time without commands = dead controller (> pd_controller.setpoint_wait); the plant does not move while it waits, so a long one only delays the detection and rides out a starved host
     publish_clock: false                    # publish /clock even at real time
     start_enabled: true                     # sim motors enabled at start (false: zero voltage until ~/enable)
     markers_rate_hz: 20.0                   # [Hz] markers publication rate

@@ -14,3 +14,4 @@ scenario:
   duration: 4.0                 # [s] the move ends at 2.99 s; the run goes on, as the figures do
 parameters:
   disturbance.wind.enabled: true
+  trajectory.max_speed: 0.417   # [m/s] the paper's path speed (section III)

@@ -189,8 +189,8 @@ def test_a_live_limit_applies_from_the_next_goal(ros, generator, follower):
     node, setpoints, statuses, _, _, goals = generator
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._state == 'accepted')
-    result = node.set_parameters([Parameter('trajectory.max_speed', value=0.3)])[0]
-    assert result.successful and node._rig.trajectory.max_speed == pytest.approx(0.3)
+    result = node.set_parameters([Parameter('trajectory.max_speed', value=0.2)])[0]
+    assert result.successful and node._rig.trajectory.max_speed == pytest.approx(0.2)
     n = len(setpoints)
     assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
     speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
@@ -200,7 +200,7 @@ def test_a_live_limit_applies_from_the_next_goal(ros, generator, follower):
     n = len(setpoints)
     assert ros.spin_until(lambda: node._state == 'reached', timeout=8.0)
     speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
-    assert max(speeds) == pytest.approx(0.3, rel=1e-6)
+    assert max(speeds) == pytest.approx(0.2, rel=1e-6)
 
 
 def _safety_state(state):
@@ -256,7 +256,7 @@ def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
     assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
     steps = [np.linalg.norm(_reference(b)[0] - _reference(a)[0])
              for a, b in zip(setpoints, setpoints[1:])]
-    assert max(steps) < 0.417 * 0.02  # no jump: at most the distance of a few periods
+    assert max(steps) < load_rig().trajectory.max_speed * 0.02  # no jump: a few periods' travel
 
 
 def test_reached_means_the_carrier_is_there(ros, generator, follower):
