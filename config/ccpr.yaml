@@ -89,12 +89,16 @@
       step: 0.001                           # [s] fixed RK4 step, 2 per 2 ms control period: |lambda|max h = 0.2 (RK4 limit 2.8); halving it moves the paper run by 6e-11 m
 
     disturbance:
+      # A force ON the carrier (both plant models, and the `disturbance` topic). The paper's
+      # P_p = [200 sin(4 pi t) + 100 sin(8 pi t), 0, 0] N is added to the force the ropes must
+      # supply (eq. 5: F = m (p_dd + a_cc) + P_p), so as a force on the carrier it is -P_p:
+      # the axis -x below makes the paper model's runs the paper's.
       wind:
         enabled: false                      # the paper's wind is on in config/scenarios/paper.yaml
         amplitudes: [200.0, 100.0]          # [N] paper: 200 sin(4 pi t) + 100 sin(8 pi t)
         frequencies: [2.0, 4.0]             # [Hz]
         phases: [0.0, 0.0]                  # [rad]
-        axis: [1.0, 0.0, 0.0]               # direction in world (normalised); paper: x only
+        axis: [-1.0, 0.0, 0.0]              # force direction in world (normalised); paper: -P_p, x only
       csv: ''                               # optional time series t,fx,fy,fz [s, N]; '' = none; replaces the wind
 
 # Per-node settings (not constants of the rig). `/**/<node>` matches the node in any namespace.

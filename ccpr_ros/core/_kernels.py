@@ -297,11 +297,12 @@ N_WORK = 39
 
 @njit(cache=True, error_model='numpy')
 def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
-    """Derivative of the paper's model (eq. 19 with paper_model.md section 1.7 A).
+    """Derivative of the paper's model (eq. 19, motor angles as the states: doc/model.md).
 
-    ``guess`` (3) is the FK warm start, updated to the carrier position. ``force`` (4) receives
-    the paper's rope forces ``F_nabla = C F`` with ``F = m (p_dd + a_cc) + P_p`` (eqs. 5, 6, 18;
-    the wind added as the paper writes it). ``info`` (4) receives ``p_dot`` (3) and the FK
+    ``f`` (3) is the external force ON the carrier. ``guess`` (3) is the FK warm start, updated
+    to the carrier position. ``force`` (4) receives the paper's rope forces ``F_nabla = C F``
+    with ``F = m (p_dd + a_cc) - f`` (eqs. 5, 6, 18: the force the ropes must supply; the paper's
+    ``P_p`` is ``-f``). ``info`` (4) receives ``p_dot`` (3) and the FK
     residual. ``ws`` is scratch of length ``N_WORK``, zeroed before the first call and whenever
     ``guess`` is changed from outside (it caches the FK linearisation, see
     :func:`fk_gauss_newton`).
@@ -342,10 +343,10 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     w0 = r * (i00 * t0 + i01 * t1 + i02 * t2)
     w1 = r * (i01 * t0 + i11 * t1 + i12 * t2)
     w2 = r * (i02 * t0 + i12 * t1 + i22 * t2)
-    # The part of F that does not depend on phi_dd: m (a_cc - J+ q) + P_p
-    fb0 = -mass * w0 + f[0]
-    fb1 = -mass * w1 + f[1]
-    fb2 = mass * (par[I_GRAV] - w2) + f[2]
+    # The part of F that does not depend on phi_dd: m (a_cc - J+ q) - f
+    fb0 = -mass * w0 - f[0]
+    fb1 = -mass * w1 - f[1]
+    fb2 = mass * (par[I_GRAV] - w2) - f[2]
     # (G + m S R C J+) phi_dd = b with b = u - L phi_dot - S R C fb. C J+ = R C M C^T, so the
     # matrix is D + diag(s) C M C^T (D = diag(G), s_i = m S_i R^2) and Woodbury gives
     # phi_dd = beta - (s / G) C N^-1 C^T beta, beta = b / G, N = C^T diag(1 + s / G) C
@@ -376,7 +377,7 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
     d0 = k00 * t0 + k01 * t1 + k02 * t2
     d1 = k01 * t0 + k11 * t1 + k12 * t2
     d2 = k02 * t0 + k12 * t1 + k22 * t2
-    # p_dd = J+ (phi_dd - q); F = m (p_dd + a_cc) + P_p; F_nabla = C F
+    # p_dd = J+ (phi_dd - q); F = m (p_dd + a_cc) - f; F_nabla = C F
     t0 = t1 = t2 = 0.0
     for i in range(4):
         cx = ws[_W_C + 3 * i]
@@ -391,9 +392,9 @@ def paper_rates(y, u, f, par, locked, guess, dy, force, info, ws):
         t0 += cx * e
         t1 += cy * e
         t2 += cz * e
-    big0 = mass * r * (i00 * t0 + i01 * t1 + i02 * t2) + f[0]
-    big1 = mass * r * (i01 * t0 + i11 * t1 + i12 * t2) + f[1]
-    big2 = mass * (r * (i02 * t0 + i12 * t1 + i22 * t2) + par[I_GRAV]) + f[2]
+    big0 = mass * r * (i00 * t0 + i01 * t1 + i02 * t2) - f[0]
+    big1 = mass * r * (i01 * t0 + i11 * t1 + i12 * t2) - f[1]
+    big2 = mass * (r * (i02 * t0 + i12 * t1 + i22 * t2) + par[I_GRAV]) - f[2]
     for i in range(4):
         force[i] = ws[_W_C + 3 * i] * big0 + ws[_W_C + 3 * i + 1] * big1 \
             + ws[_W_C + 3 * i + 2] * big2

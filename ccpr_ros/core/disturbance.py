@@ -6,9 +6,10 @@ configured as amplitudes, frequencies [Hz] and phases along a unit axis
 (``disturbance.wind.*``). A CSV file (``disturbance.csv``, columns ``t,fx,fy,fz``) replaces it
 when set.
 
-What the force means depends on the plant: the elastic model applies it to the carrier; the
-paper's model adds it to the rope-side force ``F = m (p_dd + a_cc) + P_p`` of eq. 5, exactly as
-published (see :mod:`ccpr_ros.core.plants`).
+The force is a force ON the carrier in both plant models (and on the ``disturbance`` topic).
+The paper adds ``P_p`` to the force the ropes must supply, ``F = m (p_dd + a_cc) + P_p`` (eq. 5),
+so its wind is the force ``-P_p`` on the carrier: ``config/ccpr.yaml`` sets the axis to -x
+(see :mod:`ccpr_ros.core.plants` and doc/model.md).
 """
 
 from __future__ import annotations

@@ -7,13 +7,14 @@ evaluation by least-squares forward kinematics from the rope lengths ``l_i = R t
 (warm-started Gauss-Newton), ``p_dot = J+ phi_dot``; the rope forces are the projections
 ``F_nabla = C F`` with ``F = m (p_dd + a_cc) + P_p`` (eqs. 5, 6, 18), ``a_cc = [0, 0, g]``.
 Substituting ``p_dd = J+ (phi_dd - J_dot p_dot)`` into eq. 19 gives the 4x4 system
-(paper_model.md section 1.7 A)::
+(doc/model.md, "The paper model")::
 
-    (G + m S R C J+) phi_dd = u - L phi_dot - S R C [m (a_cc - J+ J_dot p_dot) + P_p]
+    (G + m S R C J+) phi_dd = u - L phi_dot - S R C [m (a_cc - J+ J_dot p_dot) - f]
 
-Note the sign of the disturbance: the paper ADDS the wind to the rope-side force (eq. 5), so
-``P_p`` here is not "a force on the carrier" (that would enter as ``-P_p``; paper_model.md
-sections 1.4 and 4.12). For the paper's zero-mean wind this only flips its phase. The
+The disturbance ``f`` given to every plant is a force ON the carrier, in both models. F of eq. 5
+is the force the ropes must supply, so a force f on the carrier enters as ``P_p = -f``: the
+paper's published wind (added to F with a plus sign) is the force ``-P_p`` on the carrier, which
+is how ``config/ccpr.yaml`` configures it (``disturbance.wind.axis: [-1, 0, 0]``). The
 ``rope_force`` of this model is F_i, the negative of a tension; ``slack`` flags ``F_i > 0`` (the
 projection would need the rope to push). Nothing keeps the four angles consistent with one
 carrier position: ``fk_residual`` reports the RMS length mismatch.
@@ -374,7 +375,9 @@ def elastic_derivative_numpy(y: np.ndarray, u: np.ndarray, force: np.ndarray, ri
 def paper_derivative_numpy(y: np.ndarray, u: np.ndarray, force: np.ndarray, rig: Rig,
                            guess: np.ndarray | None = None
                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """The paper model's derivative in plain numpy, written as in paper_model.md section 1.7 A.
+    """The paper model's derivative in plain numpy, the 4x4 system written out (eq. 19).
+
+    :param force: external force on the carrier [N], shape (3,) (the paper's ``P_p = -force``).
 
     :returns: ``(y_dot, rope_forces F_nabla, position, fk_residual)``.
     """
@@ -390,8 +393,8 @@ def paper_derivative_numpy(y: np.ndarray, u: np.ndarray, force: np.ndarray, rig:
     q = kinematics.jacobian_dot(p, v, rig) @ v
     a_cc = np.array([0.0, 0.0, rig.gravity])
     lhs = np.diag(act.G) + m * (act.S * r)[:, None] * (c @ jplus)
-    rhs = u - act.L * dphi - act.S * r * (c @ (m * (a_cc - jplus @ q) + force))
+    rhs = u - act.L * dphi - act.S * r * (c @ (m * (a_cc - jplus @ q) - force))
     phi_dd = np.linalg.solve(lhs, rhs)
     p_dd = jplus @ (phi_dd - q)
-    rope = c @ (m * (p_dd + a_cc) + force)  # eqs. 5, 6, 18 (wind added as in the paper)
+    rope = c @ (m * (p_dd + a_cc) - force)  # eqs. 5, 6, 18 with P_p = -force
     return np.concatenate([dphi, phi_dd]), rope, p, float(fk.residual)

@@ -3,9 +3,9 @@
 
 The paper (section III) moves the carrier on a straight line from p_start = [1.8, 0.3, -0.3] m
 to p_end = [1.2, 0.9, -0.9] m with a trapezoidal speed profile of at most 0.417 m/s; it gives
-neither the acceleration nor the total time (paper_model.md section 1.6). Here 0.417 m/s is read
-as the *path* speed, and the acceleration comes from ``trajectory.max_acceleration``; with the
-shipped 0.834 m/s^2 the move accelerates for 0.5 s and lasts 1.0392/0.417 + 0.5 = 2.99 s.
+neither the acceleration nor the total time (doc/model.md, "Assumptions"). Here 0.417 m/s is
+read as the *path* speed, and the acceleration comes from ``trajectory.max_acceleration``; with
+the shipped 1.668 m/s^2 the move accelerates for 0.25 s and lasts 1.0392/0.417 + 0.25 = 2.742 s.
 
 :class:`TrapezoidalMove` is that move in closed form. :class:`OnlinePlanner` follows a stream of
 goals (a moving object): every goal is planned from the current reference state, so position

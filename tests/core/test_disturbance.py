@@ -16,14 +16,16 @@ def wind():
 
 
 def test_paper_wind_values(wind):
+    # The shipped wind is the paper's P_p as a force ON the carrier: -P_p (eq. 5 adds P_p to the
+    # force the ropes must supply), i.e. -(200 sin(4 pi t) + 100 sin(8 pi t)) along x.
     t = np.linspace(0.0, 1.0, 101)
     f = wind.force(t)
     assert f.shape == (101, 3)
-    np.testing.assert_allclose(f[:, 0], 200 * np.sin(4 * np.pi * t) + 100 * np.sin(8 * np.pi * t),
+    np.testing.assert_allclose(f[:, 0], -200 * np.sin(4 * np.pi * t) - 100 * np.sin(8 * np.pi * t),
                                atol=1e-12)
     np.testing.assert_array_equal(f[:, 1:], 0.0)
-    # Peak 259.8 N at 4 pi t = pi / 3 (paper_model.md section 1.6).
-    assert wind.force(1 / 12)[0] == pytest.approx(150 * np.sqrt(3), rel=1e-12)
+    # Peak 259.8 N at 4 pi t = pi / 3: d/dt (2 sin 4 pi t + sin 8 pi t) = 0 at cos 4 pi t = 1/2.
+    assert wind.force(1 / 12)[0] == pytest.approx(-150 * np.sqrt(3), rel=1e-12)
     assert wind.force(0.3).shape == (3,)
 
 

@@ -332,3 +332,66 @@ def test_stretch_compensated_reference_rests_exactly_on_target(rig):
     plain = kinematics.winch_angles(START, r) * ones
     sagged = simulate(r, 'elastic', t, plain, np.zeros_like(plain), u_ff, None, START)
     assert np.linalg.norm(sagged.p[0] - START) > 1e-3
+
+
+# ----------------------------------------------------------------------------- disturbance sign
+
+def _static_equilibrium(rig, model, theta_ref, force, guess):
+    """Rest of the PD loop (eq. 20, zero rates) under a constant force ON the carrier: Newton
+    on the numpy derivative (finite-difference Jacobian) until every acceleration is zero."""
+    kp = np.asarray(rig.control.kp)
+
+    def residual(x):
+        if model == 'paper':
+            y = np.concatenate([x, np.zeros(4)])
+            y_dot = paper_derivative_numpy(y, kp * (theta_ref - x), force, rig, guess)[0]
+            return y_dot[4:]
+        y = np.concatenate([x[:4], np.zeros(4), x[4:], np.zeros(3)])
+        y_dot = elastic_derivative_numpy(y, kp * (theta_ref - x[:4]), force, rig)[0]
+        return np.concatenate([y_dot[4:8], y_dot[11:]])
+
+    x = guess.copy() if model == 'elastic' else theta_ref.copy()
+    if model == 'elastic':
+        x = np.concatenate([elastic_winch_angles(guess, rig), guess])
+    for _ in range(30):
+        r0 = residual(x)
+        jac = np.empty((x.size, x.size))
+        for j in range(x.size):
+            dx = np.zeros(x.size)
+            dx[j] = 1e-7
+            jac[:, j] = (residual(x + dx) - r0) / 1e-7
+        step = np.linalg.solve(jac, -r0)
+        x = x + step
+        if np.max(np.abs(step)) < 1e-13:
+            break
+    if model == 'paper':
+        return kinematics.forward_kinematics(x, rig, guess=guess).position
+    return x[4:]
+
+
+@pytest.mark.parametrize('model', ['paper', 'elastic'])
+def test_a_step_force_pushes_the_carrier_along_it_in_both_models(rig, model):
+    # 30 N in +y on the carrier from t = 0.5 s, reference held at the box centre. Both models
+    # must move the carrier towards +y (before the sign was made one, the paper model moved it
+    # by -0.021 mm), and settle at the static equilibrium of the PD loop under that force.
+    force = np.array([0.0, 30.0, 0.0])
+    t = np.arange(6001) * rig.control.period  # 12 s: the elastic swing mode (Re -0.9 1/s) dies
+    theta = np.tile(kinematics.winch_angles(CENTRE, rig), (t.size, 1))
+    sim = simulate(rig, model, t, theta, np.zeros_like(theta), None,
+                   lambda s: np.where(np.asarray(s)[..., None] >= 0.5, force, 0.0), CENTRE)
+    before, after = sim.p[int(0.5 / rig.control.period) - 1], sim.p[-1]
+    moved = after - before
+    assert moved[1] > 0.0, (model, moved)
+    assert moved @ force > 0.9 * np.linalg.norm(moved) * np.linalg.norm(force)  # mostly along f
+    np.testing.assert_allclose(after, _static_equilibrium(rig, model, theta[0], force, after),
+                               atol=1e-8)  # m: settled exactly where statics puts it
+    if model == 'paper':
+        # At rest u = S R C (m a_cc - f) = kp (theta_ref - theta), so the PD loop yields by
+        # theta - theta_0 = (S R / kp) C f and the carrier by J+ of that: (S R^2 / kp) f.
+        act = ActuatorModel.from_rig(rig)
+        compliance = act.S[0] * rig.winch_radius ** 2 / rig.control.kp[0]
+        np.testing.assert_allclose(moved, compliance * force, rtol=1e-3, atol=1e-9)  # 2nd order
+        assert moved[1] == pytest.approx(2.08e-5, rel=0.01)  # m
+    else:
+        # The ropes stretch (EA / L) and swing: three orders of magnitude softer than the PD.
+        assert 0.5e-3 < moved[1] < 2e-3, moved
