@@ -2,13 +2,20 @@
 """Build ``diagnostic_msgs`` directly (no diagnostic_updater dependency) and publish them.
 
 ``DiagnosticStatus.level`` is a ``byte``: the levels here are the message's own ``bytes``
-constants (``DiagnosticStatus.OK`` is ``b'\\x00'``), never ints. Status names follow
-diagnostic_updater's ``'<node>: <task>'`` convention so that aggregators group them by node.
+constants (``DiagnosticStatus.OK`` is ``b'\\x00'``), never ints.
+
+Names and hardware ids follow diagnostic_updater: a status is named
+``'<namespace>/<node>: <task>'`` (the node's fully qualified name without its leading slash, so
+two graphs in different namespaces publish different names, e.g.
+``'ccpr/sim_plant: command watchdog'``), and ``hardware_id`` names the device the status is
+about: a drive (``'CANopen node 3 on can0'``), the simulated plant (``'elastic plant model'``),
+or, for the software-only statuses, the node's fully qualified name (``'/ccpr/pd_controller'``).
+``config/diagnostic_aggregator.yaml`` groups the names for rqt_robot_monitor and Foxglove.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Union
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
@@ -24,7 +31,11 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 #: ``/diagnostics`` publication period [s] (diagnostic_updater's default).
 PERIOD = 1.0
-HARDWARE_ID = 'ccpr'
+
+#: What a node's status collector yields: ``(task, level, message, values)``, or with a fifth
+#: element, the ``hardware_id`` of that one status (a drive); else the publisher's default.
+StatusTuple = Union[tuple[str, bytes, str, Mapping[str, Any]],
+                    tuple[str, bytes, str, Mapping[str, Any], str]]
 
 
 def _text(value: Any) -> str:
@@ -45,11 +56,23 @@ def worst(levels: Iterable[bytes]) -> bytes:
     return max(levels, default=OK, key=lambda level: level[0])
 
 
+def status_prefix(node: Node) -> str:
+    """``'<namespace>/<node>'``: the node's fully qualified name without its leading slash
+    (diagnostic_updater's prefix of every status name)."""
+    return node.get_fully_qualified_name().lstrip('/')
+
+
 def status(node_name: str, task: str, level: bytes, message: str,
-           values: Mapping[str, Any] | None = None) -> DiagnosticStatus:
-    """One ``DiagnosticStatus`` named ``'<node>: <task>'``."""
+           values: Mapping[str, Any] | None = None,
+           hardware_id: str | None = None) -> DiagnosticStatus:
+    """One ``DiagnosticStatus`` named ``'<node_name>: <task>'``.
+
+    :param node_name: the prefix, :func:`status_prefix` for ``/diagnostics``.
+    :param hardware_id: the device the status is about (default: ``node_name``).
+    """
     return DiagnosticStatus(level=level, name=f'{node_name}: {task}', message=message,
-                            hardware_id=HARDWARE_ID, values=key_values(values or {}))
+                            hardware_id=node_name if hardware_id is None else hardware_id,
+                            values=key_values(values or {}))
 
 
 def loop_values(stats: LoopStats, nominal_hz: float) -> dict[str, Any]:
@@ -62,15 +85,17 @@ def loop_values(stats: LoopStats, nominal_hz: float) -> dict[str, Any]:
 class DiagnosticsPublisher:
     """Publish ``/diagnostics`` every :data:`PERIOD` from a node's status callback.
 
-    :param node: the node (its name prefixes every status).
-    :param collect: returns the node's statuses as ``(task, level, message, values)`` tuples.
+    :param node: the node (its namespace and name prefix every status).
+    :param collect: returns the node's statuses as :data:`StatusTuple`.
+    :param hardware_id: the ``hardware_id`` of a status that names none itself (default: the
+        node's fully qualified name).
     """
 
-    def __init__(self, node: Node,
-                 collect: Callable[[], Iterable[tuple[str, bytes, str, Mapping[str, Any]]]],
-                 period: float = PERIOD) -> None:
+    def __init__(self, node: Node, collect: Callable[[], Iterable[StatusTuple]],
+                 period: float = PERIOD, hardware_id: str | None = None) -> None:
         self._node = node
-        self._name = node.get_name()
+        self._name = status_prefix(node)
+        self.hardware_id = hardware_id or node.get_fully_qualified_name()
         self._collect = collect
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS_PUB)
         self._timer = node.create_timer(period, self.publish)
@@ -79,7 +104,8 @@ class DiagnosticsPublisher:
         """Collect and publish now (also called by the timer); return the message."""
         msg = DiagnosticArray(
             header=Header(stamp=self._node.get_clock().now().to_msg()),
-            status=[status(self._name, task, level, message, values)
-                    for task, level, message, values in self._collect()])
+            status=[status(self._name, task, level, message, values,
+                           device[0] if device else self.hardware_id)
+                    for task, level, message, values, *device in self._collect()])
         self._pub.publish(msg)
         return msg

@@ -278,10 +278,12 @@ class CanDriverNode(Node):
                       'late TPDOs': drive.late_tpdo,
                       'EMCY': ', '.join(f'0x{c:04X} {t}' for c, t in drive.emcy[-3:])}
             name = f'drive {drive.node_id} ({drive.joint})'
+            device = f'CANopen node {drive.node_id} on {settings.channel}'  # hardware_id
             if faults:
-                yield name, diagnostics.ERROR, '; '.join(f.describe() for f in faults), values
+                yield (name, diagnostics.ERROR, '; '.join(f.describe() for f in faults), values,
+                       device)
             else:
-                yield name, diagnostics.OK, values['state'], values
+                yield name, diagnostics.OK, values['state'], values, device
 
     def destroy_node(self) -> None:
         """Quick-stop and disable the drives before the node goes."""

@@ -140,7 +140,8 @@ class SimPlantNode(Node):
                 deadline=lambda: self._wall_start + (self._ticks_done + 1) * period)
         self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
                                                 self._publish_markers, clock=self._steady)
-        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
+        self._diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._statuses, hardware_id=f'{self._model} plant model')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'{self._model} plant at {settings.initial_position.tolist()}, '
