@@ -15,7 +15,6 @@ from __future__ import annotations
 import array
 import functools
 import math
-import sys
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -39,7 +38,11 @@ _ROS_TYPES = {
     'float_list': Parameter.Type.DOUBLE_ARRAY,
     'str_list': Parameter.Type.STRING_ARRAY,
 }
-_HUGE = sys.float_info.max  # open side of a one-sided range (the message type needs two ends)
+#: The open side of a one-sided range: FloatingPointRange needs two ends, and infinity is what
+#: ROS tools write there (generate_parameter_library's rclpy code for gt/lt bounds), so
+#: ``ros2 param describe`` shows ``Max value: inf`` rather than 1.79769e+308. rclpy checks
+#: ``min < value < max``; infinity itself is then refused by the core (values must be finite).
+_OPEN = math.inf
 
 
 @functools.lru_cache(maxsize=None)
@@ -87,8 +90,8 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
         text += '; > 0'
     desc = ParameterDescriptor(description=text, read_only=not spec.live)
     if spec.kind == 'float' and (spec.low is not None or spec.high is not None or spec.positive):
-        low = spec.low if spec.low is not None else (0.0 if spec.positive else -_HUGE)
-        high = spec.high if spec.high is not None else _HUGE
+        low = spec.low if spec.low is not None else (0.0 if spec.positive else -_OPEN)
+        high = spec.high if spec.high is not None else _OPEN
         desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
     if spec.kind == 'int' and spec.low is not None and spec.high is not None:
         desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
