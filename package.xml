@@ -8,11 +8,15 @@
     motors (CCPR): trajectory generation, inverse kinematics, per-motor PD control, a CANopen
     (CiA 402) driver for the motor drives over SocketCAN, and a drop-in simulated plant.
   </description>
-  <maintainer email="ccpr-ros@example.org">ccpr_ros authors</maintainer>
+  <maintainer email="maintainers@users.noreply.ccprros.example">ccpr_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key below resolves with rosdep on Ubuntu Noble / ROS 2 Jazzy (checked by
+       tests/test_package_xml.py against rosdistro's rosdep/base.yaml, rosdep/python.yaml and
+       jazzy/distribution.yaml). What has no key is in requirements-ros.txt: ruckig (Jazzy's
+       `ruckig` is the C++ 0.9 release, without these Python bindings) and foxglove-sdk. -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
@@ -26,19 +30,18 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <!-- Not in rosdep as of Jazzy: install with pip (see requirements.txt). -->
-  <exec_depend>python3-canopen-pip</exec_depend>
-  <exec_depend>python3-ruckig-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- pip rules (rosdep runs pip for these; see README for Noble's PEP 668) -->
+  <exec_depend>canopen-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

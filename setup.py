@@ -15,6 +15,7 @@ TOOLS = {
     'ccpr_scenario': 'ccpr_ros.tools.scenario:main',
     'ccpr_demo': 'ccpr_ros.tools.demo:main',
     'ccpr_drive_emulator': 'ccpr_ros.tools.drive_emulator:main',
+    'ccpr_foxglove': 'ccpr_ros.tools.live_view:main',
 }
 
 setup(
@@ -23,15 +24,19 @@ setup(
     packages=find_packages(exclude=['tests', 'tests.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
-        ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE, ['package.xml', 'LICENSE', 'CHANGELOG.rst']),
+        ('share/' + PACKAGE + '/config',
+         glob('config/*.yaml') + glob('config/*.json') + glob('config/*.rviz')),
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
+    # `colcon test` runs pytest only when the package declares it as a test dependency (else it
+    # falls back to unittest, which finds nothing here); the versions are in requirements.txt.
+    extras_require={'test': ['pytest', 'pytest-timeout', 'websockets']},
     zip_safe=True,
-    maintainer='ccpr_ros authors',
-    maintainer_email='ccpr-ros@example.org',
+    maintainer='ccpr_ros maintainers',
+    maintainer_email='maintainers@users.noreply.ccprros.example',
     description='ROS 2 node suite for a four-cable camera robot (CCPR): model, sim and CAN driver.',
     license='Apache-2.0',
     python_requires='>=3.10',

@@ -1,5 +1,6 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""``colcon build`` of this package (colcon from PyPI), checked for what ``ros2 run`` relies on.
+"""``colcon build`` and ``colcon test`` of this package (colcon from PyPI), checked for what
+``ros2 run`` relies on and for a test run that really runs pytest.
 
 The repository is linked into a throw-away workspace so that only this package is found; the
 build and install trees go to the test's temporary folder, never into the repository.
@@ -9,10 +10,12 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 from pathlib import Path
 import shutil
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 
 import pytest
 
@@ -32,23 +35,58 @@ def console_scripts() -> set[str]:
     return names
 
 
-@pytest.fixture(scope='module')
-def install(tmp_path_factory) -> Path:
+def _colcon() -> str:
     if not COLCON.exists() and shutil.which('colcon') is None:
         pytest.skip('colcon is not installed (pip install colcon-core colcon-ros)')
-    colcon = str(COLCON if COLCON.exists() else shutil.which('colcon'))
+    return str(COLCON if COLCON.exists() else shutil.which('colcon'))
+
+
+def _colcon_env(ws: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith('COLCON')}
+    env['COLCON_LOG_PATH'] = str(ws / 'log')
+    return env
+
+
+@pytest.fixture(scope='module')
+def install(tmp_path_factory) -> Path:
+    colcon = _colcon()
     ws = tmp_path_factory.mktemp('colcon_ws')
     (ws / 'src').mkdir()
     (ws / 'src' / PACKAGE).symlink_to(REPO, target_is_directory=True)
-    env = {k: v for k, v in os.environ.items() if not k.startswith('COLCON')}
-    env['COLCON_LOG_PATH'] = str(ws / 'log')
     result = subprocess.run(
         [colcon, 'build', '--base-paths', str(ws / 'src'), '--packages-select', PACKAGE,
          '--build-base', str(ws / 'build'), '--install-base', str(ws / 'install'),
          '--event-handlers', 'console_direct-'],
-        cwd=ws, env=env, capture_output=True, text=True, timeout=120)
+        cwd=ws, env=_colcon_env(ws), capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, f'colcon build failed:\n{result.stdout}\n{result.stderr}'
     return ws / 'install'
+
+
+def test_colcon_test_runs_pytest_and_reports_results(install):
+    """``colcon test`` picks pytest (the test extras) and ``colcon test-result`` counts the
+    tests it ran: a fast subset here (the kinematics tests of the core)."""
+    colcon, ws = _colcon(), install.parent
+    subset = ['tests/core/test_kinematics.py', '-q', '-p', 'no:cacheprovider']
+    result = subprocess.run(
+        [colcon, 'test', '--base-paths', str(ws / 'src'), '--packages-select', PACKAGE,
+         '--build-base', str(ws / 'build'), '--install-base', str(install),
+         '--event-handlers', 'console_direct+', '--pytest-args', *subset],
+        cwd=ws, env=_colcon_env(ws), capture_output=True, text=True, timeout=300)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, f'colcon test failed:\n{output}'
+    assert 'Ran 0 tests' not in output  # the unittest fallback of a package without test extras
+    junit = ET.parse(ws / 'build' / PACKAGE / 'pytest.xml').getroot()
+    suite = junit if junit.tag == 'testsuite' else junit.find('testsuite')
+    counts = {k: int(suite.get(k)) for k in ('tests', 'failures', 'errors', 'skipped')}
+    assert counts['tests'] >= 10 and counts['failures'] == counts['errors'] == 0, counts
+    assert all(case.get('classname', '').startswith(f'{PACKAGE}.tests.core.test_kinematics')
+               for case in suite.iter('testcase'))  # --junit-prefix: the package's own tests
+    summary = subprocess.run(
+        [colcon, 'test-result', '--test-result-base', str(ws / 'build' / PACKAGE)],
+        cwd=ws, env=_colcon_env(ws), capture_output=True, text=True, timeout=60)
+    found = re.search(r'Summary: (\d+) tests, (\d+) errors, (\d+) failures', summary.stdout)
+    assert found, summary.stdout + summary.stderr
+    assert int(found.group(1)) == counts['tests'] and found.group(2, 3) == ('0', '0')
 
 
 def test_package_is_in_ament_index(install):
@@ -75,6 +113,9 @@ def test_config_and_launch_installed(install):
         assert (share / 'config' / source.name).is_file(), source.name
     for source in sorted((REPO / 'config' / 'scenarios').glob('*.yaml')):
         assert (share / 'config' / 'scenarios' / source.name).is_file(), source.name
+    for extra in ('foxglove_layout.json', 'ccpr.rviz', 'diagnostic_aggregator.yaml'):
+        assert (share / 'config' / extra).is_file(), extra
+    assert (share / 'LICENSE').is_file() and (share / 'CHANGELOG.rst').is_file()
     launch = sorted(p.name for p in (share / 'launch').glob('*.launch.py'))
     assert {'sim.launch.py', 'hardware.launch.py'} <= set(launch), launch
 
