@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""The QoS profiles of every topic (DESIGN.md section 4).
+"""The QoS profiles of every topic (doc/design.md, "Interfaces").
 
 * State topics (``joint_states``, ``cable_states``, ``carrier_position``, ``planned_path``,
   ``markers``) are published RELIABLE, KEEP_LAST: every subscriber can choose its own QoS,

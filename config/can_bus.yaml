@@ -8,7 +8,7 @@
     can:
       interface: socketcan                  # python-can interface: socketcan on the robot PC, virtual in tests
       channel: can0                         # bring up with: sudo ip link set can0 up type can bitrate 1000000
-      bitrate: 1000000                      # [bit/s] classical CAN; 500 Hz x 4 drives needs 1 Mbit/s (performance.md section 3)
+      bitrate: 1000000                      # [bit/s] classical CAN; 500 Hz x 4 drives needs 1 Mbit/s (doc/performance.md)
       node_ids: [1, 2, 3, 4]                # CANopen node id of the drive of winch_1 .. winch_4
       master_node_id: 127                   # node id the driver's heartbeat is sent under (0x700 + id)
       mode: cst                             # cst (0x6071 torque from the PD voltage via the motor model) | csv (0x60FF) | csp (0x607A)

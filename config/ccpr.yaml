@@ -3,8 +3,8 @@
 # the same file. SI units, angles in rad (REP-103).
 #
 # The paper (Filipovic et al., CCPR / ARRO) gives almost no numbers. Every value below that the
-# paper does not state is marked "assumed" with the reason; see shared research notes
-# paper_model.md section 2 for where the proposals come from.
+# paper does not state is marked "assumed" with the reason; doc/model.md ("Assumptions") says
+# how each one was chosen and what it changes.
 #
 # Frame `world`: right-handed, z up, origin at the anchor of rope k (motor 4, paper eq. 17). The
 # four anchors lie in the plane z = 0 at the top corners of the box; the carrier hangs below.

@@ -1,5 +1,6 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""The core stays ROS-free (DESIGN.md section 5): no rclpy, launch, ament, rosidl or messages.
+"""The core stays ROS-free (doc/design.md, "Architecture"): no rclpy, launch, ament, rosidl or
+messages.
 
 Two checks: a static scan of every ``import`` under ``ccpr_ros/core/`` (catches imports inside
 functions too), and a fresh interpreter that imports every core module and then looks for rclpy

@@ -4,7 +4,7 @@
 The paper's actuator model is ``u = G_v theta_dd + L_v theta_d + S_v M`` (eq. 3) with the load
 torque ``M = F R`` (eq. 4), but it never defines the three coefficients. They follow from a
 permanent-magnet DC motor with negligible armature inductance driving the drum through the total
-reduction ``N`` (paper_model.md section 1.3), with theta the drum angle after the gear:
+reduction ``N`` (doc/model.md, "Actuator"), with theta the drum angle after the gear:
 
 * armature: ``u = R_a i + k_e N theta_d``
 * shaft, referred to the drum: ``N k_t i = (J_m N^2 + J_w) theta_dd + (b_m N^2 + b_w) theta_d
@@ -54,7 +54,7 @@ class ActuatorModel:
 
     @classmethod
     def from_rig(cls, rig: Rig) -> ActuatorModel:
-        """Coefficients from the rig's motor, gear and winch constants (section 1.3)."""
+        """Coefficients from the rig's motor, gear and winch constants (eq. 3 reduced)."""
         mot = rig.motor
         n = rig.gear_ratio
         ones = np.ones(N_WINCHES)

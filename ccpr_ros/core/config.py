@@ -108,7 +108,7 @@ SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
 
 @dataclasses.dataclass(frozen=True)
 class MotorParams:
-    """DC motor constants and drive limits (paper_model.md section 1.3)."""
+    """DC motor constants and drive limits (doc/model.md, "Actuator")."""
 
     armature_resistance: float
     torque_constant: float
@@ -351,7 +351,7 @@ def check_spec_value(spec: ParamSpec, value: Any) -> Any:
 
 
 def _check_anchors(box: np.ndarray, anchors: np.ndarray) -> None:
-    """The anchors must be the four top corners of the box (DESIGN.md section 3)."""
+    """The anchors must be the four top corners of the box (doc/design.md, "Frames")."""
     a, b, _ = box
     corners = {(0.0, 0.0), (a, 0.0), (a, b), (0.0, b)}
     for i, anchor in enumerate(anchors, start=1):

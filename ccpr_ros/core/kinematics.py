@@ -1,11 +1,11 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """Kinematics of the four-rope carrier: rope lengths, winch angles, Jacobian, FK, workspace.
 
-Conventions (DESIGN.md section 3): frame ``world`` z up, origin at the anchor of rope k (winch 4,
-paper eq. 17), anchors in the plane z = 0, carrier below. Ropes are straight and massless. A winch
-angle is the drum angle after the gear with +theta paying rope out, and its zero is a rope wound
-up to its anchor: ``theta_i = l_i / R``. Homing on hardware (the CAN driver) makes encoder angles
-absolute in this convention.
+Conventions (doc/design.md, "Frames"): frame ``world`` z up, origin at the anchor of rope k
+(winch 4, paper eq. 17), anchors in the plane z = 0, carrier below. Ropes are straight and
+massless. A winch angle is the drum angle after the gear with +theta paying rope out, and its zero
+is a rope wound up to its anchor: ``theta_i = l_i / R``. Homing on hardware (the CAN driver)
+makes encoder angles absolute in this convention.
 
 Every function takes positions of shape ``(..., 3)`` and works on any number of points at once.
 """

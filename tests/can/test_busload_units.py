@@ -19,7 +19,7 @@ from ccpr_ros.core.errors import ConfigError
 
 
 def test_frame_lengths_match_davis_et_al():
-    # 8-byte frame 111 bits nominal, 135 worst case; SYNC 47 / 55 (performance.md section 3)
+    # 8-byte frame 111 bits nominal, 135 worst case; SYNC 47 / 55 (doc/performance.md, "CAN")
     assert (frame_bits(8, False), frame_bits(8, True)) == (111, 135)
     assert (frame_bits(0, False), frame_bits(0, True)) == (47, 55)
     with pytest.raises(ConfigError, match='0..8'):

@@ -50,7 +50,7 @@ def graph(tmp_path):
         Parameter(k, value=v) for k, v in overrides.items()])
     # After the boot (served from the emulator's thread) the driver's own cycle steps the
     # emulated drives on each SYNC, as sim_can does: a thread that shares the GIL with the
-    # executor answers late by milliseconds on this host (performance.md P5).
+    # executor answers late by milliseconds on this host (doc/performance.md, "Threads").
     emulator.stop()
     driver._master.after_sync = emulator.service
     plant = SimPlantNode(namespace='sim', context=context)

@@ -25,7 +25,8 @@ def test_tool_boots_and_answers_sync(tmp_path, capsys):
     time.sleep(0.3)
     rig = load_rig()
     # the emulator answers from its own thread here: be lenient with thread wake-ups on a busy
-    # host (performance.md P5); the strict detection times are tested synchronously elsewhere
+    # host (doc/performance.md, "Threads"); the strict detection times are tested synchronously
+    # elsewhere
     settings = load_can_settings(overrides={'can.interface': 'virtual', 'can.channel': channel,
                                             'can.homing.file': str(tmp_path / 'h.yaml'),
                                             'can.max_lost_tpdo': 100,

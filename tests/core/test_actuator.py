@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Actuator model (eq. 3, paper_model.md section 1.3): coefficients, steady state, stall,
+"""Actuator model (eq. 3, doc/model.md "Actuator"): coefficients, steady state, stall,
 saturation and the current-limit window."""
 
 import numpy as np
@@ -31,7 +31,7 @@ def test_coefficients_follow_the_dc_motor_reduction(rig, act):
         / m.torque_constant + m.back_emf_constant * n, rtol=1e-15)
     np.testing.assert_allclose(act.S, m.armature_resistance / (m.torque_constant * n),
                                rtol=1e-15)
-    # Back-EMF dominates L_v on this rig (paper_model.md section 3): k_e N is > 95 % of it.
+    # Back-EMF dominates L_v on this rig (doc/model.md, "Actuator"): k_e N is > 95 % of it.
     assert m.back_emf_constant * n > 0.95 * act.L[0]
 
 

@@ -106,7 +106,7 @@ def test_cli_writes_figures(tmp_path):
 
 def test_elastic_model_in_the_paper_scenario(elastic_run):
     s = elastic_run.summary
-    # A 5 kg carrier under a 260 N wind: the ropes cannot all stay taut (paper_model.md 1.7 B).
+    # A 5 kg carrier under a 260 N wind: the ropes cannot all stay taut (doc/model.md, "Results").
     assert s['slack_time'] > 0.0
     # Tensions never go negative: a slack rope pulls with zero force.
     forces = report.stack(elastic_run.timeseries, 'force')

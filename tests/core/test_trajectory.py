@@ -25,7 +25,7 @@ SPEED_TOL = 1 + 1e-6  # relative slack on limits for rounding in ruckig and the 
 
 @pytest.fixture(scope='module', params=['configured', 'half-second ramp'])
 def limits(request) -> TrajectoryLimits:
-    """The shipped limits, and the 0.5 s ramp proposed in paper_model.md section 1.6."""
+    """The shipped limits, and a 0.5 s ramp (another reading of the untimed trapezoid)."""
     configured = load_rig().trajectory
     if request.param == 'configured':
         return configured

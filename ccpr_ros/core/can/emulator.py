@@ -10,7 +10,7 @@ master's heartbeat (0x1016), EMCY, and fault injection.
 The motor, gear and winch of every drive are the core actuator model, and the four of them
 drive one core plant (:func:`ccpr_ros.core.plants.make_plant`): :class:`EmulatedRig` steps the
 plant by one SYNC period on each SYNC, synchronously in the caller's thread. Thread wake-ups
-cost 0.3-3 ms on small VMs (performance.md P5), so tests and ``sim_can`` call
+cost 0.3-3 ms on small VMs (doc/performance.md, "Threads"), so tests and ``sim_can`` call
 :meth:`EmulatedRig.service` right after the master's cycle; :meth:`EmulatedRig.start` runs the
 same loop in a thread for boot (blocking SDO) and for the stand-alone ``ccpr_drive_emulator``.
 
