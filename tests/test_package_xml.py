@@ -71,7 +71,8 @@ def resolves(key: str) -> str:
         if key in release.get('packages', [repo_name] if release else []):
             return 'jazzy package'
     entry = rosdep.get(key)
-    if isinstance(entry, dict) and (_noble_rule(entry.get('ubuntu')) or _noble_rule(entry.get('*'))):
+    if isinstance(entry, dict) and (_noble_rule(entry.get('ubuntu'))
+                                    or _noble_rule(entry.get('*'))):
         return 'rosdep'
     return ''
 

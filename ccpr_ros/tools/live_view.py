@@ -36,7 +36,6 @@ import math
 from pathlib import Path
 import queue
 import sys
-import threading
 import time
 from typing import Any, Sequence
 
@@ -49,6 +48,7 @@ from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ccpr_ros import qos, wire
+from ccpr_ros.core.errors import CcprError
 from ccpr_ros.recording import message_class, message_definition, subscription_qos
 
 #: topics a Foxglove client may publish, relative to the namespace
@@ -105,8 +105,9 @@ def layout(namespace: str = 'ccpr') -> fl.Layout:
         advanced_view=True, value=json.dumps(
             {'header': {'frame_id': 'world'}, 'point': {'x': 1.2, 'y': 0.9, 'z': -0.9}},
             indent=2)))
-    diagnostics = fl.DiagnosticsSummaryPanel(title='Diagnostics', config=fl.DiagnosticsSummaryConfig(
-        topic_to_render='/diagnostics', sort_by_level=True))
+    diagnostics = fl.DiagnosticsSummaryPanel(
+        title='Diagnostics',
+        config=fl.DiagnosticsSummaryConfig(topic_to_render='/diagnostics', sort_by_level=True))
 
     def split(direction: str, *items: tuple[float, Any]) -> Any:
         return fl.SplitContainer(direction=direction, items=[
@@ -153,7 +154,6 @@ class LiveViewNode(Node):
         super().__init__('ccpr_foxglove', **kwargs)
         ns = self.get_namespace().rstrip('/')
         self._prefix = ns + '/'
-        self._lock = threading.Lock()
         self._channels: dict[str, foxglove.Channel] = {}  # ROS topic -> channel
         self._types: dict[str, str] = {}
         self._refused: set[str] = set()
@@ -161,24 +161,28 @@ class LiveViewNode(Node):
         self._watchers: collections.Counter[str] = collections.Counter()
         self._ros_subs: dict[str, Any] = {}
         self._requests: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+        # Written and read on the server's threads and the executor's: plain dict operations,
+        # atomic under the GIL.
         self._client_channels: dict[tuple[int, int], str] = {}  # (client, channel) -> name
-        #: client messages passed on to the graph, by topic name (relative)
-        self.forwarded: collections.Counter[str] = collections.Counter()
         self._position: bytes | None = None  # the latest carrier_position, undecoded
         self._references = _Stamps()
         self._tracking_topic = ns + '/tracking_error'
         self._tracking = foxglove.Channel(self._tracking_topic, schema=TRACKING_SCHEMA)
         self._channel_topics[self._tracking.id()] = self._tracking_topic
-        self._publishers = {name: self.create_publisher(PointStamped, name, qos.COMMAND_PUB)
+        self._goal_pubs = {name: self.create_publisher(PointStamped, name, qos.COMMAND_PUB)
                             for name in CLIENT_TOPICS}
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                  qos.LOOP_SUB, raw=True)
         self.create_subscription(PointStamped, 'clicked_point', self._on_clicked_point,
                                  qos.STATE_SUB)
-        self.server = foxglove.start_server(
-            name=f'ccpr_ros {ns or "/"}', host=host, port=port,
-            capabilities=[Capability.ClientPublish], supported_encodings=['cdr'],
-            server_listener=self)
+        try:
+            self.server = foxglove.start_server(
+                name=f'ccpr_ros {ns or "/"}', host=host, port=port,
+                capabilities=[Capability.ClientPublish], supported_encodings=['cdr'],
+                server_listener=self)
+        except RuntimeError as exc:  # the SDK's error for a port in use or a bad address
+            raise CcprError(f'cannot serve on {host}:{port}: {exc} (choose --port, or 0 for '
+                            'any free port)') from None
         self.create_timer(_DISCOVERY_PERIOD, self.discover)
         self.create_timer(_REQUEST_PERIOD, self._serve_requests)
         self.get_logger().info(
@@ -208,9 +212,8 @@ class LiveViewNode(Node):
                 self._refused.add(topic)
                 continue
             channel = foxglove.Channel(topic, message_encoding='cdr', schema=schema)
-            with self._lock:
-                self._channels[topic], self._types[topic] = channel, types[0]
-                self._channel_topics[channel.id()] = topic
+            self._channels[topic], self._types[topic] = channel, types[0]
+            self._channel_topics[channel.id()] = topic
 
     def _serve_requests(self) -> None:
         """Subscribe or unsubscribe on the ROS side as clients (un)subscribe. The server calls
@@ -272,7 +275,7 @@ class LiveViewNode(Node):
             self.get_logger().warning('clicked point ignored: no carrier_position yet')
             return
         msg.point.z = wire.read_point_stamped(self._position).point.z
-        self._publishers['carrier_goal'].publish(msg)
+        self._goal_pubs['carrier_goal'].publish(msg)
         self.get_logger().info(
             f'clicked point -> carrier_goal [{msg.point.x:.3f}, {msg.point.y:.3f}, '
             f'{msg.point.z:.3f}] (the carrier keeps its depth)')
@@ -293,20 +296,17 @@ class LiveViewNode(Node):
         elif channel.encoding != 'cdr' or channel.schema_name != GOAL_TYPE:
             problem = f'needs {GOAL_TYPE} in cdr, got {channel.schema_name} in {channel.encoding}'
         else:
-            with self._lock:
-                self._client_channels[(client.id, channel.id)] = name
+            self._client_channels[(client.id, channel.id)] = name
             return
         text = f'refused client channel {channel.topic}: {problem}'
         self.get_logger().warning(text)
         self.server.publish_status(text, foxglove.StatusLevel.Warning)
 
     def on_client_unadvertise(self, client, client_channel_id: int) -> None:
-        with self._lock:
-            self._client_channels.pop((client.id, client_channel_id), None)
+        self._client_channels.pop((client.id, client_channel_id), None)
 
     def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
-        with self._lock:
-            name = self._client_channels.get((client.id, client_channel_id))
+        name = self._client_channels.get((client.id, client_channel_id))
         if name is None:
             return
         try:  # check the bytes before they reach the graph, then pass them on as they came
@@ -315,8 +315,7 @@ class LiveViewNode(Node):
             self.server.publish_status(f'dropped a bad {name} message: {exc}',
                                        foxglove.StatusLevel.Warning)
             return
-        self._publishers[name].publish(data)
-        self.forwarded[name] += 1
+        self._goal_pubs[name].publish(data)
 
     def destroy_node(self) -> None:
         """Stop the WebSocket server with the node."""

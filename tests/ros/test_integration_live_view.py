@@ -226,3 +226,18 @@ def test_a_clicked_point_becomes_a_goal_the_graph_takes(live):
         60.0, 'the carrier moving to the clicked point', check=graph.failed)
     assert abs(client.position[2] - start[2]) < 0.02
     assert client.node.count_publishers(f'/{NAMESPACE}/motor_commands') == 1  # pd_controller
+
+
+def test_a_port_in_use_is_refused_by_name():
+    import foxglove
+    taken = foxglove.start_server(port=0)
+    port = taken.port
+    try:
+        result = subprocess.run([executable('ccpr_foxglove'), '--port', str(port)],
+                                env=ros_environment(), capture_output=True, text=True,
+                                timeout=60)
+    finally:
+        taken.stop()
+    assert result.returncode == 2, result.stderr
+    assert f'cannot serve on 127.0.0.1:{port}' in result.stderr
+    assert 'Traceback' not in result.stderr
