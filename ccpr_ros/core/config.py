@@ -100,7 +100,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('disturbance.wind.amplitudes', 'float_list', 'wind sine amplitudes [N]'),
     ParamSpec('disturbance.wind.frequencies', 'float_list', 'wind sine frequencies [Hz]', low=0.0),
     ParamSpec('disturbance.wind.phases', 'float_list', 'wind sine phases [rad]'),
-    _v('disturbance.wind.axis', 'direction of the wind force on the carrier in world (normalised)', 3),
+    _v('disturbance.wind.axis', 'wind force on the carrier: direction in world (normalised)', 3),
     ParamSpec('disturbance.csv', 'str', "time series t,fx,fy,fz [s, N]; '' = none"),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
