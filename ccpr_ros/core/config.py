@@ -125,7 +125,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('disturbance.wind.amplitudes', 'float_list', 'wind sine amplitudes [N]'),
     ParamSpec('disturbance.wind.frequencies', 'float_list', 'wind sine frequencies [Hz]', low=0.0),
     ParamSpec('disturbance.wind.phases', 'float_list', 'wind sine phases [rad]'),
-    _v('disturbance.wind.axis', 'wind direction in world (normalised)', 3),
+    _v('disturbance.wind.axis', 'wind force on the carrier: direction in world (normalised)', 3),
     ParamSpec('disturbance.csv', 'str', "time series t,fx,fy,fz [s, N]; '' = none"),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
@@ -133,7 +133,7 @@ SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
 
 @dataclasses.dataclass(frozen=True)
 class MotorParams:
-    """DC motor constants and drive limits (paper_model.md section 1.3)."""
+    """DC motor constants and drive limits (doc/model.md, "Actuator")."""
 
     armature_resistance: float
     torque_constant: float
@@ -405,7 +405,7 @@ def check_spec_value(spec: ParamSpec, value: Any) -> Any:
 
 
 def _check_anchors(box: np.ndarray, anchors: np.ndarray) -> None:
-    """The anchors must be the four top corners of the box (DESIGN.md section 3)."""
+    """The anchors must be the four top corners of the box (doc/design.md, "Frames")."""
     a, b, _ = box
     corners = {(0.0, 0.0), (a, 0.0), (a, b), (0.0, b)}
     for i, anchor in enumerate(anchors, start=1):

@@ -25,7 +25,7 @@ SPEED_TOL = 1 + 1e-6  # relative slack on limits for rounding in ruckig and the 
 
 @pytest.fixture(scope='module', params=['configured', 'half-second ramp'])
 def limits(request) -> TrajectoryLimits:
-    """The shipped limits, and the 0.5 s ramp proposed in paper_model.md section 1.6."""
+    """The shipped limits, and a 0.5 s ramp (another reading of the untimed trapezoid)."""
     configured = load_rig().trajectory
     if request.param == 'configured':
         return configured
@@ -81,7 +81,7 @@ def test_paper_move_with_configured_limits(limits):
 
 
 def test_paper_move_with_the_proposed_half_second_ramp():
-    # paper_model.md section 1.6: t_a = t_d = 0.5 s gives T = 1.0392 / 0.417 + 0.5 = 2.99 s.
+    # doc/model.md (the paper gives no timing): t_a = t_d = 0.5 s gives T = 1.0392 / 0.417 + 0.5 = 2.99 s.
     move = TrapezoidalMove(START, END, 0.417, 0.834)
     assert move.accel_time == pytest.approx(0.5, abs=1e-12)
     assert move.duration == pytest.approx(2.99, abs=0.005)
