@@ -106,7 +106,7 @@ def test_bad_commands_are_ignored_and_counted(ros):
 
 
 def test_watchdog_trips_a_controlled_stop_that_latches(ros):
-    rig = load_rig()
+    load_rig()
     node, commands = _setup(ros, command_timeout=0.05)
     states = ros.listen(DiagnosticStatus, 'safety_state', qos.LATCHED)
     commands.publish(_answer(node, node._plant.hold_voltage))
