@@ -90,12 +90,12 @@
       enable_ramp: 0.3                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this (spreads the settling onto the controller's reference: 3-4 mm with elastic ropes)
 
     trajectory:
-      # [m/s] path speed of the trapezoid. Assumed below the paper's 0.417 m/s (which
-      # config/scenarios/paper.yaml sets): the shipped motor turns a winch at most
-      # U_max / (k_e N) = 7.5 rad/s, a rope speed of 0.375 m/s, so at 0.417 m/s winches saturate
-      # and, with elastic ropes, 30 of 40 random moves left a rope slack for over 1 s (up to 4.7
-      # s). At 0.3 m/s the longest slack over the same moves is 0.14 s and no two ropes are slack.
-      max_speed: 0.3
+      # Path speed: assumed below the paper's 0.417 m/s (which config/scenarios/paper.yaml
+      # sets). The shipped motor turns a winch at most U_max / L = 7.4 rad/s (eq. 3 unloaded), a
+      # rope speed of 0.37 m/s, so at 0.417 m/s winches saturate and, with elastic ropes, 30 of
+      # 40 random moves left a rope slack for over 1 s (up to 4.7 s). At 0.3 m/s the longest
+      # slack over the same moves is 0.14 s, and no two ropes are ever slack at once.
+      max_speed: 0.3                        # [m/s] (assumed, see above)
       max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)
       max_jerk: 0.0                         # [m/s^3] 0 = unlimited (trapezoidal, as the paper)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached

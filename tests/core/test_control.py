@@ -19,7 +19,8 @@ END = np.array([1.2, 0.9, -0.9])
 
 @pytest.fixture(scope='module')
 def rig():
-    return load_rig()
+    # the paper's path speed (config/scenarios/paper.yaml; the rig's default is slower)
+    return load_rig().replace({'trajectory.max_speed': 0.417})
 
 
 @pytest.fixture(scope='module')

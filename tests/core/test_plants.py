@@ -28,7 +28,8 @@ CENTRE = np.array([1.5, 0.6, -0.6])
 
 @pytest.fixture(scope='module')
 def rig():
-    return load_rig()
+    # the paper's path speed (config/scenarios/paper.yaml; the rig's default is slower)
+    return load_rig().replace({'trajectory.max_speed': 0.417})
 
 
 @pytest.fixture(scope='module')

@@ -26,7 +26,8 @@ SPEED_TOL = 1 + 1e-6  # relative slack on limits for rounding in ruckig and the 
 @pytest.fixture(scope='module', params=['configured', 'half-second ramp'])
 def limits(request) -> TrajectoryLimits:
     """The shipped limits, and a 0.5 s ramp (another reading of the untimed trapezoid)."""
-    configured = load_rig().trajectory
+    # the paper's path speed (config/scenarios/paper.yaml; the rig's default is slower)
+    configured = dataclasses.replace(load_rig().trajectory, max_speed=0.417)
     if request.param == 'configured':
         return configured
     return dataclasses.replace(configured, max_acceleration=2 * configured.max_speed)

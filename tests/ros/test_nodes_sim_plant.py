@@ -138,7 +138,7 @@ def _value(status, key):
 
 
 def test_disable_brakes_the_winches_and_enable_blends_in(ros):
-    rig = load_rig()
+    load_rig()
     node, commands = _setup(ros)
     result = _call(ros, SetBool, 'sim_plant/enable', SetBool.Request(data=False))
     assert result.success
