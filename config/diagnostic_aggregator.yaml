@@ -5,7 +5,7 @@
 #       --params-file install/ccpr_ros/share/ccpr_ros/config/diagnostic_aggregator.yaml
 #
 # The nodes name their statuses as diagnostic_updater does, '<namespace>/<node>: <task>'
-# (e.g. 'ccpr/sim_plant: command watchdog'), so the patterns below match a graph in any
+# (e.g. 'ccpr/sim_plant: safety'), so the patterns below match a graph in any
 # namespace; two graphs in two namespaces show up as separate items. hardware_id names the
 # device: 'CANopen node <id> on <channel>' for a drive, '<model> plant model' for sim_plant, the
 # node's fully qualified name for the software-only statuses.
@@ -27,12 +27,12 @@ analyzers:                                   # the node name of diagnostic_aggre
       analyzers:
         plant:
           type: diagnostic_aggregator/GenericAnalyzer
-          path: Simulated plant              # simulation loop, command watchdog, ropes
+          path: Simulated plant              # simulation, safety supervisor, command source, ropes
           regex: ['(.*/)?sim_plant: .*']
         bus:
           type: diagnostic_aggregator/GenericAnalyzer
           path: CAN bus                      # bus state and load, safety (quick stop, homing)
-          regex: ['(.*/)?(can_driver|sim_can): (CAN bus|safety)']
+          regex: ['(.*/)?(can_driver|sim_can): (CAN bus|safety|command source)']
         drives:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Drives                       # one item per drive: CiA 402 state, faults, heartbeat

@@ -413,17 +413,24 @@ class SafetySupervisor:
     def set_enabled(self, enabled: bool, t: float) -> tuple[bool, str]:
         """``~/enable``: disabled = brakes hold; enabling blends commands in from a hold."""
         if not enabled:
+            if not self.enabled:
+                return True, 'already disabled'
             self.enabled = False
             if self.state.tripped:
                 return True, f'disabled: brakes hold (faults stay latched: {self.fault_text()})'
+            # As a drive's quick stop before it disables: brake the carrier to rest first (a
+            # brake that bites at speed throws it on its ropes), then hold it on the brakes.
+            self._stop = BrakingStop(self._last_p, self._last_v, self.braking, t)
+            self._offset = self._anchor_offset()
             self.state = State.DISABLED
-            return True, 'disabled: brakes hold, commands ignored'
+            return True, 'disabling: the carrier is braked to rest, then the brakes hold'
         if self.state.tripped:
             return False, ('cannot enable: faults latched (call ~/reset_faults): '
                            + self.fault_text())
         if self.enabled:
             return True, f'already enabled ({self.state.value})'
         self.enabled = True
+        self._stop = None
         self._unanswered_since = None
         self._start_ramp(t)
         return True, 'enabled: commands blend in from a hold'
@@ -445,9 +452,11 @@ class SafetySupervisor:
 
     @property
     def brakes(self) -> bool:
-        """Whether the winches should be held by their brakes (disabled, or a fault without a
-        usable state)."""
-        return not self.enabled or self.state is State.FAULTED
+        """Whether the winches should be held by their brakes (disabled and at rest, or a fault
+        without a usable state)."""
+        if self.state is State.FAULTED:
+            return True
+        return not self.enabled and (self._stop is None or self._stop.done(self._t))
 
     @property
     def applies_commands(self) -> bool:
@@ -481,7 +490,7 @@ class SafetySupervisor:
             held, _ = self.controller.command(self._hold_ref[0], self._hold_ref[1], theta,
                                               theta_dot)
             return alpha * np.asarray(command) + (1.0 - alpha) * held
-        if not self.enabled or state is State.FAULTED:
+        if state is State.FAULTED or self.brakes:
             return np.zeros(len(theta))
         if state is State.WAITING:
             if hold is not None:

@@ -27,10 +27,11 @@ Never ahead of the rig:
   follow commands (waiting, disabled, a safety stop), the reference holds at the measured carrier
   and the goal under way is ``aborted``, so re-enabling or a fault reset starts from where the
   carrier is, with nothing to catch up;
-* a stall: with no ``carrier_position`` for ``state_timeout`` (real time), or a tick of this
-  node's own loop more than a few periods late, the plan's time pauses (the reference holds);
-  when the state returns the plan resumes, from the carrier if the two have come more than
-  ``replan_error`` apart.
+* the plan's time follows the plant's state: in real time it does not advance while the newest
+  ``carrier_position`` is more than five control periods old (so it never runs more than 10 ms
+  ahead of the rig), and a tick of this node's own loop more than 25 periods late does not catch
+  up; a gap longer than ``state_timeout`` is a stall: when the state returns the plan resumes,
+  from the carrier if the two have come more than ``replan_error`` apart.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ _FRESH = 0.1  # [s] a carrier_position older than this is not used to restart th
 _SPEED_WINDOW = 0.05  # [s] over which the carrier's speed is measured (longer than a rope ring)
 _STILL = 0.25  # a carrier slower than this fraction of max_speed has been left behind
 _LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
+_STATE_LEAD = 5  # periods: how far the plan's time may run ahead of the plant's newest state
 
 
 class TrajectoryGeneratorNode(Node):
@@ -303,9 +305,8 @@ class TrajectoryGeneratorNode(Node):
                 if measured is not None:
                     self._planner.reset(measured)
                 periods = 0
-            elif self._loop is not None and self._state_stale(now.nanoseconds):
-                self._stall_began(now.nanoseconds)
-                periods = 0
+            elif self._loop is not None and self._state_late(now.nanoseconds):
+                periods = 0  # the plan's time follows the plant's state, not the wall clock
             elif self._stalled_since is not None:
                 self._resume(now.nanoseconds)
             else:
@@ -347,9 +348,16 @@ class TrajectoryGeneratorNode(Node):
             self.get_logger().error(f'goal {np.round(goal, 4).tolist()} {text}')
             self._publish_status(diagnostics.ERROR, text)
 
-    def _state_stale(self, now: int) -> bool:
-        return self._measured_time is not None and \
-            (now - self._measured_time) * 1e-9 > self._settings.state_timeout
+    def _state_late(self, now: int) -> bool:
+        """Whether the plant's newest state is more than a few periods old (real time): then
+        the plan waits for it, so the reference never runs more than that ahead of the rig;
+        older than ``state_timeout`` it is a stall (counted, and the resume checks the gap)."""
+        if self._measured_time is None:
+            return False
+        age = (now - self._measured_time) * 1e-9
+        if age > self._settings.state_timeout:
+            self._stall_began(self._measured_time)
+        return age > _STATE_LEAD * self._rig.control.period
 
     def _stall_began(self, since: int) -> None:
         if self._stalled_since is None:

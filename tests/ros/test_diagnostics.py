@@ -81,7 +81,7 @@ def test_names_carry_the_namespace(statuses):
     # The same node in two namespaces: no name in common (2 statuses each: watchdog, ropes).
     names_a = {s.name for s in statuses[('/rig_a', 'sim_plant')]}
     names_b = {s.name for s in statuses[('/rig_b', 'sim_plant')]}
-    assert len(names_a) == len(names_b) == 2 and not names_a & names_b
+    assert len(names_a) == len(names_b) == 4 and not names_a & names_b
     assert 'rig_a/sim_plant: command watchdog' in names_a
 
 
@@ -140,4 +140,6 @@ def test_aggregator_sorts_every_status_into_one_analyzer(statuses):
                                            else '/CCPR/Rig/CAN bus')
             assert matched == [expected], (status.name, matched)
             count += 1
-    assert count == 2 + 1 + 5 + 2 + 2 + 6  # planner, IK, PD (loop + 4 winches), 2 plants, driver
+    # planner, IK, PD (loop, state source, 4 winches), 2 plants (simulation, safety, command
+    # source, ropes), driver
+    assert count == 2 + 1 + 6 + 4 + 4 + 6

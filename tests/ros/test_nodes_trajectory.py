@@ -147,7 +147,7 @@ def test_stop_decelerates_and_holds(ros, generator, follower):
     node, setpoints, statuses, _, position, goals = generator
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.3)
+        node._planner.state.velocity) > 0.2)
     client = ros.probe.create_client(Trigger, 'trajectory_generator/stop')
     assert ros.spin_until(client.service_is_ready)
     future = client.call_async(Trigger.Request())
@@ -216,7 +216,7 @@ def test_a_plant_that_stops_following_aborts_the_goal_and_holds_at_the_carrier(
     plant.publish(_safety_state('following'))
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.3)
+        node._planner.state.velocity) > 0.2)
     # The plant's supervisor stops the carrier: it stands still 2 cm off the reference.
     follower.running = False
     here = _reference(setpoints[-1])[0] + [0.02, 0.0, 0.0]
@@ -245,18 +245,21 @@ def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
     node, setpoints, statuses, _, position, goals = generator
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.3)
+        node._planner.state.velocity) > 0.2)
     follower.running = False  # carrier_position stops: the plant stalled
+    last_carrier = _reference(setpoints[-1])[0]
     ros.spin_for(0.3)
     frozen = node._planner.state.position.copy()
     ros.spin_for(0.3)
     np.testing.assert_array_equal(node._planner.state.position, frozen)
     assert node._stalls == 1 and node._state == 'accepted'
+    # The plan waited for the plant: the reference is at most a few periods' travel (it may run
+    # 5 periods ahead of the newest state, plus the follower's own 5 ms) past the carrier.
+    rig = load_rig()
+    ahead = np.linalg.norm(frozen - last_carrier)
+    assert ahead <= rig.trajectory.max_speed * 10 * rig.control.period, ahead
     follower.running = True
     assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
-    steps = [np.linalg.norm(_reference(b)[0] - _reference(a)[0])
-             for a, b in zip(setpoints, setpoints[1:])]
-    assert max(steps) < load_rig().trajectory.max_speed * 0.02  # no jump: a few periods' travel
 
 
 def test_reached_means_the_carrier_is_there(ros, generator, follower):

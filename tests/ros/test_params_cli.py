@@ -18,7 +18,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 import yaml  # noqa: E402
 
-from ccpr_ros.core.config import default_config_path, PARAMETERS  # noqa: E402
+from ccpr_ros.core.config import default_config_path, load_rig, PARAMETERS  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
 from ccpr_ros.params import descriptor  # noqa: E402
@@ -59,7 +59,8 @@ def test_a_live_one_sided_parameter_as_ros2_param_sees_it(context):
         assert not below.successful and 'out of range' in below.reason  # rclpy's range check
         infinite = set_speed(math.inf)  # inside [0, inf]: the core refuses it
         assert not infinite.successful and 'must be finite' in infinite.reason, infinite.reason
-        assert node.get_parameter('trajectory.max_speed').value == pytest.approx(0.417)
+        assert node.get_parameter('trajectory.max_speed').value == pytest.approx(
+            load_rig().trajectory.max_speed)
         assert set_speed(0.3).successful
         assert node.get_parameter('trajectory.max_speed').value == 0.3
     finally:
