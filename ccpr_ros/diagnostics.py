@@ -7,7 +7,7 @@ constants (``DiagnosticStatus.OK`` is ``b'\\x00'``), never ints.
 Names and hardware ids follow diagnostic_updater: a status is named
 ``'<namespace>/<node>: <task>'`` (the node's fully qualified name without its leading slash, so
 two graphs in different namespaces publish different names, e.g.
-``'ccpr/sim_plant: command watchdog'``), and ``hardware_id`` names the device the status is
+``'ccpr/sim_plant: safety'``), and ``hardware_id`` names the device the status is
 about: a drive (``'CANopen node 3 on can0'``), the simulated plant (``'elastic plant model'``),
 or, for the software-only statuses, the node's fully qualified name (``'/ccpr/pd_controller'``).
 ``config/diagnostic_aggregator.yaml`` groups the names for rqt_robot_monitor and Foxglove.

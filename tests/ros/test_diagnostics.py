@@ -82,7 +82,7 @@ def test_names_carry_the_namespace(statuses):
     names_a = {s.name for s in statuses[('/rig_a', 'sim_plant')]}
     names_b = {s.name for s in statuses[('/rig_b', 'sim_plant')]}
     assert len(names_a) == len(names_b) == 4 and not names_a & names_b
-    assert 'rig_a/sim_plant: command watchdog' in names_a
+    assert 'rig_a/sim_plant: safety' in names_a
 
 
 def test_hardware_id_names_the_device(statuses):
