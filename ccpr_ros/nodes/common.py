@@ -3,13 +3,19 @@
 
 A node whose parameters are refused by the core raises :class:`~ccpr_ros.core.errors.CcprError`
 from its constructor; :func:`run` then logs one FATAL line naming the key and returns exit code
-:data:`EXIT_BAD_CONFIG`, without a traceback.
+:data:`EXIT_BAD_CONFIG`, without a traceback. So does a node whose fully-qualified name is
+already taken on the graph (:func:`claim_name`): two plants or two controllers under one name
+would each take the other graph's messages.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import os
 import signal
+import socket
+import struct
 import sys
 import threading
 import time
@@ -19,6 +25,7 @@ from typing import Callable, Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from ccpr_ros.core.errors import CcprError
@@ -32,8 +39,17 @@ from ccpr_ros.realtime import use_fifo
 EXECUTOR_ENV = 'CCPR_EXECUTOR'
 DEFAULT_EXECUTOR = 'events'
 _SPIN_TIMEOUT = 0.1  # [s] longest time between two looks at the stop flag
-#: exit code of a node that refused its parameters.
+#: exit code of a node that refused its parameters (or found its name taken).
 EXIT_BAD_CONFIG = 2
+#: the signals that stop a node as Ctrl-C does (SIGHUP: the terminal went away)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: [s] how long a starting node looks through DDS discovery for a node of its own name when the
+#: graph can reach other hosts. Measured on localhost (Fast DDS): a running node shows up in a
+#: new process's graph 0.06-3.0 s after it starts looking, spread evenly, as every participant
+#: announces itself again every 3 s; hence 3.5 s. ``CCPR_DISCOVERY_WAIT`` [s] overrides it.
+REMOTE_DISCOVERY_WAIT = 3.5
+DISCOVERY_WAIT_ENV = 'CCPR_DISCOVERY_WAIT'
+_claims: list[socket.socket] = []  # held for the life of the process
 
 
 class LoopThread:
@@ -116,7 +132,7 @@ def make_executor(kind: str | None = None, context=None):
 
 
 class _StopFlag:
-    """Set by SIGINT/SIGTERM; the spin loop checks it between callbacks."""
+    """Set by SIGINT/SIGTERM/SIGHUP; the spin loop checks it between callbacks."""
 
     raised = False
 
@@ -126,29 +142,147 @@ class _StopFlag:
 
 
 def init(args: Sequence[str] | None = None) -> None:
-    """``rclpy.init`` with SIGINT and SIGTERM only setting a flag that :func:`spin` checks.
+    """``rclpy.init`` with SIGINT, SIGTERM and SIGHUP only setting a flag that :func:`spin`
+    checks.
 
     rclpy's own handler shuts the context down from inside the signal handler, i.e. possibly in
     the middle of a callback, whose next ``publish`` then raises; raising ``KeyboardInterrupt``
     there instead is logged by the executor as a failed callback. A flag lets the callback
-    finish, and ``main()`` then destroys the node and shuts down in order: Ctrl-C and SIGTERM
-    (ccpr_bringup, launch) exit cleanly with code 0.
+    finish, and ``main()`` then destroys the node and shuts down in order: Ctrl-C, SIGTERM
+    (ccpr_bringup, launch, the parent-death signal) and SIGHUP exit cleanly with code 0.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     _StopFlag.raised = False
-    signal.signal(signal.SIGINT, _StopFlag.set)
-    signal.signal(signal.SIGTERM, _StopFlag.set)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _StopFlag.set)
+
+
+def ignore_stop_signals() -> None:
+    """From here on a second Ctrl-C must not cut the cleanup short."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def spin(executor) -> None:
-    """Spin until SIGINT/SIGTERM (see :func:`init`) or until the context shuts down."""
+    """Spin until a stop signal (see :func:`init`) or until the context shuts down."""
     while not _StopFlag.raised and rclpy.ok():
         executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
 
 
+def discovery_wait() -> float:
+    """[s] how long :func:`claim_name` waits for DDS discovery.
+
+    0 when discovery stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE`` LOCALHOST or OFF and
+    no ``ROS_STATIC_PEERS``): every ccpr node that can join such a graph claims its name on this
+    host, which answers at once and for certain. Else :data:`REMOTE_DISCOVERY_WAIT`.
+    """
+    text = os.environ.get(DISCOVERY_WAIT_ENV, '').strip()
+    if text:
+        try:
+            wait = float(text)
+        except ValueError:
+            wait = -1.0
+        if not 0.0 <= wait <= 60.0:
+            raise CcprError(f'{DISCOVERY_WAIT_ENV} must be a number of seconds in [0, 60], '
+                            f'got {text!r}')
+        return wait
+    reach = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
+    local = reach in ('LOCALHOST', 'OFF') or (not reach
+                                              and os.environ.get('ROS_LOCALHOST_ONLY') == '1')
+    remote_peers = os.environ.get('ROS_STATIC_PEERS', '').strip()
+    return 0.0 if local and not remote_peers else REMOTE_DISCOVERY_WAIT
+
+
+def _claim_on_host(domain: int, fqn: str) -> tuple[bool, int | None]:
+    """Bind the abstract Unix socket of ``(domain, fqn)``: one per name and domain on this host
+    (per network namespace), released by the kernel when the process ends however it ends, no
+    file involved. Returns ``(claimed, pid of the holder if not)``."""
+    key = f'ccpr_ros/domain{domain}{fqn}'
+    if len(key) > 100:  # the kernel allows 107 bytes
+        key = 'ccpr_ros/' + hashlib.sha256(key.encode()).hexdigest()
+    address = '\0' + key
+    claim = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        claim.bind(address)
+        claim.listen(16)  # never accepted: a refused twin connects only to learn our pid
+    except OSError as exc:
+        claim.close()
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        return False, _holder_pid(address)
+    _claims.append(claim)
+    return True, None
+
+
+def _holder_pid(address: str) -> int | None:
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as peer:
+        peer.setblocking(False)
+        try:
+            peer.connect(address)
+            credentials = peer.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                          struct.calcsize('3i'))
+        except OSError:  # its backlog is full, or it just went away
+            return None
+    return struct.unpack('3i', credentials)[0]
+
+
+def claim_name(name: str, namespace: str | None = None, context=None) -> str | None:
+    """Take the fully-qualified name the node ``name`` will have, unless another node has it.
+
+    The name is resolved as the node's will be (``-r __ns:=``, ``-r __node:=`` apply) by a
+    probe node of the same name that has no topics or services and lives only for this check.
+    Two looks: the host claim (:func:`_claim_on_host`, instant), then DDS discovery for
+    :func:`discovery_wait` seconds (nodes on other hosts, or not of this package).
+
+    :returns: ``None`` (the name is ours until the process ends), or why not: the message
+        names the node and how to choose another namespace.
+    """
+    wait = discovery_wait()
+    probe = rclpy.create_node(
+        name, namespace=namespace, context=context, enable_rosout=False,
+        start_parameter_services=False,
+        parameter_overrides=[Parameter('use_sim_time', value=False),
+                             Parameter('start_type_description_service', value=False)])
+    try:
+        fqn = probe.get_fully_qualified_name()
+        domain = probe.context.get_domain_id()
+        claimed, holder = _claim_on_host(domain, fqn)
+        if not claimed:
+            where = f'pid {holder} on this host' if holder else 'on this host'
+            return _name_taken(fqn, domain, where)
+        me = (probe.get_name(), probe.get_namespace())
+        deadline = time.monotonic() + wait
+        while True:
+            # The probe itself is one of them.
+            if probe.get_node_names_and_namespaces().count(me) > 1:
+                _claims.pop().close()
+                return _name_taken(fqn, domain, 'found by DDS discovery')
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.05)
+    finally:
+        probe.destroy_node()
+
+
+def _name_taken(fqn: str, domain: int, where: str) -> str:
+    return (f'a node named {fqn} is already running in ROS_DOMAIN_ID {domain} ({where}); '
+            f'start this graph in another namespace (ccpr_bringup ... --namespace NAME, '
+            f'ros2 launch ccpr_ros ccpr.launch.py namespace:=NAME) or this node with '
+            f'--ros-args -r __ns:=/NAME')
+
+
 def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Run one node until Ctrl-C, SIGTERM or shutdown; return the process exit code."""
+    """Run one node until Ctrl-C, SIGTERM, SIGHUP or shutdown; return the process exit code."""
     init(args)
+    try:
+        taken = claim_name(name)
+    except CcprError as exc:
+        taken = str(exc)
+    if taken is not None or _StopFlag.raised:
+        if taken is not None:
+            rclpy.logging.get_logger(name).fatal(f'refusing to start: {taken}')
+        rclpy.try_shutdown()
+        return EXIT_BAD_CONFIG if taken is not None else 0
     try:
         node = factory()
     except KeyboardInterrupt:
@@ -168,8 +302,7 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the cleanup
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ignore_stop_signals()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

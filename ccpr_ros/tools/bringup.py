@@ -5,17 +5,27 @@
 
     ccpr_bringup sim [--single-process] [--params-file F ...] [--namespace ccpr]
                      [--model elastic|paper] [--log-level L] [--lockstep | --real-time-factor X]
-                     [--set KEY=VALUE ...]
+                     [--set KEY=VALUE ...] [--record DIR]
     ccpr_bringup sim_can ...     # sim_can (drives emulated on virtual CAN) instead of sim_plant
     ccpr_bringup hardware ...    # can_driver (SocketCAN) instead of sim_plant
 
-By default every node runs in its own process (``python -m ccpr_ros.nodes.<name>``, what the
-console scripts run); ``--single-process`` builds them all in this process on one executor.
-Ctrl-C or SIGTERM stops every node; if one node exits on its own, the others are stopped too,
-the one that died is named and the exit code is non-zero.
+The graph of each mode is the table in :mod:`ccpr_ros.graph`, which ``launch/ccpr.launch.py``
+reads too. By default every node runs in its own process (``python -m ccpr_ros.nodes.<name>``,
+what the console scripts run); ``--single-process`` builds them all in this process on one
+executor.
+
+bringup owns its children. SIGINT, SIGTERM or SIGHUP stop them one after another, in the reverse
+of the start order (planner, inverse kinematics, controller, then the plant or driver: see
+:mod:`ccpr_ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if one node exits on its
+own, the others are stopped too, the one that died is named and the exit code is non-zero. If
+bringup itself is killed outright, the kernel SIGTERMs every node
+(:mod:`ccpr_ros.tools.children`). The parameter overrides live in an anonymous in-memory file
+(``memfd``) the nodes read through ``/proc/self/fd``: nothing is left on disk, however bringup
+ends.
 
 ``--lockstep`` (sim, sim_can) and ``--real-time-factor`` (sim) make sim_plant or sim_can publish
-``/clock``; the other nodes then get ``use_sim_time:=true``.
+the graph's clock, ``/<namespace>/clock``; the other nodes then get ``use_sim_time:=true`` and
+read it there.
 """
 
 from __future__ import annotations
@@ -25,37 +35,36 @@ import importlib
 import inspect
 import os
 import signal
-import subprocess
 import sys
-import tempfile
-import time
 from typing import Any, Sequence
 
 import yaml
 
-from ccpr_ros.core.config import default_config_path
+from ccpr_ros import graph
+from ccpr_ros.core.config import default_config_dir, default_config_path
+from ccpr_ros.tools import children
 
-PLANT = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
-CONTROL = ('trajectory_generator', 'inverse_kinematics', 'pd_controller')
-_STOP_GRACE = 5.0  # [s] after SIGINT before SIGTERM, and after SIGTERM before SIGKILL
+_STOP_GRACE = 5.0  # [s] after SIGTERM before SIGKILL, per node
 _POLL = 0.1  # [s]
 
 
 def node_names(mode: str) -> list[str]:
-    """Executables of a mode; the plant or driver first (it publishes what the others wait for)."""
-    return [PLANT[mode], *CONTROL]
+    """Executables of a mode, in start order (the plant or driver first)."""
+    return [node.name for node in graph.graph_nodes(mode)]
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='ccpr_bringup', description=__doc__.split('\n')[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('mode', choices=sorted(PLANT), help='which plant or driver to run')
+    parser.add_argument('mode', choices=graph.MODES, help='which plant or driver to run')
     parser.add_argument('--single-process', action='store_true',
                         help='run every node in this process on one executor')
     parser.add_argument('--params-file', action='append', dest='params_files', metavar='F',
                         help='ROS 2 parameter file, repeatable (later files win; default: the '
-                        'shipped ccpr.yaml; e.g. add can_bus.yaml for hardware)')
-    parser.add_argument('--namespace', default='ccpr', help='namespace of every node')
+                        'shipped ccpr.yaml; sim_can and hardware read the shipped can_bus.yaml '
+                        'first, so add your own bus file here)')
+    parser.add_argument('--namespace', default=graph.DEFAULT_NAMESPACE,
+                        help='namespace of every node')
     parser.add_argument('--model', choices=('elastic', 'paper'),
                         help='plant.model (default: from the parameter file)')
     parser.add_argument('--log-level', default='info',
@@ -63,24 +72,25 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument('--lockstep', action='store_true',
                        help='sim, sim_can: advance the plant one control period per command '
-                       '(/clock)')
+                       '(clock on /<namespace>/clock)')
     clock.add_argument('--real-time-factor', type=float,
-                       help='sim: simulated seconds per wall second (/clock)')
+                       help='sim: simulated seconds per wall second (clock on '
+                       '/<namespace>/clock)')
     parser.add_argument('--set', action='append', default=[], metavar='KEY:=VALUE',
                         help='extra parameter for every node (ROS -p syntax; KEY=VALUE works '
                         'too), repeatable')
+    parser.add_argument('--record', metavar='DIR',
+                        help='also record every topic to the MCAP bag folder DIR (python -m '
+                        'ccpr_ros.recording; it must not exist or be empty)')
     args = parser.parse_args(argv)
     args.params_files = args.params_files or [str(default_config_path())]
     for path in args.params_files:
         if not os.path.isfile(path):
             parser.error(f'--params-file {path!r} is not a file')
-    if args.lockstep and args.mode == 'hardware':
-        parser.error('--lockstep applies to modes sim and sim_can only (hardware runs on the '
-                     'wall clock)')
-    if args.real_time_factor is not None and args.mode != 'sim':
-        parser.error('--real-time-factor applies to mode sim only')
-    if args.real_time_factor is not None and args.real_time_factor <= 0.0:
-        parser.error(f'--real-time-factor must be > 0, got {args.real_time_factor}')
+    problem = graph.check_options(args.mode, args.lockstep, args.real_time_factor)
+    if problem is not None:
+        parser.error(problem.replace('lockstep', '--lockstep')
+                     .replace('real_time_factor', '--real-time-factor'))
     for item in args.set:
         if '=' not in item:
             parser.error(f'--set takes KEY:=VALUE, got {item!r}')
@@ -94,113 +104,99 @@ def _split_set(item: str) -> tuple[str, str]:
     return key, text
 
 
-def _sim_clock(args: argparse.Namespace) -> bool:
-    return args.lockstep or (args.real_time_factor is not None and args.real_time_factor != 1.0)
+def set_parameters(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``--set`` items, values parsed as YAML (as ROS reads ``-p``)."""
+    return {key: yaml.safe_load(text) for key, text in map(_split_set, args.set)}
+
+
+def graph_nodes(args: argparse.Namespace) -> list[graph.GraphNode]:
+    """The nodes of the command line's graph, in start order."""
+    return graph.graph_nodes(args.mode, args.namespace, lockstep=args.lockstep,
+                             real_time_factor=args.real_time_factor, model=args.model,
+                             parameters=set_parameters(args))
 
 
 def node_overrides(args: argparse.Namespace, name: str) -> dict[str, Any]:
     """Parameters bringup sets on one node (``--set``, ``--model``, the sim clock)."""
-    items: dict[str, Any] = {}
-    for item in args.set:
-        key, text = _split_set(item)
-        items[key] = yaml.safe_load(text)
-    if args.model:
-        items['plant.model'] = args.model
-    if name in ('sim_plant', 'sim_can'):
-        if args.lockstep:
-            items['lockstep'] = True
-        if args.real_time_factor is not None:
-            items['real_time_factor'] = float(args.real_time_factor)
-    elif _sim_clock(args):
-        items['use_sim_time'] = True
-    return items
+    return next(dict(n.parameters) for n in graph_nodes(args) if n.name == name)
 
 
-def write_overrides(args: argparse.Namespace, path: str) -> None:
-    """A second parameter file with bringup's overrides, one section per node.
-
-    It is given after ``--params-file``, so it wins over the node sections of that file (a ``-p``
-    on the command line would not: rcl ranks a file's node section above a ``-p`` wildcard).
-    """
-    document = {f'/**/{name}': {'ros__parameters': node_overrides(args, name)}
-                for name in node_names(args.mode) if node_overrides(args, name)}
-    with open(path, 'w') as stream:
-        yaml.safe_dump(document or {'/**': {'ros__parameters': {}}}, stream)
+def overrides_fd(args: argparse.Namespace) -> int:
+    """bringup's overrides (:func:`ccpr_ros.graph.overrides_document`) in an in-memory file,
+    read by the nodes as ``/proc/self/fd/<fd>``."""
+    return children.memory_file('ccpr_bringup_overrides',
+                                yaml.safe_dump(graph.overrides_document(graph_nodes(args))))
 
 
-def ros_arguments(args: argparse.Namespace, overrides_file: str,
+def ros_arguments(args: argparse.Namespace, node: graph.GraphNode, overrides_file: str,
                   namespace: bool = True) -> list[str]:
     """The ``--ros-args`` of a node process (``namespace``: with the ``__ns`` remap)."""
-    files = [x for path in [*args.params_files, overrides_file] for x in ('--params-file', path)]
-    remap = ['-r', f'__ns:=/{args.namespace.strip("/")}'] if namespace else []
-    return ['--ros-args', *remap, *files, '--log-level', args.log_level]
+    shipped = [str(default_config_dir() / name) for name in node.config_files]
+    files = [x for path in [*shipped, *args.params_files, overrides_file]
+             for x in ('--params-file', path)]
+    remaps = [('__ns', graph.normalized_namespace(args.namespace))] if namespace else []
+    remaps += list(node.remappings)
+    rules = [x for source, target in remaps for x in ('-r', f'{source}:={target}')]
+    return ['--ros-args', *rules, *files, '--log-level', args.log_level]
+
+
+def node_command(args: argparse.Namespace, node: graph.GraphNode,
+                 overrides_file: str) -> list[str]:
+    """The command line of one node process."""
+    return [sys.executable, '-m', f'ccpr_ros.nodes.{node.name}',
+            *ros_arguments(args, node, overrides_file)]
 
 
 def _say(text: str) -> None:
     print(f'ccpr_bringup: {text}', file=sys.stderr, flush=True)
 
 
-def _stop(processes: dict[str, subprocess.Popen]) -> None:
-    """SIGTERM every running node (the nodes treat it as Ctrl-C, and a node still importing
-    dies quietly), then SIGKILL the ones that linger."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        running = {n: p for n, p in processes.items() if p.poll() is None}
-        if not running:
-            return
-        for process in running.values():
-            try:
-                os.killpg(process.pid, sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + _STOP_GRACE
-        while time.monotonic() < deadline and any(p.poll() is None for p in running.values()):
-            time.sleep(_POLL)
-        for name, process in running.items():
-            if process.poll() is None and sig != signal.SIGKILL:
-                _say(f'{name} did not stop on {signal.Signals(sig).name}')
-
-
-class _Stop(Exception):
-    pass
-
-
-def _raise_stop(signum, frame) -> None:
-    raise _Stop(signal.Signals(signum).name)
-
-
 def run_processes(args: argparse.Namespace) -> int:
-    """Run each node as a child process until a signal or a node exits."""
-    processes: dict[str, subprocess.Popen] = {}
-    overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
-                                            delete=False)
-    overrides.close()
-    write_overrides(args, overrides.name)
-    previous = {s: signal.signal(s, _raise_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    """Run each node as a child process until a stop signal or a node exits."""
+    nodes = graph_nodes(args)
+    processes: dict[str, Any] = {}
+    fd = overrides_fd(args)
+    overrides_file = f'/proc/self/fd/{fd}'
     code = 0
-    try:
-        for name in node_names(args.mode):
-            command = [sys.executable, '-m', f'ccpr_ros.nodes.{name}',
-                       *ros_arguments(args, overrides.name)]
-            # own session: a terminal's Ctrl-C reaches only bringup, which stops nodes in order
-            processes[name] = subprocess.Popen(command, start_new_session=True)
-            _say(f'started {name} (pid {processes[name].pid})')
-        while True:
-            for name, process in processes.items():
-                if process.poll() is not None:
-                    code = process.returncode if process.returncode > 0 else 1
+    with children.StopRequest() as stop:
+        try:
+            if args.record:
+                processes['recorder'] = children.spawn(
+                    [sys.executable, *graph.recorder_arguments(args.record)])
+                _say(f"started the recorder (pid {processes['recorder'].pid}) into "
+                     f'{args.record}')
+            for node in nodes:
+                if stop.signal_name:
+                    break
+                processes[node.name] = children.spawn(
+                    node_command(args, node, overrides_file), pass_fds=(fd,))
+                _say(f'started {node.name} (pid {processes[node.name].pid})')
+            os.close(fd)  # each node has its own descriptor
+            fd = -1
+            critical = {node.name for node in nodes if node.critical}
+            ended: set[str] = set()
+            while not stop.signal_name and not code:
+                for name, process in processes.items():
+                    if process.poll() is None or name in ended:
+                        continue
+                    ended.add(name)
+                    if name in critical:
+                        code = process.returncode if process.returncode > 0 else 1
+                        _say(f'{name} (pid {process.pid}) exited with code '
+                             f'{process.returncode}; stopping the others')
+                        break
                     _say(f'{name} (pid {process.pid}) exited with code {process.returncode}; '
-                         f'stopping the others')
-                    raise _Stop(name)
-            time.sleep(_POLL)
-    except _Stop:
-        pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_IGN)
-        _stop(processes)
-        os.unlink(overrides.name)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+                         f'the graph runs on')
+                else:
+                    stop.sleep(_POLL)
+            if stop.signal_name:
+                _say(f'{stop.signal_name}: stopping the nodes')
+        finally:
+            # The graph in reverse start order, the recorder (started first) last.
+            if fd >= 0:
+                os.close(fd)
+            children.stop_in_order(reversed(processes.items()), signal.SIGTERM, _STOP_GRACE,
+                                   _say)
     _say('all nodes stopped' + (f' (exit code {code})' if code else ''))
     return code
 
@@ -225,19 +221,25 @@ def run_single_process(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from ccpr_ros.core.errors import CcprError
-    from ccpr_ros.nodes.common import EXIT_BAD_CONFIG, init, make_executor, spin
+    from ccpr_ros.nodes.common import (claim_name, EXIT_BAD_CONFIG, ignore_stop_signals, init,
+                                       make_executor, spin)
 
-    overrides = tempfile.NamedTemporaryFile('w', prefix='ccpr_bringup_', suffix='.yaml',
-                                            delete=False)
-    overrides.close()
-    write_overrides(args, overrides.name)
-    init(ros_arguments(args, overrides.name, namespace=False))
-    os.unlink(overrides.name)  # rcl has read it
+    graph_nodes_ = graph_nodes(args)
+    fd = overrides_fd(args)
+    # One process: the plant's shipped files and the clock remap go to every node (the other
+    # nodes do not declare can.*; all of them read the graph's clock).
+    init(ros_arguments(args, graph_nodes_[0], f'/proc/self/fd/{fd}', namespace=False))
+    os.close(fd)  # rcl has read it
+    recorder = (children.spawn([sys.executable, *graph.recorder_arguments(args.record)])
+                if args.record else None)
     nodes = []
     executor = make_executor()
     try:
-        for name in node_names(args.mode):
+        for name in (node.name for node in graph_nodes_):
             try:
+                taken = claim_name(name, namespace=args.namespace)
+                if taken is not None:
+                    raise CcprError(taken)
                 node = node_class(name)(namespace=args.namespace)
             except CcprError as exc:
                 rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
@@ -249,12 +251,13 @@ def run_single_process(args: argparse.Namespace) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ignore_stop_signals()
         executor.shutdown()
-        for node in nodes:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
+        if recorder is not None:
+            children.stop_one(recorder, signal.SIGTERM, _STOP_GRACE)
     return 0
 
 
@@ -275,16 +278,18 @@ def check_parameters(args: argparse.Namespace) -> str | None:
                 sections.setdefault(name, {}).update(values)
         # What the nodes will see: shipped defaults, then the files, then bringup's overrides.
         params = shipped_rig_defaults()
-        given = {**sections.get('/**', {}), **node_overrides(args, '')}
+        given = {**sections.get('/**', {}), **set_parameters(args)}
+        if args.model:
+            given['plant.model'] = args.model
         unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time'
                          and not k.startswith('can.'))
         if unknown:
             _say(f'warning: the parameter files set unknown parameters {unknown} (ignored)')
         params.update({k: v for k, v in given.items() if k in SPEC_BY_KEY})
         rig_from_params(params)
-        for name in node_names(args.mode):
-            specs = {spec.key: spec for spec in NODE_PARAMETERS.get(name, ())}
-            given = {**sections.get(name, {}), **node_overrides(args, name)}
+        for node in graph_nodes(args):
+            specs = {spec.key: spec for spec in NODE_PARAMETERS.get(node.name, ())}
+            given = {**sections.get(node.name, {}), **node.parameters}
             for key, value in given.items():
                 if key in specs:
                     check_spec_value(specs[key], value)

@@ -32,7 +32,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-NODES = ('sim_plant', 'pd_controller', 'inverse_kinematics', 'trajectory_generator')
+from ccpr_ros.graph import (clock_topic, graph_nodes, GraphNode, normalized_namespace,
+                            overrides_document)
+from ccpr_ros.tools import children
 
 
 def ros_environment(domain_id: int | str | None = None) -> dict[str, str]:
@@ -84,37 +86,22 @@ def write_params_file(path: Path, overrides: Mapping[str, Any],
 
 def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     """SIGINT the process group of ``proc``, then SIGKILL it after ``timeout``; return code."""
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGINT)
-        except ProcessLookupError:
-            pass
-        try:
-            proc.wait(timeout=max(timeout, 0.01))
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            proc.wait(timeout=5.0)
-    else:
-        # The leader is gone; children of its group may not be.
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+    children.stop_one(proc, signal.SIGINT, max(timeout, 0.01))
     return proc.returncode
 
 
 class Graph:
-    """The sim graph as child processes in their own process groups.
+    """The sim graph as child processes (:func:`ccpr_ros.tools.children.spawn`: each in its own
+    session, SIGTERMed by the kernel if this process dies).
 
-    ``bringup=True`` runs ``ccpr_bringup sim`` (one process group for the graph); otherwise each
-    node is started directly (``ros2 run``-style), so a test can kill and restart one node.
+    ``bringup=True`` runs ``ccpr_bringup sim`` (one process for the graph); otherwise each node
+    is started directly (``ros2 run``-style, with the arguments of :mod:`ccpr_ros.graph`), so a
+    test can kill and restart one node. ``lockstep``: the plant in lockstep, every node on the
+    graph's clock (``/<namespace>/clock``).
     """
 
     def __init__(self, namespace: str, params_file: Path, model: str | None, env: dict,
-                 log_dir: Path, bringup: bool = True) -> None:
+                 log_dir: Path, bringup: bool = True, lockstep: bool = False) -> None:
         self.namespace = namespace
         self.params_file = Path(params_file)
         self.model = model
@@ -122,23 +109,32 @@ class Graph:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.bringup = bringup
+        self.lockstep = lockstep
         self.processes: dict[str, subprocess.Popen] = {}
         self._logs: list[Any] = []
 
-    def _spawn(self, name: str, cmd: list[str]) -> subprocess.Popen:
+    def _spawn(self, name: str, cmd: list[str], pass_fds: Sequence[int] = ()) -> subprocess.Popen:
         log = (self.log_dir / f'{name}.log').open('a')
         self._logs.append(log)
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = children.spawn(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL, pass_fds=tuple(pass_fds))
         self.processes[name] = proc
         return proc
 
-    def node_command(self, name: str, extra: Sequence[str] = ()) -> list[str]:
-        cmd = [executable(name), '--ros-args', '-r', f'__ns:=/{self.namespace}',
-               '--params-file', str(self.params_file)]
-        if self.model:
-            cmd += ['-p', f'plant.model:={self.model}']
-        return cmd + list(extra)
+    def nodes(self) -> list[GraphNode]:
+        """The graph's nodes, in start order."""
+        return graph_nodes('sim', self.namespace, lockstep=self.lockstep, model=self.model)
+
+    def node_command(self, name: str, overrides_file: str | None = None,
+                     extra: Sequence[str] = ()) -> list[str]:
+        """The command line of one node (``overrides_file``: its
+        :func:`~ccpr_ros.graph.overrides_document`, after the parameter file)."""
+        node = next(n for n in self.nodes() if n.name == name)
+        files = [self.params_file] + ([overrides_file] if overrides_file else [])
+        return [executable(name), '--ros-args', '-r',
+                f'__ns:={normalized_namespace(self.namespace)}',
+                *(x for rule in node.remappings for x in ('-r', ':='.join(rule))),
+                *(x for path in files for x in ('--params-file', str(path))), *extra]
 
     def start(self) -> None:
         if self.bringup:
@@ -146,13 +142,22 @@ class Graph:
                    '--params-file', str(self.params_file)]
             if self.model:
                 cmd += ['--model', self.model]
+            if self.lockstep:
+                cmd += ['--lockstep']
             self._spawn('graph', cmd)
         else:
-            for name in NODES:
-                self.start_node(name)
+            for node in self.nodes():
+                self.start_node(node.name)
 
     def start_node(self, name: str, extra: Sequence[str] = ()) -> subprocess.Popen:
-        return self._spawn(name, self.node_command(name, extra))
+        node = next(n for n in self.nodes() if n.name == name)
+        fd = children.memory_file(f'ccpr_{name}_overrides',
+                                  yaml.safe_dump(overrides_document([node])))
+        try:
+            return self._spawn(name, self.node_command(name, f'/proc/self/fd/{fd}', extra),
+                               pass_fds=(fd,))
+        finally:
+            os.close(fd)
 
     def kill_node(self, name: str) -> None:
         """SIGKILL one node (a crash, no clean shutdown)."""
@@ -178,18 +183,10 @@ class Graph:
         return '\n'.join(out)
 
     def stop(self, timeout: float = 10.0) -> dict[str, int]:
-        """SIGINT every process group at once, wait up to ``timeout`` in all, then SIGKILL."""
-        for proc in self.processes.values():
-            if proc.poll() is None:
-                try:
-                    os.killpg(proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and any(
-                p.poll() is None for p in self.processes.values()):
-            time.sleep(0.05)
-        codes = {name: stop_process(proc, 0.0) for name, proc in self.processes.items()}
+        """SIGINT the processes one after another in the reverse of the start order (the plant
+        last, see :mod:`ccpr_ros.graph`), each SIGKILLed after ``timeout``; their exit codes."""
+        codes = children.stop_in_order(reversed(list(self.processes.items())), signal.SIGINT,
+                                       timeout)
         self.processes.clear()
         for log in self._logs:
             log.close()
@@ -229,7 +226,11 @@ class Phases:
 
 
 class GraphClient:
-    """A node in this process that watches the graph and sends goals."""
+    """A node in this process that watches the graph and sends goals.
+
+    ``use_sim_time``: on the graph's clock (``/<namespace>/clock``, see :mod:`ccpr_ros.graph`).
+    rclpy installs no signal handlers for it: Ctrl-C stays with the owner of the process.
+    """
 
     def __init__(self, namespace: str, use_sim_time: bool = False,
                  name: str = 'ccpr_demo') -> None:
@@ -237,6 +238,7 @@ class GraphClient:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
+        from rclpy.signals import SignalHandlerOptions
         from geometry_msgs.msg import PointStamped
 
         from ccpr_ros import qos
@@ -244,7 +246,9 @@ class GraphClient:
 
         self._rclpy = rclpy
         self.context = Context()
-        rclpy.init(args=['--ros-args', '--disable-rosout-logs'], context=self.context)
+        clock = ['-r', f'/clock:={clock_topic(namespace)}'] if use_sim_time else []
+        rclpy.init(args=['--ros-args', '--disable-rosout-logs', *clock], context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(
             f'{name}_{os.getpid()}', namespace=namespace, context=self.context,
             start_parameter_services=False,
@@ -431,11 +435,11 @@ def run_demo(args: argparse.Namespace) -> int:
         shutil.rmtree(log_dir)
     log_dir.mkdir(parents=True)
     with (log_dir / 'recorder.log').open('w') as recorder_log:
-        recorder = subprocess.Popen(
+        recorder = children.spawn(
             [sys.executable, '-m', 'ccpr_ros.recording', str(out / 'recording')], env=env,
-            stdout=subprocess.DEVNULL, stderr=recorder_log, stdin=subprocess.DEVNULL,
-            start_new_session=True)
-    graph = Graph(ns, params_file, model, env, log_dir, bringup=not args.no_bringup)
+            stdout=subprocess.DEVNULL, stderr=recorder_log, stdin=subprocess.DEVNULL)
+    graph = Graph(ns, params_file, model, env, log_dir, bringup=not args.no_bringup,
+                  lockstep=not args.real_time)
     client = None
     try:
         graph.start()
@@ -534,11 +538,21 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _interrupt(signum, frame) -> None:
+    """The first SIGINT, SIGTERM or SIGHUP ends the run (the ``finally`` of :func:`run_demo`
+    stops the recorder and the graph); later ones are ignored, so they cannot cut that short."""
+    for sig in children.STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ccpr_demo``; returns the process exit code."""
     from ccpr_ros.core.errors import CcprError
 
     args = _parser().parse_args(argv)
+    for sig in children.STOP_SIGNALS:
+        signal.signal(sig, _interrupt)
     try:
         return run_demo(args)
     except (CcprError, RuntimeError, TimeoutError, FileNotFoundError, ValueError) as exc:

@@ -16,14 +16,15 @@ from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_param
 @contextlib.contextmanager
 def lockstep_graph(folder: Path, namespace: str, start: np.ndarray, bringup: bool,
                    client_name: str) -> Iterator[tuple[Graph, GraphClient]]:
-    """The elastic sim graph in lockstep (every node on sim time), the carrier at rest at
+    """The elastic sim graph in lockstep (every node on the graph's sim time,
+    ``/<namespace>/clock``), the carrier at rest at
     ``start``; yields once the control loop is closed and the trajectory generator listens.
     ``bringup``: the graph as ``ccpr_bringup sim`` runs it, else one process per node (so a
     test can kill and restart one). The graph's log tail is printed if the body fails."""
-    params = write_params_file(folder / 'params.yaml', {'use_sim_time': True},
-                               {'sim_plant': {'initial_position': start, 'lockstep': True}})
+    params = write_params_file(folder / 'params.yaml', {},
+                               {'sim_plant': {'initial_position': start}})
     graph = Graph(namespace, params, 'elastic', ros_environment(), folder / 'logs',
-                  bringup=bringup)
+                  bringup=bringup, lockstep=True)
     client = None
     try:
         graph.start()

@@ -16,8 +16,8 @@ from ccpr_ros.tools import bringup  # noqa: E402
 
 def test_lockstep_overrides_go_to_the_right_nodes(tmp_path):
     args = bringup.parse_args(['sim', '--lockstep', '--model', 'paper', '--namespace', 'x'])
-    assert bringup.node_names('sim') == ['sim_plant', 'trajectory_generator',
-                                         'inverse_kinematics', 'pd_controller']
+    assert bringup.node_names('sim') == ['sim_plant', 'pd_controller', 'inverse_kinematics',
+                                         'trajectory_generator']
     assert bringup.node_overrides(args, 'sim_plant') == {'plant.model': 'paper',
                                                          'lockstep': True}
     assert bringup.node_overrides(args, 'pd_controller') == {'plant.model': 'paper',
