@@ -76,7 +76,7 @@ def test_config_and_launch_installed(install):
     for source in sorted((REPO / 'config' / 'scenarios').glob('*.yaml')):
         assert (share / 'config' / 'scenarios' / source.name).is_file(), source.name
     launch = sorted(p.name for p in (share / 'launch').glob('*.launch.py'))
-    assert {'sim.launch.py', 'hardware.launch.py'} <= set(launch), launch
+    assert launch == ['ccpr.launch.py'], launch
 
 
 def test_installed_package_imports(install):

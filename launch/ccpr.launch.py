@@ -1,0 +1,116 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The CCPR node graph: trajectory_generator, inverse_kinematics, pd_controller and the plant.
+
+On a ROS 2 Jazzy machine::
+
+    ros2 launch ccpr_ros ccpr.launch.py                                 # mode:=sim
+    ros2 launch ccpr_ros ccpr.launch.py mode:=sim lockstep:=true model:=paper namespace:=rig2
+    ros2 launch ccpr_ros ccpr.launch.py mode:=sim_can lockstep:=true    # emulated CAN drives
+    ros2 launch ccpr_ros ccpr.launch.py mode:=hardware can_bus_file:=/path/to/my_can_bus.yaml
+    ros2 launch ccpr_ros ccpr.launch.py record:=/tmp/run1               # also record (MCAP)
+
+``mode`` picks the plant or driver: ``sim_plant`` (sim), ``sim_can`` (can_driver against four
+emulated CiA 402 drives on a virtual bus) or ``can_driver`` (hardware, SocketCAN: ``ip link set
+can0 up type can bitrate 1000000`` first). The nodes, their parameters and their remappings are
+the table in ``ccpr_ros.graph``, which ``ccpr_bringup`` (the same graph without ``ros2
+launch``) reads too. In lockstep the plant publishes the graph's clock on ``/<namespace>/clock``
+and every other node runs on ``use_sim_time``, reading it there.
+
+Every node is critical: when one exits (the plant or driver above all), the launch shuts down,
+naming it. The recorder is not: the rig runs on without it. ``ros2 launch`` stops all nodes at
+once on Ctrl-C; each one shuts down cleanly (the plant or driver stops its motors), where
+``ccpr_bringup`` stops them one by one, the plant last.
+"""
+
+import sys
+
+from launch import LaunchDescription
+from launch.actions import (DeclareLaunchArgument, ExecuteProcess, OpaqueFunction,
+                            RegisterEventHandler, Shutdown)
+from launch.event_handlers import OnProcessExit
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+from ccpr_ros import graph
+
+PACKAGE = 'ccpr_ros'
+#: the launch argument that names each shipped config file a plant reads (ccpr_ros.graph)
+CONFIG_FILE_ARGUMENTS = {'can_bus.yaml': 'can_bus_file'}
+
+
+def _shipped(name):
+    return PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', name])
+
+
+def _arguments():
+    return [
+        DeclareLaunchArgument('mode', default_value='sim', choices=list(graph.MODES),
+                              description='sim (sim_plant), sim_can (can_driver + emulated '
+                              'drives on virtual CAN) or hardware (can_driver on SocketCAN)'),
+        DeclareLaunchArgument('model', default_value='', choices=['', 'elastic', 'paper'],
+                              description='plant.model of every node (empty: from params_file)'),
+        DeclareLaunchArgument('lockstep', default_value='false', choices=['true', 'false'],
+                              description='sim, sim_can: one control period per command, on '
+                              'the graph clock /<namespace>/clock'),
+        DeclareLaunchArgument('real_time_factor', default_value='',
+                              description='sim: simulated seconds per wall second (not 1: '
+                              'graph clock /<namespace>/clock); empty: from params_file'),
+        DeclareLaunchArgument('namespace', default_value=graph.DEFAULT_NAMESPACE,
+                              description='namespace of every node and topic'),
+        DeclareLaunchArgument('params_file', default_value=_shipped('ccpr.yaml'),
+                              description='rig parameter file (geometry, motors, gains, rates)'),
+        DeclareLaunchArgument('can_bus_file', default_value=_shipped('can_bus.yaml'),
+                              description='sim_can, hardware: CAN bus file of the driver '
+                              '(interface, channel, node ids, scales)'),
+        DeclareLaunchArgument('log_level', default_value='info',
+                              choices=['debug', 'info', 'warn', 'error', 'fatal'],
+                              description='log level of every node'),
+        DeclareLaunchArgument('record', default_value='',
+                              description='bag folder to record every topic to (MCAP, python '
+                              '-m ccpr_ros.recording; must not exist or be empty); empty: '
+                              'no recording'),
+    ]
+
+
+def _shutdown_when_it_exits(action, name):
+    def on_exit(event, context):
+        return [Shutdown(reason=f'{name} exited with code {event.returncode}')]
+    return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+
+
+def _graph(context):
+    def value(name):
+        return LaunchConfiguration(name).perform(context)
+
+    factor = value('real_time_factor')
+    try:
+        real_time_factor = float(factor) if factor else None
+    except ValueError:
+        raise ValueError(f'real_time_factor must be a number, got {factor!r}') from None
+    namespace = graph.normalized_namespace(value('namespace'))
+    nodes = graph.graph_nodes(value('mode'), namespace, lockstep=value('lockstep') == 'true',
+                              real_time_factor=real_time_factor, model=value('model') or None)
+    actions = []
+    if value('record'):
+        actions.append(ExecuteProcess(
+            cmd=[sys.executable, *graph.recorder_arguments(value('record'))], name='recorder',
+            output='screen'))
+    for node in nodes:
+        files = [value(CONFIG_FILE_ARGUMENTS[name]) for name in node.config_files]
+        files.append(value('params_file'))
+        # With name and namespace given, launch_ros writes the dictionary under the node's
+        # full name, a section that wins over the params_file's /**/<node> sections.
+        parameters = files + ([dict(node.parameters)] if node.parameters else [])
+        action = Node(package=PACKAGE, executable=node.name, name=node.name,
+                      namespace=namespace, parameters=parameters,
+                      remappings=list(node.remappings),
+                      ros_arguments=['--log-level', value('log_level')], output='screen')
+        actions.append(action)
+        if node.critical:
+            actions.append(_shutdown_when_it_exits(action, node.name))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([*_arguments(), OpaqueFunction(function=_graph)])
