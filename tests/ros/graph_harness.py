@@ -17,27 +17,40 @@ from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_param
 def lockstep_graph(folder: Path, namespace: str, start: np.ndarray, bringup: bool,
                    client_name: str) -> Iterator[tuple[Graph, GraphClient]]:
     """The elastic sim graph in lockstep (every node on the graph's sim time,
-    ``/<namespace>/clock``), the carrier at rest at
-    ``start``; yields once the control loop is closed and the trajectory generator listens.
-    ``bringup``: the graph as ``ccpr_bringup sim`` runs it, else one process per node (so a
-    test can kill and restart one). The graph's log tail is printed if the body fails."""
-    params = write_params_file(folder / 'params.yaml', {},
-                               {'sim_plant': {'initial_position': start}})
-    graph = Graph(namespace, params, 'elastic', ros_environment(), folder / 'logs',
-                  bringup=bringup, lockstep=True)
-    client = None
+    ``/<namespace>/clock``), the carrier at rest at ``start``; yields once the control loop is
+    closed and the trajectory generator listens. ``bringup``: the graph as ``ccpr_bringup sim``
+    runs it, else one process per node (so a test can kill and restart one). The graph's log
+    tail is printed if the body fails."""
+    with lockstep_graphs(folder, [namespace], start, bringup, client_name) as graphs:
+        yield graphs[0]
+
+
+@contextlib.contextmanager
+def lockstep_graphs(folder: Path, namespaces: list[str], start: np.ndarray, bringup: bool,
+                    client_name: str) -> Iterator[list[tuple[Graph, GraphClient]]]:
+    """:func:`lockstep_graph` for each namespace, all started at once (in ``folder/<ns>``)."""
+    graphs, clients = [], []
     try:
-        graph.start()
-        client = GraphClient(namespace, use_sim_time=True, name=client_name)
-        client.watch_commands()
-        client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
-        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                          'carrier_goal subscriber', check=graph.failed)
-        yield graph, client
+        for namespace in namespaces:
+            params = write_params_file(folder / namespace / 'params.yaml', {},
+                                       {'sim_plant': {'initial_position': start}})
+            graphs.append(Graph(namespace, params, 'elastic', ros_environment(),
+                                folder / namespace / 'logs', bringup=bringup, lockstep=True))
+            graphs[-1].start()
+        for graph, namespace in zip(graphs, namespaces):
+            clients.append(GraphClient(namespace, use_sim_time=True, name=client_name))
+            clients[-1].watch_commands()
+        for graph, client in zip(graphs, clients):
+            client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
+            client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
+                              'carrier_goal subscriber', check=graph.failed)
+        yield list(zip(graphs, clients))
     except Exception:
-        print(graph.log_tail(), file=sys.stderr)
+        for graph in graphs:
+            print(graph.log_tail(), file=sys.stderr)
         raise
     finally:
-        if client is not None:
+        for client in clients:
             client.close()
-        graph.stop()
+        for graph in graphs:
+            graph.stop()
