@@ -177,14 +177,21 @@ def assert_nobody_answers(client: GraphClient) -> None:
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=lambda s: signal.Signals(s).name)
 def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
+    """SIGTERM also with ``--record``: the recorder, started first, is stopped last and leaves a
+    readable bag."""
     namespace = f'sig{sig}x{os.getpid()}'
-    bringup = Bringup(tmp_path, 'sim', '--namespace', namespace, '--log-level', 'warn')
+    record = ['--record', str(tmp_path / 'bag')] if sig == signal.SIGTERM else []
+    bringup = Bringup(tmp_path, 'sim', '--namespace', namespace, '--log-level', 'warn', *record)
     client = GraphClient(namespace, name='sigtest')
+    expected = [*STOP_ORDER, *(['recorder'] if record else [])]
     try:
         graph_up(client, bringup)
         pids = descendants(bringup.proc.pid)
         started = bringup.started()
-        assert sorted(node_name(p) for p in pids) == sorted(started) == sorted(STOP_ORDER)
+        if record:
+            started['recorder'] = int(re.search(r'started the recorder \(pid (\d+)\)',
+                                                bringup.text())[1])
+        assert sorted(started.values()) == sorted(pids) and sorted(started) == sorted(expected)
         os.kill(bringup.proc.pid, sig)
         gone = wait_gone(pids, KILL_BOUND if sig == signal.SIGKILL else STOP_BOUND)
         names = {pid: name for name, pid in started.items()}
@@ -196,7 +203,7 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
             assert code == -signal.SIGKILL
         else:
             # One after another, planner first, plant last; each stopped on SIGTERM.
-            assert order == STOP_ORDER
+            assert order == expected
             assert code == 0
             text = bringup.text()
             assert f'{signal.Signals(sig).name}: stopping the nodes' in text
@@ -204,6 +211,10 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
         assert not with_marker(f'__ns:=/{namespace}')
         assert sorted(bringup.tmp.iterdir()) == []
         assert_nobody_answers(client)
+        if record:
+            from ccpr_ros.recording import topic_summary
+            counts = topic_summary(tmp_path / 'bag')
+            assert counts[f'/{namespace}/carrier_position'][1] > 100, counts
     finally:
         client.close()
         bringup.close()
