@@ -49,7 +49,12 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: announces itself again every 3 s; hence 3.5 s. ``CCPR_DISCOVERY_WAIT`` [s] overrides it.
 REMOTE_DISCOVERY_WAIT = 3.5
 DISCOVERY_WAIT_ENV = 'CCPR_DISCOVERY_WAIT'
+#: [s] a node that takes longer to shut down kills itself (SIGALRM): with its parent gone
+#: nobody else would (measured: rmw's participant teardown can wait forever on a discovery
+#: listener under heavy discovery traffic)
+CLEANUP_TIMEOUT = 10
 _claims: list[socket.socket] = []  # held for the life of the process
+_probes: list[Node] = []  # hidden nodes of claim_name
 
 
 class LoopThread:
@@ -157,10 +162,13 @@ def init(args: Sequence[str] | None = None) -> None:
         signal.signal(sig, _StopFlag.set)
 
 
-def ignore_stop_signals() -> None:
-    """From here on a second Ctrl-C must not cut the cleanup short."""
+def begin_cleanup() -> None:
+    """From here on a second Ctrl-C must not cut the cleanup short, and the process ends within
+    :data:`CLEANUP_TIMEOUT` even if the cleanup hangs (SIGALRM's default action)."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(CLEANUP_TIMEOUT)
 
 
 def spin(executor) -> None:
@@ -230,19 +238,25 @@ def claim_name(name: str, namespace: str | None = None, context=None) -> str | N
     """Take the fully-qualified name the node ``name`` will have, unless another node has it.
 
     The name is resolved as the node's will be (``-r __ns:=``, ``-r __node:=`` apply) by a
-    probe node of the same name that has no topics or services and lives only for this check.
-    Two looks: the host claim (:func:`_claim_on_host`, instant), then DDS discovery for
-    :func:`discovery_wait` seconds (nodes on other hosts, or not of this package).
+    probe node of the same name that has no topics or services. Two looks: the host claim
+    (:func:`_claim_on_host`, instant), then DDS discovery for :func:`discovery_wait` seconds
+    (nodes on other hosts, or not of this package). The probe is gone when this returns (the
+    graph keys nodes by name: a probe destroyed next to the node would take the node's entry
+    with it), but a hidden node stays until :func:`drop_probes`, to be called once the node is
+    built: destroying the last node of a context also destroys its DDS participant, which the
+    node would then build and announce anew.
 
     :returns: ``None`` (the name is ours until the process ends), or why not: the message
         names the node and how to choose another namespace.
     """
     wait = discovery_wait()
-    probe = rclpy.create_node(
-        name, namespace=namespace, context=context, enable_rosout=False,
-        start_parameter_services=False,
-        parameter_overrides=[Parameter('use_sim_time', value=False),
-                             Parameter('start_type_description_service', value=False)])
+    options = dict(namespace=namespace, context=context, enable_rosout=False,
+                   start_parameter_services=False,
+                   parameter_overrides=[Parameter('use_sim_time', value=False),
+                                        Parameter('start_type_description_service',
+                                                  value=False)])
+    probe = rclpy.create_node(name, **options)
+    _probes.append(rclpy.create_node(f'_ccpr_start_{os.getpid()}_{len(_probes)}', **options))
     try:
         fqn = probe.get_fully_qualified_name()
         domain = probe.context.get_domain_id()
@@ -252,16 +266,21 @@ def claim_name(name: str, namespace: str | None = None, context=None) -> str | N
             return _name_taken(fqn, domain, where)
         me = (probe.get_name(), probe.get_namespace())
         deadline = time.monotonic() + wait
-        while True:
-            # The probe itself is one of them.
-            if probe.get_node_names_and_namespaces().count(me) > 1:
-                _claims.pop().close()
-                return _name_taken(fqn, domain, 'found by DDS discovery')
+        # The probe itself is one of them.
+        while probe.get_node_names_and_namespaces().count(me) < 2:
             if time.monotonic() >= deadline:
                 return None
             time.sleep(0.05)
+        _claims.pop().close()
+        return _name_taken(fqn, domain, 'found by DDS discovery')
     finally:
         probe.destroy_node()
+
+
+def drop_probes() -> None:
+    """Destroy what :func:`claim_name` left (a hidden node keeping the DDS participant)."""
+    while _probes:
+        _probes.pop().destroy_node()
 
 
 def _name_taken(fqn: str, domain: int, where: str) -> str:
@@ -279,6 +298,7 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
     except CcprError as exc:
         taken = str(exc)
     if taken is not None or _StopFlag.raised:
+        drop_probes()
         if taken is not None:
             rclpy.logging.get_logger(name).fatal(f'refusing to start: {taken}')
         rclpy.try_shutdown()
@@ -292,6 +312,8 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
         rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
         rclpy.try_shutdown()
         return EXIT_BAD_CONFIG
+    finally:
+        drop_probes()
     # A loop node in a process of its own asks for SCHED_FIFO (its realtime_priority setting);
     # nodes built elsewhere (tests, --single-process) keep the scheduling of their host process.
     request_realtime(node, getattr(node, 'realtime_priority', 0))
@@ -302,7 +324,7 @@ def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = Non
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        ignore_stop_signals()
+        begin_cleanup()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -221,8 +221,8 @@ def run_single_process(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from ccpr_ros.core.errors import CcprError
-    from ccpr_ros.nodes.common import (claim_name, EXIT_BAD_CONFIG, ignore_stop_signals, init,
-                                       make_executor, spin)
+    from ccpr_ros.nodes.common import (begin_cleanup, claim_name, drop_probes, EXIT_BAD_CONFIG,
+                                       init, make_executor, spin)
 
     graph_nodes_ = graph_nodes(args)
     fd = overrides_fd(args)
@@ -246,16 +246,19 @@ def run_single_process(args: argparse.Namespace) -> int:
                 return EXIT_BAD_CONFIG
             nodes.append(node)
             executor.add_node(node)
+        drop_probes()
         _say(f"running {', '.join(n.get_name() for n in nodes)} in one process")
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        ignore_stop_signals()
+        begin_cleanup()
+        drop_probes()
         executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.alarm(0)
         if recorder is not None:
             children.stop_one(recorder, signal.SIGTERM, _STOP_GRACE)
     return 0

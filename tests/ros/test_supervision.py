@@ -163,7 +163,7 @@ def assert_nobody_answers(client: GraphClient) -> None:
     matched and heard)."""
     client.spin_until(lambda: client.goal_pub.get_subscription_count() == 0, 5.0,
                       'carrier_goal without subscribers')
-    client.spin_for(0.5)  # what was queued before the stop
+    client.spin_for(0.2)  # what was queued before the stop
     heard = len(client.positions)
     client.send_goal(GOAL, load_rig().world_frame)
     client.spin_for(1.0)
@@ -279,11 +279,12 @@ def test_a_signal_to_the_demo_stops_the_recorder_and_the_graph(sig, tmp_path):
                             start_new_session=True)
     client = GraphClient(namespace, name='demotest')
     try:
-        client.spin_until(lambda: '[4/5]' in (tmp_path / 'demo.log').read_text(), 120.0,
-                          'the move to start', check=lambda: (
-                              f'the demo exited ({demo.returncode})'
-                              if demo.poll() is not None else None))
-        client.spin_until(lambda: client.position is not None, 10.0, 'carrier_position')
+        # The graph runs (the demo still waits for its loop to close, or moves already).
+        client.spin_until(lambda: client.position is not None
+                          and client.goal_pub.get_subscription_count() > 0
+                          and len(descendants(demo.pid)) == 6, 120.0, 'the demo graph',
+                          check=lambda: (f'the demo exited ({demo.returncode})'
+                                         if demo.poll() is not None else None))
         pids = descendants(demo.pid)
         # the recorder, ccpr_bringup and its four nodes
         names = sorted(node_name(p) or ('recorder' if 'ccpr_ros.recording' in
@@ -315,61 +316,68 @@ def test_a_signal_to_the_demo_stops_the_recorder_and_the_graph(sig, tmp_path):
 # -- one name, one node ---------------------------------------------------------------------------
 
 def test_a_second_graph_in_the_same_namespace_refuses_to_start(tmp_path):
+    """Twins (one node per process, and --single-process) and a graph in another namespace all
+    start at once next to a running graph: the twins refuse, the other one runs."""
     namespace = f'twin{os.getpid()}'
     first = Bringup(tmp_path / 'a', 'sim', '--namespace', namespace, '--log-level', 'warn')
     client = GraphClient(namespace, name='twintest')
+    others = []
     try:
         graph_up(client, first)
+        # ros2 node list: the four nodes by name (the start-up probes are gone)
+        client.spin_until(lambda: {n for n, ns in client.node.get_node_names_and_namespaces()
+                                   if ns == f'/{namespace}'} == {*STOP_ORDER,
+                                                                 client.node.get_name()},
+                          10.0, 'the four nodes listed by name')
         pids = descendants(first.proc.pid)
-        heard = []  # publishers on the first graph's loop topics, while the twin tries
+        twins = [Bringup(tmp_path / argv[-1], *argv, '--namespace', namespace)
+                 for argv in (['sim'], ['sim', '--single-process'])]
+        other = f'{namespace}b'
+        others.append(Bringup(tmp_path / 'b', 'sim', '--namespace', other, '--log-level',
+                              'warn'))
+        heard = []  # publishers on the first graph's loop topics, while the twins try
 
-        def count() -> None:
+        def count() -> bool:
             heard.append(max(client.node.count_publishers(f'/{namespace}/{topic}')
                              for topic in ('joint_states', 'motor_commands', 'carrier_setpoint',
                                            'winch_setpoint')))
+            return all(twin.proc.poll() is not None for twin in twins)
 
-        for argv in (['sim'], ['sim', '--single-process']):
-            second = Bringup(tmp_path / argv[-1], *argv, '--namespace', namespace)
-            try:
-                started = time.monotonic()
-                client.spin_until(lambda: (count(), second.proc.poll() is not None)[1], 60.0,
-                                  'the second bringup to give up')
-                print(f'{" ".join(argv)}: refused after {time.monotonic() - started:.2f} s')
-                text = second.text()
-                assert second.proc.returncode == 2, text[-3000:]
-                taken = re.search(rf'a node named (/{namespace}/\w+) is already running in '
-                                  rf'ROS_DOMAIN_ID \d+ \(pid (\d+) on this host\)', text)
-                assert taken, text[-3000:]
-                assert int(taken[2]) in pids  # names the running node's process
-                assert '--namespace NAME' in text and '-r __ns:=/NAME' in text
-                assert 'Traceback' not in text
-                assert sorted(second.tmp.iterdir()) == []
-            finally:
-                second.close()
+        started = time.monotonic()
+        client.spin_until(count, 90.0, 'the twins to give up')
+        print(f'twins refused within {time.monotonic() - started:.2f} s')
+        for twin in twins:
+            text = twin.text()
+            assert twin.proc.returncode == 2, text[-3000:]
+            taken = re.search(rf'a node named (/{namespace}/\w+) is already running in '
+                              rf'ROS_DOMAIN_ID \d+ \(pid (\d+) on this host\)', text)
+            assert taken, text[-3000:]
+            assert int(taken[2]) in pids  # names the running node's process
+            assert '--namespace NAME' in text and '-r __ns:=/NAME' in text
+            assert 'Traceback' not in text
+            assert sorted(twin.tmp.iterdir()) == []
+            twin.close()
         # The first graph never saw a second publisher and runs on.
         assert max(heard) == 1 and len(heard) > 10, heard
         assert all(alive(pid, start) for pid, start in pids.items())
         assert first.proc.poll() is None
         client.watch_commands()
         client.spin_until(client.loop_closed, 10.0, 'the first graph still closing its loop')
-
         # Another namespace: runs.
-        other = f'{namespace}b'
-        third = Bringup(tmp_path / 'c', 'sim', '--namespace', other, '--log-level', 'warn')
         other_client = GraphClient(other, name='twintest_b')
         try:
-            graph_up(other_client, third, 'closed control loop in the other namespace')
+            graph_up(other_client, others[0], 'closed control loop in the other namespace')
         finally:
             other_client.close()
-            os.kill(third.proc.pid, signal.SIGTERM)
-            assert third.proc.wait(timeout=STOP_BOUND + 5) == 0
-            third.close()
+        os.kill(others[0].proc.pid, signal.SIGTERM)
+        assert others[0].proc.wait(timeout=STOP_BOUND + 5) == 0
     finally:
         client.close()
-        if first.proc.poll() is None:
-            os.kill(first.proc.pid, signal.SIGTERM)
-            first.proc.wait(timeout=STOP_BOUND + 5)
-        first.close()
+        for bringup in (first, *others):
+            if bringup.proc.poll() is None:
+                os.kill(bringup.proc.pid, signal.SIGTERM)
+                bringup.proc.wait(timeout=STOP_BOUND + 5)
+            bringup.close()
 
 
 def test_a_name_taken_by_a_foreign_node_is_found_through_discovery():
@@ -452,12 +460,17 @@ def test_two_lockstep_graphs_keep_their_own_clocks(tmp_path):
         # rename: the graph's list of topics is not renamed.)
         for key, client in clients.items():
             topic, ns = graph.clock_topic(spaces[key]), f'/{spaces[key]}'
-            publishers = {(i.node_name, i.node_namespace)
-                          for i in client.node.get_publishers_info_by_topic(topic)}
-            readers = {(i.node_name, i.node_namespace)
-                       for i in client.node.get_subscriptions_info_by_topic(topic)}
+
+            def endpoints(info) -> set[tuple[str, str]]:
+                return {(i.node_name, i.node_namespace) for i in info(topic)}
+
+            wanted = {(name, ns) for name in graph.CONTROL_NODES}
+            # (an endpoint is named once discovery has mapped it to its node)
+            client.spin_until(lambda: wanted <= endpoints(
+                client.node.get_subscriptions_info_by_topic), 10.0, f'readers of {topic}')
+            publishers = endpoints(client.node.get_publishers_info_by_topic)
+            readers = endpoints(client.node.get_subscriptions_info_by_topic)
             assert publishers == {('sim_plant', ns)}, (topic, publishers)
-            assert {(name, ns) for name in graph.CONTROL_NODES} <= readers, (topic, readers)
             assert {namespace for _, namespace in readers} == {ns}, (topic, readers)
         topics = {name for name, _ in client_a.node.get_topic_names_and_types()}
         assert {graph.clock_topic(ns) for ns in spaces.values()} <= topics
