@@ -225,13 +225,14 @@ def run_single_process(args: argparse.Namespace) -> int:
                                        init, make_executor, spin)
 
     graph_nodes_ = graph_nodes(args)
+    # Before rclpy starts its threads (a fork with threads running is best avoided).
+    recorder = (children.spawn([sys.executable, *graph.recorder_arguments(args.record)])
+                if args.record else None)
     fd = overrides_fd(args)
     # One process: the plant's shipped files and the clock remap go to every node (the other
     # nodes do not declare can.*; all of them read the graph's clock).
     init(ros_arguments(args, graph_nodes_[0], f'/proc/self/fd/{fd}', namespace=False))
     os.close(fd)  # rcl has read it
-    recorder = (children.spawn([sys.executable, *graph.recorder_arguments(args.record)])
-                if args.record else None)
     nodes = []
     executor = make_executor()
     try:

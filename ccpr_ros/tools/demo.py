@@ -15,6 +15,10 @@ What it does, one line per phase:
 
 DDS stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in the ``ROS_DOMAIN_ID``
 of the environment. The recording (``DIR/recording``) opens in Foxglove and ``ros2 bag``.
+
+SIGINT, SIGTERM or SIGHUP end the run: the recorder and the graph are stopped (the graph's
+nodes one by one, the plant last). If the demo is killed outright, the kernel stops them
+(:mod:`ccpr_ros.tools.children`).
 """
 
 from __future__ import annotations
