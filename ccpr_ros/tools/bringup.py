@@ -192,9 +192,9 @@ def run_processes(args: argparse.Namespace) -> int:
             if stop.signal_name:
                 _say(f'{stop.signal_name}: stopping the nodes')
         finally:
-            # The graph in reverse start order, the recorder (started first) last.
             if fd >= 0:
                 os.close(fd)
+            # The graph in reverse start order, the recorder (started first) last.
             children.stop_in_order(reversed(processes.items()), signal.SIGTERM, _STOP_GRACE,
                                    _say)
     _say('all nodes stopped' + (f' (exit code {code})' if code else ''))
@@ -236,7 +236,7 @@ def run_single_process(args: argparse.Namespace) -> int:
     nodes = []
     executor = make_executor()
     try:
-        for name in (node.name for node in graph_nodes_):
+        for name in [node.name for node in graph_nodes_]:
             try:
                 taken = claim_name(name, namespace=args.namespace)
                 if taken is not None:
