@@ -117,7 +117,7 @@ def test_config_and_launch_installed(install):
         assert (share / 'config' / extra).is_file(), extra
     assert (share / 'LICENSE').is_file() and (share / 'CHANGELOG.rst').is_file()
     launch = sorted(p.name for p in (share / 'launch').glob('*.launch.py'))
-    assert {'sim.launch.py', 'hardware.launch.py'} <= set(launch), launch
+    assert launch == ['ccpr.launch.py'], launch
 
 
 def test_installed_package_imports(install):
