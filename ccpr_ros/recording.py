@@ -1,15 +1,28 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """Record the graph to a ROS 2 bag in MCAP format, and rebuild a run's time series from it.
 
-Recording is what ``ros2 bag record -a -s mcap`` does, without the ``ros2`` CLI: every topic is
-found by graph discovery, subscribed with a QoS that matches its publishers, received as the
-serialized CDR bytes (``raw=True``, no deserialization) and written as it came. Each channel
-carries its full message definition in the ``ros2msg`` encoding (the ``.msg`` files of the
-installed message packages, dependencies appended after an 80-``=`` delimiter, as rosbag2 does),
-so Foxglove, ``ros2 bag`` and :mod:`mcap_ros2` read the bag without the message packages. The
-folder holds ``<name>_0.mcap`` and a rosbag2 ``metadata.yaml``::
+Recording is what ``ros2 bag record -a -s mcap`` does on Jazzy, without the ``ros2`` CLI: every
+topic is found by graph discovery, subscribed with a QoS that matches its publishers, received as
+the serialized CDR bytes (``raw=True``, no deserialization) and written as it came. The folder is
+a rosbag2 bag (metadata version 9) with one ``<name>_0.mcap``, written as rosbag2's MCAP storage
+plugin writes it:
 
-    python -m ccpr_ros.recording out/recording          # until Ctrl-C
+* each channel carries ``offered_qos_profiles`` (the publishers' QoS, YAML) and
+  ``topic_type_hash`` (the RIHS01 type description hash the publishers announce); each schema is
+  the type's full ``ros2msg`` definition (its ``.msg`` text, then every type it uses after an
+  80-``=`` line and ``MSG: pkg/Type``), so Foxglove, ``ros2 bag``, :mod:`mcap_ros2` and
+  ``rosbags`` read the bag without the message packages;
+* a message's log time is when the recorder received it (the middleware's receive timestamp;
+  with ``--use-sim-time`` the sim time of the last clock message received, as
+  ``ros2 bag record --use-sim-time``), its publish time the publisher's source timestamp;
+* ``metadata.yaml`` lists every topic with its message count, type hash and QoS.
+
+Crash safety: every ``--flush-period`` (0.5 s) the open chunk, its indexes and a new summary and
+footer go to the file in one write, and ``metadata.yaml`` is replaced to match, so a recorder
+killed at any instant leaves a complete bag of all but the last flush period::
+
+    python -m ccpr_ros.recording out/recording          # until Ctrl-C / SIGTERM / SIGHUP
+    python -m ccpr_ros.recording out/recording --use-sim-time --clock-topic /clock
     ros2 bag info out/recording                          # on a ROS machine
 
 :func:`read_timeseries` turns a recording of the sim or hardware graph into the columns of
@@ -26,10 +39,12 @@ import os
 from pathlib import Path
 import re
 import signal
+import struct
 import sys
 import threading
 import time
 from typing import Any, Iterable, Iterator, Mapping, Sequence
+import zlib
 
 import numpy as np
 import yaml
@@ -39,8 +54,11 @@ PRIMITIVES = frozenset({
     'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16', 'int32',
     'uint32', 'int64', 'uint64', 'string', 'wstring'})
 RECORDER_NODE = 'ccpr_recorder'
-_INFINITE_SEC = 2147483647
-_INFINITE_NSEC = 4294967295
+METADATA_VERSION = 9  # rosbag2 on Jazzy
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+FLUSH_PERIOD = 0.5  # [s] between writes to disk: a crash loses at most this much
+# rosbag2_storage_mcap's message_definition_cache: the first word of a line is a field's type.
+_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 
 
 # --- message definitions ------------------------------------------------------------------------
@@ -52,70 +70,69 @@ def _share_dirs() -> list[Path]:
     return [p / 'share' for p in prefixes]
 
 
-def _split_type(name: str, package: str | None = None) -> tuple[str, str]:
-    """``pkg/msg/Type``, ``pkg/Type`` or (inside ``package``) ``Type`` -> ``(pkg, Type)``."""
+def _split_type(name: str) -> tuple[str, str]:
+    """``pkg/msg/Type`` or ``pkg/Type`` -> ``(pkg, Type)``."""
     parts = name.split('/')
-    if len(parts) == 3:
-        return parts[0], parts[2]
-    if len(parts) == 2:
-        return parts[0], parts[1]
-    if name == 'Header':
-        return 'std_msgs', 'Header'
-    if package is None:
-        raise ValueError(f'message type {name!r} needs a package (pkg/msg/Type)')
-    return package, name
+    if len(parts) not in (2, 3):
+        raise ValueError(f'message type {name!r} is not pkg/msg/Type or pkg/Type')
+    return parts[0], parts[-1]
 
 
-def _msg_text(package: str, name: str) -> str:
+def _share_file(package: str, kind: str, name: str) -> Path:
     for share in _share_dirs():
-        path = share / package / 'msg' / f'{name}.msg'
+        path = share / package / kind / name
         if path.is_file():
-            return path.read_text()
+            return path
     raise FileNotFoundError(
-        f'no {package}/msg/{name}.msg under any of {[str(s) for s in _share_dirs()]}')
+        f'no {package}/{kind}/{name} under any of {[str(s) for s in _share_dirs()]}')
 
 
-def _field_types(text: str, package: str) -> list[tuple[str, str]]:
-    """Non-primitive field types of a ``.msg`` text, in order of appearance."""
-    found = []
-    for line in text.splitlines():
-        line = line.split('#', 1)[0].strip()
-        if not line:
+def _dependencies(text: str, package: str) -> set[str]:
+    """The message types a ``.msg`` text uses, as written (``pkg/Type``; bare names in
+    ``package``; the old bare ``Header`` is ``std_msgs/Header``)."""
+    found = set()
+    for match in _FIELD_TYPE.finditer(text):
+        name = match.group(1)
+        if name in PRIMITIVES:
             continue
-        token = line.split()[0]
-        token = re.sub(r'\[.*\]$', '', token)            # arrays: T[], T[3], T[<=5]
-        token = re.sub(r'<=\d+$', '', token)              # bounded strings: string<=10
-        if token in PRIMITIVES:
-            continue
-        found.append(_split_type(token, package))
+        if '/' not in name:
+            name = 'std_msgs/Header' if name == 'Header' else f'{package}/{name}'
+        found.add(name)
     return found
 
 
 def message_definition(type_name: str) -> str:
     """Complete ``ros2msg`` definition of ``type_name`` (e.g. ``sensor_msgs/msg/JointState``).
 
-    The type's own ``.msg`` text comes first; every type it uses, recursively and once, follows
-    after the two-line delimiter ``====...`` / ``MSG: pkg/Type`` (rosbag2's
-    ``message_definition_encoding.md``).
+    Byte for byte what rosbag2's MCAP plugin stores: the type's ``.msg`` file, then for each type
+    it uses (in sorted order, depth first, each once) a newline, the 80-``=`` delimiter,
+    ``MSG: pkg/Type`` and that type's definition.
 
     :raises FileNotFoundError: if a ``.msg`` file is not installed.
     """
-    package, name = _split_type(type_name)
-    top = _msg_text(package, name)
-    seen = {(package, name)}
-    parts = []
+    seen: set[str] = set()
 
-    def visit(pkg: str, text: str) -> None:
-        for dep in _field_types(text, pkg):
-            if dep in seen:
-                continue
-            seen.add(dep)
-            dep_text = _msg_text(*dep)
-            parts.append(f'{DELIMITER}\nMSG: {dep[0]}/{dep[1]}\n{dep_text}')
-            visit(dep[0], dep_text)
+    def full_text(name: str) -> str:
+        package, short = _split_type(name)
+        text = _share_file(package, 'msg', f'{short}.msg').read_text()
+        for dep in sorted(_dependencies(text, package)):
+            if dep not in seen:
+                seen.add(dep)
+                text += f'\n{DELIMITER}\nMSG: {dep}\n' + full_text(dep)
+        return text
 
-    visit(package, top)
-    return '\n'.join([top.rstrip('\n')] + [p.rstrip('\n') for p in parts]) + '\n'
+    return full_text(type_name)
+
+
+def installed_type_hash(type_name: str) -> str:
+    """The RIHS01 hash of ``pkg/msg/Type`` from its installed type description
+    (``share/pkg/msg/Type.json``, written by rosidl when the package was built)."""
+    import json
+
+    package, short = _split_type(type_name)
+    doc = json.loads(_share_file(package, 'msg', f'{short}.json').read_text())
+    full = f'{package}/msg/{short}'
+    return next(h['hash_string'] for h in doc['type_hashes'] if h['type_name'] == full)
 
 
 def message_class(type_name: str) -> type:
@@ -124,104 +141,343 @@ def message_class(type_name: str) -> type:
     return getattr(importlib.import_module(f'{package}.{kind}'), name)
 
 
-# --- writing ------------------------------------------------------------------------------------
+# --- the MCAP file ------------------------------------------------------------------------------
+
+def _record_bytes(record: Any) -> bytes:
+    from mcap.data_stream import RecordBuilder
+
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+class McapFile:
+    """A chunked MCAP file that is complete, summary and footer included, after every flush.
+
+    mcap's ``Writer`` writes the summary once, in ``finish()``: a file whose writer was killed has
+    no footer, and readers that need one (``rosbags``; anything that seeks) refuse it. Here
+    :meth:`flush` closes the open chunk and writes it, its message indexes, a data-end record, a
+    new summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets) and
+    the footer in one ``pwrite`` at the offset where the previous summary began. The file is thus
+    a whole indexed MCAP at every instant but during that one system call. The records are
+    serialized by :mod:`mcap.records`.
+
+    Not thread-safe: :class:`BagWriter` serializes the calls.
+    """
+
+    def __init__(self, path: str | Path, compression: str = 'lz4', profile: str = 'ros2',
+                 library: str = 'ccpr_ros.recording') -> None:
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Header, Statistics
+        from mcap.writer import MCAP0_MAGIC
+
+        if compression not in ('lz4', ''):
+            raise ValueError(f"compression must be 'lz4' or '' (none), got {compression!r}")
+        self.path = Path(path)
+        self._compression = compression
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._data_end = 0                # file offset where the next data record goes
+        self._pending = RecordBuilder()   # data-section records not yet in the file
+        self._pending.write(MCAP0_MAGIC)
+        Header(profile=profile, library=library).write(self._pending)
+        self._chunk = RecordBuilder()     # the open chunk, uncompressed
+        self._chunk_indexes: dict[int, Any] = {}
+        self._chunk_times = (0, 0)
+        self._chunk_messages = 0
+        self._summary = {'schemas': bytearray(), 'channels': bytearray(),
+                         'chunk_indexes': bytearray(), 'metadata_indexes': bytearray()}
+        self.statistics = Statistics(
+            attachment_count=0, channel_count=0, channel_message_counts={}, chunk_count=0,
+            message_count=0, message_end_time=0, message_start_time=0, metadata_count=0,
+            schema_count=0)
+        self._dirty = True
+        self.closed = False
+
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        from mcap.records import Schema
+
+        self.statistics.schema_count += 1
+        record = _record_bytes(Schema(id=self.statistics.schema_count, name=name,
+                                      encoding=encoding, data=data))
+        self._pending.write(record)
+        self._summary['schemas'] += record
+        self._dirty = True
+        return self.statistics.schema_count
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int,
+                    metadata: Mapping[str, str]) -> int:
+        from mcap.records import Channel
+
+        self.statistics.channel_count += 1
+        channel_id = self.statistics.channel_count
+        record = _record_bytes(Channel(id=channel_id, topic=topic,
+                                       message_encoding=message_encoding, schema_id=schema_id,
+                                       metadata=dict(metadata)))
+        self._pending.write(record)
+        self._summary['channels'] += record
+        self.statistics.channel_message_counts[channel_id] = 0
+        self._dirty = True
+        return channel_id
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        from mcap.records import Metadata, MetadataIndex
+
+        record = _record_bytes(Metadata(name=name, metadata=dict(data)))
+        offset = self._data_end + self._pending.count
+        self._pending.write(record)
+        self._summary['metadata_indexes'] += _record_bytes(
+            MetadataIndex(offset=offset, length=len(record), name=name))
+        self.statistics.metadata_count += 1
+        self._dirty = True
+
+    def add_message(self, channel_id: int, log_time: int, publish_time: int, data: bytes,
+                    sequence: int = 0) -> None:
+        from mcap.records import Message, MessageIndex
+
+        index = self._chunk_indexes.get(channel_id)
+        if index is None:
+            index = self._chunk_indexes[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                   records=[])
+        index.records.append((log_time, self._chunk.count))
+        Message(channel_id=channel_id, log_time=log_time, publish_time=publish_time,
+                sequence=sequence, data=data).write(self._chunk)
+        first, last = self._chunk_times
+        self._chunk_times = ((min(first, log_time), max(last, log_time)) if self._chunk_messages
+                             else (log_time, log_time))
+        self._chunk_messages += 1
+        stats = self.statistics
+        stats.message_start_time = (min(stats.message_start_time, log_time)
+                                    if stats.message_count else log_time)
+        stats.message_end_time = max(stats.message_end_time, log_time)
+        stats.message_count += 1
+        stats.channel_message_counts[channel_id] += 1
+        self._dirty = True
+
+    def flush(self) -> None:
+        """Write what came since the last flush, with a new summary and footer."""
+        if not self._dirty:
+            return
+        data = bytearray(self._pending.end())
+        if self._chunk_messages:
+            data += self._close_chunk(self._data_end + len(data))
+        data_end = self._data_end + len(data)
+        data += self._trailer(data_end)
+        view = memoryview(data)
+        offset = self._data_end
+        while view:
+            written = os.pwrite(self._fd, view, offset)
+            view, offset = view[written:], offset + written
+        os.ftruncate(self._fd, offset)  # a longer old trailer never survives behind the footer
+        self._data_end = data_end
+        self._dirty = False
+
+    def close(self) -> None:
+        """Flush and close the file (it is complete either way)."""
+        if not self.closed:
+            self.flush()
+            os.close(self._fd)
+            self.closed = True
+
+    def _close_chunk(self, chunk_offset: int) -> bytes:
+        """The open chunk and its message indexes as file bytes starting at ``chunk_offset``."""
+        import lz4.frame
+        from mcap.records import Chunk, ChunkIndex
+
+        raw = self._chunk.end()
+        compressed = lz4.frame.compress(raw) if self._compression == 'lz4' else raw
+        first, last = self._chunk_times
+        chunk = _record_bytes(Chunk(compression=self._compression, data=compressed,
+                                    message_start_time=first, message_end_time=last,
+                                    uncompressed_crc=zlib.crc32(raw),
+                                    uncompressed_size=len(raw)))
+        indexes = bytearray()
+        offsets = {}
+        for channel_id, index in self._chunk_indexes.items():
+            offsets[channel_id] = chunk_offset + len(chunk) + len(indexes)
+            indexes += _record_bytes(index)
+        self._summary['chunk_indexes'] += _record_bytes(ChunkIndex(
+            message_start_time=first, message_end_time=last, chunk_start_offset=chunk_offset,
+            chunk_length=len(chunk), message_index_offsets=offsets,
+            message_index_length=len(indexes), compression=self._compression,
+            compressed_size=len(compressed), uncompressed_size=len(raw)))
+        self.statistics.chunk_count += 1
+        self._chunk_indexes = {}
+        self._chunk_messages = 0
+        return chunk + bytes(indexes)
+
+    def _trailer(self, data_end: int) -> bytes:
+        """Data end, summary, summary offsets, footer and magic for a data section ending at
+        ``data_end`` (the layout of mcap's ``Writer.finish``)."""
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, SummaryOffset
+        from mcap.writer import MCAP0_MAGIC
+
+        out = bytearray(_record_bytes(DataEnd(data_section_crc=0)))
+        summary_start = data_end + len(out)
+        groups = [(Opcode.SCHEMA, self._summary['schemas']),
+                  (Opcode.CHANNEL, self._summary['channels']),
+                  (Opcode.STATISTICS, _record_bytes(self.statistics)),
+                  (Opcode.CHUNK_INDEX, self._summary['chunk_indexes']),
+                  (Opcode.METADATA_INDEX, self._summary['metadata_indexes'])]
+        summary = bytearray()
+        offsets = bytearray()
+        for opcode, group in groups:
+            if group:
+                offsets += _record_bytes(SummaryOffset(
+                    group_opcode=opcode, group_start=summary_start + len(summary),
+                    group_length=len(group)))
+                summary += group
+        summary_offset_start = summary_start + len(summary)
+        summary += offsets
+        crc = zlib.crc32(struct.pack('<BQQQ', Opcode.FOOTER, 20, summary_start,
+                                     summary_offset_start), zlib.crc32(summary))
+        out += summary
+        out += _record_bytes(Footer(summary_start=summary_start,
+                                    summary_offset_start=summary_offset_start, summary_crc=crc))
+        out += MCAP0_MAGIC
+        return bytes(out)
+
+
+# --- the rosbag2 folder -------------------------------------------------------------------------
+
+def _duration(duration: Any) -> dict:
+    """An rclpy ``Duration`` as rosbag2 writes an ``rmw_time_t`` (infinite: 9223372036 s
+    854775807 ns, ``RMW_DURATION_INFINITE``)."""
+    sec, nsec = divmod(int(duration.nanoseconds), 10**9)
+    return {'sec': sec, 'nsec': nsec}
+
+
+def qos_profiles(profiles: Sequence[Any]) -> list[dict]:
+    """The publishers' QoS as rosbag2 (metadata version 9) writes ``offered_qos_profiles``:
+    policies by their rmw names (``keep_last``, ``reliable``, ``transient_local``, ``unknown``
+    ...), durations as ``{sec, nsec}``."""
+    return [{
+        'history': q.history.name.lower(), 'depth': int(q.depth),
+        'reliability': q.reliability.name.lower(), 'durability': q.durability.name.lower(),
+        'deadline': _duration(q.deadline), 'lifespan': _duration(q.lifespan),
+        'liveliness': q.liveliness.name.lower(),
+        'liveliness_lease_duration': _duration(q.liveliness_lease_duration),
+        'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions),
+    } for q in profiles]
+
+
+def _dump_yaml(doc: Any) -> str:
+    return yaml.dump(doc, Dumper=getattr(yaml, 'CSafeDumper', yaml.SafeDumper), sort_keys=False,
+                     default_flow_style=False)
+
 
 @dataclasses.dataclass
 class _Topic:
     name: str
     type: str
-    qos_yaml: str
+    qos: list
     type_hash: str
     channel: int
     count: int = 0
 
 
 class BagWriter:
-    """A rosbag2-style folder with one MCAP file; messages go in as serialized CDR bytes.
+    """A rosbag2 folder (metadata version 9) with one MCAP file; messages go in as serialized CDR.
 
-    Thread-safe: :meth:`write` may be called from any executor thread.
+    The MCAP file and ``metadata.yaml`` exist from the start; :meth:`flush` (call it at least
+    every second) writes the messages so far and replaces ``metadata.yaml`` to match, so the
+    folder is a complete bag after every flush. Thread-safe.
     """
 
     def __init__(self, folder: str | Path, compression: str = 'lz4') -> None:
-        from mcap.writer import CompressionType, Writer
-
         self.folder = Path(folder)
         if self.folder.exists() and any(self.folder.iterdir()):
             raise FileExistsError(f'recording folder {self.folder} exists and is not empty')
         self.folder.mkdir(parents=True, exist_ok=True)
         self.file_name = f'{self.folder.name}_0.mcap'
-        self._stream = (self.folder / self.file_name).open('wb')
-        compressions = {'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
-        self._writer = Writer(self._stream, compression=compressions[compression])
-        self._writer.start(profile='ros2', library='ccpr_ros.recording')
+        from mcap import __version__ as mcap_version
+
+        self._mcap = McapFile(self.folder / self.file_name, compression,
+                              library=f'ccpr_ros.recording (mcap-python {mcap_version})')
+        self.ros_distro = os.environ.get('ROS_DISTRO') or 'jazzy'
+        # As rosbag2_storage_mcap's update_metadata(); written first so a crashed file has it too.
+        self._mcap.add_metadata('rosbag2', {'ROS_DISTRO': self.ros_distro})
         self._schemas: dict[str, int] = {}
         self.topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
-        self._first = None
-        self._last = None
-        self._closed = False
+        self.flush()
 
-    def add_topic(self, name: str, type_name: str, qos_yaml: str = '',
+    def add_topic(self, name: str, type_name: str, offered_qos: Sequence[dict] = (),
                   type_hash: str = '') -> None:
-        """Register a channel (and its schema on first use of the type)."""
+        """Register a channel (and its schema on first use of the type), as rosbag2's
+        ``create_topic``: channel metadata ``offered_qos_profiles`` (YAML) and
+        ``topic_type_hash``.
+
+        :param offered_qos: the publishers' profiles, from :func:`qos_profiles`.
+        """
         with self._lock:
             if name in self.topics:
                 return
             if type_name not in self._schemas:
-                self._schemas[type_name] = self._writer.register_schema(
+                self._schemas[type_name] = self._mcap.add_schema(
                     name=type_name, encoding='ros2msg',
                     data=message_definition(type_name).encode())
-            metadata = {'offered_qos_profiles': qos_yaml}
-            if type_hash:
-                metadata['topic_type_hash'] = type_hash
-            channel = self._writer.register_channel(
+            channel = self._mcap.add_channel(
                 topic=name, message_encoding='cdr', schema_id=self._schemas[type_name],
-                metadata=metadata)
-            self.topics[name] = _Topic(name, type_name, qos_yaml, type_hash, channel)
+                metadata={'offered_qos_profiles': _dump_yaml(list(offered_qos)),
+                          'topic_type_hash': type_hash})
+            self.topics[name] = _Topic(name, type_name, list(offered_qos), type_hash, channel)
 
-    def write(self, topic: str, data: bytes, log_time: int | None = None) -> None:
-        """Append one serialized message received at ``log_time`` [ns since the epoch]."""
-        stamp = time.time_ns() if log_time is None else log_time
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
+        """Append one serialized message.
+
+        :param log_time: when the recorder received it [ns, the recorder's clock].
+        :param publish_time: when the publisher sent it [ns, the publisher's clock].
+        """
         with self._lock:
-            if self._closed:
+            if self._mcap.closed:
                 return
             entry = self.topics[topic]
-            self._writer.add_message(channel_id=entry.channel, log_time=stamp,
-                                     publish_time=stamp, data=data, sequence=entry.count)
+            self._mcap.add_message(entry.channel, log_time, publish_time, data, entry.count)
             entry.count += 1
-            self._first = stamp if self._first is None else min(self._first, stamp)
-            self._last = stamp if self._last is None else max(self._last, stamp)
 
     @property
     def message_count(self) -> int:
-        return sum(t.count for t in self.topics.values())
+        return self._mcap.statistics.message_count
+
+    def flush(self) -> None:
+        """Write the messages so far (a complete MCAP) and the matching ``metadata.yaml``."""
+        with self._lock:
+            if self._mcap.closed:
+                return
+            self._mcap.flush()
+            self._write_metadata()
 
     def close(self) -> Path:
-        """Finish the MCAP file and write ``metadata.yaml``; return the folder."""
+        """Flush and close; return the folder."""
         with self._lock:
-            if self._closed:
-                return self.folder
-            self._closed = True
-            self._writer.finish()
-            self._stream.close()
-        (self.folder / 'metadata.yaml').write_text(yaml.safe_dump(self._metadata(),
-                                                                  sort_keys=False))
+            if not self._mcap.closed:
+                self._mcap.close()
+                self._write_metadata()
         return self.folder
 
-    def _metadata(self) -> dict:
-        first = self._first or 0
-        duration = (self._last or 0) - first
+    def _write_metadata(self) -> None:
+        # Replaced, not rewritten: a reader (or a crash) never sees half a file.
+        temporary = self.folder / '.metadata.yaml.tmp'
+        temporary.write_text(_dump_yaml(self.metadata()))
+        os.replace(temporary, self.folder / 'metadata.yaml')
+
+    def metadata(self) -> dict:
+        """``metadata.yaml`` as rosbag2 on Jazzy writes it (keys in its order)."""
+        stats = self._mcap.statistics
+        first = stats.message_start_time if stats.message_count else 0
+        duration = stats.message_end_time - first if stats.message_count else 0
         return {'rosbag2_bagfile_information': {
-            # Version 5 (no type hashes, QoS as a YAML string) is read by every newer rosbag2.
-            'version': 5,
+            'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
             'duration': {'nanoseconds': duration},
             'starting_time': {'nanoseconds_since_epoch': first},
-            'message_count': self.message_count,
+            'message_count': stats.message_count,
             'topics_with_message_count': [
                 {'topic_metadata': {'name': t.name, 'type': t.type,
                                     'serialization_format': 'cdr',
-                                    'offered_qos_profiles': t.qos_yaml},
+                                    'offered_qos_profiles': t.qos,
+                                    'type_description_hash': t.type_hash},
                  'message_count': t.count}
                 for t in self.topics.values()],
             'compression_format': '',
@@ -230,29 +486,13 @@ class BagWriter:
             'files': [{'path': self.file_name,
                        'starting_time': {'nanoseconds_since_epoch': first},
                        'duration': {'nanoseconds': duration},
-                       'message_count': self.message_count}],
+                       'message_count': stats.message_count}],
+            'custom_data': None,
+            'ros_distro': self.ros_distro,
         }}
 
 
-def _duration_dict(duration: Any) -> dict:
-    ns = int(duration.nanoseconds)
-    if ns <= 0 or ns >= _INFINITE_SEC * 10**9:
-        return {'sec': _INFINITE_SEC, 'nsec': _INFINITE_NSEC}
-    return {'sec': ns // 10**9, 'nsec': ns % 10**9}
-
-
-def qos_yaml(profiles: Sequence[Any]) -> str:
-    """The publishers' QoS profiles in rosbag2's ``offered_qos_profiles`` YAML form."""
-    entries = [{
-        'history': int(q.history.value), 'depth': int(q.depth),
-        'reliability': int(q.reliability.value), 'durability': int(q.durability.value),
-        'deadline': _duration_dict(q.deadline), 'lifespan': _duration_dict(q.lifespan),
-        'liveliness': int(q.liveliness.value),
-        'liveliness_lease_duration': _duration_dict(q.liveliness_lease_duration),
-        'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions),
-    } for q in profiles]
-    return yaml.safe_dump(entries, sort_keys=False) if entries else ''
-
+# --- recording the graph ------------------------------------------------------------------------
 
 def subscription_qos(profiles: Sequence[Any]) -> Any:
     """A QoS that receives from every publisher (rosbag2's adaptive rule).
@@ -276,21 +516,37 @@ def subscription_qos(profiles: Sequence[Any]) -> Any:
 class GraphRecorder:
     """Subscribes to every topic the graph offers (rediscovered periodically) and records it.
 
-    :param node: an rclpy node to attach to (its executor must be spinning).
+    Time stamps as ``ros2 bag record`` on Jazzy: log time is the middleware's receive time, or
+    with ``use_sim_time`` the sim time of the last message on ``clock_topic`` received (0 before
+    the first, as rosbag2); publish time is the publisher's source timestamp.
+
+    :param node: an rclpy node (not on sim time itself) whose executor passes message info
+        (rclpy's ``SingleThreadedExecutor``; the EventsExecutor of rclpy 7.1 cannot).
     :param writer: where the messages go.
-    :param topics: record only these fully qualified topic names (default: all).
+    :param topics: record only these fully qualified topic names (default: all); the clock topic
+        is added when ``use_sim_time``.
     :param discovery_period: how often to look for new topics [s].
+    :param use_sim_time: log on the graph's sim time (``rosgraph_msgs/msg/Clock`` on
+        ``clock_topic``).
+    :param clock_topic: the fully qualified clock topic (a lockstep graph may publish its clock in
+        its namespace).
     """
 
     def __init__(self, node: Any, writer: BagWriter, topics: Iterable[str] | None = None,
-                 discovery_period: float = 0.25) -> None:
+                 discovery_period: float = 0.25, use_sim_time: bool = False,
+                 clock_topic: str = '/clock') -> None:
+        if not clock_topic.startswith('/'):
+            raise ValueError(f'clock topic {clock_topic!r} must be fully qualified (start with /)')
         self.node = node
         self.writer = writer
         self.only = set(topics) if topics else None
+        self.use_sim_time = use_sim_time
+        self.clock_topic = clock_topic
+        if self.only is not None and use_sim_time:
+            self.only.add(clock_topic)
+        self.sim_time_ns = 0
         self._subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
-        # Discovery runs from the timer only: rclpy's EventsExecutor picks up entities created
-        # inside its callbacks, not ones created on a node already added but not yet spinning.
         self._timer = node.create_timer(discovery_period, self.discover)
 
     @property
@@ -299,7 +555,10 @@ class GraphRecorder:
 
     def discover(self) -> None:
         """Subscribe to topics seen for the first time."""
-        for name, types in self.node.get_topic_names_and_types():
+        # The clock first: messages before it have no sim time to be logged at.
+        topics = sorted(self.node.get_topic_names_and_types(),
+                        key=lambda entry: entry[0] != self.clock_topic)
+        for name, types in topics:
             if name in self._subscriptions or name in self._skipped:
                 continue
             if self.only is not None and name not in self.only:
@@ -312,53 +571,73 @@ class GraphRecorder:
             try:
                 cls = message_class(type_name)
                 profiles = [p.qos_profile for p in publishers]
-                type_hash = str(getattr(publishers[0], 'topic_type_hash', '') or '')
-                self.writer.add_topic(name, type_name, qos_yaml(profiles), type_hash)
+                type_hash = str(publishers[0].topic_type_hash or '')
+                self.writer.add_topic(name, type_name, qos_profiles(profiles), type_hash)
             except (ImportError, AttributeError, FileNotFoundError, ValueError) as exc:
                 self.node.get_logger().warning(f'not recording {name} ({type_name}): {exc}')
                 self._skipped.add(name)
                 continue
             self._subscriptions[name] = self.node.create_subscription(
-                cls, name, self._callback(name), subscription_qos(profiles), raw=True)
+                cls, name, self._callback(name, type_name), subscription_qos(profiles), raw=True)
             self.node.get_logger().debug(f'recording {name} ({type_name})')
 
-    def _callback(self, topic: str):
+    def _callback(self, topic: str, type_name: str):
         write = self.writer.write
+        if self.use_sim_time and topic == self.clock_topic and type_name == CLOCK_TYPE:
+            from rclpy.serialization import deserialize_message
+            from rosgraph_msgs.msg import Clock
 
-        def on_message(data: bytes) -> None:
-            write(topic, data, time.time_ns())
-        return on_message
+            def on_clock(data: bytes, info: Mapping[str, Any]) -> None:
+                stamp = deserialize_message(data, Clock).clock
+                self.sim_time_ns = stamp.sec * 10**9 + stamp.nanosec
+                write(topic, data, self.sim_time_ns, info['source_timestamp'])
+            return on_clock
+        if self.use_sim_time:
+            def on_message(data: bytes, info: Mapping[str, Any]) -> None:
+                write(topic, data, self.sim_time_ns, info['source_timestamp'])
+            return on_message
+
+        def on_message_wall(data: bytes, info: Mapping[str, Any]) -> None:
+            write(topic, data, info['received_timestamp'], info['source_timestamp'])
+        return on_message_wall
 
 
 def record(folder: str | Path, topics: Iterable[str] | None = None,
-           stop: threading.Event | None = None, ready_file: str | Path | None = None) -> Path:
-    """Record until ``stop`` is set or SIGINT/SIGTERM arrives; return the bag folder.
+           stop: threading.Event | None = None, ready_file: str | Path | None = None,
+           use_sim_time: bool = False, clock_topic: str = '/clock',
+           flush_period: float = FLUSH_PERIOD) -> Path:
+    """Record until ``stop`` is set or SIGINT/SIGTERM/SIGHUP arrives; return the bag folder.
 
     :param ready_file: written (with the pid) once the first message is recorded.
+    :param flush_period: wall-clock seconds between writes to disk (a crash loses at most this,
+        plus what the executor had not yet taken).
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    try:
-        from rclpy.experimental import EventsExecutor as Executor
-    except ImportError:  # pragma: no cover - rclpy older than 7.1.4
-        from rclpy.executors import SingleThreadedExecutor as Executor
-
+    if not flush_period > 0:
+        raise ValueError(f'flush period must be > 0 s, got {flush_period!r}')
+    if not clock_topic.startswith('/'):
+        raise ValueError(f'clock topic {clock_topic!r} must be fully qualified (start with /)')
     stop = stop or threading.Event()
     writer = BagWriter(folder)
     rclpy.init(args=['--ros-args', '--disable-rosout-logs'],
                signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(RECORDER_NODE, start_parameter_services=False)
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, lambda *_: stop.set())
-    executor = Executor()
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
-    GraphRecorder(node, writer, topics)
     try:
+        GraphRecorder(node, writer, topics, use_sim_time=use_sim_time, clock_topic=clock_topic)
+        next_flush = time.monotonic() + flush_period
         while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=min(0.1, flush_period))
+            if time.monotonic() >= next_flush:
+                writer.flush()
+                next_flush = time.monotonic() + flush_period
             if ready_file and writer.message_count:
                 Path(ready_file).write_text(str(os.getpid()))
                 ready_file = None
@@ -373,18 +652,31 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m ccpr_ros.recording FOLDER [--topics T ...]``: record until Ctrl-C/SIGTERM."""
+    """``python -m ccpr_ros.recording FOLDER [...]``: record until Ctrl-C/SIGTERM/SIGHUP."""
     parser = argparse.ArgumentParser(prog='python -m ccpr_ros.recording', description=__doc__
                                      .split('\n\n')[0])
     parser.add_argument('folder', help='bag folder to create (must not exist or be empty)')
     parser.add_argument('--topics', nargs='*', help='fully qualified topics (default: all)')
     parser.add_argument('--ready-file', help='write the pid here once the first message is in')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='log time is the sim time of the clock topic (as ros2 bag record '
+                             '--use-sim-time)')
+    parser.add_argument('--clock-topic', default='/clock',
+                        help='clock topic followed with --use-sim-time (default: %(default)s)')
+    parser.add_argument('--flush-period', type=float, default=FLUSH_PERIOD,
+                        help='seconds between writes to disk; a crash loses at most about this '
+                             '(default: %(default)s)')
     args = parser.parse_args(argv)
     try:
-        folder = record(args.folder, args.topics, ready_file=args.ready_file)
-    except FileExistsError as exc:
+        folder = record(args.folder, args.topics, ready_file=args.ready_file,
+                        use_sim_time=args.use_sim_time, clock_topic=args.clock_topic,
+                        flush_period=args.flush_period)
+    except (FileExistsError, ValueError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f'error: cannot write the recording: {exc}', file=sys.stderr)
+        return 1
     print(f'recorded {folder}', file=sys.stderr)
     return 0
 
@@ -402,28 +694,83 @@ def bag_file(path: str | Path) -> Path:
     return files[0]
 
 
-def read_messages(path: str | Path, topics: Iterable[str] | None = None
-                  ) -> Iterator[tuple[str, int, Any]]:
-    """Yield ``(topic, log_time_ns, decoded message)`` in log-time order (no ROS needed)."""
-    from mcap.reader import make_reader
+def _summary_is_whole(stream: Any) -> bool:
+    """Whether the file ends in a footer whose summary's CRC checks (else a write was cut short:
+    the recorder died inside a flush)."""
+    from mcap.opcode import Opcode
+    from mcap.writer import MCAP0_MAGIC
+
+    size = stream.seek(0, os.SEEK_END)
+    if size < 2 * len(MCAP0_MAGIC) + 29:
+        return False
+    stream.seek(size - 37)
+    tail = stream.read(37)
+    if tail[-8:] != MCAP0_MAGIC or tail[0] != Opcode.FOOTER:
+        return False
+    summary_start, _, crc = struct.unpack('<QQI', tail[9:29])
+    if not 0 < summary_start <= size - 37:
+        return False
+    stream.seek(summary_start)
+    return crc == 0 or zlib.crc32(stream.read(size - 12 - summary_start)) == crc
+
+
+def _messages(path: str | Path, topics: Iterable[str] | None = None, decode: bool = True
+              ) -> Iterator[tuple[Any, Any, Any, Any]]:
+    """``(schema, channel, message, decoded or None)`` from a bag's MCAP file (no ROS needed).
+
+    Through the summary, in log-time order; a file cut short inside a write (the recorder killed
+    during a flush: rare, one system call a flush period) is read from the start, in file order,
+    up to the first record that is not whole: everything of the flushes before.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader, SeekingReader
     from mcap_ros2.decoder import DecoderFactory
 
+    factories = [DecoderFactory()] if decode else []
+    wanted = list(topics) if topics is not None else None
     with bag_file(path).open('rb') as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        wanted = list(topics) if topics is not None else None
-        for _, channel, message, decoded in reader.iter_decoded_messages(topics=wanted):
-            yield channel.topic, message.log_time, decoded
+        whole = _summary_is_whole(stream)
+        stream.seek(0)
+        if whole:
+            reader = SeekingReader(stream, decoder_factories=factories)
+            order = {}
+        else:
+            reader = NonSeekingReader(stream, validate_crcs=True, decoder_factories=factories)
+            order = {'log_time_order': False}
+        records = (reader.iter_decoded_messages(wanted, **order) if decode else
+                   ((s, c, m, None) for s, c, m in reader.iter_messages(wanted, **order)))
+        try:
+            yield from records
+        except (McapError, EOFError, struct.error, ValueError, RuntimeError):
+            if whole:
+                raise
+            # the torn write: nothing after it is whole
+
+
+def read_messages(path: str | Path, topics: Iterable[str] | None = None
+                  ) -> Iterator[tuple[str, int, Any]]:
+    """Yield ``(topic, log_time_ns, decoded message)`` (log-time order; file order for a file
+    cut short in a write)."""
+    for _, channel, message, decoded in _messages(path, topics):
+        yield channel.topic, message.log_time, decoded
 
 
 def topic_summary(path: str | Path) -> dict[str, tuple[str, int]]:
-    """``{topic: (type, message count)}`` from the MCAP summary section."""
+    """``{topic: (type, message count)}`` from the MCAP summary section (by reading the messages
+    if the file was cut short in a write)."""
     from mcap.reader import make_reader
 
     with bag_file(path).open('rb') as stream:
-        summary = make_reader(stream).get_summary()
-    counts = summary.statistics.channel_message_counts if summary.statistics else {}
-    return {c.topic: (summary.schemas[c.schema_id].name, counts.get(c.id, 0))
-            for c in summary.channels.values()}
+        if _summary_is_whole(stream):
+            stream.seek(0)
+            summary = make_reader(stream).get_summary()
+            counts = summary.statistics.channel_message_counts
+            return {c.topic: (summary.schemas[c.schema_id].name, counts.get(c.id, 0))
+                    for c in summary.channels.values()}
+    found: dict[str, tuple[str, int]] = {}
+    for schema, channel, _, _ in _messages(path, decode=False):
+        found[channel.topic] = (schema.name, found.get(channel.topic, ('', 0))[1] + 1)
+    return found
 
 
 def _stamp_ns(header: Any) -> int:

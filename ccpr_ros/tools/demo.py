@@ -33,6 +33,31 @@ import numpy as np
 import yaml
 
 NODES = ('sim_plant', 'pd_controller', 'inverse_kinematics', 'trajectory_generator')
+CLOCK_TOPIC = '/clock'  # where sim_plant publishes the lockstep graph's clock
+
+
+class RecorderDied(RuntimeError):
+    """The recorder process ended before the demo stopped it."""
+
+    def __init__(self, code: int | None, log: Path, when: str = 'during the run') -> None:
+        self.code, self.log = code, Path(log)
+        how = (f'killed by {signal.Signals(-code).name}' if code is not None and code < 0
+               and -code in signal.valid_signals() else f'exit code {code}')
+        last = next((line for line in reversed(self._log_lines()) if line.strip()), '')
+        super().__init__(f'the recorder died {when} ({how}; log {self.log}'
+                         + (f': {last.strip()}' if last else '') + ')')
+
+    def _log_lines(self) -> list[str]:
+        try:
+            return self.log.read_text(errors='replace').splitlines()
+        except OSError:
+            return []
+
+
+def recorder_command(folder: Path, sim_time: bool, clock_topic: str = CLOCK_TOPIC) -> list[str]:
+    """``python -m ccpr_ros.recording`` for ``folder``; on sim time it follows ``clock_topic``."""
+    cmd = [sys.executable, '-m', 'ccpr_ros.recording', str(folder)]
+    return cmd + (['--use-sim-time', '--clock-topic', clock_topic] if sim_time else [])
 
 
 def ros_environment(domain_id: int | str | None = None) -> dict[str, str]:
@@ -396,7 +421,6 @@ def _clean_outputs(out: Path) -> None:
 def run_demo(args: argparse.Namespace) -> int:
     """The demo; returns the process exit code."""
     from ccpr_ros import recording
-    from ccpr_ros.core import report
     from ccpr_ros.core.config import default_config_dir, load_rig
     from ccpr_ros.core.scenario import load_scenario, scenario_rig
     from ccpr_ros.tools.goto import move_time, Progress
@@ -430,13 +454,23 @@ def run_demo(args: argparse.Namespace) -> int:
     if log_dir.exists():
         shutil.rmtree(log_dir)
     log_dir.mkdir(parents=True)
-    with (log_dir / 'recorder.log').open('w') as recorder_log:
+    recorder_log = log_dir / 'recorder.log'
+    with recorder_log.open('w') as log:
         recorder = subprocess.Popen(
-            [sys.executable, '-m', 'ccpr_ros.recording', str(out / 'recording')], env=env,
-            stdout=subprocess.DEVNULL, stderr=recorder_log, stdin=subprocess.DEVNULL,
+            recorder_command(out / 'recording', sim_time=not args.real_time), env=env,
+            stdout=subprocess.DEVNULL, stderr=log, stdin=subprocess.DEVNULL,
             start_new_session=True)
     graph = Graph(ns, params_file, model, env, log_dir, bringup=not args.no_bringup)
     client = None
+    recorder_died: RecorderDied | None = None
+    start_ns = end_ns = None
+
+    def check() -> str | None:
+        """What ended the run: a dead recorder (nothing would record the rest), a graph process."""
+        if recorder.poll() is not None:
+            raise RecorderDied(recorder.returncode, recorder_log)
+        return graph.failed()
+
     try:
         graph.start()
         client = GraphClient(ns, use_sim_time=not args.real_time)
@@ -446,19 +480,17 @@ def run_demo(args: argparse.Namespace) -> int:
         waited = client.spin_until(
             client.loop_closed, 90.0,
             f'closed control loop (carrier_position and motor_commands flowing in /{ns})',
-            check=graph.failed, progress=lambda s: waiting.show(
+            check=check, progress=lambda s: waiting.show(
                 f'               waiting for the control loop (the plant compiles its model '
                 f'on first use) {s:4.1f} s'))
         waiting.done('')
         client.spin_until(client.reference_live, 30.0, 'carrier_setpoint on the graph clock',
-                          check=graph.failed)
-        needed = recording.relevant_topics(ns)
+                          check=check)
+        needed = recording.relevant_topics(ns) + ([] if args.real_time else [CLOCK_TOPIC])
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
-                          'recorder subscriptions', check=lambda: (
-                              f'the recorder exited ({recorder.returncode})'
-                              if recorder.poll() is not None else graph.failed()))
+                          'recorder subscriptions', check=check)
         client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                          'subscriber on carrier_goal', check=graph.failed)
+                          'subscriber on carrier_goal', check=check)
         client.spin_for(0.3)  # let the recorder's readers match every writer
         phases.note(f'graph up in {waited:.1f} s, carrier at '
                     f'{np.round(client.position, 4).tolist()} m; recording '
@@ -481,7 +513,7 @@ def run_demo(args: argparse.Namespace) -> int:
             rejection = client.status.rejection()
             if rejection:
                 raise RuntimeError(f'the goal was refused: {rejection}')
-            problem = graph.failed()
+            problem = check()
             if problem:
                 raise RuntimeError(problem)
             left = float(np.linalg.norm(goal - client.position))
@@ -501,8 +533,10 @@ def run_demo(args: argparse.Namespace) -> int:
         # Settle in graph time (sim time in lockstep), bounded in wall time.
         client.spin_until(lambda: client.node.get_clock().now().nanoseconds - arrived_ns
                           >= args.settle * 1e9, 30.0 + 10.0 * args.settle,
-                          'graph time passing after arrival', check=graph.failed)
+                          'graph time passing after arrival', check=check)
         end_ns = client.node.get_clock().now().nanoseconds
+    except RecorderDied as exc:
+        recorder_died = exc  # stop the graph, then keep what the recording holds
     finally:
         phases.begin('stopping the recorder and the graph')
         recorder_code = stop_process(recorder, timeout=15.0)
@@ -512,26 +546,67 @@ def run_demo(args: argparse.Namespace) -> int:
         bad = {k: v for k, v in codes.items() if v not in (0, -signal.SIGINT, 130)}
         if bad:
             phases.note(f'unclean exit: {bad} (logs in {log_dir})')
-        if recorder_code not in (0, -signal.SIGINT):
-            phases.note(f'recorder exit code {recorder_code} (log {log_dir / "recorder.log"})')
+        if recorder_died is None and recorder_code not in (0, -signal.SIGINT):
+            recorder_died = RecorderDied(recorder_code, recorder_log, 'when it was stopped')
+        if recorder_died is not None:
+            phases.note(str(recorder_died))
 
     phases.begin('time series, figures and summary from the recording')
+    if recorder_died is None:
+        _outputs_from_recording(out, rig, ns, model, start_ns, end_ns, phases)
+        print(f'\ndone in {phases.elapsed():.1f} s; outputs in {out}/')
+        return 0
+    # A dead recorder left a bag of everything up to its last flush: keep what it holds.
+    if start_ns is None:
+        try:
+            held = sum(n for _, n in recording.topic_summary(out / 'recording').values())
+        except FileNotFoundError:
+            held = 0
+        outcome = (f'no time series: the recorder died before the move started (the recording '
+                   f'holds {held} messages, none of the move)')
+    else:
+        try:
+            t_end = _outputs_from_recording(out, rig, ns, model, start_ns, end_ns, phases,
+                                            partial=str(recorder_died))
+            outcome = (f'the time series and figures in {out}/ are from the partial recording '
+                       f'(up to t = {t_end:.2f} s)')
+        except (ValueError, FileNotFoundError) as exc:
+            outcome = f'no time series from the partial recording: {exc}'
+    print(f'ccpr_demo: error: {recorder_died}; {outcome}', file=sys.stderr)
+    return 1
+
+
+def _outputs_from_recording(out: Path, rig: Any, ns: str, model: str, start_ns: int | None,
+                            end_ns: int | None, phases: Phases, partial: str | None = None
+                            ) -> float:
+    """``timeseries.csv``, the figures and ``summary.txt`` from ``out/recording``; print the
+    summary and return the time series' last ``t`` [s].
+
+    :param partial: why the recording ends early (said in the summary and the figures' title).
+    :raises ValueError: if the recording lacks the time series (a topic has no messages).
+    :raises FileNotFoundError: if there is no recording.
+    """
+    from ccpr_ros import recording
+    from ccpr_ros.core import report
+
     counts = recording.topic_summary(out / 'recording')
     total = sum(n for _, n in counts.values())
     phases.note(f'{total} messages on {len(counts)} topics in {out / "recording"}')
     ts = recording.read_timeseries(out / 'recording', rig, ns, start_ns=start_ns, end_ns=end_ns)
     csv_path = report.write_csv(ts, out / 'timeseries.csv')
-    figures = report.save_figures(ts, out, voltage_limit=rig.motor.voltage_limit,
-                                  title=f'(ROS graph, {model} model)')
+    title = f'(ROS graph, {model} model{", partial recording" if partial else ""})'
+    figures = report.save_figures(ts, out, voltage_limit=rig.motor.voltage_limit, title=title)
     summary = report.format_summary(report.summarize(ts))
+    if partial:
+        summary = (f'PARTIAL RECORDING: {partial}; the time series ends at '
+                   f't = {ts["t"][-1]:.2f} s.\n{summary}')
     (out / 'summary.txt').write_text(summary + '\n')
     phases.note(f'{csv_path} ({recording.timeseries_summary(ts)})')
     for figure in figures:
         phases.note(str(figure))
     print()
     print(summary)
-    print(f'\ndone in {phases.elapsed():.1f} s; outputs in {out}/')
-    return 0
+    return float(ts['t'][-1])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
