@@ -57,6 +57,8 @@ RECORDER_NODE = 'ccpr_recorder'
 METADATA_VERSION = 9  # rosbag2 on Jazzy
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 FLUSH_PERIOD = 0.5  # [s] between writes to disk: a crash loses at most this much
+DRAIN_LIMIT = 10.0  # [s] at most spent at a stop on messages received before it
+DRAIN_QUIET = 0.5   # [s] without such a message: the backlog is done
 # rosbag2_storage_mcap's message_definition_cache: the first word of a line is a field's type.
 _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 
@@ -151,6 +153,14 @@ def _record_bytes(record: Any) -> bytes:
     return builder.end()
 
 
+# An MCAP Message record up to its data: opcode 0x05, record length, channel id, sequence, log
+# time, publish time. Packed here, in one call, as it is the per-message path (mcap.records'
+# Message.write takes six stream writes for the same bytes).
+_MESSAGE_HEADER = struct.Struct('<BQHIQQ')
+_MESSAGE_OPCODE = 0x05
+_NO_TIME = 2**64
+
+
 class McapFile:
     """A chunked MCAP file that is complete, summary and footer included, after every flush.
 
@@ -160,7 +170,7 @@ class McapFile:
     new summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets) and
     the footer in one ``pwrite`` at the offset where the previous summary began. The file is thus
     a whole indexed MCAP at every instant but during that one system call. The records are
-    serialized by :mod:`mcap.records`.
+    serialized by :mod:`mcap.records`, but for the message records.
 
     Not thread-safe: :class:`BagWriter` serializes the calls.
     """
@@ -168,7 +178,7 @@ class McapFile:
     def __init__(self, path: str | Path, compression: str = 'lz4', profile: str = 'ros2',
                  library: str = 'ccpr_ros.recording') -> None:
         from mcap.data_stream import RecordBuilder
-        from mcap.records import Header, Statistics
+        from mcap.records import Header
         from mcap.writer import MCAP0_MAGIC
 
         if compression not in ('lz4', ''):
@@ -180,44 +190,42 @@ class McapFile:
         self._pending = RecordBuilder()   # data-section records not yet in the file
         self._pending.write(MCAP0_MAGIC)
         Header(profile=profile, library=library).write(self._pending)
-        self._chunk = RecordBuilder()     # the open chunk, uncompressed
-        self._chunk_indexes: dict[int, Any] = {}
-        self._chunk_times = (0, 0)
-        self._chunk_messages = 0
+        self._chunk = bytearray()         # the open chunk's records, uncompressed
+        self._chunk_indexes: dict[int, list] = {}  # channel -> [(log time, offset in chunk)]
+        self._chunk_first, self._chunk_last = _NO_TIME, -1
         self._summary = {'schemas': bytearray(), 'channels': bytearray(),
                          'chunk_indexes': bytearray(), 'metadata_indexes': bytearray()}
-        self.statistics = Statistics(
-            attachment_count=0, channel_count=0, channel_message_counts={}, chunk_count=0,
-            message_count=0, message_end_time=0, message_start_time=0, metadata_count=0,
-            schema_count=0)
+        self.schema_count = self.channel_count = self.metadata_count = self.chunk_count = 0
+        self.message_count = 0
+        self.channel_counts: dict[int, int] = {}
+        self.first_time, self.last_time = _NO_TIME, -1  # log times, over the flushed chunks
         self._dirty = True
         self.closed = False
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         from mcap.records import Schema
 
-        self.statistics.schema_count += 1
-        record = _record_bytes(Schema(id=self.statistics.schema_count, name=name,
-                                      encoding=encoding, data=data))
+        self.schema_count += 1
+        record = _record_bytes(Schema(id=self.schema_count, name=name, encoding=encoding,
+                                      data=data))
         self._pending.write(record)
         self._summary['schemas'] += record
         self._dirty = True
-        return self.statistics.schema_count
+        return self.schema_count
 
     def add_channel(self, topic: str, message_encoding: str, schema_id: int,
                     metadata: Mapping[str, str]) -> int:
         from mcap.records import Channel
 
-        self.statistics.channel_count += 1
-        channel_id = self.statistics.channel_count
-        record = _record_bytes(Channel(id=channel_id, topic=topic,
+        self.channel_count += 1
+        record = _record_bytes(Channel(id=self.channel_count, topic=topic,
                                        message_encoding=message_encoding, schema_id=schema_id,
                                        metadata=dict(metadata)))
         self._pending.write(record)
         self._summary['channels'] += record
-        self.statistics.channel_message_counts[channel_id] = 0
+        self.channel_counts[self.channel_count] = 0
         self._dirty = True
-        return channel_id
+        return self.channel_count
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         from mcap.records import Metadata, MetadataIndex
@@ -227,30 +235,25 @@ class McapFile:
         self._pending.write(record)
         self._summary['metadata_indexes'] += _record_bytes(
             MetadataIndex(offset=offset, length=len(record), name=name))
-        self.statistics.metadata_count += 1
+        self.metadata_count += 1
         self._dirty = True
 
     def add_message(self, channel_id: int, log_time: int, publish_time: int, data: bytes,
                     sequence: int = 0) -> None:
-        from mcap.records import Message, MessageIndex
-
+        chunk = self._chunk
         index = self._chunk_indexes.get(channel_id)
         if index is None:
-            index = self._chunk_indexes[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                   records=[])
-        index.records.append((log_time, self._chunk.count))
-        Message(channel_id=channel_id, log_time=log_time, publish_time=publish_time,
-                sequence=sequence, data=data).write(self._chunk)
-        first, last = self._chunk_times
-        self._chunk_times = ((min(first, log_time), max(last, log_time)) if self._chunk_messages
-                             else (log_time, log_time))
-        self._chunk_messages += 1
-        stats = self.statistics
-        stats.message_start_time = (min(stats.message_start_time, log_time)
-                                    if stats.message_count else log_time)
-        stats.message_end_time = max(stats.message_end_time, log_time)
-        stats.message_count += 1
-        stats.channel_message_counts[channel_id] += 1
+            index = self._chunk_indexes[channel_id] = []
+        index.append((log_time, len(chunk)))
+        chunk += _MESSAGE_HEADER.pack(_MESSAGE_OPCODE, 22 + len(data), channel_id,
+                                      sequence & 0xFFFFFFFF, log_time, publish_time)
+        chunk += data
+        if log_time < self._chunk_first:
+            self._chunk_first = log_time
+        if log_time > self._chunk_last:
+            self._chunk_last = log_time
+        self.channel_counts[channel_id] += 1
+        self.message_count += 1
         self._dirty = True
 
     def flush(self) -> None:
@@ -258,7 +261,7 @@ class McapFile:
         if not self._dirty:
             return
         data = bytearray(self._pending.end())
-        if self._chunk_messages:
+        if self._chunk_indexes:
             data += self._close_chunk(self._data_end + len(data))
         data_end = self._data_end + len(data)
         data += self._trailer(data_end)
@@ -281,42 +284,51 @@ class McapFile:
     def _close_chunk(self, chunk_offset: int) -> bytes:
         """The open chunk and its message indexes as file bytes starting at ``chunk_offset``."""
         import lz4.frame
-        from mcap.records import Chunk, ChunkIndex
+        from mcap.records import Chunk, ChunkIndex, MessageIndex
 
-        raw = self._chunk.end()
+        raw = bytes(self._chunk)
         compressed = lz4.frame.compress(raw) if self._compression == 'lz4' else raw
-        first, last = self._chunk_times
+        first, last = self._chunk_first, self._chunk_last
         chunk = _record_bytes(Chunk(compression=self._compression, data=compressed,
                                     message_start_time=first, message_end_time=last,
                                     uncompressed_crc=zlib.crc32(raw),
                                     uncompressed_size=len(raw)))
         indexes = bytearray()
         offsets = {}
-        for channel_id, index in self._chunk_indexes.items():
+        for channel_id, records in self._chunk_indexes.items():
             offsets[channel_id] = chunk_offset + len(chunk) + len(indexes)
-            indexes += _record_bytes(index)
+            indexes += _record_bytes(MessageIndex(channel_id=channel_id, records=records))
         self._summary['chunk_indexes'] += _record_bytes(ChunkIndex(
             message_start_time=first, message_end_time=last, chunk_start_offset=chunk_offset,
             chunk_length=len(chunk), message_index_offsets=offsets,
             message_index_length=len(indexes), compression=self._compression,
             compressed_size=len(compressed), uncompressed_size=len(raw)))
-        self.statistics.chunk_count += 1
+        self.chunk_count += 1
+        self.first_time, self.last_time = min(self.first_time, first), max(self.last_time, last)
+        self._chunk = bytearray()
         self._chunk_indexes = {}
-        self._chunk_messages = 0
+        self._chunk_first, self._chunk_last = _NO_TIME, -1
         return chunk + bytes(indexes)
 
     def _trailer(self, data_end: int) -> bytes:
         """Data end, summary, summary offsets, footer and magic for a data section ending at
         ``data_end`` (the layout of mcap's ``Writer.finish``)."""
         from mcap.opcode import Opcode
-        from mcap.records import DataEnd, Footer, SummaryOffset
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
         from mcap.writer import MCAP0_MAGIC
 
+        statistics = Statistics(
+            message_count=self.message_count, schema_count=self.schema_count,
+            channel_count=self.channel_count, attachment_count=0,
+            metadata_count=self.metadata_count, chunk_count=self.chunk_count,
+            message_start_time=self.first_time if self.message_count else 0,
+            message_end_time=self.last_time if self.message_count else 0,
+            channel_message_counts=self.channel_counts)
         out = bytearray(_record_bytes(DataEnd(data_section_crc=0)))
         summary_start = data_end + len(out)
         groups = [(Opcode.SCHEMA, self._summary['schemas']),
                   (Opcode.CHANNEL, self._summary['channels']),
-                  (Opcode.STATISTICS, _record_bytes(self.statistics)),
+                  (Opcode.STATISTICS, _record_bytes(statistics)),
                   (Opcode.CHUNK_INDEX, self._summary['chunk_indexes']),
                   (Opcode.METADATA_INDEX, self._summary['metadata_indexes'])]
         summary = bytearray()
@@ -438,7 +450,7 @@ class BagWriter:
 
     @property
     def message_count(self) -> int:
-        return self._mcap.statistics.message_count
+        return self._mcap.message_count
 
     def flush(self) -> None:
         """Write the messages so far (a complete MCAP) and the matching ``metadata.yaml``."""
@@ -459,20 +471,22 @@ class BagWriter:
     def _write_metadata(self) -> None:
         # Replaced, not rewritten: a reader (or a crash) never sees half a file.
         temporary = self.folder / '.metadata.yaml.tmp'
-        temporary.write_text(_dump_yaml(self.metadata()))
+        temporary.write_text(_dump_yaml(self._metadata()))
         os.replace(temporary, self.folder / 'metadata.yaml')
 
-    def metadata(self) -> dict:
+    def _metadata(self) -> dict:
         """``metadata.yaml`` as rosbag2 on Jazzy writes it (keys in its order)."""
-        stats = self._mcap.statistics
-        first = stats.message_start_time if stats.message_count else 0
-        duration = stats.message_end_time - first if stats.message_count else 0
+        # Written right after a flush, under the lock: the counts and times are the file's.
+        mcap = self._mcap
+        count = mcap.message_count
+        first = mcap.first_time if count else 0
+        duration = mcap.last_time - first if count else 0
         return {'rosbag2_bagfile_information': {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
             'duration': {'nanoseconds': duration},
             'starting_time': {'nanoseconds_since_epoch': first},
-            'message_count': stats.message_count,
+            'message_count': count,
             'topics_with_message_count': [
                 {'topic_metadata': {'name': t.name, 'type': t.type,
                                     'serialization_format': 'cdr',
@@ -486,7 +500,7 @@ class BagWriter:
             'files': [{'path': self.file_name,
                        'starting_time': {'nanoseconds_since_epoch': first},
                        'duration': {'nanoseconds': duration},
-                       'message_count': stats.message_count}],
+                       'message_count': count}],
             'custom_data': None,
             'ros_distro': self.ros_distro,
         }}
@@ -545,6 +559,9 @@ class GraphRecorder:
         if self.only is not None and use_sim_time:
             self.only.add(clock_topic)
         self.sim_time_ns = 0
+        # Messages the middleware received after this instant [ns, system clock] are not
+        # recorded: set at a stop, so the backlog of a lagging recorder is still written.
+        self.stop_ns = _NO_TIME
         self._subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._timer = node.create_timer(discovery_period, self.discover)
@@ -588,25 +605,33 @@ class GraphRecorder:
             from rosgraph_msgs.msg import Clock
 
             def on_clock(data: bytes, info: Mapping[str, Any]) -> None:
-                stamp = deserialize_message(data, Clock).clock
-                self.sim_time_ns = stamp.sec * 10**9 + stamp.nanosec
-                write(topic, data, self.sim_time_ns, info['source_timestamp'])
+                if info['received_timestamp'] <= self.stop_ns:
+                    stamp = deserialize_message(data, Clock).clock
+                    self.sim_time_ns = stamp.sec * 10**9 + stamp.nanosec
+                    write(topic, data, self.sim_time_ns, info['source_timestamp'])
             return on_clock
         if self.use_sim_time:
             def on_message(data: bytes, info: Mapping[str, Any]) -> None:
-                write(topic, data, self.sim_time_ns, info['source_timestamp'])
+                if info['received_timestamp'] <= self.stop_ns:
+                    write(topic, data, self.sim_time_ns, info['source_timestamp'])
             return on_message
 
         def on_message_wall(data: bytes, info: Mapping[str, Any]) -> None:
-            write(topic, data, info['received_timestamp'], info['source_timestamp'])
+            received = info['received_timestamp']
+            if received <= self.stop_ns:
+                write(topic, data, received, info['source_timestamp'])
         return on_message_wall
 
 
 def record(folder: str | Path, topics: Iterable[str] | None = None,
            stop: threading.Event | None = None, ready_file: str | Path | None = None,
            use_sim_time: bool = False, clock_topic: str = '/clock',
-           flush_period: float = FLUSH_PERIOD) -> Path:
+           flush_period: float = FLUSH_PERIOD, drain_limit: float = DRAIN_LIMIT) -> Path:
     """Record until ``stop`` is set or SIGINT/SIGTERM/SIGHUP arrives; return the bag folder.
+
+    At the stop, what the middleware had received by then but the executor had not yet taken
+    (a recorder that lags on a loaded machine) is still written, for up to ``drain_limit``
+    seconds; a second signal cuts that short.
 
     :param ready_file: written (with the pid) once the first message is recorded.
     :param flush_period: wall-clock seconds between writes to disk (a crash loses at most this,
@@ -621,26 +646,43 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     if not clock_topic.startswith('/'):
         raise ValueError(f'clock topic {clock_topic!r} must be fully qualified (start with /)')
     stop = stop or threading.Event()
+    hurry = threading.Event()
     writer = BagWriter(folder)
     rclpy.init(args=['--ros-args', '--disable-rosout-logs'],
                signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(RECORDER_NODE, start_parameter_services=False)
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, lambda *_: (hurry if stop.is_set() else stop).set())
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    next_flush = time.monotonic() + flush_period
+
+    def spin() -> None:
+        nonlocal next_flush
+        executor.spin_once(timeout_sec=min(0.1, flush_period))
+        if time.monotonic() >= next_flush:
+            writer.flush()
+            next_flush = time.monotonic() + flush_period
+
     try:
-        GraphRecorder(node, writer, topics, use_sim_time=use_sim_time, clock_topic=clock_topic)
-        next_flush = time.monotonic() + flush_period
+        recorder = GraphRecorder(node, writer, topics, use_sim_time=use_sim_time,
+                                 clock_topic=clock_topic)
         while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=min(0.1, flush_period))
-            if time.monotonic() >= next_flush:
-                writer.flush()
-                next_flush = time.monotonic() + flush_period
+            spin()
             if ready_file and writer.message_count:
                 Path(ready_file).write_text(str(os.getpid()))
                 ready_file = None
+        # The backlog: taken until nothing received before the stop has come for a while.
+        recorder.stop_ns = time.time_ns()
+        deadline = time.monotonic() + drain_limit
+        count, quiet_since = writer.message_count, time.monotonic()
+        while not hurry.is_set() and rclpy.ok() and time.monotonic() < deadline:
+            spin()
+            if writer.message_count != count:
+                count, quiet_since = writer.message_count, time.monotonic()
+            elif time.monotonic() - quiet_since > DRAIN_QUIET:
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -437,10 +437,10 @@ except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
 
 
 def _record_for(folder: Path, publisher_args: list[str], recorder_args: list[str],
-                seconds: float, kill: bool = False) -> tuple[int, int]:
+                seconds: float, kill: bool = False) -> tuple[int, int, int]:
     """Run a publisher script and a recorder; stop the recorder after ``seconds`` [s] of
-    recording (SIGINT, or SIGKILL with ``kill``); return the wall time [ns] of that stop and
-    the recorder's exit code."""
+    recording (SIGINT, or SIGKILL with ``kill``); return the wall times [ns] of that signal and
+    of the recorder's exit, and its exit code."""
     env = ros_environment()
     publisher = subprocess.Popen([sys.executable, '-c'] + publisher_args, env=env,
                                  stdout=(folder / 'publisher.txt').open('w'),
@@ -460,10 +460,11 @@ def _record_for(folder: Path, publisher_args: list[str], recorder_args: list[str
         stopped = time.time_ns()
         os.kill(recorder.pid, signal.SIGKILL if kill else signal.SIGINT)
         code = recorder.wait(timeout=20)
+        ended = time.time_ns()
     finally:
         stop_process(recorder)
         stop_process(publisher)
-    return stopped, code
+    return stopped, ended, code
 
 
 @pytest.fixture(scope='module')
@@ -471,12 +472,12 @@ def sim_bag(tmp_path_factory):
     folder = tmp_path_factory.mktemp('sim')
     namespace = f'sim{os.getpid()}'
     start = time.time_ns()
-    stopped, code = _record_for(
+    _, ended, code = _record_for(
         folder, [SIM_PUBLISHER, str(SIM_RATE), str(SIM_T0), namespace],
         ['--use-sim-time', '--clock-topic', f'/{namespace}/clock', '--topics',
          f'/{namespace}/stamped'], 3.0)
     assert code == 0, (folder / 'recorder.log').read_text()
-    return folder / 'bag', namespace, start, stopped
+    return folder / 'bag', namespace, start, ended
 
 
 def test_sim_time_log_time_is_the_graphs_clock(sim_bag):
@@ -487,7 +488,7 @@ def test_sim_time_log_time_is_the_graphs_clock(sim_bag):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    folder, namespace, wall_start, wall_stop = sim_bag
+    folder, namespace, wall_start, wall_end = sim_bag
     rows = {'clock': [], 'stamped': []}
     with recording.bag_file(folder).open('rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
@@ -510,7 +511,7 @@ def test_sim_time_log_time_is_the_graphs_clock(sim_bag):
     assert np.all(np.abs(lag) <= period), lag  # never a tick away from the clock it followed
     assert np.mean(lag == 0) >= 0.95
     assert stamped[:, 1].max() < SIM_T0 + 100 * 10**9  # sim time, not the wall clock (~1.8e18)
-    assert np.all((wall_start <= stamped[:, 2]) & (stamped[:, 2] <= wall_stop))
+    assert np.all((wall_start <= stamped[:, 2]) & (stamped[:, 2] <= wall_end))
     info = _info(folder)
     assert info['starting_time']['nanoseconds_since_epoch'] == (
         0 if before_clock.any() else min(clock[:, 1].min(), stamped[:, 1].min()))
@@ -556,7 +557,7 @@ def killed_bag(tmp_path_factory):
     folder = tmp_path_factory.mktemp('killed')
     namespace = f'crash{os.getpid()}'
     after = random.Random(os.getpid()).uniform(3.0, 5.0)
-    killed, code = _record_for(
+    killed, _, code = _record_for(
         folder, [CRASH_PUBLISHER, str(CRASH_RATE), str(CRASH_TOPICS), namespace], [], after,
         kill=True)
     assert code == -signal.SIGKILL
@@ -683,7 +684,7 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
             if '[3/5]' in line:  # the move starts
                 break
         assert lines and '[3/5]' in lines[-1], ''.join(lines) + demo.stderr.read()
-        time.sleep(0.5)
+        time.sleep(1.5)  # about 1.3 s of the 3.2 s run in lockstep: 0.8 s or more flushed
         recorders = _processes_with(f'ccpr_ros.recording {out / "recording"}')
         assert len(recorders) == 1, recorders
         os.kill(recorders[0], signal.SIGKILL)
