@@ -585,6 +585,10 @@ class GraphRecorder:
             if not publishers:
                 continue  # a subscription only; nothing to record yet
             type_name = types[0]
+            if self.use_sim_time and name == self.clock_topic and type_name != CLOCK_TYPE:
+                self.node.get_logger().error(
+                    f'clock topic {name} is {type_name}, not {CLOCK_TYPE}: no sim time to log '
+                    f'at (messages are logged at 0)')
             try:
                 cls = message_class(type_name)
                 profiles = [p.qos_profile for p in publishers]
@@ -686,10 +690,12 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        writer.close()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            writer.close()
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()
     return writer.folder
 
 

@@ -41,11 +41,14 @@ class RecorderDied(RuntimeError):
 
     def __init__(self, code: int | None, log: Path, when: str = 'during the run') -> None:
         self.code, self.log = code, Path(log)
-        how = (f'killed by {signal.Signals(-code).name}' if code is not None and code < 0
-               and -code in signal.valid_signals() else f'exit code {code}')
-        last = next((line for line in reversed(self._log_lines()) if line.strip()), '')
+        if code is not None and code < 0 and -code in signal.valid_signals():
+            how, last = f'killed by {signal.Signals(-code).name}', ''
+        else:  # it ended by itself: its last words say why
+            how = f'exit code {code}'
+            last = next((line.strip() for line in reversed(self._log_lines()) if line.strip()),
+                        '')
         super().__init__(f'the recorder died {when} ({how}; log {self.log}'
-                         + (f': {last.strip()}' if last else '') + ')')
+                         + (f': {last}' if last else '') + ')')
 
     def _log_lines(self) -> list[str]:
         try:

@@ -241,17 +241,23 @@ def test_channels_and_schemas_as_rosbag2_writes_them(bag):
             meta['offered_qos_profiles']
 
 
-def test_clean_stop_writes_the_summary(bag):
-    """SIGINT: the file ends in a footer whose summary (CRC checked) counts every message."""
+def _summary_statistics(folder: Path):
+    """The statistics of the MCAP file's summary, after checking the footer and the summary's
+    CRC on the raw bytes."""
     from mcap.reader import make_reader
 
-    folder, _, _ = bag
     data = recording.bag_file(folder).read_bytes()
     assert data[-8:] == b'\x89MCAP0\r\n' and data[-37] == 0x02  # footer, magic
     summary_start, _, crc = struct.unpack('<QQI', data[-28:-8])
     assert 0 < summary_start and crc == zlib.crc32(data[summary_start:-12])
     with recording.bag_file(folder).open('rb') as stream:
-        stats = make_reader(stream).get_summary().statistics
+        return make_reader(stream).get_summary().statistics
+
+
+def test_clean_stop_writes_the_summary(bag):
+    """SIGINT: the file ends in a footer whose summary (CRC checked) counts every message."""
+    folder, _, _ = bag
+    stats = _summary_statistics(folder)
     info = _info(folder)
     assert stats.message_count == info['message_count']
     assert stats.message_start_time == info['starting_time']['nanoseconds_since_epoch']
@@ -437,10 +443,10 @@ except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
 
 
 def _record_for(folder: Path, publisher_args: list[str], recorder_args: list[str],
-                seconds: float, kill: bool = False) -> tuple[int, int, int]:
-    """Run a publisher script and a recorder; stop the recorder after ``seconds`` [s] of
-    recording (SIGINT, or SIGKILL with ``kill``); return the wall times [ns] of that signal and
-    of the recorder's exit, and its exit code."""
+                seconds: float, stop_signal: int = signal.SIGINT) -> tuple[int, int, int]:
+    """Run a publisher script and a recorder; send the recorder ``stop_signal`` after
+    ``seconds`` [s] of recording; return the wall times [ns] of that signal and of the
+    recorder's exit, and its exit code."""
     env = ros_environment()
     publisher = subprocess.Popen([sys.executable, '-c'] + publisher_args, env=env,
                                  stdout=(folder / 'publisher.txt').open('w'),
@@ -458,7 +464,7 @@ def _record_for(folder: Path, publisher_args: list[str], recorder_args: list[str
             time.sleep(0.02)
         time.sleep(seconds)
         stopped = time.time_ns()
-        os.kill(recorder.pid, signal.SIGKILL if kill else signal.SIGINT)
+        os.kill(recorder.pid, stop_signal)
         code = recorder.wait(timeout=20)
         ended = time.time_ns()
     finally:
@@ -475,7 +481,7 @@ def sim_bag(tmp_path_factory):
     _, ended, code = _record_for(
         folder, [SIM_PUBLISHER, str(SIM_RATE), str(SIM_T0), namespace],
         ['--use-sim-time', '--clock-topic', f'/{namespace}/clock', '--topics',
-         f'/{namespace}/stamped'], 3.0)
+         f'/{namespace}/stamped'], 3.0, signal.SIGTERM)
     assert code == 0, (folder / 'recorder.log').read_text()
     return folder / 'bag', namespace, start, ended
 
@@ -512,7 +518,8 @@ def test_sim_time_log_time_is_the_graphs_clock(sim_bag):
     assert np.mean(lag == 0) >= 0.95
     assert stamped[:, 1].max() < SIM_T0 + 100 * 10**9  # sim time, not the wall clock (~1.8e18)
     assert np.all((wall_start <= stamped[:, 2]) & (stamped[:, 2] <= wall_end))
-    info = _info(folder)
+    info = _info(folder)  # SIGTERM: a clean stop too
+    assert _summary_statistics(folder).message_count == info['message_count']
     assert info['starting_time']['nanoseconds_since_epoch'] == (
         0 if before_clock.any() else min(clock[:, 1].min(), stamped[:, 1].min()))
 
@@ -559,7 +566,7 @@ def killed_bag(tmp_path_factory):
     after = random.Random(os.getpid()).uniform(3.0, 5.0)
     killed, _, code = _record_for(
         folder, [CRASH_PUBLISHER, str(CRASH_RATE), str(CRASH_TOPICS), namespace], [], after,
-        kill=True)
+        signal.SIGKILL)
     assert code == -signal.SIGKILL
     sent = dict(tuple(map(int, line.split()))
                 for line in (folder / 'publisher.txt').read_text().splitlines() if line.strip())
@@ -684,11 +691,24 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
             if '[3/5]' in line:  # the move starts
                 break
         assert lines and '[3/5]' in lines[-1], ''.join(lines) + demo.stderr.read()
-        time.sleep(1.5)  # about 1.3 s of the 3.2 s run in lockstep: 0.8 s or more flushed
+        # Kill once the bag on disk holds the goal and 0.5 s of graph time after it (lockstep:
+        # 250 joint_states), whatever the pace of a loaded machine; the run is 3.2 s long.
+        goal_count = None
+        deadline = time.monotonic() + 90.0
+        while True:
+            assert time.monotonic() < deadline and demo.poll() is None, 'no move recorded'
+            counts = {name: t['message_count']
+                      for name, t in _topics(_info(out / 'recording')).items()}
+            states = counts.get(f'/{namespace}/joint_states', 0)
+            if goal_count is None and counts.get(f'/{namespace}/carrier_goal', 0):
+                goal_count = states
+            if goal_count is not None and states >= goal_count + 250:
+                break
+            time.sleep(0.05)
         recorders = _processes_with(f'ccpr_ros.recording {out / "recording"}')
         assert len(recorders) == 1, recorders
         os.kill(recorders[0], signal.SIGKILL)
-        stdout, stderr = demo.communicate(timeout=120)
+        stdout, stderr = demo.communicate(timeout=240)  # as the full demo test allows
     finally:
         stop_process(demo)
     stdout = ''.join(lines) + stdout
@@ -699,7 +719,7 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
     assert 'are from the partial recording' in stderr, stderr
     ts = report.read_csv(out / 'timeseries.csv')
     # Graph time 2.68 s to arrival and 0.5 s on: the partial recording ends before that.
-    assert len(ts['t']) > 50 and ts['t'][-1] < 3.1, ts['t'][-1]
+    assert len(ts['t']) >= 100 and ts['t'][-1] < 3.1, ts['t'][-1]
     assert (out / 'summary.txt').read_text().startswith('PARTIAL RECORDING: the recorder died')
     for name in ('fig6_tracking.png', 'fig7_deviation.png', 'fig8_forces_controls.png'):
         assert (out / name).is_file(), name
