@@ -19,7 +19,8 @@ plugin writes it:
 
 Crash safety: every ``--flush-period`` (0.5 s) the open chunk, its indexes and a new summary and
 footer go to the file in one write, and ``metadata.yaml`` is replaced to match, so a recorder
-killed at any instant leaves a complete bag of all but the last flush period::
+killed at any instant leaves a complete bag of all it had taken before its last flush. A clean
+stop (SIGINT, SIGTERM, SIGHUP) first writes what the middleware had received by then::
 
     python -m ccpr_ros.recording out/recording          # until Ctrl-C / SIGTERM / SIGHUP
     python -m ccpr_ros.recording out/recording --use-sim-time --clock-topic /clock
@@ -56,7 +57,7 @@ PRIMITIVES = frozenset({
 RECORDER_NODE = 'ccpr_recorder'
 METADATA_VERSION = 9  # rosbag2 on Jazzy
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-FLUSH_PERIOD = 0.5  # [s] between writes to disk: a crash loses at most this much
+FLUSH_PERIOD = 0.5  # [s] between writes to disk: a crash loses this and the executor's backlog
 DRAIN_LIMIT = 10.0  # [s] at most spent at a stop on messages received before it
 DRAIN_QUIET = 0.5   # [s] without such a message: the backlog is done
 # rosbag2_storage_mcap's message_definition_cache: the first word of a line is a field's type.
@@ -124,17 +125,6 @@ def message_definition(type_name: str) -> str:
         return text
 
     return full_text(type_name)
-
-
-def installed_type_hash(type_name: str) -> str:
-    """The RIHS01 hash of ``pkg/msg/Type`` from its installed type description
-    (``share/pkg/msg/Type.json``, written by rosidl when the package was built)."""
-    import json
-
-    package, short = _split_type(type_name)
-    doc = json.loads(_share_file(package, 'msg', f'{short}.json').read_text())
-    full = f'{package}/msg/{short}'
-    return next(h['hash_string'] for h in doc['type_hashes'] if h['type_name'] == full)
 
 
 def message_class(type_name: str) -> type:

@@ -623,7 +623,7 @@ def test_killed_recorder_loses_at_most_the_last_flush(killed_bag):
     print(f'killed {(killed - sent[newest]) * 1e-9:.3f} s after the newest tick in the bag')
 
 
-def test_a_write_cut_short_keeps_the_flushes_before():
+def test_a_write_cut_short_keeps_the_flushes_before(tmp_path):
     """If the recorder dies inside a flush's write, the file is the previous complete file with
     a prefix of the new bytes over it: reading stops at the torn record and yields every message
     of the flushes before (any cut point)."""
@@ -631,31 +631,27 @@ def test_a_write_cut_short_keeps_the_flushes_before():
 
     store = get_typestore(Stores.ROS2_JAZZY)
     String = store.types['std_msgs/msg/String']
-    import tempfile
-    with tempfile.TemporaryDirectory() as tmp:
-        writer = recording.BagWriter(Path(tmp) / 'bag')
-        writer.add_topic('/chatter', 'std_msgs/msg/String', [], '')
-        path = recording.bag_file(Path(tmp) / 'bag')
-        snapshots = []
-        for flush in range(3):
-            for k in range(200 * flush, 200 * flush + 200):
-                data = bytes(store.serialize_cdr(String(data=f'message {k}'),
-                                                 'std_msgs/msg/String'))
-                writer.write('/chatter', data, 10**9 + k, 10**9 + k)
-            writer.flush()
-            snapshots.append(path.read_bytes())
-        writer.close()
-        before, after = snapshots[1], snapshots[2]
-        new_from = next(i for i, (a, b) in enumerate(zip(before, after)) if a != b)
-        rng = random.Random(0)
-        for cut in [new_from + 1, new_from + 9, len(before) - 1, len(before) + 10,
-                    len(after) - 1] + [rng.randrange(new_from, len(after)) for _ in range(20)]:
-            torn = after[:cut] + before[cut:]
-            path.write_bytes(torn)
-            got = [msg.data for _, _, msg in recording.read_messages(Path(tmp) / 'bag')]
-            assert got[:400] == [f'message {k}' for k in range(400)], cut
-            assert len(got) in (400, 600), (cut, len(got))
-            assert sum(n for _, n in recording.topic_summary(path).values()) == len(got)
+    writer = recording.BagWriter(tmp_path / 'bag')
+    writer.add_topic('/chatter', 'std_msgs/msg/String', [], '')
+    path = recording.bag_file(tmp_path / 'bag')
+    snapshots = []
+    for flush in range(3):
+        for k in range(200 * flush, 200 * flush + 200):
+            data = bytes(store.serialize_cdr(String(data=f'message {k}'), 'std_msgs/msg/String'))
+            writer.write('/chatter', data, 10**9 + k, 10**9 + k)
+        writer.flush()
+        snapshots.append(path.read_bytes())
+    writer.close()
+    before, after = snapshots[1], snapshots[2]
+    new_from = next(i for i, (a, b) in enumerate(zip(before, after)) if a != b)
+    rng = random.Random(0)
+    for cut in [new_from + 1, new_from + 9, len(before) - 1, len(before) + 10,
+                len(after) - 1] + [rng.randrange(new_from, len(after)) for _ in range(20)]:
+        path.write_bytes(after[:cut] + before[cut:])
+        got = [msg.data for _, _, msg in recording.read_messages(tmp_path / 'bag')]
+        assert got[:400] == [f'message {k}' for k in range(400)], cut
+        assert len(got) in (400, 600), (cut, len(got))
+        assert sum(n for _, n in recording.topic_summary(path).values()) == len(got)
 
 
 # --- ccpr_demo with a dead recorder --------------------------------------------------------------
