@@ -669,6 +669,25 @@ def _processes_with(text: str) -> list[int]:
     return found
 
 
+def _newest_log_time(folder: Path, topic: str) -> int | None:
+    """Log time of the newest message on ``topic`` in a bag being recorded (None if none yet;
+    retried while a flush rewrites the summary under the read)."""
+    import io
+
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    for _ in range(10):
+        try:
+            data = io.BytesIO(recording.bag_file(folder).read_bytes())
+            for _, _, message in make_reader(data).iter_messages(topics=[topic], reverse=True):
+                return message.log_time
+            return None
+        except (FileNotFoundError, McapError, EOFError, struct.error, ValueError, KeyError):
+            time.sleep(0.05)
+    return None
+
+
 @pytest.mark.slow
 def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
     """SIGKILL of ccpr_demo's recorder during the move: the demo says so (how it died, the
@@ -687,20 +706,16 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
             if '[3/5]' in line:  # the move starts
                 break
         assert lines and '[3/5]' in lines[-1], ''.join(lines) + demo.stderr.read()
-        # Kill once the bag on disk holds the goal and 0.5 s of graph time after it (lockstep:
-        # 250 joint_states), whatever the pace of a loaded machine; the run is 3.2 s long.
-        goal_count = None
+        # Kill once the bag on disk holds joint_states of 0.5 s of graph time after the goal (log
+        # time is sim time), whatever the pace of a loaded machine; the run is 3.2 s long.
         deadline = time.monotonic() + 90.0
         while True:
             assert time.monotonic() < deadline and demo.poll() is None, 'no move recorded'
-            counts = {name: t['message_count']
-                      for name, t in _topics(_info(out / 'recording')).items()}
-            states = counts.get(f'/{namespace}/joint_states', 0)
-            if goal_count is None and counts.get(f'/{namespace}/carrier_goal', 0):
-                goal_count = states
-            if goal_count is not None and states >= goal_count + 250:
+            goal = _newest_log_time(out / 'recording', f'/{namespace}/carrier_goal')
+            states = _newest_log_time(out / 'recording', f'/{namespace}/joint_states')
+            if goal is not None and states is not None and states >= goal + 0.5e9:
                 break
-            time.sleep(0.05)
+            time.sleep(0.1)
         recorders = _processes_with(f'ccpr_ros.recording {out / "recording"}')
         assert len(recorders) == 1, recorders
         os.kill(recorders[0], signal.SIGKILL)
@@ -711,11 +726,15 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
     assert demo.returncode == 1, stdout[-3000:] + stderr[-3000:]
     assert 'Traceback' not in stdout + stderr
     log = out / 'logs' / 'recorder.log'
-    assert f'the recorder died during the run (killed by SIGKILL; log {log}' in stderr, stderr
-    assert 'are from the partial recording' in stderr, stderr
+    # During the run, or, when a loaded machine left the recorder more than the rest of the run
+    # behind, while it wrote its backlog at the stop.
+    assert re.search(r'the recorder died (during the run|when it was stopped) \(killed by '
+                     rf'SIGKILL; log {re.escape(str(log))}\)', stderr), stderr
+    assert (out / 'timeseries.csv').is_file(), stderr
     ts = report.read_csv(out / 'timeseries.csv')
-    # Graph time 2.68 s to arrival and 0.5 s on: the partial recording ends before that.
-    assert len(ts['t']) >= 100 and ts['t'][-1] < 3.1, ts['t'][-1]
+    assert len(ts['t']) >= 100  # 0.5 s of the move or more was on disk at the kill
+    assert (f'the time series and figures in {out}/ are from the partial recording (up to '
+            f't = {ts["t"][-1]:.2f} s)') in stderr, stderr
     assert (out / 'summary.txt').read_text().startswith('PARTIAL RECORDING: the recorder died')
     for name in ('fig6_tracking.png', 'fig7_deviation.png', 'fig8_forces_controls.png'):
         assert (out / name).is_file(), name
