@@ -133,6 +133,9 @@ def overrides_document(nodes: Iterable[GraphNode]) -> dict[str, Any]:
     return document or {'/**': {'ros__parameters': {}}}
 
 
-def recorder_arguments(folder: str) -> list[str]:
-    """Arguments of the Python interpreter that runs the recorder into ``folder``."""
-    return ['-m', RECORDER_MODULE, folder]
+def recorder_arguments(folder: str, clock: str | None = None) -> list[str]:
+    """Arguments of the Python interpreter that runs the recorder into ``folder``; with
+    ``clock`` (a graph on sim time: its clock topic) it logs on that clock, as
+    ``ros2 bag record --use-sim-time`` does."""
+    return ['-m', RECORDER_MODULE, folder] + (
+        ['--use-sim-time', '--clock-topic', clock] if clock else [])

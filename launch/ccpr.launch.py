@@ -93,9 +93,11 @@ def _graph(context):
                               real_time_factor=real_time_factor, model=value('model') or None)
     actions = []
     if value('record'):
+        clock = graph.clock_topic(namespace) if graph.sim_clock(
+            value('lockstep') == 'true', real_time_factor) else None
         actions.append(ExecuteProcess(
-            cmd=[sys.executable, *graph.recorder_arguments(value('record'))], name='recorder',
-            output='screen'))
+            cmd=[sys.executable, *graph.recorder_arguments(value('record'), clock)],
+            name='recorder', output='screen'))
     for node in nodes:
         files = [value(CONFIG_FILE_ARGUMENTS[name]) for name in node.config_files]
         files.append(value('params_file'))

@@ -147,6 +147,12 @@ def node_command(args: argparse.Namespace, node: graph.GraphNode,
             *ros_arguments(args, node, overrides_file)]
 
 
+def _record_clock(args: argparse.Namespace) -> str | None:
+    """The clock topic the recorder logs on: the graph's, when the graph runs on sim time."""
+    return graph.clock_topic(args.namespace) if graph.sim_clock(
+        args.lockstep, args.real_time_factor) else None
+
+
 def _say(text: str) -> None:
     print(f'ccpr_bringup: {text}', file=sys.stderr, flush=True)
 
@@ -162,7 +168,7 @@ def run_processes(args: argparse.Namespace) -> int:
         try:
             if args.record:
                 processes['recorder'] = children.spawn(
-                    [sys.executable, *graph.recorder_arguments(args.record)])
+                    [sys.executable, *graph.recorder_arguments(args.record, _record_clock(args))])
                 _say(f"started the recorder (pid {processes['recorder'].pid}) into "
                      f'{args.record}')
             for node in nodes:
@@ -226,8 +232,8 @@ def run_single_process(args: argparse.Namespace) -> int:
 
     graph_nodes_ = graph_nodes(args)
     # Before rclpy starts its threads (a fork with threads running is best avoided).
-    recorder = (children.spawn([sys.executable, *graph.recorder_arguments(args.record)])
-                if args.record else None)
+    recorder = (children.spawn([sys.executable, *graph.recorder_arguments(
+        args.record, _record_clock(args))]) if args.record else None)
     fd = overrides_fd(args)
     # One process: the plant's shipped files and the clock remap go to every node (the other
     # nodes do not declare can.*; all of them read the graph's clock).

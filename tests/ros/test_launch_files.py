@@ -292,7 +292,9 @@ def test_every_graph_node_shuts_the_launch_down_and_the_recorder_does_not(monkey
     assert recorder.kwargs['cmd'] == [sys.executable, '-m', 'ccpr_ros.recording', folder]
     assert launched.actions.index(recorder) < launched.actions.index(launched.nodes[0])
     args = bringup.parse_args(['hardware', '--record', folder])
-    assert [sys.executable, *graph.recorder_arguments(args.record)] == recorder.kwargs['cmd']
+    clock = graph.clock_topic(args.namespace) if graph.sim_clock(
+        args.lockstep, args.real_time_factor) else None
+    assert [sys.executable, *graph.recorder_arguments(args.record, clock)] == recorder.kwargs['cmd']
     assert not launch(monkeypatch).processes  # record:= empty: no recorder
 
 
