@@ -491,7 +491,7 @@ def run_demo(args: argparse.Namespace) -> int:
         waiting.done('')
         client.spin_until(client.reference_live, 30.0, 'carrier_setpoint on the graph clock',
                           check=check)
-        needed = recording.relevant_topics(ns) + ([] if args.real_time else [CLOCK_TOPIC])
+        needed = recording.relevant_topics(ns) + ([] if args.real_time else [clock_topic(ns)])
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=check)
         client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
