@@ -210,11 +210,11 @@ def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
     return inside
 
 
-def refine_position(lengths, anchors, guess, iterations: int = 2
+def refine_position(lengths, anchors, guess, iterations: int = 12, tol: float = 1e-7
                     ) -> tuple[tuple[float, float, float], float]:
-    """Least-squares carrier position from four rope lengths, warm-started: a few Gauss-Newton
-    steps of :func:`forward_kinematics` in plain floats (about 10 us per step, for a check at
-    the control rate where the previous position is an excellent guess).
+    """Least-squares carrier position from four rope lengths, warm-started: Gauss-Newton steps
+    of :func:`forward_kinematics` in plain floats (about 8 us per step; from the previous
+    position at the control rate two or three steps converge) until a step is below ``tol``.
 
     :returns: ``(position, rms length mismatch [m])`` at the last iterate.
     """
@@ -244,7 +244,10 @@ def refine_position(lengths, anchors, guess, iterations: int = 2
         if det == 0.0:
             return (x, y, z), math.sqrt(sq / len(lengths))
         c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
-        x -= (c11 * b1 + c12 * b2 + c13 * b3) / det
-        y -= (c12 * b1 + c22 * b2 + c23 * b3) / det
-        z -= (c13 * b1 + c23 * b2 + c33 * b3) / det
+        dx = (c11 * b1 + c12 * b2 + c13 * b3) / det
+        dy = (c12 * b1 + c22 * b2 + c23 * b3) / det
+        dz = (c13 * b1 + c23 * b2 + c33 * b3) / det
+        x, y, z = x - dx, y - dy, z - dz
+        if abs(dx) + abs(dy) + abs(dz) < tol:
+            iterations = k + 1  # one more pass for the mismatch at the final point
     raise AssertionError('unreachable')

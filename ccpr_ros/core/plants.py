@@ -302,32 +302,6 @@ class ElasticPlant(Plant):
         return self.hold_voltage.copy()
 
 
-def elastic_winch_angles(p: np.ndarray, rig: Rig, acceleration: np.ndarray | None = None
-                         ) -> np.ndarray:
-    """Winch angles that give the elastic ropes the statics tensions at carrier position(s) p.
-
-    The plain IK (``theta = l / R``) makes each free length equal to the geometric length,
-    i.e. every rope exactly unstretched; an elastic carrier commanded that way sags until the
-    ropes have stretched (millimetres where the ropes are nearly horizontal). With
-    ``T = tension_distribution(p, m (a + g e_z))`` the free lengths ``L = l / (1 + T / EA)``
-    put the stretched ropes exactly at p (as :meth:`ElasticPlant.reset` does). Used as the
-    elastic model's reference together with the feedforward holding voltage, the carrier rests
-    exactly at p.
-
-    :param p: positions [m], shape ``(..., 3)``.
-    :param acceleration: carrier accelerations for the tensions [m/s^2] (default 0).
-    :returns: winch angles [rad], shape ``(..., 4)``.
-    """
-    p = np.asarray(p, dtype=float)
-    acc = np.zeros_like(p) if acceleration is None else np.broadcast_to(acceleration, p.shape)
-    load = statics.required_rope_force(acc, np.zeros(3), rig).reshape(-1, 3)
-    flat = p.reshape(-1, 3)
-    tensions = np.array([statics.tension_distribution(x, f, rig).tensions
-                         for x, f in zip(flat, load)]).reshape(p.shape[:-1] + (4,))
-    lengths = kinematics.rope_lengths(p, rig.anchors)
-    return lengths / (1.0 + tensions / rig.rope.axial_stiffness) / rig.winch_radius
-
-
 _PLANTS = {'paper': PaperPlant, 'elastic': ElasticPlant}
 
 

@@ -287,6 +287,11 @@ class SafetySupervisor:
         if self._unanswered_since is None:
             self._unanswered_since = wall
 
+    def plant_resumed(self) -> None:
+        """The plant itself did not run for a while (its loop woke far too late): the states it
+        published before could not be answered in time, so the watchdog starts afresh."""
+        self._unanswered_since = None
+
     def command_applied(self, t: float) -> None:
         """A valid command arrived: it answers the states published so far."""
         self._unanswered_since = None
@@ -587,20 +592,24 @@ class StateJumpCheck:
 
 class SetpointCheck:
     """Winch set-point plausibility for the controller: the reference must put the carrier
-    inside the safety envelope, with consistent rope lengths, at a rope speed the carrier
-    speed limit allows.
+    inside the safety envelope, with rope lengths consistent to within the ropes' stretch, at a
+    rope speed the carrier speed limit allows.
 
     The carrier position of the four reference angles comes from a warm-started least-squares
     fit (:func:`~ccpr_ros.core.kinematics.refine_position`): reference angles made by inverse
-    kinematics fit to a micrometre, a fabricated set does not.
+    kinematics fit to a micrometre (shortened by the ropes' stretch, to millimetres), a
+    fabricated set does not.
     """
 
-    def __init__(self, rig: Rig, consistency: float = 1e-3) -> None:
+    def __init__(self, rig: Rig) -> None:
         self.envelope = Envelope(rig)
         self.radius = rig.winch_radius
         self.anchors = self.envelope.anchors
         self.max_rate = rig.safety.max_speed / rig.winch_radius
-        self.consistency = consistency  # [m] RMS rope-length mismatch
+        # [m] RMS rope-length mismatch allowed: the references of elastic ropes are shortened
+        # by their stretch (at most tension_max on the longest rope, 12 mm for the shipped rig)
+        longest = float(np.linalg.norm(rig.box[:2]) + rig.box[2])
+        self.consistency = 1e-3 + rig.rope.tension_max * longest / rig.rope.axial_stiffness
         self._guess = tuple(float(c) for c in (rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2))
 
     def rejection(self, theta, theta_dot) -> str | None:
@@ -614,7 +623,7 @@ class SetpointCheck:
                                                        self._guess)
         if not mismatch <= self.consistency:
             position, mismatch = kinematics.refine_position(  # a jump: start from the centre
-                [r * v for v in theta], self.anchors, self.envelope_centre(), iterations=8)
+                [r * v for v in theta], self.anchors, self.envelope_centre())
             if not mismatch <= self.consistency:
                 return (f'the four angles fit no carrier position (rope lengths mismatch '
                         f'{mismatch * 1e3:.3g} mm RMS)')

@@ -20,7 +20,7 @@ import dataclasses
 import numpy as np
 
 from ccpr_ros.core.config import Rig
-from ccpr_ros.core.kinematics import rope_directions
+from ccpr_ros.core.kinematics import rope_directions, rope_lengths, winch_angles
 
 
 def projection_matrix(p: np.ndarray, rig: Rig) -> np.ndarray:
@@ -101,3 +101,56 @@ def tension_distribution(p: np.ndarray, rope_force: np.ndarray, rig: Rig,
     margin = float(margins[best])
     return TensionResult(tensions=tensions, feasible=margin >= 0.0, margin=margin,
                          residual=float(np.linalg.norm(w @ tensions - f)))
+
+
+def elastic_winch_angles(p: np.ndarray, rig: Rig, acceleration: np.ndarray | None = None
+                         ) -> np.ndarray:
+    """Winch angles that give the elastic ropes the statics tensions at carrier position(s) p.
+
+    The plain IK (``theta = l / R``) makes each free length equal to the geometric length,
+    i.e. every rope exactly unstretched; an elastic carrier commanded that way sags until the
+    ropes have stretched (millimetres where the ropes are nearly horizontal). With
+    ``T = tension_distribution(p, m (a + g e_z))`` the free lengths ``L = l / (1 + T / EA)``
+    put the stretched ropes exactly at p (as :meth:`ccpr_ros.core.plants.ElasticPlant.reset` does). Used as the
+    elastic model's reference together with the feedforward holding voltage, the carrier rests
+    exactly at p.
+
+    :param p: positions [m], shape ``(..., 3)``.
+    :param acceleration: carrier accelerations for the tensions [m/s^2] (default 0).
+    :returns: winch angles [rad], shape ``(..., 4)``.
+    """
+    p = np.asarray(p, dtype=float)
+    acc = np.zeros_like(p) if acceleration is None else np.broadcast_to(acceleration, p.shape)
+    load = required_rope_force(acc, np.zeros(3), rig).reshape(-1, 3)
+    flat = p.reshape(-1, 3)
+    tensions = np.array([tension_distribution(x, f, rig).tensions
+                         for x, f in zip(flat, load)]).reshape(p.shape[:-1] + (4,))
+    lengths = rope_lengths(p, rig.anchors)
+    return lengths / (1.0 + tensions / rig.rope.axial_stiffness) / rig.winch_radius
+
+
+class RopeStretch:
+    """How much shorter than the carrier's distance the free length of each elastic rope must
+    be to hold it at rest there, as winch angles: ``l / R - L / R`` with
+    ``L = l / (1 + T / EA)`` and T the static tensions of :func:`elastic_winch_angles`.
+
+    For the 500 Hz inverse kinematics: subtracted from ``theta = l / R`` it makes the rigid-rope
+    reference hold an elastic carrier where it is meant to be (the PD alone leaves it up to 30 mm
+    low where the ropes are nearly horizontal, 1.3 mm with this). The tensions change slowly with
+    the position, so they are computed again only when the point has moved ``resolution`` (the
+    statics cost about 0.3 ms; the inertial part of the load is left to the PD).
+    """
+
+    def __init__(self, rig: Rig, resolution: float = 0.005) -> None:
+        self.rig = rig
+        self.resolution = resolution
+        self._at: np.ndarray | None = None
+        self._angles = np.zeros(len(rig.joints))
+
+    def angles(self, p: np.ndarray) -> np.ndarray:
+        """The correction [rad] (4,) at carrier position ``p`` [m]."""
+        if self._at is None or np.max(np.abs(p - self._at)) > self.resolution:
+            self._at = np.array(p, dtype=float)
+            rigid = winch_angles(self._at, self.rig)
+            self._angles = rigid - elastic_winch_angles(self._at, self.rig)
+        return self._angles

@@ -258,6 +258,11 @@ class SimPlantNode(Node):
             self._ticks_done += due - _MAX_CATCH_UP
             due = _MAX_CATCH_UP
         if due >= 1:
+            if time.monotonic() - self._last_step > self._settings.command_timeout / 2.0:
+                # This plant did not run (stopped, starved): the states it sent before could not
+                # be answered in time; the watchdog starts afresh rather than blame the controller.
+                with self._safety.lock:
+                    self._supervisor.plant_resumed()
             self._ticks_done += due
             self._advance(due)
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -71,6 +72,7 @@ _SPEED_WINDOW = 0.05  # [s] over which the carrier's speed is measured (longer t
 _STILL = 0.25  # a carrier slower than this fraction of max_speed has been left behind
 _LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
 _STATE_LEAD = 5  # periods: how far the plan's time may run ahead of the plant's newest state
+_PREFER_POSITION = 0.3  # [s] joint_states locate the carrier only if no carrier_position came
 
 
 class TrajectoryGeneratorNode(Node):
@@ -97,6 +99,7 @@ class TrajectoryGeneratorNode(Node):
         self._moving_check: tuple[int, np.ndarray] | None = None  # [ns], [m]: speed reference
         self._replans = 0
         self._log = ThrottledLog(self.get_logger())
+        self._first_joint_states: float | None = None  # [s] monotonic
         self._plant_state: str | None = None  # the plant supervisor's state; None: not known
         self._plant_message = ''
         self._stalled_since: int | None = None  # [ns] node clock when the stall began
@@ -166,6 +169,11 @@ class TrajectoryGeneratorNode(Node):
             (theta,) = conversions.joint_state_values(msg, self._rig.joints, ('position',),
                                                       'joint_states')
         except conversions.MessageError:
+            return
+        # carrier_position is the plant's own estimate (with elastic ropes the rigid-rope FK of
+        # the winch angles is millimetres off): wait a moment for it before falling back.
+        first = self._first_joint_states = self._first_joint_states or time.monotonic()
+        if time.monotonic() - first < _PREFER_POSITION:
             return
         fk = kinematics.forward_kinematics(theta, self._rig)
         if fk.converged and float(fk.residual) < _FK_TOLERANCE:

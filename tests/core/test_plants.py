@@ -16,9 +16,10 @@ from ccpr_ros.core.config import load_rig
 from ccpr_ros.core.control import feedforward_voltage
 from ccpr_ros.core.disturbance import disturbance_from_rig, Wind
 from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.plants import (elastic_derivative_numpy, elastic_winch_angles, make_plant,
+from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant,
                                   pack_params, paper_derivative_numpy)
 from ccpr_ros.core.simulation import simulate, simulate_batch
+from ccpr_ros.core.statics import elastic_winch_angles
 from ccpr_ros.core.trajectory import TrapezoidalMove
 
 START = np.array([1.8, 0.3, -0.3])

@@ -11,6 +11,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory  # noqa
 from ccpr_ros import conversions  # noqa: E402
 from ccpr_ros.core import kinematics  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.core.statics import RopeStretch  # noqa: E402
 from ccpr_ros.nodes.inverse_kinematics import InverseKinematicsNode  # noqa: E402
 
 
@@ -31,8 +32,12 @@ def test_winch_setpoint_equals_core_ik(ros):
     assert list(msg.joint_names) == list(rig.joints)
     assert msg.header.stamp == stamp
     point = msg.points[0]
-    np.testing.assert_allclose(point.positions, kinematics.winch_angles(p, rig), rtol=0,
-                               atol=1e-12)
+    # the rigid inverse kinematics shortened by the elastic ropes' static stretch (plant.model
+    # elastic): the free lengths that hold the carrier at p (checked against the plant below)
+    stretch = RopeStretch(rig).angles(p)
+    assert 0.005 < stretch.max() < 0.2  # [rad]: 0.25-10 mm of rope
+    np.testing.assert_allclose(point.positions, kinematics.winch_angles(p, rig) - stretch,
+                               rtol=0, atol=1e-12)
     np.testing.assert_allclose(point.velocities, kinematics.winch_rates(p, v, rig), atol=1e-12)
     np.testing.assert_allclose(point.accelerations,
                                kinematics.winch_accelerations(p, v, a, rig), atol=1e-12)
@@ -74,7 +79,42 @@ def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, 
     assert node._dropped == 1 and words in node._last_error, node._last_error
     held = out[1]
     assert held.header.stamp == conversions.time_msg(1.002)  # fresh: pd_controller keeps going
-    np.testing.assert_allclose(held.points[0].positions, kinematics.winch_angles(good, rig),
-                               atol=1e-12)
+    np.testing.assert_allclose(held.points[0].positions, kinematics.winch_angles(good, rig)
+                               - RopeStretch(rig).angles(good), atol=1e-12)
     np.testing.assert_allclose(held.points[0].velocities, 0.0)
     np.testing.assert_allclose(held.points[0].accelerations, 0.0)
+
+
+def test_paper_model_ropes_are_rigid(ros):
+    """With the paper's rigid ropes (plant.model paper) the reference is eq. 1-2 unchanged."""
+    from rclpy.parameter import Parameter
+    rig = load_rig()
+    ros.add(InverseKinematicsNode(context=ros.context, parameter_overrides=[
+        Parameter('plant.model', value='paper')]))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    p = np.array([1.4, 0.5, -0.7])
+    pub.publish(conversions.carrier_setpoint_msg(p, np.zeros(3), np.zeros(3), rig.world_frame,
+                                                 conversions.time_msg(1.0)))
+    assert ros.spin_until(lambda: len(out) == 1)
+    np.testing.assert_allclose(out[0].points[0].positions, kinematics.winch_angles(p, rig),
+                               atol=1e-12)
+
+
+def test_the_stretch_makes_the_elastic_carrier_rest_where_it_is_sent():
+    """Physics: the elastic plant held by the PD on the compensated reference rests within
+    2 mm of the point (on the rigid reference up to 35 mm low where the ropes are flat)."""
+    from ccpr_ros.core.simulation import simulate
+    rig = load_rig()
+    stretch = RopeStretch(rig)
+    for p in (np.array([1.8, 0.3, -0.3]), np.array([1.5, 0.1, -0.12]),
+              np.array([0.4, 1.0, -1.0])):
+        t = np.arange(1501) * rig.control.period
+        errors = []
+        for theta in (kinematics.winch_angles(p, rig),
+                      kinematics.winch_angles(p, rig) - stretch.angles(p)):
+            ref = np.tile(theta, (t.size, 1))
+            sim = simulate(rig, 'elastic', t, ref, np.zeros_like(ref), None, None, p)
+            errors.append(np.linalg.norm(sim.p[-1] - p))
+        assert errors[1] < 2e-3 and errors[1] < errors[0] / 5, (p, errors)

@@ -99,9 +99,13 @@ def test_starts_from_forward_kinematics_of_joint_states(ros):
     states = ros.probe.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
     assert ros.spin_until(lambda: states.get_subscription_count() > 0)
     theta = kinematics.winch_angles(START, rig)
-    states.publish(conversions.joint_state_msg(rig.joints, conversions.time_msg(0), theta,
-                                               np.zeros(4), np.zeros(4)))
-    assert ros.spin_until(lambda: len(setpoints) > 2)
+    def publish():
+        states.publish(conversions.joint_state_msg(rig.joints, conversions.time_msg(0), theta,
+                                                   np.zeros(4), np.zeros(4)))
+        return len(setpoints) > 2
+
+    # with no carrier_position within 0.3 s, the forward kinematics of joint_states locate it
+    assert ros.spin_until(publish, timeout=3.0)
     np.testing.assert_allclose(_reference(setpoints[0])[0], START, atol=1e-9)
 
 

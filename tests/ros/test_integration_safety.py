@@ -1,0 +1,479 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The graph tried as an attacker, a clumsy operator and a loaded machine would try it.
+
+Each test is one way a command, a value or a fault could reach the motors; each asserts the safe
+outcome with numbers: the carrier inside the safety envelope, its speed and rope tensions within
+bounds, nothing non-finite, the cause named. One process per node (so a node can be stopped or
+a rogue added); lockstep, so a loaded host slows the graph down without changing its physics,
+except the stall test, which is about wall-clock time. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
+
+import signal  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+pytest.importorskip('rclpy')
+
+from ccpr_ros.core import kinematics  # noqa: E402
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.core.safety import Envelope  # noqa: E402
+from ccpr_ros.core.statics import required_rope_force, tension_distribution  # noqa: E402
+from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
+                                 write_params_file)
+from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+START = np.array([1.8, 0.3, -0.3])
+END = np.array([1.2, 0.9, -0.9])
+
+
+class Monitor:
+    """What the test sees of the rig: carrier positions, rope tensions and the supervisor's
+    state, each with its graph stamp [s]."""
+
+    def __init__(self, client: GraphClient) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        deep = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+        self.positions: list[tuple[float, np.ndarray]] = []
+        self.tensions: list[tuple[float, np.ndarray]] = []
+        self.states: list[tuple[str, str]] = []
+        node = client.node
+        node.create_subscription(PointStamped, 'carrier_position', self._on_position, deep)
+        node.create_subscription(JointState, 'cable_states', self._on_cables, deep)
+        node.create_subscription(
+            DiagnosticStatus, 'safety_state', self._on_state,
+            QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    @staticmethod
+    def _stamp(msg) -> float:
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_position(self, msg) -> None:
+        self.positions.append((self._stamp(msg), np.array([msg.point.x, msg.point.y,
+                                                           msg.point.z])))
+
+    def _on_cables(self, msg) -> None:
+        self.tensions.append((self._stamp(msg), np.array(msg.effort)))
+
+    def _on_state(self, msg) -> None:
+        values = {kv.key: kv.value for kv in msg.values}
+        self.states.append((values['state'], msg.message))
+
+    @property
+    def state(self) -> str | None:
+        return self.states[-1][0] if self.states else None
+
+    def between(self, samples, start: float, end: float = float('inf')):
+        kept = [(t, x) for t, x in samples if start <= t <= end]
+        return np.array([t for t, _ in kept]), np.array([x for _, x in kept])
+
+
+def speeds(t: np.ndarray, p: np.ndarray, window: float = 0.05) -> np.ndarray:
+    """Carrier speeds [m/s] over ``window`` of stamps."""
+    out, j = [], 0
+    for i in range(len(t)):
+        while t[i] - t[j] > window:
+            j += 1
+        if t[i] - t[j] >= 0.5 * window:
+            out.append(np.linalg.norm(p[i] - p[j]) / (t[i] - t[j]))
+    return np.array(out)
+
+
+def static_tension(p: np.ndarray, rig) -> float:
+    """The largest rope tension of the carrier at rest at ``p`` [N] (the statics' distribution)."""
+    weight = required_rope_force(np.zeros(3), np.zeros(3), rig)
+    return float(tension_distribution(p, weight, rig).tensions.max())
+
+
+def graph_seconds(client: GraphClient, seconds: float, graph, wall_limit: float = 120.0) -> float:
+    """Spin until ``seconds`` of graph time have passed; return the graph time [s]."""
+    start = client.now_ns()
+    client.spin_until(lambda: client.now_ns() - start >= seconds * 1e9, wall_limit,
+                      f'{seconds} s of graph time', check=graph.failed)
+    now = client.now_ns() * 1e-9
+    monitor = client.monitor
+    client.spin_until(lambda: monitor.positions and monitor.positions[-1][0] >= now - 0.01,
+                      wall_limit, 'carrier_position up to now', check=graph.failed)
+    return now
+
+
+def call(client: GraphClient, graph, srv_type, name: str, request):
+    """Call a service of the graph; return the response."""
+    service = client.node.create_client(srv_type, f'/{graph.namespace}/{name}')
+    client.spin_until(service.service_is_ready, 30.0, f'service {name}', check=graph.failed)
+    future = service.call_async(request)
+    client.spin_until(future.done, 30.0, f'answer of {name}', check=graph.failed)
+    client.node.destroy_client(service)
+    return future.result()
+
+
+def reset_faults(client: GraphClient, graph) -> str:
+    from std_srvs.srv import Trigger
+    result = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert result.success, result.message
+    client.spin_until(lambda: client.monitor.state == 'following', 30.0, 'following again',
+                      check=graph.failed)
+    return result.message
+
+
+def go(client: GraphClient, graph, goal, wall_limit: float = 120.0) -> None:
+    rig = load_rig()
+    client.send_goal(goal, rig.world_frame)
+    client.spin_until(lambda: client.status.state == 'reached', wall_limit,
+                      f'arrival at {list(goal)}', check=graph.failed)
+
+
+def start_cruising(client: GraphClient, graph, goal=END) -> float:
+    """Send ``goal`` and wait until the carrier cruises; return the graph time [s]."""
+    rig = load_rig()
+    client.send_goal(goal, rig.world_frame)
+    client.spin_until(lambda: client.status.accepted, 30.0, 'goal accepted', check=graph.failed)
+    return graph_seconds(client, 0.6, graph)
+
+
+def assert_safe(monitor: Monitor, since: float, rig, speed_bound: float) -> dict[str, float]:
+    """Everything after ``since`` inside the envelope, finite, under the speed and tension
+    bounds; returns the figures."""
+    envelope = Envelope(rig)
+    t, p = monitor.between(monitor.positions, since)
+    assert len(t) > 20 and np.all(np.isfinite(p))
+    outside = [envelope.violation(q) for q in p]
+    assert not any(outside), next(o for o in outside if o)
+    v = speeds(t, p)
+    _, tension = monitor.between(monitor.tensions, since)
+    assert len(tension) and np.all(np.isfinite(tension))
+    figures = {'peak speed [m/s]': float(v.max()), 'peak tension [N]': float(tension.max()),
+               'highest z [m]': float(p[:, 2].max())}
+    assert figures['peak speed [m/s]'] <= speed_bound, figures
+    assert figures['peak tension [N]'] <= rig.rope.tension_max, figures
+    return figures
+
+
+@pytest.fixture(scope='module')
+def rig_graph(tmp_path_factory):
+    with lockstep_graph(tmp_path_factory.mktemp('safety'), f'stest{os.getpid()}', START,
+                        bringup=False, client_name='stest') as (graph, client):
+        client.monitor = Monitor(client)
+        client.spin_until(lambda: client.monitor.state == 'following', 30.0, 'following',
+                          check=graph.failed)
+        graph_seconds(client, 1.5, graph)  # the start-up settles (the PD takes the weight)
+        yield graph, client
+
+
+@pytest.fixture
+def rogue(rig_graph):
+    """A node of its own (another context) in the graph's namespace, destroyed afterwards."""
+    import rclpy
+    from rclpy.context import Context
+    graph, _ = rig_graph
+    context = Context()
+    rclpy.init(args=['--ros-args', '--disable-rosout-logs'], context=context)
+    node = rclpy.create_node(f'rogue_{os.getpid()}', namespace=graph.namespace, context=context,
+                             start_parameter_services=False)
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _log(graph, name: str) -> str:
+    return (graph.log_dir / f'{name}.log').read_text(errors='replace')
+
+
+def test_huge_disturbances_are_refused_and_nothing_moves(rig_graph):
+    """1e6 N threw the carrier to x = 243 m; 1e308 N left the plant NaN for good."""
+    from geometry_msgs.msg import WrenchStamped
+    from ccpr_ros import qos
+    graph, client = rig_graph
+    monitor = client.monitor
+    pub = client.node.create_publisher(WrenchStamped, 'disturbance', qos.STATE_PUB)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 30.0, 'disturbance subscriber',
+                      check=graph.failed)
+    before = graph_seconds(client, 0.1, graph)
+    for fx in (1e6, 1e308, 0.0):
+        msg = WrenchStamped()
+        msg.header.frame_id = 'world'
+        msg.wrench.force.x = fx
+        pub.publish(msg)
+        graph_seconds(client, 0.2, graph)
+    client.node.destroy_publisher(pub)
+    t, p = monitor.between(monitor.positions, before)
+    # Applied for a single 2 ms period, 1e6 N would give the 5 kg carrier 400 m/s; what moves
+    # is the start-up still settling (the carrier creeps about 1 mm/s onto the PD's rest).
+    assert np.all(np.isfinite(p)) and np.linalg.norm(p - p[0], axis=1).max() < 3e-3
+    assert _log(graph, 'sim_plant').count('exceeds safety.max_disturbance = 30 N') >= 1
+    assert monitor.state == 'following'
+
+
+def test_a_rogue_motor_commands_publisher_stops_the_rig(rig_graph, rogue):
+    """A second publisher (0 V, +-1e308 V) moved the carrier above the anchors at 9.6 m/s."""
+    from sensor_msgs.msg import JointState
+    from ccpr_ros import conversions, qos
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    go(client, graph, START)
+    cruise_start = start_cruising(client, graph)
+    pub = rogue.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
+    deadline = time.monotonic() + 1.5
+    k = 0
+    while time.monotonic() < deadline:
+        u = (0.0, 1e308, -1e308)[k % 3]
+        pub.publish(conversions.joint_state_msg(rig.joints, rogue.get_clock().now().to_msg(),
+                                                effort=np.full(4, u)))
+        k += 1
+        client.spin_for(0.01)
+    client.spin_until(lambda: monitor.state in ('stopping', 'holding'), 30.0, 'the stop',
+                      check=graph.failed)
+    reason = monitor.states[-1][1]
+    assert 'command source' in reason and rogue.get_name() in reason, reason
+    client.spin_until(lambda: client.status.state == 'aborted', 30.0, 'the goal aborted',
+                      check=graph.failed)
+    graph_seconds(client, 0.8, graph)
+    figures = assert_safe(monitor, cruise_start, rig, 1.1 * rig.trajectory.max_speed)
+    print(f'rogue motor_commands: {figures}')
+    from std_srvs.srv import Trigger
+    refused = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    assert not refused.success and rogue.get_name() in refused.message
+    rogue.destroy_publisher(pub)
+    deadline = time.monotonic() + 20.0
+    while True:
+        result = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+        if result.success or time.monotonic() > deadline:
+            break
+        client.spin_for(0.5)
+    assert result.success, result.message
+    client.spin_until(lambda: monitor.state == 'following', 30.0, 'following again',
+                      check=graph.failed)
+
+
+def test_rogue_joint_states_do_not_steer_the_controller(rig_graph, rogue):
+    """Plausible but rogue joint_states (+2 rad) lifted the carrier to z = +0.31 m."""
+    from sensor_msgs.msg import JointState
+    from ccpr_ros import conversions, qos
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    before = graph_seconds(client, 0.1, graph)
+    theta = kinematics.winch_angles(monitor.positions[-1][1], rig) + [2.0, 0.0, 0.0, 0.0]
+    pub = rogue.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline:
+        pub.publish(conversions.joint_state_msg(rig.joints, rogue.get_clock().now().to_msg(),
+                                                theta, np.zeros(4), np.zeros(4)))
+        client.spin_for(0.01)
+    graph_seconds(client, 0.3, graph)
+    rogue.destroy_publisher(pub)
+    t, p = monitor.between(monitor.positions, before)
+    assert np.linalg.norm(p - p[0], axis=1).max() < 2e-3
+    assert 'implausible joint_states' in _log(graph, 'pd_controller') \
+        or 'jumped' in _log(graph, 'pd_controller')
+    assert monitor.state == 'following'
+
+
+def test_rogue_setpoints_outside_the_workspace_are_refused(rig_graph, rogue):
+    """Rogue winch_setpoint / carrier_setpoint outside the workspace were tracked (963 N)."""
+    from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+    from ccpr_ros import conversions, qos
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    before = graph_seconds(client, 0.1, graph)
+    carrier = rogue.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
+                                     qos.COMMAND_PUB)
+    winch = rogue.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
+    above = np.array([1.5, 0.6, 0.14])
+    shallow = kinematics.winch_angles(np.array([1.5, 0.6, -0.005]), rig)
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline:
+        stamp = client.node.get_clock().now().to_msg()
+        carrier.publish(conversions.carrier_setpoint_msg(above, np.zeros(3), np.zeros(3),
+                                                         rig.world_frame, stamp))
+        winch.publish(conversions.winch_setpoint_msg(rig.joints, shallow, np.zeros(4),
+                                                     np.zeros(4), stamp))
+        client.spin_for(0.01)
+    graph_seconds(client, 0.3, graph)
+    rogue.destroy_publisher(carrier)
+    rogue.destroy_publisher(winch)
+    t, p = monitor.between(monitor.positions, before)
+    assert np.linalg.norm(p - p[0], axis=1).max() < 2e-3
+    _, tension = monitor.between(monitor.tensions, before)
+    assert tension.max() <= 1.5 * static_tension(p[0], rig)
+    assert 'refused carrier_setpoint' in _log(graph, 'inverse_kinematics')
+    assert 'outside the envelope' in _log(graph, 'pd_controller')
+
+
+def test_disable_then_enable_mid_move_is_bumpless(rig_graph):
+    """~/enable false 2 s then true: the carrier sank 84 mm, then jerked back (625 N, 1.3 m/s)."""
+    from std_srvs.srv import SetBool
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    go(client, graph, START)
+    cruising = start_cruising(client, graph)
+    t, p = monitor.between(monitor.positions, cruising - 0.1)
+    cruise = float(np.median(speeds(t, p)))
+    result = call(client, graph, SetBool, 'sim_plant/enable', SetBool.Request(data=False))
+    assert result.success
+    client.spin_until(lambda: client.status.state == 'aborted', 30.0, 'the goal aborted',
+                      check=graph.failed)
+    graph_seconds(client, 2.0, graph)
+    t, p = monitor.between(monitor.positions, client.now_ns() * 1e-9 - 1.0)
+    held = p[-1]
+    sink = np.linalg.norm(p - p[0], axis=1).max()
+    assert sink < 2e-3, f'the brakes let it move {sink * 1e3:.1f} mm'
+    result = call(client, graph, SetBool, 'sim_plant/enable', SetBool.Request(data=True))
+    assert result.success
+    enabled = client.now_ns() * 1e-9
+    graph_seconds(client, 1.0, graph)
+    t, p = monitor.between(monitor.positions, enabled)
+    moved = np.linalg.norm(p - held, axis=1).max()
+    v = speeds(t, p)
+    static = static_tension(held, rig)
+    figures = assert_safe(monitor, cruising, rig, max(cruise, rig.trajectory.max_speed) * 1.1)
+    print(f'disable/enable: cruise {cruise:.3f} m/s, after enable moved {moved * 1e3:.2f} mm at '
+          f'{v.max() * 1e3:.1f} mm/s; {figures}, static {static:.1f} N')
+    assert moved < 5e-3 and v.max() < 0.1 * rig.trajectory.max_speed
+    assert figures['peak tension [N]'] <= 1.5 * static
+    go(client, graph, END)
+
+
+def test_live_parameters_outside_their_bounds_are_refused(rig_graph):
+    """kp = 1e308, max_speed = 100, max_acceleration = 1e4, use_sim_time = true were taken."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    graph, client = rig_graph
+
+    def value(x):
+        if isinstance(x, bool):
+            return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=x)
+        if isinstance(x, list):
+            return ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                                  double_array_value=x)
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=x)
+
+    cases = [('pd_controller', 'control.kp', [1e308] * 4, 'control.kp'),
+             ('pd_controller', 'control.kp', [13500.0] * 4, 'unstable'),
+             ('pd_controller', 'control.kd', [70.0] * 4, 'unstable'),
+             ('trajectory_generator', 'trajectory.max_speed', 100.0, 'limits.max_speed'),
+             ('trajectory_generator', 'trajectory.max_acceleration', 1e4,
+              'limits.max_acceleration'),
+             ('trajectory_generator', 'use_sim_time', True, 'read-only')]
+    for node, name, new, words in cases:
+        request = SetParameters.Request(parameters=[Parameter(name=name, value=value(new))])
+        result = call(client, graph, SetParameters, f'{node}/set_parameters', request).results[0]
+        assert not result.successful, (node, name)
+        assert words in result.reason or 'out of range' in result.reason, (name, result.reason)
+
+
+def test_a_flood_of_bad_goals_is_logged_a_line_a_second(rig_graph):
+    """A 10 kHz flood of bad goals wrote one line per goal and starved the reference loop."""
+    from geometry_msgs.msg import PointStamped
+    graph, client = rig_graph
+    log = graph.log_dir / 'trajectory_generator.log'
+    before = log.read_text().count('goal rejected')
+    start = client.now_ns()
+    msg = PointStamped()
+    msg.header.frame_id = 'world'
+    msg.point.x, msg.point.y, msg.point.z = 5.0, 0.6, -0.6
+    sent, deadline = 0, time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        client.goal_pub.publish(msg)
+        sent += 1
+        if sent % 100 == 0:
+            client.executor.spin_once(timeout_sec=0.0)
+    client.spin_for(1.0)
+    lines = log.read_text().count('goal rejected') - before
+    print(f'flood: {sent} bad goals in 1 s, {lines} log lines')
+    assert sent > 2000 and lines <= 4
+    assert client.now_ns() > start  # the graph went on
+    go(client, graph, START)  # and takes a good goal
+
+
+@pytest.fixture(scope='module')
+def real_time_graph(tmp_path_factory):
+    """The elastic sim graph on the wall clock, one process per node. The watchdog gets 0.3 s
+    (the shipped 0.1 s is meant for a real-time host: on this loaded 2-core VM a whole graph of
+    Python processes has scheduling gaps of that order)."""
+    folder = tmp_path_factory.mktemp('stall')
+    namespace = f'rtest{os.getpid()}'
+    params = write_params_file(folder / 'params.yaml', {},
+                               {'sim_plant': {'initial_position': START, 'command_timeout': 0.3,
+                                              'realtime_priority': 0},
+                                'pd_controller': {'realtime_priority': 0}})
+    graph = Graph(namespace, params, 'elastic', ros_environment(), folder / 'logs',
+                  bringup=False)
+    client = None
+    try:
+        graph.start()
+        client = GraphClient(namespace, name='rtest')
+        client.monitor = Monitor(client)
+        client.watch_commands()
+        client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
+        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
+                          'carrier_goal subscriber', check=graph.failed)
+        yield graph, client
+    except Exception:
+        print(graph.log_tail())
+        raise
+    finally:
+        if client is not None:
+            client.close()
+        graph.stop()
+
+
+def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
+    """sim_plant SIGSTOPped 2 s in real time: the reference ran 0.7 m ahead and the carrier
+    chased it at 1.38 m/s on slack ropes."""
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    rig = load_rig()
+    graph, client = real_time_graph
+    monitor = client.monitor
+    references: list[tuple[float, np.ndarray]] = []
+
+    def on_setpoint(msg) -> None:
+        p = msg.points[0].transforms[0].translation
+        references.append((time.monotonic(), np.array([p.x, p.y, p.z])))
+
+    client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', on_setpoint,
+                                    QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
+    client.send_goal(END, rig.world_frame)
+    client.spin_until(lambda: client.status.accepted, 30.0, 'goal accepted', check=graph.failed)
+    client.spin_until(lambda: np.linalg.norm(client.position - START) > 0.15, 30.0,
+                      'the move under way', check=graph.failed)
+    plant = graph.processes['sim_plant']
+    os.killpg(plant.pid, signal.SIGSTOP)
+    stopped = time.monotonic()
+    client.spin_for(2.0)
+    carrier = client.position.copy()
+    reference = references[-1][1]
+    os.killpg(plant.pid, signal.SIGCONT)
+    resumed_graph = client.now_ns() * 1e-9
+    # While the plant stood still, the plan waited for it (never more than 5 periods ahead).
+    ahead = float(np.linalg.norm(reference - carrier))
+    assert ahead <= 0.03, f'the reference ran {ahead * 1e3:.0f} mm ahead of the stopped plant'
+    client.spin_until(lambda: client.status.state == 'reached', 60.0, 'arrival',
+                      check=graph.failed)
+    client.spin_for(0.5)
+    figures = assert_safe(monitor, resumed_graph, rig, 1.1 * rig.trajectory.max_speed)
+    t, p = monitor.between(monitor.positions, resumed_graph)
+    static = max(static_tension(q, rig) for q in p[::50])
+    print(f'stall: the reference was {ahead * 1e3:.1f} mm ahead after {time.monotonic() - stopped:.1f} s; '
+          f'after the resume {figures}, static up to {static:.1f} N')
+    assert figures['peak tension [N]'] <= 1.5 * static
+    assert monitor.state == 'following'
