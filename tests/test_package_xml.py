@@ -26,9 +26,9 @@ THIRD_PARTY = {
     'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
     'numba': 'python3-numba', 'tqdm': 'python3-tqdm', 'can': 'python3-can',
     'canopen': 'canopen-pip', 'mcap': 'mcap-ros2-support', 'mcap_ros2': 'mcap-ros2-support',
-    'ruckig': None, 'foxglove': None,
+    'ruckig': None, 'foxglove': None, 'lz4': None,
 }
-PYPI_NAME = {'ruckig': 'ruckig', 'foxglove': 'foxglove-sdk'}
+PYPI_NAME = {'ruckig': 'ruckig', 'foxglove': 'foxglove-sdk', 'lz4': 'lz4'}
 
 
 def declared(tags=DEPEND_TAGS) -> dict[str, str]:

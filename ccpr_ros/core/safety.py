@@ -548,6 +548,9 @@ def state_problem(theta, theta_dot, position, velocity, rig: Rig) -> str | None:
     return None
 
 
+FUTURE_SLACK_NS = 100_000_000  # [ns] clocks of two processes on one host, and /clock delivery
+
+
 class StateJumpCheck:
     """``joint_states`` plausibility for the controller: a winch cannot turn faster than its
     motor can drive it.
@@ -568,9 +571,18 @@ class StateJumpCheck:
         self._stamp: int | None = None
         self._theta: list[float] | None = None
 
-    def rejection(self, stamp_ns: int, theta, theta_dot) -> str | None:
+    def rejection(self, stamp_ns: int, theta, theta_dot, now_ns: int | None = None
+                  ) -> str | None:
         """Why this sample cannot be the winches' state, or ``None`` (then it is the new
-        reference for the next sample)."""
+        reference for the next sample).
+
+        :param now_ns: the receiver's clock: a sample stamped later than it (by more than
+            ``FUTURE_SLACK``) is refused, else a rogue stamped in the future would become the
+            reference that every real sample then fails.
+        """
+        if now_ns is not None and stamp_ns > now_ns + FUTURE_SLACK_NS:
+            return (f'stamped {(stamp_ns - now_ns) * 1e-9:.3f} s in the future of this '
+                    f'node\'s clock')
         limit = self.max_rate
         for i, rate in enumerate(theta_dot):
             if not abs(rate) <= limit:

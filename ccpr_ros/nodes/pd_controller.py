@@ -163,7 +163,8 @@ class PdControllerNode(Node):
             self._drop('joint_states', exc)
             return
         stamp = conversions.nanoseconds(msg.header.stamp)
-        reason = self._jumps.rejection(stamp, theta, theta_dot)
+        clock = self.get_clock().now().nanoseconds  # 0 on sim time before the first /clock
+        reason = self._jumps.rejection(stamp, theta, theta_dot, clock or None)
         if reason is not None:
             self._drop('joint_states', f'refused (not answered): {reason}',
                        cause='implausible joint_states')

@@ -147,11 +147,17 @@ def _stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
+def node_name(port: int) -> str:
+    """The node name of the server on ``port``."""
+    return f'ccpr_foxglove_{port}'
+
+
 class LiveViewNode(Node):
     """The live-view node and its Foxglove WebSocket server (see the module docstring)."""
 
     def __init__(self, host: str = '127.0.0.1', port: int = 8765, **kwargs: Any) -> None:
-        super().__init__('ccpr_foxglove', **kwargs)
+        # one server per port: two may watch the same graph (different ports, different names)
+        super().__init__(node_name(port), **kwargs)
         ns = self.get_namespace().rstrip('/')
         self._prefix = ns + '/'
         self._channels: dict[str, foxglove.Channel] = {}  # ROS topic -> channel
@@ -346,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.write_layout.write_text(layout_json(args.namespace))
         print(f'wrote {args.write_layout}')
         return 0
-    return run('ccpr_foxglove', lambda: LiveViewNode(args.host, args.port,
+    return run(node_name(args.port), lambda: LiveViewNode(args.host, args.port,
                                                      namespace=args.namespace), argv)
 
 

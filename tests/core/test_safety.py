@@ -129,6 +129,9 @@ def test_state_jump_check(rig):
     assert 'jumped' in check.rejection(4_000_000, theta + [2.0, 0.0, 0.0, 0.0], np.zeros(4))
     assert 'speed' in check.rejection(4_000_000, theta, [0.0, 100.0, 0.0, 0.0])
     assert 'before' in check.rejection(1_000_000, theta, np.zeros(4))
+    # a rogue stamped in the future of the receiver's clock cannot become the reference
+    assert 'future' in check.rejection(10**12, theta, np.zeros(4), now_ns=5_000_000)
+    assert check.rejection(6_000_000, theta, np.zeros(4), now_ns=5_000_000) is None
     # after a long gap (a restarted plant) a large change is possible again
     assert check.rejection(2_000_000_000, theta + 2.0, np.zeros(4)) is None
 

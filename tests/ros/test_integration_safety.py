@@ -135,7 +135,8 @@ def go(client: GraphClient, graph, goal, wall_limit: float = 120.0) -> None:
     rig = load_rig()
     client.send_goal(goal, rig.world_frame)
     client.spin_until(lambda: client.status.state == 'reached', wall_limit,
-                      f'arrival at {list(goal)}', check=graph.failed)
+                      f'arrival at {list(goal)}', check=lambda: graph.failed() or (
+                          client.status.rejection()))
 
 
 def start_cruising(client: GraphClient, graph, goal=END) -> float:
