@@ -37,6 +37,7 @@ _ROS_TYPES = {
     'bool': Parameter.Type.BOOL,
     'str': Parameter.Type.STRING,
     'float_list': Parameter.Type.DOUBLE_ARRAY,
+    'int_list': Parameter.Type.INTEGER_ARRAY,
     'str_list': Parameter.Type.STRING_ARRAY,
 }
 _HUGE = sys.float_info.max  # open side of a one-sided range (the message type needs two ends)
@@ -142,6 +143,16 @@ def _override(node: Node, name: str) -> Any:
     """The value a parameter file or override tried to give ``name`` (for error messages)."""
     overrides = getattr(node, '_parameter_overrides', {})
     return python_value(overrides[name].value) if name in overrides else None
+
+
+def declare_table(node: Node, specs: Iterable[ParamSpec], defaults: Mapping[str, Any],
+                  where: str) -> dict[str, Any]:
+    """Declare the parameters of a spec table (e.g. the CAN bus's) with defaults from ``where``;
+    return the values the node ended up with (checked by the table's owner).
+
+    :raises ConfigError: naming the bad key.
+    """
+    return _declare(node, specs, defaults, where)
 
 
 def declare_rig(node: Node) -> Rig:

@@ -37,9 +37,9 @@ class ParamSpec:
     """How one flat parameter key is typed, described and bounded."""
 
     key: str
-    kind: str  # 'float', 'int', 'bool', 'str', 'float_list', 'str_list'
+    kind: str  # 'float', 'int', 'bool', 'str', 'float_list', 'int_list', 'str_list'
     description: str
-    low: float | None = None  # inclusive bounds for floats and every element of float lists
+    low: float | None = None  # inclusive bounds for numbers and every element of number lists
     high: float | None = None
     length: int | None = None  # required length of a list
     positive: bool = False  # strictly > 0
@@ -343,6 +343,16 @@ def _check_float(spec: ParamSpec, key: str, value: Any) -> float:
     return value
 
 
+def _check_int(spec: ParamSpec, key: str, value: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f'{key} must be an integer, got {value!r}')
+    if spec.low is not None and value < spec.low:
+        raise ConfigError(f'{key} must be >= {spec.low:g}, got {value}')
+    if spec.high is not None and value > spec.high:
+        raise ConfigError(f'{key} must be <= {spec.high:g}, got {value}')
+    return int(value)
+
+
 def check_value(key: str, value: Any) -> Any:
     """Validate one flat parameter against :data:`PARAMETERS`; return it in its canonical type.
 
@@ -366,13 +376,7 @@ def check_spec_value(spec: ParamSpec, value: Any) -> Any:
     if spec.kind == 'float':
         return _check_float(spec, key, value)
     if spec.kind == 'int':
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-            raise ConfigError(f'{key} must be an integer, got {value!r}')
-        if spec.low is not None and value < spec.low:
-            raise ConfigError(f'{key} must be >= {spec.low:g}, got {value}')
-        if spec.high is not None and value > spec.high:
-            raise ConfigError(f'{key} must be <= {spec.high:g}, got {value}')
-        return int(value)
+        return _check_int(spec, key, value)
     if spec.kind == 'bool':
         if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(f'{key} must be true or false, got {value!r}')
@@ -393,6 +397,12 @@ def check_spec_value(spec: ParamSpec, value: Any) -> Any:
             raise ConfigError(f'{key} must have {spec.length} elements, got {len(value)}')
         elem = dataclasses.replace(spec, kind='float')
         return np.array([_check_float(elem, f'{key}[{i}]', v) for i, v in enumerate(value)])
+    if spec.kind == 'int_list':
+        if not isinstance(value, (list, tuple, np.ndarray)):
+            raise ConfigError(f'{key} must be a list of integers, got {value!r}')
+        if spec.length is not None and len(value) != spec.length:
+            raise ConfigError(f'{key} must have {spec.length} elements, got {len(value)}')
+        return tuple(_check_int(spec, f'{key}[{i}]', v) for i, v in enumerate(value))
     if spec.kind == 'str_list':
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f'{key} must be a list of strings, got {value!r}')

@@ -80,9 +80,12 @@ class Trip:
     detail: str
     time: float
     controlled: bool  # a controlled stop (True) or brakes / quick stop (False)
+    source: str = ''  # which part found it where there are several (a drive), else ''
 
     def describe(self) -> str:
         """One line for logs and diagnostics."""
+        if self.source:
+            return f'{self.cause}: {self.source}: {self.detail}'
         return f'{self.cause}: {self.detail}'
 
 
@@ -363,15 +366,16 @@ class SafetySupervisor:
     # -- trips, reset, enable --------------------------------------------------------------
 
     def trip(self, cause: str, detail: str, t: float | None = None,
-             controlled: bool = True) -> bool:
-        """Latch a trip and start the stop. Returns whether it is new (not already latched)."""
+             controlled: bool = True, source: str = '') -> bool:
+        """Latch a trip and start the stop. Returns whether it is new (not already latched for
+        this cause and source)."""
         t = self._t if t is None else t
         for trip in self.trips:
-            if trip.cause == cause:
+            if trip.cause == cause and trip.source == source:
                 if not controlled and self.state is not State.FAULTED:
                     self.state = State.FAULTED  # a later, worse fault overrides the stop
                 return False
-        self.trips.append(Trip(cause, detail, t, controlled))
+        self.trips.append(Trip(cause, detail, t, controlled, source))
         if not controlled or self.state is State.FAULTED:
             self.state = State.FAULTED
             self._stop = None
@@ -452,12 +456,20 @@ class SafetySupervisor:
                theta_dot: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
         """The voltages to apply this tick [V] (4,).
 
-        :param command: the controller's latest valid command.
+        :param command: the controller's latest valid command; None = none since the rig was
+            enabled (drives: hold where the carrier was, and blend in from the first command).
         :param hold: what the plant holds with before the first command (its equilibrium
             voltage); None = the supervisor's own hold at the current position.
         """
         state = self.state
         if state is State.FOLLOWING:
+            if command is None:
+                if self._hold_ref is None:
+                    self._hold_ref = kinematics.winch_reference(self._last_p, np.zeros(3),
+                                                                np.zeros(3), self.rig)
+                self._ramp_start = t
+                return self.controller.command(self._hold_ref[0], self._hold_ref[1], theta,
+                                               theta_dot)[0]
             if self._ramp_start is None:
                 return command
             alpha = (t - self._ramp_start) / self.ramp if self.ramp > 0.0 else 1.0

@@ -2,8 +2,9 @@
 """Fixtures for the CAN tests: the real canopen stack on a python-can virtual bus.
 
 Every test gets its own virtual channel, its own homing file and a stepped clock, and steps the
-master and the emulated drives in turn (no thread in the loop), so timing is deterministic:
-``CanBench.run`` advances the clock by one control period per cycle.
+master and the emulated drives in turn (no thread anywhere), so timing is deterministic:
+``CanBench.run`` advances the clock by one control period per cycle, and each step of boot by
+1 ms.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ class SteppedClock:
 class CanBench:
     """A master and emulated drives on one private virtual channel."""
 
-    def __init__(self, tmp_path, overrides=None, emulated_ids=None, profile=None) -> None:
+    def __init__(self, tmp_path, overrides=None, emulated_ids=None, profile=None,
+                 options=None) -> None:
         self.rig = load_rig()
         self.channel = f'ccpr_test_{os.getpid()}_{next(_channels)}'
         base = {'can.interface': 'virtual', 'can.channel': self.channel,
@@ -54,7 +56,7 @@ class CanBench:
         self.period = self.rig.control.period
         self._buses: list[can.BusABC] = []
         self.emulator = EmulatedRig(self.rig, self.settings, self.profile, self.new_bus(),
-                                    node_ids=emulated_ids, clock=self.clock)
+                                    node_ids=emulated_ids, clock=self.clock, options=options)
         self.master = self.new_master()
         self.command: Callable[[], np.ndarray] | None = self.hold
 
@@ -63,18 +65,21 @@ class CanBench:
         self._buses.append(bus)
         return bus
 
-    def new_master(self) -> CanMaster:
-        return CanMaster(self.rig, self.settings, self.profile, bus=self.new_bus(),
-                         clock=self.clock, after_sync=lambda: self.emulator.service())
+    def new_master(self, settings=None) -> CanMaster:
+        master = CanMaster(self.rig, settings or self.settings, self.profile,
+                           bus=self.new_bus(), clock=self.clock, boot_clock=self.clock)
+        master.after_sync = lambda: self._service(master)
+        return master
+
+    def _service(self, master: CanMaster) -> None:
+        if master.booting or not master.booted:
+            self.clock.t += 0.001  # boot, park and shutdown step the clock by 1 ms
+        self.emulator.service()
 
     def boot(self, master: CanMaster | None = None) -> CanMaster:
-        """Boot with the emulator serving SDO from its thread, then step synchronously."""
+        """Boot, the emulator served in every step."""
         master = master or self.master
-        self.emulator.start()
-        try:
-            master.boot()
-        finally:
-            self.emulator.stop()
+        master.boot()
         return master
 
     def hold(self) -> np.ndarray:

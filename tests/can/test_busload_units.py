@@ -19,7 +19,7 @@ from ccpr_ros.core.errors import ConfigError
 
 
 def test_frame_lengths_match_davis_et_al():
-    # 8-byte frame 111 bits nominal, 135 worst case; SYNC 47 / 55 (performance.md section 3)
+    # 8-byte frame 111 bits nominal, 135 worst case; SYNC 47 / 55
     assert (frame_bits(8, False), frame_bits(8, True)) == (111, 135)
     assert (frame_bits(0, False), frame_bits(0, True)) == (47, 55)
     with pytest.raises(ConfigError, match='0..8'):
@@ -29,7 +29,7 @@ def test_frame_lengths_match_davis_et_al():
 @pytest.mark.parametrize('mode', list(Mode))
 def test_shipped_layout_is_below_half_the_bus_at_500_hz(mode):
     profile = load_profile()
-    load = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size, profile.tpdo[mode].size)
+    load = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size, profile.tpdo[mode][0].size)
     assert load.frames_per_cycle == 9
     assert load.worst_case <= 0.5
     # 975 worst-case bits per 2 ms cycle for both the 4+8 and the 6+6 byte layouts
@@ -37,7 +37,7 @@ def test_shipped_layout_is_below_half_the_bus_at_500_hz(mode):
     assert load.worst_case == pytest.approx(0.4875)
     # with the shipped heartbeats (driver and 4 drives at 20 Hz, 65-bit frames): 49.4 %
     with_hb = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size,
-                              profile.tpdo[mode].size, heartbeats_per_s=100.0)
+                              profile.tpdo[mode][0].size, heartbeats_per_s=100.0)
     assert with_hb.worst_case == pytest.approx(0.4875 + 100 * 65 / 1e6)
     assert with_hb.worst_case <= 0.5
 

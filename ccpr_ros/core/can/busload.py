@@ -31,7 +31,7 @@ def frame_bits(data_bytes: int, worst_case: bool = True) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class BusLoad:
-    """Bus load of one SYNC cycle: 1 SYNC plus one RPDO and one TPDO per drive.
+    """Bus load of one SYNC cycle: 1 SYNC plus one RPDO and the TPDOs of every drive.
 
     :ivar nominal: fraction of the bus time without stuff bits.
     :ivar worst_case: fraction with the most stuff bits (the figure the limit applies to).
@@ -44,7 +44,7 @@ class BusLoad:
     bitrate: int
     drives: int
     rpdo_bytes: int
-    tpdo_bytes: int
+    tpdo_bytes: tuple[int, ...]
     frames_per_cycle: int
     bits_nominal: int
     bits_worst_case: int
@@ -58,30 +58,34 @@ class BusLoad:
                 f'({100 * self.nominal:.1f} % nominal) at {self.rate_hz:g} Hz, '
                 f'{self.bitrate / 1e6:g} Mbit/s: {self.frames_per_cycle} frames per cycle '
                 f'(SYNC + {self.drives} x {self.rpdo_bytes}-byte RPDO '
-                f'+ {self.drives} x {self.tpdo_bytes}-byte TPDO), '
+                + ''.join(f' + {self.drives} x {b}-byte TPDO' for b in self.tpdo_bytes)
+                + '), '
                 f'{self.bits_worst_case} bits per {1e3 / self.rate_hz:g} ms cycle'
                 + (f', plus {self.heartbeats_per_s:g} heartbeats/s'
                    if self.heartbeats_per_s else ''))
 
 
 def cyclic_bus_load(rate_hz: float, bitrate: int, drives: int, rpdo_bytes: int,
-                    tpdo_bytes: int, heartbeats_per_s: float = 0.0) -> BusLoad:
+                    tpdo_bytes: int | tuple[int, ...], heartbeats_per_s: float = 0.0) -> BusLoad:
     """Bus load of the SYNC cycle at ``rate_hz`` on a ``bitrate`` bus, plus heartbeats.
+
+    :param tpdo_bytes: payload of each drive's TPDO, or of each of its TPDOs.
 
     :raises ConfigError: for a non-positive rate or bitrate or a bad payload size.
     """
     if rate_hz <= 0 or bitrate <= 0 or drives < 0:
         raise ConfigError(f'bus load needs rate_hz > 0, bitrate > 0 and drives >= 0, got '
                           f'{rate_hz}, {bitrate}, {drives}')
+    tpdos = (tpdo_bytes,) if isinstance(tpdo_bytes, int) else tuple(tpdo_bytes)
     nominal = frame_bits(0, False) + drives * (frame_bits(rpdo_bytes, False)
-                                               + frame_bits(tpdo_bytes, False))
+                                               + sum(frame_bits(b, False) for b in tpdos))
     worst = frame_bits(0, True) + drives * (frame_bits(rpdo_bytes, True)
-                                            + frame_bits(tpdo_bytes, True))
+                                            + sum(frame_bits(b, True) for b in tpdos))
     hb_nominal = heartbeats_per_s * frame_bits(1, False)
     hb_worst = heartbeats_per_s * frame_bits(1, True)
     return BusLoad(rate_hz=float(rate_hz), bitrate=int(bitrate), drives=drives,
-                   rpdo_bytes=rpdo_bytes, tpdo_bytes=tpdo_bytes,
-                   frames_per_cycle=1 + 2 * drives, bits_nominal=nominal,
+                   rpdo_bytes=rpdo_bytes, tpdo_bytes=tpdos,
+                   frames_per_cycle=1 + drives * (1 + len(tpdos)), bits_nominal=nominal,
                    bits_worst_case=worst, nominal=(nominal * rate_hz + hb_nominal) / bitrate,
                    worst_case=(worst * rate_hz + hb_worst) / bitrate,
                    heartbeats_per_s=float(heartbeats_per_s))

@@ -1,117 +1,82 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""CANopen master for the four winch drives: boot, PDO set-up, SYNC cycle, CiA 402, safety.
+"""CANopen master for the four winch drives: boot, the SYNC cycle, CiA 402, the supervisor.
 
-Built on ``canopen.Network`` and ``canopen.RemoteNode`` (NMT, SDO client, PDO mapping by SDO),
-with what python canopen lacks added here:
+The parts, along CANopen's own seams:
 
-* boot that waits for every drive's boot-up with a deadline and names the missing node;
-* heartbeats both ways: the master produces one that every drive consumes (0x1016), so a drive
-  stops itself when the computer or the bus dies, and the master times out each drive's;
-* a CiA 402 state machine advanced one transition per cycle (:mod:`.cia402`), never blocking;
-* a safety layer: command watchdog, lost heartbeat, EMCY, statusword fault, bus error,
-  winch angle and speed limits from the workspace. Any of them quick-stops ALL drives (a cable
-  robot cannot run on three ropes) and latches until :meth:`CanMaster.reset_faults`.
+* :mod:`.configure` and :mod:`.sdo`: boot and configuration of each drive by SDO (checks, mode
+  confirmed on 0x6061, PDOs read first and written where they differ, heartbeats both ways,
+  the drive-side fail-safe 0x6007/0x1029), as non-blocking plans with retries;
+* :mod:`.frames`: decoding of what the drives send (TPDO, EMCY, heartbeat, SDO answers, bus
+  error frames) and its classification (a warning is reported, a fault stops);
+* :mod:`ccpr_ros.core.safety`: the one safety supervisor every plant runs on;
+* this module: the cycle and the drives' CiA 402 state machines, enable, reset and homing.
 
-Threads: boot runs with canopen's notifier thread (SDO needs it); afterwards the master reads
-the bus itself in :meth:`CanMaster.cycle`, which the node's timer calls once per control period.
-One cycle: read every waiting frame, check, advance the state machines, send one RPDO per drive,
-then SYNC (drives latch the RPDO on it and answer with one TPDO each).
+One cycle (:meth:`CanMaster.cycle`, once per control period, never blocking): read every
+waiting frame, advance SDO jobs, check the drives (heartbeat, statusword, lost TPDOs, NMT,
+remote bit) and, through the supervisor, the carrier (forward kinematics of the measured winch
+angles, its velocity ``J+ theta_dot``, the rope tensions estimated from the drum torque), then
+send one RPDO per drive and SYNC (drives latch the RPDO on it and answer with their TPDOs).
+
+What a trip does: the supervisor latches every trip in one list (drive faults too), cleared by
+:meth:`CanMaster.reset_faults`. A **controlled** trip (envelope, speed, tension, slack, command
+watchdog, command source) keeps the drives in Operation Enabled and sends the supervisor's stop:
+in cst its PD voltages through the motor model as torque, in csp/csv its braking reference as
+set-points, then it holds. A trip **without a usable state** (drive fault, lost heartbeat, bus
+error, lost TPDOs, NMT change, reboot, implausible feedback) quick-stops all four drives per
+CiA 402 (a cable robot cannot run on three ropes).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import logging
 from pathlib import Path
-import struct
 import time
 from typing import Callable
 
 import can
-import canopen
-from canopen.emcy import EmcyError
 import numpy as np
 
-from ccpr_ros.core import kinematics
+from ccpr_ros.core import kinematics, safety
 from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.can import cia402
 from ccpr_ros.core.can.busload import BusLoad, cyclic_bus_load
 from ccpr_ros.core.can.cia402 import Goal, Mode, State
-from ccpr_ros.core.can.profile import (DriveProfile, load_profile, PDO_NOT_VALID, RPDO_COM,
-                                       RPDO_MAP, SYNCHRONOUS, TARGET_OF_MODE, TPDO_COM,
-                                       TPDO_MAP, N_PDO)
-from ccpr_ros.core.can.safety import home_offsets, load_home, save_home, winch_limits
+from ccpr_ros.core.can.configure import configure_drive, DriveConfig
+from ccpr_ros.core.can.frames import (DriveStatus, FrameDecoder, NMT_OPERATIONAL, RPDO_BASES,
+                                      SYNC_ID)
+from ccpr_ros.core.can.homing import home_offsets, load_home, save_home
+from ccpr_ros.core.can.profile import DriveProfile, load_profile, TARGET_OF_MODE
+from ccpr_ros.core.can.ramp import SetpointRamp
+from ccpr_ros.core.can.sdo import read, SdoJob, write
 from ccpr_ros.core.can.settings import CanSettings
 from ccpr_ros.core.can.units import DeviceUnits
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.errors import (CcprError, ConfigError, DriveError, DriveFaultError,
                                   DriveTimeoutError)
+from ccpr_ros.core.safety import SafetySupervisor
 
 logger = logging.getLogger(__name__)
 
-SYNC_ID = 0x080
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 FAULT_RESET_CYCLES = 50  # cycles to keep trying a fault reset before giving up
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
-# SocketCAN error classes (linux/can/error.h): these stop the rig; warnings are only counted
-CAN_ERR_TX_TIMEOUT = 0x001
-CAN_ERR_CRTL = 0x004
-CAN_ERR_ACK = 0x020
-CAN_ERR_BUSOFF = 0x040
-CAN_ERR_CRTL_SERIOUS = 0x33  # data[1]: RX/TX overflow (0x01, 0x02), error-passive (0x10, 0x20)
-_EMCY = struct.Struct('<HB5s')
+NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL, NMT_RESET = 0x01, 0x02, 0x80, 0x81
+SHUTDOWN_CYCLES = 250  # most cycles a clean shutdown or park may take (0.5 s at 500 Hz)
 
 
-class Cause(enum.Enum):
-    """Why the master quick-stopped the rig."""
+class Cause:
+    """Causes of the trips the master finds (the supervisor's own are in core.safety)."""
 
-    WATCHDOG = 'command watchdog'
     HEARTBEAT = 'drive heartbeat lost'
-    EMCY = 'EMCY'
     DRIVE_FAULT = 'drive fault'
     BUS_ERROR = 'CAN bus error'
-    LIMIT = 'winch limit'
     TPDO_LOST = 'no TPDO'
     NMT = 'drive left Operational'
+    REBOOT = 'drive rebooted'
+    LEFT_ENABLED = 'drive left Operation Enabled'
     ENABLE = 'enable failed'
-
-
-@dataclasses.dataclass(frozen=True)
-class Fault:
-    """One latched fault: which drive (``None`` = the bus), why, when [s of the master clock]."""
-
-    node_id: int | None
-    joint: str
-    cause: Cause
-    detail: str
-    time: float
-
-    def describe(self) -> str:
-        """One line for logs and diagnostics."""
-        who = f'drive {self.node_id} ({self.joint})' if self.node_id is not None else 'CAN bus'
-        return f'{self.cause.value}: {who}: {self.detail}'
-
-
-@dataclasses.dataclass
-class DriveStatus:
-    """What the master knows about one drive."""
-
-    node_id: int
-    joint: str
-    statusword: int = 0
-    state: State | None = None
-    nmt_state: int | None = None
-    last_heartbeat: float | None = None
-    tpdos: int = 0
-    lost_tpdo: int = 0
-    late_tpdo: int = 0
-    consecutive_lost: int = 0
-    emcy: list[tuple[int, str]] = dataclasses.field(default_factory=list)
-    counts: int = 0
-    torque_dev: int = 0
-    fresh: bool = False
-    sync_of_sample: int = -1
+    STOP = 'stop requested'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,7 +84,8 @@ class Feedback:
     """Winch state from the latest TPDOs, in SI.
 
     :ivar theta: winch angles [rad] (absolute after homing, else encoder angles from power-on).
-    :ivar theta_dot: winch speeds [rad/s] from successive positions one SYNC apart.
+    :ivar theta_dot: winch speeds [rad/s]: the drive's velocity actual (0x606C) where mapped,
+        else successive positions over the measured time between their SYNCs.
     :ivar torque: drum torque [N m]: measured (torque actual, if mapped) else NaN.
     :ivar homed: whether ``theta`` is absolute.
     :ivar sync: number of the SYNC the newest sample belongs to.
@@ -143,6 +109,7 @@ class Counters:
     malformed: int
     unknown: int
     bus_errors: int
+    sdo_retries: int
 
 
 def open_bus(settings: CanSettings) -> can.BusABC:
@@ -152,6 +119,7 @@ def open_bus(settings: CanSettings) -> can.BusABC:
     """
     ch, rate = settings.channel, settings.bitrate
     up_hint = f'sudo ip link set {ch} up type can bitrate {rate}'
+    kwargs = {}
     if settings.interface == 'socketcan':
         sysfs = Path('/sys/class/net') / ch
         if not sysfs.exists():
@@ -163,8 +131,10 @@ def open_bus(settings: CanSettings) -> can.BusABC:
             flags = 1
         if not flags & 0x1:  # IFF_UP
             raise DriveError(f'CAN interface {ch!r} is down: run {up_hint}')
+    if settings.interface == 'udp_multicast':
+        kwargs['hop_limit'] = 0  # never leave this host
     try:
-        return can.Bus(interface=settings.interface, channel=ch, bitrate=rate)
+        return can.Bus(interface=settings.interface, channel=ch, bitrate=rate, **kwargs)
     except (can.CanError, OSError, ImportError, ValueError, NotImplementedError) as exc:
         hint = f'; run {up_hint}' if settings.interface == 'socketcan' else ''
         raise DriveError(f'cannot open CAN interface {settings.interface!r} channel {ch!r}: '
@@ -172,30 +142,42 @@ def open_bus(settings: CanSettings) -> can.BusABC:
 
 
 class CanMaster:
-    """The driver's protocol logic; the ``can_driver`` node calls it and converts messages.
+    """The driver's protocol logic; ``can_driver`` and ``sim_can`` call it and convert messages.
+
+    Thread safety: none; the node calls every method under one lock.
 
     :param bus: an open python-can bus (default: :func:`open_bus` from the settings).
-    :param clock: monotonic time source [s]; tests pass a stepped clock.
+    :param clock: monotonic time source [s] of the cycle (tests: a stepped clock; lockstep: the
+        simulated time).
     :param after_sync: the in-process emulator's ``service``: called at the start of each cycle
-        and right after each SYNC is sent; the master then reads the answers within the same
-        cycle.
+        and right after each SYNC is sent, and in every step of boot and shutdown; the master
+        then reads the answers within the same cycle.
+    :param boot_clock: time source of boot's deadlines (default: the wall's monotonic clock).
+    :param truth: in simulation, ``truth() -> (position, velocity, tensions, slack)`` of the
+        plant: the supervisor checks it too.
     """
 
     def __init__(self, rig: Rig, settings: CanSettings, profile: DriveProfile | None = None,
                  bus: can.BusABC | None = None, clock: Callable[[], float] = time.monotonic,
-                 after_sync: Callable[[], object] | None = None) -> None:
+                 after_sync: Callable[[], object] | None = None,
+                 boot_clock: Callable[[], float] = time.monotonic,
+                 truth: Callable[[], tuple] | None = None) -> None:
         self.rig = rig
         self.settings = settings
         self.profile = profile if profile is not None else load_profile(
             settings.drive_profile or None)
         self.mode: Mode = settings.mode
+        self.node_ids = tuple(settings.node_ids)
+        # an EDS must hold every object the chosen mode uses; it also gives the PDO counts
+        self.dictionary = self.profile.object_dictionary(self.node_ids[0], self.mode) \
+            if self.profile.eds else None
         self.rpdo_layout = self.profile.rpdo[self.mode]
-        self.tpdo_layout = self.profile.tpdo[self.mode]
+        self.tpdo_layouts = self.profile.tpdo[self.mode]
         heartbeats = 1.0 / settings.master_heartbeat_period + \
-            len(settings.node_ids) / settings.drive_heartbeat_period
+            len(self.node_ids) / settings.drive_heartbeat_period
         self.bus_load: BusLoad = cyclic_bus_load(rig.control.rate_hz, settings.bitrate,
-                                                 len(settings.node_ids),
-                                                 self.rpdo_layout.size, self.tpdo_layout.size,
+                                                 len(self.node_ids), self.rpdo_layout.size,
+                                                 tuple(t.size for t in self.tpdo_layouts),
                                                  heartbeats)
         if self.bus_load.worst_case > settings.max_bus_load:
             raise ConfigError(f'{self.bus_load.describe()} exceeds can.max_bus_load = '
@@ -203,60 +185,59 @@ class CanMaster:
                               f'can.bitrate or shorten the PDOs in {self.profile.path}')
         self.period = rig.control.period
         self.clock = clock
+        self.boot_clock = boot_clock
         self.after_sync = after_sync
+        self.truth = truth
         self.units = DeviceUnits.from_settings(settings, rig)
         self.actuator = ActuatorModel.from_rig(rig)
-        self.limits = winch_limits(rig, settings.length_margin, settings.speed_factor)
-        self.node_ids = tuple(settings.node_ids)
+        self.supervisor = SafetySupervisor(rig, settings.command_timeout)
+        self.supervisor.set_enabled(False, 0.0)  # the drives start disabled
+        self.ramp = SetpointRamp(rig)
         n = len(self.node_ids)
         self.drives = [DriveStatus(nid, rig.joints[i]) for i, nid in enumerate(self.node_ids)]
         self._index = {nid: i for i, nid in enumerate(self.node_ids)}
+        rpdo_ids = [RPDO_BASES[0] + nid for nid in self.node_ids]
+        own = {*rpdo_ids, SYNC_ID, 0x700 + settings.master_node_id, 0x000,
+               *(0x600 + nid for nid in self.node_ids)}
+        self.decoder = FrameDecoder(self.drives, self.tpdo_layouts, self.mode, own,
+                                    self._on_fault, self._on_warning, self._on_sdo)
         self._rpdo_codec = self.rpdo_layout.struct
-        self._tpdo_codec = self.tpdo_layout.struct
         self._target_slot = self.rpdo_layout.names.index(TARGET_OF_MODE[self.mode])
-        names = self.tpdo_layout.names
-        self._torque_slot = names.index('torque_actual') if 'torque_actual' in names else None
-        self._pos_slot = names.index('position_actual')
-        self._rx: dict[int, tuple[str, int]] = {}
-        for i, nid in enumerate(self.node_ids):
-            self._rx[0x180 + nid] = ('tpdo', i)
-            self._rx[0x080 + nid] = ('emcy', i)
-            self._rx[0x700 + nid] = ('heartbeat', i)
-            self._rx[0x580 + nid] = ('sdo', i)
-        self._rpdo_ids = [0x200 + nid for nid in self.node_ids]
         self._rpdo_values = [0] * len(self.rpdo_layout.objects)
         self._rpdo_msgs = [can.Message(arbitration_id=cob, data=bytes(self.rpdo_layout.size),
-                                       is_extended_id=False) for cob in self._rpdo_ids]
+                                       is_extended_id=False) for cob in rpdo_ids]
         self._sync_msg = can.Message(arbitration_id=SYNC_ID, data=b'', is_extended_id=False)
         self._heartbeat_msg = can.Message(arbitration_id=0x700 + settings.master_node_id,
                                           data=b'\x05', is_extended_id=False)  # operational
         self._bus = bus
         self._owns_bus = bus is None
-        self.network: canopen.Network | None = None
         self.booted = False
+        self.booting = False
         self.boot_error: str | None = None
+        self.configs: dict[int, DriveConfig] = {}
+        self._jobs: dict[int, tuple[str, SdoJob]] = {}
+        self._sdo_retries = 0
         self.goal = Goal.DISABLED
-        self.faults: list[Fault] = []
-        self.last_trip: float | None = None
         self._enable_started: float | None = None
+        self._confirming = False  # ~/enable: reading 0x6061 of every drive first
         self._active = False  # all drives in Operation Enabled: commands go through
         self._reset_cycles = 0  # cycles left in which drives in Fault get the reset edge
         self._reset_tried = False
+        self._reset_after_config: tuple[str | None] | None = None
+        self._disable_when_held = False
         self._command: np.ndarray | None = None  # cst: voltages [V]
         self._setpoint: tuple[np.ndarray, np.ndarray] | None = None  # csp/csv: theta, theta_dot
         self._command_time: float | None = None
         self._enable_time: float | None = None
-        self._sync_no = 0
+        self._following = False  # the supervisor let commands through in the last cycle
         self._cycles = 0
         self._frames_in = 0
         self._frames_out = 0
-        self._malformed = 0
-        self._unknown = 0
-        self._bus_errors = 0
         self._last_master_heartbeat = -np.inf
-        # unit conversions are linear: their per-drive scale, from units.py, as plain floats
         self._count_scale = self.units.position_from_dev(np.ones(n)).tolist()
+        self._velocity_scale = self.units.velocity_from_dev(np.ones(n)).tolist()
         self._torque_scale = self.units.torque_from_dev(np.ones(n)).tolist()
+        self._sync_times = np.full(64, np.nan)  # clock time of SYNC k at k % 64
         self._raw = [0.0] * n
         self._rate = [0.0] * n
         self._prev_sync = [-1] * n
@@ -264,6 +245,7 @@ class CanMaster:
         self._theta_dot = np.zeros(n)
         self._fk_guess = settings.home_position.copy()
         self._fk_cache: tuple[Feedback, tuple[np.ndarray, float]] | None = None
+        self.carrier_velocity = np.zeros(3)
         self.home_message = ''
         self.offsets: np.ndarray | None = None
         try:
@@ -272,7 +254,6 @@ class CanMaster:
             self.home_message = str(exc)
         self._feedback: Feedback | None = None
         self._monitoring = False
-        self._new_sample = False
         self.last_rpdo_send: float | None = None  # time.monotonic() of the last RPDO sent
         self.last_sync_send: float | None = None  # time.monotonic() of the last SYNC sent
         self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
@@ -288,195 +269,156 @@ class CanMaster:
     def boot(self) -> None:
         """Reset, check and configure every drive, then start them (blocking; not a callback).
 
-        NMT reset node; wait for all boot-ups (``can.boot_timeout``); per drive: device type
-        (0x1000) must be CiA 402, the chosen mode must be in 0x6502; write quick-stop option,
-        mode, the PDO mapping and transmission types, heartbeat producer and consumer, and read
-        every one back; NMT start.
+        NMT reset; wait for the boot-up of every drive sent after that reset
+        (``can.boot_timeout``); configure all drives in parallel (:mod:`.configure`); NMT start;
+        wait until every drive reports Operational.
 
         :raises DriveTimeoutError: naming every drive that sent no boot-up.
         :raises DriveError: naming the drive and object that failed a check or an SDO.
         """
         self.booted = False
+        self.booting = True
         try:
             self._boot()
         except CcprError as exc:
             self.boot_error = str(exc)
             raise
         finally:
-            if self.network is not None and self.network.notifier is not None:
-                self.network.notifier.stop(1.0)
-                self.network.notifier = None
+            self.booting = False
+            self._jobs.clear()
         self.boot_error = None
         self.booted = True
         logger.info('CAN boot complete: %s', self.bus_load.describe())
 
     def _boot(self) -> None:
-        network = canopen.Network(self.bus)
-        network.NOTIFIER_CYCLE = 0.01  # the notifier thread must stop quickly after boot
-        self.network = network
-        nodes = {}
-        for nid in self.node_ids:
-            node = canopen.RemoteNode(nid, self.profile.object_dictionary(nid))
-            node.sdo.RESPONSE_TIMEOUT = self.settings.sdo_timeout
-            network.add_node(node)
-            nodes[nid] = node
-        booted: dict[int, float] = {}
-
-        def on_bootup(can_id: int, data: bytearray, timestamp: float) -> None:
-            if len(data) == 1 and data[0] == 0:
-                booted[can_id - 0x700] = timestamp
-
-        for nid in self.node_ids:
-            network.subscribe(0x700 + nid, on_bootup)
-        network.connect()
-        network.nmt.send_command(0x81)  # reset node, broadcast
-        deadline = time.monotonic() + self.settings.boot_timeout
-        while len(booted) < len(self.node_ids) and time.monotonic() < deadline:
-            time.sleep(0.002)
-        missing = [nid for nid in self.node_ids if nid not in booted]
-        for nid in self.node_ids:
-            network.unsubscribe(0x700 + nid, on_bootup)
+        settings = self.settings
+        where = f'{settings.interface}:{settings.channel}'
+        for i, drive in enumerate(self.drives):
+            self.drives[i] = DriveStatus(drive.node_id, drive.joint)
+        self.decoder.drives = self.drives
+        # A boot-up already waiting is stale (a drive that powered on before this reset):
+        # only those sent after our reset count.
+        self._drain_discard()
+        self.decoder.bootups.clear()
+        self._send(0x000, bytes([NMT_RESET, 0]))
+        deadline = self.boot_clock() + settings.boot_timeout
+        while not self._all_booted() and self.boot_clock() < deadline:
+            self._boot_step()
+        missing = [d for d in self.drives if d.nmt_state is None]
         if missing:
-            names = ', '.join(f'node {nid} ({self.rig.joints[self._index[nid]]})'
-                              for nid in missing)
+            names = ', '.join(f'node {d.node_id} ({d.joint})' for d in missing)
             raise DriveTimeoutError(
                 f'no boot-up from drive {names} within can.boot_timeout = '
-                f'{self.settings.boot_timeout:g} s after NMT reset on '
-                f'{self.settings.interface}:{self.settings.channel}; check power, wiring, '
+                f'{settings.boot_timeout:g} s after NMT reset on {where}; check power, wiring, '
                 f'termination and the node id (can.node_ids = {list(self.node_ids)}). '
                 f'No drive was enabled.')
-        for nid in self.node_ids:
-            self._configure(nodes[nid])
-        network.nmt.send_command(0x01)  # start remote node, broadcast
-        for drive in self.drives:
-            drive.nmt_state = 5
+        for i in range(len(self.drives)):
+            self._start_configuration(i)
+        while self._jobs:
+            self._boot_step()
+        failed = [self.configs.pop(nid) for nid in list(self.configs)
+                  if isinstance(self.configs[nid], DriveError)]
+        if failed:
+            raise failed[0]
+        self._send(0x000, bytes([NMT_START, 0]))
+        deadline = self.boot_clock() + max(settings.boot_timeout,
+                                           3 * settings.drive_heartbeat_period)
+        while self.boot_clock() < deadline and any(
+                d.nmt_state != NMT_OPERATIONAL for d in self.drives):
+            self._boot_step()
+        late = [d.who for d in self.drives if d.nmt_state != NMT_OPERATIONAL]
+        if late:
+            raise DriveTimeoutError(f'{", ".join(late)} did not report NMT Operational after '
+                                    f'the NMT start on {where}')
 
-    def _sdo(self, node: canopen.RemoteNode, what: str, index: int, subindex: int,
-             fmt: str, value: int | None = None) -> int:
-        """One SDO read (``value`` None) or write, with an error naming drive and object."""
-        codec = struct.Struct('<' + fmt)
-        try:
-            if value is None:
-                data = node.sdo.upload(index, subindex)
-                return codec.unpack(data[:codec.size].ljust(codec.size, b'\x00'))[0]
-            node.sdo.download(index, subindex, codec.pack(value))
-            return value
-        except (canopen.SdoAbortedError, canopen.SdoCommunicationError, struct.error) as exc:
-            verb = 'read' if value is None else f'write {value} to'
-            raise DriveError(f'drive {node.id} ({self.rig.joints[self._index[node.id]]}): '
-                             f'cannot {verb} {what} 0x{index:04X}:{subindex}: {exc}') from exc
+    def _all_booted(self) -> bool:
+        seen = {i for i, _ in self.decoder.bootups}
+        return len(seen) == len(self.drives)
 
-    def _configure(self, node: canopen.RemoteNode) -> None:
-        nid = node.id
-        joint = self.rig.joints[self._index[nid]]
-        obj = self.profile.objects
-        dev = self._sdo(node, 'device type', obj['device_type'].index,
-                        obj['device_type'].subindex, 'I')
-        if dev & 0xFFFF != self.profile.device_profile:
-            raise DriveError(f'drive {nid} ({joint}): device type 0x{dev:08X} is profile '
-                             f'{dev & 0xFFFF}, not CiA {self.profile.device_profile}')
-        modes = self._sdo(node, 'supported drive modes', obj['supported_modes'].index,
-                          obj['supported_modes'].subindex, 'I')
-        bit = cia402.SUPPORTED_MODE_BIT[self.mode]
-        if not modes >> bit & 1:
-            have = [m.name for m, b in cia402.SUPPORTED_MODE_BIT.items() if modes >> b & 1]
-            raise DriveError(f'drive {nid} ({joint}): mode {self.mode.name} is not supported '
-                             f'(0x6502 = 0x{modes:08X}; cyclic modes offered: {have or "none"}); '
-                             f'choose can.mode from those')
-        if self.profile.quick_stop_option is not None:
-            spec = obj.get('quick_stop_option')
-            if spec is not None:
-                self._sdo(node, 'quick stop option code', spec.index, spec.subindex, 'h',
-                          self.profile.quick_stop_option)
-        spec = obj['modes_of_operation']
-        self._sdo(node, 'modes of operation', spec.index, spec.subindex, 'b', int(self.mode))
-        self._write_pdos(node)
-        self._verify_pdos(node)
-        hb_ms = round(self.settings.drive_heartbeat_period * 1e3)
-        consumer = self.settings.master_node_id << 16 | round(
-            self.settings.drive_consumer_timeout * 1e3)
-        spec_p, spec_c = obj['heartbeat_producer'], obj['heartbeat_consumer']
-        self._sdo(node, 'heartbeat producer time', spec_p.index, spec_p.subindex, 'H', hb_ms)
-        self._sdo(node, 'heartbeat consumer time', spec_c.index, spec_c.subindex, 'I', consumer)
-        for spec, fmt, want in ((spec_p, 'H', hb_ms), (spec_c, 'I', consumer)):
-            got = self._sdo(node, spec.name, spec.index, spec.subindex, fmt)
-            if got != want:
-                raise DriveError(f'drive {nid} ({joint}): {spec.name} 0x{spec.index:04X} reads '
-                                 f'back {got}, wrote {want}')
+    def _boot_step(self) -> None:
+        """One step of boot: serve an in-process emulator, read the bus, advance SDO jobs."""
+        if self.after_sync is not None:
+            self.after_sync()
+        self._drain(self.boot_clock(), wait=0.0 if self.after_sync is not None else 0.001)
+        self._poll_jobs(self.boot_clock())
 
-    def _write_pdos(self, node: canopen.RemoteNode) -> None:
-        """One RPDO and one TPDO, synchronous; every other PDO disabled (via canopen PdoMap)."""
-        try:
-            for maps, layout, base in ((node.rpdo, self.rpdo_layout, 0x200),
-                                       (node.tpdo, self.tpdo_layout, 0x180)):
-                for n in range(1, N_PDO + 1):
-                    pdo = maps[n]
-                    pdo.cob_id = base + 0x100 * (n - 1) + node.id
-                    pdo.trans_type = SYNCHRONOUS
-                    pdo.clear()
-                    pdo.enabled = n == 1
-                    if n == 1:
-                        for spec in layout.objects:
-                            pdo.add_variable(spec.index, spec.subindex, spec.bits)
-                    pdo.save()
-        except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as exc:
-            raise DriveError(f'drive {node.id} ({self.rig.joints[self._index[node.id]]}): '
-                             f'PDO configuration failed: {exc}') from exc
-        # canopen subscribed its own PdoMap handlers; the master decodes the cyclic frames
-        for n in range(1, N_PDO + 1):
-            for pdo in (node.tpdo[n], node.rpdo[n]):
-                if pdo.cob_id in self.network.subscribers:
-                    self.network.unsubscribe(pdo.cob_id)
+    def _drain_discard(self) -> None:
+        for _ in range(MAX_FRAMES_PER_CYCLE):
+            if self.bus.recv(0.0) is None:
+                return
 
-    def read_pdo_config(self, node_id: int) -> dict[str, tuple[int, int, tuple[int, ...]]]:
-        """Read the PDO configuration back by SDO: ``{'rpdo1': (cob_id, type, mapping), ...}``.
+    def _start_configuration(self, i: int) -> None:
+        drive = self.drives[i]
+        plan = configure_drive(drive.who, drive.node_id, self.profile, self.settings,
+                               self.dictionary)
+        self._jobs[i] = ('configure', SdoJob(drive.node_id, drive.who, plan, self._send,
+                                             self.settings.sdo_timeout,
+                                             self.settings.sdo_retries))
 
-        Boot calls it to verify; tests call it too (needs the notifier: use before
-        :meth:`cycle` starts, or while boot runs).
-        """
-        node = self.network[node_id]
-        out = {}
-        for kind, com, mapping in (('rpdo', RPDO_COM, RPDO_MAP), ('tpdo', TPDO_COM, TPDO_MAP)):
-            for n in range(N_PDO):
-                cob = self._sdo(node, f'{kind}{n + 1} COB-ID', com + n, 1, 'I')
-                trans = self._sdo(node, f'{kind}{n + 1} transmission type', com + n, 2, 'B')
-                count = self._sdo(node, f'{kind}{n + 1} mapping count', mapping + n, 0, 'B')
-                entries = tuple(self._sdo(node, f'{kind}{n + 1} mapping', mapping + n, s, 'I')
-                                for s in range(1, count + 1))
-                out[f'{kind}{n + 1}'] = (cob, trans, entries)
-        return out
+    def _poll_jobs(self, now: float) -> None:
+        for i, (purpose, job) in list(self._jobs.items()):
+            if not job.poll(now):
+                continue
+            del self._jobs[i]
+            self._sdo_retries += job.retried
+            drive = self.drives[i]
+            if purpose == 'configure':
+                self._configured(i, job)
+            elif purpose == 'mode':
+                if job.error is not None or job.result != int(self.mode):
+                    why = job.error if job.error is not None else (
+                        f'{drive.who} shows mode {job.result} on 0x6061, not {int(self.mode)} '
+                        f'({self.mode.name}): it would ignore its targets')
+                    self._confirming = False
+                    self._trip(drive, Cause.ENABLE, str(why))
+                elif self._confirming and not any(p == 'mode' for p, _ in self._jobs.values()):
+                    self._confirming = False
+                    self.goal = Goal.ENABLED
+                    self._enable_started = now
 
-    def _verify_pdos(self, node: canopen.RemoteNode) -> None:
-        config = self.read_pdo_config(node.id)
-        joint = self.rig.joints[self._index[node.id]]
-        for kind, layout, base in (('rpdo', self.rpdo_layout, 0x200),
-                                   ('tpdo', self.tpdo_layout, 0x180)):
-            cob, trans, entries = config[f'{kind}1']
-            want = (base + node.id, SYNCHRONOUS, layout.mapping)
-            if (cob & 0x7FF, trans, entries) != want or cob & PDO_NOT_VALID:
-                raise DriveError(
-                    f'drive {node.id} ({joint}): {kind.upper()}1 reads back COB-ID 0x{cob:X}, '
-                    f'type {trans}, mapping {[hex(e) for e in entries]}; wrote COB-ID '
-                    f'0x{want[0]:X}, type {want[1]}, mapping {[hex(e) for e in want[2]]}')
-            for n in range(2, N_PDO + 1):
-                if not config[f'{kind}{n}'][0] & PDO_NOT_VALID:
-                    raise DriveError(f'drive {node.id} ({joint}): {kind.upper()}{n} is still '
-                                     f'enabled after it was disabled')
+    def _configured(self, i: int, job: SdoJob) -> None:
+        drive = self.drives[i]
+        if job.error is not None:
+            self.configs[drive.node_id] = job.error
+            if not self.booting:
+                self._trip(drive, Cause.REBOOT, f'configuring it again failed: {job.error}')
+            return
+        config: DriveConfig = job.result
+        self.configs[drive.node_id] = config
+        for note in config.notes:
+            logger.warning(note)
+        if config.failsafe_missing and not self.settings.external_watchdog:
+            logger.warning('%s lacks %s: it will not be enabled (can.failsafe.external_watchdog '
+                           'is false)', drive.who, ' and '.join(config.failsafe_missing))
+        if not self.booting:  # configured again after a reboot: start it, then reset
+            self._send(0x000, bytes([NMT_START, drive.node_id]))
+            drive.nmt_state = NMT_OPERATIONAL
+            drive.rebooted = False
+            logger.info('%s configured again (%d SDO writes)', drive.who, config.writes)
+            if not any(d.rebooted for d in self.drives) and self._reset_after_config:
+                blocked = self._reset_after_config[0]
+                self._reset_after_config = None
+                ok, message = self._reset(blocked)
+                (logger.info if ok else logger.error)('~/reset_faults after re-configuration: '
+                                                      '%s', message)
 
     # ------------------------------------------------------------------ commands
     def set_voltage_command(self, u: np.ndarray, now: float | None = None) -> None:
-        """Latest PD voltages [V] (4,) from ``motor_commands`` (cst)."""
+        """Latest valid PD voltages [V] (4,) from ``motor_commands`` (cst)."""
         self._command = np.asarray(u, dtype=float).reshape(len(self.node_ids))
         if self.mode is Mode.CST:  # in csp and csv the watchdog guards winch_setpoint
             self._command_time = self.clock() if now is None else now
+            self.supervisor.command_applied(self._command_time)
 
     def set_setpoint(self, theta: np.ndarray, theta_dot: np.ndarray,
                      now: float | None = None) -> None:
-        """Latest winch set-point [rad], [rad/s] (4,) from ``winch_setpoint`` (csp, csv)."""
+        """Latest valid winch set-point [rad], [rad/s] (4,) from ``winch_setpoint`` (csp,
+        csv)."""
         self._setpoint = (np.asarray(theta, dtype=float).reshape(len(self.node_ids)),
                           np.asarray(theta_dot, dtype=float).reshape(len(self.node_ids)))
         if self.mode is not Mode.CST:
             self._command_time = self.clock() if now is None else now
+            self.supervisor.command_applied(self._command_time)
 
     def command_age(self, now: float | None = None) -> float:
         """Seconds since the last command of the mode's stream (inf if none came yet)."""
@@ -489,21 +431,33 @@ class CanMaster:
         """Whether the mode takes ``winch_setpoint`` (csp, csv) instead of voltages (cst)."""
         return self.mode is not Mode.CST
 
-    def request_enable(self, enable: bool) -> tuple[bool, str]:
-        """Start enabling (switch on, enable operation) or disabling (quick stop, disable).
+    @property
+    def faults(self) -> list[safety.Trip]:
+        """The latched trips (the supervisor's one list: drive faults and carrier checks)."""
+        return self.supervisor.trips
 
-        Returns at once; :meth:`cycle` walks the drives through the transitions.
-        """
+    def faults_of(self, drive: DriveStatus) -> list[safety.Trip]:
+        """The latched trips a drive caused."""
+        return [t for t in self.supervisor.trips if t.source == drive.who]
+
+    def request_enable(self, enable: bool) -> tuple[bool, str]:
+        """``~/enable``: start enabling (mode confirmed on 0x6061, switch on, enable operation)
+        or disabling (quick stop, disable voltage, brakes). Returns at once; :meth:`cycle`
+        walks the drives through the transitions."""
+        sup = self.supervisor
+        now = self.clock()
         if not enable:
-            self.goal = Goal.QUICK_STOP if self.faults else Goal.DISABLED
+            sup.set_enabled(False, now)
+            self._confirming = False
+            self.goal = Goal.QUICK_STOP if sup.state is safety.State.FAULTED else Goal.DISABLED
             self._active = False
             self._enable_started = None
-            return True, 'disabling: quick stop, then disable voltage'
+            return True, 'disabling: quick stop, then disable voltage (brakes hold)'
         if not self.booted:
             return False, f'cannot enable: the drives did not boot: {self.boot_error}'
-        if self.faults:
-            return False, ('cannot enable: faults latched (call ~/reset_faults): '
-                           + '; '.join(f.describe() for f in self.faults))
+        if sup.trips:
+            return False, 'cannot enable: faults latched (call ~/reset_faults): ' + \
+                sup.fault_text()
         if self.offsets is None:
             where = [round(float(v), 4) for v in self.settings.home_position]
             extra = f' ({self.home_message})' if self.home_message else ''
@@ -512,52 +466,127 @@ class CanMaster:
         stale = [d.node_id for d in self.drives if d.sync_of_sample < 0]
         if stale:
             return False, f'cannot enable: no TPDO yet from drive(s) {stale}'
-        if self.goal is Goal.ENABLED:
+        if not self.settings.external_watchdog:
+            missing = [f'{d.who} lacks {" and ".join(self.configs[d.node_id].failsafe_missing)}'
+                       for d in self.drives if isinstance(self.configs.get(d.node_id),
+                                                          DriveConfig)
+                       and self.configs[d.node_id].failsafe_missing]
+            if missing:
+                return False, (f'cannot enable: {"; ".join(missing)}: with this computer or the '
+                               f'bus gone it would keep its last target with nobody watching. '
+                               f'Set can.failsafe.external_watchdog: true only if another '
+                               f'watchdog stops the drives')
+        local = [d for d in self.drives if not d.remote]
+        if local:
+            return False, 'cannot enable: ' + '; '.join(
+                f'{d.who} is in local control (statusword 0x{d.statusword:04X}, bit 9 = 0): '
+                f'switch it to remote (fieldbus) control' for d in local)
+        if self._jobs:
+            return False, 'cannot enable: a drive is being configured, try again in a moment'
+        if self.goal is Goal.ENABLED or self._confirming:
             return True, 'already enabled' if self._active else 'already enabling'
-        self.goal = Goal.ENABLED
+        spec = self.profile.objects['modes_display']
+        for i, drive in enumerate(self.drives):
+            plan = _single_read('modes display', spec.index, spec.subindex, spec.code)
+            self._jobs[i] = ('mode', SdoJob(drive.node_id, drive.who, plan, self._send,
+                                            self.settings.sdo_timeout,
+                                            self.settings.sdo_retries))
+        self._confirming = True
         self._active = False
-        self._enable_started = self.clock()
-        return True, 'enabling: the drives switch on over the next cycles'
+        return True, 'enabling: mode confirmed on 0x6061, then the drives switch on'
 
-    def reset_faults(self) -> tuple[bool, str]:
-        """Clear latched faults and send the fault-reset edge to drives in Fault."""
-        cleared = [f.describe() for f in self.faults]
-        self.faults.clear()
+    def reset_faults(self, blocked: str | None = None) -> tuple[bool, str]:
+        """``~/reset_faults``: clear the latched trips, fault-reset drives in Fault, configure
+        a drive that rebooted again. With nothing latched, nothing changes.
+
+        :param blocked: why the adapter knows a cause persists (a foreign publisher).
+        """
+        sup = self.supervisor
+        if not sup.trips:
+            return True, 'no faults latched'
+        if blocked:
+            return False, f'not reset: {blocked}'
+        rebooted = [i for i, d in enumerate(self.drives) if d.rebooted]
+        if rebooted:
+            for i in rebooted:
+                if i not in self._jobs:
+                    self._start_configuration(i)
+            self._reset_after_config = (blocked,)
+            names = ', '.join(self.drives[i].who for i in rebooted)
+            return True, (f'configuring {names} again (SDO, PDOs, heartbeats); the faults clear '
+                          f'when that is done: {sup.fault_text()}')
+        return self._reset(blocked)
+
+    def _reset(self, blocked: str | None) -> tuple[bool, str]:
+        sup = self.supervisor
+        now = self.clock()
+        uncontrolled = any(not t.controlled for t in sup.trips)
+        if uncontrolled:
+            sup.set_enabled(False, now)
+        ok, message = sup.reset(now, blocked)
+        if not ok:
+            return ok, message
         for drive in self.drives:
             drive.consecutive_lost = 0
-        if self._monitoring:
-            now = self.clock()
-            for drive in self.drives:  # a heartbeat must arrive within a fresh timeout
+            drive.pending_emcy = None
+            if self._monitoring:  # a heartbeat must arrive within a fresh timeout
                 drive.last_heartbeat = max(drive.last_heartbeat or now, now)
-        self.goal = Goal.DISABLED
-        self._active = False
-        self._enable_started = None
-        self._reset_cycles = FAULT_RESET_CYCLES
-        self._reset_tried = True
-        if not cleared:
-            return True, 'no faults latched'
-        return True, 'cleared: ' + '; '.join(cleared)
+        if uncontrolled:
+            self.goal = Goal.DISABLED
+            self._active = False
+            self._enable_started = None
+            self._reset_cycles = FAULT_RESET_CYCLES
+            self._reset_tried = True
+            return True, message + '; drives disabled: call ~/enable'
+        self._following = False  # csp/csv: the set-points ramp in again from the stop
+        return True, message
 
     def set_home(self) -> tuple[bool, str]:
-        """Record winch offsets with the carrier at ``can.homing.position`` and save them."""
-        if self.goal is Goal.ENABLED:
+        """``~/set_home``: record winch offsets with the carrier at ``can.homing.position``.
+
+        Refused while enabled, and when a saved home puts the carrier farther than
+        ``can.homing.tolerance`` from the homing position (a wrong place, or a slipped rope):
+        the message says where the carrier seems to be and how to home anyway.
+        """
+        settings = self.settings
+        if self.goal is Goal.ENABLED or self._active:
             return False, 'cannot set home while enabled: disable first'
         stale = [d.node_id for d in self.drives if d.sync_of_sample < 0]
         if stale:
             return False, f'cannot set home: no position yet from drive(s) {stale}'
+        fk = self.carrier_position()
+        if fk is not None and settings.home_file.is_file():
+            gap = float(np.linalg.norm(fk[0] - settings.home_position))
+            if gap > settings.home_tolerance:
+                return False, (
+                    f'cannot set home: the saved home puts the carrier at '
+                    f'{np.round(fk[0], 3).tolist()} m, {gap:.3f} m from can.homing.position '
+                    f'{settings.home_position.tolist()} m (more than can.homing.tolerance = '
+                    f'{settings.home_tolerance:g} m). Move the carrier to the homing position, '
+                    f'or, if the carrier is there and the saved home is wrong, delete '
+                    f'{settings.home_file} and call ~/set_home again')
         try:
-            offsets = home_offsets(self._theta_raw, self.settings.home_position, self.rig)
-            save_home(self.settings.home_file, offsets, self.settings.home_position,
-                      self.node_ids)
+            offsets = home_offsets(self._theta_raw, settings.home_position, self.rig)
+            save_home(settings.home_file, offsets, settings.home_position, self.node_ids)
         except (CcprError, OSError) as exc:
             return False, f'cannot set home: {exc}'
         self.offsets = offsets
         self.home_message = ''
-        self._fk_guess = self.settings.home_position.copy()
+        self._fk_guess = settings.home_position.copy()
         self._feedback = None  # republish at once in absolute angles
         self._update_feedback()
-        return True, (f'home set at {self.settings.home_position.tolist()} m; offsets '
-                      f'{np.round(offsets, 4).tolist()} rad saved to {self.settings.home_file}')
+        return True, (f'home set at {settings.home_position.tolist()} m; offsets '
+                      f'{np.round(offsets, 4).tolist()} rad saved to {settings.home_file}')
+
+    def stop_and_disable(self) -> None:
+        """Bring a moving carrier to rest with the supervisor's stop, then disable (lifecycle
+        deactivate). Cycles must go on; :attr:`enabled` turns false when it is done."""
+        sup = self.supervisor
+        if not self._active or sup.state is not safety.State.FOLLOWING:
+            self.request_enable(False)
+            return
+        self._disable_when_held = True
+        sup.trip(Cause.STOP, 'controlled stop before disabling', self.clock(), source='driver')
 
     # ------------------------------------------------------------------ the cycle
     def cycle(self, now: float | None = None) -> Feedback | None:
@@ -578,95 +607,79 @@ class CanMaster:
             # the last cycle (heartbeats), as real drives would have while this process slept
             self.after_sync()
         self._drain(now)
-        self._check(now)
+        self._poll_jobs(now)
+        self._check_drives(now)
+        self._supervise(now)
         self._send_cycle(now)
         if self.after_sync is not None:
             self.after_sync()
             self._drain(now)
-            self._check(now)
+            self._check_drives(now)
         return self._feedback
 
-    def _drain(self, now: float) -> None:
+    def _drain(self, now: float, wait: float = 0.0) -> None:
         bus = self.bus
+        decoder = self.decoder
         for _ in range(MAX_FRAMES_PER_CYCLE):
             try:
-                msg = bus.recv(0.0)
+                msg = bus.recv(wait)
             except (can.CanError, OSError) as exc:
-                self._bus_errors += 1
-                self._trip(None, Cause.BUS_ERROR, f'receive failed: {exc}', now)
+                decoder.bus_errors += 1
+                self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
                 return
+            wait = 0.0
             if msg is None:
                 break
             self._frames_in += 1
-            self._handle(msg, now)
-        if self._new_sample:
-            self._new_sample = False
+            decoder.handle(msg, now)
+        if decoder.new_sample:
+            decoder.new_sample = False
             self._update_feedback()
 
-    def _handle(self, msg: can.Message, now: float) -> None:
-        if msg.is_error_frame:
-            self._bus_errors += 1
-            cls = msg.arbitration_id
-            ctrl = msg.data[1] if len(msg.data) > 1 else 0
-            if cls & CAN_ERR_BUSOFF:
-                what = 'bus-off'
-            elif cls & CAN_ERR_CRTL and ctrl & CAN_ERR_CRTL_SERIOUS:
-                what = 'controller error-passive or overflow'
-            elif cls & (CAN_ERR_ACK | CAN_ERR_TX_TIMEOUT):
-                what = 'no acknowledge (no drive listening?)' if cls & CAN_ERR_ACK \
-                    else 'transmit timeout'
-            else:
-                return  # warnings, single bit errors, lost arbitration: counted only
-            self._trip(None, Cause.BUS_ERROR, f'{what} (error class 0x{cls:X}, data '
-                       f'{bytes(msg.data).hex()})', now)
-            return
-        entry = self._rx.get(msg.arbitration_id)
-        if entry is None or msg.is_remote_frame or msg.is_extended_id:
-            self._unknown += 1
-            return
-        kind, i = entry
-        data = msg.data
-        drive = self.drives[i]
-        if kind == 'tpdo':
-            if len(data) != self._tpdo_codec.size:
-                self._malformed += 1
-                return
-            values = self._tpdo_codec.unpack(data)
-            drive.statusword = values[0]
-            drive.state = cia402.state_of(values[0])
-            drive.counts = values[self._pos_slot]
-            if self._torque_slot is not None:
-                drive.torque_dev = values[self._torque_slot]
-            drive.tpdos += 1
-            if drive.fresh:
-                drive.late_tpdo += 1  # two in one SYNC: the previous one came late
-            drive.fresh = True
-            drive.sync_of_sample = self._sync_no
-            self._new_sample = True
-        elif kind == 'emcy':
-            if len(data) != 8:
-                self._malformed += 1
-                return
-            code, register, _ = _EMCY.unpack(data)
-            if code & 0xFF00 == 0:
-                return  # error reset / no error
-            text = EmcyError(code, register, b'', now).get_desc()
-            drive.emcy.append((code, text))
-            self._trip(drive.node_id, Cause.EMCY, f'EMCY 0x{code:04X} ({text or "unknown"}), '
-                       f'error register 0x{register:02X}', now)
-        elif kind == 'heartbeat':
-            if len(data) != 1:
-                self._malformed += 1
-                return
-            state = data[0] & 0x7F
-            drive.last_heartbeat = now
-            drive.nmt_state = state
-            if state != 5:
-                what = 'sent boot-up (it was reset or power-cycled)' if state == 0 else \
-                    f'reports NMT state {canopen.nmt.NMT_STATES.get(state, state)}'
-                self._trip(drive.node_id, Cause.NMT, f'{what}; restart the driver to '
-                           f'configure it again', now)
-        # 'sdo': a late SDO answer after boot is harmless
+    def _on_sdo(self, i: int, data: bytes) -> None:
+        entry = self._jobs.get(i)
+        if entry is not None:
+            entry[1].on_response(data)
+
+    def _on_fault(self, drive: DriveStatus | None, cause: str, detail: str) -> None:
+        if self.booting:
+            return  # boot reports what fails itself
+        if cause == Cause.REBOOT and not self.settings.absolute_encoders \
+                and self.offsets is not None:
+            self.offsets = None
+            self._feedback = None
+            self.home_message = (f'{drive.who} power-cycled and its incremental encoder lost '
+                                 f'the position: home again')
+            try:
+                self.settings.home_file.unlink()
+            except OSError:
+                pass
+            detail += '; its position was lost (incremental encoder): home again'
+        if drive is not None and cause == Cause.REBOOT:
+            drive.sync_of_sample = -1
+        self._trip(drive, cause, detail)
+
+    def _on_warning(self, drive: DriveStatus, key: str, text: str) -> None:
+        if drive.warnings.get(key) != text:
+            logger.warning('%s: %s', drive.who, text)
+        drive.warnings[key] = text
+
+    def _trip(self, drive: DriveStatus | None, cause: str, detail: str,
+              controlled: bool = False) -> None:
+        """Latch a trip; without a usable state, quick-stop every drive."""
+        source = drive.who if drive is not None else 'CAN bus'
+        if self.supervisor.trip(cause, detail, self.clock(), controlled=controlled,
+                                source=source):
+            logger.error('%s: %s: %s', 'controlled stop' if controlled else
+                         'quick stop of all drives', source, detail)
+        if not controlled:
+            self._quick_stop()
+
+    def _quick_stop(self) -> None:
+        self.goal = Goal.QUICK_STOP
+        self._active = False
+        self._confirming = False
+        self._enable_started = None
 
     def _update_feedback(self) -> None:
         """Feedback from the newest TPDO of each drive (plain floats: this runs every cycle)."""
@@ -674,21 +687,30 @@ class CanMaster:
         if any(d.sync_of_sample < 0 for d in drives):
             return
         raw, rate, prev = self._raw, self._rate, self._prev_sync
+        times = self._sync_times
+        velocity = self.decoder.has_velocity
         changed = self._feedback is None
         for i, drive in enumerate(drives):
             sync = drive.sync_of_sample
             if sync == prev[i]:
                 continue  # nothing newer from this drive
             theta = drive.counts * self._count_scale[i]
-            if prev[i] >= 0:
-                rate[i] = (theta - raw[i]) / ((sync - prev[i]) * self.period)
+            if velocity:
+                rate[i] = drive.velocity_dev * self._velocity_scale[i]
+            elif prev[i] >= 0:
+                # the measured time between the two SYNCs the samples answer (not the nominal
+                # period: SYNC jitter would go straight into theta_dot)
+                dt = times[sync % 64] - times[prev[i] % 64]
+                if not dt > 0.0 or sync - prev[i] >= 64:
+                    dt = (sync - prev[i]) * self.period
+                rate[i] = (theta - raw[i]) / dt
             raw[i], prev[i] = theta, sync
             changed = True
         if not changed:
             return
         self._theta_raw = np.array(raw)
         self._theta_dot = np.array(rate)
-        if self._torque_slot is not None:
+        if self.decoder.has_torque:
             torque = np.array([d.torque_dev * k for d, k in zip(drives, self._torque_scale)])
         else:
             torque = np.full(len(drives), np.nan)
@@ -696,6 +718,8 @@ class CanMaster:
         theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
         self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
                                   homed=homed, sync=max(prev))
+        if homed:
+            self.supervisor.state_published(self.clock())
 
     def carrier_position(self) -> tuple[np.ndarray, float] | None:
         """Carrier position [m] by forward kinematics of the latest winch angles, and the RMS
@@ -709,90 +733,121 @@ class CanMaster:
                                            max_iterations=10)
         if np.all(np.isfinite(fk.position)):
             self._fk_guess = fk.position
+            # carrier velocity: the least-squares solution of theta_dot = J v (eq. 1)
+            jac = kinematics.jacobian(fk.position, self.rig)
+            self.carrier_velocity = np.linalg.lstsq(jac, fb.theta_dot, rcond=None)[0]
         result = (fk.position, float(fk.residual))
         self._fk_cache = (fb, result)
         return result
 
-    def _check(self, now: float) -> None:
-        """Every safety condition; each trips all drives."""
-        timeout = self.settings.drive_heartbeat_timeout
+    def _check_drives(self, now: float) -> None:
+        """The drives' own conditions; each trips all drives (quick stop)."""
+        settings = self.settings
+        timeout = settings.drive_heartbeat_timeout
+        enabled = self.goal is Goal.ENABLED
         for drive in self.drives:
+            if drive.rebooted:
+                continue  # latched; configured again on ~/reset_faults
             if drive.last_heartbeat is not None and now - drive.last_heartbeat > timeout:
-                self._trip(drive.node_id, Cause.HEARTBEAT,
-                           f'no heartbeat for {now - drive.last_heartbeat:.3f} s '
-                           f'(timeout {timeout:g} s)', now)
+                self._trip(drive, Cause.HEARTBEAT, f'no heartbeat for '
+                           f'{now - drive.last_heartbeat:.3f} s (timeout {timeout:g} s)')
             if drive.statusword & cia402.SW_FAULT:
                 if self._reset_cycles == 0:
-                    self._trip(drive.node_id, Cause.DRIVE_FAULT,
+                    emcy = f'; last {drive.emcy[-1][1]}' if drive.emcy else ''
+                    self._trip(drive, Cause.DRIVE_FAULT,
                                f'statusword 0x{drive.statusword:04X} has the fault bit set'
-                               + (' after a fault reset' if self._reset_tried else ''), now)
+                               + (' after a fault reset' if self._reset_tried else '') + emcy)
             elif self._reset_cycles == 0:
                 self._reset_tried = False
-            if drive.consecutive_lost >= self.settings.max_lost_tpdo:
-                self._trip(drive.node_id, Cause.TPDO_LOST,
-                           f'no TPDO for {drive.consecutive_lost} SYNC cycles', now)
-        if self.goal is Goal.ENABLED:
-            age = np.inf if self._command_time is None else now - self._command_time
+            if drive.consecutive_lost >= settings.max_lost_tpdo:
+                why = (f'; {drive.short_tpdo} frames were shorter than the '
+                       f'{self.tpdo_layouts[0].size} bytes mapped' if drive.short_tpdo else '')
+                self._trip(drive, Cause.TPDO_LOST, f'no valid TPDO for '
+                           f'{drive.consecutive_lost} SYNC cycles{why}')
+            if self._active and drive.state is not State.OPERATION_ENABLED:
+                self._trip(drive, Cause.LEFT_ENABLED, f'now in '
+                           f'{drive.state.value if drive.state else "an undefined state"} '
+                           f'(statusword 0x{drive.statusword:04X})')
+            if enabled and not drive.remote:
+                self._trip(drive, Cause.LEFT_ENABLED, f'switched to local control '
+                           f'(statusword 0x{drive.statusword:04X}, bit 9 = 0)')
+        if enabled and not self._active:
             started = self._enable_started if self._enable_started is not None else now
-            if self._active and age > self.settings.command_timeout and \
-                    now - started > self.settings.command_timeout:
-                stream = 'winch_setpoint' if self.uses_setpoint else 'motor_commands'
-                self._trip(None, Cause.WATCHDOG, f'no {stream} for '
-                           f'{age if np.isfinite(age) else now - started:.3f} s (timeout '
-                           f'{self.settings.command_timeout:g} s)', now)
-            elif not self._active and now - started > ENABLE_TIMEOUT:
+            if now - started > ENABLE_TIMEOUT:
                 stuck = [f'{d.node_id}: {d.state.value if d.state else "unknown"}'
                          for d in self.drives if d.state is not State.OPERATION_ENABLED]
                 self._trip(None, Cause.ENABLE, f'not all drives reached Operation Enabled '
-                           f'within {ENABLE_TIMEOUT:g} s ({", ".join(stuck)})', now)
-        fb = self._feedback
-        if fb is not None:
-            bad = self.limits.violation(fb.theta if fb.homed else None, fb.theta_dot)
-            if bad is not None:
-                i, reason = bad
-                self._trip(self.node_ids[i], Cause.LIMIT, reason, now)
+                           f'within {ENABLE_TIMEOUT:g} s ({", ".join(stuck)})')
 
-    def _trip(self, node_id: int | None, cause: Cause, detail: str, now: float) -> None:
-        """Latch a fault and quick-stop every drive."""
-        for fault in self.faults:
-            if fault.node_id == node_id and fault.cause is cause:
-                return
-        joint = self.rig.joints[self._index[node_id]] if node_id in self._index else ''
-        fault = Fault(node_id, joint, cause, detail, now)
-        self.faults.append(fault)
-        self.last_trip = now
-        self.goal = Goal.QUICK_STOP
-        self._active = False
-        self._enable_started = None
-        logger.error('quick stop of all drives: %s', fault.describe())
+    def _supervise(self, now: float) -> None:
+        """The supervisor's checks of the carrier (once per cycle, from the newest sample)."""
+        sup = self.supervisor
+        fk = self.carrier_position()
+        if fk is not None:
+            fb = self._feedback
+            problem = safety.state_problem(fb.theta, fb.theta_dot, fk[0], self.carrier_velocity,
+                                           self.rig)
+            if problem is not None:
+                self._trip(None, safety.STATE, f'implausible drive feedback: {problem}')
+            else:
+                tensions = slack = None
+                if self.truth is not None:
+                    p, v, true_tensions, true_slack = self.truth()
+                    sup.check(now, p, v, true_tensions, true_slack)
+                elif self.decoder.has_torque:
+                    tensions = -fb.torque / self.rig.winch_radius  # as cable_estimate
+                    slack = tensions < self.rig.rope.tension_min
+                sup.check(now, fk[0], self.carrier_velocity, tensions, slack,
+                          wall=now if self._active else None)
+        if sup.state is safety.State.FAULTED and self.goal is not Goal.QUICK_STOP \
+                and self.goal is not Goal.DISABLED:
+            self._quick_stop()
+        if self._disable_when_held and sup.state is safety.State.HOLDING:
+            self._disable_when_held = False
+            self.request_enable(False)
+            sup.reset(now)
+            logger.info('carrier stopped and held; drives disabled')
 
-    def _targets(self) -> np.ndarray:
-        """Device-unit targets; hold values (current position, zero speed or torque) unless
-        every drive is enabled and a command fresher than the enable request exists."""
+    def _targets(self, now: float) -> np.ndarray:
+        """Device-unit targets: the supervisor's output while all drives are enabled, else hold
+        values (current position, zero speed or torque)."""
         n = len(self.drives)
-        fresh = self._active and self._command_time is not None and \
-            self._enable_time is not None and self._command_time >= self._enable_time
-        if self.mode is Mode.CST:
-            if not fresh or self._command is None:
-                return np.zeros(n, dtype=np.int64)
-            u, _ = self.actuator.saturate(self._command, self._theta_dot)
-            return self.units.torque_to_dev(self.actuator.winch_torque(u, self._theta_dot))
-        hold_raw = self._theta_raw
-        if not fresh or self._setpoint is None:
+        if not self._active or self.offsets is None:
             if self.mode is Mode.CSP:
-                return self.units.position_to_dev(hold_raw)
+                return self.units.position_to_dev(self._theta_raw)
             return np.zeros(n, dtype=np.int64)
-        theta_ref, dtheta_ref = self._setpoint
-        offsets = self.offsets if self.offsets is not None else np.zeros(n)
+        sup = self.supervisor
+        fb = self._feedback
+        theta, theta_dot = fb.theta, fb.theta_dot
+        fresh = self._command_time is not None and self._enable_time is not None \
+            and self._command_time >= self._enable_time
+        if self.mode is Mode.CST:
+            u = sup.output(now, self._command if fresh else None, theta, theta_dot)
+            u, _ = self.actuator.saturate(u, theta_dot)
+            return self.units.torque_to_dev(self.actuator.winch_torque(u, theta_dot))
+        following = sup.applies_commands
+        if following and not self._following:
+            self.ramp.start(theta, theta_dot)  # bumpless: from where the winches are
+        self._following = following
+        if following:
+            if fresh and self._setpoint is not None:
+                ref, dref = self.ramp.step(*self._setpoint)
+            else:
+                ref, dref = self.ramp.hold()
+        else:
+            ref, dref, _ = sup.stop_reference(now)
+        offsets = self.offsets
         if self.mode is Mode.CSP:
-            return self.units.position_to_dev(theta_ref - offsets)
-        error = theta_ref - offsets - self._theta_raw
-        return self.units.velocity_to_dev(dtheta_ref + self.settings.csv_position_gain * error)
+            return self.units.position_to_dev(ref - offsets)
+        error = ref - offsets - self._theta_raw
+        return self.units.velocity_to_dev(dref + self.settings.csv_position_gain * error)
 
     def _send_cycle(self, now: float) -> None:
         """Lost-TPDO bookkeeping, controlwords and targets, RPDOs, SYNC, master heartbeat."""
+        sync_no = self.decoder.sync_no
         for drive in self.drives:
-            if self._sync_no > 0 and not drive.fresh and drive.nmt_state == 5:
+            if sync_no > 0 and not drive.fresh and drive.nmt_state == NMT_OPERATIONAL \
+                    and not drive.rebooted:
                 drive.lost_tpdo += 1
                 drive.consecutive_lost += 1
             elif drive.fresh:
@@ -800,21 +855,19 @@ class CanMaster:
             drive.fresh = False
         if self.goal is Goal.ENABLED and not self._active and all(
                 d.state is State.OPERATION_ENABLED for d in self.drives):
-            self._active = True
-            self._enable_time = now
-            self._check_setpoint_jump(now)
+            self._activate(now)
         reset = self._reset_cycles > 0
         if reset:
             self._reset_cycles -= 1
-        targets = self._targets()
+        targets = self._targets(now)
         frames = []
+        values = self._rpdo_values
         for i, drive in enumerate(self.drives):
             if reset and drive.state is State.FAULT:
                 # rising edge on bit 7: 0 on even cycles, fault reset on odd ones
                 word = cia402.CW_FAULT_RESET if self._reset_cycles % 2 == 0 else 0
             else:
                 word = cia402.next_controlword(drive.state, self.goal)
-            values = self._rpdo_values
             values[0] = word
             values[self._target_slot] = int(targets[i])
             msg = self._rpdo_msgs[i]  # reused: every interface copies or packs it on send
@@ -829,33 +882,55 @@ class CanMaster:
             try:
                 bus.send(msg)
             except (can.CanError, OSError) as exc:
-                self._bus_errors += 1
-                self._trip(None, Cause.BUS_ERROR, f'send of 0x{msg.arbitration_id:03X} '
-                           f'failed: {exc}', now)
+                self.decoder.bus_errors += 1
+                self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{msg.arbitration_id:03X} '
+                               f'failed: {exc}')
                 continue
             self._frames_out += 1
             if k == 0:
                 self.last_rpdo_send = time.monotonic()
                 self.last_rpdo_command_time = self._command_time if self._active else None
             if msg.arbitration_id == SYNC_ID:
-                self._sync_no += 1
+                self.decoder.sync_no += 1
+                self._sync_times[self.decoder.sync_no % 64] = self.clock()
                 self.last_sync_send = time.monotonic()
 
-    def _check_setpoint_jump(self, now: float) -> None:
-        if self.mode is Mode.CST or self._setpoint is None or self.offsets is None:
-            return
-        gap = np.abs(self._setpoint[0] - self.offsets - self._theta_raw)
-        i = int(np.argmax(gap))
-        if gap[i] > self.settings.max_setpoint_jump:
-            self._trip(self.node_ids[i], Cause.ENABLE,
-                       f'winch_setpoint is {gap[i]:.3f} rad from the winch (more than '
-                       f'can.max_setpoint_jump = {self.settings.max_setpoint_jump:g} rad)', now)
+    def _activate(self, now: float) -> None:
+        """Every drive reached Operation Enabled: commands may go through."""
+        if self.uses_setpoint and self._setpoint is not None:
+            gap = np.abs(self._setpoint[0] - self._feedback.theta)
+            i = int(np.argmax(gap))
+            if gap[i] > self.settings.max_setpoint_jump:
+                self._trip(self.drives[i], Cause.ENABLE, f'winch_setpoint is {gap[i]:.3f} rad '
+                           f'from the winch (more than can.max_setpoint_jump = '
+                           f'{self.settings.max_setpoint_jump:g} rad)')
+                return
+        self._active = True
+        self._enable_time = now
+        self._following = False
+        self.supervisor.set_enabled(True, now)
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            self._frames_out += 1
+        except (can.CanError, OSError) as exc:
+            self.decoder.bus_errors += 1
+            if self.booting:
+                raise DriveError(f'cannot send on {self.settings.interface}:'
+                                 f'{self.settings.channel}: {exc}') from exc
+            self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{can_id:03X} failed: {exc}')
 
     # ------------------------------------------------------------------ status
     @property
     def enabled(self) -> bool:
         """All drives in Operation Enabled and commands flowing."""
         return self._active
+
+    @property
+    def configuring(self) -> bool:
+        """An SDO job (re-configuration, mode read) is running."""
+        return bool(self._jobs)
 
     @property
     def feedback(self) -> Feedback | None:
@@ -865,35 +940,86 @@ class CanMaster:
     @property
     def counters(self) -> Counters:
         """Frame counters."""
-        return Counters(cycles=self._cycles, syncs=self._sync_no, frames_in=self._frames_in,
-                        frames_out=self._frames_out, malformed=self._malformed,
-                        unknown=self._unknown, bus_errors=self._bus_errors)
+        d = self.decoder
+        return Counters(cycles=self._cycles, syncs=d.sync_no, frames_in=self._frames_in,
+                        frames_out=self._frames_out, malformed=d.malformed, unknown=d.unknown,
+                        bus_errors=d.bus_errors, sdo_retries=self._sdo_retries)
+
+    # ------------------------------------------------------------------ shutdown
+    def _run_cycles(self, done: Callable[[], bool], limit: int = SHUTDOWN_CYCLES) -> bool:
+        """Cycle (the caller's thread; the loop must be stopped) until ``done()``."""
+        real = self.after_sync is None
+        for _ in range(limit):
+            if done():
+                return True
+            self.cycle()
+            if real:
+                time.sleep(self.period)
+        return done()
+
+    def park(self) -> None:
+        """Disable, clear the drives' heartbeat consumer and put them in NMT pre-operational, so
+        that the driver may stop cycling without a drive faulting (lifecycle deactivate)."""
+        if not self.booted:
+            return
+        self.request_enable(False)
+        self._run_cycles(lambda: all(d.state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+                                     for d in self.drives))
+        spec = self.profile.objects['heartbeat_consumer']
+        for i, drive in enumerate(self.drives):
+            plan = _single_write('heartbeat consumer', spec.index, spec.subindex, spec.code, 0)
+            self._jobs[i] = ('park', SdoJob(drive.node_id, drive.who, plan, self._send,
+                                            self.settings.sdo_timeout, 0))
+        self._run_cycles(lambda: not self._jobs)
+        self._jobs.clear()
+        self._send(0x000, bytes([NMT_PRE_OPERATIONAL, 0]))
+        for drive in self.drives:
+            drive.nmt_state = None
+        self._monitoring = False
+
+    def unpark(self) -> None:
+        """Undo :meth:`park`: heartbeat consumers written again, NMT start (lifecycle
+        activate after a deactivate). Blocking, before the loop starts."""
+        if not self.booted or all(d.nmt_state is not None for d in self.drives):
+            return
+        for i in range(len(self.drives)):
+            self._start_configuration(i)
+        self.booting = True
+        try:
+            while self._jobs:
+                self._boot_step()
+        finally:
+            self.booting = False
+        failed = [c for c in self.configs.values() if isinstance(c, DriveError)]
+        if failed:
+            raise failed[0]
+        self._send(0x000, bytes([NMT_START, 0]))
+        for drive in self.drives:
+            drive.nmt_state = NMT_OPERATIONAL
+            drive.last_heartbeat = None
 
     def shutdown(self) -> None:
-        """Quick-stop and disable the drives (best effort), stop, release the bus."""
-        if self.booted and self._bus is not None:
-            try:
-                for i, drive in enumerate(self.drives):
-                    word = cia402.CW_QUICK_STOP if drive.state is State.OPERATION_ENABLED \
-                        else cia402.CW_DISABLE_VOLTAGE
-                    values = [0] * len(self.rpdo_layout.objects)
-                    values[0] = word
-                    values[self._target_slot] = 0 if self.mode is not Mode.CSP else int(
-                        self.units.position_to_dev(self._theta_raw)[i])
-                    self._bus.send(can.Message(arbitration_id=self._rpdo_ids[i],
-                                               data=self._rpdo_codec.pack(*values),
-                                               is_extended_id=False))
-                self._bus.send(can.Message(arbitration_id=SYNC_ID, data=b'',
-                                           is_extended_id=False))
-            except (can.CanError, OSError) as exc:
-                logger.warning('could not quick-stop the drives on shutdown: %s', exc)
+        """A clean exit: stop and disable the drives (brakes hold), clear their heartbeat
+        consumer, NMT stop, release the bus. The drives are left in Switch On Disabled and NMT
+        Stopped, with no EMCY (the loop thread must be stopped first)."""
+        try:
+            if self.booted and self._bus is not None:
+                self.park()
+                self._send(0x000, bytes([NMT_STOP, 0]))
+        except (can.CanError, OSError, CcprError) as exc:
+            logger.warning('could not stop the drives cleanly on shutdown: %s', exc)
         self.booted = False
-        if self.network is not None and self.network.notifier is not None:
-            self.network.notifier.stop(1.0)
-            self.network.notifier = None
         if self._owns_bus and self._bus is not None:
             self._bus.shutdown()
         self._bus = None
+
+
+def _single_read(what: str, index: int, subindex: int, fmt: str):
+    return (yield read(what, index, subindex, fmt))
+
+
+def _single_write(what: str, index: int, subindex: int, fmt: str, value: int):
+    return (yield write(what, index, subindex, fmt, value))
 
 
 def cable_estimate(feedback: Feedback, rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -911,8 +1037,8 @@ def cable_estimate(feedback: Feedback, rig: Rig) -> tuple[np.ndarray, np.ndarray
 def raise_for(master: CanMaster) -> None:
     """Raise :class:`DriveFaultError` listing the latched faults (for scripts)."""
     if master.faults:
-        raise DriveFaultError('; '.join(f.describe() for f in master.faults))
+        raise DriveFaultError(master.supervisor.fault_text())
 
 
-__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Fault',
-           'Feedback', 'open_bus', 'raise_for']
+__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Feedback',
+           'open_bus', 'raise_for']

@@ -27,16 +27,23 @@ TYPES = {
     'u16': (od.UNSIGNED16, 16, 'H'), 'i16': (od.INTEGER16, 16, 'h'),
     'u32': (od.UNSIGNED32, 32, 'I'), 'i32': (od.INTEGER32, 32, 'i'),
 }
-#: objects the driver needs, whatever the profile file says
+#: objects every profile must name (the EDS check asks only for those a mode and option use)
 REQUIRED_OBJECTS = (
     'device_type', 'heartbeat_consumer', 'heartbeat_producer', 'controlword', 'statusword',
-    'modes_of_operation', 'position_actual', 'target_torque', 'target_position',
+    'modes_of_operation', 'modes_display', 'position_actual', 'target_torque', 'target_position',
     'target_velocity', 'supported_modes')
+#: objects the driver reads or writes in every mode (the PDO layout's come on top)
+CORE_OBJECTS = ('device_type', 'heartbeat_producer', 'controlword', 'statusword',
+                'modes_of_operation', 'modes_display', 'supported_modes')
+#: objects the driver uses where the drive has them (missing ones are reported, see configure)
+OPTIONAL_OBJECTS = ('heartbeat_consumer', 'abort_connection_option', 'error_behaviour',
+                    'quick_stop_option')
 TARGET_OF_MODE = {Mode.CST: 'target_torque', Mode.CSV: 'target_velocity',
                   Mode.CSP: 'target_position'}
 PDO_NOT_VALID = 1 << 31
 RPDO_COM, RPDO_MAP, TPDO_COM, TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
-N_PDO = 4  # RPDO/TPDO 1..4 of the predefined connection set
+N_PDO = 4  # PDOs of the built-in dictionary (RPDO/TPDO 1..4 of the predefined connection set)
+MAX_PDO = 512  # CiA 301: RPDO 0x1400-0x15FF, TPDO 0x1800-0x19FF
 SYNCHRONOUS = 1  # PDO transmission type: on every SYNC
 
 
@@ -94,37 +101,71 @@ class PdoLayout:
 
 @dataclasses.dataclass(frozen=True)
 class DriveProfile:
-    """Objects, PDO layouts and emulator settings of the drive (``drive_profile.yaml``)."""
+    """Objects, PDO layouts and emulator settings of the drive (``drive_profile.yaml``).
+
+    :ivar tpdo: per mode, the TPDOs the driver maps (TPDO1, TPDO2, ...); the first starts with
+        the statusword and every drive answers each SYNC with all of them.
+    """
 
     objects: Mapping[str, ObjectSpec]
     rpdo: Mapping[Mode, PdoLayout]
-    tpdo: Mapping[Mode, PdoLayout]
+    tpdo: Mapping[Mode, tuple[PdoLayout, ...]]
     device_profile: int
     quick_stop_option: int | None
     eds: str
     emulator: Mapping[str, float]
     path: str
 
-    def object_dictionary(self, node_id: int) -> od.ObjectDictionary:
-        """A fresh object dictionary for one node (EDS if configured, else standard objects).
+    def used_objects(self, mode: Mode) -> tuple[str, ...]:
+        """Names of the objects the driver needs from a drive in ``mode``."""
+        names = list(CORE_OBJECTS) + list(self.rpdo[mode].names)
+        for layout in self.tpdo[mode]:
+            names += layout.names
+        return tuple(dict.fromkeys(n for n in names if n in self.objects))
 
-        :raises ConfigError: if the EDS cannot be read or lacks an object the driver uses.
-        """
-        if self.eds:
-            try:
-                dictionary = canopen.import_od(self.eds, node_id)
-            except Exception as exc:  # canopen raises many kinds for a bad file
-                raise ConfigError(f'cannot read EDS {self.eds!r}: {exc}') from exc
-            missing = [f'{o.name} 0x{o.index:04X}:{o.subindex}' for o in self.objects.values()
-                       if not _has(dictionary, o.index, o.subindex)]
+    def missing_in(self, dictionary: od.ObjectDictionary) -> dict[str, list[str]]:
+        """Per mode (``'cst'``, ...), the objects it needs that ``dictionary`` lacks."""
+        out = {}
+        for name, mode in MODE_BY_NAME.items():
+            specs = [self.objects[n] for n in self.used_objects(mode)]
+            out[name] = [f'{o.name} 0x{o.index:04X}:{o.subindex}' for o in specs
+                         if not _has(dictionary, o.index, o.subindex)]
             for index in (RPDO_COM, RPDO_MAP, TPDO_COM, TPDO_MAP):
                 if index not in dictionary:
-                    missing.append(f'PDO object 0x{index:04X}')
-            if missing:
-                raise ConfigError(f'EDS {self.eds!r} lacks objects the driver uses: '
-                                  f'{", ".join(missing)}')
-            return dictionary
-        return standard_dictionary(self, node_id)
+                    out[name].append(f'PDO object 0x{index:04X}')
+        return out
+
+    def object_dictionary(self, node_id: int, mode: Mode | None = None) -> od.ObjectDictionary:
+        """A fresh object dictionary for one node (EDS if configured, else standard objects).
+
+        :param mode: with an EDS, require the objects this mode uses (None: no check).
+        :raises ConfigError: if the EDS cannot be read or lacks an object ``mode`` uses (the
+            message lists what each mode lacks).
+        """
+        if not self.eds:
+            return standard_dictionary(self, node_id)
+        try:
+            dictionary = canopen.import_od(self.eds, node_id)
+        except Exception as exc:  # canopen raises many kinds for a bad file
+            raise ConfigError(f'cannot read EDS {self.eds!r}: {exc}') from exc
+        if mode is not None:
+            missing = self.missing_in(dictionary)
+            chosen = next(k for k, m in MODE_BY_NAME.items() if m is mode)
+            if missing[chosen]:
+                per_mode = '; '.join(f'{k}: {", ".join(v) or "nothing"}'
+                                     for k, v in missing.items())
+                raise ConfigError(f'EDS {self.eds!r} lacks objects that mode {chosen} uses: '
+                                  f'{", ".join(missing[chosen])} (missing per mode: '
+                                  f'{per_mode})')
+        return dictionary
+
+
+def pdo_count(dictionary: od.ObjectDictionary, com: int) -> int:
+    """How many PDOs of a kind the dictionary declares (consecutive from ``com``)."""
+    n = 0
+    while n < MAX_PDO // 2 and com + n in dictionary:
+        n += 1
+    return n
 
 
 def _has(dictionary: od.ObjectDictionary, index: int, subindex: int) -> bool:
@@ -154,7 +195,7 @@ def standard_dictionary(profile: DriveProfile, node_id: int) -> od.ObjectDiction
     dictionary = od.ObjectDictionary()
     dictionary.node_id = node_id
     for spec in profile.objects.values():
-        if spec.index == 0x1016:
+        if spec.index in (0x1016, 0x1029):
             continue
         data_type = TYPES[spec.type][0]
         access = 'ro' if spec.name in ('statusword', 'position_actual', 'velocity_actual',
@@ -162,13 +203,17 @@ def standard_dictionary(profile: DriveProfile, node_id: int) -> od.ObjectDiction
                                        'supported_modes', 'error_register') else 'rw'
         default = {'device_type': 0x00020192, 'supported_modes': 0x0000_0380,
                    'heartbeat_producer': 0, 'quick_stop_option': 2, 'max_torque': 3000,
-                   'rated_torque': 500}.get(spec.name, 0)
+                   'rated_torque': 500, 'abort_connection_option': 0}.get(spec.name, 0)
         dictionary.add_object(_variable(spec.name, spec.index, spec.subindex, data_type,
                                         access, default, mappable=spec.index >= 0x6000))
     consumer = od.ODArray('heartbeat consumer time', 0x1016)
     consumer.add_member(_variable('number of entries', 0x1016, 0, od.UNSIGNED8, 'ro', 1))
     consumer.add_member(_variable('consumer 1', 0x1016, 1, od.UNSIGNED32, 'rw', 0))
     dictionary.add_object(consumer)
+    behaviour = od.ODArray('error behaviour', 0x1029)
+    behaviour.add_member(_variable('number of entries', 0x1029, 0, od.UNSIGNED8, 'ro', 1))
+    behaviour.add_member(_variable('communication error', 0x1029, 1, od.UNSIGNED8, 'rw', 0))
+    dictionary.add_object(behaviour)
     factory_r = {1: ['controlword'], 2: ['controlword', 'target_position']}
     factory_t = {1: ['statusword'], 2: ['position_actual', 'velocity_actual']}
     for n in range(N_PDO):
@@ -195,6 +240,20 @@ def standard_dictionary(profile: DriveProfile, node_id: int) -> od.ObjectDiction
                                            'rw', value))
             dictionary.add_object(array)
     return dictionary
+
+
+def _layout(names: Any, objects: Mapping[str, ObjectSpec], where: str) -> PdoLayout:
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f'{where} must be a list of objects (or, for tpdo, a list of such '
+                          f'lists), got {names!r}')
+    unknown = [n for n in names if n not in objects]
+    if unknown:
+        raise ConfigError(f'{where} names unknown objects {unknown}; known: {sorted(objects)}')
+    layout = PdoLayout(tuple(objects[n] for n in names))
+    if layout.size > 8:
+        raise ConfigError(f'{where} is {layout.size} bytes; a classical CAN frame carries at '
+                          f'most 8')
+    return layout
 
 
 def default_profile_path() -> Path:
@@ -232,32 +291,28 @@ def profile_from_dict(document: Mapping[str, Any], path: str = '<dict>') -> Driv
     if missing:
         raise ConfigError(f'{path}: objects lacks {", ".join(missing)}')
     rpdo: dict[Mode, PdoLayout] = {}
-    tpdo: dict[Mode, PdoLayout] = {}
+    tpdo: dict[Mode, tuple[PdoLayout, ...]] = {}
     for mode_name, mode in MODE_BY_NAME.items():
         entry = (document.get('pdo') or {}).get(mode_name)
         if not isinstance(entry, dict):
             raise ConfigError(f'{path}: pdo.{mode_name} must give rpdo and tpdo lists')
-        for key, store in (('rpdo', rpdo), ('tpdo', tpdo)):
-            names = entry.get(key)
-            if not isinstance(names, list) or not names:
-                raise ConfigError(f'{path}: pdo.{mode_name}.{key} must be a list of objects')
-            unknown = [n for n in names if n not in objects]
-            if unknown:
-                raise ConfigError(f'{path}: pdo.{mode_name}.{key} names unknown objects '
-                                  f'{unknown}; known: {sorted(objects)}')
-            layout = PdoLayout(tuple(objects[n] for n in names))
-            if layout.size > 8:
-                raise ConfigError(f'{path}: pdo.{mode_name}.{key} is {layout.size} bytes; '
-                                  f'a classical CAN frame carries at most 8')
-            store[mode] = layout
-        need_r = ('controlword', TARGET_OF_MODE[mode])
-        if rpdo[mode].names[:1] != ('controlword',) or need_r[1] not in rpdo[mode].names:
-            raise ConfigError(f'{path}: pdo.{mode_name}.rpdo must start with controlword and '
-                              f'hold {need_r[1]}, got {list(rpdo[mode].names)}')
-        if tpdo[mode].names[:1] != ('statusword',) or \
-                'position_actual' not in tpdo[mode].names:
-            raise ConfigError(f'{path}: pdo.{mode_name}.tpdo must start with statusword and '
-                              f'hold position_actual, got {list(tpdo[mode].names)}')
+        where = f'{path}: pdo.{mode_name}'
+        rpdo[mode] = _layout(entry.get('rpdo'), objects, f'{where}.rpdo')
+        names = entry.get('tpdo')
+        lists = names if isinstance(names, list) and names and all(
+            isinstance(n, list) for n in names) else [names]
+        tpdo[mode] = tuple(_layout(n, objects, f'{where}.tpdo[{k}]' if len(lists) > 1
+                                   else f'{where}.tpdo') for k, n in enumerate(lists))
+        need = TARGET_OF_MODE[mode]
+        if rpdo[mode].names[:1] != ('controlword',) or need not in rpdo[mode].names:
+            raise ConfigError(f'{where}.rpdo must start with controlword and hold {need}, got '
+                              f'{list(rpdo[mode].names)}')
+        mapped = [n for layout in tpdo[mode] for n in layout.names]
+        if tpdo[mode][0].names[:1] != ('statusword',) or 'position_actual' not in mapped:
+            raise ConfigError(f'{where}.tpdo must start with statusword and hold '
+                              f'position_actual, got {[list(t.names) for t in tpdo[mode]]}')
+        if len(mapped) != len(set(mapped)):
+            raise ConfigError(f'{where}.tpdo maps an object twice: {mapped}')
     qso = document.get('quick_stop_option', None)
     if qso is not None and (not isinstance(qso, int) or not -32768 <= qso <= 32767):
         raise ConfigError(f'{path}: quick_stop_option must be an integer or null, got {qso!r}')

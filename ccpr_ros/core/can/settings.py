@@ -1,14 +1,16 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """CAN bus settings (``config/can_bus.yaml``): typed once, validated with clear errors.
 
-The file is a ROS 2 parameter file, so the node declares :data:`CAN_PARAMETERS` as read-only
-parameters and a ``--params-file`` overrides them; without ROS :func:`load_can_settings` reads it.
+The file is a ROS 2 parameter file. Its keys are described in :data:`CAN_PARAMETERS`, a table of
+:class:`~ccpr_ros.core.config.ParamSpec` like every other parameter table of the project: the
+nodes declare them from it (read-only) and :func:`settings_from_params` checks them with
+:func:`~ccpr_ros.core.config.check_spec_value`; without ROS :func:`load_can_settings` reads the
+file.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -16,66 +18,67 @@ from typing import Any, Mapping
 import numpy as np
 
 from ccpr_ros.core.can.cia402 import Mode, MODE_BY_NAME
-from ccpr_ros.core.config import read_parameter_file
+from ccpr_ros.core.config import check_spec_value, ParamSpec, read_parameter_file
 from ccpr_ros.core.errors import ConfigError
 
 N_DRIVES = 4
+ENCODERS = ('incremental', 'absolute')
 
 
-@dataclasses.dataclass(frozen=True)
-class CanParam:
-    """One flat key of can_bus.yaml: kind is 'str', 'int', 'float', 'int_list' or 'float_list'."""
-
-    key: str
-    kind: str
-    description: str
-    low: float | None = None
-    high: float | None = None
-    length: int | None = None
-    choices: tuple[str, ...] | None = None
+def _p(key: str, kind: str, description: str, **bounds: Any) -> ParamSpec:
+    return ParamSpec(key, kind, description, **bounds)
 
 
-CAN_PARAMETERS: tuple[CanParam, ...] = (
-    CanParam('can.interface', 'str', 'python-can interface (socketcan, virtual, ...)'),
-    CanParam('can.channel', 'str', 'CAN channel (can0; any name on virtual)'),
-    CanParam('can.bitrate', 'int', 'bus bitrate [bit/s]', low=10_000, high=1_000_000),
-    CanParam('can.node_ids', 'int_list', 'CANopen node ids of the drives of winch_1..4',
-             low=1, high=127, length=N_DRIVES),
-    CanParam('can.master_node_id', 'int', 'node id of the driver heartbeat', low=1, high=127),
-    CanParam('can.mode', 'str', 'cyclic drive mode', choices=tuple(MODE_BY_NAME)),
-    CanParam('can.drive_profile', 'str', "drive profile YAML; '' = shipped"),
-    CanParam('can.max_bus_load', 'float', 'largest worst-case bus load allowed', low=0.01,
-             high=1.0),
-    CanParam('can.boot_timeout', 'float', 'boot-up wait per drive [s]', low=0.01),
-    CanParam('can.sdo_timeout', 'float', 'SDO response timeout [s]', low=0.001),
-    CanParam('can.command_timeout', 'float', 'command watchdog [s]', low=0.001),
-    CanParam('can.realtime_priority', 'int', 'SCHED_FIFO priority of the driver\'s threads '
-             '(0 = normal scheduling; the node warns and runs normally if the OS refuses)',
-             low=0, high=99),
-    CanParam('can.max_lost_tpdo', 'int', 'consecutive cycles without TPDO before a drive is lost',
-             low=1, high=1000),
-    CanParam('can.csv_position_gain', 'float', 'csv position correction gain [1/s]', low=0.0),
-    CanParam('can.max_setpoint_jump', 'float', 'largest setpoint-to-winch gap at enable [rad]',
-             low=0.0),
-    CanParam('can.heartbeat.master_period', 'float', 'driver heartbeat period [s]', low=0.001,
-             high=65.0),
-    CanParam('can.heartbeat.drive_consumer_timeout', 'float',
-             'drive-side timeout on the driver heartbeat [s]', low=0.001, high=65.0),
-    CanParam('can.heartbeat.drive_period', 'float', 'drive heartbeat period [s]', low=0.001,
-             high=65.0),
-    CanParam('can.heartbeat.drive_timeout', 'float', 'driver-side timeout on drive heartbeats [s]',
-             low=0.001),
-    CanParam('can.units.counts_per_rev', 'int', 'encoder counts per motor revolution', low=1),
-    CanParam('can.units.velocity_units_per_rps', 'float',
-             'device velocity units per motor rev/s', low=1e-9),
-    CanParam('can.units.rated_torque', 'float', 'motor rated torque [N m]', low=1e-9),
-    CanParam('can.units.polarity', 'int_list', '+1 pays out, -1 winds in, per drive',
-             low=-1, high=1, length=N_DRIVES),
-    CanParam('can.limits.length_margin', 'float', 'rope length limit margin [m]', low=0.0),
-    CanParam('can.limits.speed_factor', 'float', 'winch speed limit factor', low=0.0),
-    CanParam('can.homing.position', 'float_list', 'carrier position at set_home [m]',
-             length=3),
-    CanParam('can.homing.file', 'str', "winch offsets file; '' = $ROS_HOME/ccpr_ros/..."),
+CAN_PARAMETERS: tuple[ParamSpec, ...] = (
+    _p('can.interface', 'str', 'python-can interface (socketcan; virtual or udp_multicast for '
+       'emulated drives)'),
+    _p('can.channel', 'str', 'CAN channel (can0; any name on virtual; a multicast group on '
+       'udp_multicast)'),
+    _p('can.bitrate', 'int', 'bus bitrate [bit/s]', low=10_000, high=1_000_000),
+    _p('can.node_ids', 'int_list', 'CANopen node ids of the drives of winch_1..4', low=1,
+       high=127, length=N_DRIVES),
+    _p('can.master_node_id', 'int', 'node id of the driver heartbeat', low=1, high=127),
+    _p('can.mode', 'str', 'cyclic drive mode', choices=tuple(MODE_BY_NAME)),
+    _p('can.drive_profile', 'str', "drive profile YAML; '' = shipped"),
+    _p('can.max_bus_load', 'float', 'largest worst-case bus load allowed', low=0.01, high=1.0),
+    _p('can.boot_timeout', 'float', 'boot-up wait after the NMT reset [s]', low=0.01),
+    _p('can.sdo_timeout', 'float', 'SDO response timeout [s]', positive=True),
+    _p('can.sdo_retries', 'int', 'SDO requests repeated this often after a timeout', low=0,
+       high=10),
+    _p('can.command_timeout', 'float', 'command watchdog [s]', positive=True),
+    _p('can.realtime_priority', 'int', "SCHED_FIFO priority of the driver's threads (0 = normal "
+       'scheduling; the node warns and runs normally if the OS refuses)', low=0, high=99),
+    _p('can.max_lost_tpdo', 'int', 'consecutive cycles without TPDO before a drive is lost',
+       low=1, high=1000),
+    _p('can.csv_position_gain', 'float', 'csv position correction gain [1/s]', low=0.0),
+    _p('can.max_setpoint_jump', 'float', 'csp/csv: refuse to enable with winch_setpoint '
+       'farther than this from the winch [rad]', low=0.0),
+    _p('can.heartbeat.master_period', 'float', 'driver heartbeat period [s]', low=0.001,
+       high=65.0),
+    _p('can.heartbeat.drive_consumer_timeout', 'float',
+       'drive-side timeout on the driver heartbeat [s]', low=0.001, high=65.0),
+    _p('can.heartbeat.drive_period', 'float', 'drive heartbeat period [s]', low=0.001,
+       high=65.0),
+    _p('can.heartbeat.drive_timeout', 'float', 'driver-side timeout on drive heartbeats [s]',
+       low=0.001),
+    _p('can.failsafe.abort_connection_option', 'int', 'drive reaction to a lost driver '
+       '(0x6007): 1 fault, 2 disable voltage, 3 quick stop', low=1, high=3),
+    _p('can.failsafe.communication_error', 'int', 'NMT reaction to a communication error '
+       '(0x1029:1, where present): 0 pre-operational, 1 no change, 2 stopped', low=0, high=2),
+    _p('can.failsafe.external_watchdog', 'bool', 'the rig has another watchdog that stops the '
+       'drives when this computer dies (then a drive without 0x1016 or 0x6007 may enable)'),
+    _p('can.units.counts_per_rev', 'int', 'encoder counts per motor revolution', low=1),
+    _p('can.units.velocity_units_per_rps', 'float', 'device velocity units per motor rev/s',
+       positive=True),
+    _p('can.units.rated_torque', 'float', 'motor rated torque [N m]', positive=True),
+    _p('can.units.polarity', 'int_list', '+1 pays out, -1 winds in, per drive', low=-1, high=1,
+       length=N_DRIVES),
+    _p('can.homing.position', 'float_list', 'carrier position at set_home [m]', length=3),
+    _p('can.homing.file', 'str', "winch offsets file; '' = $ROS_HOME/ccpr_ros/..."),
+    _p('can.homing.tolerance', 'float', '~/set_home refuses if a previous home puts the '
+       'carrier farther than this from can.homing.position [m]', positive=True),
+    _p('can.homing.encoder', 'str', 'position after a drive power cycle: incremental = lost '
+       '(home again), absolute = kept', choices=ENCODERS),
 )
 CAN_SPEC_BY_KEY = {p.key: p for p in CAN_PARAMETERS}
 
@@ -94,6 +97,7 @@ class CanSettings:
     max_bus_load: float
     boot_timeout: float
     sdo_timeout: float
+    sdo_retries: int
     command_timeout: float
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
     max_lost_tpdo: int
@@ -103,61 +107,30 @@ class CanSettings:
     drive_consumer_timeout: float
     drive_heartbeat_period: float
     drive_heartbeat_timeout: float
+    abort_connection_option: int  # 0x6007
+    communication_error: int  # 0x1029:1
+    external_watchdog: bool
     counts_per_rev: int
     velocity_units_per_rps: float
     rated_torque: float
     polarity: tuple[int, ...]
-    length_margin: float
-    speed_factor: float
     home_position: np.ndarray
     home_file: Path
+    home_tolerance: float
+    absolute_encoders: bool
     params: Mapping[str, Any]
 
     def replace(self, overrides: Mapping[str, Any]) -> CanSettings:
         """New settings with some flat keys changed (validated)."""
-        merged = dict(self.params)
-        for key in overrides:
-            if key not in CAN_SPEC_BY_KEY:
-                raise ConfigError(f'unknown CAN parameter {key!r}; valid: '
-                                  f'{", ".join(sorted(CAN_SPEC_BY_KEY))}')
-        merged.update(overrides)
-        return settings_from_params(merged)
+        _refuse_unknown(overrides)
+        return settings_from_params({**self.params, **overrides})
 
 
-def check_can_value(key: str, value: Any) -> Any:
-    """Validate one flat CAN key; return it in canonical type.
-
-    :raises ConfigError: naming the key, the bad value and what is valid.
-    """
-    spec = CAN_SPEC_BY_KEY.get(key)
-    if spec is None:
-        raise ConfigError(f'unknown CAN parameter {key!r}; valid: '
-                          f'{", ".join(sorted(CAN_SPEC_BY_KEY))}')
-
-    def number(v: Any, name: str, integer: bool) -> float | int:
-        ok = isinstance(v, (int, np.integer)) if integer else \
-            isinstance(v, (int, float, np.integer, np.floating))
-        if isinstance(v, bool) or not ok or (not integer and not math.isfinite(v)):
-            raise ConfigError(f'{name} must be {"an integer" if integer else "a number"}, '
-                              f'got {v!r}')
-        if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
-            raise ConfigError(f'{name} must be in [{spec.low}, {spec.high}], got {v}')
-        return int(v) if integer else float(v)
-
-    if spec.kind == 'str':
-        if not isinstance(value, str):
-            raise ConfigError(f'{key} must be a string, got {value!r}')
-        if spec.choices and value not in spec.choices:
-            raise ConfigError(f'{key} must be one of {list(spec.choices)}, got {value!r}')
-        return value
-    if spec.kind in ('int', 'float'):
-        return number(value, key, spec.kind == 'int')
-    if not isinstance(value, (list, tuple, np.ndarray)):
-        raise ConfigError(f'{key} must be a list, got {value!r}')
-    if spec.length is not None and len(value) != spec.length:
-        raise ConfigError(f'{key} must have {spec.length} elements, got {len(value)}')
-    integer = spec.kind == 'int_list'
-    return tuple(number(v, f'{key}[{i}]', integer) for i, v in enumerate(value))
+def _refuse_unknown(keys) -> None:
+    for key in keys:
+        if key not in CAN_SPEC_BY_KEY:
+            raise ConfigError(f'unknown CAN parameter {key!r}; valid: '
+                              f'{", ".join(sorted(CAN_SPEC_BY_KEY))}')
 
 
 def default_home_file() -> Path:
@@ -172,14 +145,11 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
     :raises ConfigError: for a missing, unknown or invalid key.
     """
     params = {k: v for k, v in params.items() if k.startswith('can.')}
-    for key in params:
-        if key not in CAN_SPEC_BY_KEY:
-            raise ConfigError(f'unknown CAN parameter {key!r}; valid: '
-                              f'{", ".join(sorted(CAN_SPEC_BY_KEY))}')
+    _refuse_unknown(params)
     missing = [p.key for p in CAN_PARAMETERS if p.key not in params]
     if missing:
         raise ConfigError(f'missing CAN parameter {missing[0]!r}')
-    p = {k: check_can_value(k, v) for k, v in params.items()}
+    p = {k: check_spec_value(CAN_SPEC_BY_KEY[k], v) for k, v in params.items()}
     if len(set(p['can.node_ids'])) != N_DRIVES:
         raise ConfigError(f"can.node_ids must be 4 different ids, got {list(p['can.node_ids'])}")
     if p['can.master_node_id'] in p['can.node_ids']:
@@ -203,7 +173,8 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
         node_ids=p['can.node_ids'], master_node_id=p['can.master_node_id'],
         mode=MODE_BY_NAME[p['can.mode']], drive_profile=p['can.drive_profile'],
         max_bus_load=p['can.max_bus_load'], boot_timeout=p['can.boot_timeout'],
-        sdo_timeout=p['can.sdo_timeout'], command_timeout=p['can.command_timeout'],
+        sdo_timeout=p['can.sdo_timeout'], sdo_retries=p['can.sdo_retries'],
+        command_timeout=p['can.command_timeout'],
         realtime_priority=p['can.realtime_priority'],
         max_lost_tpdo=p['can.max_lost_tpdo'], csv_position_gain=p['can.csv_position_gain'],
         max_setpoint_jump=p['can.max_setpoint_jump'],
@@ -211,18 +182,27 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
         drive_consumer_timeout=p['can.heartbeat.drive_consumer_timeout'],
         drive_heartbeat_period=p['can.heartbeat.drive_period'],
         drive_heartbeat_timeout=p['can.heartbeat.drive_timeout'],
+        abort_connection_option=p['can.failsafe.abort_connection_option'],
+        communication_error=p['can.failsafe.communication_error'],
+        external_watchdog=p['can.failsafe.external_watchdog'],
         counts_per_rev=p['can.units.counts_per_rev'],
         velocity_units_per_rps=p['can.units.velocity_units_per_rps'],
         rated_torque=p['can.units.rated_torque'], polarity=p['can.units.polarity'],
-        length_margin=p['can.limits.length_margin'], speed_factor=p['can.limits.speed_factor'],
         home_position=np.array(p['can.homing.position'], dtype=float), home_file=home_file,
-        params=p)
+        home_tolerance=p['can.homing.tolerance'],
+        absolute_encoders=p['can.homing.encoder'] == 'absolute', params=p)
 
 
 def default_can_bus_path() -> Path:
     """The shipped ``can_bus.yaml``."""
     from ccpr_ros.core.config import default_config_dir
     return default_config_dir() / 'can_bus.yaml'
+
+
+def shipped_can_defaults() -> dict[str, Any]:
+    """Flat ``can.*`` keys of the shipped ``can_bus.yaml`` (the nodes' defaults)."""
+    return {k: v for k, v in read_parameter_file(default_can_bus_path()).items()
+            if k.startswith('can.')}
 
 
 def load_can_settings(path: str | Path | None = None,
@@ -233,9 +213,6 @@ def load_can_settings(path: str | Path | None = None,
     """
     params = read_parameter_file(path if path is not None else default_can_bus_path())
     params = {k: v for k, v in params.items() if k.startswith('can.')}
-    for key in overrides or {}:
-        if key not in CAN_SPEC_BY_KEY:
-            raise ConfigError(f'unknown CAN parameter {key!r}; valid: '
-                              f'{", ".join(sorted(CAN_SPEC_BY_KEY))}')
+    _refuse_unknown(overrides or {})
     params.update(overrides or {})
     return settings_from_params(params)
