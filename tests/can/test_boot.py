@@ -52,7 +52,7 @@ def test_boot_writes_the_mapping_and_heartbeats(make_bench, mode):
     for nid in bench.settings.node_ids:
         got = _read_back(bench, nid)
         assert got['rpdo1'] == (0x200 + nid, 1, bench.profile.rpdo[m].mapping)
-        assert got['tpdo1'] == (0x180 + nid, 1, bench.profile.tpdo[m].mapping)
+        assert got['tpdo1'] == (0x180 + nid, 1, bench.profile.tpdo[m][0].mapping)
         for n in (2, 3, 4):
             assert got[f'rpdo{n}'][0] & PDO_NOT_VALID and got[f'tpdo{n}'][0] & PDO_NOT_VALID
         assert got['heartbeat_producer'] == round(bench.settings.drive_heartbeat_period * 1e3)

@@ -1,5 +1,6 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Enable sequence, the safety layer (each fault quick-stops all four drives), recovery."""
+"""Enable sequence, the supervisor on the drives (a drive fault quick-stops all four, a carrier
+trip is a controlled stop), recovery."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ import numpy as np
 import pytest
 
 from ccpr_ros.core.can.cia402 import State
+from ccpr_ros.core import safety
 from ccpr_ros.core.can.emulator import EMCY_HEARTBEAT, Injection
 from ccpr_ros.core.can.master import Cause
-from ccpr_ros.core.can.safety import winch_limits
 from ccpr_ros.core.kinematics import winch_angles
 
 STOPPED = (State.QUICK_STOP_ACTIVE, State.FAULT, State.SWITCH_ON_DISABLED)
@@ -27,6 +28,7 @@ def test_enable_reaches_operation_enabled_without_a_stale_target(bench):
     # a stale large command from before the enable must never reach a drive
     bench.master.set_voltage_command(np.full(4, 20.0), bench.clock.t)
     bench.command = None
+    p0 = bench.emulator.position()
     ok, message = bench.master.request_enable(True)
     assert ok, message
     seen = []
@@ -35,10 +37,18 @@ def test_enable_reaches_operation_enabled_without_a_stale_target(bench):
         seen.append([d.targets.get('target_torque', 0) for d in bench.emulator.drives.values()])
     assert all(s is State.OPERATION_ENABLED for s in bench.states())
     assert bench.master.enabled
-    assert all(t == 0 for row in seen for t in row)  # zero torque until a fresh command
+    # until a fresh command, the supervisor holds the carrier where it was (its own PD), and
+    # the stale 20 V command never reaches a drive
+    stale = bench.master.units.torque_to_dev(bench.emulator.actuator.winch_torque(
+        np.full(4, 20.0), np.zeros(4)))
+    hold = bench.master.units.torque_to_dev(bench.emulator.actuator.winch_torque(
+        bench.hold(), np.zeros(4)))
+    assert np.max(np.abs(np.array(seen) - hold)) < 0.1 * np.min(np.abs(stale - hold))
+    # [m] the PD hold (no gravity feed-forward) sags by u_hold / kp at the winches
+    assert np.linalg.norm(bench.emulator.position() - p0) < 0.5e-3
     # fresh commands go through, converted by the motor model: tau = k_t N (u - k_e N w) / R_a
     bench.command = bench.hold
-    bench.run(4)
+    bench.run(round(bench.rig.safety.enable_ramp / bench.period) + 4)  # blended in
     speed = bench.master.feedback.theta_dot  # what the next cycle converts with
     bench.run(1)
     act = bench.emulator.actuator
@@ -79,21 +89,24 @@ def test_hold_command_keeps_the_carrier_still(bench):
 
 
 def _assert_all_stopped(bench, node_id, cause):
-    faults = [f for f in bench.master.faults if f.cause is cause]
+    faults = [f for f in bench.master.faults if f.cause == cause]
     assert faults, [f.describe() for f in bench.master.faults]
-    assert faults[0].node_id == node_id
     text = faults[0].describe()
-    assert cause.value in text
+    assert cause in text
     if node_id is not None:
+        assert faults[0].source == f'drive {node_id} (winch_{node_id})'
         assert f'drive {node_id}' in text
+    assert not faults[0].controlled
     assert all(s in STOPPED for s in bench.states()), bench.states()
     assert not bench.master.enabled
+    assert bench.master.supervisor.state is safety.State.FAULTED
 
 
 def _recover(bench, clear):
     clear()
     ok, message = bench.master.reset_faults()
     assert ok, message
+    assert 'call ~/enable' in message
     bench.run(60, until=lambda: all(s is State.SWITCH_ON_DISABLED for s in bench.states()))
     assert not bench.master.faults, [f.describe() for f in bench.master.faults]
     ok, message = bench.master.request_enable(True)
@@ -102,18 +115,30 @@ def _recover(bench, clear):
     assert all(s is State.OPERATION_ENABLED for s in bench.states())
 
 
-def test_command_watchdog_within_two_cycles_of_the_timeout(bench):
+def test_command_watchdog_is_a_controlled_stop_within_two_cycles(bench):
+    """No command: the supervisor trips within two cycles of the timeout, keeps the drives in
+    Operation Enabled and holds the carrier with its own PD; a reset blends commands in again
+    without re-enabling."""
     bench.home_and_enable()
-    bench.run(10)
+    bench.run(60)
     last = bench.clock.t
     bench.command = None
     cycles = bench.run(200, until=lambda: bool(bench.master.faults))
     limit = math.ceil(bench.settings.command_timeout / bench.period) + 2
     assert cycles <= limit
     assert bench.clock.t - last <= bench.settings.command_timeout + 2 * bench.period + 1e-9
-    _assert_all_stopped(bench, None, Cause.WATCHDOG)
+    trip = bench.master.faults[0]
+    assert trip.cause == safety.WATCHDOG and trip.controlled
+    p0 = bench.emulator.position()
+    bench.run(250)  # held by the supervisor's PD through the drives, which stay enabled
+    assert bench.states() == [State.OPERATION_ENABLED] * 4 and bench.master.enabled
+    assert bench.master.supervisor.state is safety.State.HOLDING
+    assert np.linalg.norm(bench.emulator.position() - p0) < 1e-3
     bench.command = bench.hold
-    _recover(bench, lambda: None)
+    ok, message = bench.master.reset_faults()
+    assert ok and 'command watchdog' in message and 'call ~/enable' not in message
+    bench.run(50)
+    assert not bench.master.faults and bench.master.supervisor.state is safety.State.FOLLOWING
 
 
 def test_statusword_fault_stops_all_within_two_cycles(bench):
@@ -129,15 +154,14 @@ def test_statusword_fault_stops_all_within_two_cycles(bench):
     _recover(bench, lambda: None)
 
 
-def test_emcy_stops_all(bench):
+def test_fault_emcy_is_named_in_the_drive_fault(bench):
     bench.home_and_enable()
     bench.run(10)
-    bench.emulator.inject(2, Injection.EMCY, code=0x4310)  # excess temperature, drive
-    cycles = bench.run(10, until=lambda: all(s in STOPPED for s in bench.states()))
-    assert cycles <= 2
-    _assert_all_stopped(bench, 2, Cause.EMCY)
-    assert '0x4310' in bench.master.faults[0].detail
-    assert 'Temperature' in bench.master.faults[0].detail
+    bench.emulator.inject(2, Injection.DRIVE_FAULT)  # Fault state + EMCY 0x2310
+    bench.run(10, until=lambda: all(s in STOPPED for s in bench.states()))
+    _assert_all_stopped(bench, 2, Cause.DRIVE_FAULT)
+    assert 'EMCY 0x2310' in bench.master.faults[0].detail
+    assert 'Current' in bench.master.faults[0].detail  # canopen's description of 0x2310
     _recover(bench, lambda: None)
 
 
@@ -162,7 +186,7 @@ def test_silent_drive_is_detected(bench):
     bench.run(2)
     causes = {f.cause for f in bench.master.faults}
     assert causes & {Cause.TPDO_LOST, Cause.HEARTBEAT}
-    assert all(f.node_id == 1 for f in bench.master.faults)
+    assert all(f.source == 'drive 1 (winch_1)' for f in bench.master.faults)
     assert all(s in STOPPED for s in bench.states())
 
 
@@ -210,49 +234,50 @@ def test_send_failure_is_a_bus_error(bench):
     assert 'Transmit buffer full' in bench.master.faults[0].detail
 
 
-def test_winch_speed_limit_stops_all(make_bench):
-    # the motor's no-load speed at U_max (u / L_v, about 7 rad/s) is below the default limit,
-    # so lower the limit to reach it
-    bench = make_bench(overrides={'can.limits.speed_factor': 0.3})
-    bench.boot()
+def test_carrier_trip_is_a_controlled_stop(bench):
+    """The supervisor checks the carrier from the drives (forward kinematics of the winch
+    angles, J+ theta_dot): a controller that drives it up towards the anchor plane trips the
+    braking-distance check; the drives stay enabled and the supervisor's own stop brings the
+    carrier to rest inside the envelope."""
+    from ccpr_ros.core.control import PdController
+    from ccpr_ros.core.kinematics import winch_rates
+    from ccpr_ros.core.trajectory import TrapezoidalMove
+    rig = bench.rig
     bench.home_and_enable()
-    bench.command = lambda: bench.hold() + np.array([0.0, 22.0, 0.0, 0.0])  # full voltage
-    bench.run(500, until=lambda: bool(bench.master.faults))
-    speed = abs(bench.master.feedback.theta_dot[1])
-    bench.run(2)
-    _assert_all_stopped(bench, 2, Cause.LIMIT)
-    limit = bench.master.limits.speed[1]
-    assert limit < speed < 1.2 * limit
+    bench.run(60)
+    start = bench.settings.home_position
+    goal = start + np.array([0.0, 0.0, 0.3])  # z = 0: the anchor plane, beyond the envelope
+    move = TrapezoidalMove(start, goal, rig.trajectory.max_speed,
+                           rig.trajectory.max_acceleration)
+    pd = PdController.from_rig(rig)
+    t0 = bench.clock.t
 
+    def command():
+        p, v, _ = move.sample(bench.clock.t - t0)
+        fb = bench.master.feedback
+        return pd.command(winch_angles(p, rig), winch_rates(p, v, rig), fb.theta,
+                          fb.theta_dot)[0]
 
-def test_winch_limits_come_from_the_workspace():
-    from ccpr_ros.core.config import load_rig
-    from ccpr_ros.core.kinematics import in_workspace, rope_lengths
-    rig = load_rig()
-    limits = winch_limits(rig, 0.05, 2.0)
-    # every workspace point is inside the limits, and the farthest corner reaches the top
-    rng = np.random.default_rng(1)
-    points = rng.uniform([0, 0, -rig.box[2]], [rig.box[0], rig.box[1], 0], size=(20000, 3))
-    points = points[in_workspace(points, rig)]
-    theta = rope_lengths(points, rig.anchors) / rig.winch_radius
-    assert np.all(theta <= limits.theta_max) and np.all(theta >= limits.theta_min)
-    far = np.linalg.norm(rig.box - rig.workspace_margin)  # anchor 4 to the far corner
-    assert limits.theta_max[3] == pytest.approx((far + 0.05) / rig.winch_radius)
-    assert limits.violation(winch_angles(np.array([1.8, 0.3, -0.3]), rig), np.zeros(4)) is None
-    high = limits.theta_max + 0.1
-    index, reason = limits.violation(high, np.zeros(4))
-    assert index == 0 and 'outside' in reason
-    assert limits.speed[0] == pytest.approx(2.0 * rig.trajectory.max_speed / rig.winch_radius)
-    assert limits.violation(None, np.array([0, 0, -limits.speed[2] * 1.01, 0]))[0] == 2
+    bench.command = command
+    bench.run(1000, until=lambda: bool(bench.master.faults))
+    trip = bench.master.faults[0]
+    assert trip.cause == safety.BRAKING and trip.controlled, trip.describe()
+    bench.run(800)  # the elastic ropes let the held carrier bounce, decaying: 0.04 m/s at 0.2 s
+    assert bench.master.supervisor.state is safety.State.HOLDING
+    assert bench.states() == [State.OPERATION_ENABLED] * 4
+    assert np.linalg.norm(bench.emulator.plant.state.velocity) < 0.01
+    envelope = bench.master.supervisor.envelope
+    assert envelope.violation(bench.emulator.position()) is None
+    assert bench.emulator.position()[2] < -rig.safety.min_depth
 
 
 def test_drive_stops_itself_when_the_master_heartbeat_stops(bench):
-    """0x1016 consumer: with the computer gone, every drive faults on its own."""
+    """0x1016 consumer and 0x6007 = 3: with the computer gone, every drive quick-stops."""
     bench.home_and_enable()
     for _ in range(int(bench.settings.drive_consumer_timeout / bench.period) + 3):
         bench.clock.t += bench.period
         bench.emulator.service()  # the master is dead: no cycle, no heartbeat
-    assert bench.states() == [State.FAULT] * 4
+    assert bench.states() == [State.QUICK_STOP_ACTIVE] * 4
     assert all(EMCY_HEARTBEAT in d.sent_emcy for d in bench.emulator.drives.values())
 
 

@@ -72,7 +72,7 @@ def test_csp_refuses_a_setpoint_far_from_the_winch(make_bench):
     assert bench.master.request_enable(True)[0]
     bench.run(10)
     assert bench.master.faults and 'max_setpoint_jump' in bench.master.faults[0].detail
-    assert bench.master.faults[0].node_id == 2
+    assert bench.master.faults[0].source == 'drive 2 (winch_2)'
 
 
 def test_csp_watchdog_guards_the_setpoint_stream(make_bench):
@@ -90,7 +90,9 @@ def test_csp_watchdog_guards_the_setpoint_stream(make_bench):
     # motor_commands keep coming, winch_setpoint stops: that is a dead command stream in csp
     bench.command = lambda: bench.emulator.plant.hold_voltage
     bench.run(200, until=lambda: bool(bench.master.faults))
-    assert 'no winch_setpoint' in bench.master.faults[0].detail
+    from ccpr_ros.core import safety
+    assert bench.master.faults[0].cause == safety.WATCHDOG
+    assert 'no valid command' in bench.master.faults[0].detail
 
 
 def test_homing_survives_a_driver_restart(bench):
@@ -176,6 +178,9 @@ def test_cst_through_can_behaves_like_the_voltage_plant(bench):
     gap = 0.0
     for k[0] in range(int((move.duration + 0.5) / period)):
         bench.run(1)
+        # the emulated drives act on the targets of this SYNC over the next period: let them,
+        # so that the plant is at the instant the twin reaches with the same command
+        bench.emulator.advance(bench.clock.t + period)
         theta_ref, dtheta_ref = ref(k[0] * period)
         u, _ = pd.command(theta_ref, dtheta_ref, last, (last - before) / period)
         before, last = last, twin.state.theta + to_abs

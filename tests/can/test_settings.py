@@ -26,7 +26,7 @@ def test_shipped_files_load():
     ('can.node_ids', [1, 2, 3, 3], '4 different ids'),
     ('can.node_ids', [1, 2, 3], '4 elements'),
     ('can.master_node_id', 2, 'also a drive id'),
-    ('can.bitrate', 2_000_000, 'must be in'),
+    ('can.bitrate', 2_000_000, 'must be <='),
     ('can.units.polarity', [1, 0, 1, 1], '+1 or -1'),
     ('can.heartbeat.drive_timeout', 0.01, 'must exceed can.heartbeat.drive_period'),
     ('can.nonsense', 1, 'unknown CAN parameter'),

@@ -89,6 +89,8 @@ class Feedback:
     :ivar torque: drum torque [N m]: measured (torque actual, if mapped) else NaN.
     :ivar homed: whether ``theta`` is absolute.
     :ivar sync: number of the SYNC the newest sample belongs to.
+    :ivar theta_ddot: winch accelerations [rad/s^2] from successive speeds (for the tension
+        estimate).
     """
 
     theta: np.ndarray
@@ -96,6 +98,7 @@ class Feedback:
     torque: np.ndarray
     homed: bool
     sync: int
+    theta_ddot: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,6 +243,7 @@ class CanMaster:
         self._sync_times = np.full(64, np.nan)  # clock time of SYNC k at k % 64
         self._raw = [0.0] * n
         self._rate = [0.0] * n
+        self._accel = [0.0] * n
         self._prev_sync = [-1] * n
         self._theta_raw = np.zeros(n)
         self._theta_dot = np.zeros(n)
@@ -686,7 +690,7 @@ class CanMaster:
         drives = self.drives
         if any(d.sync_of_sample < 0 for d in drives):
             return
-        raw, rate, prev = self._raw, self._rate, self._prev_sync
+        raw, rate, prev, accel = self._raw, self._rate, self._prev_sync, self._accel
         times = self._sync_times
         velocity = self.decoder.has_velocity
         changed = self._feedback is None
@@ -695,15 +699,18 @@ class CanMaster:
             if sync == prev[i]:
                 continue  # nothing newer from this drive
             theta = drive.counts * self._count_scale[i]
-            if velocity:
-                rate[i] = drive.velocity_dev * self._velocity_scale[i]
-            elif prev[i] >= 0:
+            if prev[i] >= 0:
                 # the measured time between the two SYNCs the samples answer (not the nominal
                 # period: SYNC jitter would go straight into theta_dot)
                 dt = times[sync % 64] - times[prev[i] % 64]
                 if not dt > 0.0 or sync - prev[i] >= 64:
                     dt = (sync - prev[i]) * self.period
-                rate[i] = (theta - raw[i]) / dt
+                speed = drive.velocity_dev * self._velocity_scale[i] if velocity \
+                    else (theta - raw[i]) / dt
+                accel[i] = (speed - rate[i]) / dt
+                rate[i] = speed
+            elif velocity:
+                rate[i] = drive.velocity_dev * self._velocity_scale[i]
             raw[i], prev[i] = theta, sync
             changed = True
         if not changed:
@@ -717,7 +724,7 @@ class CanMaster:
         homed = self.offsets is not None
         theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
         self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
-                                  homed=homed, sync=max(prev))
+                                  homed=homed, sync=max(prev), theta_ddot=np.array(accel))
         if homed:
             self.supervisor.state_published(self.clock())
 
@@ -795,7 +802,7 @@ class CanMaster:
                     p, v, true_tensions, true_slack = self.truth()
                     sup.check(now, p, v, true_tensions, true_slack)
                 elif self.decoder.has_torque:
-                    tensions = -fb.torque / self.rig.winch_radius  # as cable_estimate
+                    tensions = cable_estimate(fb, self.rig, self.actuator)[2]
                     slack = tensions < self.rig.rope.tension_min
                 sup.check(now, fk[0], self.carrier_velocity, tensions, slack,
                           wall=now if self._active else None)
@@ -1022,16 +1029,21 @@ def _single_write(what: str, index: int, subindex: int, fmt: str, value: int):
     return (yield write(what, index, subindex, fmt, value))
 
 
-def cable_estimate(feedback: Feedback, rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cable_estimate(feedback: Feedback, rig: Rig, actuator: ActuatorModel | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(lengths [m], rates [m/s], tensions [N])`` of the ropes from the winch feedback.
 
     Lengths and rates are ``R theta`` and ``R theta_dot`` (theta = l / R after homing). The
-    tension is the static estimate ``-tau / R`` from the drum torque (the drive holds the rope
-    with a winding torque; drum inertia and friction are neglected); NaN where no torque is
+    tension follows from the drum's equation of motion (eq. 3 with eq. 4, ``M = -T R``): the
+    drum torque ``tau`` drives the reflected inertia ``J = G_v / S_v`` and friction
+    ``b = (L_v - k_e N) / S_v`` against the rope, ``T = (J theta_dd + b theta_d - tau) / R``
+    (during a move the inertia term is several times the tension); NaN where no torque is
     measured (csp, csv).
     """
     r = rig.winch_radius
-    return r * feedback.theta, r * feedback.theta_dot, -feedback.torque / r
+    act = actuator if actuator is not None else ActuatorModel.from_rig(rig)
+    load = (act.G * feedback.theta_ddot + (act.L - act.emf) * feedback.theta_dot) / act.S
+    return r * feedback.theta, r * feedback.theta_dot, (load - feedback.torque) / r
 
 
 def raise_for(master: CanMaster) -> None:
