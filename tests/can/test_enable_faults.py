@@ -262,10 +262,15 @@ def test_carrier_trip_is_a_controlled_stop(bench):
     bench.run(1000, until=lambda: bool(bench.master.faults))
     trip = bench.master.faults[0]
     assert trip.cause == safety.BRAKING and trip.controlled, trip.describe()
-    bench.run(800)  # the elastic ropes let the held carrier bounce, decaying: 0.04 m/s at 0.2 s
+    speeds = []
+    for _ in range(1000):
+        bench.run(1)
+        speeds.append(np.linalg.norm(bench.emulator.plant.state.velocity))
     assert bench.master.supervisor.state is safety.State.HOLDING
     assert bench.states() == [State.OPERATION_ENABLED] * 4
-    assert np.linalg.norm(bench.emulator.plant.state.velocity) < 0.01
+    # held: the elastic ropes let the carrier bounce on them, decaying (measured: 0.04 m/s
+    # peaks 0.2 s after the trip, 0.007 m/s after 2 s)
+    assert max(speeds[-200:]) < 0.02 and max(speeds[-200:]) < 0.5 * max(speeds[200:400])
     envelope = bench.master.supervisor.envelope
     assert envelope.violation(bench.emulator.position()) is None
     assert bench.emulator.position()[2] < -rig.safety.min_depth
