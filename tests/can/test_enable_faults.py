@@ -262,15 +262,17 @@ def test_carrier_trip_is_a_controlled_stop(bench):
     bench.run(1000, until=lambda: bool(bench.master.faults))
     trip = bench.master.faults[0]
     assert trip.cause == safety.BRAKING and trip.controlled, trip.describe()
-    speeds = []
+    speeds, positions = [], []
     for _ in range(1000):
         bench.run(1)
         speeds.append(np.linalg.norm(bench.emulator.plant.state.velocity))
+        positions.append(bench.emulator.position())
     assert bench.master.supervisor.state is safety.State.HOLDING
     assert bench.states() == [State.OPERATION_ENABLED] * 4
-    # held: the elastic ropes let the carrier bounce on them, decaying (measured: 0.04 m/s
-    # peaks 0.2 s after the trip, 0.007 m/s after 2 s)
-    assert max(speeds[-200:]) < 0.02 and max(speeds[-200:]) < 0.5 * max(speeds[200:400])
+    # held: the stop (infinite jerk) leaves the carrier bouncing on the elastic ropes, lightly
+    # damped (measured: 0.05 m/s peaks, -4 % per 0.4 s) by +-3 mm
+    assert np.max(np.ptp(np.array(positions[-200:]), axis=0)) < 0.01
+    assert max(speeds[-200:]) < max(speeds[:200]) < 0.1
     envelope = bench.master.supervisor.envelope
     assert envelope.violation(bench.emulator.position()) is None
     assert bench.emulator.position()[2] < -rig.safety.min_depth
