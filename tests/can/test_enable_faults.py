@@ -272,7 +272,7 @@ def test_carrier_trip_is_a_controlled_stop(bench):
     # held: the stop (infinite jerk) leaves the carrier bouncing on the elastic ropes, lightly
     # damped (measured: 0.05 m/s peaks, -4 % per 0.4 s) by +-3 mm
     assert np.max(np.ptp(np.array(positions[-200:]), axis=0)) < 0.01
-    assert max(speeds[-200:]) < max(speeds[:200]) < 0.1
+    assert max(speeds[-200:]) < max(speeds[200:400]) < 0.1
     envelope = bench.master.supervisor.envelope
     assert envelope.violation(bench.emulator.position()) is None
     assert bench.emulator.position()[2] < -rig.safety.min_depth
