@@ -3,20 +3,32 @@
 
 Same topics, types, QoS and services as sim_plant: ``motor_commands`` in (effort = PD voltage
 u [V]); ``joint_states`` (winch theta [rad], theta_dot [rad/s], effort = drum torque [N m]),
-``cable_states`` and ``carrier_position`` (forward kinematics) out; ``~/enable``
-(std_srvs/SetBool), ``~/reset_faults`` (std_srvs/Trigger), plus ``~/set_home``
+``cable_states`` and ``carrier_position`` (forward kinematics) out; ``safety_state``;
+``~/enable`` (std_srvs/SetBool), ``~/reset_faults`` (std_srvs/Trigger), plus ``~/set_home``
 (std_srvs/Trigger) and ``/diagnostics``. In ``can.mode`` csp and csv the drives close the loop
 themselves from ``winch_setpoint`` (trajectory_msgs/JointTrajectory).
 
-All protocol logic is :class:`ccpr_ros.core.can.master.CanMaster`; this node declares the
-parameters (``config/ccpr.yaml`` for the rig, ``config/can_bus.yaml`` for the bus: both are
-defaults, a ``--params-file`` overrides them), converts messages and calls
-:meth:`~ccpr_ros.core.can.master.CanMaster.cycle` from a steady-clock timer every control period.
-The drives boot once in the constructor (blocking, before spinning).
+A managed (lifecycle) node, as ros2_canopen's driver is:
 
-Before ``~/set_home`` the winch angles are relative (encoder counts since power-on), so
-``joint_states``, ``cable_states`` and ``carrier_position`` are published only after homing: the
-controller never sees a relative angle. Enabling without a home is refused.
+* **configure**: open the bus, boot the drives (NMT reset, checks, PDO mapping, heartbeats, the
+  drive-side fail-safe; :meth:`~ccpr_ros.core.can.master.CanMaster.boot`); a failure says why
+  in the log and in diagnostics, and the node stays unconfigured;
+* **activate**: SYNC runs at the control rate (a loop thread on a deadline grid of its own,
+  :class:`~ccpr_ros.nodes.common.LoopThread`, with the master behind a lock); ``~/enable`` is
+  allowed;
+* **deactivate**: a controlled stop (the supervisor's), disable, heartbeat consumers cleared and
+  NMT pre-operational, then SYNC stops;
+* **cleanup** / **shutdown**: a clean exit (drives disabled with brakes holding, consumers
+  cleared, NMT stopped: no EMCY), bus released.
+
+``ccpr_bringup hardware`` and ``hardware.launch.py`` drive the transitions; by hand:
+``ros2 lifecycle set /ccpr/can_driver configure`` then ``activate``.
+
+All protocol logic is :class:`ccpr_ros.core.can.master.CanMaster`; every command and state
+passes through its :class:`~ccpr_ros.core.safety.SafetySupervisor`, with
+:class:`~ccpr_ros.supervision.SupervisorAdapter` for the graph (command source, ``safety_state``,
+throttled logs), as in sim_plant. Before ``~/set_home`` the winch angles are relative (encoder
+counts since power-on), so the state topics are published only after homing.
 """
 
 from __future__ import annotations
@@ -26,70 +38,63 @@ from typing import Any
 
 from geometry_msgs.msg import PointStamped
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
+from ccpr_ros.core import safety
 from ccpr_ros.core.can.master import cable_estimate, CanMaster
-from ccpr_ros.core.can.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
-                                        settings_from_params)
-from ccpr_ros.core.config import read_parameter_file, Rig
-from ccpr_ros.core.errors import ConfigError, DriveError
+from ccpr_ros.core.can.settings import CAN_PARAMETERS, CanSettings, default_can_bus_path, \
+    settings_from_params, shipped_can_defaults
+from ccpr_ros.core.config import ParamSpec, Rig
+from ccpr_ros.core.errors import CcprError
 from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.nodes.common import run
+from ccpr_ros.nodes.common import LoopThread, run
+from ccpr_ros.supervision import SupervisorAdapter
 
 NAME = 'can_driver'
 MARKERS_PERIOD = 0.1  # [s] markers are for viewers only
+DEACTIVATE_TIMEOUT = 3.0  # [s] longest wait for the controlled stop and disable
+COMMAND_SOURCE = ParamSpec(
+    'command_source', 'str', "the only node allowed to publish this driver's commands, "
+    "relative to its namespace or absolute; '' = pd_controller in cst, inverse_kinematics in "
+    'csp and csv')
 
 
-def declare_can_settings(node: Node, overrides: dict[str, Any] | None = None) -> CanSettings:
+def declare_can_settings(node, overrides: dict[str, Any] | None = None) -> CanSettings:
     """Declare every ``can.*`` key (read-only, defaults from the shipped can_bus.yaml).
 
     :param overrides: values that replace the declared ones (sim_can: virtual bus).
     :raises ConfigError: naming the bad key.
     """
-    defaults = read_parameter_file(default_can_bus_path())
-    values = {}
-    for spec in CAN_PARAMETERS:
-        default = defaults[spec.key]
-        if spec.kind == 'float':
-            default = float(default)
-        elif spec.kind == 'float_list':
-            default = [float(v) for v in default]
-        desc = ParameterDescriptor(description=spec.description, read_only=True)
-        try:
-            value = params.python_value(node.declare_parameter(spec.key, default, desc).value)
-        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-            raise ConfigError(f'{spec.key} must be of type {spec.kind} like the default '
-                              f'{default!r}: {exc}') from None
-        values[spec.key] = value
+    values = params.declare_table(node, CAN_PARAMETERS, shipped_can_defaults(),
+                                  str(default_can_bus_path()))
     values.update(overrides or {})
     return settings_from_params(values)
 
 
-class CanDriverNode(Node):
+class CanDriverNode(LifecycleNode):
     """Run the CANopen master at the control rate and publish the drives' state."""
 
     def __init__(self, node_name: str = NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._rig: Rig = params.declare_rig(self)
         self._settings = declare_can_settings(self, self._setting_overrides())
+        source = params.declare_table(self, (COMMAND_SOURCE,), {'command_source': ''},
+                                      'can_driver')['command_source']
         self.realtime_priority = self._settings.realtime_priority  # run() applies it
         rig = self._rig
-        self._master = self._make_master(rig, self._settings)
-        log = self.get_logger()
-        log.info(self._master.bus_load.describe())
+        self._master = self._make_master(rig, self._settings)  # checks the config, no bus yet
+        master = self._master
         self._monitor = LoopMonitor(rig.control.period)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._dropped = 0
-        self._last_drop = ''
-        self._reported: set[tuple] = set()
+        self._loop: LoopThread | None = None
+        self._transition_error = ''
+        self._trips_seen = 0
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
         self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
@@ -106,21 +111,17 @@ class CanDriverNode(Node):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self.create_service(Trigger, '~/set_home', self._on_set_home)
+        topic = 'winch_setpoint' if master.uses_setpoint else 'motor_commands'
+        self._safety = SupervisorAdapter(
+            self, master.supervisor, topic,
+            source or ('inverse_kinematics' if master.uses_setpoint else 'pd_controller'))
+        self._lock = self._safety.lock  # the master and the supervisor behind one lock
+        self._gate = safety.CommandGate(self._settings.command_timeout, rig.control.period)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
-        try:
-            self._master.boot()
-            log.info(f'{len(self._settings.node_ids)} drives booted on '
-                     f'{self._settings.interface}:{self._settings.channel}, mode '
-                     f'{self._settings.mode.name}'
-                     + ('' if self._master.offsets is not None else
-                        '; not homed: call ~/set_home with the carrier at '
-                        f'{self._settings.home_position.tolist()} m'))
-        except DriveError as exc:
-            log.error(f'boot failed, nothing will enable: {exc}')
-        self._after_boot()
-        self._timer = self._make_cycle_timer()
         self._markers_timer = self.create_timer(MARKERS_PERIOD, self._publish_markers,
                                                 clock=self._steady)
+        self.get_logger().info(f'{master.bus_load.describe()}; unconfigured: the configure '
+                               f'transition boots the drives')
 
     # -- construction hooks (sim_can) -----------------------------------------------------------
 
@@ -128,41 +129,91 @@ class CanDriverNode(Node):
         return {}
 
     def _make_master(self, rig: Rig, settings: CanSettings) -> CanMaster:
-        master = CanMaster(rig, settings)
-        master.bus  # open now: a missing or down interface refuses the start, saying which
-        return master
+        return CanMaster(rig, settings)
 
-    def _after_boot(self) -> None:
-        pass
+    def _start_cycling(self) -> None:
+        self._loop = LoopThread(self, 'can_driver SYNC loop', self._rig.control.period,
+                                self._on_tick)
+        self._loop.start()
 
-    def _make_cycle_timer(self):
-        return self.create_timer(self._rig.control.period, self._on_tick, clock=self._steady)
+    def _stop_cycling(self) -> None:
+        if self._loop is not None:
+            self._loop.stop()
+            self._loop = None
 
     def _stamp(self):
         """Stamp of this cycle's state messages."""
         return self.get_clock().now().to_msg()
 
-    # -- inputs ---------------------------------------------------------------------------------
+    # -- lifecycle ------------------------------------------------------------------------------
 
-    def _on_command(self, data: bytes) -> wire.JointState | None:
-        """Hand a valid command to the master; returns it, or None if it was dropped."""
+    def _transition(self, name: str, action) -> TransitionCallbackReturn:
         try:
-            msg = wire.read_joint_state(data)
-            u = conversions.motor_voltages(msg, self._rig.joints)
-        except conversions.MessageError as exc:
-            self._drop(exc)
-            return None
-        self._master.set_voltage_command(u)
-        return msg
+            action()
+        except (CcprError, OSError) as exc:
+            self._transition_error = f'{name} failed: {exc}'
+            self.get_logger().error(self._transition_error)
+            return TransitionCallbackReturn.FAILURE
+        self._transition_error = ''
+        return TransitionCallbackReturn.SUCCESS
 
-    def _on_setpoint(self, data: bytes) -> None:
-        try:
-            theta, theta_dot, _ = conversions.winch_setpoint_from_msg(
-                wire.read_joint_trajectory(data), self._rig.joints)
-        except conversions.MessageError as exc:
-            self._drop(exc)
-            return
-        self._master.set_setpoint(theta, theta_dot)
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bus and boot the drives."""
+        def configure() -> None:
+            master, settings = self._master, self._settings
+            master.bus  # a missing or down interface refuses, saying which
+            master.boot()
+            self.get_logger().info(
+                f'{len(settings.node_ids)} drives booted on {settings.interface}:'
+                f'{settings.channel}, mode {settings.mode.name}'
+                + ('' if master.offsets is not None else
+                   f'; not homed: call ~/set_home with the carrier at '
+                   f'{settings.home_position.tolist()} m'))
+        result = self._transition('configure', configure)
+        self._diagnostics.publish()
+        return result
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start SYNC; ``~/enable`` is allowed from now on."""
+        def activate() -> None:
+            with self._lock:
+                self._master.unpark()
+            self._start_cycling()
+        return self._transition('activate', activate)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Controlled stop, disable, then SYNC stops (the drives parked: no EMCY)."""
+        def deactivate() -> None:
+            with self._lock:
+                self._master.stop_and_disable()
+            deadline = time.monotonic() + DEACTIVATE_TIMEOUT
+            while time.monotonic() < deadline and self._loop is not None:
+                with self._lock:
+                    if not self._master.enabled and not self._master.supervisor.trips \
+                            or self._master.supervisor.state is safety.State.FAULTED:
+                        break
+                time.sleep(self._rig.control.period)
+            self._stop_cycling()
+            with self._lock:
+                self._master.park()
+        return self._transition('deactivate', deactivate)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Clean shutdown of the drives; the bus is released."""
+        def cleanup() -> None:
+            self._stop_cycling()
+            with self._lock:
+                self._master.shutdown()
+        return self._transition('cleanup', cleanup)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any state: stop SYNC, then the clean shutdown."""
+        return self.on_cleanup(state)
+
+    @property
+    def active(self) -> bool:
+        """Whether SYNC runs (the lifecycle state is active)."""
+        return self._loop is not None
 
     def _log(self, ok: bool, message: str) -> None:
         # rclpy wants one severity per call site
@@ -171,104 +222,161 @@ class CanDriverNode(Node):
         else:
             self.get_logger().error(message)
 
-    def _drop(self, exc: Exception) -> None:
-        self._dropped += 1
-        self._last_drop = str(exc)
-        self.get_logger().warning(f'dropped a command (never applied): {exc}',
-                                  throttle_duration_sec=1.0)
+    # -- inputs ---------------------------------------------------------------------------------
+
+    def _on_command(self, data: bytes) -> wire.JointState | None:
+        """Hand a valid command to the master; returns it, or None if it was not applied."""
+        try:
+            msg = wire.read_joint_state(data)
+            u = conversions.motor_voltages(msg, self._rig.joints)
+        except conversions.MessageError as exc:
+            self._safety.log('warning', 'malformed', f'dropped motor_commands (never applied): '
+                             f'{exc}')
+            return None
+        if self._master.uses_setpoint:
+            return msg  # csp/csv: the drives follow winch_setpoint; the voltages are unused
+        stamp = conversions.nanoseconds(msg.header.stamp)
+        with self._lock:
+            reason = self._gate.rejection(stamp)
+            if reason is None:
+                self._master.set_voltage_command(u)
+        if reason is not None:
+            self._safety.log('warning', 'stamp', f'ignored motor_commands: {reason}')
+            return None
+        return msg
+
+    def _on_setpoint(self, data: bytes) -> None:
+        try:
+            msg = wire.read_joint_trajectory(data)
+            theta, theta_dot, _ = conversions.winch_setpoint_from_msg(msg, self._rig.joints)
+        except conversions.MessageError as exc:
+            self._safety.log('warning', 'malformed', f'dropped winch_setpoint (never applied): '
+                             f'{exc}')
+            return
+        stamp = conversions.nanoseconds(msg.header.stamp)
+        with self._lock:
+            # a set-point answers the planner's clock, not a state: only its age is checked
+            newest = self._gate.newest
+            timeout = self._gate.timeout_ns
+            reason = None
+            if newest >= 0 and abs(stamp - newest) > timeout:
+                reason = (f'stamp {stamp * 1e-9:.6f} s is {(stamp - newest) * 1e-9:+.3f} s from '
+                          f'the newest state (timeout {timeout * 1e-9:g} s)')
+            elif self._master.uses_setpoint:
+                self._master.set_setpoint(theta, theta_dot)
+        if reason is not None:
+            self._safety.log('warning', 'stamp', f'ignored winch_setpoint: {reason}')
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:
-        response.success, response.message = self._master.request_enable(bool(request.data))
-        self._log(response.success, response.message)
+        if request.data and not self.active:
+            why = f'; {self._transition_error}' if self._transition_error else ''
+            response.success = False
+            response.message = (f'cannot enable: {self.get_name()} is not active (lifecycle '
+                                f'state {self._state_machine.current_state[1]}): configure '
+                                f'and activate it first{why}')
+        else:
+            with self._lock:
+                response.success, response.message = self._master.request_enable(
+                    bool(request.data))
+        self._safety.after_tick()
+        self._log(response.success, f'~/enable {bool(request.data)}: {response.message}')
         return response
 
     def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
                          ) -> Trigger.Response:
-        response.success, response.message = self._master.reset_faults()
-        self._reported.clear()
-        self._dropped = 0
-        self.get_logger().info(response.message)
+        blocked = self._safety.reset_blocker()
+        with self._lock:
+            response.success, response.message = self._master.reset_faults(blocked)
+        self._safety.after_tick()
+        self._log(response.success, f'~/reset_faults: {response.message}')
         return response
 
     def _on_set_home(self, request: Trigger.Request, response: Trigger.Response
                      ) -> Trigger.Response:
-        response.success, response.message = self._master.set_home()
-        self._log(response.success, response.message)
+        with self._lock:
+            response.success, response.message = self._master.set_home()
+        self._log(response.success, f'~/set_home: {response.message}')
         return response
 
     # -- the cycle ------------------------------------------------------------------------------
 
     def _on_tick(self) -> None:
-        feedback = self._master.cycle()
-        self._monitor.tick(time.monotonic())
-        self._report_faults()
-        if feedback is None or not feedback.homed:
-            return
         rig = self._rig
-        stamp = self._stamp()
-        self._joint_pub.publish(self._joint_writer.write(stamp, feedback.theta,
-                                                         feedback.theta_dot, feedback.torque))
-        if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
-            lengths, rates, tensions = cable_estimate(feedback, rig)
-            self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates, tensions))
-        fk = self._master.carrier_position()
-        if fk is not None:
-            self._position_pub.publish(self._position_writer.write(stamp, fk[0]))
-
-    def _report_faults(self) -> None:
-        new = [f for f in self._master.faults
-               if (f.node_id, f.cause) not in self._reported]
-        if not new:
-            return
-        for fault in new:
-            self._reported.add((fault.node_id, fault.cause))
-            self.get_logger().error(f'quick stop of all drives: {fault.describe()}')
-        self._diagnostics.publish()  # at once, not at the next diagnostics period
+        with self._lock:
+            feedback = self._master.cycle()
+            fk = self._master.carrier_position() if feedback is not None else None
+            stamp = self._stamp()
+            if feedback is not None and feedback.homed:
+                self._gate.published(conversions.nanoseconds(stamp))
+        self._monitor.tick(time.monotonic())
+        if feedback is not None and feedback.homed:
+            self._joint_pub.publish(self._joint_writer.write(
+                stamp, feedback.theta, feedback.theta_dot, feedback.torque))
+            if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
+                lengths, rates, tensions = cable_estimate(feedback, rig, self._master.actuator)
+                self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates,
+                                                                 tensions))
+            if fk is not None:
+                self._position_pub.publish(self._position_writer.write(stamp, fk[0]))
+        self._safety.after_tick()
+        trips = len(self._master.faults)
+        if trips != self._trips_seen:
+            self._trips_seen = trips
+            if trips:
+                self._diagnostics.publish()  # at once, not at the next diagnostics period
 
     def _publish_markers(self) -> None:
-        fk = self._master.carrier_position()
-        feedback = self._master.feedback
+        with self._lock:
+            fk = self._master.carrier_position()
+            feedback = self._master.feedback
         if fk is None or feedback is None:
             return
-        _, _, tensions = cable_estimate(feedback, self._rig)
+        _, _, tensions = cable_estimate(feedback, self._rig, self._master.actuator)
         self._markers_pub.publish(markers.rig_markers(
             self._rig, fk[0], np.nan_to_num(tensions), self.get_clock().now().to_msg()))
 
     # -- diagnostics ----------------------------------------------------------------------------
 
     def _statuses(self):
+        with self._lock:
+            yield from list(self._collect_statuses())
+
+    def _collect_statuses(self):
         master, settings = self._master, self._settings
         counters = master.counters
         bus_values = {
             'interface': settings.interface, 'channel': settings.channel,
             'bitrate [bit/s]': settings.bitrate, 'mode': settings.mode.name,
+            'lifecycle': self._state_machine.current_state[1],
             'bus load worst case': master.bus_load.worst_case,
             'bus load nominal': master.bus_load.nominal, 'syncs': counters.syncs,
             'frames in': counters.frames_in, 'frames out': counters.frames_out,
             'ignored malformed frames': counters.malformed,
             'ignored unknown ids': counters.unknown, 'bus errors': counters.bus_errors,
-            'dropped commands': self._dropped}
+            'SDO retries': counters.sdo_retries}
         bus_values.update(diagnostics.loop_values(self._monitor.take(), self._rig.control.rate_hz))
-        if not master.booted:
-            yield ('CAN bus', diagnostics.ERROR, f'not booted: {master.boot_error}', bus_values)
-        elif any(f.node_id is None for f in master.faults):
-            text = '; '.join(f.describe() for f in master.faults if f.node_id is None)
+        if self._loop is not None and self._loop.error:
+            yield 'CAN bus', diagnostics.ERROR, f'SYNC loop died: {self._loop.error}', bus_values
+        elif not master.booted:
+            why = self._transition_error or master.boot_error or 'not configured yet'
+            yield 'CAN bus', diagnostics.ERROR, f'not booted: {why}', bus_values
+        elif any(t.source == 'CAN bus' for t in master.faults):
+            text = '; '.join(t.describe() for t in master.faults if t.source == 'CAN bus')
             yield 'CAN bus', diagnostics.ERROR, text, bus_values
         else:
             yield 'CAN bus', diagnostics.OK, master.bus_load.describe(), bus_values
-        if master.faults:
-            yield ('safety', diagnostics.ERROR, 'quick stop, latched until ~/reset_faults: '
-                   + '; '.join(f.describe() for f in master.faults), {})
-        elif master.offsets is None:
-            yield ('safety', diagnostics.WARN, 'not homed: call ~/set_home with the carrier at '
-                   f'{settings.home_position.tolist()} m', {})
+        yield from self._safety.statuses()
+        if master.offsets is None:
+            yield ('homing', diagnostics.WARN, 'not homed: call ~/set_home with the carrier at '
+                   f'{settings.home_position.tolist()} m'
+                   + (f' ({master.home_message})' if master.home_message else ''), {})
         else:
-            yield ('safety', diagnostics.OK,
-                   'enabled' if master.enabled else f'ready ({master.goal.value})', {})
+            yield 'homing', diagnostics.OK, f'homed ({settings.home_file})', {}
         now = master.clock()
         for drive in master.drives:
-            faults = [f for f in master.faults if f.node_id == drive.node_id]
+            faults = master.faults_of(drive)
+            config = master.configs.get(drive.node_id)
             values = {'statusword': f'0x{drive.statusword:04X}',
                       'state': drive.state.value if drive.state else 'unknown',
                       'NMT state': drive.nmt_state,
@@ -276,17 +384,24 @@ class CanDriverNode(Node):
                                             if drive.last_heartbeat is not None else -1.0),
                       'TPDOs': drive.tpdos, 'lost TPDOs': drive.lost_tpdo,
                       'late TPDOs': drive.late_tpdo,
-                      'EMCY': ', '.join(f'0x{c:04X} {t}' for c, t in drive.emcy[-3:])}
+                      'EMCY': ', '.join(text for _, text in drive.emcy[-3:])}
+            if config is not None and not isinstance(config, Exception):
+                values['quick stop option'] = config.quick_stop_option
+                values['fail-safe missing'] = '; '.join(config.failsafe_missing)
             name = f'drive {drive.node_id} ({drive.joint})'
             if faults:
                 yield name, diagnostics.ERROR, '; '.join(f.describe() for f in faults), values
+            elif drive.warnings:
+                yield name, diagnostics.WARN, '; '.join(drive.warnings.values()), values
             else:
                 yield name, diagnostics.OK, values['state'], values
 
     def destroy_node(self) -> None:
-        """Quick-stop and disable the drives before the node goes."""
+        """Stop SYNC, then the clean shutdown of the drives, before the node goes."""
         try:
-            self._master.shutdown()
+            self._stop_cycling()
+            with self._lock:
+                self._master.shutdown()
         finally:
             super().destroy_node()
 

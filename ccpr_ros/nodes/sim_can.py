@@ -2,19 +2,21 @@
 """sim_can: can_driver with four emulated CiA 402 drives and the plant, in one process.
 
 The real driver logic (:class:`~ccpr_ros.core.can.master.CanMaster`: boot by SDO, PDOs, SYNC,
-heartbeats, CiA 402, safety) talks over python-can's in-process ``virtual`` bus to an
-:class:`~ccpr_ros.core.can.emulator.EmulatedRig`: four drive emulators whose motor, gear and
-winch are the core actuator model, moving one ``plant.model`` plant. Each timer tick runs the
-master's cycle and then the emulator on the SYNC it just sent, synchronously (no thread
-wake-ups in the loop), so the state published is the drives' answer to that SYNC.
+heartbeats, CiA 402, the safety supervisor) talks over python-can's in-process ``virtual`` bus to
+an :class:`~ccpr_ros.core.can.emulator.EmulatedRig`: four drive emulators whose motor, gear and
+winch are the core actuator model, moving one ``plant.model`` plant. Each cycle runs the
+master and then the emulator on the SYNC it just sent, synchronously (no thread wake-ups in the
+loop), so the state published is the drives' answer to that SYNC. The supervisor checks the
+carrier from the drives (forward kinematics) and the plant's own carrier and rope tensions.
 
 Differences from can_driver: the bus is virtual (a channel private to this process), the
 winch offsets go to a temporary file (never the hardware's), the emulated carrier starts at
-``can.homing.position`` and, with ``start_enabled`` (default true), the node sets the home once
-the drives have answered and enables once ``motor_commands`` (in csp and csv:
-``winch_setpoint``) arrive, as sim_plant starts enabled and holds until the first command.
-``disturbance`` (geometry_msgs/WrenchStamped) adds a force on the emulated carrier, as in
-sim_plant.
+``can.homing.position``, and the node configures and activates itself (sim_plant has no
+lifecycle to drive; the lifecycle services are there as on can_driver). With ``start_enabled``
+(default true) it sets the home once the drives have answered and enables once
+``motor_commands`` (in csp and csv: ``winch_setpoint``) arrive, as sim_plant starts enabled and
+holds until the first command. ``disturbance`` (geometry_msgs/WrenchStamped) adds a force on the
+emulated carrier, as in sim_plant, bounded by ``safety.max_disturbance``.
 
 ``lockstep: true`` (``ccpr_bringup sim_can --lockstep``) runs the master, the drives and the
 plant on a simulated clock, as sim_plant's lockstep does: one CAN cycle (RPDOs, SYNC, the
@@ -39,13 +41,17 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from rclpy.lifecycle import TransitionCallbackReturn
+
 from ccpr_ros import conversions, qos, wire
+from ccpr_ros.core import safety
 from ccpr_ros.core.can.emulator import EmulatedRig
 from ccpr_ros.core.can.master import CanMaster
 from ccpr_ros.core.can.profile import load_profile
 from ccpr_ros.core.can.settings import CanSettings
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.disturbance import disturbance_from_rig
+from ccpr_ros.core.sim_readout import rope_tensions
 from ccpr_ros.nodes.can_driver import CanDriverNode
 from ccpr_ros.nodes.common import run
 
@@ -66,9 +72,19 @@ class SimCanNode(CanDriverNode):
         self._sim_time = 0.0  # [s] lockstep: time of the latest cycle
         self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
         self._last_cycle = time.monotonic()
+        self._kick = None
         super().__init__(NAME, **kwargs)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
                                  qos.STATE_SUB)
+        if self._lockstep:
+            self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
+        # sim_plant has no lifecycle to drive: come up by itself
+        for name, transition in (('configure', self.trigger_configure),
+                                 ('activate', self.trigger_activate)):
+            if transition() != TransitionCallbackReturn.SUCCESS:
+                self.get_logger().error(f'sim_can could not {name} itself: '
+                                        f'{self._transition_error}')
+                return
 
     def _setting_overrides(self) -> dict[str, Any]:
         tag = f'{os.getpid()}_{id(self):x}'
@@ -99,22 +115,45 @@ class SimCanNode(CanDriverNode):
         self._emulator = EmulatedRig(rig, settings, profile,
                                      can.Bus(interface='virtual', channel=settings.channel),
                                      clock=clock, force=force)
-        self._emulator.start()  # serves the SDO requests of the boot from a thread
         self._master_bus = can.Bus(interface='virtual', channel=settings.channel)
-        return CanMaster(rig, settings, profile, bus=self._master_bus, clock=clock,
-                         after_sync=self._emulator.service)
+        plant = self._emulator.plant
 
-    def _after_boot(self) -> None:
-        self._emulator.stop()  # from now on stepped by the master's cycle
+        def truth():
+            state = plant.state
+            return (state.position, state.velocity, rope_tensions(state, plant.name),
+                    state.slack)
 
-    # -- lockstep -------------------------------------------------------------------------------
+        master = CanMaster(rig, settings, profile, bus=self._master_bus, clock=clock,
+                           truth=truth)
+        emulator = self._emulator
 
-    def _make_cycle_timer(self):
+        def serve() -> None:
+            if self._lockstep and master.booting:
+                self._sim_time += 0.001  # boot's steps take simulated time too (heartbeats)
+            emulator.service()
+
+        master.after_sync = serve
+        return master
+
+    # -- cycling: a loop thread in real time, commands in lockstep ------------------------------
+
+    def _start_cycling(self) -> None:
         if not self._lockstep:
-            return super()._make_cycle_timer()
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
-        return self.create_timer(self._settings.command_timeout / 4.0, self._on_kick,
-                                 clock=self._steady)
+            super()._start_cycling()
+        elif self._kick is None:
+            self._kick = self.create_timer(self._settings.command_timeout / 4.0, self._on_kick,
+                                           clock=self._steady)
+
+    def _stop_cycling(self) -> None:
+        super()._stop_cycling()
+        if self._kick is not None:
+            self.destroy_timer(self._kick)
+            self._kick = None
+
+    @property
+    def active(self) -> bool:
+        """Whether the cycle runs (loop thread, or lockstep kick timer)."""
+        return self._loop is not None or self._kick is not None
 
     def _stamp(self):
         return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
@@ -123,7 +162,7 @@ class SimCanNode(CanDriverNode):
         msg = super()._on_command(data)
         # One cycle per state: a second answer to the same state must not advance time again
         # (pd_controller stamps each command with the state it answers).
-        if msg is not None and self._lockstep \
+        if msg is not None and self._kick is not None \
                 and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
             self._lockstep_cycle()
         return msg
@@ -145,27 +184,38 @@ class SimCanNode(CanDriverNode):
 
     def _on_tick(self) -> None:
         super()._on_tick()
-        if not self._auto_start or self._master.feedback is None:
+        if not self._auto_start:
             return
-        master = self._master
-        if master.offsets is None:
-            self._log(*master.set_home())
-        elif master.command_age() < self._settings.command_timeout / 2:
-            # Enable once a controller has answered steadily for a while (not at its first
-            # command: processes still starting up can stall it past the watchdog timeout).
-            now = master.clock()
-            self._steady_since = now if self._steady_since is None else self._steady_since
-            if now - self._steady_since >= _STEADY_BEFORE_ENABLE:
+        with self._lock:
+            master = self._master
+            if master.feedback is None:
+                return
+            if master.offsets is None:
+                ok, message = master.set_home()
+            elif master.command_age() < self._settings.command_timeout / 2:
+                # Enable once a controller has answered steadily for a while (not at its
+                # first command: processes still starting up can stall it past the watchdog).
+                now = master.clock()
+                self._steady_since = now if self._steady_since is None else self._steady_since
+                if now - self._steady_since < _STEADY_BEFORE_ENABLE:
+                    return
                 self._auto_start = False
-                self._log(*master.request_enable(True))
-        else:
-            self._steady_since = None
+                ok, message = master.request_enable(True)
+            else:
+                self._steady_since = None
+                return
+        self._log(ok, message)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
             force = conversions.disturbance_force(msg, self._rig.world_frame)
         except conversions.MessageError as exc:
-            self.get_logger().warning(f'ignored {exc}', throttle_duration_sec=1.0)
+            self._safety.log('warning', 'disturbance', f'ignored {exc}')
+            return
+        reason = safety.disturbance_rejection(force, self._rig)
+        if reason is not None:
+            self._safety.log('warning', 'disturbance', f'refused disturbance, keeping '
+                             f'{self._extra_force.tolist()} N: {reason}')
             return
         self._extra_force = force
 

@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -42,17 +43,17 @@ def graph(tmp_path):
     rig = load_rig()
     emulator = EmulatedRig(rig, load_can_settings(overrides=overrides), load_profile(),
                            can.Bus(interface='virtual', channel=channel))
-    emulator.start()
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     driver = CanDriverNode(namespace='hw', context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()])
-    # After the boot (served from the emulator's thread) the driver's own cycle steps the
-    # emulated drives on each SYNC, as sim_can does: a thread that shares the GIL with the
-    # executor answers late by milliseconds on this host (performance.md P5).
-    emulator.stop()
+    # The driver's own cycle steps the emulated drives on each SYNC (and every step of boot),
+    # as sim_can does: a thread that shares the GIL with the executor answers late by
+    # milliseconds on this host.
     driver._master.after_sync = emulator.service
+    assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
     plant = SimPlantNode(namespace='sim', context=context)
     probe = Node('probe', context=context)
     for node in (driver, plant, probe):
@@ -194,7 +195,7 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
     (however long that takes on the wall)."""
     from rosgraph_msgs.msg import Clock as ClockMsg
     from ccpr_ros import conversions
-    from ccpr_ros.core.can.master import Cause
+    from ccpr_ros.core import safety
     from ccpr_ros.nodes.pd_controller import PdControllerNode
     from ccpr_ros.nodes.sim_can import SimCanNode
     context = Context()
@@ -233,7 +234,7 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
         while time.monotonic() < deadline and not master.faults:
             executor.spin_once(timeout_sec=0.01)
         faults = master.faults
-        assert faults and faults[0].cause is Cause.WATCHDOG, [f.describe() for f in faults]
+        assert faults and faults[0].cause == safety.WATCHDOG, [f.describe() for f in faults]
         timeout = sim._settings.command_timeout
         # detected within 2 cycles of the timeout, counted on the simulated clock
         assert timeout <= faults[0].time - last_command <= timeout + 2 * rig.control.period
