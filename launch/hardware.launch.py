@@ -8,13 +8,20 @@ On a ROS 2 Jazzy machine with the drives on SocketCAN (``ip link set can0 up typ
     ros2 launch ccpr_ros hardware.launch.py can_bus_file:=/path/to/my_can_bus.yaml
 
 Same topics, types and QoS as ``sim.launch.py``: ``can_driver`` takes the place of ``sim_plant``.
+``can_driver`` is a managed (lifecycle) node: this file configures it (boot of the drives) and,
+once it is inactive, activates it (SYNC running, ``~/enable`` allowed), as ``ccpr_bringup
+hardware`` does.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
 from launch_ros.substitutions import FindPackageShare
+from lifecycle_msgs.msg import Transition
 
 PACKAGE = 'ccpr_ros'
 CONTROL_NODES = ('trajectory_generator', 'inverse_kinematics', 'pd_controller')
@@ -52,8 +59,18 @@ def generate_launch_description():
              arguments=['--ros-args', '--log-level', log_level], output='screen')
         for name in CONTROL_NODES
     ]
-    nodes.append(
-        Node(package=PACKAGE, executable='can_driver', name='can_driver', namespace=namespace,
-             parameters=[params_file, can_bus_file, common],
-             arguments=['--ros-args', '--log-level', log_level], output='screen'))
-    return LaunchDescription(arguments + nodes)
+    driver = LifecycleNode(package=PACKAGE, executable='can_driver', name='can_driver',
+                           namespace=namespace, parameters=[params_file, can_bus_file, common],
+                           arguments=['--ros-args', '--log-level', log_level], output='screen')
+
+    def transition(transition_id):
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(driver),
+                                           transition_id=transition_id))
+
+    lifecycle = [
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=driver, goal_state='inactive',
+            entities=[transition(Transition.TRANSITION_ACTIVATE)])),
+        transition(Transition.TRANSITION_CONFIGURE),
+    ]
+    return LaunchDescription(arguments + nodes + [driver] + lifecycle)

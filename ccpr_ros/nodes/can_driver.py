@@ -211,6 +211,11 @@ class CanDriverNode(LifecycleNode):
         return self.on_cleanup(state)
 
     @property
+    def transition_error(self) -> str:
+        """Why the last lifecycle transition failed ('' if it did not)."""
+        return self._transition_error
+
+    @property
     def active(self) -> bool:
         """Whether SYNC runs (the lifecycle state is active)."""
         return self._loop is not None

@@ -36,6 +36,7 @@ import yaml
 from ccpr_ros.core.config import default_config_path
 
 PLANT = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
+MANAGED = ('can_driver',)  # lifecycle nodes bringup configures and activates
 CONTROL = ('trajectory_generator', 'inverse_kinematics', 'pd_controller')
 _STOP_GRACE = 5.0  # [s] after SIGINT before SIGTERM, and after SIGTERM before SIGKILL
 _POLL = 0.1  # [s]
@@ -184,6 +185,14 @@ def run_processes(args: argparse.Namespace) -> int:
             # own session: a terminal's Ctrl-C reaches only bringup, which stops nodes in order
             processes[name] = subprocess.Popen(command, start_new_session=True)
             _say(f'started {name} (pid {processes[name].pid})')
+        if PLANT[args.mode] in MANAGED:  # a lifecycle node: configure, then activate it
+            from ccpr_ros.lifecycle import bring_up
+            problem = bring_up(PLANT[args.mode], args.namespace)
+            if problem is not None:
+                _say(f'{problem}; stopping the others')
+                code = 1
+                raise _Stop(problem)
+            _say(f'{PLANT[args.mode]} configured and active')
         while True:
             for name, process in processes.items():
                 if process.poll() is not None:
@@ -244,6 +253,12 @@ def run_single_process(args: argparse.Namespace) -> int:
                 return EXIT_BAD_CONFIG
             nodes.append(node)
             executor.add_node(node)
+            if name in MANAGED:
+                from ccpr_ros.lifecycle import bring_up_in_process
+                problem = bring_up_in_process(node)
+                if problem is not None:
+                    _say(problem)
+                    return 1
         _say(f"running {', '.join(n.get_name() for n in nodes)} in one process")
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -76,6 +76,18 @@ class Node:
         RECORDER.nodes.append(kwargs)
 
 
+class LifecycleNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(lifecycle=True, **kwargs)
+
+
+class _Recorded:
+    """EmitEvent, RegisterEventHandler, ChangeState, OnStateTransition: kept as given."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
 class LaunchDescription(list):
     pass
 
@@ -96,14 +108,22 @@ def stand_in_modules() -> dict[str, types.ModuleType]:
 
     return {
         'launch': module('launch', LaunchDescription=LaunchDescription),
-        'launch.actions': module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument),
+        'launch.actions': module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument,
+                                 EmitEvent=_Recorded, RegisterEventHandler=_Recorded),
+        'launch.events': module('launch.events', matches_action=lambda action: action),
         'launch.substitutions': module(
             'launch.substitutions', LaunchConfiguration=LaunchConfiguration,
             PathJoinSubstitution=PathJoinSubstitution),
         'launch.conditions': module('launch.conditions', IfCondition=_Condition,
                                     UnlessCondition=_Condition),
         'launch_ros': module('launch_ros'),
-        'launch_ros.actions': module('launch_ros.actions', Node=Node),
+        'launch_ros.actions': module('launch_ros.actions', Node=Node,
+                                     LifecycleNode=LifecycleNode),
+        'launch_ros.event_handlers': module('launch_ros.event_handlers',
+                                            OnStateTransition=_Recorded),
+        'launch_ros.events': module('launch_ros.events'),
+        'launch_ros.events.lifecycle': module('launch_ros.events.lifecycle',
+                                              ChangeState=_Recorded),
         'launch_ros.substitutions': module('launch_ros.substitutions',
                                            FindPackageShare=FindPackageShare),
     }
@@ -207,3 +227,14 @@ def test_hardware_graph(monkeypatch):
     driver = next(n for n in recorder.nodes if n['executable'] == 'can_driver')
     names = {f.name for f in node_parameter_files(driver)}
     assert names == {'ccpr.yaml', 'can_bus.yaml'}
+    # a managed node: configured at start, activated once inactive
+    assert driver.get('lifecycle')
+    from lifecycle_msgs.msg import Transition
+    _, description = evaluate(LAUNCH_DIR / 'hardware.launch.py', monkeypatch)
+    events = [e for e in description if isinstance(e, _Recorded)]
+    emitted = [e.kwargs['event'].kwargs['transition_id'] for e in events if 'event' in e.kwargs]
+    assert emitted == [Transition.TRANSITION_CONFIGURE]
+    handler = next(e.args[0] for e in events if e.args)
+    assert handler.kwargs['goal_state'] == 'inactive'
+    then = handler.kwargs['entities'][0].kwargs['event'].kwargs['transition_id']
+    assert then == Transition.TRANSITION_ACTIVATE
