@@ -135,34 +135,33 @@ class SimCanNode(CanDriverNode):
         master.after_sync = serve
         return master
 
-    # -- cycling: a loop thread in real time, commands in lockstep ------------------------------
+    # -- cycling: an executor timer in real time, commands in lockstep -------------------------
 
     def _start_cycling(self) -> None:
-        if not self._lockstep:
-            super()._start_cycling()
-        elif self._kick is None:
-            self._kick = self.create_timer(self._settings.command_timeout / 4.0, self._on_kick,
-                                           clock=self._steady)
+        # One thread for the master, the drives and the plant: the executor's. A loop thread
+        # of its own would share the GIL with the executor (and a controller in the same
+        # process), and its stalls would starve the emulated drives' heartbeats.
+        if self._kick is None:
+            period = self._settings.command_timeout / 4.0 if self._lockstep \
+                else self._rig.control.period
+            self._kick = self.create_timer(period, self._on_kick if self._lockstep
+                                           else self._on_tick, clock=self._steady)
 
     def _stop_cycling(self) -> None:
-        super()._stop_cycling()
         if self._kick is not None:
             self.destroy_timer(self._kick)
             self._kick = None
 
     @property
     def active(self) -> bool:
-        """Whether the cycle runs (loop thread, or lockstep kick timer)."""
-        return self._loop is not None or self._kick is not None
-
-    def _stamp(self):
-        return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
+        """Whether the cycle runs."""
+        return self._kick is not None
 
     def _on_command(self, data: bytes) -> wire.JointState | None:
         msg = super()._on_command(data)
         # One cycle per state: a second answer to the same state must not advance time again
         # (pd_controller stamps each command with the state it answers).
-        if msg is not None and self._kick is not None \
+        if msg is not None and self._lockstep and self._kick is not None \
                 and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
             self._lockstep_cycle()
         return msg
@@ -179,6 +178,9 @@ class SimCanNode(CanDriverNode):
         self._published_stamp = conversions.nanoseconds(stamp)
         self._clock_pub.publish(ClockMsg(clock=stamp))
         self._on_tick()
+
+    def _stamp(self):
+        return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
 
     # -- the cycle ------------------------------------------------------------------------------
 

@@ -32,6 +32,11 @@ from ccpr_ros.nodes.can_driver import CanDriverNode  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 
 _IGNORED = {'/rosout', '/parameter_events'}
+# These tests run the driver in real time in one process with the executor: on a loaded 2-core
+# host (load average 15 measured) that process stalls up to 0.7 s. The heartbeat and TPDO
+# timeouts are widened past that (the detection times are tested in lockstep in test_*.py).
+_LOAD_TOLERANT = {'can.heartbeat.drive_timeout': 2.0, 'can.heartbeat.drive_consumer_timeout': 2.0,
+                  'can.max_lost_tpdo': 1000}
 
 
 @pytest.fixture
@@ -39,7 +44,7 @@ def graph(tmp_path):
     """can_driver in /hw and sim_plant in /sim, one executor, emulated drives on a thread."""
     channel = f'ccpr_ros_test_{os.getpid()}'
     overrides = {'can.interface': 'virtual', 'can.channel': channel,
-                 'can.homing.file': str(tmp_path / 'home.yaml')}
+                 'can.homing.file': str(tmp_path / 'home.yaml'), **_LOAD_TOLERANT}
     rig = load_rig()
     emulator = EmulatedRig(rig, load_can_settings(overrides=overrides), load_profile(),
                            can.Bus(interface='virtual', channel=channel))
@@ -165,7 +170,8 @@ def test_sim_can_holds_the_carrier_with_the_pd_controller():
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
-    sim = SimCanNode(namespace='simcan', context=context)
+    sim = SimCanNode(namespace='simcan', context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {**_LOAD_TOLERANT, 'can.command_timeout': 2.0}.items()])
     pd = PdControllerNode(namespace='simcan', context=context)
     positions = []
     sim.create_subscription(PointStamped, 'carrier_position', positions.append, 10)
@@ -237,7 +243,8 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
         assert faults and faults[0].cause == safety.WATCHDOG, [f.describe() for f in faults]
         timeout = sim._settings.command_timeout
         # detected within 2 cycles of the timeout, counted on the simulated clock
-        assert timeout <= faults[0].time - last_command <= timeout + 2 * rig.control.period
+        # counted from the first state left unanswered, one period after the last command
+        assert timeout <= faults[0].time - last_command <= timeout + 3 * rig.control.period
     finally:
         executor.shutdown()
         pd.destroy_node()
