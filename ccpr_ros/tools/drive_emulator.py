@@ -3,31 +3,37 @@
 
 ::
 
-    ccpr_drive_emulator [--interface socketcan] [--channel vcan0] [--params-file ccpr.yaml]
-                        [--can-params can_bus.yaml] [--node-ids 1 2 3 4] [--model elastic]
+    ccpr_drive_emulator [--interface udp_multicast] [--channel 239.74.163.2:43113]
+                        [--params-file ccpr.yaml] [--can-params can_bus.yaml]
+                        [--node-ids 1 2 3 4] [--model elastic] [--set KEY=VALUE ...]
                         [--fault NODE:KIND@SECONDS ...] [--seconds S]
 
-Answers a can_driver in another process (e.g. on ``vcan0``: ``sudo modprobe vcan; sudo ip link
-add dev vcan0 type vcan; sudo ip link set up vcan0``; then ``can_driver --ros-args -p
-can.channel:=vcan0``) as the real drives would: boot-up, SDO, PDOs on SYNC, heartbeats, EMCY.
-The plant moves one control period per SYNC. ``--fault 3:drive_fault@5`` injects a drive fault
-into node 3 five seconds after start (kinds: drive_fault, heartbeat_stop, emcy, silence).
-Prints the drives' states and the carrier position once a second; Ctrl-C stops.
+Answers a can_driver in another process as the real drives would: boot-up, SDO, PDOs on SYNC,
+heartbeats, EMCY, the reactions of 0x6007 and 0x1029 to a lost driver. Between processes on one
+host without vcan, python-can's ``udp_multicast`` interface carries the frames over loopback
+(hop limit 0; ``GROUP:PORT`` as the channel); on Linux with vcan (``sudo modprobe vcan; sudo ip
+link add dev vcan0 type vcan; sudo ip link set up vcan0``) ``--interface socketcan --channel
+vcan0``. Give can_driver the same ``can.interface`` and ``can.channel``. The plant runs on the
+wall clock, stepped up to each SYNC. ``--set rope.tension_max=400`` changes a rig parameter (as
+``ccpr_scenario --set``). ``--fault 3:drive_fault@5`` injects a drive fault into node 3 five
+seconds after start (kinds: drive_fault, heartbeat_stop, emcy, warning, silence, power_cycle).
+Prints the drives' states and the carrier position once a second; Ctrl-C or SIGTERM stops.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from typing import Sequence
 
-import can
-
 from ccpr_ros.core.can.emulator import EmulatedRig, Injection
+from ccpr_ros.core.can.master import open_bus
 from ccpr_ros.core.can.profile import load_profile
 from ccpr_ros.core.can.settings import load_can_settings
-from ccpr_ros.core.config import load_rig
+from ccpr_ros.core.config import load_rig, parse_value
 from ccpr_ros.core.errors import CcprError
 
 _KINDS = {i.name.lower(): i for i in Injection}
@@ -43,6 +49,10 @@ def _fault(text: str) -> tuple[int, Injection, float]:
             f'--fault takes NODE:KIND@SECONDS with KIND one of {sorted(_KINDS)}, got {text!r}')
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='ccpr_drive_emulator',
                                      description=__doc__.split('\n')[0],
@@ -54,6 +64,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--node-ids', type=int, nargs='+',
                         help='emulate only these drives (default: all of can.node_ids)')
     parser.add_argument('--model', choices=('elastic', 'paper'), help='plant model')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='rig parameter override, repeatable')
     parser.add_argument('--fault', type=_fault, action='append', default=[],
                         metavar='NODE:KIND@SECONDS', help='inject a fault later, repeatable')
     parser.add_argument('--seconds', type=float, default=0.0,
@@ -67,7 +79,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = {k: v for k, v in (('can.interface', args.interface),
                                    ('can.channel', args.channel)) if v is not None}
     try:
-        rig = load_rig(args.params_file)
+        sets = {}
+        for item in args.set:
+            key, sep, text = item.partition('=')
+            if not sep:
+                raise CcprError(f'--set takes KEY=VALUE, got {item!r}')
+            sets[key] = parse_value(key, text)
+        rig = load_rig(args.params_file, sets)
         settings = load_can_settings(args.can_params, overrides)
         profile = load_profile(settings.drive_profile or None)
         ids = tuple(args.node_ids) if args.node_ids else None
@@ -75,9 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if unknown:
             raise CcprError(f'--node-ids {unknown} are not in can.node_ids '
                             f'{list(settings.node_ids)}')
-        bus = can.Bus(interface=settings.interface, channel=settings.channel,
-                      bitrate=settings.bitrate)
-    except (CcprError, can.CanError, OSError, ValueError) as exc:
+        bus = open_bus(settings)
+    except (CcprError, OSError, ValueError) as exc:
         print(f'ccpr_drive_emulator: {exc}', file=sys.stderr)
         return 2
     emulator = EmulatedRig(rig, settings, profile, bus, node_ids=ids, plant_model=args.model)
@@ -85,6 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'emulating drives {sorted(emulator.drives)} on {settings.interface}:'
           f'{settings.channel} ({emulator.plant.name} plant at '
           f'{settings.home_position.tolist()} m); Ctrl-C stops', flush=True)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)  # a clean stop when bringup or a test ends it
     emulator.start()
     start = time.monotonic()
     try:

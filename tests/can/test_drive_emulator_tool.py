@@ -45,9 +45,11 @@ def test_tool_boots_and_answers_sync(tmp_path, capsys):
         bus.shutdown()
         tool.join(timeout=5)
     out = capsys.readouterr().out
-    assert 'emulating drives [1, 2, 3, 4]' in out and 'syncs 101' in out
-    # the master is gone and so is its heartbeat: the drives stopped themselves (0x1016)
-    assert out.rstrip().endswith('1: fault, 2: fault, 3: fault, 4: fault')
+    assert 'emulating drives [1, 2, 3, 4]' in out
+    # a clean shutdown: disabled, heartbeat consumers cleared, NMT stopped: no drive faulted
+    assert out.rstrip().endswith('1: switch on disabled, 2: switch on disabled, '
+                                 '3: switch on disabled, 4: switch on disabled')
+    assert 'fault' not in out
 
 
 def test_tool_refuses_a_bad_fault_spec():

@@ -135,7 +135,12 @@ def open_bus(settings: CanSettings) -> can.BusABC:
         if not flags & 0x1:  # IFF_UP
             raise DriveError(f'CAN interface {ch!r} is down: run {up_hint}')
     if settings.interface == 'udp_multicast':
-        kwargs['hop_limit'] = 0  # never leave this host
+        # emulated drives in other processes: loopback only (hop limit 0 never leaves this
+        # host); 'GROUP:PORT' picks a port, so that two rigs on one host do not hear each other
+        kwargs['hop_limit'] = 0
+        group, sep, port = ch.rpartition(':')
+        if sep and port.isdigit() and '.' in group:
+            ch, kwargs['port'] = group, int(port)
     try:
         return can.Bus(interface=settings.interface, channel=ch, bitrate=rate, **kwargs)
     except (can.CanError, OSError, ImportError, ValueError, NotImplementedError) as exc:
