@@ -37,6 +37,8 @@
   <exec_depend>python3-ruckig-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
 
+  <!-- python-can's udp_multicast interface: the driver and emulated drives in separate processes -->
+  <test_depend>python3-msgpack</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
 

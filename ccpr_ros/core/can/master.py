@@ -63,6 +63,10 @@ FAULT_RESET_CYCLES = 50  # cycles to keep trying a fault reset before giving up
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL, NMT_RESET = 0x01, 0x02, 0x80, 0x81
 SHUTDOWN_CYCLES = 250  # most cycles a clean shutdown or park may take (0.5 s at 500 Hz)
+# [s] low-pass of the tension estimate before the supervisor checks it: its acceleration term
+# is a second difference of encoder positions, sampled with SYNC jitter (spikes of 700 N were
+# seen at rest over udp_multicast); a real overload lasts longer than this
+TENSION_FILTER = 0.02
 
 
 class Cause:
@@ -255,6 +259,8 @@ class CanMaster:
         self._fk_guess = settings.home_position.copy()
         self._fk_cache: tuple[Feedback, tuple[np.ndarray, float]] | None = None
         self.carrier_velocity = np.zeros(3)
+        self._tensions: np.ndarray | None = None  # filtered tension estimate [N]
+        self._tension_gain = 1.0 - np.exp(-self.period / TENSION_FILTER)
         self.home_message = ''
         self.offsets: np.ndarray | None = None
         try:
@@ -807,7 +813,12 @@ class CanMaster:
                     p, v, true_tensions, true_slack = self.truth()
                     sup.check(now, p, v, true_tensions, true_slack)
                 elif self.decoder.has_torque:
-                    tensions = cable_estimate(fb, self.rig, self.actuator)[2]
+                    estimate = cable_estimate(fb, self.rig, self.actuator)[2]
+                    if self._tensions is None or not self._active:
+                        self._tensions = estimate
+                    else:
+                        self._tensions += self._tension_gain * (estimate - self._tensions)
+                    tensions = self._tensions
                     slack = tensions < self.rig.rope.tension_min
                 sup.check(now, fk[0], self.carrier_velocity, tensions, slack,
                           wall=now if self._active else None)
