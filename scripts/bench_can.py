@@ -1,141 +1,183 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Bench the CAN driver: four emulated drives on the virtual bus at the control rate.
+"""Bench the CAN driver's SYNC cycle: the old executor timer against the new loop thread.
 
 ::
 
-    .venv/bin/python scripts/bench_can.py [--seconds 60] [--mode cst|csv|csp]
+    .venv/bin/python scripts/bench_can.py [--seconds 60] [--mode cst|csv|csp] [--no-udp]
 
-Runs the real master (canopen, CiA 402, safety) against :class:`EmulatedRig` in one thread,
-clocked by absolute-deadline sleeps, with ``motor_commands`` arriving from a second thread at
-the control rate with an unrelated phase (as DDS delivers them). Prints: driver cost per cycle
-(the master's own work, the emulator's SYNC handling timed apart), SYNC period jitter, frames
-per cycle, the computed bus load, lost and late TPDOs (goal: zero), and the delay from a
-command's arrival to the RPDO that carries it (at most one period by construction: the driver
-sends the newest command at its next SYNC).
+Runs the real master (boot by SDO, CiA 402, the safety supervisor) against four emulated
+drives, in the same run:
+
+* ``timer``: the master's cycle from an rclpy timer on the executor (what can_driver did);
+* ``loop``: the master's cycle from :class:`~ccpr_ros.nodes.common.LoopThread` (a thread
+  sleeping to an absolute deadline grid, what can_driver does now), with the executor spinning
+  beside it;
+* ``udp``: the loop with the drives in another process (``ccpr_drive_emulator`` over
+  python-can's ``udp_multicast``, loopback only).
+
+In the first two the emulated drives answer inside the cycle on the in-process virtual bus
+(their cost is timed apart). Prints per row: SYNC period error |T_k - T| p50/p99/max [us], the
+driver's cycle cost p50/p99 [us] (wall, emulator excluded), lost and late TPDOs, the host load.
+Goal (issue 9): SYNC period error p99 <= 200 us on an otherwise idle machine, 0 lost TPDOs.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
-import threading
 import time
 
 import can
 import numpy as np
 
-from ccpr_ros.core.can.emulator import EmulatedRig
-from ccpr_ros.core.can.master import CanMaster
-from ccpr_ros.core.can.profile import load_profile
-from ccpr_ros.core.can.settings import load_can_settings
-from ccpr_ros.core.config import load_rig
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 120))
+
+import rclpy  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
+
+from ccpr_ros.core.can.emulator import EmulatedRig  # noqa: E402
+from ccpr_ros.core.can.master import CanMaster  # noqa: E402
+from ccpr_ros.core.can.profile import load_profile  # noqa: E402
+from ccpr_ros.core.can.settings import load_can_settings  # noqa: E402
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.nodes.common import LoopThread, make_executor  # noqa: E402
+
 
 def _pct(values, q) -> float:
     return float(np.percentile(np.asarray(values), q)) if len(values) else float('nan')
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--seconds', type=float, default=60.0, help='bench duration [s]')
-    parser.add_argument('--mode', choices=('cst', 'csv', 'csp'), default='cst')
-    args = parser.parse_args()
-
-    rig = load_rig()
-    period = rig.control.period
-    channel = f'ccpr_bench_{os.getpid()}'
+def _master(rig, mode: str, interface: str, channel: str):
     settings = load_can_settings(overrides={
-        'can.interface': 'virtual', 'can.channel': channel, 'can.mode': args.mode,
+        'can.interface': interface, 'can.channel': channel, 'can.mode': mode,
         'can.homing.file': os.path.join(tempfile.mkdtemp(), 'home.yaml')})
     profile = load_profile()
-    emulator = EmulatedRig(rig, settings, profile, can.Bus(interface='virtual', channel=channel))
-    emulator_time = [0.0, 0.0]  # wall, CPU of this thread
-
-    def serve() -> None:
-        t, c = time.perf_counter(), time.thread_time()
-        emulator.service()
-        emulator_time[0] += time.perf_counter() - t
-        emulator_time[1] += time.thread_time() - c
-
-    master_bus = can.Bus(interface='virtual', channel=channel)
-    master = CanMaster(rig, settings, profile, bus=master_bus, after_sync=serve)
-    print(master.bus_load.describe())
-    emulator.start()
-    t = time.perf_counter()
+    emulator = None
+    if interface == 'virtual':
+        emulator = EmulatedRig(rig, settings, profile, can.Bus(interface='virtual',
+                                                               channel=channel))
+        bus = can.Bus(interface='virtual', channel=channel)
+        master = CanMaster(rig, settings, profile, bus=bus, after_sync=emulator.service)
+    else:
+        master = CanMaster(rig, settings, profile)
     master.boot()
-    emulator.stop()
-    print(f'boot (NMT reset, checks, PDO mapping and heartbeats by SDO, read back): '
-          f'{time.perf_counter() - t:.3f} s')
     for _ in range(5):
         master.cycle()
+        time.sleep(rig.control.period)
     ok, message = master.set_home()
     assert ok, message
-    hold_theta = master.feedback.theta.copy()
-    master.set_setpoint(hold_theta, np.zeros(4))
-    master.set_voltage_command(emulator.plant.hold_voltage)
+    return master, emulator
+
+
+def _row(name: str, rig, master, emulator, seconds: float, driver) -> dict:
+    """Cycle ``seconds`` with ``driver(tick)`` calling ``tick`` once per period."""
+    period = rig.control.period
+    hold = master.feedback.theta.copy()
+    emulator_time = [0.0]
+    if emulator is not None:
+        serve = emulator.service
+
+        def timed() -> None:
+            t = time.perf_counter()
+            serve()
+            emulator_time[0] += time.perf_counter() - t
+
+        master.after_sync = timed
     ok, message = master.request_enable(True)
     assert ok, message
+    syncs, costs = [], []
+    lost0 = sum(d.lost_tpdo for d in master.drives)
+    late0 = sum(d.late_tpdo for d in master.drives)
+    u0 = emulator.plant.hold_voltage if emulator is not None else np.zeros(4)
 
-    stop = threading.Event()
-
-    def commands() -> None:
-        # a command stream at the control rate with its own phase, like DDS deliveries
-        next_t = time.monotonic() + 0.37 * period
-        while not stop.is_set():
-            master.set_voltage_command(emulator.plant.hold_voltage)
-            master.set_setpoint(hold_theta, np.zeros(4))
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
-
-    feeder = threading.Thread(target=commands, daemon=True)
-    feeder.start()
-    n = int(args.seconds / period)
-    costs, cpu, syncs, latency = [], [], [], []
-    frames_before = master.counters
-    lost_before = [d.lost_tpdo for d in master.drives]
-    next_t = time.monotonic()
-    for _ in range(n):
-        next_t += period
-        # sleep (releasing the GIL for the command thread) to the absolute deadline
-        time.sleep(max(0.0, next_t - time.monotonic()))
-        emulator_time[:] = [0.0, 0.0]
-        t0, c0 = time.perf_counter(), time.thread_time()
+    def tick() -> None:
+        emulator_time[0] = 0.0
+        master.set_voltage_command(u0)
+        master.set_setpoint(hold, np.zeros(4))
+        t0 = time.perf_counter()
         master.cycle()
         costs.append(time.perf_counter() - t0 - emulator_time[0])
-        cpu.append(time.thread_time() - c0 - emulator_time[1])
         syncs.append(master.last_sync_send)
-        if master.last_rpdo_command_time is not None:
-            latency.append(master.last_rpdo_send - master.last_rpdo_command_time)
-    stop.set()
-    feeder.join()
-    counters = master.counters
-    cycles = counters.cycles - frames_before.cycles
-    frames = (counters.frames_out - frames_before.frames_out
-              + counters.frames_in - frames_before.frames_in) / cycles
-    jitter = np.abs(np.diff(np.asarray(syncs)) - period)
-    lost = sum(d.lost_tpdo for d in master.drives) - sum(lost_before)
-    late = sum(d.late_tpdo for d in master.drives)
-    print(f'{cycles} cycles at {rig.control.rate_hz:g} Hz ({args.seconds:g} s), mode '
-          f'{args.mode}; faults: {[f.describe() for f in master.faults] or "none"}')
-    print(f'driver cost per cycle (wall): p50 {1e6 * _pct(costs, 50):.0f} us, '
-          f'p99 {1e6 * _pct(costs, 99):.0f} us, max {1e6 * max(costs):.0f} us')
-    print(f'driver cost per cycle (CPU of the loop thread): p50 {1e6 * _pct(cpu, 50):.0f} us, '
-          f'p99 {1e6 * _pct(cpu, 99):.0f} us')
-    print(f'emulated drives + plant per SYNC (not the driver): '
-          f'{1e6 * emulator_time[1]:.0f} us CPU in the last cycle')
-    print(f'host load average (1 min): {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs '
-          f'(timing figures are only meaningful on a quiet host)')
-    print(f'SYNC period error: p50 {1e6 * _pct(jitter, 50):.0f} us, '
-          f'p99 {1e6 * _pct(jitter, 99):.0f} us, max {1e6 * jitter.max():.0f} us; '
-          f'periods > 1.5 T: {int(np.sum(np.diff(syncs) > 1.5 * period))}')
-    print(f'frames per cycle on the bus: {frames:.2f} (SYNC + RPDOs + TPDOs + heartbeats)')
-    print(master.bus_load.describe())
-    print(f'lost TPDOs: {lost}, late TPDOs: {late} (of {4 * cycles})')
-    print(f'motor_commands -> RPDO delay: p50 {1e3 * _pct(latency, 50):.2f} ms, '
-          f'p99 {1e3 * _pct(latency, 99):.2f} ms, max {1e3 * max(latency):.2f} ms')
-    master.shutdown()
-    master_bus.shutdown()
-    emulator.close()
+
+    driver(tick, seconds)
+    error = np.abs(np.diff(np.asarray(syncs[50:])) - period)
+    lost = sum(d.lost_tpdo for d in master.drives) - lost0
+    late = sum(d.late_tpdo for d in master.drives) - late0
+    return {'name': name, 'cycles': len(syncs), 'p50': 1e6 * _pct(error, 50),
+            'p99': 1e6 * _pct(error, 99), 'max': 1e6 * float(error.max()),
+            'cost50': 1e6 * _pct(costs, 50), 'cost99': 1e6 * _pct(costs, 99), 'lost': lost,
+            'late': late, 'tpdos': 4 * len(syncs),
+            'faults': (f'{len(master.faults)}, first: {master.faults[0].describe()}'
+                       if master.faults else 'none')}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--seconds', type=float, default=60.0, help='per row [s]')
+    parser.add_argument('--mode', choices=('cst', 'csv', 'csp'), default='csp',
+                        help='drive mode (csp by default: the drives hold with no controller)')
+    parser.add_argument('--no-udp', action='store_true', help='skip the cross-process row')
+    args = parser.parse_args()
+    rig = load_rig()
+    period = rig.control.period
+    rclpy.init()
+    node = rclpy.create_node('bench_can')
+    executor = make_executor()
+    executor.add_node(node)
+    rows = []
+
+    def with_timer(tick, seconds):  # the old way: an executor timer
+        timer = node.create_timer(period, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        node.destroy_timer(timer)
+
+    def with_loop(tick, seconds):  # the new way: a thread on a deadline grid
+        loop = LoopThread(node, 'bench SYNC loop', period, tick)
+        loop.start()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        loop.stop()
+
+    for name, driver in (('timer (old)', with_timer), ('loop (new)', with_loop)):
+        master, emulator = _master(rig, args.mode, 'virtual', f'bench_{os.getpid()}_{len(rows)}')
+        rows.append(_row(name, rig, master, emulator, args.seconds, driver))
+        master.shutdown()
+        emulator.close()
+    if not args.no_udp:
+        channel = f'239.74.163.2:{30000 + os.getpid() % 30000}'
+        drives = subprocess.Popen(
+            [sys.executable, '-m', 'ccpr_ros.tools.drive_emulator', '--interface',
+             'udp_multicast', '--channel', channel, '--seconds', str(args.seconds + 30)],
+            stdout=subprocess.DEVNULL)
+        try:
+            time.sleep(3.0)  # the emulator loads its plant
+            master, _ = _master(rig, args.mode, 'udp_multicast', channel)
+            rows.append(_row('loop, drives over udp_multicast', rig, master, None,
+                             args.seconds, with_loop))
+            master.shutdown()
+        finally:
+            drives.terminate()
+            drives.wait(timeout=10)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    print(f'{args.seconds:g} s per row at {rig.control.rate_hz:g} Hz, mode {args.mode}; host '
+          f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs')
+    print(f'{"row":34s} {"cycles":>7s} {"SYNC err p50/p99/max [us]":>27s} '
+          f'{"cost p50/p99 [us]":>18s} {"lost/late TPDO":>15s}')
+    for r in rows:
+        print(f'{r["name"]:34s} {r["cycles"]:7d} {r["p50"]:8.0f} {r["p99"]:8.0f} {r["max"]:9.0f} '
+              f'{r["cost50"]:8.0f} {r["cost99"]:9.0f} {r["lost"]:7d}/{r["late"]:<7d} '
+              f'faults: {r["faults"]}')
+    if len(rows) >= 2:
+        print(f'p99 SYNC error, loop / timer: {rows[1]["p99"] / rows[0]["p99"]:.2f}')
     return 0
 
 
