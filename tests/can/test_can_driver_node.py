@@ -64,7 +64,7 @@ def graph(tmp_path):
     for node in (driver, plant, probe):
         executor.add_node(node)
 
-    def spin_until(condition, timeout=10.0):
+    def spin_until(condition, timeout=30.0):  # [s] generous: a loaded host stalls for seconds
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not condition():
             executor.spin_once(timeout_sec=0.01)
@@ -162,41 +162,9 @@ def test_services_home_enable_and_a_fault_on_diagnostics(graph):
     assert reset.success and 'command watchdog' in reset.message
 
 
-def test_sim_can_holds_the_carrier_with_the_pd_controller():
-    """sim_can (driver + emulated drives + plant) and pd_controller: homed, enabled, still."""
-    from geometry_msgs.msg import PointStamped
-    from ccpr_ros.nodes.pd_controller import PdControllerNode
-    from ccpr_ros.nodes.sim_can import SimCanNode
-    context = Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    sim = SimCanNode(namespace='simcan', context=context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in {**_LOAD_TOLERANT, 'can.command_timeout': 2.0}.items()])
-    pd = PdControllerNode(namespace='simcan', context=context)
-    positions = []
-    sim.create_subscription(PointStamped, 'carrier_position', positions.append, 10)
-    for node in (sim, pd):
-        executor.add_node(node)
-    try:
-        master = sim._master
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not (master.enabled and len(positions) >= 300):
-            executor.spin_once(timeout_sec=0.01)
-        assert master.enabled, [f.describe() for f in master.faults]
-        assert not master.faults
-        home = sim._settings.home_position
-        assert len(positions) >= 100
-        last = positions[-1].point
-        assert abs(last.x - home[0]) + abs(last.y - home[1]) + abs(last.z - home[2]) < 3e-3
-    finally:
-        executor.shutdown()
-        pd.destroy_node()
-        sim.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
 def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time():
-    """sim_can lockstep: each controller answer is one CAN cycle of one control period on /clock;
+    """sim_can lockstep (with pd_controller: homed, enabled, the carrier held at home): each
+    controller answer is one CAN cycle of one control period on /clock;
     when the answers stop, the command watchdog trips after command_timeout of simulated time
     (however long that takes on the wall)."""
     from rosgraph_msgs.msg import Clock as ClockMsg
