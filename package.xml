@@ -39,6 +39,8 @@
   <exec_depend>canopen-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
 
+  <!-- python-can's udp_multicast interface: the driver and emulated drives in separate processes -->
+  <test_depend>python3-msgpack</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-websockets</test_depend>

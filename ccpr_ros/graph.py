@@ -34,6 +34,7 @@ PLANTS = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
 MODES = tuple(PLANTS)
 #: the control nodes, in start order after the plant
 CONTROL_NODES = ('pd_controller', 'inverse_kinematics', 'trajectory_generator')
+MANAGED = ('can_driver',)  # lifecycle nodes: bringup and the launch file configure and activate them
 #: modes whose plant can run in lockstep / at another real-time factor (both publish the clock)
 LOCKSTEP_MODES = ('sim', 'sim_can')
 REAL_TIME_FACTOR_MODES = ('sim',)

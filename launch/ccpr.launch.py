@@ -25,11 +25,15 @@ once on Ctrl-C; each one shuts down cleanly (the plant or driver stops its motor
 import sys
 
 from launch import LaunchDescription
-from launch.actions import (DeclareLaunchArgument, ExecuteProcess, OpaqueFunction,
+from launch.actions import (DeclareLaunchArgument, EmitEvent, ExecuteProcess, OpaqueFunction,
                             RegisterEventHandler, Shutdown)
 from launch.event_handlers import OnProcessExit
+from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
+from lifecycle_msgs.msg import Transition
 from launch_ros.substitutions import FindPackageShare
 
 from ccpr_ros import graph
@@ -104,14 +108,30 @@ def _graph(context):
         # With name and namespace given, launch_ros writes the dictionary under the node's
         # full name, a section that wins over the params_file's /**/<node> sections.
         parameters = files + ([dict(node.parameters)] if node.parameters else [])
-        action = Node(package=PACKAGE, executable=node.name, name=node.name,
+        kind = LifecycleNode if node.name in graph.MANAGED else Node
+        action = kind(package=PACKAGE, executable=node.name, name=node.name,
                       namespace=namespace, parameters=parameters,
                       remappings=list(node.remappings),
                       ros_arguments=['--log-level', value('log_level')], output='screen')
         actions.append(action)
         if node.critical:
             actions.append(_shutdown_when_it_exits(action, node.name))
+        if kind is LifecycleNode:
+            actions.extend(_configure_then_activate(action))
     return actions
+
+
+def _configure_then_activate(driver):
+    """A managed node, as ccpr_bringup drives it: configure (boot of the drives), then, once it
+    is inactive, activate (SYNC running, ``~/enable`` allowed)."""
+    def transition(transition_id):
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(driver),
+                                           transition_id=transition_id))
+
+    return [RegisterEventHandler(OnStateTransition(
+                target_lifecycle_node=driver, goal_state='inactive',
+                entities=[transition(Transition.TRANSITION_ACTIVATE)])),
+            transition(Transition.TRANSITION_CONFIGURE)]
 
 
 def generate_launch_description():

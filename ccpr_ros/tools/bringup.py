@@ -179,6 +179,15 @@ def run_processes(args: argparse.Namespace) -> int:
                 _say(f'started {node.name} (pid {processes[node.name].pid})')
             os.close(fd)  # each node has its own descriptor
             fd = -1
+            for node in nodes:  # a lifecycle node: configure, then activate it
+                if node.name in graph.MANAGED and not stop.signal_name:
+                    from ccpr_ros.lifecycle import bring_up
+                    problem = bring_up(node.name, args.namespace)
+                    if problem is not None:
+                        _say(f'{problem}; stopping the others')
+                        code = 1
+                        break
+                    _say(f'{node.name} configured and active')
             critical = {node.name for node in nodes if node.critical}
             ended: set[str] = set()
             while not stop.signal_name and not code:
@@ -253,6 +262,12 @@ def run_single_process(args: argparse.Namespace) -> int:
                 return EXIT_BAD_CONFIG
             nodes.append(node)
             executor.add_node(node)
+            if name in graph.MANAGED:  # a lifecycle node: configure, then activate it
+                from ccpr_ros.lifecycle import bring_up_in_process
+                problem = bring_up_in_process(node)
+                if problem is not None:
+                    _say(problem)
+                    return 1
         drop_probes()
         _say(f"running {', '.join(n.get_name() for n in nodes)} in one process")
         spin(executor)

@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -31,6 +32,11 @@ from ccpr_ros.nodes.can_driver import CanDriverNode  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 
 _IGNORED = {'/rosout', '/parameter_events'}
+# These tests run the driver in real time in one process with the executor: on a loaded 2-core
+# host (load average 15 measured) that process stalls up to 0.7 s. The heartbeat and TPDO
+# timeouts are widened past that (the detection times are tested in lockstep in test_*.py).
+_LOAD_TOLERANT = {'can.heartbeat.drive_timeout': 2.0, 'can.heartbeat.drive_consumer_timeout': 2.0,
+                  'can.max_lost_tpdo': 1000}
 
 
 @pytest.fixture
@@ -38,27 +44,27 @@ def graph(tmp_path):
     """can_driver in /hw and sim_plant in /sim, one executor, emulated drives on a thread."""
     channel = f'ccpr_ros_test_{os.getpid()}'
     overrides = {'can.interface': 'virtual', 'can.channel': channel,
-                 'can.homing.file': str(tmp_path / 'home.yaml')}
+                 'can.homing.file': str(tmp_path / 'home.yaml'), **_LOAD_TOLERANT}
     rig = load_rig()
     emulator = EmulatedRig(rig, load_can_settings(overrides=overrides), load_profile(),
                            can.Bus(interface='virtual', channel=channel))
-    emulator.start()
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     driver = CanDriverNode(namespace='hw', context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()])
-    # After the boot (served from the emulator's thread) the driver's own cycle steps the
-    # emulated drives on each SYNC, as sim_can does: a thread that shares the GIL with the
-    # executor answers late by milliseconds on this host (doc/performance.md, "Threads").
-    emulator.stop()
+    # The driver's own cycle steps the emulated drives on each SYNC (and every step of boot),
+    # as sim_can does: a thread that shares the GIL with the executor answers late by
+    # milliseconds on this host (doc/performance.md, "Threads").
     driver._master.after_sync = emulator.service
+    assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
     plant = SimPlantNode(namespace='sim', context=context)
     probe = Node('probe', context=context)
     for node in (driver, plant, probe):
         executor.add_node(node)
 
-    def spin_until(condition, timeout=10.0):
+    def spin_until(condition, timeout=30.0):  # [s] generous: a loaded host stalls for seconds
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not condition():
             executor.spin_once(timeout_sec=0.01)
@@ -156,45 +162,14 @@ def test_services_home_enable_and_a_fault_on_diagnostics(graph):
     assert reset.success and 'command watchdog' in reset.message
 
 
-def test_sim_can_holds_the_carrier_with_the_pd_controller():
-    """sim_can (driver + emulated drives + plant) and pd_controller: homed, enabled, still."""
-    from geometry_msgs.msg import PointStamped
-    from ccpr_ros.nodes.pd_controller import PdControllerNode
-    from ccpr_ros.nodes.sim_can import SimCanNode
-    context = Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    sim = SimCanNode(namespace='simcan', context=context)
-    pd = PdControllerNode(namespace='simcan', context=context)
-    positions = []
-    sim.create_subscription(PointStamped, 'carrier_position', positions.append, 10)
-    for node in (sim, pd):
-        executor.add_node(node)
-    try:
-        master = sim._master
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not (master.enabled and len(positions) >= 300):
-            executor.spin_once(timeout_sec=0.01)
-        assert master.enabled, [f.describe() for f in master.faults]
-        assert not master.faults
-        home = sim._settings.home_position
-        assert len(positions) >= 100
-        last = positions[-1].point
-        assert abs(last.x - home[0]) + abs(last.y - home[1]) + abs(last.z - home[2]) < 3e-3
-    finally:
-        executor.shutdown()
-        pd.destroy_node()
-        sim.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
 def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time():
-    """sim_can lockstep: each controller answer is one CAN cycle of one control period on /clock;
+    """sim_can lockstep (with pd_controller: homed, enabled, the carrier held at home): each
+    controller answer is one CAN cycle of one control period on /clock;
     when the answers stop, the command watchdog trips after command_timeout of simulated time
     (however long that takes on the wall)."""
     from rosgraph_msgs.msg import Clock as ClockMsg
     from ccpr_ros import conversions
-    from ccpr_ros.core.can.master import Cause
+    from ccpr_ros.core import safety
     from ccpr_ros.nodes.pd_controller import PdControllerNode
     from ccpr_ros.nodes.sim_can import SimCanNode
     context = Context()
@@ -233,10 +208,11 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
         while time.monotonic() < deadline and not master.faults:
             executor.spin_once(timeout_sec=0.01)
         faults = master.faults
-        assert faults and faults[0].cause is Cause.WATCHDOG, [f.describe() for f in faults]
+        assert faults and faults[0].cause == safety.WATCHDOG, [f.describe() for f in faults]
         timeout = sim._settings.command_timeout
         # detected within 2 cycles of the timeout, counted on the simulated clock
-        assert timeout <= faults[0].time - last_command <= timeout + 2 * rig.control.period
+        # counted from the first state left unanswered, one period after the last command
+        assert timeout <= faults[0].time - last_command <= timeout + 3 * rig.control.period
     finally:
         executor.shutdown()
         pd.destroy_node()

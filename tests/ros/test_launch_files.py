@@ -128,6 +128,22 @@ class Shutdown(Action):
         self.reason = reason
 
 
+class LifecycleNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(lifecycle=True, **kwargs)
+
+
+class EmitEvent(Action):
+    pass
+
+
+class _Recorded:
+    """ChangeState, OnStateTransition: kept as given."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
 class LaunchDescription(list):
     pass
 
@@ -143,13 +159,20 @@ def stand_in_modules() -> dict[str, types.ModuleType]:
         'launch.actions': module(
             'launch.actions', DeclareLaunchArgument=DeclareLaunchArgument,
             ExecuteProcess=ExecuteProcess, OpaqueFunction=OpaqueFunction,
-            RegisterEventHandler=RegisterEventHandler, Shutdown=Shutdown),
+            RegisterEventHandler=RegisterEventHandler, Shutdown=Shutdown, EmitEvent=EmitEvent),
+        'launch.events': module('launch.events', matches_action=lambda action: action),
         'launch.event_handlers': module('launch.event_handlers', OnProcessExit=OnProcessExit),
         'launch.substitutions': module(
             'launch.substitutions', LaunchConfiguration=LaunchConfiguration,
             PathJoinSubstitution=PathJoinSubstitution),
         'launch_ros': module('launch_ros'),
-        'launch_ros.actions': module('launch_ros.actions', Node=Node),
+        'launch_ros.actions': module('launch_ros.actions', Node=Node,
+                                     LifecycleNode=LifecycleNode),
+        'launch_ros.event_handlers': module('launch_ros.event_handlers',
+                                            OnStateTransition=_Recorded),
+        'launch_ros.events': module('launch_ros.events'),
+        'launch_ros.events.lifecycle': module('launch_ros.events.lifecycle',
+                                              ChangeState=_Recorded),
         'launch_ros.substitutions': module('launch_ros.substitutions',
                                            FindPackageShare=FindPackageShare),
     }
@@ -379,3 +402,25 @@ def test_nodes_arguments_and_files(mode, monkeypatch):
         assert argument.default_value is not None, f'argument {name} has no default'
     assert RECORDER.arguments['namespace'].default_value == 'ccpr'
     assert RECORDER.packages <= {'ccpr_ros'}
+
+
+def test_the_driver_is_a_managed_node_configured_then_activated(monkeypatch):
+    """can_driver is a lifecycle node: the launch file configures it at start and activates it
+    once it is inactive, as ccpr_bringup does (ccpr_ros.lifecycle)."""
+    from lifecycle_msgs.msg import Transition
+    launched = launch(monkeypatch, mode='hardware')
+    driver = next(n for n in launched.nodes if n.kwargs['executable'] == 'can_driver')
+    assert driver.kwargs.get('lifecycle') and 'can_driver' in graph.MANAGED
+    emitted = [a for a in RECORDER.actions if isinstance(a, EmitEvent)]
+    transitions = [e.kwargs['event'].kwargs['transition_id'] for e in emitted]
+    assert transitions[-1] == Transition.TRANSITION_CONFIGURE
+    handlers = [a.event_handler for a in RECORDER.actions if isinstance(a, RegisterEventHandler)
+                and isinstance(a.event_handler, _Recorded)]
+    (handler,) = handlers
+    assert handler.kwargs['target_lifecycle_node'] is driver
+    assert handler.kwargs['goal_state'] == 'inactive'
+    then = handler.kwargs['entities'][0].kwargs['event'].kwargs['transition_id']
+    assert then == Transition.TRANSITION_ACTIVATE
+    for mode in ('sim', 'sim_can'):
+        launched = launch(monkeypatch, mode=mode)
+        assert not any(n.kwargs.get('lifecycle') for n in launched.nodes), mode
