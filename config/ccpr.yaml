@@ -84,6 +84,7 @@
       anchor_clearance: 0.10                # [m] least carrier distance to any anchor (less than workspace.anchor_clearance)
       keep_out: []                          # [m] keep-out boxes, 6 numbers each: [x_min, y_min, z_min, x_max, y_max, z_max, ...]
       braking_deceleration: 2.5             # [m/s^2] deceleration of the controlled stop and of the braking-distance check (>= limits.max_acceleration)
+      braking_jerk: 25.0                    # [m/s^3] the stop reaches and leaves its deceleration in 0.1 s (a step in deceleration sets the elastic carrier bouncing; assumed)
       max_speed: 0.75                       # [m/s] carrier speed limit (1.5 x limits.max_speed); the elastic paper move peaks at 0.53 m/s
       slack_timeout: 1.0                    # [s] a rope slack this long trips; the elastic paper move has one of 0.86 s (rope 4 while winch 1 saturates)
       max_disturbance: 30.0                 # [N] most force the disturbance topic may add (about 0.6 m g; the paper's wind is disturbance.wind): mid-box the ropes hold 20 N in every direction, nearer the walls less, and a force they cannot hold slackens a rope and trips the stop

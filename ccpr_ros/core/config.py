@@ -96,6 +96,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'keep-out boxes [m], 6 numbers each: x_min, y_min, z_min, x_max, y_max, z_max'),
     _f('safety.braking_deceleration', 'deceleration of the supervisor stop [m/s^2]',
        positive=True),
+    _f('safety.braking_jerk', 'jerk of the supervisor stop [m/s^3]', positive=True),
     _f('safety.max_speed', 'carrier speed limit of the supervisor [m/s]', positive=True),
     _f('safety.slack_timeout', 'a rope slack this long trips the supervisor [s]', positive=True),
     _f('safety.max_disturbance', 'most force the disturbance topic may add [N]', low=0.0),
@@ -185,6 +186,7 @@ class SafetyParams:
     anchor_clearance: float
     keep_out: np.ndarray
     braking_deceleration: float
+    braking_jerk: float
     max_speed: float
     slack_timeout: float
     max_disturbance: float
@@ -537,6 +539,7 @@ def rig_from_params(params: Mapping[str, Any]) -> Rig:
             envelope_margin=p['safety.envelope_margin'], min_depth=p['safety.min_depth'],
             anchor_clearance=p['safety.anchor_clearance'], keep_out=keep_out,
             braking_deceleration=p['safety.braking_deceleration'],
+            braking_jerk=p['safety.braking_jerk'],
             max_speed=p['safety.max_speed'], slack_timeout=p['safety.slack_timeout'],
             max_disturbance=p['safety.max_disturbance'], enable_ramp=p['safety.enable_ramp']),
         trajectory=TrajectoryLimits(

@@ -10,8 +10,9 @@ torque) and which ropes are slack. It trips on
 * the carrier outside the **safety envelope** (:class:`Envelope`: the box shrunk by
   ``safety.envelope_margin``, at least ``safety.min_depth`` below the anchor plane and
   ``safety.anchor_clearance`` from every anchor, outside the ``safety.keep_out`` boxes), or
-  a carrier that could not stop inside it: braking at ``safety.braking_deceleration`` along
-  its velocity, the stopping path ``p + v |v| / (2 a)`` must stay inside;
+  a carrier that could not stop inside it: braking along its velocity at
+  ``safety.braking_deceleration``, reached and left at ``safety.braking_jerk``
+  (:class:`BrakingStop`), the stopping path must stay inside;
 * a carrier faster than ``safety.max_speed``; a rope tension above ``rope.tension_max``; a rope
   slack for longer than ``safety.slack_timeout``;
 * a non-finite state (the plant or the drives report something impossible);
@@ -20,7 +21,7 @@ torque) and which ropes are slack. It trips on
 
 What a trip does: with the state known, a **controlled stop** that does not rely on anything
 upstream: the supervisor brakes the carrier along its current motion at
-``safety.braking_deceleration`` to rest (:class:`BrakingStop`), maps that reference through the
+``safety.braking_deceleration`` (and ``safety.braking_jerk``) to rest (:class:`BrakingStop`), maps that reference through the
 inverse kinematics to the winches and closes the PD law of eq. 20 itself, then holds. Without a
 trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop). Every trip
 names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands then blend
@@ -169,43 +170,79 @@ class Envelope:
 
 
 class BrakingStop:
-    """Decelerate along the current velocity at ``a`` to rest, then hold.
+    """Decelerate along the current velocity to rest within ``a`` and ``jerk``, then hold.
 
-    A straight line at constant deceleration: ``p(tau) = p0 + d (s0 tau - a tau^2 / 2)`` with
-    ``d = v0 / |v0|``, ``s0 = |v0|``, until ``tau = s0 / a``; the stop point is
-    ``p0 + v0 |v0| / (2 a)``.
+    A straight line with a trapezoidal deceleration profile: it ramps up to ``a`` in
+    ``tj = a / jerk``, stays there, and ramps down to zero as the speed reaches zero (a peak
+    below ``a`` if the speed is too low for the full ramps), so the ropes are not struck as a
+    step in deceleration would strike them. The profile is symmetric, so the carrier stops after
+    ``s0 T / 2 = s0^2 / (2 a) + s0 tj / 2`` (:func:`stopping_distance`).
     """
 
-    def __init__(self, position, velocity, deceleration: float, t0: float) -> None:
+    def __init__(self, position, velocity, deceleration: float, t0: float,
+                 jerk: float = math.inf) -> None:
         self.p0 = np.array(position, dtype=float)
         v0 = np.array(velocity, dtype=float)
         speed = float(np.linalg.norm(v0))
         self.t0 = t0
-        self.a = deceleration
         self.direction = v0 / speed if speed > 0.0 else np.zeros(3)
         self.speed = speed
-        self.duration = speed / deceleration
-        self.stop_point = self.p0 + self.direction * (speed * speed / (2.0 * deceleration))
+        a, tj = deceleration, deceleration / jerk
+        if speed < a * tj:  # too slow for the full ramps: a triangle of lower peak
+            a = math.sqrt(speed * jerk)
+            tj = a / jerk
+        self.a, self.tj = a, tj
+        self.tc = speed / a - tj if a > 0.0 else 0.0  # time at the full deceleration
+        self.duration = 2.0 * tj + self.tc if speed > 0.0 else 0.0
+        self.distance = stopping_distance(speed, deceleration, jerk)
+        self.stop_point = self.p0 + self.direction * self.distance
+
+    def _along(self, tau: float) -> tuple[float, float, float]:
+        """Distance, speed and acceleration along the direction after ``tau`` [s]."""
+        s0, a, tj, tc = self.speed, self.a, self.tj, self.tc
+        jerk = a / tj if tj > 0.0 else 0.0
+        if tau <= tj:
+            return s0 * tau - jerk * tau ** 3 / 6.0, s0 - jerk * tau * tau / 2.0, -jerk * tau
+        s1 = s0 - a * tj / 2.0
+        d1 = s0 * tj - jerk * tj ** 3 / 6.0
+        u = tau - tj
+        if u <= tc:
+            return d1 + s1 * u - a * u * u / 2.0, s1 - a * u, -a
+        s2 = s1 - a * tc
+        d2 = d1 + s1 * tc - a * tc * tc / 2.0
+        u -= tc
+        return (d2 + s2 * u - a * u * u / 2.0 + jerk * u ** 3 / 6.0,
+                s2 - a * u + jerk * u * u / 2.0, -a + jerk * u)
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reference position, velocity and acceleration at plant time ``t``."""
         tau = t - self.t0
         if tau >= self.duration:
             return self.stop_point, np.zeros(3), np.zeros(3)
-        tau = max(tau, 0.0)
-        along = self.speed * tau - 0.5 * self.a * tau * tau
-        return (self.p0 + self.direction * along, self.direction * (self.speed - self.a * tau),
-                -self.a * self.direction)
+        along, speed, accel = self._along(max(tau, 0.0))
+        d = self.direction
+        return self.p0 + d * along, d * speed, d * accel
 
     def done(self, t: float) -> bool:
         """Whether the stop has come to rest."""
         return t - self.t0 >= self.duration
 
 
-def stopping_point(p, v, deceleration: float) -> tuple[float, float, float]:
-    """Where a carrier at ``p`` with velocity ``v`` comes to rest braking at ``deceleration``."""
+def stopping_distance(speed: float, deceleration: float, jerk: float = math.inf) -> float:
+    """How far [m] :class:`BrakingStop` takes to stop from ``speed``."""
+    tj = deceleration / jerk
+    if speed < deceleration * tj:
+        return speed * math.sqrt(speed / jerk)  # the triangle: T = 2 sqrt(s0 / jerk)
+    return speed * speed / (2.0 * deceleration) + speed * tj / 2.0
+
+
+def stopping_point(p, v, deceleration: float, jerk: float = math.inf
+                   ) -> tuple[float, float, float]:
+    """Where a carrier at ``p`` with velocity ``v`` comes to rest under :class:`BrakingStop`."""
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    k = speed / (2.0 * deceleration)
+    if speed == 0.0:
+        return (p[0], p[1], p[2])
+    k = stopping_distance(speed, deceleration, jerk) / speed
     return (p[0] + v[0] * k, p[1] + v[1] * k, p[2] + v[2] * k)
 
 
@@ -262,6 +299,7 @@ class SafetySupervisor:
         s = rig.safety
         self.envelope = Envelope(rig)
         self.braking = s.braking_deceleration
+        self.jerk = s.braking_jerk
         self.max_speed = s.max_speed
         self.tension_max = rig.rope.tension_max
         self.slack_timeout = s.slack_timeout
@@ -338,7 +376,7 @@ class SafetySupervisor:
                       f'm/s', t)
             return
         if speed > 0.0:
-            stop = stopping_point(position, velocity, self.braking)
+            stop = stopping_point(position, velocity, self.braking, self.jerk)
             reason = self.envelope.path_violation(position, stop)
             if reason is not None:
                 self.trip(BRAKING, f'braking at {self.braking:g} m/s^2 from {speed:.3f} m/s the '
@@ -391,7 +429,7 @@ class SafetySupervisor:
         elif not self.state.tripped:
             # A disabled rig is held by its brakes: its stop starts at rest.
             velocity = self._last_v if self.enabled else np.zeros(3)
-            self._stop = BrakingStop(self._last_p, velocity, self.braking, t)
+            self._stop = BrakingStop(self._last_p, velocity, self.braking, t, self.jerk)
             self._offset = self._anchor_offset()
             self.state = State.STOPPING if self._stop.duration > 0.0 else State.HOLDING
         return True
@@ -429,7 +467,7 @@ class SafetySupervisor:
                 return True, f'disabled: brakes hold (faults stay latched: {self.fault_text()})'
             # As a drive's quick stop before it disables: brake the carrier to rest first (a
             # brake that bites at speed throws it on its ropes), then hold it on the brakes.
-            self._stop = BrakingStop(self._last_p, self._last_v, self.braking, t)
+            self._stop = BrakingStop(self._last_p, self._last_v, self.braking, t, self.jerk)
             self._offset = self._anchor_offset()
             self.state = State.DISABLED
             return True, 'disabling: the carrier is braked to rest, then the brakes hold'

@@ -147,7 +147,7 @@ def test_cst_through_can_behaves_like_the_voltage_plant(bench):
     from ccpr_ros.core.plants import make_plant
     rig, period = bench.rig, bench.period
     bench.home_and_enable()
-    bench.run(100)
+    bench.run(int(rig.safety.enable_ramp / period) + 100)  # past the supervisor's blend-in
     start = bench.settings.home_position
     move = TrapezoidalMove(start, start + STEP, rig.trajectory.max_speed,
                            rig.trajectory.max_acceleration)

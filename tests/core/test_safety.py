@@ -86,6 +86,29 @@ def test_stopping_point_is_the_braking_distance():
     q = safety.stopping_point(p, v, 2.5)
     assert np.linalg.norm(np.subtract(q, p)) == pytest.approx(0.5 ** 2 / 5.0)
     assert np.cross(np.subtract(q, p), v) == pytest.approx(np.zeros(3), abs=1e-15)
+    # with the jerk limit: half a ramp time more at the initial speed
+    q = safety.stopping_point(p, v, 2.5, 25.0)
+    assert np.linalg.norm(np.subtract(q, p)) == pytest.approx(0.05 + 0.5 * 0.1 / 2)
+
+
+@pytest.mark.parametrize('speed', [0.4, 0.1, 0.02])
+def test_jerk_limited_stop_integrates_to_its_stopping_distance(speed):
+    stop = safety.BrakingStop([1.0, 0.5, -0.5], [0.0, 0.0, -speed], 2.5, t0=0.0, jerk=25.0)
+    t = np.linspace(0.0, stop.duration + 0.05, 20001)
+    samples = [stop.sample(tk) for tk in t]
+    p = np.array([s[0] for s in samples])
+    v = np.array([s[1] for s in samples])
+    a = np.array([s[2] for s in samples])
+    # position, velocity and acceleration are consistent (finite differences), the deceleration
+    # never exceeds its limit nor changes faster than the jerk, and it ends at rest at the
+    # distance stopping_distance gives
+    np.testing.assert_allclose(np.gradient(p[:, 2], t)[2:-2], v[2:-2, 2], atol=1e-5)
+    np.testing.assert_allclose(np.gradient(v[:, 2], t)[2:-2], a[2:-2, 2], atol=1e-2)
+    assert np.abs(a).max() <= 2.5 + 1e-12
+    assert np.abs(np.diff(a[:, 2]) / np.diff(t)).max() <= 25.0 * 1.001
+    assert np.all(v[:, 2] <= 1e-15)  # never reverses
+    assert p[-1, 2] == pytest.approx(-0.5 - safety.stopping_distance(speed, 2.5, 25.0),
+                                     abs=1e-12)
 
 
 def test_braking_stop_kinematics():
@@ -215,14 +238,17 @@ def test_controlled_stop_brakes_within_its_deceleration_and_holds(rig, model):
     assert sup.state is State.HOLDING
     speed = np.linalg.norm(np.gradient(p, t, axis=0), axis=1)
     # Never faster than at the trip; at rest after the braking time plus the PD's settling.
-    stop_time = np.linalg.norm(v0) / rig.safety.braking_deceleration
+    stop_time = np.linalg.norm(v0) / rig.safety.braking_deceleration + \
+        rig.safety.braking_deceleration / rig.safety.braking_jerk
     assert speed.max() <= np.linalg.norm(v0) * 1.1
     # What still moves after the braking is the carrier swinging on its elastic ropes (that mode
     # is lightly damped, about 0.9 1/s): well under a tenth of the speed at the trip.
     settled = t >= stop_time + 0.5
     assert speed[settled].max() < 0.1 * np.linalg.norm(v0)
     # It stops close to where braking at the deceleration takes it (the PD's lag adds a few mm)
-    expected = CENTRE + v0 * np.linalg.norm(v0) / (2 * rig.safety.braking_deceleration)
+    speed0 = np.linalg.norm(v0)
+    expected = CENTRE + v0 / speed0 * safety.stopping_distance(
+        speed0, rig.safety.braking_deceleration, rig.safety.braking_jerk)
     assert np.linalg.norm(p[-1] - expected) < 0.01
     if model == 'elastic':
         # the ropes stay taut (the paper model's projections can be negative: no tensions)
@@ -307,7 +333,8 @@ def test_braking_distance_trips_before_the_wall(rig):
     sup.command_applied(0.0)
     theta = kinematics.winch_angles(CENTRE, rig)
     v = np.array([0.5, 0.0, 0.0])
-    distance = v[0] ** 2 / (2 * rig.safety.braking_deceleration)
+    distance = safety.stopping_distance(0.5, rig.safety.braking_deceleration,
+                                        rig.safety.braking_jerk)
     just_fits = np.array([env.high[0] - distance - 1e-4, 0.6, -0.6])
     sup.check(0.0, theta, just_fits, v)
     assert sup.state is State.FOLLOWING

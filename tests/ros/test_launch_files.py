@@ -185,7 +185,8 @@ class Launched:
         self.description, self.actions, self.context = description, actions, context
         self.nodes = [a for a in actions if isinstance(a, Node)]
         self.processes = [a for a in actions if isinstance(a, ExecuteProcess)]
-        self.handlers = [a.event_handler for a in actions if isinstance(a, RegisterEventHandler)]
+        self.handlers = [a.event_handler for a in actions if isinstance(a, RegisterEventHandler)
+                         and isinstance(a.event_handler, OnProcessExit)]
 
 
 def launch(monkeypatch, **given: str) -> Launched:

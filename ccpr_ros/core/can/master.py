@@ -811,7 +811,7 @@ class CanMaster:
                 tensions = slack = None
                 if self.truth is not None:
                     p, v, true_tensions, true_slack = self.truth()
-                    sup.check(now, p, v, true_tensions, true_slack)
+                    sup.check(now, fb.theta, p, v, true_tensions, true_slack)
                 elif self.decoder.has_torque:
                     estimate = cable_estimate(fb, self.rig, self.actuator)[2]
                     if self._tensions is None or not self._active:
@@ -820,7 +820,7 @@ class CanMaster:
                         self._tensions += self._tension_gain * (estimate - self._tensions)
                     tensions = self._tensions
                     slack = tensions < self.rig.rope.tension_min
-                sup.check(now, fk[0], self.carrier_velocity, tensions, slack,
+                sup.check(now, fb.theta, fk[0], self.carrier_velocity, tensions, slack,
                           wall=now if self._active else None)
         if sup.state is safety.State.FAULTED and self.goal is not Goal.QUICK_STOP \
                 and self.goal is not Goal.DISABLED:
