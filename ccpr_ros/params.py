@@ -28,7 +28,7 @@ import yaml
 from ccpr_ros.core.config import (default_config_path, flatten, ParamSpec, read_parameter_file,
                                   Rig, rig_from_params, SPEC_BY_KEY, PARAMETERS)
 from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.node_config import check_spec_value, NODE_PARAMETERS
+from ccpr_ros.core.node_config import check_spec_value, NODE_PARAMETERS, rig_keys
 
 _ROS_TYPES = {
     'float': Parameter.Type.DOUBLE,
@@ -158,12 +158,22 @@ def declare_table(node: Node, specs: Iterable[ParamSpec], defaults: Mapping[str,
     return _declare(node, specs, defaults, where)
 
 
-def declare_rig(node: Node) -> Rig:
-    """Declare every rig parameter on ``node`` and build the validated :class:`Rig`.
+def declare_rig(node: Node, node_name: str | None = None) -> Rig:
+    """Declare the rig parameters ``node_name`` uses (:data:`~ccpr_ros.core.node_config.
+    NODE_RIG_KEYS`; every key for a plant node or ``None``) and build the validated
+    :class:`Rig`. The rig is the whole rig all the same: a key the node does not declare takes
+    what the parameter files give it for this node, else the shipped default, so every node
+    validates, and computes with, the same rig.
 
     :raises ConfigError: naming the bad key (the node must then refuse to start).
     """
-    values = _declare(node, PARAMETERS, shipped_rig_defaults(), str(default_config_path()))
+    defaults = shipped_rig_defaults()
+    declared = set(rig_keys(node_name, SPEC_BY_KEY)) if node_name else set(SPEC_BY_KEY)
+    values = _declare(node, [spec for spec in PARAMETERS if spec.key in declared], defaults,
+                      str(default_config_path()))
+    overrides = getattr(node, '_parameter_overrides', {})
+    for key in SPEC_BY_KEY.keys() - declared:
+        values[key] = python_value(overrides[key].value) if key in overrides else defaults[key]
     return rig_from_params(values)
 
 

@@ -27,6 +27,32 @@ REALTIME_PRIORITY = ParamSpec(
     'OS refuses (no CAP_SYS_NICE or rtprio limit) the node warns and runs normally',
     low=0, high=99)
 
+#: The rig parameters each node reads, as key prefixes of
+#: :data:`~ccpr_ros.core.config.PARAMETERS`; a node declares only these (so a ``ros2 param set``
+#: of a key the node does not use is refused, not silently ignored). The plant nodes (sim_plant,
+#: sim_can, can_driver) are the rig and declare every key.
+NODE_RIG_KEYS: dict[str, tuple[str, ...]] = {
+    'trajectory_generator': ('world_frame', 'geometry.', 'workspace.', 'carrier.', 'gravity',
+                             'rope.tension_', 'limits.', 'safety.envelope_margin',
+                             'safety.keep_out', 'trajectory.', 'control.rate_hz'),
+    'inverse_kinematics': ('joints', 'world_frame', 'geometry.', 'workspace.', 'winch.radius',
+                           'carrier.', 'gravity', 'rope.', 'safety.', 'plant.model',
+                           'control.rate_hz'),
+    # the PD law, its saturation and feedforward, and the stability check (the whole plant)
+    'pd_controller': ('joints', 'cables', 'world_frame', 'geometry.', 'workspace.', 'winch.',
+                      'gear.', 'carrier.', 'gravity', 'motor.', 'rope.', 'safety.', 'control.',
+                      'plant.'),
+}
+
+
+def rig_keys(node_name: str, keys) -> list[str]:
+    """The keys of ``keys`` that ``node_name`` declares (all of them for a plant node)."""
+    prefixes = NODE_RIG_KEYS.get(node_name)
+    if prefixes is None:
+        return list(keys)
+    return [key for key in keys if key.startswith(prefixes)]
+
+
 #: The one node that may publish the commands of a plant or driver (safety supervisor).
 COMMAND_SOURCE = ParamSpec(
     'command_source', 'str',

@@ -40,7 +40,7 @@ class InverseKinematicsNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NAME, **kwargs)
-        self._rig = params.declare_rig(self)
+        self._rig = params.declare_rig(self, NAME)
         params.declare_node_settings(self, NAME)
         self._monitor = LoopMonitor(self._rig.control.period)
         self._dropped = 0

@@ -70,7 +70,7 @@ class PdControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NAME, **kwargs)
-        self._rig = params.declare_rig(self)
+        self._rig = params.declare_rig(self, NAME)
         self._settings = pd_settings(params.declare_node_settings(self, NAME))
         # run() applies it; on simulated time nothing has a wall-clock deadline, and a FIFO
         # lockstep loop would starve the reference chain it waits for

@@ -80,7 +80,7 @@ class TrajectoryGeneratorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NAME, **kwargs)
-        self._rig = params.declare_rig(self)
+        self._rig = params.declare_rig(self, NAME)
         self._settings = trajectory_settings(params.declare_node_settings(self, NAME))
         self._planner: OnlinePlanner | None = None
         self._pending: PointStamped | None = None

@@ -99,3 +99,47 @@ def test_what_rcl_does_with_p_and_parameter_files(context, tmp_path):
         'command_timeout': 0.5}}, '/**': {'ros__parameters': {'carrier.mass': 7.0}}}))
     assert _declared(context, '--params-file', SHIPPED, '--params-file', str(mine)) == {
         'carrier.mass': 7.0, 'command_timeout': 0.5}
+
+
+def test_each_node_declares_only_the_parameters_it_uses(tmp_path):
+    """A ``ros2 param set`` of a key a node does not use is refused (undeclared), and the rig
+    a node computes with still takes the parameter file's value of such a key."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from ccpr_ros.nodes.pd_controller import PdControllerNode
+    path = tmp_path / 'rig.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        'motor.voltage_limit': 20.0, 'trajectory.max_speed': 0.25}}}))
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context)
+    try:
+        generator = TrajectoryGeneratorNode(context=context)
+        controller = PdControllerNode(context=context)
+        assert generator.has_parameter('trajectory.max_speed')
+        assert not generator.has_parameter('control.kp')
+        assert not generator.has_parameter('motor.voltage_limit')
+        assert controller.has_parameter('control.kp')
+        assert not controller.has_parameter('trajectory.max_speed')
+        # the undeclared keys still come from the file
+        assert generator._rig.motor.voltage_limit == pytest.approx(20.0)
+        assert controller._rig.trajectory.max_speed == pytest.approx(0.25)
+        # through the parameter service, as ros2 param set does it
+        from rclpy.executors import SingleThreadedExecutor
+        probe = rclpy.create_node('probe', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        for node in (generator, controller, probe):
+            executor.add_node(node)
+        client = probe.create_client(SetParameters, '/pd_controller/set_parameters')
+        assert client.wait_for_service(timeout_sec=10.0)
+        value = ParameterValue(type=3, double_value=100.0)  # PARAMETER_DOUBLE
+        future = client.call_async(SetParameters.Request(
+            parameters=[ParameterMsg(name='trajectory.max_speed', value=value)]))
+        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        result = future.result().results[0]
+        assert not result.successful and 'not declared' in result.reason.lower() \
+            or 'undeclared' in result.reason.lower(), result.reason
+        executor.shutdown()
+        for node in (generator, controller, probe):
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
