@@ -31,8 +31,8 @@ analyzers:                                   # the node name of diagnostic_aggre
           regex: ['(.*/)?sim_plant: .*']
         bus:
           type: diagnostic_aggregator/GenericAnalyzer
-          path: CAN bus                      # bus state and load, safety (quick stop, homing)
-          regex: ['(.*/)?(can_driver|sim_can): (CAN bus|safety|command source)']
+          path: CAN bus                      # bus state and load, the safety supervisor, command source, homing
+          regex: ['(.*/)?(can_driver|sim_can): (CAN bus|safety|command source|homing)']
         drives:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Drives                       # one item per drive: CiA 402 state, faults, heartbeat

@@ -11,7 +11,7 @@ import subprocess
 
 REPO = Path(__file__).resolve().parents[1]
 #: tests that read the public data beside the repository (../shared/data) and skip without it
-READS_SHARED_DATA = {'tests/test_package_xml.py'}
+READS_SHARED_DATA = {'tests/test_package_xml.py', 'tests/can/test_eds.py'}
 OUTSIDE = re.compile(r'\.\./shared|shared/(research|seed|data)|DESIGN\.md|paper_model\.md|'
                      r'(?<!doc/)\bperformance\.md')
 DOC_REFERENCE = re.compile(r'doc/(\w+)\.md(?:,? *(?:section )?"([^"]+)")?')

@@ -32,7 +32,10 @@ def test_bad_parameter_file_exits_nonzero_naming_the_key(tmp_path, key):
     text, expected = BAD_FILES[key]
     path = tmp_path / 'bad.yaml'
     path.write_text(text)
-    node = 'sim_plant' if key == 'initial_position' else 'inverse_kinematics'
+    # a node that declares the key (rclpy then checks its type); the others validate it with
+    # the rig (an integer 24 is a good voltage to the core)
+    node = {'initial_position': 'sim_plant', 'motor.voltage_limit': 'pd_controller'}.get(
+        key, 'inverse_kinematics')
     result = subprocess.run(
         [sys.executable, '-m', f'ccpr_ros.nodes.{node}', '--ros-args', '--params-file',
          str(path)], capture_output=True, text=True, timeout=60, env=dict(os.environ))
