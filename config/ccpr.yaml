@@ -139,7 +139,7 @@
     setpoint_timeout: 0.1                   # [s] older winch_setpoint is stale: hold its position
     state_timeout: 0.1                      # [s] no joint_states this long: stop commanding, error
     wait_for_setpoint: auto                 # auto | always | never: answer joint_states(t) once winch_setpoint(t) is in (auto: under use_sim_time)
-    setpoint_wait: 0.5                      # [s] wall time to wait for that setpoint before answering anyway (a loaded host; waiting stops after one miss)
+    setpoint_wait: 2.0                      # [s] wall time to wait for that setpoint before answering anyway (< sim_plant.lockstep_timeout; the plant waits without moving, so only a dead reference chain should reach it: 0.5 s was exceeded on a loaded 2-core host, desynchronising the graph)
     realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal; ros2_control asks for 50)
 
 /**/sim_plant:

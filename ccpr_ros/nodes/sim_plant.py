@@ -113,6 +113,7 @@ class SimPlantNode(Node):
         self._force = self._wind
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_step = time.monotonic()
+        self._last_command_wall = -np.inf  # [s] monotonic time of the last valid command
         self._valid_position = self._state.position.copy()  # last state that passed the checks
         self._commands = 0
         self._delays: list[float] = []  # [s] joint_states -> motor_commands, this window
@@ -190,6 +191,7 @@ class SimPlantNode(Node):
                 return
             self._u = u
             self._supervisor.command_applied(self._plant.time)
+        self._last_command_wall = time.monotonic()
         self._commands += 1
         # The command carries the stamp of the joint_states it answers: the loop's round trip.
         delay = self.get_clock().now().nanoseconds - stamp
@@ -272,7 +274,11 @@ class SimPlantNode(Node):
             return
         with self._safety.lock:
             self._check()
-            controller_gone = any(t.cause == safety.WATCHDOG for t in self._supervisor.trips)
+            # Step on (the stop plays out, the clock goes on) only while no controller answers:
+            # once one is back, every step is again one answer to one state.
+            silent = time.monotonic() - self._last_command_wall > self._watchdog_timeout()[1]
+            controller_gone = silent and any(t.cause == safety.WATCHDOG
+                                             for t in self._supervisor.trips)
         self._safety.after_tick()
         if controller_gone:
             self._advance()  # the supervisor's stop plays out, and the graph's clock goes on

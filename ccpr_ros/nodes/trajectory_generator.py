@@ -191,7 +191,7 @@ class TrajectoryGeneratorNode(Node):
             self._publish_status(diagnostics.OK, f'holding at {np.round(p, 4).tolist()}')
             if self._pending is not None:
                 pending, self._pending = self._pending, None
-                self._on_goal(pending)
+                self._on_goal(pending)  # refused if the plant does not follow
 
     def _on_safety_state(self, msg: DiagnosticStatus) -> None:
         values = {kv.key: kv.value for kv in msg.values}
@@ -199,12 +199,19 @@ class TrajectoryGeneratorNode(Node):
         if state == self._plant_state:
             return
         self._plant_state, self._plant_message = state, msg.message
+        if state not in ('following', 'waiting') and self._pending is not None:
+            pending, self._pending = self._pending, None
+            self._reject(pending, f'the plant does not follow commands ({state}: {msg.message})')
         if state != 'following':
             with self._lock:
                 self._abort(f'{msg.name.split(":")[0]} does not follow commands: {msg.message}')
         else:
-            self.get_logger().info('the plant follows commands again: the reference starts at '
-                                   'the carrier')
+            self.get_logger().info('the plant follows commands: the reference starts at the '
+                                   'carrier')
+            with self._lock:
+                if self._pending is not None and self._planner is not None:
+                    pending, self._pending = self._pending, None
+                    self._on_goal(pending)
 
     def _plant_follows(self) -> bool:
         return self._plant_state in (None, 'following')
@@ -231,14 +238,15 @@ class TrajectoryGeneratorNode(Node):
             self._reject(msg, reason)
             return
         with self._lock:
+            if self._planner is None or self._plant_state == 'waiting':
+                self._pending = msg
+                what = 'the carrier position is known' if self._planner is None else \
+                    'the plant follows commands (it waits for its first one)'
+                self.get_logger().info(f'goal {p.tolist()} waits until {what}')
+                return
             if not self._plant_follows():
                 self._reject(msg, f'the plant does not follow commands ({self._plant_state}: '
                              f'{self._plant_message})')
-                return
-            if self._planner is None:
-                self._pending = msg
-                self.get_logger().info(f'goal {p.tolist()} waits until the carrier position is '
-                                       'known')
                 return
             try:
                 duration = self._planner.set_target(p)
@@ -308,10 +316,10 @@ class TrajectoryGeneratorNode(Node):
                     periods = 1
             self._last_tick = now.nanoseconds
             if not self._plant_follows():
-                # The plant holds the carrier itself: hold the reference where it is.
-                measured = self._measured()
-                if measured is not None:
-                    self._planner.reset(measured)
+                # The plant holds the carrier itself: hold the reference where it is (and end
+                # a goal that came meanwhile).
+                self._abort(f'the plant does not follow commands ({self._plant_state}: '
+                            f'{self._plant_message})')
                 periods = 0
             elif self._loop is not None and self._state_late(now.nanoseconds):
                 periods = 0  # the plan's time follows the plant's state, not the wall clock

@@ -272,6 +272,8 @@ def test_rogue_joint_states_do_not_steer_the_controller(rig_graph, rogue):
     before = graph_seconds(client, 0.1, graph)
     theta = kinematics.winch_angles(monitor.positions[-1][1], rig) + [2.0, 0.0, 0.0, 0.0]
     pub = rogue.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 30.0, 'the controller matched',
+                      check=graph.failed)
     deadline = time.monotonic() + 1.5
     while time.monotonic() < deadline:
         pub.publish(conversions.joint_state_msg(rig.joints, rogue.get_clock().now().to_msg(),
@@ -281,8 +283,7 @@ def test_rogue_joint_states_do_not_steer_the_controller(rig_graph, rogue):
     rogue.destroy_publisher(pub)
     t, p = monitor.between(monitor.positions, before)
     assert np.linalg.norm(p - p[0], axis=1).max() < 2e-3
-    assert 'implausible joint_states' in _log(graph, 'pd_controller') \
-        or 'jumped' in _log(graph, 'pd_controller')
+    assert 'dropped joint_states: refused (not answered)' in _log(graph, 'pd_controller')
     assert monitor.state == 'following'
 
 
@@ -297,6 +298,9 @@ def test_rogue_setpoints_outside_the_workspace_are_refused(rig_graph, rogue):
     carrier = rogue.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
                                      qos.COMMAND_PUB)
     winch = rogue.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
+    client.spin_until(lambda: carrier.get_subscription_count() > 0
+                      and winch.get_subscription_count() > 0, 30.0, 'the nodes matched',
+                      check=graph.failed)
     above = np.array([1.5, 0.6, 0.14])
     shallow = kinematics.winch_angles(np.array([1.5, 0.6, -0.005]), rig)
     deadline = time.monotonic() + 1.5
@@ -458,16 +462,19 @@ def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
     client.spin_until(lambda: np.linalg.norm(client.position - START) > 0.15, 30.0,
                       'the move under way', check=graph.failed)
     plant = graph.processes['sim_plant']
+    client.spin_for(0.05)
+    at_stop = references[-1][1]
     os.killpg(plant.pid, signal.SIGSTOP)
     stopped = time.monotonic()
     client.spin_for(2.0)
-    carrier = client.position.copy()
     reference = references[-1][1]
     os.killpg(plant.pid, signal.SIGCONT)
     resumed_graph = client.now_ns() * 1e-9
-    # While the plant stood still, the plan waited for it (never more than 5 periods ahead).
-    ahead = float(np.linalg.norm(reference - carrier))
-    assert ahead <= 0.03, f'the reference ran {ahead * 1e3:.0f} mm ahead of the stopped plant'
+    # While the plant stood still, the plan waited for it: the reference moved on by what the
+    # plan may run ahead of the newest state (5 periods) and what the client had not yet seen
+    # of it, a few periods at 0.3 m/s (it ran 0.7 m ahead before).
+    ahead = float(np.linalg.norm(reference - at_stop))
+    assert ahead <= 0.015, f'the reference ran {ahead * 1e3:.0f} mm on while the plant stood'
     client.spin_until(lambda: client.status.state == 'reached', 60.0, 'arrival',
                       check=graph.failed)
     client.spin_for(0.5)
