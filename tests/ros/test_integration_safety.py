@@ -332,6 +332,7 @@ def test_disable_then_enable_mid_move_is_bumpless(rig_graph):
     cruising = start_cruising(client, graph)
     t, p = monitor.between(monitor.positions, cruising - 0.1)
     cruise = float(np.median(speeds(t, p)))
+    disabled = client.now_ns() * 1e-9
     result = call(client, graph, SetBool, 'sim_plant/enable', SetBool.Request(data=False))
     assert result.success
     client.spin_until(lambda: client.status.state == 'aborted', 30.0, 'the goal aborted',
@@ -348,10 +349,13 @@ def test_disable_then_enable_mid_move_is_bumpless(rig_graph):
     t, p = monitor.between(monitor.positions, enabled)
     moved = np.linalg.norm(p - held, axis=1).max()
     v = speeds(t, p)
-    static = static_tension(held, rig)
-    figures = assert_safe(monitor, cruising, rig, max(cruise, rig.trajectory.max_speed) * 1.1)
+    figures = assert_safe(monitor, disabled, rig, max(cruise, rig.trajectory.max_speed) * 1.1)
+    # the issue's bound: no rope pulls more than 1.5 x its largest static tension along the
+    # braking and the hold (the braking's m a is 12.5 N on 5 kg)
+    _, p_window = monitor.between(monitor.positions, disabled)
+    static = max(static_tension(q, rig) for q in p_window[::25])
     print(f'disable/enable: cruise {cruise:.3f} m/s, after enable moved {moved * 1e3:.2f} mm at '
-          f'{v.max() * 1e3:.1f} mm/s; {figures}, static {static:.1f} N')
+          f'{v.max() * 1e3:.1f} mm/s; from the disable {figures}, static up to {static:.1f} N')
     assert moved < 5e-3 and v.max() < 0.1 * rig.trajectory.max_speed
     assert figures['peak tension [N]'] <= 1.5 * static
     go(client, graph, END)
@@ -409,6 +413,32 @@ def test_a_flood_of_bad_goals_is_logged_a_line_a_second(rig_graph):
     go(client, graph, START)  # and takes a good goal
 
 
+@pytest.mark.parametrize('name', ['pd_controller', 'sim_plant'])
+def test_a_stalled_node_resumes_without_a_chase(rig_graph, name):
+    """A node stopped (SIGSTOP) for 2 s mid-move and continued: the graph waits (lockstep), no
+    trip, and after it the carrier goes on no faster than the plan and with its ropes' tensions
+    within 1.5 x the static ones."""
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    go(client, graph, START)
+    cruising = start_cruising(client, graph)
+    pid = graph.processes[name].pid
+    os.killpg(pid, signal.SIGSTOP)
+    client.spin_for(2.0)
+    os.killpg(pid, signal.SIGCONT)
+    client.spin_until(lambda: client.status.state == 'reached', 120.0, 'arrival',
+                      check=graph.failed)
+    client.spin_for(0.5)
+    figures = assert_safe(monitor, cruising, rig, 1.1 * rig.trajectory.max_speed)
+    _, p = monitor.between(monitor.positions, cruising)
+    static = max(static_tension(q, rig) for q in p[::50])
+    print(f'SIGSTOP {name} 2 s: {figures}, static up to {static:.1f} N')
+    assert figures['peak tension [N]'] <= 1.5 * static
+    assert monitor.state == 'following' and not any(
+        state in ('stopping', 'holding', 'faulted') for state, _ in monitor.states[-5:])
+
+
 @pytest.fixture(scope='module')
 def real_time_graph(tmp_path_factory):
     """The elastic sim graph on the wall clock, one process per node. The watchdog gets 0.3 s
@@ -441,9 +471,14 @@ def real_time_graph(tmp_path_factory):
         graph.stop()
 
 
+@pytest.mark.realtime
 def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
     """sim_plant SIGSTOPped 2 s in real time: the reference ran 0.7 m ahead and the carrier
-    chased it at 1.38 m/s on slack ropes."""
+    chased it at 1.38 m/s on slack ropes.
+
+    Not in the default suite: a real-time Python graph on a loaded 2-core host starves (gaps of
+    0.1-0.2 s were seen), and a starved simulation is not the rig: it trips the supervisor on
+    its own. The lockstep stalls below are the default suite's version of this row."""
     from trajectory_msgs.msg import MultiDOFJointTrajectory
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     rig = load_rig()
@@ -453,7 +488,7 @@ def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
 
     def on_setpoint(msg) -> None:
         p = msg.points[0].transforms[0].translation
-        references.append((time.monotonic(), np.array([p.x, p.y, p.z])))
+        references.append((Monitor._stamp(msg), np.array([p.x, p.y, p.z])))
 
     client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', on_setpoint,
                                     QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
@@ -462,19 +497,20 @@ def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
     client.spin_until(lambda: np.linalg.norm(client.position - START) > 0.15, 30.0,
                       'the move under way', check=graph.failed)
     plant = graph.processes['sim_plant']
-    client.spin_for(0.05)
-    at_stop = references[-1][1]
     os.killpg(plant.pid, signal.SIGSTOP)
+    stopped_at = client.now_ns() * 1e-9  # the graph's (wall) clock, as the stamps
     stopped = time.monotonic()
     client.spin_for(2.0)
-    reference = references[-1][1]
     os.killpg(plant.pid, signal.SIGCONT)
     resumed_graph = client.now_ns() * 1e-9
-    # While the plant stood still, the plan waited for it: the reference moved on by what the
-    # plan may run ahead of the newest state (5 periods) and what the client had not yet seen
-    # of it, a few periods at 0.3 m/s (it ran 0.7 m ahead before).
-    ahead = float(np.linalg.norm(reference - at_stop))
-    assert ahead <= 0.015, f'the reference ran {ahead * 1e3:.0f} mm on while the plant stood'
+    # While the plant stood still, the plan waited for it: between the reference stamped at the
+    # SIGSTOP and the last one before the SIGCONT it moved on by what the plan may run ahead of
+    # the newest state (5 periods, 3 mm at 0.3 m/s) and a tick or two of scheduling (before: 0.7
+    # m in 2 s).
+    at_stop = [p for t, p in references if t <= stopped_at][-1]
+    frozen = [p for t, p in references if t <= resumed_graph][-1]
+    ahead = float(np.linalg.norm(frozen - at_stop))
+    assert ahead <= 0.01, f'the reference ran {ahead * 1e3:.0f} mm on while the plant stood'
     client.spin_until(lambda: client.status.state == 'reached', 60.0, 'arrival',
                       check=graph.failed)
     client.spin_for(0.5)
