@@ -69,9 +69,11 @@ class ThrottledLog:
         self._suppressed: dict[str, int] = {}
         self.counts: dict[str, int] = {}  # occurrences per cause
         self.lines = 0  # lines actually logged
+        self._recent: dict[str, tuple[int, str]] = {}  # cause -> (count, last text) since taken
 
     def __call__(self, level: str, cause: str, text: str) -> None:
         self.counts[cause] = self.counts.get(cause, 0) + 1
+        self._recent[cause] = (self._recent.get(cause, (0, ''))[0] + 1, text)
         now = time.monotonic()
         last = self._last.get(cause)
         if last is not None and now - last < self._period:
@@ -82,6 +84,13 @@ class ThrottledLog:
         more = self._suppressed.pop(cause, 0)
         suffix = f' ({more} more since the last such line)' if more else ''
         getattr(self._logger, level)(text + suffix)
+
+    def take_recent(self) -> str:
+        """What was refused since the last call, in one line ('' if nothing), for a WARN in
+        /diagnostics: every refusal shows there too, not only in the log."""
+        recent, self._recent = self._recent, {}
+        return '; '.join(f'{count} x {cause} (last: {text})'
+                         for cause, (count, text) in sorted(recent.items()))
 
 
 class SupervisorAdapter:
@@ -200,7 +209,12 @@ class SupervisorAdapter:
                                   'checks': sup.checks}
         for cause, count in sorted(self.log.counts.items()):
             values[f'rejected: {cause}'] = count
-        yield 'safety', _LEVEL[sup.state], self.message(), values
+        level, message = _LEVEL[sup.state], self.message()
+        refused = self.log.take_recent()
+        if refused:
+            level = diagnostics.worst((level, diagnostics.WARN))
+            message += f'; refused since the last report: {refused}'
+        yield 'safety', level, message, values
         if self.foreign:
             yield ('command source', diagnostics.ERROR,
                    f'foreign publishers on {self._topic}: {", ".join(self.foreign)}',

@@ -42,7 +42,8 @@ FAULTS = ('kill', 'sigstop', 'rogue', 'disturbance', 'disable', 'stale_stamps')
 NODES = ('pd_controller', 'trajectory_generator', 'inverse_kinematics', 'sim_plant')
 # What names each fault (a word of a non-OK /diagnostics status or of safety_state).
 NAMES = {'kill': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint'),
-         'sigstop': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint', 'stall'),
+         'sigstop': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint', 'stall',
+                     'waited'),
          'rogue': ('command source',), 'disturbance': ('max_disturbance',),
          'disable': ('disabled',), 'stale_stamps': ('stamp',)}
 

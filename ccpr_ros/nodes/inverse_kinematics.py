@@ -97,14 +97,18 @@ class InverseKinematicsNode(Node):
 
     def _statuses(self):
         stats = self._monitor.take()
-        level = diagnostics.OK if self._dropped == 0 else diagnostics.WARN
+        level = diagnostics.OK
         message = 'ok' if stats.count else 'no carrier_setpoint'
-        if self._dropped:
-            message = f'{self._dropped} setpoints dropped, last: {self._last_error}'
         values = diagnostics.loop_values(stats, self._rig.control.rate_hz)
+        if self._last_error:
+            values['last refusal'] = self._last_error
         values['dropped setpoints'] = self._dropped
         for cause, count in sorted(self._log.counts.items()):
             values[f'refused: {cause}'] = count
+        refused = self._log.take_recent()
+        if refused:
+            level = diagnostics.WARN
+            message = f'refused since the last report: {refused}'
         yield 'setpoints', level, message, values
 
 

@@ -62,6 +62,7 @@ from ccpr_ros.nodes.common import run
 from ccpr_ros.supervision import foreign_publishers, ThrottledLog
 
 NAME = 'pd_controller'
+_WAIT_REPORTED = 0.25  # [s] a wait for winch_setpoint this long is a stall worth a WARN
 _PLANTS = ('sim_plant', 'sim_can', 'can_driver')  # who may publish joint_states
 
 
@@ -109,6 +110,7 @@ class PdControllerNode(Node):
         self._pending: tuple | None = None  # (msg, theta, theta_dot, wall time) waiting
         self._sync_waits = 0
         self._sync_timeouts = 0
+        self._longest_wait = 0.0  # [s] wall, this diagnostics window
 
         # The loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointStateWriter(self._rig.joints, ('effort',))
@@ -152,6 +154,7 @@ class PdControllerNode(Node):
         if self._pending is not None \
                 and self._setpoint_stamp >= conversions.nanoseconds(self._pending[0].header.stamp):
             pending, self._pending = self._pending, None
+            self._longest_wait = max(self._longest_wait, time.monotonic() - pending[3])
             self._answer(*pending[:3])
 
     def _on_state(self, data: bytes) -> None:
@@ -198,6 +201,7 @@ class PdControllerNode(Node):
                 < self._settings.setpoint_wait:
             return
         pending, self._pending = self._pending, None
+        self._longest_wait = max(self._longest_wait, time.monotonic() - pending[3])
         self._stream = False
         self._sync_timeouts += 1
         self.get_logger().warning(
@@ -307,6 +311,15 @@ class PdControllerNode(Node):
             values['last drop'] = self._last_error
         for cause, count in sorted(self._log.counts.items()):
             values[f'refused: {cause}'] = count
+        refused = self._log.take_recent()
+        if refused:
+            level = diagnostics.worst((level, diagnostics.WARN))
+            message += f'; refused since the last report: {refused}'
+        if self._longest_wait > _WAIT_REPORTED:
+            level = diagnostics.worst((level, diagnostics.WARN))
+            message += (f'; waited up to {self._longest_wait:.2f} s for winch_setpoint (the '
+                        f'reference chain stalled)')
+        self._longest_wait = 0.0
         yield 'control loop', level, message, values
         if self._foreign_states:
             yield ('state source', diagnostics.ERROR, 'foreign publishers on joint_states: '

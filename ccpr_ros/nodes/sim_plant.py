@@ -78,6 +78,7 @@ from ccpr_ros.supervision import log_result, SupervisorAdapter
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
+_WAIT_REPORTED = 0.25  # [s] lockstep: a wait for a command this long is a stall worth a WARN
 
 
 class _TotalForce:
@@ -114,6 +115,7 @@ class SimPlantNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_step = time.monotonic()
         self._last_command_wall = -np.inf  # [s] monotonic time of the last valid command
+        self._longest_wait = 0.0  # [s] lockstep: longest wait for a command, this window
         self._valid_position = self._state.position.copy()  # last state that passed the checks
         self._commands = 0
         self._delays: list[float] = []  # [s] joint_states -> motor_commands, this window
@@ -270,8 +272,10 @@ class SimPlantNode(Node):
 
     def _on_kick(self) -> None:
         """Lockstep only: recover a lost sample, or step on when the controller is gone."""
-        if time.monotonic() - self._last_step < self._settings.command_timeout / 4.0:
+        waited = time.monotonic() - self._last_step
+        if waited < self._settings.command_timeout / 4.0:
             return
+        self._longest_wait = max(self._longest_wait, waited)
         with self._safety.lock:
             self._check()
             # Step on (the stop plays out, the clock goes on) only while no controller answers:
@@ -382,7 +386,13 @@ class SimPlantNode(Node):
             values['loop round trip mean [s]'] = float(np.mean(self._delays))
             values['loop round trip max [s]'] = float(np.max(self._delays))
             self._delays = []
-        yield 'simulation', diagnostics.OK, f'{self._model} plant', values
+        level, message = diagnostics.OK, f'{self._model} plant'
+        if self._longest_wait > _WAIT_REPORTED:
+            level = diagnostics.WARN
+            message += (f'; waited up to {self._longest_wait:.2f} s for motor_commands (lockstep: '
+                        f'the controller or its reference stalled)')
+        self._longest_wait = 0.0
+        yield 'simulation', level, message, values
         with self._safety.lock:
             supervision = list(self._safety.statuses())
         yield from supervision
