@@ -41,7 +41,7 @@ from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E
 FAULTS = ('kill', 'sigstop', 'rogue', 'disturbance', 'disable', 'stale_stamps')
 NODES = ('pd_controller', 'trajectory_generator', 'inverse_kinematics', 'sim_plant')
 # What names each fault (a word of a non-OK /diagnostics status or of safety_state).
-NAMES = {'kill': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint'),
+NAMES = {'kill': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint', 'waited'),
          'sigstop': ('command watchdog', 'stale', 'no joint_states', 'winch_setpoint', 'stall',
                      'waited'),
          'rogue': ('command source',), 'disturbance': ('max_disturbance',),

@@ -562,11 +562,11 @@ class SafetySupervisor:
 def disturbance_rejection(force, rig: Rig) -> str | None:
     """Why a force from the ``disturbance`` topic must be refused, or ``None``."""
     fx, fy, fz = (float(v) for v in force)
-    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if not math.isfinite(norm):
+    if not all(map(math.isfinite, (fx, fy, fz))):
         return f'force ({fx}, {fy}, {fz}) N is not finite'
+    norm = math.hypot(fx, fy, fz)  # inf for components near 1e308: still above the limit
     limit = rig.safety.max_disturbance
-    if norm > limit:
+    if not norm <= limit:
         return (f'force ({fx:.4g}, {fy:.4g}, {fz:.4g}) N of {norm:.4g} N exceeds '
                 f'safety.max_disturbance = {limit:g} N')
     return None

@@ -176,7 +176,9 @@ def test_setpoint_check(rig):
 def test_disturbance_rejection(rig):
     assert safety.disturbance_rejection([20.0, 10.0, -5.0], rig) is None
     assert 'safety.max_disturbance = 30 N' in safety.disturbance_rejection([1e6, 0, 0], rig)
-    assert 'not finite' in safety.disturbance_rejection([1e308, 1e308, 0.0], rig)
+    # finite components whose norm overflows are above the limit, and say so
+    assert 'safety.max_disturbance' in safety.disturbance_rejection([1e308, 1e308, 0.0], rig)
+    assert 'not finite' in safety.disturbance_rejection([float('nan'), 0.0, 0.0], rig)
 
 
 def test_what_the_ropes_hold_near_the_middle_of_the_box(rig):
