@@ -10,11 +10,13 @@ export MPLBACKEND ?= Agg
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt requirements-ros.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt requirements-ros.txt setup.py setup.cfg package.xml $(wildcard interfaces/*/*.txt interfaces/*/msg/*.msg) scripts/build_interfaces.sh
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade 'pip>=24'
 	$(VENV)/bin/python -m pip install --quiet -r requirements.txt
 	$(VENV)/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	@echo 'building tf2_msgs from its definition (no wheel exists; rosidl generators, cmake) ...'
+	bash scripts/build_interfaces.sh $(VENV)
 	@echo 'compiling the plant kernels (numba, cached on disk; about a minute the first time) ...'
 	$(VENV)/bin/python -c 'from ccpr_ros.core.simulation import compile_kernels; compile_kernels()'
 	touch $(STAMP)
