@@ -583,7 +583,7 @@ def test_jerk_limited_lowered_speed_limit(limits):
 
 def test_a_goal_that_cannot_be_planned_yet_waits_on_the_current_plan(limits, monkeypatch):
     """The waiting mechanism (jerk limit only): old plan goes on, retries, then the new goal."""
-    import ccpr_ros.core.trajectory as trajectory
+    import ccpr_ros.core.trajectory.online as trajectory  # where OnlinePlanner finds _plan
     planner = OnlinePlanner(DT, limits, START)
     planner.set_target(END)
     run(planner, 300)

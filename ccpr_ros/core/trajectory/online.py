@@ -1,0 +1,207 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The online re-planner that the trajectory generator ticks at the control rate."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ccpr_ros.core.config import TrajectoryLimits
+from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vector3,
+                                              check_limits, TrajectoryError)
+from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
+from ccpr_ros.core.trajectory.segments import _Hold, ReferenceState
+from ccpr_ros.core.trajectory.trapezoid import TrapezoidalMove
+
+
+class OnlinePlanner:
+    """Online re-planning of the carrier reference for streamed goals.
+
+    Each :meth:`update` advances the reference by ``dt`` along the current plan. A new goal
+    (:meth:`set_target`) is planned from the current reference position, velocity and
+    acceleration, so the reference stays continuous in position and velocity (and in
+    acceleration when jerk is limited) however often goals arrive. From rest with unlimited jerk
+    the plan is the paper's straight trapezoid (:class:`TrapezoidalMove`); otherwise it is a
+    ruckig trajectory whose path speed, acceleration and jerk stay within ``limits`` (module
+    docstring). Every plan ends at rest; the reference then holds still until the next goal.
+
+    With a jerk limit, a goal that arrives while the current state cannot turn within the
+    limits (its acceleration still carries it too fast) waits: the current plan goes on and
+    the goal is planned again every few steps, at the latest when the current plan has come
+    to rest. With unlimited jerk a goal is always planned at once.
+
+    :param dt: time step of :meth:`update` [s] (the control period), > 0.
+    :param limits: path limits; ``max_jerk == 0`` means unlimited jerk (trapezoidal profiles).
+    :param start_position: where the reference starts, at rest (3,) [m]; use the measured
+        carrier position so that the first command does not jump.
+    :raises TrajectoryError: for a bad time step, limit or position.
+    """
+
+    def __init__(self, dt: float, limits: TrajectoryLimits, start_position: Any):
+        self._dt = _number('dt', dt)
+        self._limits = check_limits(limits)
+        self._target: np.ndarray | None = None
+        self._pending: np.ndarray | None = None
+        self._since_retry = 0
+        self.reset(start_position)
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def dt(self) -> float:
+        """Time step of :meth:`update` [s]."""
+        return self._dt
+
+    @property
+    def limits(self) -> TrajectoryLimits:
+        """Path limits in use."""
+        return self._limits
+
+    @property
+    def state(self) -> ReferenceState:
+        """Current reference (the last value :meth:`update` returned, or the held start)."""
+        return ReferenceState(self._p.copy(), self._v.copy(), self._a.copy(), self.done)
+
+    @property
+    def target(self) -> np.ndarray | None:
+        """Goal being followed or held (3,) [m]; ``None`` after :meth:`stop` or :meth:`reset`."""
+        return None if self._target is None else self._target.copy()
+
+    @property
+    def done(self) -> bool:
+        """True while holding still (goal reached, stop complete, or nothing to do)."""
+        return isinstance(self._segment, _Hold) and self._pending is None
+
+    @property
+    def waiting(self) -> bool:
+        """True while a goal waits for a state it can be planned from (jerk limit only)."""
+        return self._pending is not None
+
+    @property
+    def stopping(self) -> bool:
+        """True while a :meth:`stop` is braking."""
+        return self._stopping and not self.done
+
+    @property
+    def time_to_go(self) -> float:
+        """Time until the current plan comes to rest [s]; 0 while holding.
+
+        While a goal is :attr:`waiting` this is the time left on the plan still followed.
+        """
+        return max(self._segment.duration - self._t, 0.0)
+
+    @property
+    def distance_to_go(self) -> float:
+        """Straight distance from the reference to where the current plan ends [m]."""
+        return float(np.linalg.norm(self._segment.end - self._p))
+
+    @property
+    def plan_duration(self) -> float:
+        """Duration of the current plan from its start [s]; 0 while holding."""
+        return self._segment.duration
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def reset(self, position: Any) -> ReferenceState:
+        """Hold still at ``position`` (3,) [m], dropping any plan and goal; returns the state."""
+        p = _vector3('position', position)
+        self._p, self._v, self._a = p, np.zeros(_DOF), np.zeros(_DOF)
+        self._target = None
+        self._pending = None
+        self._stopping = False
+        self._hold(p)
+        return self.state
+
+    def set_target(self, target: Any) -> float:
+        """Plan from the current reference to ``target`` (3,) [m], arriving at rest.
+
+        :returns: the planned duration [s]; for a goal that has to wait (:attr:`waiting`), an
+            estimate: the time left on the current plan plus a straight move from its end.
+        :raises TrajectoryError: for a non-finite target or one not of shape (3,).
+        """
+        goal = _vector3('target', target)
+        planned = self._replan(goal)
+        self._target = goal
+        self._stopping = False
+        if planned:
+            return self._segment.duration
+        return self.time_to_go + TrapezoidalMove(
+            self._segment.end, goal, self._limits.max_speed, self._limits.max_acceleration
+        ).duration
+
+    def stop(self) -> float:
+        """Brake within the limits to rest and hold where the reference comes to rest.
+
+        With unlimited jerk this is a straight-line deceleration at ``max_acceleration``
+        against the current velocity.
+
+        :returns: the time to rest [s].
+        """
+        self._pending = None
+        self._replan(None)
+        self._target = None
+        self._stopping = True
+        return self._segment.duration
+
+    def set_limits(self, limits: TrajectoryLimits) -> None:
+        """Change the limits live; they apply from the next goal (or stop) on.
+
+        A plan under way keeps the limits it was made with: a motion does not change its
+        character halfway. A goal planned from a state faster than a lowered speed limit first
+        brakes straight to the new limit at the new acceleration limit (with a jerk limit:
+        ruckig's braking phase, or the goal waits).
+        """
+        self._limits = check_limits(limits)
+
+    def update(self) -> ReferenceState:
+        """Advance the reference by one ``dt`` and return it.
+
+        The returned state is the plan at the new time; once the plan's duration has passed it
+        is the plan's end point exactly, at rest, with ``done`` true (unless a waiting goal
+        is planned from there).
+        """
+        self._t += self._dt
+        p, v, a = self._segment.sample(self._t)
+        if self._t >= self._segment.duration:
+            self._hold(self._segment.end)
+            p, v, a = self._segment.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+        self._p, self._v, self._a = p, v, a
+        if self._pending is not None:
+            self._since_retry += 1
+            if isinstance(self._segment, _Hold) or self._since_retry >= _RETRY_STEPS:
+                self._replan(self._pending)
+        return self.state
+
+    def preview(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample the current plan ``t`` seconds ahead of now (scalar or array, t >= 0).
+
+        ``preview(0)`` is the current state; useful for drawing the planned path.
+
+        :returns: positions, velocities, accelerations, each of shape ``t.shape + (3,)``.
+        """
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)) or np.any(t < 0.0):
+            raise TrajectoryError(f'preview times must be finite and >= 0, got {t.tolist()}')
+        samples = [(self._p, self._v, self._a) if ti == 0.0 or self.done
+                   else self._segment.sample(self._t + ti) for ti in t.reshape(-1)]
+        out = [np.array([s[k] for s in samples]).reshape(t.shape + (_DOF,)) for k in range(3)]
+        return out[0], out[1], out[2]
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _hold(self, position: np.ndarray) -> None:
+        self._segment = _Hold(position)
+        self._t = 0.0
+
+    def _replan(self, target: np.ndarray | None) -> bool:
+        """Plan from the current state; a goal that cannot be planned yet becomes pending."""
+        try:
+            self._segment = _plan(self._p, self._v, self._a, target, self._limits)
+        except _Deferred:
+            self._pending, self._since_retry = target, 0
+            return False
+        self._pending = None
+        self._t = 0.0
+        return True
+
