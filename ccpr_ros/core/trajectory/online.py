@@ -12,6 +12,7 @@ from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vect
                                               check_limits, TrajectoryError)
 from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
 from ccpr_ros.core.trajectory.segments import _Hold, ReferenceState
+from ccpr_ros.core.trajectory.tracking import plan_to_subject, SubjectEstimate, SubjectFilter
 from ccpr_ros.core.trajectory.trapezoid import TrapezoidalMove
 
 
@@ -44,6 +45,7 @@ class OnlinePlanner:
         self._target: np.ndarray | None = None
         self._pending: np.ndarray | None = None
         self._since_retry = 0
+        self._subject = SubjectFilter()
         self.reset(start_position)
 
     # -- state ---------------------------------------------------------------------------------
@@ -110,6 +112,7 @@ class OnlinePlanner:
         self._target = None
         self._pending = None
         self._stopping = False
+        self._subject.reset()
         self._hold(p)
         return self.state
 
@@ -121,6 +124,7 @@ class OnlinePlanner:
         :raises TrajectoryError: for a non-finite target or one not of shape (3,).
         """
         goal = _vector3('target', target)
+        self._subject.reset()
         planned = self._replan(goal)
         self._target = goal
         self._stopping = False
@@ -129,6 +133,38 @@ class OnlinePlanner:
         return self.time_to_go + TrapezoidalMove(
             self._segment.end, goal, self._limits.max_speed, self._limits.max_acceleration
         ).duration
+
+    def track(self, position: Any, stamp: float, now: float | None = None) -> float:
+        """Follow a moving subject: one stamped goal of a stream (:mod:`.tracking`).
+
+        The goal goes into the subject filter; the reference is planned from its current state
+        onto the subject's predicted moving state. A single goal, a far jump or a subject that
+        stands is an ordinary move (as :meth:`set_target`).
+
+        :param stamp: the goal's stamp [s].
+        :param now: the time of the current reference state in the stamps' clock [s]
+            (default: ``stamp``, a goal that arrived at once).
+        :returns: the duration of the plan [s] (for a moving subject: until its predicted stop,
+            should no further goal come).
+        :raises TrajectoryError: for a bad goal or stamp, or when no plan can be made.
+        """
+        estimate = self._subject.add(position, stamp)
+        now = estimate.stamp if now is None else _number('now', now, positive=False)
+        self._target = estimate.position.copy()
+        self._stopping = False
+        self._pending = None
+        try:
+            self._segment = plan_to_subject(self._p, self._v, self._a, estimate, now,
+                                            self._limits)
+        except _Deferred:
+            return self.time_to_go  # jerk limit: the current plan goes on; the next goal retries
+        self._t = 0.0
+        return self._segment.duration
+
+    @property
+    def subject(self) -> SubjectEstimate | None:
+        """The subject estimate of the last :meth:`track` goal (``None`` without one)."""
+        return self._subject.estimate
 
     def stop(self) -> float:
         """Brake within the limits to rest and hold where the reference comes to rest.
@@ -139,6 +175,7 @@ class OnlinePlanner:
         :returns: the time to rest [s].
         """
         self._pending = None
+        self._subject.reset()
         self._replan(None)
         self._target = None
         self._stopping = True
