@@ -94,7 +94,9 @@ class Envelope:
     The goal workspace (``workspace.*``) lies strictly inside it (checked by the config), so a
     carrier tracking a plan never reaches it. Plain floats: this runs every control tick.
 
-    :param grow: widen every limit by this [m] (negative: shrink), e.g. for the planner's view.
+    :param grow: widen the allowed region by this [m] (negative: narrow it, e.g. for the
+        planner's view): the walls, the top and the anchor clearance move out by ``grow`` and
+        the keep-out boxes shrink by it.
     """
 
     def __init__(self, rig: Rig, grow: float = 0.0) -> None:
@@ -104,7 +106,8 @@ class Envelope:
         self.high = (float(rig.box[0]) - m, float(rig.box[1]) - m, -(s.min_depth - grow))
         self.anchors = tuple(tuple(float(c) for c in a) for a in rig.anchors)
         self.clearance = s.anchor_clearance - grow
-        self.boxes = tuple((tuple(float(c) - grow for c in lo), tuple(float(c) + grow for c in hi))
+        # widening the allowed region shrinks the keep-out boxes (and narrowing grows them)
+        self.boxes = tuple((tuple(float(c) + grow for c in lo), tuple(float(c) - grow for c in hi))
                            for lo, hi in s.keep_out)
         self.names = rig.cables
 
