@@ -29,8 +29,8 @@ import numpy as np
 
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.safety import Envelope
+from ccpr_ros.core.trajectory import _kernels as _k
 
-_PASSES = 3  # rounds of one-fence-at-a-time limiting before the final common scaling
 _TINY = 1e-12
 _SURFACE = 1e-9  # [m] closer to a keep-out box than this is on its surface
 
@@ -61,6 +61,8 @@ class Fences:
         self.anchors = np.array(envelope.anchors)
         self.radius = envelope.clearance
         self.boxes = np.array(envelope.boxes, dtype=float).reshape(-1, 2, 3)
+        self._packed = (np.array([*self.low, *self.high, self.radius]),
+                        np.ascontiguousarray(self.anchors), np.ascontiguousarray(self.boxes))
 
     @property
     def count(self) -> int:
@@ -116,31 +118,21 @@ class Fences:
         ``h (m + 1) (m / 2 + r)``, ``h = a dt^2``; solved for ``v`` given ``d``. Following it
         costs exactly ``a`` per step (the continuous ``sqrt(2 a d)`` costs more near the fence).
         """
-        d = np.maximum(d, 0.0)
-        if jerk > 0.0 or dt == 0.0:
-            c = deceleration * deceleration / (2.0 * jerk) if jerk > 0.0 else 0.0
-            speed = np.sqrt(c * c + 2.0 * deceleration * d) - c
-            return np.minimum(speed, d / dt) if dt > 0.0 else speed
-        h = deceleration * dt * dt
-        m = np.floor(0.5 * (np.sqrt(1.0 + 8.0 * d / h) - 1.0))
-        r = np.clip(d / (h * (m + 1.0)) - 0.5 * m, 0.0, 1.0)
-        return (m + r) * deceleration * dt
+        return np.vectorize(_k.braking_speed)(d, deceleration, jerk, dt)
+
+    @property
+    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(fence, anchors, boxes)`` as the compiled kernels take them (:mod:`._kernels`)."""
+        return self._packed
 
     def limit(self, p: np.ndarray, v: np.ndarray, deceleration: float, dt: float,
               jerk: float = 0.0) -> np.ndarray:
-        """The velocity ``v`` (..., 3) with its speed toward every fence limited to the braking
-        speed (module docstring); unchanged where nothing is near."""
-        d, n = self.distances(p)
-        allowed = self.braking_speed(d, deceleration, jerk, dt)  # (..., F)
-        v = np.array(v, dtype=float)
-        for _ in range(_PASSES):
-            for k in range(d.shape[-1]):
-                excess = np.maximum((v * n[..., k, :]).sum(-1) - allowed[..., k], 0.0)
-                v -= excess[..., None] * n[..., k, :]
-        toward = np.einsum('...kj,...j->...k', n, v)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            ratio = np.where(toward > allowed, allowed / toward, 1.0)
-        return v * np.clip(ratio.min(-1), 0.0, 1.0)[..., None]
+        """The velocity ``v`` (3,) at ``p`` (3,) with its speed toward every fence limited to
+        the braking speed (module docstring); unchanged where nothing is near."""
+        out = np.empty(3)
+        _k.fence_limit(np.asarray(p, dtype=float), np.asarray(v, dtype=float), deceleration,
+                       dt, jerk, *self._packed, out)
+        return out
 
 
 __all__ = ['Fences', 'planning_clearance']

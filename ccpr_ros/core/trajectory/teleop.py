@@ -34,6 +34,7 @@ import numpy as np
 
 from ccpr_ros.core.config import TrajectoryLimits
 from ccpr_ros.core.trajectory._common import _number, _vector3
+from ccpr_ros.core.trajectory import _kernels as _k
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.tension import HoldGuard
 
@@ -44,75 +45,26 @@ FENCE_SHARE = 0.55
 _REST = 1e-9  # [m/s] below this the reference counts as at rest
 
 
-def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    size = np.linalg.norm(x, axis=-1, keepdims=True)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        return np.where(size > limit, x * (limit / size), x)
-
-
-def _clip_vec(x: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """``x`` (..., 3) clipped to the norms ``limit`` (..., 1)."""
-    size = np.linalg.norm(x, axis=-1, keepdims=True)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        return np.where(size > limit, x * (limit / size), x)
-
-
 def teleop_step(p: np.ndarray, v: np.ndarray, a: np.ndarray, command: np.ndarray, dt: float,
                 limits: TrajectoryLimits, fences: Fences, guard: HoldGuard | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One control step of the reference (module docstring), shapes (..., 3).
+    """One control step of the reference (module docstring), shapes (..., 3), compiled
+    (:func:`._kernels.teleop_step`).
 
     :param guard: the ropes' and motors' limits (:class:`~.tension.HoldGuard`): the target
         speed is kept within what the motors drive, and a step after which the ropes could not
-        hold the carrier, or could not hold it where it would stop, brakes instead.
+        hold the carrier, or could not hold it where it would stop, is tried gentler (half,
+        a quarter, an eighth of the velocity change) and, failing that, brakes instead.
     :returns: the new position, velocity and acceleration.
     """
-    a_max, j_max = limits.max_acceleration, limits.max_jerk
-    target = _clip_norm(np.asarray(command, dtype=float), limits.max_speed)
-    if guard is not None:
-        target = guard.limit_velocity(p, target)
-    target = fences.limit(p, target, FENCE_SHARE * a_max, dt, FENCE_SHARE * j_max)
-    p_new, v_new, a_new = _follow(p, v, a, target, dt, limits, fences)
-    if guard is None:
-        return p_new, v_new, a_new
-    speed = np.linalg.norm(v_new, axis=-1, keepdims=True)
-    stop = p_new + v_new * speed / (2.0 * FENCE_SHARE * a_max)
-    unsafe = ~(guard.holds(p, a_new) & guard.holds(stop, np.zeros(3)))
-    if not unsafe.any():
-        return p_new, v_new, a_new
-    braking = _follow(p, v, a, np.zeros_like(target), dt, limits, fences)
-    pick = unsafe[..., None]
-    return tuple(np.where(pick, b, x) for b, x in zip(braking, (p_new, v_new, a_new)))
-
-
-def _follow(p: np.ndarray, v: np.ndarray, a: np.ndarray, target: np.ndarray, dt: float,
-            limits: TrajectoryLimits, fences: Fences
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Steps 3-5 of the module docstring: move toward ``target`` within the limits."""
-    a_max, j_max = limits.max_acceleration, limits.max_jerk
-    if j_max == 0.0:
-        # The fences first: what the current velocity must lose toward them, then the rest of
-        # the step's budget toward the target, so the total change stays within a_max dt.
-        budget = a_max * dt
-        first = _clip_norm(fences.limit(p, v, FENCE_SHARE * a_max, dt) - v, budget)
-        rest = budget - np.linalg.norm(first, axis=-1, keepdims=True)
-        v_new = v + first + _clip_vec(target - v - first, rest)
-    else:
-        error = target - v
-        size = np.linalg.norm(error, axis=-1, keepdims=True)
-        want = np.minimum(a_max, np.sqrt(2.0 * j_max * size))
-        with np.errstate(divide='ignore', invalid='ignore'):
-            want = np.where(size > 0.0, error * (want / size), 0.0)
-        a_new = _clip_norm(a + _clip_norm(want - a, j_max * dt), a_max)
-        step = a_new * dt
-        # do not step past the target along the error (that would be an overshoot)
-        along = np.maximum((step * error).sum(-1, keepdims=True), 0.0)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            factor = np.where(along > (error * error).sum(-1, keepdims=True),
-                              (error * error).sum(-1, keepdims=True) / along, 1.0)
-        v_new = v + step * factor
-    v_new = fences.limit(p, v_new, a_max, dt, j_max)
-    return p + v_new * dt, v_new, (v_new - v) / dt
+    shape = np.shape(p)
+    rows = [np.array(np.broadcast_to(np.asarray(x, dtype=float), shape)).reshape(-1, 3)
+            for x in (p, v, a, command)]
+    packed = guard.packed if guard is not None else np.empty(0)
+    _k.teleop_step_batch(*rows, dt, np.array([limits.max_speed, limits.max_acceleration,
+                                               limits.max_jerk]),
+                         FENCE_SHARE, *fences.packed, packed)
+    return rows[0].reshape(shape), rows[1].reshape(shape), rows[2].reshape(shape)
 
 
 @dataclasses.dataclass(frozen=True)

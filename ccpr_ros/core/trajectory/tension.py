@@ -12,7 +12,7 @@ can exert a force ``f`` iff it lies inside, and the distance from ``f`` to the n
 
 is the largest disturbance force, in any direction, that they can still balance (negative
 outside: then no distribution exists). :func:`wrench_margin` evaluates it for many poses at
-once (closed form, about 2 us per pose in a batch); it agrees with
+once (closed form, compiled: about 1 us per pose); it agrees with
 :func:`ccpr_ros.core.statics.tension_distribution` and with a linear program
 (``tests/core/test_tension.py``). The force the ropes must exert is
 ``f = m (p_dd + g e_z) - d`` (:func:`~ccpr_ros.core.statics.required_rope_force`), with ``d``
@@ -45,7 +45,6 @@ wrench-feasibility functions of :mod:`ccpr_ros.core.statics`, in progress) have 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 from typing import Any, Callable
 
@@ -54,7 +53,8 @@ import numpy as np
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import Rig, TrajectoryLimits
-from ccpr_ros.core.statics import required_rope_force, structure_matrix
+from ccpr_ros.core.statics import required_rope_force
+from ccpr_ros.core.trajectory import _kernels as _k
 
 #: Share of U_max the plan may use; the PD law keeps the rest to correct tracking errors.
 CONTROLLER_MARGIN = 0.2
@@ -64,26 +64,14 @@ MIN_SCALE = 0.1
 #: acceleration phases (0.25 s at the shipped limits).
 CHECK_STEP = 0.02
 _BISECTIONS = 5  # scale found to 1/32 of the range
-_PAIRS = tuple(itertools.combinations(range(4), 2))
 
 
-class _Zonotope:
-    """The forces four ropes can exert at poses ``p`` (..., 3): what the margins need of W."""
-
-    def __init__(self, p: np.ndarray, rig: Rig) -> None:
-        cols = np.swapaxes(structure_matrix(p, rig), -1, -2)  # rows: carrier -> anchor, unit
-        normals = np.stack([np.cross(cols[..., i, :], cols[..., j, :]) for i, j in _PAIRS], -2)
-        normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
-        self.normals = normals  # (..., 6, 3)
-        self.spread = np.abs(normals @ np.swapaxes(cols, -1, -2)).sum(-1)  # sum_i |n . w_i|
-        self.along = (normals @ cols.sum(-2)[..., None])[..., 0]  # n . sum_i w_i
-        self.rig = rig
-
-    def margin(self, force: np.ndarray, lo: float, hi: float) -> np.ndarray:
-        """Distance [N] of ``force`` (..., 3) to the nearest facet for tensions in [lo, hi]."""
-        spread = 0.5 * (hi - lo) * self.spread
-        offset = 0.5 * (lo + hi) * self.along - (self.normals @ force[..., None])[..., 0]
-        return np.minimum(spread + offset, spread - offset).min(-1)
+def _rows(p: Any, force: Any) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    p = np.asarray(p, dtype=float)
+    f = np.broadcast_to(np.asarray(force, dtype=float), p.shape)
+    shape = p.shape[:-1]
+    return (np.ascontiguousarray(p.reshape(-1, 3)), np.ascontiguousarray(f.reshape(-1, 3)),
+            shape)
 
 
 def wrench_margin(p: Any, force: Any, rig: Rig, tension_min: float | None = None,
@@ -97,9 +85,11 @@ def wrench_margin(p: Any, force: Any, rig: Rig, tension_min: float | None = None
     """
     lo = rig.rope.tension_min if tension_min is None else tension_min
     hi = rig.rope.tension_max if tension_max is None else tension_max
-    p = np.asarray(p, dtype=float)
-    force = np.broadcast_to(np.asarray(force, dtype=float), p.shape)
-    return _Zonotope(p, rig).margin(force, lo, hi)
+    rows, forces, shape = _rows(p, force)
+    out = np.empty(len(rows))
+    _k.wrench_margin_batch(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float),
+                           float(lo), float(hi), out)
+    return out.reshape(shape)
 
 
 def centred_tensions(p: Any, force: Any, rig: Rig) -> np.ndarray:
@@ -110,24 +100,11 @@ def centred_tensions(p: Any, force: Any, rig: Rig) -> np.ndarray:
     ``min_i min(T_i - t_min, t_max - T_i)`` is concave in ``lam`` and peaks where two of its
     eight lines cross, so the 28 crossings are tried.
     """
-    p = np.asarray(p, dtype=float)
-    w = structure_matrix(p, rig)  # (..., 3, 4)
-    f = np.broadcast_to(np.asarray(force, dtype=float), p.shape)
-    t0 = np.einsum('...ji,...j->...i', w,
-                   np.linalg.solve(w @ np.swapaxes(w, -1, -2), f[..., None])[..., 0])
-    # Null vector by cofactors: n_i = (-1)^i det(W without column i).
-    n = np.stack([(-1) ** i * np.linalg.det(np.delete(w, i, axis=-1)) for i in range(4)], -1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    lo, hi = rig.rope.tension_min, rig.rope.tension_max
-    offsets = np.concatenate([t0 - lo, hi - t0], -1)  # (..., 8)
-    slopes = np.concatenate([n, -n], -1)
-    i, j = np.triu_indices(8, 1)
-    ds = slopes[..., i] - slopes[..., j]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        lam = np.where(np.abs(ds) > 1e-12, (offsets[..., j] - offsets[..., i]) / ds, 0.0)
-    margins = (offsets[..., None, :] + slopes[..., None, :] * lam[..., :, None]).min(-1)
-    best = np.take_along_axis(lam, margins.argmax(-1)[..., None], -1)
-    return t0 + best * n
+    rows, forces, shape = _rows(p, force)
+    out = np.empty((len(rows), 4))
+    _k.centred_tensions_batch(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float),
+                              rig.rope.tension_min, rig.rope.tension_max, out)
+    return out.reshape(shape + (4,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,11 +146,9 @@ class TensionCheck:
         p, v, a = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (p, v, a))
         rig = self.rig
         f = required_rope_force(a, np.zeros(3), rig)
-        zonotope = _Zonotope(p, rig)
-        lo, hi = rig.rope.tension_min, rig.rope.tension_max
         forces = (f + self.wind, f - self.wind) if self.wind.any() else (f,)
-        margin = np.min([zonotope.margin(x, lo, hi) for x in forces], axis=0)
-        slack = np.min([zonotope.margin(x, 0.0, hi) for x in forces], axis=0)
+        margin = np.min([wrench_margin(p, x, rig) for x in forces], axis=0)
+        slack = np.min([wrench_margin(p, x, rig, tension_min=0.0) for x in forces], axis=0)
         theta, theta_d, theta_dd = kinematics.winch_reference(p, v, a, rig)
         tensions = centred_tensions(p, f, rig)
         u = self.actuator.voltage(theta_dd, theta_d, -rig.winch_radius * tensions)
@@ -218,13 +193,13 @@ class TensionCheck:
 
 
 class HoldGuard:
-    """The checks of :class:`TensionCheck` for a reference made step by step (teleoperation):
-    vectorised over many carriers, cheap enough for every control step.
+    """The checks of :class:`TensionCheck` for a reference made step by step (teleoperation),
+    compiled for every control step (:mod:`._kernels`):
 
-    * :meth:`rope_speed_limits`: eq. 3 solved for the rope speeds: with the acceleration limit
-      and the centred tensions at rest taking their share of the voltage (plus the tension
-      the acceleration adds, at most ``m a_max``), what is left of ``(1 - margin) U_max`` over
-      ``L_v / R`` bounds each rope's speed ``|u_i . v|``;
+    * rope speeds: eq. 3 solved for them. With the acceleration limit (``G a_max / R``) and the
+      centred tensions at rest plus the most the acceleration adds (``m a_max``) taking their
+      share of ``(1 - margin) U_max``, what is left over ``L_v / R`` bounds each rope's speed
+      ``|u_i . v|`` (:meth:`speed_ratio`);
     * :meth:`holds`: the tension margins of :class:`TensionCheck` at a pose and acceleration.
     """
 
@@ -232,38 +207,24 @@ class HoldGuard:
         self.check = check
         rig = check.rig
         act = check.actuator
-        self._inertial = float(act.G[0]) * max_acceleration / rig.winch_radius
-        self._load = float(act.S[0]) * rig.winch_radius
-        self._extra = rig.carrier_mass * max_acceleration
-        self._rate = float(act.L[0]) / rig.winch_radius  # V per m/s of rope speed
+        self.anchors = np.ascontiguousarray(rig.anchors, dtype=float)
+        self.packed = np.array([
+            rig.carrier_mass, rig.gravity, rig.rope.tension_min, rig.rope.tension_max,
+            check.disturbance, *check.wind, check.voltage,
+            float(act.G[0]) * max_acceleration / rig.winch_radius,  # inertial volts
+            float(act.S[0]) * rig.winch_radius,  # volts per N of tension
+            rig.carrier_mass * max_acceleration,  # most tension the acceleration adds [N]
+            float(act.L[0]) / rig.winch_radius])  # volts per m/s of rope speed
 
-    def rope_speed_limits(self, p: np.ndarray) -> np.ndarray:
-        """Most rope speed [m/s] each motor can drive at ``p`` (..., 3) -> (..., 4)."""
-        rig = self.check.rig
-        rest = centred_tensions(p, required_rope_force(np.zeros(3), np.zeros(3), rig), rig)
-        room = self.check.voltage - self._inertial - self._load * (rest + self._extra)
-        return np.maximum(room, 0.0) / self._rate
+    def speed_ratio(self, p: Any, v: Any) -> float:
+        """Factor (<= 1) that keeps every rope of ``v`` at ``p`` within its motor's speed."""
+        return _k.rope_speed_ratio(np.asarray(p, dtype=float), np.asarray(v, dtype=float),
+                                   self.anchors, self.packed)
 
-    def limit_velocity(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``v`` (..., 3) scaled down so that no rope moves faster than its motor can drive."""
-        speeds = np.abs(np.einsum('...ij,...j->...i', kinematics.rope_directions(
-            p, self.check.rig.anchors), v))
-        limits = self.rope_speed_limits(p)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            ratio = np.where(speeds > limits, limits / speeds, 1.0).min(-1)
-        return v * ratio[..., None]
-
-    def holds(self, p: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """Whether the ropes hold the carrier at ``p`` with acceleration ``a`` (...)."""
-        check, rig = self.check, self.check.rig
-        f = required_rope_force(a, np.zeros(3), rig)
-        zonotope = _Zonotope(np.asarray(p, dtype=float), rig)
-        forces = (f + check.wind, f - check.wind) if check.wind.any() else (f,)
-        ok = np.ones(np.shape(p)[:-1], dtype=bool)
-        for x in forces:
-            ok &= zonotope.margin(x, rig.rope.tension_min, rig.rope.tension_max) >= 0.0
-            ok &= zonotope.margin(x, 0.0, rig.rope.tension_max) >= check.disturbance
-        return ok
+    def holds(self, p: Any, a: Any) -> bool:
+        """Whether the ropes hold the carrier at ``p`` with acceleration ``a``."""
+        return bool(_k.holds(np.asarray(p, dtype=float), np.asarray(a, dtype=float),
+                             self.anchors, self.packed))
 
 
 def scaled_limits(limits: TrajectoryLimits, scale: float) -> TrajectoryLimits:

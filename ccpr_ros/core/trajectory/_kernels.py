@@ -1,0 +1,330 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Compiled (numba) per-step kernels of teleoperation: fences, rope margins, the guard.
+
+The formulas are documented where they are used (:mod:`.fences`, :mod:`.tension`,
+:mod:`.teleop`); here they run on plain floats, because a 500 Hz reference step in numpy costs
+milliseconds (dozens of tiny-array calls) and these cost microseconds. Every function takes one
+carrier; the ``*_batch`` ones loop over many with ``prange``.
+
+Packed inputs: ``fence`` = ``[low(3), high(3), radius]``, ``anchors`` (4, 3), ``boxes``
+(K, 2, 3) (the planner's fences); ``bounds`` = ``[t_min, t_max]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit, prange
+import numpy as np
+
+_OPTS = dict(cache=True, error_model='numpy')
+_TINY = 1e-12
+_SURFACE = 1e-9
+_PASSES = 3
+_PAIRS = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+
+
+@njit(**_OPTS)
+def fence_distances(p, fence, anchors, boxes, d, n):
+    """Distances (F,) and unit normals toward the fences (F, 3) of one position (fences.py)."""
+    k = 0
+    for axis in range(3):
+        d[k] = p[axis] - fence[axis]
+        n[k, :] = 0.0
+        n[k, axis] = -1.0
+        d[k + 1] = fence[3 + axis] - p[axis]
+        n[k + 1, :] = 0.0
+        n[k + 1, axis] = 1.0
+        k += 2
+    for i in range(anchors.shape[0]):
+        length = 0.0
+        for j in range(3):
+            n[k, j] = anchors[i, j] - p[j]
+            length += n[k, j] * n[k, j]
+        length = math.sqrt(length)
+        d[k] = length - fence[6]
+        for j in range(3):
+            n[k, j] /= max(length, _TINY)
+        k += 1
+    for b in range(boxes.shape[0]):
+        length = 0.0
+        best, face, inside = math.inf, 0, True
+        for j in range(3):
+            lo, hi = boxes[b, 0, j], boxes[b, 1, j]
+            q = min(max(p[j], lo), hi)
+            n[k, j] = q - p[j]
+            length += n[k, j] * n[k, j]
+            for g, sign in ((p[j] - lo, 1.0), (hi - p[j], -1.0)):
+                if abs(g) < best:
+                    best, face = abs(g), j if sign > 0 else 3 + j
+                if g < 0.0:
+                    inside = False
+        length = math.sqrt(length)
+        if length > _SURFACE:
+            d[k] = length
+            for j in range(3):
+                n[k, j] /= length
+        else:
+            d[k] = -best if inside and length == 0.0 else 0.0
+            n[k, :] = 0.0
+            n[k, face % 3] = 1.0 if face < 3 else -1.0
+        k += 1
+
+
+@njit(**_OPTS)
+def braking_speed(d, deceleration, jerk, dt):
+    """Highest approach speed that stops within ``d`` (fences.Fences.braking_speed)."""
+    d = max(d, 0.0)
+    if jerk > 0.0 or dt == 0.0:
+        c = deceleration * deceleration / (2.0 * jerk) if jerk > 0.0 else 0.0
+        speed = math.sqrt(c * c + 2.0 * deceleration * d) - c
+        return min(speed, d / dt) if dt > 0.0 else speed
+    h = deceleration * dt * dt
+    m = math.floor(0.5 * (math.sqrt(1.0 + 8.0 * d / h) - 1.0))
+    r = min(max(d / (h * (m + 1.0)) - 0.5 * m, 0.0), 1.0)
+    return (m + r) * deceleration * dt
+
+
+@njit(**_OPTS)
+def fence_limit(p, v, deceleration, dt, jerk, fence, anchors, boxes, out):
+    """``out`` = ``v`` with its speed toward every fence at most the braking speed."""
+    count = 6 + anchors.shape[0] + boxes.shape[0]
+    d = np.empty(count)
+    n = np.empty((count, 3))
+    fence_distances(p, fence, anchors, boxes, d, n)
+    allowed = np.empty(count)
+    for k in range(count):
+        allowed[k] = braking_speed(d[k], deceleration, jerk, dt)
+    out[:] = v
+    for _ in range(_PASSES):
+        for k in range(count):
+            toward = out[0] * n[k, 0] + out[1] * n[k, 1] + out[2] * n[k, 2]
+            if toward > allowed[k]:
+                excess = toward - allowed[k]
+                for j in range(3):
+                    out[j] -= excess * n[k, j]
+    ratio = 1.0
+    for k in range(count):
+        toward = out[0] * n[k, 0] + out[1] * n[k, 1] + out[2] * n[k, 2]
+        if toward > allowed[k]:
+            ratio = min(ratio, max(allowed[k], 0.0) / toward)
+    for j in range(3):
+        out[j] *= ratio
+
+
+@njit(**_OPTS)
+def _rope_units(p, anchors, cols):
+    for i in range(4):
+        length = 0.0
+        for j in range(3):
+            cols[i, j] = anchors[i, j] - p[j]
+            length += cols[i, j] * cols[i, j]
+        length = max(math.sqrt(length), 1e-9)
+        for j in range(3):
+            cols[i, j] /= length
+
+
+@njit(**_OPTS)
+def wrench_margin(p, force, anchors, lo, hi):
+    """Distance [N] of ``force`` to the nearest facet of the rope zonotope (tension.py)."""
+    cols = np.empty((4, 3))
+    _rope_units(p, anchors, cols)
+    best = math.inf
+    for k in range(6):
+        a, b = cols[_PAIRS[k, 0]], cols[_PAIRS[k, 1]]
+        nx = a[1] * b[2] - a[2] * b[1]
+        ny = a[2] * b[0] - a[0] * b[2]
+        nz = a[0] * b[1] - a[1] * b[0]
+        size = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / size, ny / size, nz / size
+        spread, along = 0.0, 0.0
+        for i in range(4):
+            dot = nx * cols[i, 0] + ny * cols[i, 1] + nz * cols[i, 2]
+            spread += abs(dot)
+            along += dot
+        offset = 0.5 * (lo + hi) * along - (nx * force[0] + ny * force[1] + nz * force[2])
+        spread *= 0.5 * (hi - lo)
+        best = min(best, spread + offset, spread - offset)
+    return best
+
+
+@njit(**_OPTS)
+def centred_tensions(p, force, anchors, lo, hi, out):
+    """The tensions that exert ``force`` farthest inside [lo, hi] (tension.centred_tensions)."""
+    cols = np.empty((4, 3))
+    _rope_units(p, anchors, cols)
+    w = cols.T.copy()  # (3, 4)
+    t0 = w.T @ np.linalg.solve(w @ w.T, force)
+    null = np.empty(4)
+    for i in range(4):
+        keep = [c for c in range(4) if c != i]
+        sub = np.empty((3, 3))
+        for c in range(3):
+            sub[:, c] = w[:, keep[c]]
+        null[i] = (-1.0) ** i * np.linalg.det(sub)
+    null /= math.sqrt((null * null).sum())
+    offsets = np.empty(8)
+    slopes = np.empty(8)
+    for i in range(4):
+        offsets[i], slopes[i] = t0[i] - lo, null[i]
+        offsets[4 + i], slopes[4 + i] = hi - t0[i], -null[i]
+    best_lam, best = 0.0, -math.inf
+    for i in range(8):
+        for j in range(i + 1, 8):
+            ds = slopes[i] - slopes[j]
+            lam = (offsets[j] - offsets[i]) / ds if abs(ds) > 1e-12 else 0.0
+            worst = math.inf
+            for k in range(8):
+                worst = min(worst, offsets[k] + slopes[k] * lam)
+            if worst > best:
+                best, best_lam = worst, lam
+    for i in range(4):
+        out[i] = t0[i] + best_lam * null[i]
+
+
+@njit(**_OPTS)
+def wrench_margin_batch(p, force, anchors, lo, hi, out):
+    for k in prange(p.shape[0]):
+        out[k] = wrench_margin(p[k], force[k], anchors, lo, hi)
+
+
+@njit(**_OPTS)
+def centred_tensions_batch(p, force, anchors, lo, hi, out):
+    for k in prange(p.shape[0]):
+        centred_tensions(p[k], force[k], anchors, lo, hi, out[k])
+
+
+@njit(**_OPTS)
+def holds(p, a, anchors, guard):
+    """The tension margins of TensionCheck at one pose and acceleration (tension.HoldGuard).
+
+    ``guard`` = ``[mass, gravity, t_min, t_max, disturbance, wind_x, wind_y, wind_z, ...]``.
+    """
+    m, g, lo, hi, dist = guard[0], guard[1], guard[2], guard[3], guard[4]
+    f = np.empty(3)
+    for sign in (1.0, -1.0):
+        for j in range(3):
+            f[j] = m * a[j] + sign * guard[5 + j]
+        f[2] += m * g
+        if wrench_margin(p, f, anchors, lo, hi) < 0.0:
+            return False
+        if wrench_margin(p, f, anchors, 0.0, hi) < dist:
+            return False
+    return True
+
+
+@njit(**_OPTS)
+def rope_speed_ratio(p, v, anchors, guard):
+    """The factor (<= 1) that keeps every rope speed within what its motor drives.
+
+    ``guard[8:]`` = ``[voltage budget, inertial volts, load volts per N, extra N, volts per
+    m/s of rope speed]`` (tension.HoldGuard).
+    """
+    rest = np.empty(4)
+    weight = np.array([0.0, 0.0, guard[0] * guard[1]])
+    centred_tensions(p, weight, anchors, guard[2], guard[3], rest)
+    cols = np.empty((4, 3))
+    _rope_units(p, anchors, cols)
+    ratio = 1.0
+    for i in range(4):
+        room = guard[8] - guard[9] - guard[10] * (rest[i] + guard[11])
+        limit = max(room, 0.0) / guard[12]
+        speed = abs(cols[i, 0] * v[0] + cols[i, 1] * v[1] + cols[i, 2] * v[2])
+        if speed > limit:
+            ratio = min(ratio, limit / speed)
+    return ratio
+
+
+@njit(**_OPTS)
+def _clip(x, limit):
+    size = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    if size > limit:
+        for j in range(3):
+            x[j] *= limit / size
+
+
+@njit(**_OPTS)
+def _follow(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
+    """Steps 3-5 of teleop.py: toward ``target`` within the limits; out = [p, v, a] (3, 3)."""
+    a_max, j_max = limits[1], limits[2]
+    v_new = np.empty(3)
+    if j_max == 0.0:
+        budget = a_max * dt
+        first = np.empty(3)
+        fence_limit(p, v, share * a_max, dt, 0.0, fence, anchors, boxes, first)
+        for j in range(3):
+            first[j] -= v[j]
+        _clip(first, budget)
+        rest = budget - math.sqrt((first * first).sum())
+        step = target - v - first
+        _clip(step, max(rest, 0.0))
+        for j in range(3):
+            v_new[j] = v[j] + first[j] + step[j]
+    else:
+        error = target - v
+        size = math.sqrt((error * error).sum())
+        want = np.zeros(3)
+        if size > 0.0:
+            want = error * (min(a_max, math.sqrt(2.0 * j_max * size)) / size)
+        change = want - a
+        _clip(change, j_max * dt)
+        a_new = a + change
+        _clip(a_new, a_max)
+        step = a_new * dt
+        along = max((step * error).sum(), 0.0)
+        factor = (error * error).sum() / along if along > (error * error).sum() else 1.0
+        for j in range(3):
+            v_new[j] = v[j] + step[j] * factor
+    limited = np.empty(3)
+    fence_limit(p, v_new, a_max, dt, j_max, fence, anchors, boxes, limited)
+    for j in range(3):
+        out[0, j] = p[j] + limited[j] * dt
+        out[1, j] = limited[j]
+        out[2, j] = (limited[j] - v[j]) / dt
+
+
+@njit(**_OPTS)
+def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guard, out):
+    """One teleop step (teleop.teleop_step) for one carrier; ``limits`` = [v, a, j];
+    ``guard`` empty = no guard. ``out`` (3, 3) = new [p, v, a]."""
+    target = command.copy()
+    _clip(target, limits[0])
+    guarded = guard.shape[0] > 0
+    if guarded:
+        target *= rope_speed_ratio(p, target, anchors, guard)
+    limited = np.empty(3)
+    fence_limit(p, target, share * limits[1], dt, share * limits[2], fence, anchors, boxes,
+                limited)
+    if not guarded:
+        _follow(p, v, a, limited, dt, limits, share, fence, anchors, boxes, out)
+        return
+    # The guard: the first of ever gentler velocity changes (all, 1/2, 1/4, 1/8 of this step's)
+    # after which the ropes hold the carrier, and hold it where it would stop; else brake.
+    _follow(p, v, a, limited, dt, limits, share, fence, anchors, boxes, out)
+    full = out[1].copy()
+    zero = np.zeros(3)
+    gentler = np.empty(3)
+    fraction = 1.0
+    for _ in range(4):
+        fence_limit(p, v + fraction * (full - v), limits[1], dt, limits[2], fence, anchors,
+                    boxes, gentler)
+        for j in range(3):
+            out[1, j] = gentler[j]
+            out[0, j] = p[j] + gentler[j] * dt
+            out[2, j] = (gentler[j] - v[j]) / dt
+        speed = math.sqrt((out[1] * out[1]).sum())
+        stop = out[0] + out[1] * (speed / (2.0 * share * limits[1]))
+        if holds(p, out[2], anchors, guard) and holds(stop, zero, anchors, guard):
+            return
+        fraction *= 0.5
+    _follow(p, v, a, zero, dt, limits, share, fence, anchors, boxes, out)
+
+
+@njit(**_OPTS)
+def teleop_step_batch(p, v, a, command, dt, limits, share, fence, anchors, boxes, guard):
+    """:func:`teleop_step` for many carriers in place: p, v, a, command (N, 3)."""
+    for k in prange(p.shape[0]):
+        out = np.empty((3, 3))
+        teleop_step(p[k], v[k], a[k], command[k], dt, limits, share, fence, anchors, boxes,
+                    guard, out)
+        p[k], v[k], a[k] = out[0], out[1], out[2]
