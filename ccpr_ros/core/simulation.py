@@ -273,3 +273,5 @@ def compile_kernels() -> None:
         warm_up(model, rig, release_compiler=False)  # more kernels compile next
         simulate(rig, model, t, theta, np.zeros_like(theta), None, None, p0)
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)
+    from ccpr_ros.core.trajectory._kernels import compile_all
+    compile_all()  # teleoperation, fences and rope margins

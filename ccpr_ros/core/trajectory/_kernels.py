@@ -270,11 +270,12 @@ def _follow(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
         _clip(change, j_max * dt)
         a_new = a + change
         _clip(a_new, a_max)
-        step = a_new * dt
-        along = max((step * error).sum(), 0.0)
-        factor = (error * error).sum() / along if along > (error * error).sum() else 1.0
-        for j in range(3):
-            v_new[j] = v[j] + step[j] * factor
+        a_size = math.sqrt((a * a).sum())
+        if size <= j_max * dt * dt and a_size <= j_max * dt:
+            v_new[:] = target  # within one jerk step of the target: arrive (no chatter)
+        else:
+            for j in range(3):
+                v_new[j] = v[j] + a_new[j] * dt
     limited = np.empty(3)
     fence_limit(p, v_new, a_max, dt, j_max, fence, anchors, boxes, limited)
     for j in range(3):
@@ -328,3 +329,21 @@ def teleop_step_batch(p, v, a, command, dt, limits, share, fence, anchors, boxes
         teleop_step(p[k], v[k], a[k], command[k], dt, limits, share, fence, anchors, boxes,
                     guard, out)
         p[k], v[k], a[k] = out[0], out[1], out[2]
+
+
+def compile_all() -> None:
+    """Compile (or load from the disk cache) every kernel here once; ``make venv`` calls it."""
+    anchors = np.array([[3.0, 0.0, 0.0], [3.0, 1.2, 0.0], [0.0, 1.2, 0.0], [0.0, 0.0, 0.0]])
+    fence = np.array([0.1, 0.1, -1.1, 2.9, 1.1, -0.1, 0.2])
+    boxes = np.array([[[1.0, 0.4, -0.8], [1.4, 0.8, -0.5]]])
+    p = np.array([[1.5, 0.6, -0.6]])
+    v, a, command = np.zeros((1, 3)), np.zeros((1, 3)), np.array([[0.1, 0.0, 0.0]])
+    guard = np.array([5.0, 9.81, 5.0, 360.0, 1.0, 0.0, 0.0, 0.0, 18.0, 1.0, 0.01, 5.0, 60.0])
+    force = np.array([[0.0, 0.0, 49.0]])
+    wrench_margin_batch(p, force, anchors, 5.0, 360.0, np.empty(1))
+    centred_tensions_batch(p, force, anchors, 5.0, 360.0, np.empty((1, 4)))
+    for packed in (guard, np.empty(0)):
+        for jerk in (0.0, 10.0):
+            teleop_step_batch(p.copy(), v.copy(), a.copy(), command, 0.002,
+                              np.array([0.4, 1.6, jerk]), 0.55, fence, anchors, boxes, packed)
+    braking_speed(0.1, 1.0, 0.0, 0.002)

@@ -11,7 +11,10 @@ from ccpr_ros.core.config import TrajectoryLimits
 from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vector3,
                                               check_limits, TrajectoryError)
 from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
-from ccpr_ros.core.trajectory.segments import _Hold, ReferenceState
+from ccpr_ros.core.trajectory.segments import _Hold, _Teleop, ReferenceState
+from ccpr_ros.core.trajectory.fences import Fences
+from ccpr_ros.core.trajectory.teleop import at_rest, Teleop, teleop_step, TeleopSettings
+from ccpr_ros.core.trajectory.tension import CheckResult, HoldGuard, TensionCheck, time_scaled
 from ccpr_ros.core.trajectory.tracking import plan_to_subject, SubjectEstimate, SubjectFilter
 from ccpr_ros.core.trajectory.trapezoid import TrapezoidalMove
 
@@ -36,16 +39,30 @@ class OnlinePlanner:
     :param limits: path limits; ``max_jerk == 0`` means unlimited jerk (trapezoidal profiles).
     :param start_position: where the reference starts, at rest (3,) [m]; use the measured
         carrier position so that the first command does not jump.
+    :param fences: the planner's fences (:class:`~.fences.Fences`); needed for teleoperation.
+    :param check: the rope and motor check (:class:`~.tension.TensionCheck`): goals are then
+        time-scaled until their plan passes, or refused (:mod:`.tension`); teleoperation is
+        guarded by it.
+    :param teleop: the dead-man timeout of :meth:`set_velocity`.
     :raises TrajectoryError: for a bad time step, limit or position.
     """
 
-    def __init__(self, dt: float, limits: TrajectoryLimits, start_position: Any):
+    def __init__(self, dt: float, limits: TrajectoryLimits, start_position: Any,
+                 fences: Fences | None = None, check: TensionCheck | None = None,
+                 teleop: TeleopSettings | None = None):
         self._dt = _number('dt', dt)
         self._limits = check_limits(limits)
         self._target: np.ndarray | None = None
         self._pending: np.ndarray | None = None
         self._since_retry = 0
         self._subject = SubjectFilter()
+        self._fences = fences
+        self._check = check
+        self._guard = HoldGuard(check, limits.max_acceleration) if check is not None else None
+        self._teleop = Teleop(teleop)
+        self._clock = 0.0  # [s] planner time: dt per update()
+        self.last_check: CheckResult | None = None
+        self.scale = 1.0  # time-scaling of the last goal's plan (1 = at the limits)
         self.reset(start_position)
 
     # -- state ---------------------------------------------------------------------------------
@@ -124,6 +141,8 @@ class OnlinePlanner:
         :raises TrajectoryError: for a non-finite target or one not of shape (3,).
         """
         goal = _vector3('target', target)
+        if self._check is not None:
+            return self._set_checked_target(goal)
         self._subject.reset()
         planned = self._replan(goal)
         self._target = goal
@@ -133,6 +152,52 @@ class OnlinePlanner:
         return self.time_to_go + TrapezoidalMove(
             self._segment.end, goal, self._limits.max_speed, self._limits.max_acceleration
         ).duration
+
+    def _set_checked_target(self, goal: np.ndarray) -> float:
+        """:meth:`set_target` with the rope and motor check: the fastest time-scaling that
+        passes, or a refusal that keeps the current motion."""
+        rest = self._check.hold_rejection(goal)
+        if rest is not None:
+            raise TrajectoryError(f'the ropes cannot hold the carrier at {goal.tolist()}: {rest}')
+        p, v, a = self._p.copy(), self._v.copy(), self._a.copy()
+        plan, scale, result = time_scaled(lambda limits: _plan(p, v, a, goal, limits),
+                                          self._limits, self._check)
+        self.last_check = result
+        if plan is None:
+            raise TrajectoryError(f'no plan to {goal.tolist()} the ropes and motors can hold, '
+                                  f'even {1 / scale:.0f} times slower: {result.reason}')
+        self._subject.reset()
+        self._segment, self._t, self._pending = plan, 0.0, None
+        self._target, self._stopping, self.scale = goal, False, scale
+        return plan.duration
+
+    def set_velocity(self, velocity: Any, now: float | None = None) -> None:
+        """Teleoperation: follow the velocity command [m/s] in ``world`` (:mod:`.teleop`).
+
+        It cancels a goal, a track or a stop; the next goal cancels it. With no new command
+        for the dead-man timeout the reference brakes to rest within the limits and holds.
+
+        :param now: when the command came, in planner time (default: now).
+        :raises TrajectoryError: for a bad velocity, or a planner without fences.
+        """
+        if self._fences is None:
+            raise TrajectoryError('teleoperation needs the planner\'s fences (fences=...)')
+        self._teleop.set_command(velocity, self._clock if now is None else now)
+        if not isinstance(self._segment, _Teleop):
+            self._subject.reset()
+            self._segment, self._t, self._pending = _Teleop(self._p), 0.0, None
+            self._target, self._stopping = None, False
+
+    @property
+    def teleoperated(self) -> bool:
+        """Whether velocity commands drive the reference (until it has stopped after the
+        dead man let go)."""
+        return isinstance(self._segment, _Teleop)
+
+    @property
+    def clock(self) -> float:
+        """Planner time [s]: ``dt`` per :meth:`update`."""
+        return self._clock
 
     def track(self, position: Any, stamp: float, now: float | None = None) -> float:
         """Follow a moving subject: one stamped goal of a stream (:mod:`.tracking`).
@@ -198,6 +263,9 @@ class OnlinePlanner:
         is the plan's end point exactly, at rest, with ``done`` true (unless a waiting goal
         is planned from there).
         """
+        self._clock += self._dt
+        if isinstance(self._segment, _Teleop):
+            return self._teleop_update()
         self._t += self._dt
         p, v, a = self._segment.sample(self._t)
         if self._t >= self._segment.duration:
@@ -208,6 +276,16 @@ class OnlinePlanner:
             self._since_retry += 1
             if isinstance(self._segment, _Hold) or self._since_retry >= _RETRY_STEPS:
                 self._replan(self._pending)
+        return self.state
+
+    def _teleop_update(self) -> ReferenceState:
+        command = self._teleop.active(self._clock)
+        self._p, self._v, self._a = teleop_step(self._p, self._v, self._a, command, self._dt,
+                                                self._limits, self._fences, self._guard)
+        self._segment.end = self._p
+        if self._teleop.expired(self._clock) and at_rest(self._v, self._a):
+            self._v, self._a = np.zeros(_DOF), np.zeros(_DOF)
+            self._hold(self._p)
         return self.state
 
     def preview(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

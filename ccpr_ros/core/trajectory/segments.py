@@ -40,6 +40,19 @@ class _Hold:
         return self.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
 
 
+class _Teleop:
+    """Teleoperation in progress: the reference is made step by step (teleop.py); ``end`` is
+    the current position."""
+
+    duration = 0.0
+
+    def __init__(self, position: np.ndarray):
+        self.end = position.copy()
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
+
+
 class _Line:
     """The paper's straight trapezoid, used whenever a plan starts at rest and jerk is free."""
 

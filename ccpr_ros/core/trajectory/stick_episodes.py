@@ -110,7 +110,11 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
     stats.outside_envelope = int((envelope.penetration(sim.p).max(-1) > 0.0).sum())
     stats.below_t_min = int((sim.force < rig.rope.tension_min).sum())
     stats.saturated = int(sim.sat.sum())
-    stats.end_gap = [_gap_to_limit(x, u, fences, guard) for x, u in zip(sim.p[:, -1], push_dir)]
+    # at a limit: on a fence (sliding along it, or stopped), or short of where the ropes stop
+    # holding it, along the push
+    d, _ = fences.distances(sim.p[:, -1])
+    stats.end_gap = [min(float(dk.min()), _gap_to_limit(x, u, fences, guard))
+                     for x, u, dk in zip(sim.p[:, -1], push_dir, d)]
     return stats
 
 

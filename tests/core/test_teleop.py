@@ -1,0 +1,176 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Teleoperation and fences (core/trajectory/teleop.py, fences.py, _kernels.py), headless.
+
+The reference is sampled every control step and compared with the limits and the fences; the
+braking profile is checked against braking steps themselves; random stick episodes run through
+the compiled elastic closed loop (scripts/bench_fences.py runs 10,000 of them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ccpr_ros.core.config import load_rig
+from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.trajectory.fences import Fences, planning_clearance
+from ccpr_ros.core.trajectory.stick_episodes import run_episodes
+from ccpr_ros.core.trajectory.teleop import FENCE_SHARE, TeleopSettings
+from ccpr_ros.core.trajectory.tension import TensionCheck
+
+BOX = [1.2, 0.4, -0.8, 1.6, 0.8, -0.5]  # a keep-out box in the middle of the workspace
+RIG = load_rig().replace({'safety.keep_out': BOX})
+DT = RIG.control.period
+LIM = RIG.trajectory
+TOL = 1 + 1e-9
+CENTRE = np.array([0.6, 0.6, -0.6])
+
+
+def fly(planner, command, seconds, stop_commanding=np.inf):
+    """Send ``command`` every 20 ms until ``stop_commanding``; return the reference."""
+    out = {'p': [], 'v': [], 'a': []}
+    for k in range(int(round(seconds / DT))):
+        if k % 10 == 0 and k * DT < stop_commanding:
+            planner.set_velocity(command)
+        state = planner.update()
+        for key, x in zip('pva', (state.position, state.velocity, state.acceleration)):
+            out[key].append(x)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def assert_within(track, limits=LIM):
+    speed = np.linalg.norm(track['v'], axis=1)
+    accel = np.linalg.norm(track['a'], axis=1)
+    assert speed.max() <= limits.max_speed * TOL
+    assert accel.max() <= limits.max_acceleration * TOL
+    # position is the integral of velocity, velocity of acceleration (semi-implicit Euler)
+    np.testing.assert_allclose(np.diff(track['p'], axis=0), track['v'][1:] * DT, atol=1e-15)
+    np.testing.assert_allclose(np.diff(track['v'], axis=0), track['a'][1:] * DT, atol=1e-12)
+    if limits.max_jerk > 0.0:
+        jerk = np.linalg.norm(np.diff(track['a'], axis=0), axis=1) / DT
+        assert jerk.max() <= limits.max_jerk * (1 + 1e-6)
+
+
+def test_the_planner_fences_lie_between_the_goal_workspace_and_the_envelope():
+    clearance = planning_clearance(RIG)
+    assert clearance == pytest.approx(0.02)  # min(0.05-0.02, 0.05-0.03, 0.20-0.10)
+    fences = Fences(RIG)
+    np.testing.assert_allclose(fences.low, [0.04, 0.04, -1.16])
+    np.testing.assert_allclose(fences.high, [2.96, 1.16, -0.05])
+    assert fences.radius == pytest.approx(0.12)
+    np.testing.assert_allclose(fences.boxes[0], [[1.18, 0.38, -0.82], [1.62, 0.82, -0.48]])
+
+
+@pytest.mark.parametrize('d', [0.0, 1e-6, 3e-4, 0.004, 0.05, 0.3])
+def test_braking_speed_stops_exactly_in_the_distance(d):
+    """Steps that brake by a dt each from the braking speed cover d (and no more)."""
+    fences, a = Fences(RIG), FENCE_SHARE * LIM.max_acceleration
+    v = float(fences.braking_speed(np.array(d), a, 0.0, DT))
+    travelled = 0.0
+    while v > 1e-15:
+        travelled += v * DT
+        v = max(v - a * DT, 0.0)
+    assert travelled == pytest.approx(d, abs=1e-12)
+    if d > 0.01:  # the continuous braking distance, up to half a step
+        assert float(fences.braking_speed(np.array(d), a, 0.0, DT)) == pytest.approx(
+            np.sqrt(2 * a * d), rel=0.01)
+
+
+def test_commands_within_speed_and_acceleration_and_the_dead_man_stops_smoothly():
+    planner = OnlinePlanner(DT, LIM, CENTRE, fences=Fences(RIG),
+                            teleop=TeleopSettings(timeout=0.25))
+    track = fly(planner, [0.0, 0.9, 0.0], 3.0, stop_commanding=1.0)  # 0.9 m/s asked
+    assert_within(track)
+    speed = np.linalg.norm(track['v'], axis=1)
+    t = np.arange(len(speed)) * DT
+    assert speed[(t > 0.5) & (t < 1.0)] == pytest.approx(LIM.max_speed)  # clipped to v_max
+    # last command at 0.98 s: it holds until 0.98 + 0.25 s, then brakes at a_max to rest
+    release = 0.98 + 0.25
+    assert speed[t < release - DT].min() >= 0.0 and speed[np.argmax(t >= release) - 1] > 0.4
+    braking = speed[t >= release + DT]
+    assert np.all(np.diff(braking) <= 1e-12)
+    stopped = release + LIM.max_speed / LIM.max_acceleration
+    assert np.all(speed[t > stopped + 2 * DT] == 0.0)
+    assert planner.done and not planner.teleoperated
+
+
+def test_jerk_limited_teleop_keeps_the_jerk_limit():
+    limits = dataclasses.replace(LIM, max_jerk=20.0)
+    planner = OnlinePlanner(DT, limits, CENTRE, fences=Fences(RIG))
+    track = fly(planner, [0.3, 0.2, -0.1], 2.0, stop_commanding=1.0)
+    assert_within(track, limits)
+    assert planner.done
+
+
+@pytest.mark.parametrize('fence, start, push', [
+    ('x low', [0.5, 0.6, -0.6], [-1, 0, 0]), ('x high', [2.5, 0.6, -0.6], [1, 0, 0]),
+    ('y low', [0.6, 0.5, -0.6], [0, -1, 0]), ('y high', [0.6, 0.7, -0.6], [0, 1, 0]),
+    ('bottom', [0.6, 0.6, -0.7], [0, 0, -1]), ('top', [0.6, 0.6, -0.5], [0, 0, 1]),
+    ('box x', [0.8, 0.6, -0.65], [1, 0, 0]), ('box y', [1.4, 0.1, -0.65], [0, 1, 0]),
+    ('box z', [1.4, 0.6, -0.2], [0, 0, -1]), ('anchor', [2.5, 0.5, -0.4], [1, -1, 1])])
+def test_stick_pushed_into_every_fence_stops_on_it(fence, start, push):
+    """Full stick into each face, the keep-out box and an anchor's sphere: the reference
+    stops on the fence (within 0.1 mm), never beyond, within the limits."""
+    fences = Fences(RIG)
+    planner = OnlinePlanner(DT, LIM, start, fences=fences)
+    push = np.array(push, dtype=float) / np.linalg.norm(push)
+    track = fly(planner, 2.0 * push, 6.0)
+    assert fences.penetration(track['p']).max() == 0.0
+    assert_within(track)
+    d, _ = fences.distances(track['p'][-1])
+    assert d.min() <= 1e-4, f'{fence}: stopped {d.min() * 1e3:.2f} mm short'
+    assert np.linalg.norm(track['v'][-1]) <= 1e-3  # pushed on: stays there
+
+
+def test_a_goal_cancels_teleop_and_teleop_cancels_a_goal():
+    planner = OnlinePlanner(DT, LIM, CENTRE, fences=Fences(RIG))
+    planner.set_target([0.6, 0.9, -0.6])
+    for _ in range(100):
+        planner.update()
+    planner.set_velocity([0.1, 0.0, 0.0])
+    assert planner.teleoperated and planner.target is None
+    for _ in range(100):
+        planner.update()
+    planner.set_target([0.6, 0.6, -0.6])
+    assert not planner.teleoperated
+    track = {'v': [planner.update().velocity for _ in range(3000)]}
+    assert planner.done
+    np.testing.assert_array_equal(planner.state.position, [0.6, 0.6, -0.6])
+    assert np.linalg.norm(track['v'], axis=1).max() <= LIM.max_speed * TOL
+
+
+def test_teleop_needs_fences_and_a_finite_command():
+    with pytest.raises(TrajectoryError, match='fences'):
+        OnlinePlanner(DT, LIM, CENTRE).set_velocity([0.1, 0.0, 0.0])
+    planner = OnlinePlanner(DT, LIM, CENTRE, fences=Fences(RIG))
+    with pytest.raises(TrajectoryError, match='finite'):
+        planner.set_velocity([float('nan'), 0.0, 0.0])
+    assert not planner.teleoperated  # nothing changed
+
+
+def test_the_guard_stops_at_the_edge_of_what_the_ropes_hold():
+    """Toward the top the ropes flatten and cannot hold the carrier long before the fence: the
+    guarded reference stops where they still do."""
+    check = TensionCheck(RIG)
+    planner = OnlinePlanner(DT, LIM, [1.5, 0.2, -0.5], fences=Fences(RIG), check=check)
+    track = fly(planner, [0.0, 0.0, 1.0], 6.0)
+    end = track['p'][-1]
+    assert check.hold_rejection(end) is None
+    assert check.hold_rejection(end + [0.0, 0.0, 0.01]) is not None  # 10 mm on: not held
+    assert_within(track)
+
+
+def test_random_stick_episodes_in_the_closed_loop():
+    """A fast subset of scripts/bench_fences.py: the reference never crosses a fence, the
+    elastic carrier never leaves the safety envelope, no rope below t_min."""
+    stats = run_episodes(RIG, 24, seed=7)
+    assert stats.reference_penetrations == 0 and stats.reference_depth == 0.0
+    assert stats.outside_envelope == 0
+    assert stats.carrier_depth < planning_clearance(RIG) / 4
+    assert stats.below_t_min == 0
+    assert stats.max_speed <= LIM.max_speed * TOL
+    assert stats.max_acceleration <= LIM.max_acceleration * (1 + 1e-6)
+    gaps = np.array(stats.end_gap)
+    assert np.median(gaps) <= 0.01
