@@ -154,7 +154,7 @@ def test_the_guard_stops_at_the_edge_of_what_the_ropes_hold():
     """Toward the top the ropes flatten and cannot hold the carrier long before the fence: the
     guarded reference stops where they still do."""
     check = TensionCheck(RIG)
-    planner = OnlinePlanner(DT, LIM, [1.5, 0.2, -0.5], fences=Fences(RIG), check=check)
+    planner = OnlinePlanner(DT, LIM, [0.9, 0.6, -0.7], fences=Fences(RIG), check=check)
     track = fly(planner, [0.0, 0.0, 1.0], 6.0)
     end = track['p'][-1]
     assert check.hold_rejection(end) is None
