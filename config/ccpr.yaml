@@ -89,6 +89,12 @@
       max_disturbance: 30.0                 # [N] most force the disturbance topic may add: about 0.6 m g, which the ropes hold in every direction
       enable_ramp: 0.1                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this
 
+    presets:
+      # Named carrier goals for `ccpr_goto --preset NAME` [m], each inside the goal workspace.
+      paper_start: [1.8, 0.3, -0.3]           # the paper's start point (section III)
+      paper_end: [1.2, 0.9, -0.9]             # the paper's end point
+      centre: [1.5, 0.6, -0.6]                # the middle of the box
+
     trajectory:
       max_speed: 0.417                      # [m/s] path speed of the trapezoid (paper, section III)
       max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)

@@ -254,6 +254,7 @@ class Rig:
     plant: PlantParams
     disturbance: DisturbanceParams
     params: Mapping[str, Any]  # the flat, validated parameters this rig was built from
+    presets: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)  # name -> (3,)
 
     @property
     def gear_ratio(self) -> float:
@@ -553,13 +554,37 @@ def load_rig(path: str | Path | None = None,
     :raises ConfigError: naming the bad key.
     """
     params = read_parameter_file(path if path is not None else default_config_path())
+    presets = {k[len(PRESETS):]: v for k, v in params.items() if k.startswith(PRESETS)}
     known = {k: v for k, v in params.items() if k in SPEC_BY_KEY}
-    unknown = sorted(set(params) - set(SPEC_BY_KEY))
+    unknown = sorted(set(params) - set(SPEC_BY_KEY) - {PRESETS + k for k in presets})
     if unknown:
         raise ConfigError(f'unknown parameter {unknown[0]!r} in {path}; '
                           f'valid keys: {_key_list()}')
     known.update(overrides or {})
-    return rig_from_params(known)
+    rig = rig_from_params(known)
+    return dataclasses.replace(rig, presets=check_presets(presets, rig))
+
+
+PRESETS = 'presets.'  # `presets: {NAME: [x, y, z]}` in the /** section: named carrier goals
+
+
+def check_presets(presets: Mapping[str, Any], rig: Rig) -> dict[str, np.ndarray]:
+    """Validate named goals (``presets.NAME: [x, y, z]`` [m]): 3 finite numbers inside the
+    goal workspace each.
+
+    :raises ConfigError: naming the preset, the bad value and what would be valid.
+    """
+    from ccpr_ros.core.kinematics import workspace_violation  # kinematics imports this module
+    checked = {}
+    for name, value in presets.items():
+        spec = ParamSpec(PRESETS + name, 'float_list', 'named goal', length=3)
+        point = check_spec_value(spec, value)
+        reason = workspace_violation(point, rig)
+        if reason is not None:
+            raise ConfigError(f'{PRESETS}{name} = {point.tolist()} is outside the goal '
+                              f'workspace: {reason}')
+        checked[name] = point
+    return checked
 
 
 def parse_value(key: str, text: str) -> Any:

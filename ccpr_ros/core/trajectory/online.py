@@ -13,6 +13,7 @@ from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vect
 from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
 from ccpr_ros.core.trajectory.segments import _Hold, _Teleop, ReferenceState
 from ccpr_ros.core.trajectory.fences import Fences
+from ccpr_ros.core.trajectory.paths import BLEND, PathFollower
 from ccpr_ros.core.trajectory.teleop import at_rest, Teleop, teleop_step, TeleopSettings
 from ccpr_ros.core.trajectory.tension import CheckResult, HoldGuard, TensionCheck, time_scaled
 from ccpr_ros.core.trajectory.tracking import plan_to_subject, SubjectEstimate, SubjectFilter
@@ -61,6 +62,7 @@ class OnlinePlanner:
         self._guard = HoldGuard(check, limits.max_acceleration) if check is not None else None
         self._teleop = Teleop(teleop)
         self._clock = 0.0  # [s] planner time: dt per update()
+        self._path: PathFollower | None = None
         self.last_check: CheckResult | None = None
         self.scale = 1.0  # time-scaling of the last goal's plan (1 = at the limits)
         self.reset(start_position)
@@ -129,6 +131,7 @@ class OnlinePlanner:
         self._target = None
         self._pending = None
         self._stopping = False
+        self._path = None
         self._subject.reset()
         self._hold(p)
         return self.state
@@ -140,7 +143,11 @@ class OnlinePlanner:
             estimate: the time left on the current plan plus a straight move from its end.
         :raises TrajectoryError: for a non-finite target or one not of shape (3,).
         """
-        goal = _vector3('target', target)
+        duration = self._goto(_vector3('target', target))
+        self._path = None
+        return duration
+
+    def _goto(self, goal: np.ndarray) -> float:
         if self._check is not None:
             return self._set_checked_target(goal)
         self._subject.reset()
@@ -160,8 +167,13 @@ class OnlinePlanner:
         if rest is not None:
             raise TrajectoryError(f'the ropes cannot hold the carrier at {goal.tolist()}: {rest}')
         p, v, a = self._p.copy(), self._v.copy(), self._a.copy()
-        plan, scale, result = time_scaled(lambda limits: _plan(p, v, a, goal, limits),
-                                          self._limits, self._check)
+        try:
+            plan, scale, result = time_scaled(lambda limits: _plan(p, v, a, goal, limits),
+                                              self._limits, self._check)
+        except _Deferred:
+            raise TrajectoryError(f'no plan to {goal.tolist()} from this state yet (its '
+                                  f'acceleration still carries it beyond the jerk limit); '
+                                  f'send the goal again') from None
         self.last_check = result
         if plan is None:
             raise TrajectoryError(f'no plan to {goal.tolist()} the ropes and motors can hold, '
@@ -170,6 +182,24 @@ class OnlinePlanner:
         self._segment, self._t, self._pending = plan, 0.0, None
         self._target, self._stopping, self.scale = goal, False, scale
         return plan.duration
+
+    def follow_path(self, waypoints: Any, mode: str = 'once', blend: float = BLEND) -> float:
+        """Fly through ``waypoints`` (N, 3) [m] without stopping at each (:mod:`.paths`):
+        ``once`` (to rest at the last), ``loop`` or ``ping-pong`` (until another command).
+
+        :returns: the duration of the plan to the first waypoint [s].
+        :raises TrajectoryError: for a bad path, or (with a check) a first waypoint the ropes
+            cannot reach safely; the current motion then goes on.
+        """
+        path = PathFollower(waypoints, mode, blend)
+        duration = self._goto(path.target)
+        self._path = path
+        return duration
+
+    @property
+    def path(self) -> PathFollower | None:
+        """The path being flown, or None."""
+        return self._path
 
     def set_velocity(self, velocity: Any, now: float | None = None) -> None:
         """Teleoperation: follow the velocity command [m/s] in ``world`` (:mod:`.teleop`).
@@ -183,6 +213,7 @@ class OnlinePlanner:
         if self._fences is None:
             raise TrajectoryError('teleoperation needs the planner\'s fences (fences=...)')
         self._teleop.set_command(velocity, self._clock if now is None else now)
+        self._path = None
         if not isinstance(self._segment, _Teleop):
             self._subject.reset()
             self._segment, self._t, self._pending = _Teleop(self._p), 0.0, None
@@ -214,6 +245,7 @@ class OnlinePlanner:
         :raises TrajectoryError: for a bad goal or stamp, or when no plan can be made.
         """
         estimate = self._subject.add(position, stamp)
+        self._path = None
         now = estimate.stamp if now is None else _number('now', now, positive=False)
         self._target = estimate.position.copy()
         self._stopping = False
@@ -240,6 +272,7 @@ class OnlinePlanner:
         :returns: the time to rest [s].
         """
         self._pending = None
+        self._path = None
         self._subject.reset()
         self._replan(None)
         self._target = None
@@ -272,11 +305,25 @@ class OnlinePlanner:
             self._hold(self._segment.end)
             p, v, a = self._segment.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
         self._p, self._v, self._a = p, v, a
+        if self._path is not None:
+            self._path_update()
         if self._pending is not None:
             self._since_retry += 1
             if isinstance(self._segment, _Hold) or self._since_retry >= _RETRY_STEPS:
                 self._replan(self._pending)
         return self.state
+
+    def _path_update(self) -> None:
+        following = self._path.advance(self._p)
+        if following is None:
+            return
+        path = self._path
+        try:
+            self._goto(following)
+        except TrajectoryError:
+            self._path = None  # (a check refused the next leg) finish the current one, stop
+            return
+        self._path = path
 
     def _teleop_update(self) -> ReferenceState:
         command = self._teleop.active(self._clock)
