@@ -267,6 +267,7 @@ class Rig:
         :raises ConfigError: for an unknown key or a bad value.
         """
         merged = dict(self.params)
+        merged.update({PRESETS + name: point for name, point in self.presets.items()})
         for key, value in overrides.items():
             if key not in SPEC_BY_KEY:
                 raise ConfigError(f'unknown parameter {key!r}; valid keys: {_key_list()}')
@@ -464,9 +465,17 @@ def _check_safety(p: Mapping[str, Any], box: np.ndarray) -> np.ndarray:
 def rig_from_params(params: Mapping[str, Any]) -> Rig:
     """Validate flat parameters and build the typed :class:`Rig`.
 
-    :param params: every key of :data:`PARAMETERS` (extra keys are refused).
+    :param params: every key of :data:`PARAMETERS` (extra keys are refused), and any named
+        goals ``presets.NAME``.
     :raises ConfigError: naming the first missing, unknown or invalid key.
     """
+    presets = {k[len(PRESETS):]: v for k, v in params.items() if k.startswith(PRESETS)}
+    params = {k: v for k, v in params.items() if not k.startswith(PRESETS)}
+    rig = _rig_from_params(params)
+    return dataclasses.replace(rig, presets=check_presets(presets, rig)) if presets else rig
+
+
+def _rig_from_params(params: Mapping[str, Any]) -> Rig:
     unknown = sorted(set(params) - set(SPEC_BY_KEY))
     if unknown:
         raise ConfigError(f'unknown parameter {unknown[0]!r}; valid keys: {_key_list()}')
@@ -554,15 +563,13 @@ def load_rig(path: str | Path | None = None,
     :raises ConfigError: naming the bad key.
     """
     params = read_parameter_file(path if path is not None else default_config_path())
-    presets = {k[len(PRESETS):]: v for k, v in params.items() if k.startswith(PRESETS)}
-    known = {k: v for k, v in params.items() if k in SPEC_BY_KEY}
-    unknown = sorted(set(params) - set(SPEC_BY_KEY) - {PRESETS + k for k in presets})
+    known = {k: v for k, v in params.items() if k in SPEC_BY_KEY or k.startswith(PRESETS)}
+    unknown = sorted(set(params) - set(known))
     if unknown:
         raise ConfigError(f'unknown parameter {unknown[0]!r} in {path}; '
                           f'valid keys: {_key_list()}')
     known.update(overrides or {})
-    rig = rig_from_params(known)
-    return dataclasses.replace(rig, presets=check_presets(presets, rig))
+    return rig_from_params(known)
 
 
 PRESETS = 'presets.'  # `presets: {NAME: [x, y, z]}` in the /** section: named carrier goals

@@ -22,7 +22,9 @@ def params():
 
 def test_shipped_config_is_complete_and_valid(params):
     rig = rig_from_params(params)
-    assert set(params) == {spec.key for spec in PARAMETERS}
+    assert {k for k in params if not k.startswith(config.PRESETS)} == {spec.key for spec in
+                                                                       PARAMETERS}
+    assert rig.presets  # named goals (presets.NAME)
     assert rig.gear_ratio == 50.0
     assert rig.anchors.shape == (4, 3)
     np.testing.assert_array_equal(rig.anchors[3], [0.0, 0.0, 0.0])  # rope k at the origin
@@ -35,7 +37,9 @@ def test_floats_are_written_as_floats():
     assert not re.search(r':\s*-?\d+\.?\d*e\d', text), 'write exponents with a sign: 1.0e+5'
     doc = yaml.safe_load(text)['/**']['ros__parameters']
     for key, value in config.flatten(doc).items():
-        if config.SPEC_BY_KEY[key].kind == 'float':
+        if key.startswith(config.PRESETS):
+            assert all(isinstance(v, float) for v in value), f'{key} is {value!r}: floats'
+        elif config.SPEC_BY_KEY[key].kind == 'float':
             assert isinstance(value, float), f'{key} is {value!r}, write it as a float'
 
 
