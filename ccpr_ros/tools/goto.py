@@ -5,6 +5,7 @@ Examples::
 
     ccpr_goto 1.2 0.9 -0.9
     ccpr_goto 1.5 0.6 -0.6 --timeout 20 --namespace ccpr
+    ccpr_goto --preset paper_end          # a named goal from `presets:` in ccpr.yaml
 
 It publishes one ``carrier_goal`` (``geometry_msgs/PointStamped`` in the world frame) once the
 trajectory generator has subscribed (so the goal is not lost), shows the distance left from
@@ -40,7 +41,10 @@ def _parser() -> argparse.ArgumentParser:
         prog='ccpr_goto', description='Send the carrier to a point and wait until it is there.',
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
     for axis in 'XYZ':
-        parser.add_argument(axis, type=float, help=f'goal {axis.lower()} in the world frame [m]')
+        parser.add_argument(axis, type=float, nargs='?',
+                            help=f'goal {axis.lower()} in the world frame [m]')
+    parser.add_argument('--preset', default=None, metavar='NAME',
+                        help='go to a named goal of `presets:` in the rig file instead')
     parser.add_argument('--timeout', type=float, default=None,
                         help='seconds to wait for arrival (default: move time + 10 s)')
     parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
@@ -245,12 +249,36 @@ def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | Non
         rclpy.try_shutdown()
 
 
+def goal_point(point: Sequence[float | None], preset: str | None, params_file: str | None
+               ) -> np.ndarray:
+    """The goal of the command line: X Y Z, or the preset's point from the rig file.
+
+    :raises CcprError: for a preset that does not exist (naming those that do), or for both
+        or neither of a point and a preset.
+    """
+    from ccpr_ros.core.config import load_rig
+    from ccpr_ros.core.errors import ConfigError
+    given = [v for v in point if v is not None]
+    if preset is None:
+        if len(given) != 3:
+            raise ConfigError('give the goal as X Y Z (three numbers) or --preset NAME')
+        return np.asarray(point, dtype=float)
+    if given:
+        raise ConfigError(f'give either X Y Z or --preset {preset}, not both')
+    presets = load_rig(params_file).presets
+    if preset not in presets:
+        raise ConfigError(f'no preset {preset!r} in the rig file; presets: '
+                          f'{", ".join(sorted(presets)) or "none (add presets: to ccpr.yaml)"}')
+    return presets[preset]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ccpr_goto``; returns the process exit code."""
     args = _parser().parse_args(argv)
     from ccpr_ros.core.errors import CcprError
     try:
-        return goto((args.X, args.Y, args.Z), namespace=args.namespace, timeout=args.timeout,
+        point = goal_point((args.X, args.Y, args.Z), args.preset, args.params_file)
+        return goto(point, namespace=args.namespace, timeout=args.timeout,
                     params_file=args.params_file, frame=args.frame, wait=args.wait,
                     quiet=args.quiet)
     except CcprError as exc:

@@ -109,3 +109,17 @@ def test_presets_are_read_typed_and_checked(tmp_path):
     text.write_text(source.replace('centre: [1.5, 0.6, -0.6]', 'centre: [1.5, 0.6]'))
     with pytest.raises(ConfigError, match='presets.centre must have 3 elements'):
         load_rig(text)
+
+
+def test_ccpr_goto_takes_a_preset_or_a_point(capsys):
+    from ccpr_ros.tools.goto import goal_point, main
+    np.testing.assert_array_equal(goal_point((None, None, None), 'paper_end', None),
+                                  [1.2, 0.9, -0.9])
+    np.testing.assert_array_equal(goal_point((1.0, 0.5, -0.5), None, None), [1.0, 0.5, -0.5])
+    with pytest.raises(ConfigError, match="no preset 'nope'.*centre, paper_end, paper_start"):
+        goal_point((None, None, None), 'nope', None)
+    with pytest.raises(ConfigError, match='not both'):
+        goal_point((1.0, 0.5, -0.5), 'centre', None)
+    assert main(['--preset', 'nope']) == 2
+    assert "ccpr_goto: error: no preset 'nope'" in capsys.readouterr().err
+    assert main(['1.0', '0.5']) == 2
