@@ -8,7 +8,7 @@ from setuptools import find_packages, setup
 PACKAGE = 'ccpr_ros'
 
 NODES = ['trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant', 'can_driver',
-         'sim_can']
+         'sim_can', 'teleop_joy', 'look_at']
 TOOLS = {
     'ccpr_bringup': 'ccpr_ros.tools.bringup:main',
     'ccpr_goto': 'ccpr_ros.tools.goto:main',

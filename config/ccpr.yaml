@@ -122,6 +122,13 @@
         axis: [1.0, 0.0, 0.0]               # direction in world (normalised); paper: x only
       csv: ''                               # optional time series t,fx,fy,fz [s, N]; '' = none; replaces the wind
 
+    camera:
+      # The camera on a pan-tilt head under the carrier (look-at: camera_target -> camera_head).
+      frame: camera                         # TF frame of the camera, x forward (REP-103), child of camera_mount
+      mount: [0.0, 0.0, -0.05, 0.0, 0.0, 0.0]   # [m, rad] head base in the carrier frame: x, y, z, roll, pitch, yaw (assumed: 5 cm below)
+      pan_limits: [-3.1416, 3.1416]         # [rad] pan range (assumed: a full turn)
+      tilt_limits: [-0.5236, 1.5708]        # [rad] tilt range, + looks down (assumed: 30 deg up to straight down)
+
 # Per-node settings (not constants of the rig). `/**/<node>` matches the node in any namespace.
 /**/trajectory_generator:
   ros__parameters:
@@ -148,3 +155,14 @@
     markers_rate_hz: 20.0                   # [Hz] markers publication rate
     command_source: pd_controller           # the only node that may publish motor_commands (another one stops the rig)
     realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal)
+
+/**/teleop_joy:
+  ros__parameters:
+    axes: [1.0, 0.0, 4.0]                   # Joy axes for x, y, z (-1 = none); a two-stick pad: left stick x/y, right stick up/down
+    scale: [0.3, 0.3, 0.2]                  # [m/s] carrier speed at full stick per axis (the trajectory limits still apply)
+    deadman_button: 4                       # hold this button to move (-1 = none; the dead man then is the stick alone)
+    frame_id: world                         # frame of cmd_vel
+
+/**/look_at:
+  ros__parameters:
+    rate_hz: 50.0                           # [Hz] camera_head and camera TF rate (a head servo takes 50 Hz)

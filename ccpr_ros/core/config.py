@@ -127,6 +127,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('disturbance.wind.phases', 'float_list', 'wind sine phases [rad]'),
     _v('disturbance.wind.axis', 'wind direction in world (normalised)', 3),
     ParamSpec('disturbance.csv', 'str', "time series t,fx,fy,fz [s, N]; '' = none"),
+    ParamSpec('camera.frame', 'str', 'TF frame of the camera (x forward), on the pan-tilt head'),
+    _v('camera.mount', 'pan-tilt head base in the carrier frame: x, y, z [m], roll, pitch, '
+       'yaw [rad]', 6),
+    _v('camera.pan_limits', 'pan range of the head [rad]: min, max', 2),
+    _v('camera.tilt_limits', 'tilt range of the head [rad]: min, max (+ looks down)', 2),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
 
@@ -228,6 +233,16 @@ class DisturbanceParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class CameraParams:
+    """The camera on its pan-tilt head (look-at and TF)."""
+
+    frame: str
+    mount: np.ndarray  # (6,): x, y, z [m], roll, pitch, yaw [rad] of the head in the carrier
+    pan_limits: np.ndarray  # (2,) [rad]
+    tilt_limits: np.ndarray  # (2,) [rad]
+
+
+@dataclasses.dataclass(frozen=True)
 class Rig:
     """Every constant of the rig, validated. Build with :func:`rig_from_params` or :func:`load_rig`."""
 
@@ -253,6 +268,7 @@ class Rig:
     control: ControlParams
     plant: PlantParams
     disturbance: DisturbanceParams
+    camera: CameraParams
     params: Mapping[str, Any]  # the flat, validated parameters this rig was built from
     presets: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)  # name -> (3,)
 
@@ -496,6 +512,9 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
         raise ConfigError(f"rope.tension_min = {p['rope.tension_min']} must be below "
                           f"rope.tension_max = {p['rope.tension_max']}")
     keep_out = _check_safety(p, box)
+    for key in ('camera.pan_limits', 'camera.tilt_limits'):
+        if p[key][0] >= p[key][1]:
+            raise ConfigError(f'{key} = {p[key].tolist()} must be [min, max] with min < max')
     n_sines = len(p['disturbance.wind.amplitudes'])
     for key in ('disturbance.wind.frequencies', 'disturbance.wind.phases'):
         if len(p[key]) != n_sines:
@@ -552,6 +571,9 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
             amplitudes=p['disturbance.wind.amplitudes'],
             frequencies=p['disturbance.wind.frequencies'],
             phases=p['disturbance.wind.phases'], axis=axis / norm, csv=p['disturbance.csv']),
+        camera=CameraParams(frame=p['camera.frame'], mount=p['camera.mount'],
+                            pan_limits=p['camera.pan_limits'],
+                            tilt_limits=p['camera.tilt_limits']),
         params=p,
     )
 

@@ -43,6 +43,21 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
                   low=0.0),
     ),
     'inverse_kinematics': (),
+    'teleop_joy': (
+        ParamSpec('axes', 'float_list', 'sensor_msgs/Joy axis index of x, y, z (-1: none)',
+                  length=3, low=-1.0),
+        ParamSpec('scale', 'float_list',
+                  'carrier speed per unit stick, x, y, z [m/s] (negative flips an axis)',
+                  length=3),
+        ParamSpec('deadman_button', 'int',
+                  'button that must be held for the stick to move the carrier (-1: none)',
+                  low=-1, high=127),
+        ParamSpec('frame_id', 'str', 'frame of cmd_vel (the trajectory generator takes world)'),
+    ),
+    'look_at': (
+        ParamSpec('rate_hz', 'float', 'camera_head and camera TF publications per second [Hz]',
+                  positive=True),
+    ),
     'pd_controller': (
         ParamSpec('setpoint_timeout', 'float',
                   'a winch_setpoint older than this is stale: hold its position [s]',
@@ -93,6 +108,26 @@ class TrajectoryNodeSettings:
 
     path_step: float
     replan_error: float  # [m], 0 = off
+
+
+@dataclasses.dataclass(frozen=True)
+class TeleopJoySettings:
+    """Settings of the gamepad node: which axes, how fast, which button is the dead man."""
+
+    axes: tuple[int, int, int]  # -1 = not mapped
+    scale: np.ndarray  # (3,) [m/s per unit axis]
+    deadman_button: int  # -1 = none
+    frame_id: str
+
+
+def teleop_joy_settings(params: Mapping[str, Any]) -> TeleopJoySettings:
+    """Build the teleop_joy settings. :raises ConfigError: naming the bad key."""
+    p = check_node_params('teleop_joy', params)
+    axes = p['axes']
+    if any(a != int(a) for a in axes):
+        raise ConfigError(f'axes must be whole axis indices (or -1), got {axes.tolist()}')
+    return TeleopJoySettings(axes=tuple(int(a) for a in axes), scale=p['scale'],
+                             deadman_button=p['deadman_button'], frame_id=p['frame_id'])
 
 
 @dataclasses.dataclass(frozen=True)
