@@ -15,6 +15,8 @@ TOOLS = {
     'ccpr_scenario': 'ccpr_ros.tools.scenario:main',
     'ccpr_demo': 'ccpr_ros.tools.demo:main',
     'ccpr_drive_emulator': 'ccpr_ros.tools.drive_emulator:main',
+    'ccpr_record': 'ccpr_ros.tools.record:main',
+    'ccpr_replay': 'ccpr_ros.tools.replay:main',
 }
 
 setup(

@@ -1,0 +1,57 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""``ccpr_record FOLDER``: record what is flown, to replay it later with ``ccpr_replay``.
+
+Records the commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``, ``camera_target``) with
+their stamps and the carrier they moved (``carrier_position``, ``carrier_setpoint``) to a ROS 2
+bag in MCAP format (:mod:`ccpr_ros.recording`: ``ros2 bag``, Foxglove and PlotJuggler open it),
+until Ctrl-C. Exit codes: 0 recorded, 2 bad arguments (an existing, non-empty folder).
+
+Examples::
+
+    ccpr_record out/flight1                 # fly with ccpr_goto, a gamepad, a tracker ...
+    ccpr_replay out/flight1                 # ... and fly it again
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+#: Topics of the commands, relative to the namespace.
+COMMAND_TOPICS = ('carrier_goal', 'carrier_path', 'cmd_vel', 'camera_target')
+#: Topics of what the commands did, recorded alongside for comparison.
+RESULT_TOPICS = ('carrier_position', 'carrier_setpoint')
+
+
+def topics(namespace: str, results: bool = True) -> list[str]:
+    """The fully qualified topics to record."""
+    prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    names = COMMAND_TOPICS + (RESULT_TOPICS if results else ())
+    return [f'{prefix}/{name}' for name in names]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ccpr_record``."""
+    parser = argparse.ArgumentParser(prog='ccpr_record', description=__doc__.split('\n\n')[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=__doc__.split('\n\n', 1)[1])
+    parser.add_argument('folder', help='bag folder to create (must not exist or be empty)')
+    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--commands-only', action='store_true',
+                        help='leave out carrier_position and carrier_setpoint')
+    parser.add_argument('--ready-file', help='write the pid here once the first message is in')
+    args = parser.parse_args(argv)
+    from ccpr_ros.recording import record
+    try:
+        folder = record(args.folder, topics(args.namespace, not args.commands_only),
+                        ready_file=args.ready_file)
+    except FileExistsError as exc:
+        print(f'ccpr_record: error: {exc}', file=sys.stderr)
+        return 2
+    print(f'recorded {folder}', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,122 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""``ccpr_replay FOLDER``: fly a recording of ``ccpr_record`` again.
+
+Publishes the recorded commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``,
+``camera_target``) in their recorded order and spacing (``--speed`` scales it), each header
+stamp moved by the same offset (the time between recording and replay), so a tracked subject
+keeps the spacing of its stamps, and a goal sent without a stamp stays without. It waits for
+the trajectory generator to subscribe first. The same commands give the same reference
+(``ccpr_ros.core.trajectory.commands``). Exit codes: 0 replayed, 2 bad arguments or no
+commands in the file, 4 when nothing subscribes (no graph in this ROS domain).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Sequence
+
+from ccpr_ros.tools.record import COMMAND_TOPICS
+
+EXIT_NO_GRAPH = 4
+
+
+def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
+    """The recorded commands: ``(relative topic, log time [ns], CDR bytes, type)``, in order."""
+    from mcap.reader import make_reader
+
+    from ccpr_ros.recording import bag_file
+    prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    wanted = {f'{prefix}/{name}': name for name in COMMAND_TOPICS}
+    out = []
+    with bag_file(folder).open('rb') as stream:
+        reader = make_reader(stream)
+        for schema, channel, message in reader.iter_messages(topics=list(wanted)):
+            out.append((wanted[channel.topic], message.log_time, message.data, schema.name))
+    return sorted(out, key=lambda m: m[1])
+
+
+def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float = 10.0,
+           quiet: bool = False) -> int:
+    """Publish the recording (module docstring); return the exit code."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.serialization import deserialize_message
+
+    from ccpr_ros import qos
+    from ccpr_ros.recording import message_class
+
+    messages = load(folder, namespace)
+    if not messages:
+        print(f'ccpr_replay: error: no {", ".join(COMMAND_TOPICS)} in {folder}', file=sys.stderr)
+        return 2
+    rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
+    node = rclpy.create_node(f'ccpr_replay_{os.getpid()}', namespace=namespace,
+                             start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        types = {topic: message_class(type_name) for topic, _, _, type_name in messages}
+        publishers = {topic: node.create_publisher(cls, topic, qos.COMMAND_PUB)
+                      for topic, cls in types.items()}
+        deadline = time.monotonic() + wait
+        while not all(p.get_subscription_count() for p in publishers.values()):
+            if time.monotonic() > deadline:
+                missing = [p.topic_name for p in publishers.values()
+                           if not p.get_subscription_count()]
+                print(f'ccpr_replay: error: nothing subscribes to {", ".join(missing)} after '
+                      f'{wait:.0f} s: is the graph running in namespace {namespace!r} and '
+                      f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}?", file=sys.stderr)
+                return EXIT_NO_GRAPH
+            executor.spin_once(timeout_sec=0.05)
+        first = messages[0][1]
+        start_ns = node.get_clock().now().nanoseconds
+        start = time.monotonic()
+        offset = start_ns - first  # recorded stamps move by this
+        for k, (topic, log_time, data, _) in enumerate(messages):
+            due = start + (log_time - first) * 1e-9 / speed
+            while time.monotonic() < due:
+                executor.spin_once(timeout_sec=min(0.01, max(due - time.monotonic(), 0.0)))
+            msg = deserialize_message(data, types[topic])
+            header = getattr(msg, 'header', None)
+            stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header else 0
+            if stamp:
+                moved = stamp + offset
+                header.stamp.sec, header.stamp.nanosec = divmod(moved, 1_000_000_000)
+            publishers[topic].publish(msg)
+            if not quiet and (k % 50 == 0 or k == len(messages) - 1):
+                print(f'{k + 1}/{len(messages)} commands', file=sys.stderr)
+        executor.spin_once(timeout_sec=0.1)  # let the last one go out
+        return 0
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ccpr_replay``."""
+    parser = argparse.ArgumentParser(prog='ccpr_replay', description=__doc__.split('\n\n')[0])
+    parser.add_argument('folder', help='a bag folder (or .mcap file) of ccpr_record')
+    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--speed', type=float, default=1.0, help='replay speed (default 1)')
+    parser.add_argument('--wait', type=float, default=10.0,
+                        help='seconds to wait for subscribers (default 10)')
+    parser.add_argument('--quiet', action='store_true')
+    args = parser.parse_args(argv)
+    if not args.speed > 0.0:
+        print(f'ccpr_replay: error: --speed must be > 0, got {args.speed}', file=sys.stderr)
+        return 2
+    try:
+        return replay(args.folder, args.namespace, args.speed, args.wait, args.quiet)
+    except FileNotFoundError as exc:
+        print(f'ccpr_replay: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,92 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""ccpr_record and ccpr_replay through DDS: a flight (goals with stamps, a stick) is recorded
+by the real recorder in a process of its own, replayed by ccpr_replay, and the subscriber gets
+the same commands with the same spacing and stamps moved by one offset."""
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PointStamped, TwistStamped  # noqa: E402
+
+from ccpr_ros import conversions, qos  # noqa: E402
+from ccpr_ros.tools import replay  # noqa: E402
+from ccpr_ros.tools.record import topics  # noqa: E402
+
+
+def test_topics_are_those_of_the_namespace():
+    assert topics('ccpr') == ['/ccpr/carrier_goal', '/ccpr/carrier_path', '/ccpr/cmd_vel',
+                              '/ccpr/camera_target', '/ccpr/carrier_position',
+                              '/ccpr/carrier_setpoint']
+    assert topics('', results=False)[0] == '/carrier_goal'
+
+
+def test_a_recorded_flight_is_replayed_with_its_spacing_and_stamps(ros, tmp_path):
+    folder = tmp_path / 'flight'
+    ready = tmp_path / 'ready'
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'ccpr_ros.tools.record', str(folder), '--namespace', 'ccpr',
+         '--commands-only', '--ready-file', str(ready)], env=dict(os.environ),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        goals = ros.probe.create_publisher(PointStamped, '/ccpr/carrier_goal', qos.COMMAND_PUB)
+        sticks = ros.probe.create_publisher(TwistStamped, '/ccpr/cmd_vel', qos.COMMAND_PUB)
+        assert ros.spin_until(lambda: goals.get_subscription_count() and
+                              sticks.get_subscription_count(), timeout=30.0)
+        sent = []
+        for k in range(10):  # a subject at 20 Hz, stamped
+            msg = conversions.point_stamped([1.5, 0.6 + 0.01 * k, -0.6], 'world',
+                                            conversions.time_msg(100.0 + 0.05 * k))
+            goals.publish(msg)
+            sent.append(('goal', msg.point.y, 100.0 + 0.05 * k))
+            ros.spin_for(0.05)
+        stick = TwistStamped()
+        stick.header.frame_id = 'world'
+        stick.twist.linear.x = 0.2
+        sticks.publish(stick)
+        assert ros.spin_until(ready.exists, timeout=10.0)
+        ros.spin_for(0.3)
+    finally:
+        recorder.terminate()
+        recorder.wait(timeout=20)
+    assert recorder.returncode == 0, recorder.stderr.read()
+    got_goals = ros.listen(PointStamped, '/ccpr/carrier_goal', qos.GOAL_SUB)
+    got_sticks = ros.listen(TwistStamped, '/ccpr/cmd_vel', qos.GOAL_SUB)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(code=replay.replay(
+        str(folder), 'ccpr', wait=20.0, quiet=True)))
+    arrivals = []
+    got_goals_len = 0
+    thread.start()
+    deadline = time.monotonic() + 30
+    while thread.is_alive() and time.monotonic() < deadline:
+        ros.executor.spin_once(timeout_sec=0.002)
+        if len(got_goals) > got_goals_len:
+            got_goals_len = len(got_goals)
+            arrivals.append(time.monotonic())
+    thread.join(timeout=5)
+    ros.spin_for(0.2)
+    assert result.get('code') == 0
+    assert [m.point.y for m in got_goals] == pytest.approx([s[1] for s in sent])
+    stamps = [conversions.seconds(m.header.stamp) for m in got_goals]
+    # the stamps keep their 50 ms spacing exactly, moved by one offset
+    assert [b - a for a, b in zip(stamps, stamps[1:])] == pytest.approx([0.05] * 9, abs=1e-6)
+    assert abs(stamps[0] - 100.0) > 1.0
+    # the spacing of the replay follows the recording (within the host's scheduling)
+    gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
+    assert 0.03 < sum(gaps) / len(gaps) < 0.12
+    assert len(got_sticks) == 1 and got_sticks[0].twist.linear.x == 0.2
+    assert got_sticks[0].header.stamp.sec == 0  # sent without a stamp: replayed without
+
+
+def test_replay_without_a_graph_or_commands_says_so(tmp_path, capsys):
+    assert replay.main([str(tmp_path / 'none')]) == 2
+    assert 'ccpr_replay: error' in capsys.readouterr().err
+    assert replay.main([str(tmp_path), '--speed', '0']) == 2
