@@ -96,9 +96,9 @@ def main() -> None:
     print(f'rope samples below t_min: {total.below_t_min} of {total.samples}; least tension '
           f'{total.least_tension:.2f} N; saturated motor samples: {total.saturated}')
     if total.scales:
+        per_goal = total.plan_seconds / max(total.goals + total.refused, 1) * 1e3
         print(f'time-scaling: median {np.median(total.scales):.3f}, min '
-              f'{min(total.scales):.3f}; planning {total.plan_seconds / max(total.goals, 1) * 1e3:.0f}'
-              f' ms per goal')
+              f'{min(total.scales):.3f}; planning {per_goal:.0f} ms per goal')
     costs(rig)
 
 

@@ -36,8 +36,8 @@ def distance_to_polyline(p, points):
 @pytest.mark.parametrize('jerk', [0.0, 20.0])
 @pytest.mark.parametrize('name, points, corner_speed, time_ratio', [
     ('square', SQUARE, 0.0, 1.0), ('zigzag', ZIGZAG, 0.2, 0.9)])
-def test_a_path_is_flown_through_without_stopping_within_the_limits(jerk, name, points,
-                                                                     corner_speed, time_ratio):
+def test_a_path_is_flown_through_without_stopping_within_the_limits(
+        jerk, name, points, corner_speed, time_ratio):
     """Blended: never at rest before the last waypoint; at right angles the fastest re-plan
     nearly stops in the corner, at 28 degrees it keeps more than half the speed."""
     limits = dataclasses.replace(LIM, max_jerk=jerk)

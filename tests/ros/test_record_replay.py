@@ -4,7 +4,6 @@ by the real recorder in a process of its own, replayed by ccpr_replay, and the s
 the same commands with the same spacing and stamps moved by one offset."""
 
 import os
-from pathlib import Path
 import subprocess
 import sys
 import threading

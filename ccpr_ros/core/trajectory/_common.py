@@ -84,9 +84,7 @@ def check_limits(limits: TrajectoryLimits) -> TrajectoryLimits:
     return limits
 
 
-
 def _norm(vector: np.ndarray) -> float:
     # math on three floats: np.linalg.norm costs ~5 us a call, which adds up over 27 plans.
     x, y, z = vector
     return math.sqrt(x * x + y * y + z * z)
-

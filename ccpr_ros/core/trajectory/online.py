@@ -366,4 +366,3 @@ class OnlinePlanner:
         self._pending = None
         self._t = 0.0
         return True
-

@@ -7,7 +7,8 @@ import math
 from typing import Any
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, RuckigError, Synchronization, Trajectory
+from ruckig import (ControlInterface, InputParameter, Result, RuckigError, Synchronization,
+                    Trajectory)
 
 from ccpr_ros.core.config import TrajectoryLimits
 from ccpr_ros.core.trajectory._common import (_ALONG_SHARES, _AXES, _BRAKE_FIRST_ABOVE, _BRAKE_TO,
@@ -165,7 +166,6 @@ def _box_plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarr
     return _Turned(best, basis, origin, target)
 
 
-
 class _Deferred(Exception):
     """No plan within the limits from this state yet (jerk-limited only); try again later."""
 
@@ -253,4 +253,3 @@ def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
         return _Line(TrapezoidalMove(position, target, limits.max_speed,
                                      limits.max_acceleration))
     return _ruckig_plan(position, velocity, acceleration, target, limits)
-

@@ -89,7 +89,6 @@ class _Turned:
         return self.origin + b @ np.asarray(x), b @ np.asarray(v), b @ np.asarray(a)
 
 
-
 class _Brake:
     """Straight deceleration at ``a_max`` against the velocity, from ``speed`` to ``final``."""
 
@@ -123,4 +122,3 @@ class _Chain:
         if t < self.first.duration:
             return self.first.sample(t)
         return self.second.sample(t - self.first.duration)
-

@@ -62,9 +62,8 @@ def teleop_step(p: np.ndarray, v: np.ndarray, a: np.ndarray, command: np.ndarray
     rows = [np.array(np.broadcast_to(np.asarray(x, dtype=float), shape)).reshape(-1, 3)
             for x in (p, v, a, command)]
     packed = guard.packed if guard is not None else np.empty(0)
-    _k.teleop_step_batch(*rows, dt, np.array([limits.max_speed, limits.max_acceleration,
-                                               limits.max_jerk]),
-                         FENCE_SHARE, *fences.packed, packed)
+    bounds = np.array([limits.max_speed, limits.max_acceleration, limits.max_jerk])
+    _k.teleop_step_batch(*rows, dt, bounds, FENCE_SHARE, *fences.packed, packed)
     return rows[0].reshape(shape), rows[1].reshape(shape), rows[2].reshape(shape)
 
 

@@ -152,4 +152,3 @@ class TrapezoidalMove:
             tb = T - t
             s, ds, dds = L - 0.5 * a * tb * tb, a * tb, -a
         return self._start + s * d, ds * d, dds * d
-
