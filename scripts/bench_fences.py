@@ -12,6 +12,7 @@ at, and the cost of one guarded teleop step (one carrier) against one unguarded.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -48,7 +49,8 @@ def main() -> None:
     parser.add_argument('--batch', type=int, default=250)
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args()
-    rig = load_rig().replace({'safety.keep_out': KEEP_OUT})
+    # (the shipped preset 'centre' lies in that box: drop the presets)
+    rig = dataclasses.replace(load_rig(), presets={}).replace({'safety.keep_out': KEEP_OUT})
     total = EpisodeStats()
     start = time.perf_counter()
     for b, first in enumerate(range(0, args.episodes, args.batch)):

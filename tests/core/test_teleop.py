@@ -21,7 +21,8 @@ from ccpr_ros.core.trajectory.teleop import FENCE_SHARE, TeleopSettings
 from ccpr_ros.core.trajectory.tension import TensionCheck
 
 BOX = [1.2, 0.4, -0.8, 1.6, 0.8, -0.5]  # a keep-out box in the middle of the workspace
-RIG = load_rig().replace({'safety.keep_out': BOX})
+# (the shipped preset 'centre' lies in that box: a rig with it would be refused)
+RIG = dataclasses.replace(load_rig(), presets={}).replace({'safety.keep_out': BOX})
 DT = RIG.control.period
 LIM = RIG.trajectory
 TOL = 1 + 1e-9

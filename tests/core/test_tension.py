@@ -141,3 +141,24 @@ def test_random_goal_sequences_keep_every_rope_taut_in_the_closed_loop(disturban
     assert stats.below_t_min == 0 and stats.saturated == 0
     assert stats.least_tension >= rig.rope.tension_min
     assert all('hold' in reason or 'slacken' in reason for reason in stats.refusals)
+
+
+def test_tracking_with_the_check_keeps_within_it_or_moves_ordinarily():
+    """A subject circling at 0.25 m/s in the middle of the box: its chase passes the check and
+    is tracked; the check's verdict is kept in last_check."""
+    check = TensionCheck(RIG.replace({'safety.max_disturbance': 10.0}))
+    dt = RIG.control.period
+    centre, w = np.array([1.5, 0.6, -0.6]), 1.0
+
+    def subject(t):
+        return centre + 0.25 * np.array([np.cos(w * t), np.sin(w * t), 0.0])
+
+    planner = OnlinePlanner(dt, RIG.trajectory, subject(0.0), check=check)
+    gaps = []
+    for k in range(int(8.0 / dt)):
+        t = k * dt
+        if k % 25 == 0:
+            planner.track(subject(t), t, now=t)
+        gaps.append(np.linalg.norm(planner.update().position - subject(t + dt)))
+    assert planner.last_check.ok
+    assert np.percentile(gaps[int(2 * np.pi / dt):], 95) < 1e-3

@@ -241,7 +241,8 @@ class OnlinePlanner:
         :param now: the time of the current reference state in the stamps' clock [s]
             (default: ``stamp``, a goal that arrived at once).
         :returns: the duration of the plan [s] (for a moving subject: until its predicted stop,
-            should no further goal come).
+            should no further goal come). With a rope check, a chase that fails it becomes an
+            ordinary checked move to the subject's latest position.
         :raises TrajectoryError: for a bad goal or stamp, or when no plan can be made.
         """
         estimate = self._subject.add(position, stamp)
@@ -251,12 +252,16 @@ class OnlinePlanner:
         self._stopping = False
         self._pending = None
         try:
-            self._segment = plan_to_subject(self._p, self._v, self._a, estimate, now,
-                                            self._limits)
+            plan = plan_to_subject(self._p, self._v, self._a, estimate, now, self._limits)
         except _Deferred:
             return self.time_to_go  # jerk limit: the current plan goes on; the next goal retries
-        self._t = 0.0
-        return self._segment.duration
+        if self._check is not None and estimate.moving:
+            self.last_check = self._check.check_plan(plan)
+            if not self.last_check.ok:  # not safe to chase: an ordinary (checked) move to it
+                self._subject.reset()
+                return self._set_checked_target(estimate.position)
+        self._segment, self._t = plan, 0.0
+        return plan.duration
 
     @property
     def subject(self) -> SubjectEstimate | None:
@@ -288,6 +293,8 @@ class OnlinePlanner:
         ruckig's braking phase, or the goal waits).
         """
         self._limits = check_limits(limits)
+        if self._check is not None:
+            self._guard = HoldGuard(self._check, self._limits.max_acceleration)
 
     def update(self) -> ReferenceState:
         """Advance the reference by one ``dt`` and return it.
