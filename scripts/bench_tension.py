@@ -20,7 +20,7 @@ import numpy as np
 
 from ccpr_ros.core.config import load_rig, parse_value
 from ccpr_ros.core.statics import required_rope_force, tension_distribution
-from ccpr_ros.core.trajectory import OnlinePlanner
+from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
 from ccpr_ros.core.trajectory.goal_sequences import run_sequences, SequenceStats
 from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck, wrench_margin
 
@@ -50,12 +50,16 @@ def costs(rig) -> None:
         guard.holds(p[k], np.zeros(3))
     print(f'per-tick hold check (teleop guard, one pose): '
           f'{(time.perf_counter() - t0) / 2000 * 1e6:.1f} us')
-    planner = OnlinePlanner(rig.control.period, rig.trajectory, [1.4, 0.5, -0.6],
+    planner = OnlinePlanner(rig.control.period, rig.trajectory, [0.9, 0.6, -0.7],
                             check=TensionCheck(rig))
     times = []
-    for goal in ([1.7, 0.7, -0.7], [1.3, 0.6, -0.5]) * 10:
+    for goal in ([1.0, 0.6, -0.6], [0.8, 0.6, -0.7]) * 10:
         t0 = time.perf_counter()
-        planner.set_target(goal)
+        try:
+            planner.set_target(goal)
+        except TrajectoryError as exc:
+            print(f'(cost goal refused: {exc})')
+            return
         times.append(time.perf_counter() - t0)
         while not planner.done:
             planner.update()
