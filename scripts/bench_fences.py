@@ -58,12 +58,13 @@ def main() -> None:
         print(f'{total.episodes} episodes, {time.perf_counter() - start:.0f} s', flush=True)
     gaps = np.array(total.end_gap) * 1e3
     print(f'episodes: {total.episodes} (5 s each, the last 2.5 s pushed at the nearest fence)')
-    print(f'reference beyond a fence: {total.reference_penetrations} episodes '
-          f'(deepest {total.reference_depth * 1e3:.3f} mm)')
+    print(f'reference beyond a fence (deeper than 1 nm): {total.reference_penetrations} '
+          f'episodes (deepest sample {total.reference_depth:.2e} m)')
     print(f'carrier: outside the safety envelope in {total.outside_envelope} episodes, '
           f'deepest beyond the fences {total.carrier_depth * 1e3:.2f} mm')
-    print(f'rope samples below t_min: {total.below_t_min}; motor samples saturated: '
-          f'{total.saturated}')
+    samples = total.episodes * int(round(5.0 / rig.control.period)) * 4
+    print(f'rope samples below t_min: {total.below_t_min} of {samples} (least tension '
+          f'{total.least_tension:.2f} N); motor samples saturated: {total.saturated}')
     print(f'reference peaks: {total.max_speed:.4f} m/s, {total.max_acceleration:.4f} m/s^2 '
           f'(limits {rig.trajectory.max_speed}, {rig.trajectory.max_acceleration})')
     print(f'end gap to the limit pushed at [mm]: p50 {np.median(gaps):.2f}, p95 '

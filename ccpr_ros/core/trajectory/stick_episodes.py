@@ -28,6 +28,9 @@ from ccpr_ros.core.trajectory.teleop import teleop_step
 from ccpr_ros.core.trajectory.tension import HoldGuard, pretensioned_winch_angles, TensionCheck
 
 
+_ROUNDING = 1e-9  # [m]
+
+
 @dataclasses.dataclass
 class EpisodeStats:
     """Counts over a batch of episodes (module docstring); lengths in m."""
@@ -38,6 +41,7 @@ class EpisodeStats:
     carrier_depth: float = 0.0  # deepest carrier sample beyond a fence
     outside_envelope: int = 0  # episodes whose carrier left the safety envelope
     below_t_min: int = 0  # samples (rope x tick) below rope.tension_min
+    least_tension: float = np.inf  # [N]
     saturated: int = 0  # samples (motor x tick) saturated
     max_speed: float = 0.0  # reference [m/s]
     max_acceleration: float = 0.0  # reference [m/s^2]
@@ -49,6 +53,7 @@ class EpisodeStats:
             setattr(self, field, getattr(self, field) + getattr(other, field))
         for field in ('reference_depth', 'carrier_depth', 'max_speed', 'max_acceleration'):
             setattr(self, field, max(getattr(self, field), getattr(other, field)))
+        self.least_tension = min(self.least_tension, other.least_tension)
         self.end_gap.extend(other.end_gap)
 
 
@@ -96,7 +101,9 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
         ref[0, :, k], ref[1, :, k], ref[2, :, k] = p, v, a
     stats = EpisodeStats(episodes=n)
     depth = fences.penetration(ref[0])
-    stats.reference_penetrations = int((depth.max(-1) > 0.0).sum())
+    # a reference stopped on a fence sits on it to the rounding of p + v dt (1e-16 m): a
+    # penetration is a sample deeper than a nanometre
+    stats.reference_penetrations = int((depth.max(-1) > _ROUNDING).sum())
     stats.reference_depth = float(depth.max())
     stats.max_speed = float(np.linalg.norm(ref[1], axis=-1).max())
     stats.max_acceleration = float(np.linalg.norm(ref[2], axis=-1).max())
@@ -109,6 +116,7 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
     envelope = Fences(rig, grow=fences.clearance)  # the supervisor's envelope itself
     stats.outside_envelope = int((envelope.penetration(sim.p).max(-1) > 0.0).sum())
     stats.below_t_min = int((sim.force < rig.rope.tension_min).sum())
+    stats.least_tension = float(sim.force.min())
     stats.saturated = int(sim.sat.sum())
     # at a limit: on a fence (sliding along it, or stopped), or short of where the ropes stop
     # holding it, along the push
