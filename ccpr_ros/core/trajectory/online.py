@@ -10,10 +10,10 @@ import numpy as np
 from ccpr_ros.core.config import TrajectoryLimits
 from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vector3,
                                               check_limits, TrajectoryError)
-from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
-from ccpr_ros.core.trajectory.segments import _Hold, _Teleop, ReferenceState
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.paths import BLEND, PathFollower
+from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
+from ccpr_ros.core.trajectory.segments import _Hold, _Teleop, ReferenceState
 from ccpr_ros.core.trajectory.teleop import at_rest, Teleop, teleop_step, TeleopSettings
 from ccpr_ros.core.trajectory.tension import CheckResult, HoldGuard, TensionCheck, time_scaled
 from ccpr_ros.core.trajectory.tracking import plan_to_subject, SubjectEstimate, SubjectFilter
@@ -149,7 +149,9 @@ class OnlinePlanner:
 
     def _goto(self, goal: np.ndarray) -> float:
         if self._check is not None:
-            return self._set_checked_target(goal)
+            duration = self._set_checked_target(goal)
+            self._subject.reset()
+            return duration
         self._subject.reset()
         planned = self._replan(goal)
         self._target = goal
@@ -178,7 +180,6 @@ class OnlinePlanner:
         if plan is None:
             raise TrajectoryError(f'no plan to {goal.tolist()} the ropes and motors can hold, '
                                   f'even {1 / scale:.0f} times slower: {result.reason}')
-        self._subject.reset()
         self._segment, self._t, self._pending = plan, 0.0, None
         self._target, self._stopping, self.scale = goal, False, scale
         return plan.duration
@@ -251,11 +252,13 @@ class OnlinePlanner:
         self._target = estimate.position.copy()
         self._stopping = False
         self._pending = None
+        if self._check is not None and not estimate.moving:
+            return self._set_checked_target(estimate.position)
         try:
             plan = plan_to_subject(self._p, self._v, self._a, estimate, now, self._limits)
         except _Deferred:
             return self.time_to_go  # jerk limit: the current plan goes on; the next goal retries
-        if self._check is not None and estimate.moving:
+        if self._check is not None:
             self.last_check = self._check.check_plan(plan)
             if not self.last_check.ok:  # not safe to chase: an ordinary (checked) move to it
                 self._subject.reset()
