@@ -59,7 +59,9 @@ def run_sequences(rig: Rig, n: int, goals: int = 3, seed: int = 0,
     references, starts = [], []
     for _ in range(n):
         start = draw()
-        while check.hold_rejection(start) is not None:
+        for _ in range(1000):  # a start the ropes hold, if there is one (with the wind: none)
+            if check.hold_rejection(start) is None:
+                break
             start = draw()
         planner = OnlinePlanner(dt, rig.trajectory, start, check=check)
         samples = [(start, np.zeros(3), np.zeros(3))]
