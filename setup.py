@@ -8,7 +8,7 @@ from setuptools import find_packages, setup
 PACKAGE = 'ccpr_ros'
 
 NODES = ['trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant', 'can_driver',
-         'sim_can']
+         'sim_can', 'teleop_joy', 'look_at']
 TOOLS = {
     'ccpr_bringup': 'ccpr_ros.tools.bringup:main',
     'ccpr_goto': 'ccpr_ros.tools.goto:main',
@@ -16,6 +16,8 @@ TOOLS = {
     'ccpr_demo': 'ccpr_ros.tools.demo:main',
     'ccpr_drive_emulator': 'ccpr_ros.tools.drive_emulator:main',
     'ccpr_foxglove': 'ccpr_ros.tools.live_view:main',
+    'ccpr_record': 'ccpr_ros.tools.record:main',
+    'ccpr_replay': 'ccpr_ros.tools.replay:main',
 }
 
 setup(

@@ -90,6 +90,12 @@
       max_disturbance: 30.0                 # [N] most force the disturbance topic may add (about 0.6 m g; the paper's wind is disturbance.wind): mid-box the ropes hold 20 N in every direction, nearer the walls less, and a force they cannot hold slackens a rope and trips the stop
       enable_ramp: 0.3                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this (spreads the settling onto the controller's reference: 3-4 mm with elastic ropes)
 
+    presets:
+      # Named carrier goals for `ccpr_goto --preset NAME` [m], each inside the goal workspace.
+      paper_start: [1.8, 0.3, -0.3]           # the paper's start point (section III)
+      paper_end: [1.2, 0.9, -0.9]             # the paper's end point
+      centre: [1.5, 0.6, -0.6]                # the middle of the box
+
     trajectory:
       # Path speed: assumed below the paper's 0.417 m/s (which config/scenarios/paper.yaml
       # sets). The shipped motor turns a winch at most U_max / L = 7.4 rad/s (eq. 3 unloaded), a
@@ -126,6 +132,13 @@
         axis: [-1.0, 0.0, 0.0]              # force direction in world (normalised); paper: -P_p, x only
       csv: ''                               # optional time series t,fx,fy,fz [s, N]; '' = none; replaces the wind
 
+    camera:
+      # The camera on a pan-tilt head under the carrier (look-at: camera_target -> camera_head).
+      frame: camera                         # TF frame of the camera, x forward (REP-103), child of camera_mount
+      mount: [0.0, 0.0, -0.05, 0.0, 0.0, 0.0]   # [m, rad] head base in the carrier frame: x, y, z, roll, pitch, yaw (assumed: 5 cm below)
+      pan_limits: [-3.1416, 3.1416]         # [rad] pan range (assumed: a full turn)
+      tilt_limits: [-0.5236, 1.5708]        # [rad] tilt range, + looks down (assumed: 30 deg up to straight down)
+
 # Per-node settings (not constants of the rig). `/**/<node>` matches the node in any namespace.
 /**/trajectory_generator:
   ros__parameters:
@@ -154,3 +167,14 @@
     markers_rate_hz: 20.0                   # [Hz] markers publication rate
     command_source: pd_controller           # the only node that may publish motor_commands (another one stops the rig)
     realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal)
+
+/**/teleop_joy:
+  ros__parameters:
+    axes: [1.0, 0.0, 4.0]                   # Joy axes for x, y, z (-1 = none); a two-stick pad: left stick x/y, right stick up/down
+    scale: [0.3, 0.3, 0.2]                  # [m/s] carrier speed at full stick per axis (the trajectory limits still apply)
+    deadman_button: 4                       # hold this button to move (-1 = none; the dead man then is the stick alone)
+    frame_id: world                         # frame of cmd_vel
+
+/**/look_at:
+  ros__parameters:
+    rate_hz: 50.0                           # [Hz] camera_head and camera TF rate (a head servo takes 50 Hz)

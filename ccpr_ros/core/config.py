@@ -128,6 +128,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('disturbance.wind.phases', 'float_list', 'wind sine phases [rad]'),
     _v('disturbance.wind.axis', 'wind force on the carrier: direction in world (normalised)', 3),
     ParamSpec('disturbance.csv', 'str', "time series t,fx,fy,fz [s, N]; '' = none"),
+    ParamSpec('camera.frame', 'str', 'TF frame of the camera (x forward), on the pan-tilt head'),
+    _v('camera.mount', 'pan-tilt head base in the carrier frame: x, y, z [m], roll, pitch, '
+       'yaw [rad]', 6),
+    _v('camera.pan_limits', 'pan range of the head [rad]: min, max', 2),
+    _v('camera.tilt_limits', 'tilt range of the head [rad]: min, max (+ looks down)', 2),
 )
 SPEC_BY_KEY: dict[str, ParamSpec] = {spec.key: spec for spec in PARAMETERS}
 
@@ -230,6 +235,16 @@ class DisturbanceParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class CameraParams:
+    """The camera on its pan-tilt head (look-at and TF)."""
+
+    frame: str
+    mount: np.ndarray  # (6,): x, y, z [m], roll, pitch, yaw [rad] of the head in the carrier
+    pan_limits: np.ndarray  # (2,) [rad]
+    tilt_limits: np.ndarray  # (2,) [rad]
+
+
+@dataclasses.dataclass(frozen=True)
 class Rig:
     """Every constant of the rig, validated. Build with :func:`rig_from_params` or :func:`load_rig`."""
 
@@ -255,7 +270,9 @@ class Rig:
     control: ControlParams
     plant: PlantParams
     disturbance: DisturbanceParams
+    camera: CameraParams
     params: Mapping[str, Any]  # the flat, validated parameters this rig was built from
+    presets: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)  # name -> (3,)
 
     @property
     def gear_ratio(self) -> float:
@@ -268,6 +285,7 @@ class Rig:
         :raises ConfigError: for an unknown key or a bad value.
         """
         merged = dict(self.params)
+        merged.update({PRESETS + name: point for name, point in self.presets.items()})
         for key, value in overrides.items():
             if key not in SPEC_BY_KEY:
                 raise ConfigError(f'unknown parameter {key!r}; valid keys: {_key_list()}')
@@ -475,9 +493,17 @@ def _check_safety(p: Mapping[str, Any], box: np.ndarray) -> np.ndarray:
 def rig_from_params(params: Mapping[str, Any]) -> Rig:
     """Validate flat parameters and build the typed :class:`Rig`.
 
-    :param params: every key of :data:`PARAMETERS` (extra keys are refused).
+    :param params: every key of :data:`PARAMETERS` (extra keys are refused), and any named
+        goals ``presets.NAME``.
     :raises ConfigError: naming the first missing, unknown or invalid key.
     """
+    presets = {k[len(PRESETS):]: v for k, v in params.items() if k.startswith(PRESETS)}
+    params = {k: v for k, v in params.items() if not k.startswith(PRESETS)}
+    rig = _rig_from_params(params)
+    return dataclasses.replace(rig, presets=check_presets(presets, rig)) if presets else rig
+
+
+def _rig_from_params(params: Mapping[str, Any]) -> Rig:
     unknown = sorted(set(params) - set(SPEC_BY_KEY))
     if unknown:
         raise ConfigError(f'unknown parameter {unknown[0]!r}; valid keys: {_key_list()}')
@@ -498,6 +524,9 @@ def rig_from_params(params: Mapping[str, Any]) -> Rig:
         raise ConfigError(f"rope.tension_min = {p['rope.tension_min']} must be below "
                           f"rope.tension_max = {p['rope.tension_max']}")
     keep_out = _check_safety(p, box)
+    for key in ('camera.pan_limits', 'camera.tilt_limits'):
+        if p[key][0] >= p[key][1]:
+            raise ConfigError(f'{key} = {p[key].tolist()} must be [min, max] with min < max')
     n_sines = len(p['disturbance.wind.amplitudes'])
     for key in ('disturbance.wind.frequencies', 'disturbance.wind.phases'):
         if len(p[key]) != n_sines:
@@ -555,6 +584,9 @@ def rig_from_params(params: Mapping[str, Any]) -> Rig:
             amplitudes=p['disturbance.wind.amplitudes'],
             frequencies=p['disturbance.wind.frequencies'],
             phases=p['disturbance.wind.phases'], axis=axis / norm, csv=p['disturbance.csv']),
+        camera=CameraParams(frame=p['camera.frame'], mount=p['camera.mount'],
+                            pan_limits=p['camera.pan_limits'],
+                            tilt_limits=p['camera.tilt_limits']),
         params=p,
     )
 
@@ -566,13 +598,35 @@ def load_rig(path: str | Path | None = None,
     :raises ConfigError: naming the bad key.
     """
     params = read_parameter_file(path if path is not None else default_config_path())
-    known = {k: v for k, v in params.items() if k in SPEC_BY_KEY}
-    unknown = sorted(set(params) - set(SPEC_BY_KEY))
+    known = {k: v for k, v in params.items() if k in SPEC_BY_KEY or k.startswith(PRESETS)}
+    unknown = sorted(set(params) - set(known))
     if unknown:
         raise ConfigError(f'unknown parameter {unknown[0]!r} in {path}; '
                           f'valid keys: {_key_list()}')
     known.update(overrides or {})
     return rig_from_params(known)
+
+
+PRESETS = 'presets.'  # `presets: {NAME: [x, y, z]}` in the /** section: named carrier goals
+
+
+def check_presets(presets: Mapping[str, Any], rig: Rig) -> dict[str, np.ndarray]:
+    """Validate named goals (``presets.NAME: [x, y, z]`` [m]): 3 finite numbers inside the
+    goal workspace each.
+
+    :raises ConfigError: naming the preset, the bad value and what would be valid.
+    """
+    from ccpr_ros.core.kinematics import workspace_violation  # kinematics imports this module
+    checked = {}
+    for name, value in presets.items():
+        spec = ParamSpec(PRESETS + name, 'float_list', 'named goal', length=3)
+        point = check_spec_value(spec, value)
+        reason = workspace_violation(point, rig)
+        if reason is not None:
+            raise ConfigError(f'{PRESETS}{name} = {point.tolist()} is outside the goal '
+                              f'workspace: {reason}')
+        checked[name] = point
+    return checked
 
 
 def parse_value(key: str, text: str) -> Any:
