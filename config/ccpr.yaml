@@ -87,7 +87,7 @@
       braking_jerk: 25.0                    # [m/s^3] the stop reaches and leaves its deceleration in 0.1 s (a step in deceleration sets the elastic carrier bouncing; assumed)
       max_speed: 0.75                       # [m/s] carrier speed limit (1.5 x limits.max_speed); the elastic paper move peaks at 0.53 m/s
       slack_timeout: 1.0                    # [s] a rope slack this long trips; the elastic paper move has one of 0.86 s (rope 4 while winch 1 saturates)
-      max_disturbance: 30.0                 # [N] most force the disturbance topic may add (about 0.6 m g; the paper's wind is disturbance.wind): mid-box the ropes hold 20 N in every direction, nearer the walls less, and a force they cannot hold slackens a rope and trips the stop
+      max_disturbance: 10.0                 # [N] most force the disturbance topic may add, and what every plan must hold on top of its own (the paper's wind is disturbance.wind): the ropes hold 10 N in every direction at rest over 92 % of the goal workspace (30 N: 34 %, and the planner then refused 70 % of goals)
       enable_ramp: 0.3                      # [s] after ~/enable or ~/reset_faults the command blends from the supervisor's hold to the controller's over this (spreads the settling onto the controller's reference: 3-4 mm with elastic ropes)
 
     presets:

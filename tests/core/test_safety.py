@@ -174,17 +174,17 @@ def test_setpoint_check(rig):
 
 
 def test_disturbance_rejection(rig):
-    assert safety.disturbance_rejection([20.0, 10.0, -5.0], rig) is None
-    assert 'safety.max_disturbance = 30 N' in safety.disturbance_rejection([1e6, 0, 0], rig)
+    assert safety.disturbance_rejection([6.0, 5.0, -5.0], rig) is None
+    assert 'safety.max_disturbance = 10 N' in safety.disturbance_rejection([1e6, 0, 0], rig)
     # finite components whose norm overflows are above the limit, and say so
     assert 'safety.max_disturbance' in safety.disturbance_rejection([1e308, 1e308, 0.0], rig)
     assert 'not finite' in safety.disturbance_rejection([float('nan'), 0.0, 0.0], rig)
 
 
 def test_what_the_ropes_hold_near_the_middle_of_the_box(rig):
-    """The physical meaning of the shipped safety.max_disturbance (30 N): in the middle of the
-    box (x within 0.5 m, y and z within 0.2 m of the centre) the ropes hold 20 N at rest in
-    every direction with positive tensions below tension_max (measured: 23.7 N); nearer the
+    """The physical meaning of the shipped safety.max_disturbance (10 N): in the middle of the
+    box (x within 0.5 m, y and z within 0.2 m of the centre) the ropes hold it at rest in every
+    direction with positive tensions below tension_max (measured there: 23.7 N); nearer the
     walls less (a force they cannot hold slackens a rope, and the supervisor stops)."""
     from ccpr_ros.core.statics import required_rope_force, tension_distribution
     rng = np.random.default_rng(8)
@@ -192,8 +192,7 @@ def test_what_the_ropes_hold_near_the_middle_of_the_box(rig):
     directions = rng.normal(size=(40, 3))
     directions = np.vstack([directions / np.linalg.norm(directions, axis=1, keepdims=True),
                             [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, 1, 0]]])
-    held = 20.0
-    assert held < rig.safety.max_disturbance < 2 * held
+    held = 2 * rig.safety.max_disturbance
     for p in points:
         for d in directions:
             force = required_rope_force(np.zeros(3), held * d, rig)

@@ -216,7 +216,7 @@ def test_huge_disturbances_are_refused_and_nothing_moves(rig_graph):
     # Applied for a single 2 ms period, 1e6 N would give the 5 kg carrier 400 m/s; what moves
     # is the start-up still settling (the carrier creeps about 1 mm/s onto the PD's rest).
     assert np.all(np.isfinite(p)) and np.linalg.norm(p - p[0], axis=1).max() < 3e-3
-    assert _log(graph, 'sim_plant').count('exceeds safety.max_disturbance = 30 N') >= 1
+    assert _log(graph, 'sim_plant').count('exceeds safety.max_disturbance = 10 N') >= 1
     assert monitor.state == 'following'
 
 

@@ -248,14 +248,14 @@ def test_disturbance_topic_pushes_the_carrier(ros):
     y0 = node._state.position[1]
     msg = WrenchStamped()
     msg.header.frame_id = 'world'
-    msg.wrench.force = Vector3(x=0.0, y=25.0, z=0.0)
+    msg.wrench.force = Vector3(x=0.0, y=8.0, z=0.0)
     pub.publish(msg)
     assert ros.spin_until(lambda: np.any(node._extra_force))
-    assert ros.spin_until(lambda: node._state.position[1] - y0 > 1e-3, timeout=3.0)
+    assert ros.spin_until(lambda: node._state.position[1] - y0 > 2e-4, timeout=3.0)
     counts = node._safety.log.counts
     # a force in another frame is ignored
     msg.header.frame_id = 'map'
-    msg.wrench.force = Vector3(x=0.0, y=-20.0, z=0.0)
+    msg.wrench.force = Vector3(x=0.0, y=-5.0, z=0.0)
     pub.publish(msg)
     assert ros.spin_until(lambda: counts.get('disturbance') == 1)
     # a force above safety.max_disturbance (finite or not) is refused
@@ -264,7 +264,7 @@ def test_disturbance_topic_pushes_the_carrier(ros):
         msg.wrench.force = Vector3(x=0.0, y=fy, z=0.0)
         pub.publish(msg)
         assert ros.spin_until(lambda: counts.get('disturbance') == k)
-    np.testing.assert_allclose(node._extra_force, [0.0, 25.0, 0.0])
+    np.testing.assert_allclose(node._extra_force, [0.0, 8.0, 0.0])
     assert node._supervisor.state is State.WAITING  # nothing tripped
 
 
