@@ -10,7 +10,7 @@ export MPLBACKEND ?= Agg
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt requirements-ros.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt requirements-ros.txt requirements-cluster.txt setup.py setup.cfg package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade 'pip>=24'
 	$(VENV)/bin/python -m pip install --quiet -r requirements.txt

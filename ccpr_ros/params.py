@@ -24,11 +24,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-import yaml
 
 from ccpr_ros.core.config import (default_config_path, flatten, ParamSpec, read_parameter_file,
                                   Rig, rig_from_params, SPEC_BY_KEY, PARAMETERS)
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.files import load_yaml_file
 from ccpr_ros.core.node_config import check_spec_value, NODE_PARAMETERS
 
 _ROS_TYPES = {
@@ -45,10 +45,7 @@ _HUGE = sys.float_info.max  # open side of a one-sided range (the message type n
 @functools.lru_cache(maxsize=None)
 def _shipped_sections(path: str) -> dict[str, dict[str, Any]]:
     """The sections of a parameter file, by node name (``'/**'`` for the wildcard)."""
-    try:
-        document = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {exc}') from exc
+    document = load_yaml_file(path, 'parameter file')
     sections: dict[str, dict[str, Any]] = {}
     for name, body in (document or {}).items():
         if isinstance(body, Mapping) and isinstance(body.get('ros__parameters'), Mapping):

@@ -260,13 +260,13 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 def read_parameter_file(path: str | Path) -> dict[str, Any]:
     """Read the ``/**`` section of a ROS 2 parameter file as flat dotted keys.
 
-    :raises ConfigError: if the file cannot be read or has no ``/**: ros__parameters`` section.
+    :raises ConfigError: if the file cannot be read (not a regular text file, over
+        :data:`ccpr_ros.core.files.MAX_YAML_BYTES`, not YAML) or has no ``/**: ros__parameters``
+        section.
     """
+    from ccpr_ros.core.files import load_yaml_file
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {exc}') from exc
+    document = load_yaml_file(path, 'parameter file')
     try:
         section = document[_WILDCARD]['ros__parameters']
     except (TypeError, KeyError) as exc:

@@ -20,6 +20,7 @@ import numpy as np
 
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.files import MAX_CSV_BYTES, read_text_file
 
 
 class Disturbance:
@@ -121,10 +122,7 @@ class CsvDisturbance(Disturbance):
         :raises ConfigError: naming the file and the line that is bad.
         """
         path = Path(path)
-        try:
-            lines = path.read_text().splitlines()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f'cannot read disturbance file {path}: {exc}') from exc
+        lines = read_text_file(path, 'disturbance file', MAX_CSV_BYTES).splitlines()
         rows: list[list[float]] = []
         first = True
         for number, line in enumerate(lines, start=1):

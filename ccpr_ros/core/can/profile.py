@@ -10,16 +10,17 @@ Read from ``config/drive_profile.yaml``. The same object dictionary serves the m
 from __future__ import annotations
 
 import dataclasses
+import io
 from pathlib import Path
 import struct
 from typing import Any, Mapping
 
 import canopen
 from canopen import objectdictionary as od
-import yaml
 
 from ccpr_ros.core.can.cia402 import Mode, MODE_BY_NAME
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.files import load_yaml_file, MAX_EDS_BYTES, read_text_file
 
 #: type name in drive_profile.yaml -> (canopen data type, bits, struct code)
 TYPES = {
@@ -111,8 +112,12 @@ class DriveProfile:
         :raises ConfigError: if the EDS cannot be read or lacks an object the driver uses.
         """
         if self.eds:
+            # EDS files are INI text (CiA 306); vendors write ASCII or Latin-1.
+            text = read_text_file(self.eds, 'EDS file', MAX_EDS_BYTES, ('utf-8', 'latin-1'))
             try:
-                dictionary = canopen.import_od(self.eds, node_id)
+                stream = io.StringIO(text)
+                stream.name = str(self.eds)  # canopen picks the format by the file suffix
+                dictionary = canopen.import_od(stream, node_id)
             except Exception as exc:  # canopen raises many kinds for a bad file
                 raise ConfigError(f'cannot read EDS {self.eds!r}: {exc}') from exc
             missing = [f'{o.name} 0x{o.index:04X}:{o.subindex}' for o in self.objects.values()
@@ -209,10 +214,7 @@ def load_profile(path: str | Path | None = None) -> DriveProfile:
     :raises ConfigError: naming the bad entry and what is valid.
     """
     path = Path(path) if path else default_profile_path()
-    try:
-        document = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read drive profile {path}: {exc}') from exc
+    document = load_yaml_file(path, 'drive profile')
     if not isinstance(document, dict):
         raise ConfigError(f'drive profile {path} must be a mapping')
     return profile_from_dict(document, str(path))

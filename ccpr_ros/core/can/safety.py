@@ -19,6 +19,7 @@ import yaml
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.errors import ConfigError
+from ccpr_ros.core.files import load_yaml_file
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +96,7 @@ def load_home(path: Path, node_ids: tuple[int, ...]) -> np.ndarray | None:
     if not path.is_file():
         return None
     try:
-        document = yaml.safe_load(path.read_text())
+        document = load_yaml_file(path, 'winch offsets file')
         offsets = np.array(document['offsets'], dtype=float)
         ids = tuple(document['node_ids'])
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
