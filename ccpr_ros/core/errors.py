@@ -34,3 +34,7 @@ class DriveTimeoutError(DriveError):
 
 class DriveFaultError(DriveError):
     """A drive reported a fault (statusword fault bit, EMCY) or the bus failed."""
+
+
+class ClusterError(CcprError):
+    """A Dask cluster could not be started or reached, or is not installed."""

@@ -7,17 +7,26 @@ A scenario YAML has three sections:
   and ``duration`` [s];
 * ``parameters``: flat keys of ``ccpr.yaml`` overriding the rig for this scenario;
 * ``sweep`` (optional): ``mode`` (grid | list) and ``parameters`` mapping flat keys to lists of
-  values; each variant is one run and one summary row.
+  values; each variant is one run and one summary row;
+* ``montecarlo`` (optional, instead of ``sweep``): a seed, a number of samples and a
+  distribution per flat key (:mod:`ccpr_ros.core.montecarlo`).
 
-Everything is validated before anything runs, and an error names the file and the key.
+Everything is validated before anything runs, and an error names the file and the key. The file
+is read through :func:`ccpr_ros.core.files.load_yaml_file` (a regular text file of at most
+:data:`~ccpr_ros.core.files.MAX_YAML_BYTES`).
+
+A sweep runs in batches of variants (:func:`run_batch`, the compiled batch kernel on all cores
+here, or one batch per task on a Dask cluster through :mod:`ccpr_ros.core.cluster`);
+:func:`stream_sweep` yields each batch's rows as it completes, so nothing holds all the rows.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -27,12 +36,22 @@ from ccpr_ros.core.config import check_value, parse_value, Rig, SPEC_BY_KEY
 from ccpr_ros.core.control import feedforward_voltage
 from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import CcprError, ConfigError, ScenarioError
+from ccpr_ros.core.files import load_yaml_file
+from ccpr_ros.core.montecarlo import montecarlo_from_dict, MonteCarloSpec
 from ccpr_ros.core.simulation import simulate, simulate_batch
 from ccpr_ros.core.trajectory import TrapezoidalMove
 
 MODELS = ('paper', 'elastic')
 SWEEP_MODES = ('grid', 'list')
 _SCENARIO_KEYS = ('name', 'model', 'start', 'goal', 'move_start', 'duration')
+_SECTIONS = ('scenario', 'parameters', 'sweep', 'montecarlo')
+#: Most variants one sweep may have: at a few ms a run, 1e7 variants take hours on a cluster.
+MAX_VARIANTS = 10_000_000
+#: Variants per batch (one simulate_batch call, one cluster task): about 0.6 MB each for the
+#: paper's 4 s at 500 Hz, so a batch of 100 holds about 60 MB while it runs.
+BATCH_SIZE = 100
+#: metrics(timeseries, scenario, rig) -> extra scalar columns of a run's row.
+Metrics = Callable[[Mapping[str, np.ndarray], 'Scenario', Rig], Mapping[str, float]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,17 +67,36 @@ class Scenario:
     parameters: Mapping[str, Any]
     sweep_mode: str = 'grid'
     sweep: Mapping[str, Sequence[Any]] = dataclasses.field(default_factory=dict)
+    montecarlo: MonteCarloSpec | None = None
 
-    def variants(self) -> list[dict[str, Any]]:
-        """The sweep's parameter sets (one empty set when there is no sweep)."""
+    def variant_count(self) -> int:
+        """Number of sweep variants (1 without a sweep; Monte-Carlo: its samples)."""
+        if self.montecarlo is not None:
+            return self.montecarlo.samples
         if not self.sweep:
-            return [{}]
+            return 1
+        lengths = [len(v) for v in self.sweep.values()]
+        return math.prod(lengths) if self.sweep_mode == 'grid' else lengths[0]
+
+    def iter_variants(self) -> Iterator[dict[str, Any]]:
+        """The sweep's parameter sets, generated lazily (one empty set without a sweep).
+
+        A Monte-Carlo scenario's samples need the rig: :func:`scenario_variants`.
+        """
+        if not self.sweep:
+            yield {}
+            return
         keys = list(self.sweep)
         if self.sweep_mode == 'grid':
             combos: Iterable[tuple[Any, ...]] = itertools.product(*(self.sweep[k] for k in keys))
         else:
             combos = zip(*(self.sweep[k] for k in keys))
-        return [dict(zip(keys, combo)) for combo in combos]
+        for combo in combos:
+            yield dict(zip(keys, combo))
+
+    def variants(self) -> list[dict[str, Any]]:
+        """:meth:`iter_variants` as a list."""
+        return list(self.iter_variants())
 
 
 def _vector(where: str, value: Any) -> np.ndarray:
@@ -87,10 +125,10 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = 'scenario') -> Scen
     if not isinstance(doc, Mapping) or not isinstance(doc.get('scenario'), Mapping):
         raise ScenarioError(f"{source}: needs a 'scenario:' mapping with keys "
                             f"{', '.join(_SCENARIO_KEYS)}")
-    unknown = sorted(set(doc) - {'scenario', 'parameters', 'sweep'})
+    unknown = sorted(set(map(str, doc)) - set(_SECTIONS))
     if unknown:
         raise ScenarioError(f'{source}: unknown section {unknown[0]!r}; valid sections: '
-                            'scenario, parameters, sweep')
+                            f"{', '.join(_SECTIONS)}")
     sc = doc['scenario']
     for key in sc:
         if key not in _SCENARIO_KEYS:
@@ -112,24 +150,53 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = 'scenario') -> Scen
             checked[key] = check_value(key, value)
         except ConfigError as exc:
             raise ScenarioError(f'{source}: parameters: {exc}') from exc
-    sweep_doc = doc.get('sweep') or {}
-    mode = sweep_doc.get('mode', 'grid') if isinstance(sweep_doc, Mapping) else None
-    if mode not in SWEEP_MODES:
-        raise ScenarioError(f'{source}: sweep.mode must be one of {list(SWEEP_MODES)}, '
-                            f'got {mode!r}')
-    sweep = _check_sweep(source, sweep_doc.get('parameters') or {}, mode)
+    mode, sweep = _sweep_section(source, doc)
+    montecarlo = None
+    if 'montecarlo' in doc:
+        if sweep:
+            raise ScenarioError(f'{source}: a scenario has a sweep: or a montecarlo: section, '
+                                'not both')
+        montecarlo = montecarlo_from_dict(doc['montecarlo'], source)
     return Scenario(
         name=str(sc.get('name', Path(source).stem)), model=model,
         start=_vector(f'{source}: scenario.start', sc['start']),
         goal=_vector(f'{source}: scenario.goal', sc['goal']),
         move_start=_number(f'{source}: scenario.move_start', sc.get('move_start', 0.0), False),
         duration=_number(f'{source}: scenario.duration', sc['duration'], True),
-        parameters=checked, sweep_mode=mode, sweep=sweep)
+        parameters=checked, sweep_mode=mode, sweep=sweep, montecarlo=montecarlo)
 
 
-def _check_sweep(source: str, sweep: Any, mode: str) -> dict[str, list[Any]]:
-    if not isinstance(sweep, Mapping):
-        raise ScenarioError(f'{source}: sweep.parameters must map keys to lists of values')
+_SWEEP_FORM = ("'sweep:' must be a mapping with 'parameters:' (ccpr.yaml keys to non-empty "
+               "lists of values) and optionally 'mode: grid' or 'mode: list'")
+
+
+def _sweep_section(source: str, doc: Mapping[str, Any]) -> tuple[str, dict[str, list[Any]]]:
+    """The sweep mode and values; a ``sweep:`` that is present must be complete (a misspelt or
+    missing ``parameters:`` would otherwise run one variant and exit 0)."""
+    if 'sweep' not in doc:
+        return 'grid', {}
+    section = doc['sweep']
+    if not isinstance(section, Mapping):
+        raise ScenarioError(f'{source}: {_SWEEP_FORM}; got {section!r}')
+    unknown = sorted(set(map(str, section)) - {'mode', 'parameters'})
+    if unknown:
+        raise ScenarioError(f'{source}: unknown key sweep.{unknown[0]}; {_SWEEP_FORM}')
+    mode = section.get('mode', 'grid')
+    if mode not in SWEEP_MODES:
+        raise ScenarioError(f'{source}: sweep.mode must be one of {list(SWEEP_MODES)}, '
+                            f'got {mode!r}')
+    values = section.get('parameters')
+    if not isinstance(values, Mapping) or not values:
+        raise ScenarioError(f'{source}: {_SWEEP_FORM}; got parameters: {values!r}')
+    return mode, check_sweep(source, values, mode)
+
+
+def check_sweep(source: str, sweep: Mapping[str, Any], mode: str) -> dict[str, list[Any]]:
+    """Validate sweep values: every key a ``ccpr.yaml`` key, every list non-empty and every
+    value valid; ``list`` mode needs lists of one length; at most :data:`MAX_VARIANTS`.
+
+    :raises ScenarioError: naming ``source`` and the bad key or value.
+    """
     out: dict[str, list[Any]] = {}
     for key, values in sweep.items():
         if not isinstance(values, list) or not values:
@@ -139,24 +206,25 @@ def _check_sweep(source: str, sweep: Any, mode: str) -> dict[str, list[Any]]:
             out[key] = [check_value(key, v) for v in values]
         except ConfigError as exc:
             raise ScenarioError(f'{source}: sweep: {exc}') from exc
-    if mode == 'list' and len({len(v) for v in out.values()}) > 1:
+    lengths = [len(v) for v in out.values()]
+    if mode == 'list' and len(set(lengths)) > 1:
         raise ScenarioError(f'{source}: sweep.mode list needs lists of equal length, got '
                             + ', '.join(f'{k}: {len(v)}' for k, v in out.items()))
+    count = math.prod(lengths) if mode == 'grid' else lengths[0]
+    if count > MAX_VARIANTS:
+        raise ScenarioError(f'{source}: the sweep has {count:,} variants, over the limit of '
+                            f'{MAX_VARIANTS:,}; split it into several sweeps')
     return out
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file.
 
-    :raises ScenarioError: if the file is missing, not YAML or invalid (naming the key).
+    :raises ScenarioError: if the file is missing, not a regular text file, too large, not
+        YAML or invalid (naming the key).
     """
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f'cannot read scenario file {path}: {exc.strerror}') from exc
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f'scenario file {path} is not valid YAML: {exc}') from exc
+    doc = load_yaml_file(path, 'scenario file', error=ScenarioError)
     return scenario_from_dict(doc, str(path))
 
 
@@ -177,15 +245,19 @@ def apply_sets(scenario: Scenario, sets: Sequence[str]) -> Scenario:
             if name not in _SCENARIO_KEYS:
                 raise ScenarioError(f'--set {key}: unknown scenario key; valid: '
                                     + ', '.join(f'scenario.{k}' for k in _SCENARIO_KEYS))
-            fields[name] = yaml.safe_load(text)
+            try:
+                fields[name] = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                raise ScenarioError(f'--set {item!r}: cannot parse {text!r}: {exc}') from None
             continue
         try:
             params[key] = parse_value(key, text)
         except ConfigError as exc:
             raise ScenarioError(f'--set {item!r}: {exc}') from exc
-    doc = {'scenario': {**_scenario_fields(scenario), **fields}, 'parameters': params,
-           'sweep': {'mode': scenario.sweep_mode, 'parameters': dict(scenario.sweep)}}
-    return scenario_from_dict(doc, '--set')
+    doc = {'scenario': {**_scenario_fields(scenario), **fields}, 'parameters': params}
+    out = scenario_from_dict(doc, '--set')
+    return dataclasses.replace(out, sweep_mode=scenario.sweep_mode, sweep=scenario.sweep,
+                               montecarlo=scenario.montecarlo)
 
 
 def _scenario_fields(scenario: Scenario) -> dict[str, Any]:
@@ -276,7 +348,7 @@ def run_scenario(scenario: Scenario, rig: Rig, model: str | None = None) -> Scen
 
 
 # Parameters that the reference trajectory and the external force depend on: variants that agree
-# on them share one reference and one force grid in a sweep.
+# on them share one reference and one force grid in a batch.
 _REFERENCE_KEYS = ('trajectory.', 'control.rate_hz', 'geometry.', 'winch.radius')
 _FORCE_KEYS = ('disturbance.', 'plant.step', 'control.rate_hz')
 
@@ -286,27 +358,62 @@ def _key(rig: Rig, prefixes: tuple[str, ...]) -> str:
                  if k.startswith(prefixes)])
 
 
-def run_sweep(scenario: Scenario, rig: Rig, model: str | None = None, chunk: int = 100,
-              progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
-    """Run every sweep variant; one row (variant values + scalar summary) per variant.
+def scenario_variants(scenario: Scenario, rig: Rig
+                      ) -> tuple[int, Callable[[], Iterator[dict[str, Any]]]]:
+    """The number of variants and a function that returns a new iterator over them: the
+    sweep's grid or list (generated lazily), or the Monte-Carlo samples (drawn once, from the
+    scenario's rig)."""
+    if scenario.montecarlo is not None:
+        samples = scenario.montecarlo.draw(scenario_rig(scenario, rig))
+        return len(samples), lambda: iter(samples)
+    return scenario.variant_count(), scenario.iter_variants
 
-    Every variant's rig is validated before the first run. Variants run compiled and in
-    parallel on all cores (:func:`simulate_batch`), ``chunk`` at a time so memory stays
-    bounded; variants that change the control rate or the plant step run in groups of their
-    own, and variants that share trajectory and disturbance parameters share one reference.
-    ``progress`` is called with the number of variants finished after each chunk.
+
+def check_variants(scenario: Scenario, rig: Rig, variants: Iterable[Mapping[str, Any]],
+                   progress: Callable[[int], None] | None = None) -> int:
+    """Build (and drop) every variant's rig, so that a bad one stops the sweep before it starts.
+
+    About 0.1 ms a variant, 2 % of a run of the paper's scenario.
+
+    :returns: the number of variants.
+    :raises ScenarioError: naming the variant (its index and values) and the bad key.
+    """
+    count = 0
+    for count, variant in enumerate(variants, start=1):
+        try:
+            scenario_rig(scenario, rig, variant)
+        except ScenarioError as exc:
+            shown = ', '.join(f'{k}={_scalar(v)}' for k, v in variant.items())
+            raise ScenarioError(f'variant {count - 1} ({shown}): {exc}') from None
+        if progress is not None and count % 1000 == 0:
+            progress(1000)
+    if progress is not None and count % 1000:
+        progress(count % 1000)
+    return count
+
+
+def run_batch(scenario: Scenario, rig: Rig, model: str | None, first: int,
+              variants: Sequence[Mapping[str, Any]], parallel: bool = True,
+              metrics: Metrics | None = None) -> list[dict[str, Any]]:
+    """Run one batch of variants; one row per variant, in order.
+
+    A row is ``{'variant': index, **summary}`` (:func:`ccpr_ros.core.report.summary_row`, plus
+    ``metrics`` if given); the variant's values are the caller's to add (it has them). The
+    batch runs the compiled batch kernel (:func:`simulate_batch`) on all cores (``parallel``)
+    or in this thread (one Dask task on one worker thread). Variants that change the control
+    rate or the plant step run in groups of their own; variants that share trajectory and
+    disturbance parameters share one reference and one force grid.
+
+    :param first: index of ``variants[0]`` in the whole sweep.
     """
     model = model or scenario.model
-    variants = scenario.variants()
     rigs = [scenario_rig(scenario, rig, v) for v in variants]
-    refs: dict[str, dict[str, np.ndarray]] = {}
-    rows: list[tuple[int, dict[str, Any]]] = []
+    rows: list[dict[str, Any]] = [{} for _ in rigs]
     groups: dict[tuple[float, float], list[int]] = {}
     for i, r in enumerate(rigs):
         groups.setdefault((r.control.rate_hz, r.plant.step), []).append(i)
-    batches = [members[k:k + chunk] for members in groups.values()
-               for k in range(0, len(members), chunk)]
-    for batch in batches:
+    refs: dict[str, dict[str, np.ndarray]] = {}
+    for batch in groups.values():
         ref_keys = [_key(rigs[i], _REFERENCE_KEYS) for i in batch]
         for i, key in zip(batch, ref_keys):
             if key not in refs:
@@ -324,14 +431,87 @@ def run_sweep(scenario: Scenario, rig: Rig, model: str | None = None, chunk: int
         else:
             force = [disturbance_from_rig(rigs[i]) for i in batch]
         sim = simulate_batch([rigs[i] for i in batch], model, batch_refs[0]['t'], theta, dtheta,
-                             uff, force, scenario.start)
+                             uff, force, scenario.start, parallel=parallel)
         for j, (i, ref) in enumerate(zip(batch, batch_refs)):
-            summary = report.summarize(_timeseries(ref, sim, j))
-            rows.append((i, {**{k: _scalar(v) for k, v in variants[i].items()},
-                             **report.summary_row(summary)}))
+            ts = _timeseries(ref, sim, j)
+            row: dict[str, Any] = {'variant': first + i,
+                                   **report.summary_row(report.summarize(ts))}
+            if metrics is not None:
+                row.update(metrics(ts, scenario, rigs[i]))
+            rows[i] = row
+    return rows
+
+
+def iter_batches(variants: Iterable[dict[str, Any]], size: int = BATCH_SIZE
+                 ) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    """Consecutive batches ``(index of the first variant, variants)`` of at most ``size``."""
+    iterator = iter(variants)
+    first = 0
+    while True:
+        batch = list(itertools.islice(iterator, size))
+        if not batch:
+            return
+        yield first, batch
+        first += len(batch)
+
+
+def stream_sweep(scenario: Scenario, rig: Rig, model: str | None = None,
+                 variants: Iterable[dict[str, Any]] | None = None, chunk: int = BATCH_SIZE,
+                 client: Any = None, metrics: Metrics | None = None
+                 ) -> Iterator[tuple[list[dict[str, Any]], list[dict[str, Any]]]]:
+    """Run a sweep batch by batch and yield ``(variants, rows)`` of each batch as it completes.
+
+    Locally (``client`` None) the batches run one after another, each on all cores. With a
+    ``dask.distributed`` client each batch is one task (:func:`run_batch` in the worker's
+    thread), a bounded number in flight (:func:`ccpr_ros.core.cluster.map_batches`), and the
+    batches arrive in the order they complete; a batch whose worker dies is run again by the
+    scheduler. The rows are equal either way (the same compiled code on the same inputs).
+
+    :param variants: default: :func:`scenario_variants`; validate them first
+        (:func:`check_variants`).
+    """
+    if variants is None:
+        variants = scenario_variants(scenario, rig)[1]()
+    batches = iter_batches(variants, chunk)
+    if client is None:
+        for first, batch in batches:
+            yield batch, run_batch(scenario, rig, model, first, batch, True, metrics)
+        return
+    from ccpr_ros.core.cluster import map_batches
+    yield from map_batches(client, run_batch, (scenario, rig, model), batches,
+                           extra=(False, metrics))
+
+
+def run_sweep(scenario: Scenario, rig: Rig, model: str | None = None, chunk: int = BATCH_SIZE,
+              progress: Callable[[int], None] | None = None, client: Any = None,
+              metrics: Metrics | None = None) -> list[dict[str, Any]]:
+    """Every variant's row (its values, then the summary), in variant order.
+
+    Validates every variant first (:func:`check_variants`), then :func:`stream_sweep`;
+    ``progress`` is called with the number of variants finished after each batch. This holds
+    every row in memory: a long sweep streams them to a file instead (``ccpr_scenario``).
+    """
+    _, variants = scenario_variants(scenario, rig)
+    check_variants(scenario, rig, variants())
+    rows: list[dict[str, Any]] = []
+    for batch, batch_rows in stream_sweep(scenario, rig, model, variants(), chunk, client,
+                                          metrics):
+        rows.extend(variant_row(scenario, v, r) for v, r in zip(batch, batch_rows))
         if progress is not None:
             progress(len(batch))
-    return [row for _, row in sorted(rows, key=lambda item: item[0])]
+    return sorted(rows, key=lambda row: row['variant'])
+
+
+def variant_row(scenario: Scenario, variant: Mapping[str, Any],
+                row: Mapping[str, Any]) -> dict[str, Any]:
+    """A CSV row: the variant index, its parameter values, then the run's columns."""
+    if scenario.montecarlo is not None:
+        from ccpr_ros.core.montecarlo import variant_columns
+        values: dict[str, Any] = variant_columns(variant)
+    else:
+        values = {k: _scalar(v) for k, v in variant.items()}
+    return {'variant': row['variant'], **values,
+            **{k: v for k, v in row.items() if k != 'variant'}}
 
 
 def _scalar(value: Any) -> Any:
@@ -342,12 +522,22 @@ def _scalar(value: Any) -> Any:
 
 
 def sweep_key_values(text: str) -> tuple[str, list[Any]]:
-    """Parse ``key=v1,v2,...`` of ``--sweep`` into a key and validated values."""
+    """Parse ``key=v1,v2,...`` of ``--sweep`` into a key and validated values.
+
+    :raises ScenarioError: for a missing ``=``, an unknown key, no value, an empty item
+        (``1,,2``) or a bad value.
+    """
     key, sep, values = text.partition('=')
     key = key.strip()
     if not sep or key not in SPEC_BY_KEY:
         raise ScenarioError(f'--sweep {text!r}: expected key=v1,v2,... with a ccpr.yaml key')
+    items = [v.strip() for v in values.split(',')]
+    if not any(items):
+        raise ScenarioError(f'--sweep {text!r}: no values after {key}=; give key=v1,v2,...')
+    if not all(items):
+        raise ScenarioError(f'--sweep {text!r}: an empty value at position '
+                            f'{items.index("") + 1}; give key=v1,v2,...')
     try:
-        return key, [parse_value(key, v) for v in values.split(',') if v.strip()]
+        return key, [parse_value(key, v) for v in items]
     except ConfigError as exc:
         raise ScenarioError(f'--sweep {text!r}: {exc}') from exc
