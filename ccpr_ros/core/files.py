@@ -62,7 +62,7 @@ def read_text_file(path: str | Path, what: str, max_bytes: int = MAX_YAML_BYTES,
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, 'O_CLOEXEC', 0))
     except OSError as exc:
         raise error(f'cannot read {what} {path}: {exc.strerror}') from exc
-    with os.fdopen(fd, 'rb') as handle:
+    try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             kind = _KINDS.get(stat.S_IFMT(info.st_mode), 'not a regular file')
@@ -71,8 +71,11 @@ def read_text_file(path: str | Path, what: str, max_bytes: int = MAX_YAML_BYTES,
         if info.st_size > max_bytes:
             raise error(f'{what} {path} is {_size_text(info.st_size)}, over the limit of '
                         f'{_size_text(max_bytes)} for a {what}; is it the right file?')
-        # Read at most one byte past the limit: a file that grows while read stays bounded.
-        data = handle.read(max_bytes + 1)
+        with os.fdopen(os.dup(fd), 'rb') as handle:
+            # At most one byte past the limit: a file that grows while read stays bounded.
+            data = handle.read(max_bytes + 1)
+    finally:
+        os.close(fd)
     if len(data) > max_bytes:
         raise error(f'{what} {path} grew past the limit of {_size_text(max_bytes)} while read')
     nul = data.find(b'\0')

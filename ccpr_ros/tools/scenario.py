@@ -147,6 +147,16 @@ class _CsvStream:
             self._handle.close()
 
 
+def _check_variants(scenario: Scenario, rig: Rig) -> None:
+    """Every variant's rig, before the output folder is touched (a bad one is bad input)."""
+    from tqdm import tqdm
+
+    count, variants = scenario_variants(scenario, rig)
+    with tqdm(total=count, unit='variant', desc='check', file=sys.stderr, leave=False,
+              disable=count < 10_000) as bar:
+        check_variants(scenario, rig, variants(), bar.update)
+
+
 def _run_sweep(args: argparse.Namespace, scenario: Scenario, rig: Rig, out: Path) -> int:
     from tqdm import tqdm
 
@@ -157,8 +167,6 @@ def _run_sweep(args: argparse.Namespace, scenario: Scenario, rig: Rig, out: Path
             else f'sweep of {count} variants ({", ".join(scenario.sweep)})')
     where = f'on Dask {args.dask}' if args.dask else 'on this machine'
     print(f'{what}, model {model}, {where}')
-    with tqdm(total=count, unit='variant', desc='check', file=sys.stderr, leave=False) as bar:
-        check_variants(scenario, rig, variants(), bar.update)
     stream = _CsvStream(out / ('montecarlo.csv' if is_mc else 'sweep.csv'))
     outcomes = montecarlo.outcome_table()
     start = time.perf_counter()
@@ -207,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         scenario, rig = _prepare(args)
+        if scenario.sweep or scenario.montecarlo:
+            _check_variants(scenario, rig)
         out = _output_dir(args.out)
     except CcprError as exc:
         print(f'ccpr_scenario: error: {exc}', file=sys.stderr)
