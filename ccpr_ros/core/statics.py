@@ -11,12 +11,20 @@ Two different things are called "rope force" here, on purpose:
 * :func:`tension_distribution` is statics: four non-negative tensions that exactly balance the
   force on the carrier, with one redundant degree of freedom (4 ropes, 3 DOF) chosen to keep the
   tensions as far as possible inside ``[tension_min, tension_max]``.
+
+Wrench feasibility (can bounded tensions hold the carrier here, under this force?) is closed
+form: :func:`feasible_tension_interval` and :func:`is_wrench_feasible` for one pose (the
+planner's per-tick check), :func:`wrench_feasibility` for many points and a set of forces (the
+workspace map, :mod:`ccpr_ros.core.workspace`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import NamedTuple, Sequence
 
+from numba import njit, prange
 import numpy as np
 
 from ccpr_ros.core.config import Rig
@@ -101,3 +109,245 @@ def tension_distribution(p: np.ndarray, rope_force: np.ndarray, rig: Rig,
     margin = float(margins[best])
     return TensionResult(tensions=tensions, feasible=margin >= 0.0, margin=margin,
                          residual=float(np.linalg.norm(w @ tensions - f)))
+
+
+# --------------------------------------------------------------------------- wrench feasibility
+#
+# Four ropes, three force components: the tensions that balance a force f are the line
+# T = T0 + lam n (T0 the minimum-norm solution of W T = f, n the unit null vector of W). The
+# bounds t_min <= T_i <= t_max cut that line to an interval [lam_low, lam_high], empty when no
+# tensions within bounds hold the carrier. Everything below is closed form (no LP, no SVD), in
+# numba kernels shared by the one-pose path (planner, per control tick) and the workspace map.
+
+
+class TensionInterval(NamedTuple):
+    """The tensions that hold the carrier: ``T(lam) = t0 + lam n`` for ``lam`` in
+    ``[lam_low, lam_high]``; empty (``lam_low > lam_high``) when none lie within the bounds.
+
+    :ivar lam_low: least feasible ``lam`` [N] (``+inf`` for a degenerate pose).
+    :ivar lam_high: largest feasible ``lam`` [N] (``-inf`` for a degenerate pose).
+    :ivar t0: minimum-norm tensions balancing the force [N] (4,) (NaN if degenerate).
+    :ivar n: unit null vector of W (4,), sign chosen so that its first non-zero entry is > 0.
+    """
+
+    lam_low: float
+    lam_high: float
+    t0: np.ndarray
+    n: np.ndarray
+
+    @property
+    def feasible(self) -> bool:
+        """Whether tensions within the bounds hold the carrier."""
+        return bool(self.lam_low <= self.lam_high)
+
+    def tensions(self, lam: float) -> np.ndarray:
+        """``t0 + lam n`` [N]."""
+        return self.t0 + lam * self.n
+
+
+@njit(cache=True, error_model='numpy')
+def _det3(a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """det of the 3x3 matrix with columns a, b, c."""
+    return a0 * (b1 * c2 - b2 * c1) - b0 * (a1 * c2 - a2 * c1) + c0 * (a1 * b2 - a2 * b1)
+
+
+@njit(cache=True, error_model='numpy')
+def tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
+    """Write the balancing line ``T = t0 + lam n`` of the carrier at p under the rope force f
+    into ``t0`` (4) and ``n`` (4); returns False for a degenerate pose (the carrier at an anchor,
+    or the four ropes in one plane, e.g. at z = 0: W has rank < 3 and no finite tensions hold a
+    vertical load), leaving NaN in both."""
+    w = np.empty((3, 4))
+    for i in range(4):
+        dx = anchors[i, 0] - px
+        dy = anchors[i, 1] - py
+        dz = anchors[i, 2] - pz
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if length < 1e-12:
+            t0[:] = np.nan
+            n[:] = np.nan
+            return False
+        w[0, i] = dx / length  # column i of W: the pull of a unit tension in rope i
+        w[1, i] = dy / length
+        w[2, i] = dz / length
+    # Null vector by the generalised cross product: n_i = (-1)^i det(W without column i).
+    m = np.empty(4)
+    for i in range(4):
+        a, b, c = (1, 2, 3) if i == 0 else (0, 2, 3) if i == 1 else (0, 1, 3) if i == 2 \
+            else (0, 1, 2)
+        m[i] = _det3(w[0, a], w[1, a], w[2, a], w[0, b], w[1, b], w[2, b],
+                     w[0, c], w[1, c], w[2, c])
+    norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+    if norm < 1e-12:  # unit columns: the minors are O(1) for a well-posed pose
+        t0[:] = np.nan
+        n[:] = np.nan
+        return False
+    sign = 1.0
+    for i in range(4):
+        s = m[i] if i % 2 == 0 else -m[i]
+        if s != 0.0:
+            sign = 1.0 if s > 0.0 else -1.0
+            break
+    for i in range(4):
+        n[i] = sign * (m[i] if i % 2 == 0 else -m[i]) / norm
+    # A particular solution with the rope of the largest minor at zero (Cramer's rule on the
+    # best-conditioned 3x3 block), then the component along n removed: the minimum-norm t0.
+    j = 0
+    for i in range(1, 4):
+        if abs(m[i]) > abs(m[j]):
+            j = i
+    a, b, c = (1, 2, 3) if j == 0 else (0, 2, 3) if j == 1 else (0, 1, 3) if j == 2 \
+        else (0, 1, 2)
+    d = m[j]
+    t0[j] = 0.0
+    t0[a] = _det3(fx, fy, fz, w[0, b], w[1, b], w[2, b], w[0, c], w[1, c], w[2, c]) / d
+    t0[b] = _det3(w[0, a], w[1, a], w[2, a], fx, fy, fz, w[0, c], w[1, c], w[2, c]) / d
+    t0[c] = _det3(w[0, a], w[1, a], w[2, a], w[0, b], w[1, b], w[2, b], fx, fy, fz) / d
+    along = t0[0] * n[0] + t0[1] * n[1] + t0[2] * n[2] + t0[3] * n[3]
+    for i in range(4):
+        t0[i] -= along * n[i]
+    return True
+
+
+@njit(cache=True, error_model='numpy')
+def interval_and_margin(t0, n, t_lo, t_hi):
+    """``(lam_low, lam_high, margin)`` of a balancing line: the feasible interval of lam and the
+    tension margin ``max_lam min_i min(T_i - t_lo, t_hi - T_i)`` [N] (< 0 when infeasible).
+
+    With ``a_i = t0_i - (t_lo + t_hi) / 2`` the margin is ``(t_hi - t_lo) / 2 -
+    min_lam max_i |a_i + lam n_i|``: a convex piecewise-linear minimum, reached where two of
+    the lines ``+-(a_i + lam n_i)`` cross, so checking those 16 crossings is exact.
+    """
+    lo = -np.inf
+    hi = np.inf
+    for i in range(4):
+        if n[i] > 0.0:
+            lo = max(lo, (t_lo - t0[i]) / n[i])
+            hi = min(hi, (t_hi - t0[i]) / n[i])
+        elif n[i] < 0.0:
+            lo = max(lo, (t_hi - t0[i]) / n[i])
+            hi = min(hi, (t_lo - t0[i]) / n[i])
+        elif t0[i] < t_lo or t0[i] > t_hi:
+            lo = np.inf
+            hi = -np.inf
+    mid = 0.5 * (t_lo + t_hi)
+    best = np.inf
+    for i in range(4):
+        ai = t0[i] - mid
+        for k in range(i, 4):
+            ak = t0[k] - mid
+            for sgn in (-1.0, 1.0):
+                if k == i and sgn > 0.0:
+                    continue
+                den = n[i] - sgn * n[k]
+                if den == 0.0:
+                    continue
+                lam = -(ai - sgn * ak) / den
+                worst = 0.0
+                for q in range(4):
+                    worst = max(worst, abs(t0[q] - mid + lam * n[q]))
+                best = min(best, worst)
+    if best == np.inf:  # n == 0 cannot happen for a valid line; keep lam = 0
+        best = 0.0
+        for q in range(4):
+            best = max(best, abs(t0[q] - mid))
+    return lo, hi, 0.5 * (t_hi - t_lo) - best
+
+
+@njit(cache=True, error_model='numpy')
+def _interval_one(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, t0, n):
+    if not tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
+        return np.inf, -np.inf, -np.inf
+    return interval_and_margin(t0, n, t_lo, t_hi)
+
+
+@njit(cache=True, error_model='numpy', parallel=True)
+def _feasibility_many(points, forces, anchors, t_lo, t_hi, feasible, margin):
+    """Every point against every force of a set: feasible for all, least margin over the set."""
+    for k in prange(points.shape[0]):
+        t0 = np.empty(4)
+        n = np.empty(4)
+        ok = True
+        least = np.inf
+        for m in range(forces.shape[0]):
+            lo, hi, marg = _interval_one(points[k, 0], points[k, 1], points[k, 2],
+                                         forces[m, 0], forces[m, 1], forces[m, 2], anchors,
+                                         t_lo, t_hi, t0, n)
+            ok = ok and lo <= hi
+            least = min(least, marg)
+        feasible[k] = ok
+        margin[k] = least
+
+
+def _bounds(rig: Rig, tension_min: float | None, tension_max: float | None
+            ) -> tuple[float, float]:
+    return (rig.rope.tension_min if tension_min is None else float(tension_min),
+            rig.rope.tension_max if tension_max is None else float(tension_max))
+
+
+def feasible_tension_interval(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
+                              tension_min: float | None = None,
+                              tension_max: float | None = None) -> TensionInterval:
+    """The rope tensions within ``[tension_min, tension_max]`` that hold the carrier at ``p``.
+
+    Closed form, about 5 us a call: the planner may call it every control tick.
+
+    :param p: carrier position [m] (3,).
+    :param rope_force: the force the ropes must exert on the carrier [N] (3,):
+        ``m (p_ddot + g e_z) - external`` (:func:`required_rope_force`).
+    :param tension_min: default ``rope.tension_min``; ``tension_max``: ``rope.tension_max``.
+    :returns: ``(lam_low, lam_high, t0, n)``: :class:`TensionInterval`.
+    """
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    t0 = np.empty(4)
+    n = np.empty(4)
+    lo, hi, _ = _interval_one(p[0], p[1], p[2], rope_force[0], rope_force[1], rope_force[2],
+                              rig.anchors, t_lo, t_hi, t0, n)
+    return TensionInterval(lo, hi, t0, n)
+
+
+def is_wrench_feasible(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
+                       tension_min: float | None = None,
+                       tension_max: float | None = None) -> bool:
+    """Whether tensions within the bounds hold the carrier at ``p`` under ``rope_force`` [N]
+    (the force the ropes must exert: :func:`required_rope_force`)."""
+    return feasible_tension_interval(p, rope_force, rig, tension_min, tension_max).feasible
+
+
+def tension_margin(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
+                   tension_min: float | None = None, tension_max: float | None = None) -> float:
+    """The best tension margin [N]: how far the best balancing tensions stay inside the bounds
+    (negative: by how much the best compromise breaks one; ``-inf`` for a degenerate pose).
+    Equal to :func:`tension_distribution`'s ``margin``, in closed form."""
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    t0 = np.empty(4)
+    n = np.empty(4)
+    return float(_interval_one(p[0], p[1], p[2], rope_force[0], rope_force[1], rope_force[2],
+                               rig.anchors, t_lo, t_hi, t0, n)[2])
+
+
+def wrench_feasibility(points: np.ndarray, rope_forces: np.ndarray, rig: Rig,
+                       tension_min: float | None = None, tension_max: float | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Feasibility of many carrier positions under a set of rope forces, in parallel.
+
+    A point is feasible when, for every force of the set, tensions within the bounds hold the
+    carrier (each force may use its own tensions). For a segment of forces (the wind along an
+    axis with any amplitude up to its peak) its two ends suffice: the forces that bounded
+    tensions can exert, ``W [t_min, t_max]^4``, form a convex set (the image of a box under a
+    linear map), so it holds a whole segment when it holds both ends; and the margin is a
+    concave function of the force (a maximum of a concave function over an affine fibre), so
+    its least value over the segment is at one end too.
+
+    :param points: carrier positions [m] (N, 3).
+    :param rope_forces: rope forces [N] (M, 3) or one (3,) (:func:`required_rope_force`).
+    :returns: ``feasible`` (N,) bool and ``margin`` (N,) [N], the least margin over the set.
+    """
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    pts = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3))
+    forces = np.ascontiguousarray(np.asarray(rope_forces, dtype=float).reshape(-1, 3))
+    feasible = np.empty(pts.shape[0], dtype=np.bool_)
+    margin = np.empty(pts.shape[0])
+    _feasibility_many(pts, forces, np.ascontiguousarray(rig.anchors, dtype=float), t_lo, t_hi,
+                      feasible, margin)
+    return feasible, margin
