@@ -13,6 +13,7 @@ TOOLS = {
     'ccpr_bringup': 'ccpr_ros.tools.bringup:main',
     'ccpr_goto': 'ccpr_ros.tools.goto:main',
     'ccpr_scenario': 'ccpr_ros.tools.scenario:main',
+    'ccpr_workspace': 'ccpr_ros.tools.workspace:main',
     'ccpr_demo': 'ccpr_ros.tools.demo:main',
     'ccpr_drive_emulator': 'ccpr_ros.tools.drive_emulator:main',
 }

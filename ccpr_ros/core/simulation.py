@@ -273,3 +273,6 @@ def compile_kernels() -> None:
         warm_up(model, rig, release_compiler=False)  # more kernels compile next
         simulate(rig, model, t, theta, np.zeros_like(theta), None, None, p0)
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)
+    from ccpr_ros.core import statics, workspace
+    statics.wrench_feasibility(p0, np.array([0.0, 0.0, 49.0]), rig)
+    workspace.map_slab(rig, p0[:1], p0[1:2], p0[2:], np.array([[0.0, 0.0, 49.0]]))

@@ -104,7 +104,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Scenario, Rig]:
     return scenario, rig
 
 
-def _output_dir(text: str) -> Path:
+def output_dir(text: str) -> Path:
     """Create the output folder and prove it writable (before anything runs).
 
     :raises OutputError: naming the folder and why it cannot be used.
@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario, rig = _prepare(args)
         if scenario.sweep or scenario.montecarlo:
             _check_variants(scenario, rig)
-        out = _output_dir(args.out)
+        out = output_dir(args.out)
     except CcprError as exc:
         print(f'ccpr_scenario: error: {exc}', file=sys.stderr)
         return 2
