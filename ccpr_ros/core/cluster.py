@@ -54,7 +54,8 @@ def parse_dask(spec: str) -> int | str:
 
 
 @contextlib.contextmanager
-def dask_client(spec: str, memory_limit: str = DEFAULT_MEMORY_LIMIT) -> Iterator[Any]:
+def dask_client(spec: str, memory_limit: str = DEFAULT_MEMORY_LIMIT,
+                timeout: float = CONNECT_TIMEOUT) -> Iterator[Any]:
     """A ``dask.distributed.Client`` for ``--dask SPEC``; closed (and a LocalCluster shut down)
     on exit.
 
@@ -75,7 +76,7 @@ def dask_client(spec: str, memory_limit: str = DEFAULT_MEMORY_LIMIT) -> Iterator
                                    memory_limit=memory_limit)
             client = Client(cluster)
         else:
-            client = Client(target, timeout=CONNECT_TIMEOUT)
+            client = Client(target, timeout=timeout)
     except (OSError, ValueError) as exc:
         if cluster is not None:
             cluster.close()
@@ -108,7 +109,7 @@ def map_batches(client: Any, fn: Callable[..., Any], shared: Sequence[Any],
     """
     from dask.distributed import as_completed
 
-    shared_futures = client.scatter(list(shared), broadcast=True)
+    shared_futures = client.scatter(list(shared), broadcast=True) if shared else []
     token = uuid.uuid4().hex[:8]
     batches = iter(batches)
     pending: dict[str, list[Any]] = {}
