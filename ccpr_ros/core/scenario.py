@@ -1,7 +1,7 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """Scenario files and the headless closed loop: trajectory -> IK -> PD -> actuator -> plant.
 
-A scenario YAML has three sections:
+A scenario YAML has these sections:
 
 * ``scenario``: ``name``, ``model`` (paper | elastic), ``start`` and ``goal`` [m], ``move_start``
   and ``duration`` [s];

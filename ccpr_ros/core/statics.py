@@ -306,11 +306,15 @@ def feasible_tension_interval(p: Sequence[float], rope_force: Sequence[float], r
     return TensionInterval(lo, hi, t0, n)
 
 
-def is_wrench_feasible(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
+def is_wrench_feasible(p: Sequence[float], rope_force: Sequence[float] | np.ndarray, rig: Rig,
                        tension_min: float | None = None,
                        tension_max: float | None = None) -> bool:
     """Whether tensions within the bounds hold the carrier at ``p`` under ``rope_force`` [N]
-    (the force the ropes must exert: :func:`required_rope_force`)."""
+    (the force the ropes must exert: :func:`required_rope_force`), or under every force of a
+    set given as rows (M, 3): for a disturbance bound ``+-d`` along an axis, pass
+    ``m (p_ddot + g e_z) -+ d``, the set's two ends (:func:`wrench_feasibility` says why)."""
+    if len(rope_force) and not np.isscalar(rope_force[0]):
+        return all(is_wrench_feasible(p, f, rig, tension_min, tension_max) for f in rope_force)
     return feasible_tension_interval(p, rope_force, rig, tension_min, tension_max).feasible
 
 

@@ -121,6 +121,8 @@ def test_a_segment_of_forces_is_held_iff_both_ends_are(rig):
     ends = workspace.rope_forces(rig, workspace.parse_disturbance('wind', rig))
     f_ends, m_ends = statics.wrench_feasibility(points, ends, rig)
     assert 0 < f_ends.sum() < len(points)
+    for k in range(0, 300, 7):  # the one-pose path takes the same set as rows
+        assert statics.is_wrench_feasible(points[k], ends, rig) == f_ends[k]
     for s in np.linspace(0.0, 1.0, 41):
         f_s, m_s = statics.wrench_feasibility(points, (1 - s) * ends[0] + s * ends[1], rig)
         assert np.all(f_s[f_ends])
