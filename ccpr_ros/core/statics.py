@@ -261,22 +261,27 @@ def _interval_one(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, t0, n):
     return interval_and_margin(t0, n, t_lo, t_hi)
 
 
+@njit(cache=True, error_model='numpy')
+def point_feasibility(px, py, pz, forces, anchors, t_lo, t_hi, t0, n):
+    """One point against every force of a set (M, 3): ``(feasible for all, least margin)``;
+    ``t0`` and ``n`` (4) are work space."""
+    ok = True
+    least = np.inf
+    for m in range(forces.shape[0]):
+        lo, hi, marg = _interval_one(px, py, pz, forces[m, 0], forces[m, 1], forces[m, 2],
+                                     anchors, t_lo, t_hi, t0, n)
+        ok = ok and lo <= hi
+        least = min(least, marg)
+    return ok, least
+
+
 @njit(cache=True, error_model='numpy', parallel=True)
 def _feasibility_many(points, forces, anchors, t_lo, t_hi, feasible, margin):
-    """Every point against every force of a set: feasible for all, least margin over the set."""
     for k in prange(points.shape[0]):
         t0 = np.empty(4)
         n = np.empty(4)
-        ok = True
-        least = np.inf
-        for m in range(forces.shape[0]):
-            lo, hi, marg = _interval_one(points[k, 0], points[k, 1], points[k, 2],
-                                         forces[m, 0], forces[m, 1], forces[m, 2], anchors,
-                                         t_lo, t_hi, t0, n)
-            ok = ok and lo <= hi
-            least = min(least, marg)
-        feasible[k] = ok
-        margin[k] = least
+        feasible[k], margin[k] = point_feasibility(points[k, 0], points[k, 1], points[k, 2],
+                                                   forces, anchors, t_lo, t_hi, t0, n)
 
 
 def _bounds(rig: Rig, tension_min: float | None, tension_max: float | None

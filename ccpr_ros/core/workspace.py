@@ -29,7 +29,7 @@ import numpy as np
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.disturbance import Wind
 from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.statics import interval_and_margin, tension_line
+from ccpr_ros.core.statics import point_feasibility
 
 #: Largest grid accepted (the map takes 5 bytes a point: 1.25 GB).
 MAX_POINTS = 250_000_000
@@ -125,18 +125,8 @@ def _map_kernel(x, y, z, forces, anchors, t_lo, t_hi, feasible, margin):
         t0 = np.empty(4)
         n = np.empty(4)
         for k in range(z.shape[0]):
-            ok = True
-            least = np.inf
-            for m in range(forces.shape[0]):
-                if tension_line(x[i], y[j], z[k], forces[m, 0], forces[m, 1], forces[m, 2],
-                                anchors, t0, n):
-                    lo, hi, marg = interval_and_margin(t0, n, t_lo, t_hi)
-                else:
-                    lo, hi, marg = np.inf, -np.inf, -np.inf
-                ok = ok and lo <= hi
-                least = min(least, marg)
-            feasible[i, j, k] = ok
-            margin[i, j, k] = least
+            feasible[i, j, k], margin[i, j, k] = point_feasibility(
+                x[i], y[j], z[k], forces, anchors, t_lo, t_hi, t0, n)
 
 
 def map_slab(rig: Rig, x: np.ndarray, y: np.ndarray, z: np.ndarray, forces: np.ndarray
