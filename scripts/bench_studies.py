@@ -4,10 +4,12 @@
 
 1. **Sweep, local vs Dask**: ``--variants`` runs of the paper's scenario (4 s, model ``paper``,
    a grid of carrier mass x position gain), streamed into a CSV as ``ccpr_scenario`` does,
-   first on this machine (the compiled batch kernel with ``prange`` on all cores), then on a
-   Dask ``local:2`` cluster (2 worker processes, one thread each), back to back. Prints both
-   wall times, the ratio, the per-task overhead of the cluster (a no-op task's round trip),
-   each worker's peak resident memory, and the extrapolation to M machines of c cores.
+   on this machine (the compiled batch kernel with ``prange`` on all cores) and on a Dask
+   ``local:2`` cluster (2 worker processes, one thread each), back to back in ``--rounds``
+   alternating rounds (a shared machine's load changes by the minute). Prints both
+   wall times, the ratio (total and per round), the per-task overhead of the cluster (a no-op
+   task's round trip), each worker's resident memory after the sweep, and the extrapolation
+   to M machines of c cores.
 2. **Workspace map**: the 1 cm map of the default box (4.4 million points) for each
    disturbance set, best of 3, and the peak resident memory of a fresh process that maps it.
 3. **One-pose feasibility** (the planner's per-tick call): microseconds per
@@ -70,34 +72,46 @@ def _worker_rss(dask_worker=None) -> float:
     return psutil.Process().memory_info().rss / 2**20
 
 
-def bench_sweep(n: int) -> None:
+def bench_sweep(n: int, rounds: int) -> None:
     rig = load_rig()
     scenario = _sweep(n)
-    print(f'\n1. sweep: {n} variants of the paper scenario (4 s, model paper), batches of 100')
-    with tempfile.TemporaryDirectory() as tmp:
-        _run(scenario, rig, Path(tmp) / 'warm.csv', limit=200)  # kernels loaded
-        local, rows = _run(scenario, rig, Path(tmp) / 'local.csv', limit=n)
-        print(f'  local prange, 2 cores: {local:8.1f} s ({local / rows * 1e3:.2f} ms a variant, '
-              f'{rows / local:.0f} variants/s)', flush=True)
-        with dask_client('local:2') as client:
-            _run(scenario, rig, Path(tmp) / 'warm2.csv', client, limit=400)  # workers warm
-            t0 = time.perf_counter()
-            for _ in range(200):
-                client.submit(int, 0, pure=False).result()
-            task_ms = (time.perf_counter() - t0) / 200 * 1e3
-            remote, rows2 = _run(scenario, rig, Path(tmp) / 'dask.csv', client, limit=n)
-            rss = client.run(_worker_rss)
-        print(f'  dask local:2 (2 processes x 1 thread): {remote:8.1f} s '
-              f'({remote / rows2 * 1e3:.2f} ms a variant)')
-        print(f'  ratio dask / local: {remote / local:.3f} (overhead {100 * (remote / local - 1):+.1f} %)')
-        print(f'  a no-op task round trip: {task_ms:.2f} ms; a batch of 100 variants: '
-              f'{remote / (rows2 / 100) * 2e3:.0f} ms of worker time')
-        print('  worker resident memory after the sweep [MB]: '
-              + ', '.join(f'{v:.0f}' for v in rss.values()))
-        same = (Path(tmp) / 'local.csv').read_text().splitlines()[0] == \
-            (Path(tmp) / 'dask.csv').read_text().splitlines()[0]
-        print(f'  same CSV columns: {same}')
-    per_thread = rows2 / remote / 2  # variants/s of one worker thread (2 threads ran)
+    part = n // rounds
+    print(f'\n1. sweep: {n} variants of the paper scenario (4 s, model paper), batches of 100, '
+          f'in {rounds} rounds of {part} here then {part} on Dask local:2 (back to back, so '
+          'a change of the machine\'s load hits both)')
+    local = remote = 0.0
+    ratios = []
+    with tempfile.TemporaryDirectory() as tmp, dask_client('local:2') as client:
+        _run(scenario, rig, Path(tmp) / 'warm.csv', limit=200)  # kernels loaded here
+        _run(scenario, rig, Path(tmp) / 'warm2.csv', client, limit=400)  # and on the workers
+        t0 = time.perf_counter()
+        for _ in range(200):
+            client.submit(int, 0, pure=False).result()
+        task_ms = (time.perf_counter() - t0) / 200 * 1e3
+        for k in range(rounds):
+            a, _ = _run(scenario, rig, Path(tmp) / 'local.csv', limit=part)
+            b, _ = _run(scenario, rig, Path(tmp) / 'dask.csv', client, limit=part)
+            local += a
+            remote += b
+            ratios.append(b / a)
+            print(f'    round {k + 1}: here {a:6.1f} s, Dask {b:6.1f} s, ratio {b / a:.3f}, '
+                  f'load {os.getloadavg()[0]:.1f}', flush=True)
+        rss = client.run(_worker_rss)
+        same = sorted((Path(tmp) / 'local.csv').read_text().splitlines()) == \
+            sorted((Path(tmp) / 'dask.csv').read_text().splitlines())
+    rows = part * rounds
+    print(f'  here (prange, 2 cores): {local:8.1f} s ({local / rows * 1e3:.2f} ms a variant)')
+    print(f'  dask local:2 (2 processes x 1 thread): {remote:8.1f} s '
+          f'({remote / rows * 1e3:.2f} ms a variant)')
+    print(f'  ratio dask / here: total {remote / local:.3f}, per round median '
+          f'{np.median(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f})')
+    print(f'  a no-op task round trip: {task_ms:.2f} ms; a batch of 100 variants: '
+          f'{remote / (rows / 100) * 2e3:.0f} ms of worker time')
+    print('  worker resident memory after the sweep [MB]: '
+          + ', '.join(f'{v:.0f}' for v in rss.values()))
+    print(f'  last round: the same CSV rows here and from Dask (in completion order '
+          f'there), byte for byte: {same}')
+    per_thread = rows / remote / 2  # variants/s of one worker thread (2 threads ran)
     print('  extrapolation (variants/s = M machines x c cores x '
           f'{per_thread:.0f} variants/s a core, one task per {100 / per_thread:.2f} s):')
     for machines, cores in ((1, 2), (4, 8), (16, 16), (64, 32)):
@@ -163,13 +177,14 @@ def bench_one_pose(n: int = 20_000) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--variants', type=int, default=100_000)
+    parser.add_argument('--rounds', type=int, default=10)
     parser.add_argument('--skip-sweep', action='store_true')
     args = parser.parse_args()
     print(f'load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores')
     bench_one_pose()
     bench_workspace()
     if not args.skip_sweep:
-        bench_sweep(args.variants)
+        bench_sweep(args.variants, args.rounds)
     print(f'\npeak resident memory of this process: '
           f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB; load average '
           f'at the end: {os.getloadavg()[0]:.2f}')

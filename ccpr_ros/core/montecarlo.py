@@ -4,7 +4,7 @@
 A scenario's ``montecarlo:`` section::
 
     montecarlo:
-      seed: 2026                 # same seed, same samples, same results (any batching, any cluster)
+      seed: 2026                 # same seed, same samples, same results (any batching)
       samples: 1000
       parameters:
         carrier.mass: {distribution: normal, mean: 5.0, std: 0.5}    # mean defaults to the rig's

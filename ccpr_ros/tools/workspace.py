@@ -53,12 +53,14 @@ def _parser() -> argparse.ArgumentParser:
                              '(default: %(default)s)')
     parser.add_argument('--set', dest='sets', action='append', default=[], metavar='KEY=VALUE',
                         help='override a ccpr.yaml key (carrier.mass=20); repeatable')
-    parser.add_argument('--params-file', help='rig parameter file (default: the shipped ccpr.yaml)')
+    parser.add_argument('--params-file',
+                        help='rig parameter file (default: the shipped ccpr.yaml)')
     parser.add_argument('--cloud', choices=('surface', 'all', 'none'), default='surface',
                         help='points in the point clouds (default: the feasible set\'s shell)')
     parser.add_argument('--dask', metavar='local:N|ADDRESS',
                         help='map slabs of x on a Dask cluster (local:N or a scheduler address)')
-    parser.add_argument('--out', default='out/workspace', help='output folder (default: %(default)s)')
+    parser.add_argument('--out', default='out/workspace',
+                        help='output folder (default: %(default)s)')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figure')
     return parser
 
