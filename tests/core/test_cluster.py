@@ -130,3 +130,15 @@ def test_map_batches_names_the_batch_a_worker_failed_on(rig):
         with pytest.raises(ClusterError, match=r'batch from variant 2 failed on the cluster: '
                                                r'ZeroDivisionError'):
             list(map_batches(client, operator.truediv, (), iter([(4, 2.0), (2, 0.0)])))
+
+
+def test_many_sweeps_one_after_another_on_one_client(rig, sweep_scenario):
+    # Each sweep scatters the same rig again while the last sweep's copy is being released:
+    # with content-hashed keys that raced ("lost dependencies", or a scatter that never
+    # returned) within 40 sweeps; every sweep must come back whole.
+    scenario = dataclasses.replace(apply_sets(sweep_scenario, ['scenario.duration=0.1']),
+                                   sweep={'carrier.mass': [4.0, 5.0]})
+    with dask_client('local:2') as client:
+        for _ in range(40):
+            rows = run_sweep(scenario, rig, chunk=1, client=client)
+            assert [r['variant'] for r in rows] == [0, 1]
