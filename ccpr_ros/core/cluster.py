@@ -111,7 +111,7 @@ def map_batches(client: Any, fn: Callable[..., Any], shared: Sequence[Any],
 
     # hash=False: keys of their own for this call. Content-hashed keys repeat from one sweep to
     # the next (the same rig), and a scatter racing the release of the previous sweep's copy
-    # of that key waits for ever ("failed to acquire keys").
+    # of that key lost the batches' dependencies or never returned.
     shared_futures = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
     token = uuid.uuid4().hex[:8]
     batches = iter(batches)
