@@ -275,3 +275,6 @@ def compile_kernels() -> None:
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)
     from ccpr_ros.core.trajectory._kernels import compile_all
     compile_all()  # teleoperation, fences and rope margins
+    from ccpr_ros.core import statics, workspace
+    statics.wrench_feasibility(p0, np.array([0.0, 0.0, 49.0]), rig)
+    workspace.map_slab(rig, p0[:1], p0[1:2], p0[2:], np.array([[0.0, 0.0, 49.0]]))
