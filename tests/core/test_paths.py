@@ -40,7 +40,10 @@ def test_a_path_is_flown_through_without_stopping_within_the_limits(
         jerk, name, points, corner_speed, time_ratio):
     """Blended: never at rest before the last waypoint; at right angles the fastest re-plan
     nearly stops in the corner, at 28 degrees it keeps more than half the speed."""
-    limits = dataclasses.replace(LIM, max_jerk=jerk)
+    # at the paper's path speed (not the config's, which may change) the zigzag takes 0.82-0.88
+    # of the stop-and-go time (jerk 20 / unlimited); at 0.3 m/s the stops cost too little to
+    # tell apart from the blend
+    limits = dataclasses.replace(LIM, max_speed=0.417, max_jerk=jerk)
     SQUARE = points  # noqa: N806 (the waypoints of this case)
     first = np.array(SQUARE[1]) - SQUARE[0]
     start = SQUARE[0] - 0.3 * first / np.linalg.norm(first)  # in line with the first leg

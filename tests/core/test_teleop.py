@@ -44,7 +44,8 @@ def fly(planner, command, seconds, stop_commanding=np.inf):
 def assert_within(track, limits=LIM):
     speed = np.linalg.norm(track['v'], axis=1)
     accel = np.linalg.norm(track['a'], axis=1)
-    assert speed.max() <= limits.max_speed * TOL
+    # a jerk-limited arrival at v_max lands within one jerk step (j dt^2, 80 um/s at 20 m/s^3)
+    assert speed.max() <= limits.max_speed * TOL + limits.max_jerk * DT * DT
     assert accel.max() <= limits.max_acceleration * TOL
     # position is the integral of velocity, velocity of acceleration (semi-implicit Euler)
     np.testing.assert_allclose(np.diff(track['p'], axis=0), track['v'][1:] * DT, atol=1e-15)
@@ -89,7 +90,7 @@ def test_commands_within_speed_and_acceleration_and_the_dead_man_stops_smoothly(
     assert speed[(t > 0.5) & (t < 1.0)] == pytest.approx(LIM.max_speed)  # clipped to v_max
     # last command at 0.98 s: it holds until 0.98 + 0.25 s, then brakes at a_max to rest
     release = 0.98 + 0.25
-    assert speed[t < release - DT].min() >= 0.0 and speed[np.argmax(t >= release) - 1] > 0.4
+    assert speed[t < release - DT].min() >= 0.0 and speed[np.argmax(t >= release) - 1] >= LIM.max_speed - LIM.max_acceleration * DT * TOL
     braking = speed[t >= release + DT]
     assert np.all(np.diff(braking) <= 1e-12)
     stopped = release + LIM.max_speed / LIM.max_acceleration

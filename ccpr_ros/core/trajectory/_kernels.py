@@ -265,7 +265,12 @@ def _follow(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
         size = math.sqrt((error * error).sum())
         want = np.zeros(3)
         if size > 0.0:
-            want = error * (min(a_max, math.sqrt(2.0 * j_max * size)) / size)
+            # the acceleration that, lowered by j dt a step, adds exactly the error on the way
+            # to zero: sum a dt = a^2 / (2 j) + a dt / 2 = |e| (the continuous sqrt(2 j |e|)
+            # overshoots by a dt / 2, 1.7 mm/s at 1.7 m/s^2 and 500 Hz)
+            half = 0.5 * j_max * dt
+            reach = math.sqrt(half * half + 2.0 * j_max * size) - half
+            want = error * (min(a_max, reach) / size)
         change = want - a
         _clip(change, j_max * dt)
         a_new = a + change

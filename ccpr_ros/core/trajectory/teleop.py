@@ -9,9 +9,9 @@ Every control step (:func:`teleop_step`, for one carrier or many at once):
 3. the reference velocity moves toward that target within the acceleration limit (a step of
    at most ``a_max dt``, of which what the fences need of the current velocity comes first);
    with a jerk limit the acceleration moves toward
-   ``min(a_max, sqrt(2 j |e|)) e / |e|`` (``e`` the velocity error: the fastest approach that
-   still removes the acceleration in time) by at most ``j dt`` (a step change of the command
-   is thus overshot by at most about ``j dt^2``);
+   ``min(a_max, sqrt((j dt / 2)^2 + 2 j |e|) - j dt / 2) e / |e|`` (``e`` the velocity error:
+   the fastest approach that still removes the acceleration in time, in steps of ``dt``) by at
+   most ``j dt`` (a step change of the command is thus overshot by at most about ``j dt^2``);
 4. the result is limited once more against the fences at the full acceleration limit and one
    step's reach (so the reference never crosses a fence, whatever steps 1-3 did);
 5. the position advances by ``v dt`` (semi-implicit Euler); the acceleration is ``dv / dt``.
