@@ -29,6 +29,9 @@ THIRD_PARTY = {
     'ruckig': None, 'foxglove': None, 'lz4': None,
 }
 PYPI_NAME = {'ruckig': 'ruckig', 'foxglove': 'foxglove-sdk', 'lz4': 'lz4'}
+#: Imported only by an optional feature (imported where used, with a clear error when absent):
+#: the module and its PyPI name, which requirements-cluster.txt pins.
+OPTIONAL = {'dask': 'dask'}
 
 
 def declared(tags=DEPEND_TAGS) -> dict[str, str]:
@@ -111,8 +114,8 @@ def _installed_imports() -> set[str]:
     return _imports([*(REPO / 'ccpr_ros').rglob('*.py'), *(REPO / 'launch').glob('*.py')])
 
 
-def _requirements_ros() -> set[str]:
-    lines = (REPO / 'requirements-ros.txt').read_text().splitlines()
+def _requirements_ros(name: str = 'requirements-ros.txt') -> set[str]:
+    lines = (REPO / name).read_text().splitlines()
     return {re.split(r'[=<>~\[ ]', line.strip())[0].lower() for line in lines
             if line.strip() and not line.startswith('#')}
 
@@ -120,9 +123,12 @@ def _requirements_ros() -> set[str]:
 def test_every_import_of_the_installed_package_is_declared():
     exec_keys = set(declared(('depend', 'exec_depend')))
     pip_only = _requirements_ros()
+    optional = _requirements_ros('requirements-cluster.txt')
     missing = []
     for module in sorted(_installed_imports()):
-        if module in THIRD_PARTY:
+        if module in OPTIONAL:
+            ok = OPTIONAL[module] in optional
+        elif module in THIRD_PARTY:
             key = THIRD_PARTY[module]
             ok = key in exec_keys if key else PYPI_NAME[module] in pip_only
         else:  # a ROS package: its import name is its package name

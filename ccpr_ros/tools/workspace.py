@@ -117,7 +117,9 @@ def write_cloud_bag(folder: Path, points: np.ndarray, margin: np.ndarray, frame:
         shutil.rmtree(folder)
     writer = BagWriter(folder)
     writer.add_topic(CLOUD_TOPIC, 'sensor_msgs/msg/PointCloud2')
-    writer.write(CLOUD_TOPIC, serialize_message(msg))
+    now = time.time_ns()  # a map has no time of its own: stamped when written
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 10 ** 9)
+    writer.write(CLOUD_TOPIC, serialize_message(msg), log_time=now, publish_time=now)
     return writer.close()
 
 
