@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -104,9 +104,10 @@ class SupervisorAdapter:
     """
 
     def __init__(self, node: Node, supervisor: SafetySupervisor, command_topic: str,
-                 command_source: str) -> None:
+                 command_source: str, enabling: Callable[[], bool] | None = None) -> None:
         self.node = node
         self.supervisor = supervisor
+        self._enabling = enabling
         self.lock = threading.RLock()
         self.log = ThrottledLog(node.get_logger())
         self._topic = node.resolve_topic_name(command_topic)
@@ -183,19 +184,31 @@ class SupervisorAdapter:
     def publish(self, force: bool = False) -> None:
         """Send ``safety_state`` when the state changed (or ``force``)."""
         sup = self.supervisor
-        key = (sup.state, sup.enabled, len(sup.trips))
+        state = self.state()
+        key = (state, sup.enabled, len(sup.trips))
         if not force and key == self._published:
             return
         self._published = key
         self._pub.publish(diagnostics.status(
-            self.node.get_name(), 'safety', _LEVEL[sup.state], self.message(),
-            {'state': sup.state.value, 'enabled': sup.enabled, 'trips': sup.fault_text()}))
+            self.node.get_name(), 'safety', _LEVEL[state], self.message(),
+            {'state': state.value, 'enabled': sup.enabled, 'trips': sup.fault_text()}))
+
+    def state(self) -> State:
+        """The supervisor's state as the graph sees it: a plant whose drives are being enabled
+        (asked for, or sim_can's automatic enable) is ``waiting``, as sim_plant is before its
+        first command, so goals wait for it instead of being refused as for a disabled plant."""
+        state = self.supervisor.state
+        if state is State.DISABLED and self._enabling is not None and self._enabling():
+            return State.WAITING
+        return state
 
     def message(self) -> str:
         """The supervisor's state in words."""
         sup = self.supervisor
         if sup.state.tripped:
             return f'{sup.state.value} (latched until ~/reset_faults): {sup.fault_text()}'
+        if self.state() is State.WAITING and not sup.enabled:
+            return 'enabling the drives: holding until they follow'
         if not sup.enabled:
             return 'disabled: brakes hold'
         if sup.state is State.WAITING:
@@ -205,11 +218,11 @@ class SupervisorAdapter:
     def statuses(self) -> Iterator[tuple[str, bytes, str, dict[str, Any]]]:
         """The diagnostics of the supervisor and of the command source."""
         sup = self.supervisor
-        values: dict[str, Any] = {'state': sup.state.value, 'enabled': sup.enabled,
+        values: dict[str, Any] = {'state': self.state().value, 'enabled': sup.enabled,
                                   'checks': sup.checks}
         for cause, count in sorted(self.log.counts.items()):
             values[f'rejected: {cause}'] = count
-        level, message = _LEVEL[sup.state], self.message()
+        level, message = _LEVEL[self.state()], self.message()
         refused = self.log.take_recent()
         if refused:
             level = diagnostics.worst((level, diagnostics.WARN))

@@ -114,7 +114,8 @@ class CanDriverNode(LifecycleNode):
         topic = 'winch_setpoint' if master.uses_setpoint else 'motor_commands'
         self._safety = SupervisorAdapter(
             self, master.supervisor, topic,
-            source or ('inverse_kinematics' if master.uses_setpoint else 'pd_controller'))
+            source or ('inverse_kinematics' if master.uses_setpoint else 'pd_controller'),
+            enabling=self._enabling)
         self._lock = self._safety.lock  # the master and the supervisor behind one lock
         self._gate = safety.CommandGate(self._settings.command_timeout, rig.control.period)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
@@ -124,6 +125,10 @@ class CanDriverNode(LifecycleNode):
                                f'transition boots the drives')
 
     # -- construction hooks (sim_can) -----------------------------------------------------------
+
+    def _enabling(self) -> bool:
+        """Whether the drives are being enabled (the graph then sees the plant ``waiting``)."""
+        return self._master.enabling
 
     def _setting_overrides(self) -> dict[str, Any]:
         return {}

@@ -208,6 +208,10 @@ class SimCanNode(CanDriverNode):
                 return
         self._log(ok, message)
 
+    def _enabling(self) -> bool:
+        # start_enabled: the automatic enable is pending until the controller answers steadily
+        return getattr(self, '_auto_start', False) or super()._enabling()
+
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
             force = conversions.disturbance_force(msg, self._rig.world_frame)

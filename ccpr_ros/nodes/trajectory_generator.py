@@ -241,7 +241,7 @@ class TrajectoryGeneratorNode(Node):
             if self._planner is None or self._plant_state == 'waiting':
                 self._pending = msg
                 what = 'the carrier position is known' if self._planner is None else \
-                    'the plant follows commands (it waits for its first one)'
+                    f'the plant follows commands ({self._plant_message})'
                 self.get_logger().info(f'goal {p.tolist()} waits until {what}')
                 return
             if not self._plant_follows():

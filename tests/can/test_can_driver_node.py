@@ -179,7 +179,9 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
                      parameter_overrides=[Parameter('lockstep', value=True)])
     pd = PdControllerNode(namespace='lockcan', context=context,
                           parameter_overrides=[Parameter('use_sim_time', value=True)])
-    clock, states = [], []
+    clock, states, plant_states = [], [], []
+    sim.create_subscription(DiagnosticStatus, 'safety_state', lambda m: plant_states.append(
+        {kv.key: kv.value for kv in m.values}['state']), 100)
     sim.create_subscription(ClockMsg, '/clock', lambda m: clock.append(
         conversions.nanoseconds(m.clock)), 100)
     sim.create_subscription(JointState, 'joint_states', lambda m: states.append(
@@ -194,6 +196,11 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
         while time.monotonic() < deadline and not (master.enabled and len(states) >= 700):
             executor.spin_once(timeout_sec=0.01)
         assert master.enabled and not master.faults, [f.describe() for f in master.faults]
+        # until its automatic enable the plant is 'waiting' (goals wait), never 'disabled'
+        # (goals refused), as sim_plant before its first command
+        executor.spin_once(timeout_sec=0.01)
+        seen = [s for k, s in enumerate(plant_states) if k == 0 or s != plant_states[k - 1]]
+        assert seen == ['waiting', 'following'], plant_states
         # /clock advances by exactly one period per cycle, and every state has its own instant
         steps = np.diff(clock)
         assert np.all(steps == period_ns), np.unique(steps)

@@ -951,6 +951,11 @@ class CanMaster:
         return self._active
 
     @property
+    def enabling(self) -> bool:
+        """An enable was asked for and is under way (mode check, CiA 402 switch-on)."""
+        return (self._confirming or self.goal is Goal.ENABLED) and not self._active
+
+    @property
     def configuring(self) -> bool:
         """An SDO job (re-configuration, mode read) is running."""
         return bool(self._jobs)
