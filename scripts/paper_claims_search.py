@@ -251,7 +251,11 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(PAPER)
-    rig = load_rig()
+    # The search runs the path acceleration up to 4.17 m/s^2 (a 0.1 s ramp): the rig's hard
+    # limit and its stop's deceleration are raised to that for the study (the paper has none).
+    top = RANGES['accel'][2]
+    rig = load_rig().replace({'limits.max_acceleration': top,
+                              'safety.braking_deceleration': top})
     rng = np.random.default_rng(args.seed)
     n_dims = len(_dims())
     client_cm = None
