@@ -18,6 +18,7 @@
       sdo_timeout: 0.3                      # [s] per SDO request (boot, re-configuration, mode read before enable)
       sdo_retries: 2                        # an SDO request that timed out is sent again this often before the drive counts as failed
       command_timeout: 0.1                  # [s] watchdog: the supervisor stops the carrier if no valid command answers the published states for this long (50 cycles at 500 Hz; as sim_plant)
+      lockstep_timeout: 5.0                 # [s] of wall time, lockstep only (emulated drives: ccpr_drive_emulator --lockstep, sim_can --lockstep): no answer from a peer (the controller to a state, the drives to a SYNC, the driver's next SYNC) for this long means it died; the simulated clock waits for it until then, so a slow host only slows the run down
       realtime_priority: 50                 # SCHED_FIFO priority of the driver's threads (0 = normal; needs CAP_SYS_NICE or an rtprio limit)
       max_lost_tpdo: 3                      # consecutive SYNC cycles without a TPDO from a drive before it counts as lost
       csv_position_gain: 20.0               # [1/s] csv: target velocity = winch_setpoint velocity + gain * position error

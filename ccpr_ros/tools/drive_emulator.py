@@ -6,7 +6,7 @@
     ccpr_drive_emulator [--interface udp_multicast] [--channel 239.74.163.2:43113]
                         [--params-file ccpr.yaml] [--can-params can_bus.yaml]
                         [--node-ids 1 2 3 4] [--model elastic] [--set KEY=VALUE ...]
-                        [--fault NODE:KIND@SECONDS ...] [--seconds S]
+                        [--fault NODE:KIND@SECONDS ...] [--seconds S] [--lockstep]
 
 Answers a can_driver in another process as the real drives would: boot-up, SDO, PDOs on SYNC,
 heartbeats, EMCY, the reactions of 0x6007 and 0x1029 to a lost driver. Between processes on one
@@ -14,10 +14,15 @@ host without vcan, python-can's ``udp_multicast`` interface carries the frames o
 (hop limit 0; ``GROUP:PORT`` as the channel); on Linux with vcan (``sudo modprobe vcan; sudo ip
 link add dev vcan0 type vcan; sudo ip link set up vcan0``) ``--interface socketcan --channel
 vcan0``. Give can_driver the same ``can.interface`` and ``can.channel``. The plant runs on the
-wall clock, stepped up to each SYNC. ``--set rope.tension_max=400`` changes a rig parameter (as
-``ccpr_scenario --set``). ``--fault 3:drive_fault@5`` injects a drive fault into node 3 five
-seconds after start (kinds: drive_fault, heartbeat_stop, emcy, warning, silence, power_cycle).
-Prints the drives' states and the carrier position once a second; Ctrl-C or SIGTERM stops.
+wall clock, stepped up to each SYNC. ``--lockstep`` (for ``ccpr_bringup hardware --lockstep``)
+steps it by exactly one control period per SYNC instead, and every timeout of the drives counts
+that clock, so driver and drives stay in step however slow the host is (a driver silent for
+``can.lockstep_timeout`` of wall time counts as dead: the emulator then goes on in real time).
+``--set rope.tension_max=400`` changes a rig parameter (as ``ccpr_scenario --set``).
+``--fault 3:drive_fault@5`` injects a drive fault into node 3 five seconds after start (in
+lockstep: of simulated time; kinds: drive_fault, heartbeat_stop, emcy, warning, silence,
+power_cycle). Prints the drives' states and the carrier position once a second (of wall time);
+Ctrl-C or SIGTERM stops.
 """
 
 from __future__ import annotations
@@ -69,7 +74,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--fault', type=_fault, action='append', default=[],
                         metavar='NODE:KIND@SECONDS', help='inject a fault later, repeatable')
     parser.add_argument('--seconds', type=float, default=0.0,
-                        help='stop after this long (0 = until Ctrl-C)')
+                        help='stop after this long of wall time (0 = until Ctrl-C)')
+    parser.add_argument('--lockstep', action='store_true',
+                        help='one control period per SYNC (a driver in lockstep)')
     return parser.parse_args(argv)
 
 
@@ -97,27 +104,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CcprError, OSError, ValueError) as exc:
         print(f'ccpr_drive_emulator: {exc}', file=sys.stderr)
         return 2
-    emulator = EmulatedRig(rig, settings, profile, bus, node_ids=ids, plant_model=args.model)
+    emulator = EmulatedRig(rig, settings, profile, bus, node_ids=ids, plant_model=args.model,
+                           lockstep=args.lockstep)
     pending = sorted(args.fault, key=lambda f: f[2])
     print(f'emulating drives {sorted(emulator.drives)} on {settings.interface}:'
           f'{settings.channel} ({emulator.plant.name} plant at '
-          f'{settings.home_position.tolist()} m); Ctrl-C stops', flush=True)
+          f'{settings.home_position.tolist()} m'
+          f'{", lockstep: one control period per SYNC" if args.lockstep else ""}); '
+          f'Ctrl-C stops', flush=True)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # a clean stop when bringup or a test ends it
     emulator.start()
     start = time.monotonic()
+    sim_start = emulator.clock()
     try:
         while not args.seconds or time.monotonic() - start < args.seconds:
             time.sleep(1.0)
             elapsed = time.monotonic() - start
-            while pending and pending[0][2] <= elapsed:
+            while pending and pending[0][2] <= emulator.clock() - sim_start:
                 node, kind, _ = pending.pop(0)
                 emulator.inject(node, kind)
                 print(f'{elapsed:7.1f} s  injected {kind.value} into drive {node}', flush=True)
             states = ', '.join(f'{nid}: {d.state.value}' for nid, d in emulator.drives.items())
             p = emulator.position()
-            print(f'{elapsed:7.1f} s  syncs {emulator.syncs}  carrier [{p[0]:.4f}, {p[1]:.4f}, '
-                  f'{p[2]:.4f}] m  {states}', flush=True)
+            print(f'{elapsed:7.1f} s  syncs {emulator.syncs}  plant time {emulator.plant.time:.3f} '
+                  f's  carrier [{p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}] m  {states}', flush=True)
     except KeyboardInterrupt:
         pass
     finally:

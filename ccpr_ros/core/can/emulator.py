@@ -22,6 +22,15 @@ moves the carrier as it would move a real one, and the drives keep acting when n
 :meth:`EmulatedRig.service` right after the master's cycle; :meth:`EmulatedRig.start` runs the
 same loop in a thread for the stand-alone ``ccpr_drive_emulator``.
 
+``lockstep=True`` (``ccpr_drive_emulator --lockstep``, for a driver in lockstep): the clock is
+the SYNC count times the control period, so the plant moves exactly one control period per
+SYNC, and every timeout of the drives (heartbeat producer and consumer, delayed SDO answers,
+boot delay) counts that clock, however late the SYNCs come on the wall. At each SYNC, what fell
+due by then (heartbeats) goes out before the TPDOs, so a master that has received the TPDOs has
+everything before them. A master that sends nothing for ``can.lockstep_timeout`` of wall time
+while the drives consume its heartbeat is dead: the emulator then runs on the wall clock from
+its simulated time on, and the drives' heartbeat consumer reacts as with a lost master (0x6007).
+
 Holding brake: a drive that is not in Operation Enabled (or is in Quick Stop Active) holds its
 winch, modelled as a stiff position loop, so the simulated carrier hangs still as it would with
 motor brakes.
@@ -509,6 +518,7 @@ class EmulatedRig:
     :param node_ids: drives to emulate (a subset of the configured ids makes a drive missing).
     :param clock: time source [s] (tests pass a stepped clock).
     :param options: per node id, how a drive misbehaves (:class:`DriveOptions`).
+    :param lockstep: the clock is the SYNC count (module docstring); ``clock`` is then unused.
     """
 
     def __init__(self, rig: Rig, settings: CanSettings, profile: DriveProfile, bus: can.BusABC,
@@ -516,11 +526,15 @@ class EmulatedRig:
                  start_position: np.ndarray | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  force: Callable[[float], np.ndarray] | np.ndarray | None = None,
-                 options: dict[int, DriveOptions] | None = None) -> None:
+                 options: dict[int, DriveOptions] | None = None,
+                 lockstep: bool = False) -> None:
         self.rig = rig
         self.settings = settings
         self.period = rig.control.period
-        self.clock = clock
+        self.lockstep = lockstep
+        self._sim_time = 0.0  # [s] lockstep: SYNCs received times the period
+        self._master_seen: float | None = None  # lockstep: wall time of the master's last frame
+        self.clock = self._lockstep_time if lockstep else clock
         self.bus = bus
         self.network = canopen.Network(bus)
         self.units = DeviceUnits.from_settings(settings, rig)
@@ -551,11 +565,39 @@ class EmulatedRig:
         self.unknown = 0
         self._thread: threading.Thread | None = None
         self._running = False
-        now = clock()
+        now = self.clock()
         for drive in self.drives.values():
             drive.boot(now)
 
     # ------------------------------------------------------------------ time
+    def _lockstep_time(self) -> float:
+        return self._sim_time
+
+    def _lockstep_sync(self) -> float:
+        """Lockstep: a SYNC is one control period later; the plant moves that period under the
+        targets latched at the last SYNC, and what fell due goes out before the TPDOs."""
+        self._sim_time += self.period
+        now = self._sim_time
+        self.advance(now)
+        for drive in self.drives.values():
+            drive.service_heartbeat(now)
+        return now
+
+    def _check_master(self) -> None:
+        """Lockstep: a master silent for ``can.lockstep_timeout`` of wall time while a drive
+        consumes its heartbeat has died: from here on the clock is the wall's."""
+        if self._master_seen is None or time.monotonic() - self._master_seen \
+                <= self.settings.lockstep_timeout or not any(
+                    d.master_heartbeat is not None and d.consumer_timeout > 0
+                    for d in self.drives.values()):
+            return
+        logger.warning('no frame from the driver for %.1f s of wall time (can.lockstep_timeout): '
+                       'it died or stalled; the drives run on the wall clock from here and react '
+                       'to the lost heartbeat (0x6007)', time.monotonic() - self._master_seen)
+        offset = time.monotonic() - self._sim_time
+        self.lockstep = False
+        self.clock = lambda: time.monotonic() - offset
+
     def advance(self, now: float) -> None:
         """Step the plant on its grid up to ``now``, the drives' inner loops once a period."""
         if self._t0 is None:
@@ -612,6 +654,8 @@ class EmulatedRig:
         self.advance(t)
         for drive in self.drives.values():
             drive.service_heartbeat(t)
+        if self.lockstep:
+            self._check_master()
         return count
 
     def _dispatch(self, msg: can.Message, now: float) -> None:
@@ -619,6 +663,9 @@ class EmulatedRig:
             return
         cid, data = msg.arbitration_id, bytes(msg.data)
         if cid == 0x080 and not data:
+            if self.lockstep:
+                self._master_seen = time.monotonic()
+                now = self._lockstep_sync()
             self._on_sync(now)
             return
         if cid == 0 and len(data) == 2:
@@ -627,8 +674,11 @@ class EmulatedRig:
                     drive.on_nmt(data[0], now)
             return
         if 0x701 <= cid <= 0x77F and len(data) == 1:
+            producer = cid - 0x700
             for drive in self.drives.values():
-                drive.on_master_heartbeat(cid - 0x700, now)
+                drive.on_master_heartbeat(producer, now)
+            if self.lockstep and producer not in self.drives:  # not an echo of our own
+                self._master_seen = time.monotonic()
             return
         nid = cid & 0x7F
         drive = self.drives.get(nid)

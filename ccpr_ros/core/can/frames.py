@@ -101,6 +101,7 @@ class DriveStatus:
     velocity_dev: int = 0
     torque_dev: int = 0
     fresh: bool = False
+    answers: int = 0  # TPDO frames since the last SYNC (lockstep: all of them answer it)
     sync_of_sample: int = -1
     rebooted: bool = False  # sent a boot-up while running: needs configuring again
 
@@ -194,6 +195,7 @@ class FrameDecoder:
             self._heartbeat(drive, i, data[0] & 0x7F, now)
 
     def _tpdo(self, drive: DriveStatus, slots: _TpdoSlots, data) -> None:
+        drive.answers += 1
         n = len(data)
         if n < slots.size:
             self.malformed += 1

@@ -17,6 +17,19 @@ remote bit) and, through the supervisor, the carrier (forward kinematics of the 
 angles, its velocity ``J+ theta_dot``, the rope tensions estimated from the drum torque), then
 send one RPDO per drive and SYNC (drives latch the RPDO on it and answer with their TPDOs).
 
+**Lockstep** (``lockstep=True``: drives emulated by ``ccpr_drive_emulator --lockstep`` in
+another process, or in this one): the simulated clock is the master's own, one control period
+per SYNC, as the emulated drives count it too (their plant moves one period per SYNC), so the
+two processes keep one time however slow the host is. Every protocol timeout counts it
+(heartbeats both ways, lost TPDOs, SDO, enable). After each SYNC the master waits for every
+drive's TPDOs answering it (:meth:`CanMaster.cycle`), so a TPDO is always taken for the SYNC
+it answers; in real time a TPDO that comes after the next SYNC is taken for that one (and
+counted late), which, over a link slower than a CAN bus, corrupts the speeds and the tension
+estimate. What waits on another process is bounded by ``can.lockstep_timeout`` of wall time:
+the drives' answers, the controller's commands (the watchdog counts the wall clock, as
+sim_plant's lockstep does), a boot (in which simulated time stands still: it passes in SYNC
+cycles only).
+
 What a trip does: the supervisor latches every trip in one list (drive faults too), cleared by
 :meth:`CanMaster.reset_faults`. A **controlled** trip (envelope, speed, tension, slack, command
 watchdog, command source) keeps the drives in Operation Enabled and sends the supervisor's stop:
@@ -167,13 +180,15 @@ class CanMaster:
     :param boot_clock: time source of boot's deadlines (default: the wall's monotonic clock).
     :param truth: in simulation, ``truth() -> (position, velocity, tensions, slack)`` of the
         plant: the supervisor checks it too.
+    :param lockstep: run on the simulated clock of the module docstring (``clock`` and
+        ``boot_clock`` are then that clock); only with emulated drives in lockstep.
     """
 
     def __init__(self, rig: Rig, settings: CanSettings, profile: DriveProfile | None = None,
                  bus: can.BusABC | None = None, clock: Callable[[], float] = time.monotonic,
                  after_sync: Callable[[], object] | None = None,
                  boot_clock: Callable[[], float] = time.monotonic,
-                 truth: Callable[[], tuple] | None = None) -> None:
+                 truth: Callable[[], tuple] | None = None, lockstep: bool = False) -> None:
         self.rig = rig
         self.settings = settings
         self.profile = profile if profile is not None else load_profile(
@@ -196,13 +211,21 @@ class CanMaster:
                               f'{settings.max_bus_load:g}; lower control.rate_hz, raise '
                               f'can.bitrate or shorten the PDOs in {self.profile.path}')
         self.period = rig.control.period
+        self.lockstep = lockstep
+        self._sim_time = 0.0  # [s] lockstep: the time of the latest SYNC
+        if lockstep:
+            clock = boot_clock = self._lockstep_time
         self.clock = clock
         self.boot_clock = boot_clock
+        # the command watchdog's clock: in lockstep the simulated clock waits for the controller,
+        # so a dead one is found on the wall clock (as sim_plant's lockstep_timeout)
+        self._watchdog_clock = time.monotonic if lockstep else clock
         self.after_sync = after_sync
         self.truth = truth
         self.units = DeviceUnits.from_settings(settings, rig)
         self.actuator = ActuatorModel.from_rig(rig)
-        self.supervisor = SafetySupervisor(rig, settings.command_timeout)
+        self.supervisor = SafetySupervisor(
+            rig, settings.lockstep_timeout if lockstep else settings.command_timeout)
         self.supervisor.set_enabled(False, 0.0)  # the drives start disabled
         self.ramp = SetpointRamp(rig)
         n = len(self.node_ids)
@@ -316,26 +339,28 @@ class CanMaster:
         self._drain_discard()
         self.decoder.bootups.clear()
         self._send(0x000, bytes([NMT_RESET, 0]))
-        deadline = self.boot_clock() + settings.boot_timeout
-        while not self._all_booted() and self.boot_clock() < deadline:
-            self._boot_step()
+        self._boot_wait(self._all_booted, self.boot_clock() + settings.boot_timeout)
         missing = [d for d in self.drives if d.nmt_state is None]
         if missing:
             names = ', '.join(f'node {d.node_id} ({d.joint})' for d in missing)
             raise DriveTimeoutError(
-                f'no boot-up from drive {names} within can.boot_timeout = '
-                f'{settings.boot_timeout:g} s after NMT reset on {where}; check power, wiring, '
-                f'termination and the node id (can.node_ids = {list(self.node_ids)}). '
-                f'No drive was enabled.')
+                f'no boot-up from drive {names} within {self._boot_limit("can.boot_timeout")} '
+                f'after NMT reset on {where}; check power, wiring, termination and the node id '
+                f'(can.node_ids = {list(self.node_ids)}). No drive was enabled.')
         for i in range(len(self.drives)):
             self._start_configuration(i)
-        while self._jobs:
-            self._boot_step()
+        self._finish_jobs()
         failed = [self.configs.pop(nid) for nid in list(self.configs)
                   if isinstance(self.configs[nid], DriveError)]
         if failed:
             raise failed[0]
         self._send(0x000, bytes([NMT_START, 0]))
+        if self.lockstep:
+            # Their answers to the first SYNC confirm it (a drive sends PDOs in NMT Operational
+            # only); their heartbeat needs simulated time, which passes in SYNC cycles only.
+            for drive in self.drives:
+                drive.nmt_state = NMT_OPERATIONAL
+            return
         deadline = self.boot_clock() + max(settings.boot_timeout,
                                            3 * settings.drive_heartbeat_period)
         while self.boot_clock() < deadline and any(
@@ -345,6 +370,41 @@ class CanMaster:
         if late:
             raise DriveTimeoutError(f'{", ".join(late)} did not report NMT Operational after '
                                     f'the NMT start on {where}')
+
+    def _lockstep_time(self) -> float:
+        return self._sim_time
+
+    def _boot_limit(self, key: str) -> str:
+        """The bound of a boot wait, for messages."""
+        if self.lockstep:
+            return (f'can.lockstep_timeout = {self.settings.lockstep_timeout:g} s of wall time '
+                    f'without a frame (lockstep: simulated time stands still in boot)')
+        return f'{key} = {getattr(self.settings, key[4:]):g} s'
+
+    def _boot_wait(self, done: Callable[[], bool], deadline: float) -> bool:
+        """Step boot until ``done()``; False once ``deadline`` [s of boot_clock] has passed, in
+        lockstep once no frame came for ``can.lockstep_timeout`` of wall time."""
+        frames, last = self._frames_in, time.monotonic()
+        while not done():
+            if self.lockstep:
+                if self._frames_in != frames:
+                    frames, last = self._frames_in, time.monotonic()
+                elif time.monotonic() - last > self.settings.lockstep_timeout:
+                    return False
+            elif self.boot_clock() >= deadline:
+                return False
+            self._boot_step()
+        return True
+
+    def _finish_jobs(self) -> None:
+        """Step boot until every SDO job has ended (each has its timeouts; in lockstep, where
+        they count simulated time that stands still in boot, the wall bound of
+        :meth:`_boot_wait`)."""
+        if not self._boot_wait(lambda: not self._jobs, float('inf')):
+            names = ', '.join(job.who for _, job in self._jobs.values())
+            self._jobs.clear()
+            raise DriveTimeoutError(f'{names} sent no SDO answer within '
+                                    f'{self._boot_limit("can.sdo_timeout")}')
 
     def _all_booted(self) -> bool:
         seen = {i for i, _ in self.decoder.bootups}
@@ -607,12 +667,18 @@ class CanMaster:
     def cycle(self, now: float | None = None) -> Feedback | None:
         """One control period: read, check, advance, send RPDOs and SYNC. Never blocks.
 
+        In lockstep the cycle is one period of simulated time later than the last, and waits
+        for the drives' answers to its SYNC (at most ``can.lockstep_timeout`` of wall time;
+        a drive that does not answer is lost: quick stop).
+
         :returns: the latest feedback (``None`` until every drive has sent a TPDO).
         """
-        now = self.clock() if now is None else now
         self._cycles += 1
         if not self.booted:
             return None
+        if self.lockstep:
+            self._sim_time += self.period  # the time of this cycle's SYNC
+        now = self.clock() if now is None else now
         if not self._monitoring:
             self._monitoring = True
             for drive in self.drives:
@@ -626,11 +692,63 @@ class CanMaster:
         self._check_drives(now)
         self._supervise(now)
         self._send_cycle(now)
-        if self.after_sync is not None:
-            self.after_sync()
+        if self.after_sync is not None or self.lockstep:
+            if self.after_sync is not None:
+                self.after_sync()
+            else:
+                self._await_answers(now)
             self._drain(now)
             self._check_drives(now)
         return self._feedback
+
+    def _await_answers(self, now: float) -> None:
+        """Lockstep: receive until every drive that answered the last SYNC has sent all its
+        TPDOs answering this one (the drives' process sends what fell due at a SYNC before
+        them, so it has all come too), for at most ``can.lockstep_timeout`` of wall time."""
+        want = len(self.tpdo_layouts)
+        waiting = [d for d in self.drives if d.nmt_state == NMT_OPERATIONAL and not d.rebooted
+                   and d.consecutive_lost == 0]
+        deadline = time.monotonic() + self.settings.lockstep_timeout
+        bus, decoder = self.bus, self.decoder
+        while True:
+            waiting = [d for d in waiting if d.answers < want]
+            left = deadline - time.monotonic()
+            if not waiting or left <= 0.0:
+                break
+            try:
+                msg = bus.recv(left)
+            except (can.CanError, OSError) as exc:
+                decoder.bus_errors += 1
+                self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
+                return
+            if msg is not None:
+                self._frames_in += 1
+                decoder.handle(msg, now)
+        for drive in waiting:
+            self._trip(drive, Cause.TPDO_LOST, f'no TPDO answering SYNC {decoder.sync_no} '
+                       f'within can.lockstep_timeout = {self.settings.lockstep_timeout:g} s of '
+                       f'wall time (lockstep: the drives\' process died or stalled)')
+
+    def keep_alive(self) -> None:
+        """Lockstep, while the clock waits for the controller: the driver's heartbeat, without a
+        SYNC, so that the emulated drives know the driver lives (they count time in SYNCs)."""
+        if self.booted and self._monitoring:
+            self._send(self._heartbeat_msg.arbitration_id, bytes(self._heartbeat_msg.data))
+
+    def check_watchdog(self) -> bool:
+        """Lockstep, between cycles: the supervisor's checks, the command watchdog on the wall
+        clock. Returns whether the watchdog has tripped (the controller is gone: cycles must go
+        on without it, so that the supervisor's stop plays out)."""
+        if self.booted and self._feedback is not None:
+            self._supervise(self.clock())
+        return any(t.cause == safety.WATCHDOG for t in self.supervisor.trips)
+
+    @property
+    def expects_commands(self) -> bool:
+        """Whether the drives are enabled or enabling on homed states: a cycle then waits for
+        the controller's answer to the last state."""
+        return self._feedback is not None and self._feedback.homed and (
+            self._active or self._confirming or self.goal is Goal.ENABLED)
 
     def _drain(self, now: float, wait: float = 0.0) -> None:
         bus = self.bus
@@ -737,7 +855,7 @@ class CanMaster:
         self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
                                   homed=homed, sync=max(prev), theta_ddot=np.array(accel))
         if homed:
-            self.supervisor.state_published(self.clock())
+            self.supervisor.state_published(self._watchdog_clock())
 
     def carrier_position(self) -> tuple[np.ndarray, float] | None:
         """Carrier position [m] by forward kinematics of the latest winch angles, and the RMS
@@ -821,7 +939,7 @@ class CanMaster:
                     tensions = self._tensions
                     slack = tensions < self.rig.rope.tension_min
                 sup.check(now, fb.theta, fk[0], self.carrier_velocity, tensions, slack,
-                          wall=now if self._active else None)
+                          wall=self._watchdog_clock() if self._active else None)
         if sup.state is safety.State.FAULTED and self.goal is not Goal.QUICK_STOP \
                 and self.goal is not Goal.DISABLED:
             self._quick_stop()
@@ -876,6 +994,7 @@ class CanMaster:
             elif drive.fresh:
                 drive.consecutive_lost = 0
             drive.fresh = False
+            drive.answers = 0
         if self.goal is Goal.ENABLED and not self._active and all(
                 d.state is State.OPERATION_ENABLED for d in self.drives):
             self._activate(now)
@@ -971,7 +1090,7 @@ class CanMaster:
     # ------------------------------------------------------------------ shutdown
     def _run_cycles(self, done: Callable[[], bool], limit: int = SHUTDOWN_CYCLES) -> bool:
         """Cycle (the caller's thread; the loop must be stopped) until ``done()``."""
-        real = self.after_sync is None
+        real = self.after_sync is None and not self.lockstep
         for _ in range(limit):
             if done():
                 return True
@@ -1009,8 +1128,7 @@ class CanMaster:
             self._start_configuration(i)
         self.booting = True
         try:
-            while self._jobs:
-                self._boot_step()
+            self._finish_jobs()
         finally:
             self.booting = False
         failed = [c for c in self.configs.values() if isinstance(c, DriveError)]

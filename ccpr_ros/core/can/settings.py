@@ -46,6 +46,9 @@ CAN_PARAMETERS: tuple[ParamSpec, ...] = (
     _p('can.sdo_retries', 'int', 'SDO requests repeated this often after a timeout', low=0,
        high=10),
     _p('can.command_timeout', 'float', 'command watchdog [s]', positive=True),
+    _p('can.lockstep_timeout', 'float', 'lockstep (emulated drives only): wall time without an '
+       'answer from a peer (controller, drives, driver) that counts as a dead peer [s]',
+       positive=True),
     _p('can.realtime_priority', 'int', "SCHED_FIFO priority of the driver's threads (0 = normal "
        'scheduling; the node warns and runs normally if the OS refuses)', low=0, high=99),
     _p('can.max_lost_tpdo', 'int', 'consecutive cycles without TPDO before a drive is lost',
@@ -99,6 +102,7 @@ class CanSettings:
     sdo_timeout: float
     sdo_retries: int
     command_timeout: float
+    lockstep_timeout: float  # [s] of wall time: a dead peer in lockstep
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
     max_lost_tpdo: int
     csv_position_gain: float
@@ -174,7 +178,7 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
         mode=MODE_BY_NAME[p['can.mode']], drive_profile=p['can.drive_profile'],
         max_bus_load=p['can.max_bus_load'], boot_timeout=p['can.boot_timeout'],
         sdo_timeout=p['can.sdo_timeout'], sdo_retries=p['can.sdo_retries'],
-        command_timeout=p['can.command_timeout'],
+        command_timeout=p['can.command_timeout'], lockstep_timeout=p['can.lockstep_timeout'],
         realtime_priority=p['can.realtime_priority'],
         max_lost_tpdo=p['can.max_lost_tpdo'], csv_position_gain=p['can.csv_position_gain'],
         max_setpoint_jump=p['can.max_setpoint_jump'],
