@@ -35,8 +35,9 @@ MODES = tuple(PLANTS)
 #: the control nodes, in start order after the plant
 CONTROL_NODES = ('pd_controller', 'inverse_kinematics', 'trajectory_generator')
 MANAGED = ('can_driver',)  # lifecycle nodes: bringup and the launch file configure and activate them
-#: modes whose plant can run in lockstep / at another real-time factor (both publish the clock)
-LOCKSTEP_MODES = ('sim', 'sim_can')
+#: modes whose plant can run at another real-time factor (it then publishes the clock); every
+#: plant runs in lockstep (hardware with emulated drives only, ``ccpr_drive_emulator
+#: --lockstep``: can_driver refuses a real bus)
 REAL_TIME_FACTOR_MODES = ('sim',)
 #: shipped config files a plant reads before the user's parameter files
 PLANT_CONFIG_FILES = {'sim_can': ('can_bus.yaml',), 'hardware': ('can_bus.yaml',)}
@@ -80,9 +81,6 @@ def check_options(mode: str, lockstep: bool = False,
     """Why these options do not make a graph, or ``None``."""
     if mode not in PLANTS:
         return f'mode must be one of {", ".join(MODES)}, got {mode!r}'
-    if lockstep and mode not in LOCKSTEP_MODES:
-        return (f'lockstep applies to modes {" and ".join(LOCKSTEP_MODES)} only (hardware runs '
-                f'on the wall clock)')
     if real_time_factor is not None:
         if lockstep:
             return 'lockstep and real_time_factor exclude each other'

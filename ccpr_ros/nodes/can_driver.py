@@ -24,6 +24,18 @@ A managed (lifecycle) node, as ros2_canopen's driver is:
 ``ccpr_bringup hardware`` and ``ccpr.launch.py mode:=hardware`` drive the transitions; by hand:
 ``ros2 lifecycle set /ccpr/can_driver configure`` then ``activate``.
 
+``lockstep: true`` (``ccpr_bringup hardware --lockstep``; emulated drives only, i.e.
+``ccpr_drive_emulator --lockstep`` on ``udp_multicast``, ``virtual`` or a vcan channel): the
+driver runs on the simulated clock of :class:`~ccpr_ros.core.can.master.CanMaster` (one
+control period per SYNC, counted by the drives too) and publishes it on ``/clock`` before each
+state, as sim_plant's lockstep does: one CAN cycle for each valid ``motor_commands`` message
+that answers the latest ``joint_states``, each waiting for the drives' answers. Until states
+go out (boot, homing) and while the drives are disabled, a cycle runs after
+``can.command_timeout / 4`` of wall time without one. While they are enabled the clock waits
+for the controller instead: the state is sent again (a lost sample) and the driver's heartbeat
+tells the drives it lives; a controller silent for ``can.lockstep_timeout`` of wall time has
+died (the command watchdog), and the cycles go on so that the supervisor's stop plays out.
+
 All protocol logic is :class:`ccpr_ros.core.can.master.CanMaster`; every command and state
 passes through its :class:`~ccpr_ros.core.safety.SafetySupervisor`, with
 :class:`~ccpr_ros.supervision.SupervisorAdapter` for the graph (command source, ``safety_state``,
@@ -38,9 +50,11 @@ from typing import Any
 
 from geometry_msgs.msg import PointStamped
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -51,7 +65,7 @@ from ccpr_ros.core.can.master import cable_estimate, CanMaster
 from ccpr_ros.core.can.settings import CAN_PARAMETERS, CanSettings, default_can_bus_path, \
     settings_from_params, shipped_can_defaults
 from ccpr_ros.core.config import ParamSpec, Rig
-from ccpr_ros.core.errors import CcprError
+from ccpr_ros.core.errors import CcprError, ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import SupervisorAdapter
@@ -77,6 +91,16 @@ def declare_can_settings(node, overrides: dict[str, Any] | None = None) -> CanSe
     return settings_from_params(values)
 
 
+def lockstep_refusal(settings: CanSettings) -> str | None:
+    """Why the drives on this bus cannot run in lockstep (real drives), or ``None``."""
+    if settings.interface in ('virtual', 'udp_multicast') or (
+            settings.interface == 'socketcan' and settings.channel.startswith('vcan')):
+        return None
+    return (f'lockstep runs emulated drives only (can.interface virtual or udp_multicast, or a '
+            f'vcan channel), not {settings.interface}:{settings.channel}: real drives run on '
+            f'their own clock and would stop on their heartbeat watchdog')
+
+
 class CanDriverNode(LifecycleNode):
     """Run the CANopen master at the control rate and publish the drives' state."""
 
@@ -86,13 +110,27 @@ class CanDriverNode(LifecycleNode):
         self._settings = declare_can_settings(self, self._setting_overrides())
         source = params.declare_table(self, (COMMAND_SOURCE,), {'command_source': ''},
                                       'can_driver')['command_source']
-        self.realtime_priority = self._settings.realtime_priority  # run() applies it
+        self._lockstep = bool(self.declare_parameter('lockstep', False, ParameterDescriptor(
+            description='one CAN cycle per motor_commands on the simulated clock of the drives '
+                        '(emulated drives only), publishing /clock (the other nodes then run '
+                        'with use_sim_time)', read_only=True)).value)
+        if self._lockstep and lockstep_refusal(self._settings):
+            raise ConfigError(lockstep_refusal(self._settings))
+        # run() applies it, except in lockstep: a FIFO loop that never sleeps long would starve
+        # the nodes it waits for
+        self.realtime_priority = 0 if self._lockstep else self._settings.realtime_priority
         rig = self._rig
         self._master = self._make_master(rig, self._settings)  # checks the config, no bus yet
         master = self._master
         self._monitor = LoopMonitor(rig.control.period)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._loop: LoopThread | None = None
+        self._kick = None  # lockstep: the timer that cycles when no command does
+        self._last_cycle = time.monotonic()
+        self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
+        self._last_state: tuple[bytes, bytes | None] | None = None  # lockstep: to send again
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB) \
+            if self._lockstep else None
         self._transition_error = ''
         self._trips_seen = 0
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
@@ -129,9 +167,14 @@ class CanDriverNode(LifecycleNode):
         return {}
 
     def _make_master(self, rig: Rig, settings: CanSettings) -> CanMaster:
-        return CanMaster(rig, settings)
+        return CanMaster(rig, settings, lockstep=self._lockstep)
 
     def _start_cycling(self) -> None:
+        if self._lockstep:
+            self._last_cycle = time.monotonic()
+            self._kick = self.create_timer(self._settings.command_timeout / 4.0, self._on_kick,
+                                           clock=self._steady)
+            return
         self._loop = LoopThread(self, 'can_driver SYNC loop', self._rig.control.period,
                                 self._on_tick)
         self._loop.start()
@@ -140,10 +183,32 @@ class CanDriverNode(LifecycleNode):
         if self._loop is not None:
             self._loop.stop()
             self._loop = None
+        if self._kick is not None:
+            self.destroy_timer(self._kick)
+            self._kick = None
 
     def _stamp(self):
-        """Stamp of this cycle's state messages."""
+        """Stamp of this cycle's state messages (lockstep: the simulated clock)."""
+        if self._lockstep:
+            return conversions.time_msg(self._master.clock())
         return self.get_clock().now().to_msg()
+
+    def _cycle_for(self, done, timeout: float) -> None:
+        """Let the cycles run until ``done()`` (under the lock), at most ``timeout`` [s] (of
+        simulated time in lockstep, where this thread runs the cycles itself)."""
+        if self._lockstep:
+            for _ in range(round(timeout / self._rig.control.period)):
+                with self._lock:
+                    if done():
+                        return
+                self._lockstep_cycle()
+            return
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self._loop is not None:
+            with self._lock:
+                if done():
+                    return
+            time.sleep(self._rig.control.period)
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -184,15 +249,12 @@ class CanDriverNode(LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Controlled stop, disable, then SYNC stops (the drives parked: no EMCY)."""
         def deactivate() -> None:
+            master = self._master
             with self._lock:
-                self._master.stop_and_disable()
-            deadline = time.monotonic() + DEACTIVATE_TIMEOUT
-            while time.monotonic() < deadline and self._loop is not None:
-                with self._lock:
-                    if not self._master.enabled and not self._master.supervisor.trips \
-                            or self._master.supervisor.state is safety.State.FAULTED:
-                        break
-                time.sleep(self._rig.control.period)
+                master.stop_and_disable()
+            self._cycle_for(lambda: not master.enabled and not master.supervisor.trips
+                            or master.supervisor.state is safety.State.FAULTED,
+                            DEACTIVATE_TIMEOUT)
             self._stop_cycling()
             with self._lock:
                 self._master.park()
@@ -218,7 +280,7 @@ class CanDriverNode(LifecycleNode):
     @property
     def active(self) -> bool:
         """Whether SYNC runs (the lifecycle state is active)."""
-        return self._loop is not None
+        return self._loop is not None or self._kick is not None
 
     def _log(self, ok: bool, message: str) -> None:
         # rclpy wants one severity per call site
@@ -230,7 +292,17 @@ class CanDriverNode(LifecycleNode):
     # -- inputs ---------------------------------------------------------------------------------
 
     def _on_command(self, data: bytes) -> wire.JointState | None:
-        """Hand a valid command to the master; returns it, or None if it was not applied."""
+        """Hand a valid command to the master (lockstep: and run the cycle it answers);
+        returns it, or None if it was not applied."""
+        msg = self._take_command(data)
+        # One cycle per state: a second answer to the same state must not advance time again
+        # (pd_controller stamps each command with the state it answers).
+        if msg is not None and self._kick is not None \
+                and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
+            self._lockstep_cycle()
+        return msg
+
+    def _take_command(self, data: bytes) -> wire.JointState | None:
         try:
             msg = wire.read_joint_state(data)
             u = conversions.motor_voltages(msg, self._rig.joints)
@@ -306,6 +378,27 @@ class CanDriverNode(LifecycleNode):
 
     # -- the cycle ------------------------------------------------------------------------------
 
+    def _lockstep_cycle(self) -> None:
+        self._last_cycle = time.monotonic()
+        self._on_tick()
+
+    def _on_kick(self) -> None:
+        """Lockstep: cycle when no command does (see the module docstring)."""
+        if time.monotonic() - self._last_cycle < self._settings.command_timeout / 4.0:
+            return
+        with self._lock:
+            master = self._master
+            waiting = master.expects_commands and not master.check_watchdog()
+            if waiting:
+                master.keep_alive()
+        self._safety.after_tick()
+        if not waiting:
+            self._lockstep_cycle()
+        elif self._last_state is not None:  # a lost sample: send the state again
+            self._joint_pub.publish(self._last_state[0])
+            if self._last_state[1] is not None:
+                self._position_pub.publish(self._last_state[1])
+
     def _on_tick(self) -> None:
         rig = self._rig
         with self._lock:
@@ -315,15 +408,22 @@ class CanDriverNode(LifecycleNode):
             if feedback is not None and feedback.homed:
                 self._gate.published(conversions.nanoseconds(stamp))
         self._monitor.tick(time.monotonic())
+        if self._clock_pub is not None:  # the graph's time first, then the state at that time
+            self._clock_pub.publish(ClockMsg(clock=stamp))
         if feedback is not None and feedback.homed:
-            self._joint_pub.publish(self._joint_writer.write(
-                stamp, feedback.theta, feedback.theta_dot, feedback.torque))
+            joint = self._joint_writer.write(stamp, feedback.theta, feedback.theta_dot,
+                                             feedback.torque)
+            self._joint_pub.publish(joint)
             if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
                 lengths, rates, tensions = cable_estimate(feedback, rig, self._master.actuator)
                 self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates,
                                                                  tensions))
-            if fk is not None:
-                self._position_pub.publish(self._position_writer.write(stamp, fk[0]))
+            position = self._position_writer.write(stamp, fk[0]) if fk is not None else None
+            if position is not None:
+                self._position_pub.publish(position)
+            if self._lockstep:
+                self._published_stamp = conversions.nanoseconds(stamp)
+                self._last_state = (joint, position)
         self._safety.after_tick()
         trips = len(self._master.faults)
         if trips != self._trips_seen:

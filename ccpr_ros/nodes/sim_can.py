@@ -18,32 +18,31 @@ lifecycle to drive; the lifecycle services are there as on can_driver). With ``s
 holds until the first command. ``disturbance`` (geometry_msgs/WrenchStamped) adds a force on the
 emulated carrier, as in sim_plant, bounded by ``safety.max_disturbance``.
 
-``lockstep: true`` (``ccpr_bringup sim_can --lockstep``) runs the master, the drives and the
-plant on a simulated clock, as sim_plant's lockstep does: one CAN cycle (RPDOs, SYNC, the
-drives' answer, one control period of plant motion) for each valid ``motor_commands`` message
-that answers the latest ``joint_states``, with ``/clock`` published before each state. Every
-timeout of the protocol (command watchdog, heartbeats both ways, enable sequence) then counts
-simulated time, so a slow host slows the run down instead of tripping them. Until commands
-flow (boot, homing) and when they stop, a cycle runs after ``command_timeout / 4`` of wall time
-without one, so the watchdog still trips in simulated time.
+``lockstep: true`` (``ccpr_bringup sim_can --lockstep``) is can_driver's lockstep with the
+drives in this process: the master, the drives and the plant on the simulated clock of the
+SYNCs (one CAN cycle, RPDOs, SYNC, the drives' answer and one control period of plant motion,
+for each valid ``motor_commands`` message that answers the latest ``joint_states``), with
+``/clock`` published before each state. Every timeout of the protocol (heartbeats both ways,
+enable sequence, SDO) counts simulated time, so a slow host slows the run down instead of
+tripping them; a controller silent for ``can.lockstep_timeout`` of wall time counts as dead
+(the command watchdog), as in sim_plant's lockstep. It is what ``ccpr_drive_emulator
+--lockstep`` does in another process (can_driver's module docstring).
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
-import time
 from typing import Any
 
 import can
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
-from rosgraph_msgs.msg import Clock as ClockMsg
 
 from rclpy.lifecycle import TransitionCallbackReturn
 
-from ccpr_ros import conversions, qos, wire
+from ccpr_ros import conversions, qos
 from ccpr_ros.core import safety
 from ccpr_ros.core.can.emulator import EmulatedRig
 from ccpr_ros.core.can.master import CanMaster
@@ -68,16 +67,10 @@ class SimCanNode(CanDriverNode):
         self._steady_since: float | None = None
         self._extra_force = np.zeros(3)
         self._auto_start = False
-        self._lockstep = False
-        self._sim_time = 0.0  # [s] lockstep: time of the latest cycle
-        self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
-        self._last_cycle = time.monotonic()
-        self._kick = None
+        self._tick_timer = None
         super().__init__(NAME, **kwargs)
         self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
                                  qos.STATE_SUB)
-        if self._lockstep:
-            self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
         # sim_plant has no lifecycle to drive: come up by itself
         for name, transition in (('configure', self.trigger_configure),
                                  ('activate', self.trigger_activate)):
@@ -97,14 +90,6 @@ class SimCanNode(CanDriverNode):
             'start_enabled', True, ParameterDescriptor(
                 description='set the home and enable once the emulated drives answer',
                 read_only=True)).value)
-        self._lockstep = bool(self.declare_parameter(
-            'lockstep', False, ParameterDescriptor(
-                description='one CAN cycle per motor_commands on a simulated clock, '
-                            'publishing /clock (the other nodes then run with use_sim_time)',
-                read_only=True)).value)
-        clock = (lambda: self._sim_time) if self._lockstep else time.monotonic
-        if self._lockstep:
-            self.realtime_priority = 0  # no wall-clock deadlines; FIFO would starve the graph
         profile = load_profile(settings.drive_profile or None)
         wind = disturbance_from_rig(rig)
 
@@ -114,7 +99,7 @@ class SimCanNode(CanDriverNode):
 
         self._emulator = EmulatedRig(rig, settings, profile,
                                      can.Bus(interface='virtual', channel=settings.channel),
-                                     clock=clock, force=force)
+                                     force=force, lockstep=self._lockstep)
         self._master_bus = can.Bus(interface='virtual', channel=settings.channel)
         plant = self._emulator.plant
 
@@ -123,64 +108,32 @@ class SimCanNode(CanDriverNode):
             return (state.position, state.velocity, rope_tensions(state, plant.name),
                     state.slack)
 
-        master = CanMaster(rig, settings, profile, bus=self._master_bus, clock=clock,
-                           truth=truth)
-        emulator = self._emulator
+        # the drives answer within the master's cycle: it steps them right after each SYNC
+        return CanMaster(rig, settings, profile, bus=self._master_bus, truth=truth,
+                         after_sync=self._emulator.service, lockstep=self._lockstep)
 
-        def serve() -> None:
-            if self._lockstep and master.booting:
-                self._sim_time += 0.001  # boot's steps take simulated time too (heartbeats)
-            emulator.service()
-
-        master.after_sync = serve
-        return master
-
-    # -- cycling: an executor timer in real time, commands in lockstep -------------------------
+    # -- cycling: in real time an executor timer (lockstep: can_driver's) -----------------------
 
     def _start_cycling(self) -> None:
         # One thread for the master, the drives and the plant: the executor's. A loop thread
         # of its own would share the GIL with the executor (and a controller in the same
         # process), and its stalls would starve the emulated drives' heartbeats.
-        if self._kick is None:
-            period = self._settings.command_timeout / 4.0 if self._lockstep \
-                else self._rig.control.period
-            self._kick = self.create_timer(period, self._on_kick if self._lockstep
-                                           else self._on_tick, clock=self._steady)
+        if self._lockstep:
+            super()._start_cycling()
+        elif self._tick_timer is None:
+            self._tick_timer = self.create_timer(self._rig.control.period, self._on_tick,
+                                                 clock=self._steady)
 
     def _stop_cycling(self) -> None:
-        if self._kick is not None:
-            self.destroy_timer(self._kick)
-            self._kick = None
+        super()._stop_cycling()
+        if self._tick_timer is not None:
+            self.destroy_timer(self._tick_timer)
+            self._tick_timer = None
 
     @property
     def active(self) -> bool:
         """Whether the cycle runs."""
-        return self._kick is not None
-
-    def _on_command(self, data: bytes) -> wire.JointState | None:
-        msg = super()._on_command(data)
-        # One cycle per state: a second answer to the same state must not advance time again
-        # (pd_controller stamps each command with the state it answers).
-        if msg is not None and self._lockstep and self._kick is not None \
-                and conversions.nanoseconds(msg.header.stamp) >= self._published_stamp:
-            self._lockstep_cycle()
-        return msg
-
-    def _on_kick(self) -> None:
-        """Lockstep: cycle when commands have not come (boot, homing, a dead controller)."""
-        if time.monotonic() - self._last_cycle >= self._settings.command_timeout / 4.0:
-            self._lockstep_cycle()
-
-    def _lockstep_cycle(self) -> None:
-        self._sim_time += self._rig.control.period
-        self._last_cycle = time.monotonic()
-        stamp = conversions.time_msg(self._sim_time)
-        self._published_stamp = conversions.nanoseconds(stamp)
-        self._clock_pub.publish(ClockMsg(clock=stamp))
-        self._on_tick()
-
-    def _stamp(self):
-        return conversions.time_msg(self._sim_time) if self._lockstep else super()._stamp()
+        return super().active or self._tick_timer is not None
 
     # -- the cycle ------------------------------------------------------------------------------
 

@@ -23,9 +23,10 @@ bringup itself is killed outright, the kernel SIGTERMs every node
 (``memfd``) the nodes read through ``/proc/self/fd``: nothing is left on disk, however bringup
 ends.
 
-``--lockstep`` (sim, sim_can) and ``--real-time-factor`` (sim) make sim_plant or sim_can publish
-the graph's clock, ``/<namespace>/clock``; the other nodes then get ``use_sim_time:=true`` and
-read it there.
+``--lockstep`` and ``--real-time-factor`` (sim) make the plant or driver publish the graph's
+clock, ``/<namespace>/clock``; the other nodes then get ``use_sim_time:=true`` and read it
+there. ``hardware --lockstep`` is for drives emulated by ``ccpr_drive_emulator --lockstep``
+(can_driver refuses it on a real bus).
 """
 
 from __future__ import annotations
@@ -71,8 +72,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         choices=('debug', 'info', 'warn', 'error', 'fatal'))
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument('--lockstep', action='store_true',
-                       help='sim, sim_can: advance the plant one control period per command '
-                       '(clock on /<namespace>/clock)')
+                       help='advance the plant one control period per command (clock on '
+                       '/<namespace>/clock; hardware: emulated drives only, '
+                       'ccpr_drive_emulator --lockstep)')
     clock.add_argument('--real-time-factor', type=float,
                        help='sim: simulated seconds per wall second (clock on '
                        '/<namespace>/clock)')

@@ -162,11 +162,12 @@ def test_services_home_enable_and_a_fault_on_diagnostics(graph):
     assert reset.success and 'command watchdog' in reset.message
 
 
-def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time():
+def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controller():
     """sim_can lockstep (with pd_controller: homed, enabled, the carrier held at home): each
-    controller answer is one CAN cycle of one control period on /clock;
-    when the answers stop, the command watchdog trips after command_timeout of simulated time
-    (however long that takes on the wall)."""
+    controller answer is one CAN cycle of one control period on /clock. When the answers stop,
+    the clock waits for them (a slow controller is not a dead one); after can.lockstep_timeout of
+    wall time the command watchdog trips, and the clock runs on so that the supervisor's stop
+    plays out."""
     from rosgraph_msgs.msg import Clock as ClockMsg
     from ccpr_ros import conversions
     from ccpr_ros.core import safety
@@ -175,8 +176,9 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
-    sim = SimCanNode(namespace='lockcan', context=context,
-                     parameter_overrides=[Parameter('lockstep', value=True)])
+    timeout = 1.0  # [s] of wall time
+    sim = SimCanNode(namespace='lockcan', context=context, parameter_overrides=[
+        Parameter('lockstep', value=True), Parameter('can.lockstep_timeout', value=timeout)])
     pd = PdControllerNode(namespace='lockcan', context=context,
                           parameter_overrides=[Parameter('use_sim_time', value=True)])
     clock, states = [], []
@@ -194,25 +196,39 @@ def test_sim_can_lockstep_steps_once_per_command_and_times_out_in_simulated_time
         while time.monotonic() < deadline and not (master.enabled and len(states) >= 700):
             executor.spin_once(timeout_sec=0.01)
         assert master.enabled and not master.faults, [f.describe() for f in master.faults]
-        # /clock advances by exactly one period per cycle, and every state has its own instant
+        # /clock advances by exactly one period per cycle, and so do the states (a state the
+        # controller is slow to answer is sent again, with its stamp: never a new instant)
         steps = np.diff(clock)
         assert np.all(steps == period_ns), np.unique(steps)
-        assert len(set(states)) == len(states) and np.all(np.diff(states) % period_ns == 0)
+        assert set(np.diff(states)) <= {0, period_ns}, set(np.diff(states))
+        # the drives' plant is at the driver's time: one control period per SYNC on both sides
+        assert sim._emulator.plant.time == pytest.approx(master.clock(), abs=1e-9)
         # the carrier holds at the home position through it all
         home = sim._settings.home_position
         assert np.linalg.norm(master.carrier_position()[0] - home) < 3e-3
 
-        executor.remove_node(pd)  # the controller dies: no more answers
-        last_command = master.clock() - master.command_age()
-        deadline = time.monotonic() + 60.0
+        executor.remove_node(pd)  # the controller goes silent
+        silent = time.monotonic()
+        while time.monotonic() < silent + timeout / 2:  # its last answers are in
+            executor.spin_once(timeout_sec=0.01)
+        stopped_at = master.clock()
+        deadline = silent + 30.0
         while time.monotonic() < deadline and not master.faults:
             executor.spin_once(timeout_sec=0.01)
+        waited = time.monotonic() - silent
         faults = master.faults
         assert faults and faults[0].cause == safety.WATCHDOG, [f.describe() for f in faults]
-        timeout = sim._settings.command_timeout
-        # detected within 2 cycles of the timeout, counted on the simulated clock
-        # counted from the first state left unanswered, one period after the last command
-        assert timeout <= faults[0].time - last_command <= timeout + 3 * rig.control.period
+        # found on the wall clock, while the simulated clock waited (no cycle without an answer)
+        assert timeout <= waited < timeout + 5.0
+        assert faults[0].time == pytest.approx(stopped_at, abs=1e-9)
+        assert not any(d.lost_tpdo for d in master.drives)
+        # then the cycles go on: the supervisor's stop plays out in simulated time
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and master.supervisor.state is not \
+                safety.State.HOLDING:
+            executor.spin_once(timeout_sec=0.01)
+        assert master.supervisor.state is safety.State.HOLDING
+        assert master.clock() > stopped_at
     finally:
         executor.shutdown()
         pd.destroy_node()

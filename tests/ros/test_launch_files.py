@@ -336,7 +336,7 @@ def test_ros_arguments_not_arguments(monkeypatch):
 
 
 @pytest.mark.parametrize('given, message', [
-    ({'mode': 'hardware', 'lockstep': 'true'}, 'lockstep applies to modes sim and sim_can only'),
+    ({'mode': 'hardware', 'real_time_factor': '2'}, 'real_time_factor applies to mode sim only'),
     ({'mode': 'sim_can', 'real_time_factor': '2'}, 'real_time_factor applies to mode sim only'),
     ({'real_time_factor': 'fast'}, "real_time_factor must be a number, got 'fast'"),
     ({'real_time_factor': '-1'}, 'real_time_factor must be > 0, got -1.0'),
@@ -347,7 +347,7 @@ def test_bad_combinations_are_refused_with_the_bringup_message(given, message, m
 
 
 def test_bringup_refuses_the_same_combinations(capsys):
-    for argv, message in ((['hardware', '--lockstep'], 'modes sim and sim_can only'),
+    for argv, message in ((['hardware', '--real-time-factor', '2'], 'mode sim only'),
                           (['sim_can', '--real-time-factor', '2'], 'mode sim only'),
                           (['sim', '--real-time-factor', '0'], 'must be > 0')):
         with pytest.raises(SystemExit):

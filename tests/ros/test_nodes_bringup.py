@@ -36,11 +36,17 @@ def test_sim_can_lockstep_and_ros_style_set(capsys):
         'disturbance.wind.enabled': True, 'control.kp': 900, 'lockstep': True}
     assert bringup.node_overrides(args, 'trajectory_generator')['use_sim_time'] is True
     assert bringup.check_parameters(args) is None
-    for argv, message in ((['hardware', '--lockstep'], 'modes sim and sim_can only'),
+    for argv, message in ((['hardware', '--real-time-factor', '2'], 'mode sim only'),
                           (['sim_can', '--real-time-factor', '2'], 'mode sim only')):
         with pytest.raises(SystemExit):
             bringup.parse_args(argv)
         assert message in capsys.readouterr().err
+    # hardware in lockstep (emulated drives): the driver publishes the clock, the others read it
+    args = bringup.parse_args(['hardware', '--lockstep', '--namespace', 'x'])
+    assert bringup.node_overrides(args, 'can_driver') == {'lockstep': True}
+    control = [n for n in bringup.graph_nodes(args) if n.name != 'can_driver']
+    assert all(n.parameters['use_sim_time'] and n.remappings == (('/clock', '/x/clock'),)
+               for n in control)
 
 
 def test_bad_parameter_file_is_refused_before_start(tmp_path):
