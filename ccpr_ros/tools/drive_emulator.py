@@ -18,7 +18,8 @@ wall clock, stepped up to each SYNC. ``--lockstep`` (for ``ccpr_bringup hardware
 steps it by exactly one control period per SYNC instead, and every timeout of the drives counts
 that clock, so driver and drives stay in step however slow the host is (a driver silent for
 ``can.lockstep_timeout`` of wall time counts as dead: the emulator then goes on in real time).
-``--set rope.tension_max=400`` changes a rig parameter (as ``ccpr_scenario --set``).
+``--set rope.tension_max=400`` changes a rig parameter (as ``ccpr_scenario --set``;
+``--set disturbance.wind.enabled=true`` blows the configured wind on the carrier).
 ``--fault 3:drive_fault@5`` injects a drive fault into node 3 five seconds after start (in
 lockstep: of simulated time; kinds: drive_fault, heartbeat_stop, emcy, warning, silence,
 power_cycle). Prints the drives' states and the carrier position once a second (of wall time);
@@ -39,6 +40,7 @@ from ccpr_ros.core.can.master import open_bus
 from ccpr_ros.core.can.profile import load_profile
 from ccpr_ros.core.can.settings import load_can_settings
 from ccpr_ros.core.config import load_rig, parse_value
+from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.errors import CcprError
 
 _KINDS = {i.name.lower(): i for i in Injection}
@@ -104,8 +106,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CcprError, OSError, ValueError) as exc:
         print(f'ccpr_drive_emulator: {exc}', file=sys.stderr)
         return 2
+    wind = disturbance_from_rig(rig)  # the configured disturbance on the carrier, as in sim_can
     emulator = EmulatedRig(rig, settings, profile, bus, node_ids=ids, plant_model=args.model,
-                           lockstep=args.lockstep)
+                           force=wind.force, lockstep=args.lockstep)
     pending = sorted(args.fault, key=lambda f: f[2])
     print(f'emulating drives {sorted(emulator.drives)} on {settings.interface}:'
           f'{settings.channel} ({emulator.plant.name} plant at '
