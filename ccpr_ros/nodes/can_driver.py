@@ -30,10 +30,11 @@ driver runs on the simulated clock of :class:`~ccpr_ros.core.can.master.CanMaste
 control period per SYNC, counted by the drives too) and publishes it on ``/clock`` before each
 state, as sim_plant's lockstep does: one CAN cycle for each valid ``motor_commands`` message
 that answers the latest ``joint_states``, each waiting for the drives' answers. Until states
-go out (boot, homing) and while the drives are disabled, a cycle runs after
-``can.command_timeout / 4`` of wall time without one. While they are enabled the clock waits
-for the controller instead: the state is sent again (a lost sample) and the driver's heartbeat
-tells the drives it lives; a controller silent for ``can.lockstep_timeout`` of wall time has
+go out (boot, homing), a cycle runs after ``can.command_timeout / 4`` of wall time without
+one. From then on the clock waits for the controller (which may itself wait for its reference
+of the same instant, so the graph computes the closed loop of one process): the state is sent
+again after that time (a lost sample) and the driver's heartbeat tells the drives it lives; a
+controller silent for ``can.lockstep_timeout`` of wall time while the drives are enabled has
 died (the command watchdog), and the cycles go on so that the supervisor's stop plays out.
 
 All protocol logic is :class:`ccpr_ros.core.can.master.CanMaster`; every command and state
@@ -129,6 +130,7 @@ class CanDriverNode(LifecycleNode):
         self._last_cycle = time.monotonic()
         self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
         self._last_state: tuple[bytes, bytes | None] | None = None  # lockstep: to send again
+        self._state_out = False  # lockstep: the latest cycle published a state
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB) \
             if self._lockstep else None
         self._transition_error = ''
@@ -388,7 +390,8 @@ class CanDriverNode(LifecycleNode):
             return
         with self._lock:
             master = self._master
-            waiting = master.expects_commands and not master.check_watchdog()
+            # a state is out: its answer advances the clock, unless the controller is gone
+            waiting = self._state_out and not master.controller_gone()
             if waiting:
                 master.keep_alive()
         self._safety.after_tick()
@@ -410,7 +413,8 @@ class CanDriverNode(LifecycleNode):
         self._monitor.tick(time.monotonic())
         if self._clock_pub is not None:  # the graph's time first, then the state at that time
             self._clock_pub.publish(ClockMsg(clock=stamp))
-        if feedback is not None and feedback.homed:
+        self._state_out = feedback is not None and feedback.homed
+        if self._state_out:
             joint = self._joint_writer.write(stamp, feedback.theta, feedback.theta_dot,
                                              feedback.torque)
             self._joint_pub.publish(joint)

@@ -52,14 +52,26 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 START = np.array([1.8, 0.3, -0.3])
 END = np.array([1.2, 0.9, -0.9])
 WIND = 'disturbance.wind.enabled'
+# [s] of wall time pd_controller waits for the reference of a state's instant before it answers
+# with an older one (shipped 0.5 s): the reference chain stalled longer than that with two CPU
+# hogs; below can.lockstep_timeout (5 s), after which a silent controller counts as dead
+SETPOINT_WAIT = 3.0
 
 
-def _call(client, srv_type, name, request, timeout=60.0):
+def _call(client, srv_type, name, request, tries=5, timeout=10.0):
+    """Call a service; a request whose answer is lost (a loaded host's DDS can drop the
+    reply to a client it has not matched yet) is sent again: the services here are
+    idempotent."""
     service = client.node.create_client(srv_type, name)
-    client.spin_until(service.service_is_ready, timeout, name)
-    future = service.call_async(request)
-    client.spin_until(future.done, timeout, f'answer of {name}')
-    return future.result()
+    client.spin_until(service.service_is_ready, 60.0, name)
+    for _ in range(tries):
+        future = service.call_async(request)
+        try:
+            client.spin_until(future.done, timeout, f'answer of {name}')
+            return future.result()
+        except TimeoutError:
+            service.remove_pending_request(future)
+    raise TimeoutError(f'no answer of {name} in {tries} tries of {timeout:g} s')
 
 
 class _Watch:
@@ -105,14 +117,13 @@ class _Watch:
 
 
 def _stop(processes) -> None:
+    """The graph first (the driver parks the drives), then the drives' process."""
     for process in processes:
         try:
             os.killpg(process.pid, 15)
+            process.wait(timeout=30)
         except ProcessLookupError:
             pass
-    for process in processes:
-        try:
-            process.wait(timeout=30)
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, 9)
             process.wait(timeout=10)
@@ -133,7 +144,8 @@ def _paper_move(tmp_path, name: str, mode: str, extra: list[str], drives: list[s
             start_new_session=True))
     processes.append(subprocess.Popen(
         [executable('ccpr_bringup'), mode, '--lockstep', '--namespace', namespace, '--model',
-         'paper', '--set', f'{WIND}:=true', '--log-level', 'warn', *extra],
+         'paper', '--set', f'{WIND}:=true', '--set', f'setpoint_wait:={SETPOINT_WAIT}',
+         '--log-level', 'warn', *extra],
         env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         start_new_session=True))
     client = None

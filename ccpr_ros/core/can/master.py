@@ -735,20 +735,14 @@ class CanMaster:
         if self.booted and self._monitoring:
             self._send(self._heartbeat_msg.arbitration_id, bytes(self._heartbeat_msg.data))
 
-    def check_watchdog(self) -> bool:
-        """Lockstep, between cycles: the supervisor's checks, the command watchdog on the wall
-        clock. Returns whether the watchdog has tripped (the controller is gone: cycles must go
-        on without it, so that the supervisor's stop plays out)."""
-        if self.booted and self._feedback is not None:
+    def controller_gone(self) -> bool:
+        """Lockstep, between cycles, while the clock waits for the controller's answer to the
+        last state: the supervisor's checks, the command watchdog on the wall clock. Returns
+        whether the watchdog has found the controller gone (then cycles must go on without it,
+        so that the supervisor's stop plays out)."""
+        if self._feedback is not None:
             self._supervise(self.clock())
         return any(t.cause == safety.WATCHDOG for t in self.supervisor.trips)
-
-    @property
-    def expects_commands(self) -> bool:
-        """Whether the drives are enabled or enabling on homed states: a cycle then waits for
-        the controller's answer to the last state."""
-        return self._feedback is not None and self._feedback.homed and (
-            self._active or self._confirming or self.goal is Goal.ENABLED)
 
     def _drain(self, now: float, wait: float = 0.0) -> None:
         bus = self.bus
