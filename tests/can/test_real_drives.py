@@ -414,6 +414,33 @@ def test_11_a_boot_up_from_before_the_reset_does_not_count(make_bench):
     bench.home_and_enable()
 
 
+def test_11_b_a_boot_up_on_its_way_as_the_reset_goes_out_does_not_latch_a_reboot(make_bench):
+    """Drive 2's power-on boot-up is still on its way when the NMT reset goes out (the drives
+    process started with the driver): the driver sees two boot-ups from it during the boot. It is
+    configured again from the last one, and is not taken for a drive that rebooted while
+    running: it is supervised like the others (its lost TPDOs trip)."""
+    bench = make_bench()
+    master, emulator = bench.master, bench.emulator
+    serve = master.after_sync
+    late = [True]
+
+    def power_on_boot_up_in_flight():
+        if late[0]:  # before the drives see the reset: drive 2's power-on boot-up
+            late[0] = False
+            emulator.drives[2].boot(bench.clock())
+        serve()
+
+    master.after_sync = power_on_boot_up_in_flight
+    bench.boot()
+    master.after_sync = serve
+    assert sum(i == 1 for i, _ in master.decoder.bootups) == 2  # drive 2 booted twice
+    assert not any(d.rebooted for d in master.drives)
+    bench.home_and_enable()
+    emulator.drives[2].inject(Injection.SILENCE)
+    bench.run(master.settings.max_lost_tpdo + 2)
+    assert [t.cause for t in master.faults_of(master.drives[1])][:1] == [Cause.TPDO_LOST]
+
+
 # -- issue 8: reset with nothing latched, set_home far from home --------------------------------
 
 def test_reset_with_nothing_latched_changes_nothing_during_a_move(bench):

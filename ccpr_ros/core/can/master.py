@@ -349,11 +349,26 @@ class CanMaster:
                 f'(can.node_ids = {list(self.node_ids)}). No drive was enabled.')
         for i in range(len(self.drives)):
             self._start_configuration(i)
-        self._finish_jobs()
+        seen = len(self.decoder.bootups)
+
+        def configured() -> bool:
+            # A second boot-up (its power-on one was still on its way as the reset went out, or
+            # it power-cycled): configure that drive again, from its last reset on.
+            nonlocal seen
+            for i in sorted({i for i, _ in self.decoder.bootups[seen:]}):
+                logger.info('%s sent another boot-up during the boot: configuring it again',
+                            self.drives[i].who)
+                self._start_configuration(i)
+            seen = len(self.decoder.bootups)
+            return not self._jobs
+
+        self._finish_jobs(configured)
         failed = [self.configs.pop(nid) for nid in list(self.configs)
                   if isinstance(self.configs[nid], DriveError)]
         if failed:
             raise failed[0]
+        for drive in self.drives:
+            drive.rebooted = False  # configured after its last boot-up (above)
         self._send(0x000, bytes([NMT_START, 0]))
         if self.lockstep:
             # Their answers to the first SYNC confirm it (a drive sends PDOs in NMT Operational
@@ -396,11 +411,11 @@ class CanMaster:
             self._boot_step()
         return True
 
-    def _finish_jobs(self) -> None:
+    def _finish_jobs(self, done: Callable[[], bool] | None = None) -> None:
         """Step boot until every SDO job has ended (each has its timeouts; in lockstep, where
         they count simulated time that stands still in boot, the wall bound of
         :meth:`_boot_wait`)."""
-        if not self._boot_wait(lambda: not self._jobs, float('inf')):
+        if not self._boot_wait(done or (lambda: not self._jobs), float('inf')):
             names = ', '.join(job.who for _, job in self._jobs.values())
             self._jobs.clear()
             raise DriveTimeoutError(f'{names} sent no SDO answer within '
