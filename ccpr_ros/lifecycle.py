@@ -78,6 +78,29 @@ def bring_up(node: str, namespace: str, transitions: tuple[str, ...] = ('configu
         rclpy.try_shutdown(context=context)
 
 
+def refuse_unavailable_transitions(node) -> None:
+    """Answer ``~/change_state`` with ``success: false`` for a transition the current state does
+    not have (rclpy 7 raises from the service callback instead, which ends the node's process
+    with a traceback), and log why."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    service = node._service_change_state  # rclpy's own; its callback is looked up per request
+    handle = service.callback
+
+    def guarded(request, response):
+        try:
+            return handle(request, response)
+        except RCLError:
+            state = node._state_machine.current_state[1]
+            node.get_logger().error(f'lifecycle transition {request.transition.id} '
+                                    f'{request.transition.label!r} refused: not available in '
+                                    f'state {state}')
+            response.success = False
+            return response
+
+    service.callback = guarded
+
+
 def bring_up_in_process(node) -> str | None:
     """The same for a lifecycle node built in this process (``--single-process``)."""
     from rclpy.lifecycle import TransitionCallbackReturn

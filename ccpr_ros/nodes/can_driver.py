@@ -68,6 +68,7 @@ from ccpr_ros.core.can.settings import CAN_PARAMETERS, CanSettings, default_can_
 from ccpr_ros.core.config import ParamSpec, Rig
 from ccpr_ros.core.errors import CcprError, ConfigError
 from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.lifecycle import refuse_unavailable_transitions
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import SupervisorAdapter
 
@@ -107,6 +108,7 @@ class CanDriverNode(LifecycleNode):
 
     def __init__(self, node_name: str = NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        refuse_unavailable_transitions(self)
         self._rig: Rig = params.declare_rig(self)
         self._settings = declare_can_settings(self, self._setting_overrides())
         source = params.declare_table(self, (COMMAND_SOURCE,), {'command_source': ''},

@@ -334,6 +334,10 @@ class CanMaster:
         for i, drive in enumerate(self.drives):
             self.drives[i] = DriveStatus(drive.node_id, drive.joint)
         self.decoder.drives = self.drives
+        # nothing from before this boot is the winches' state (configure after a cleanup)
+        self._feedback = self._fk_cache = self._tensions = None
+        self._prev_sync = [-1] * len(self.drives)
+        self._monitoring = False
         # A boot-up already waiting is stale (a drive that powered on before this reset):
         # only those sent after our reset count.
         self._drain_discard()
