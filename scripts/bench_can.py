@@ -17,8 +17,10 @@ drives, in the same run:
 
 In the first two the emulated drives answer inside the cycle on the in-process virtual bus
 (their cost is timed apart). Prints per row: SYNC period error |T_k - T| p50/p99/max [us], the
-driver's cycle cost p50/p99 [us] (wall, emulator excluded), lost and late TPDOs, the host load.
-Goal (issue 9): SYNC period error p99 <= 200 us on an otherwise idle machine, 0 lost TPDOs.
+driver's cycle cost p50/p99 [us] (wall, emulator excluded), lost and late TPDOs, and what else
+ran: the host's load average at the row's end and its CPU steal during the row (the share of
+time the hypervisor gave this VM's CPUs to others, from /proc/stat). Goal (issue 9): SYNC
+period error p99 <= 200 us on an otherwise idle machine, 0 lost TPDOs in 60 s.
 """
 
 from __future__ import annotations
@@ -45,6 +47,16 @@ from ccpr_ros.core.can.profile import load_profile  # noqa: E402
 from ccpr_ros.core.can.settings import load_can_settings  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.common import LoopThread, make_executor  # noqa: E402
+
+
+def _cpu_times() -> tuple[int, int]:
+    """``(steal, total)`` jiffies of all CPUs (/proc/stat), or zeros where there is none."""
+    try:
+        with open('/proc/stat') as stat:
+            fields = [int(v) for v in stat.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
 
 
 def _pct(values, q) -> float:
@@ -103,14 +115,17 @@ def _row(name: str, rig, master, emulator, seconds: float, driver) -> dict:
         costs.append(time.perf_counter() - t0 - emulator_time[0])
         syncs.append(master.last_sync_send)
 
+    steal0, total0 = _cpu_times()
     driver(tick, seconds)
+    steal1, total1 = _cpu_times()
     error = np.abs(np.diff(np.asarray(syncs[50:])) - period)
     lost = sum(d.lost_tpdo for d in master.drives) - lost0
     late = sum(d.late_tpdo for d in master.drives) - late0
     return {'name': name, 'cycles': len(syncs), 'p50': 1e6 * _pct(error, 50),
             'p99': 1e6 * _pct(error, 99), 'max': 1e6 * float(error.max()),
             'cost50': 1e6 * _pct(costs, 50), 'cost99': 1e6 * _pct(costs, 99), 'lost': lost,
-            'late': late, 'tpdos': 4 * len(syncs),
+            'late': late, 'tpdos': 4 * len(syncs), 'load': os.getloadavg()[0],
+            'steal': 100.0 * (steal1 - steal0) / max(total1 - total0, 1),
             'faults': (f'{len(master.faults)}, first: {master.faults[0].describe()}'
                        if master.faults else 'none')}
 
@@ -168,14 +183,14 @@ def main() -> int:
     executor.shutdown()
     node.destroy_node()
     rclpy.try_shutdown()
-    print(f'{args.seconds:g} s per row at {rig.control.rate_hz:g} Hz, mode {args.mode}; host '
-          f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs')
+    print(f'{args.seconds:g} s per row at {rig.control.rate_hz:g} Hz, mode {args.mode}, '
+          f'{os.cpu_count()} CPUs')
     print(f'{"row":34s} {"cycles":>7s} {"SYNC err p50/p99/max [us]":>27s} '
-          f'{"cost p50/p99 [us]":>18s} {"lost/late TPDO":>15s}')
+          f'{"cost p50/p99 [us]":>18s} {"lost/late TPDO":>15s} {"load":>5s} {"steal":>6s}')
     for r in rows:
         print(f'{r["name"]:34s} {r["cycles"]:7d} {r["p50"]:8.0f} {r["p99"]:8.0f} {r["max"]:9.0f} '
               f'{r["cost50"]:8.0f} {r["cost99"]:9.0f} {r["lost"]:7d}/{r["late"]:<7d} '
-              f'faults: {r["faults"]}')
+              f'{r["load"]:5.2f} {r["steal"]:5.1f}% faults: {r["faults"]}')
     if len(rows) >= 2:
         print(f'p99 SYNC error, loop / timer: {rows[1]["p99"] / rows[0]["p99"]:.2f}')
     return 0
