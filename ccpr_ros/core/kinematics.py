@@ -138,7 +138,12 @@ def forward_kinematics(theta: np.ndarray, rig: Rig, guess: np.ndarray | None = N
         jac = d / length[..., None]  # d l_i / d p
         jtj = np.einsum('...ki,...kj->...ij', jac, jac)
         jtr = np.einsum('...ki,...k->...i', jac, r)
-        step = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        try:
+            step = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            # a rank-deficient J^T J (the carrier in the anchor plane, or thrown far out by
+            # implausible angles): the least-norm step; the residual then says how bad it is
+            step = (np.linalg.pinv(jtj) @ jtr[..., None])[..., 0]
         p -= step
         if np.max(np.abs(step), initial=0.0) < tol:
             converged = True

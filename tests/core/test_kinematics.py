@@ -51,6 +51,20 @@ def test_fk_residual_measures_inconsistent_ropes(rig):
     assert 1e-4 < float(fk.residual) < 0.01
 
 
+def test_fk_from_a_degenerate_start_does_not_raise(rig):
+    """A warm start in the anchor plane (z = 0: every rope horizontal, J^T J singular in z) or
+    angles from a wildly implausible drive feedback give a finite answer whose residual says it
+    is wrong; a 500 Hz loop must never die of a singular matrix."""
+    p = np.array([1.5, 0.6, -0.6])
+    fk = kin.forward_kinematics(kin.winch_angles(p, rig), rig, guess=np.array([1.5, 0.6, 0.0]),
+                                max_iterations=10)
+    assert np.all(np.isfinite(fk.position))
+    # stuck in the plane: the ropes' lengths disagree with it by decimetres
+    assert float(fk.residual) > 0.05
+    wild = kin.forward_kinematics(np.array([1e6, 0.0, 1e6, 0.0]), rig, max_iterations=10)
+    assert float(wild.residual) > 1e3
+
+
 def test_symmetric_point_gives_mirrored_rope_lengths(rig):
     centre = np.array([rig.box[0] / 2, rig.box[1] / 2, 0.0])
     p = np.array([1.8, 0.3, -0.3])
