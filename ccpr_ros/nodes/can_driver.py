@@ -397,8 +397,10 @@ class CanDriverNode(LifecycleNode):
             return
         with self._lock:
             master = self._master
-            # a state is out: its answer advances the clock, unless the controller is gone
-            waiting = self._state_out and not master.controller_gone()
+            # a state is out: its answer advances the clock, unless the controller is gone or
+            # the drives are being enabled (the driver's own sequence: no controller answers
+            # a plant that is not yet following, so waiting for one would stall it for good)
+            waiting = self._state_out and not master.enabling and not master.controller_gone()
             if waiting:
                 master.keep_alive()
         self._safety.after_tick()

@@ -293,7 +293,7 @@ def check_parameters(args: argparse.Namespace) -> str | None:
 
     :returns: the core's message naming the bad key, or ``None``.
     """
-    from ccpr_ros.core.config import rig_from_params, SPEC_BY_KEY
+    from ccpr_ros.core.config import PRESETS, rig_from_params, SPEC_BY_KEY
     from ccpr_ros.core.errors import CcprError
     from ccpr_ros.core.node_config import NODE_PARAMETERS, check_spec_value
     from ccpr_ros.params import file_sections, shipped_rig_defaults
@@ -309,10 +309,12 @@ def check_parameters(args: argparse.Namespace) -> str | None:
         if args.model:
             given['plant.model'] = args.model
         unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time'
-                         and not k.startswith('can.'))
+                         and not k.startswith(('can.', PRESETS)))
         if unknown:
             _say(f'warning: the parameter files set unknown parameters {unknown} (ignored)')
-        params.update({k: v for k, v in given.items() if k in SPEC_BY_KEY})
+        # named goals are checked with the rig (3 finite numbers inside the workspace)
+        params.update({k: v for k, v in given.items()
+                       if k in SPEC_BY_KEY or k.startswith(PRESETS)})
         rig_from_params(params)
         for node in graph_nodes(args):
             specs = {spec.key: spec for spec in NODE_PARAMETERS.get(node.name, ())}

@@ -32,30 +32,29 @@ from ccpr_ros.nodes.can_driver import CanDriverNode  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 
 _IGNORED = {'/rosout', '/parameter_events'}
-# These tests run the driver in real time in one process with the executor: on a loaded 2-core
-# host (load average 15 measured) that process stalls up to 0.7 s. The heartbeat and TPDO
-# timeouts are widened past that (the detection times are tested in lockstep in test_*.py).
-_LOAD_TOLERANT = {'can.heartbeat.drive_timeout': 2.0, 'can.heartbeat.drive_consumer_timeout': 2.0,
-                  'can.max_lost_tpdo': 1000}
 
 
 @pytest.fixture
 def graph(tmp_path):
-    """can_driver in /hw and sim_plant in /sim, one executor, emulated drives on a thread."""
+    """can_driver (lockstep) in /hw and sim_plant in /sim, one executor, emulated drives stepped
+    by the driver's own cycle. In real time a loaded 2-core host stalls this process up to
+    0.7 s; the emulated plant then ran open loop on the last torque target for as long (the
+    carrier reached 3.3 m/s after enable, before the watchdog could trip). In lockstep the
+    drives' plant moves one control period per SYNC, whatever the load; the wall-clock
+    watchdog still finds a silent controller (can.lockstep_timeout)."""
     channel = f'ccpr_ros_test_{os.getpid()}'
     overrides = {'can.interface': 'virtual', 'can.channel': channel,
-                 'can.homing.file': str(tmp_path / 'home.yaml'), **_LOAD_TOLERANT}
+                 'can.homing.file': str(tmp_path / 'home.yaml')}
     rig = load_rig()
     emulator = EmulatedRig(rig, load_can_settings(overrides=overrides), load_profile(),
-                           can.Bus(interface='virtual', channel=channel))
+                           can.Bus(interface='virtual', channel=channel), lockstep=True)
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     driver = CanDriverNode(namespace='hw', context=context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in overrides.items()])
+        Parameter(k, value=v) for k, v in {**overrides, 'lockstep': True}.items()])
     # The driver's own cycle steps the emulated drives on each SYNC (and every step of boot),
-    # as sim_can does: a thread that shares the GIL with the executor answers late by
-    # milliseconds on this host (doc/performance.md, "Threads").
+    # as sim_can does.
     driver._master.after_sync = emulator.service
     assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS

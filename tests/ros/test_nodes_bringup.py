@@ -49,6 +49,17 @@ def test_sim_can_lockstep_and_ros_style_set(capsys):
                for n in control)
 
 
+def test_presets_are_parameters_bringup_knows_and_checks(tmp_path, capsys):
+    """The shipped presets are not 'unknown parameters'; a preset outside the workspace is
+    refused before anything starts, naming it."""
+    assert bringup.check_parameters(bringup.parse_args(['sim'])) is None
+    assert 'unknown' not in capsys.readouterr().err
+    path = tmp_path / 'presets.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    presets:\n      nowhere: [9.0, 0.5, -0.5]\n')
+    problem = bringup.check_parameters(bringup.parse_args(['sim', '--params-file', str(path)]))
+    assert 'presets.nowhere' in problem and 'x = 9 m is outside' in problem
+
+
 def test_bad_parameter_file_is_refused_before_start(tmp_path):
     path = tmp_path / 'bad.yaml'
     path.write_text('/**:\n  ros__parameters:\n    carrier:\n      mass: -1.0\n'

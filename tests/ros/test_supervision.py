@@ -231,8 +231,10 @@ def test_sigkill_of_bringup_during_start_up_leaves_nothing(tmp_path):
         while 'started pd_controller' not in bringup.text():
             assert time.monotonic() < deadline and bringup.proc.poll() is None, bringup.text()
             time.sleep(0.005)
-        os.kill(bringup.proc.pid, signal.SIGKILL)
+        # the children as they are before the kill: one still importing has the default
+        # SIGTERM action and is gone the instant the kernel signals it
         seen = {pid: _stat(pid)[2] for pid in with_marker(marker) if _stat(pid)}
+        os.kill(bringup.proc.pid, signal.SIGKILL)
         assert len(seen) >= 2, bringup.text()
         gone = wait_gone(seen, KILL_BOUND)
         print(f'{len(seen)} children gone within {max(gone.values()):.2f} s')
