@@ -161,7 +161,7 @@
     command_timeout: 0.1                    # [s] no valid motor_commands this long: zero voltage, error
     real_time_factor: 1.0                   # simulated s per wall s; not 1 publishes /clock (use_sim_time elsewhere)
     lockstep: false                         # advance one control period per motor_commands, publish /clock
-    lockstep_timeout: 3.0                   # [s] lockstep: wall time without commands = dead controller (> pd_controller.setpoint_wait); the plant does not move while it waits, so a long one only delays the detection and rides out a starved host
+    lockstep_timeout: 5.0                   # [s] lockstep: wall time without commands = dead controller (> pd_controller.setpoint_wait; as can.lockstep_timeout); the plant does not move while it waits, so a long one only delays the detection and rides out a starved host (3 s: a controller stopped 2 s was taken for dead on a loaded 2-core host)
     publish_clock: false                    # publish /clock even at real time
     start_enabled: true                     # sim motors enabled at start (false: zero voltage until ~/enable)
     markers_rate_hz: 20.0                   # [Hz] markers publication rate

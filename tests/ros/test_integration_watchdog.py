@@ -34,7 +34,7 @@ END = np.array([1.2, 0.9, -0.9])
 COMMAND_TIMEOUT = 0.1  # [s] sim_plant command_timeout (shipped ccpr.yaml), checked below
 # [s] sim_plant lockstep_timeout: the wall-clock watchdog of a lockstep plant, longer than
 # pd_controller.setpoint_wait, which a live controller may wait for its reference
-LOCKSTEP_TIMEOUT = 3.0
+LOCKSTEP_TIMEOUT = 5.0
 
 
 class Watch:
