@@ -111,6 +111,10 @@ class PdControllerNode(Node):
         self._sync_waits = 0
         self._sync_timeouts = 0
         self._longest_wait = 0.0  # [s] wall, this diagnostics window
+        # lockstep: wall time between joint_states (a stopped plant stops the graph's clock, so
+        # the state watchdog on that clock cannot see it; a gap this long is the plant's stall)
+        self._last_state_wall: float | None = None
+        self._longest_state_gap = 0.0  # [s] wall, this diagnostics window
 
         # The loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointStateWriter(self._rig.joints, ('effort',))
@@ -166,6 +170,12 @@ class PdControllerNode(Node):
             self._drop('joint_states', exc)
             return
         stamp = conversions.nanoseconds(msg.header.stamp)
+        if self._sync:
+            wall = time.monotonic()
+            if self._last_state_wall is not None:
+                self._longest_state_gap = max(self._longest_state_gap,
+                                              wall - self._last_state_wall)
+            self._last_state_wall = wall
         clock = self.get_clock().now().nanoseconds  # 0 on sim time before the first /clock
         reason = self._jumps.rejection(stamp, theta, theta_dot, clock or None)
         if reason is not None:
@@ -320,6 +330,11 @@ class PdControllerNode(Node):
             message += (f'; waited up to {self._longest_wait:.2f} s for winch_setpoint (the '
                         f'reference chain stalled)')
         self._longest_wait = 0.0
+        if self._longest_state_gap > _WAIT_REPORTED:
+            level = diagnostics.worst((level, diagnostics.WARN))
+            message += (f'; waited up to {self._longest_state_gap:.2f} s for joint_states '
+                        f'(lockstep: the plant stalled)')
+        self._longest_state_gap = 0.0
         yield 'control loop', level, message, values
         if self._foreign_states:
             yield ('state source', diagnostics.ERROR, 'foreign publishers on joint_states: '

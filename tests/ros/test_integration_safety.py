@@ -42,7 +42,7 @@ class Monitor:
     state, each with its graph stamp [s]."""
 
     def __init__(self, client: GraphClient) -> None:
-        from diagnostic_msgs.msg import DiagnosticStatus
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from geometry_msgs.msg import PointStamped
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -51,7 +51,10 @@ class Monitor:
         self.positions: list[tuple[float, np.ndarray]] = []
         self.tensions: list[tuple[float, np.ndarray]] = []
         self.states: list[tuple[str, str]] = []
+        self.warnings: list[str] = []  # '/diagnostics' statuses above OK: 'name: message'
         node = client.node
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.warnings.extend(
+            f'{s.name}: {s.message}' for s in msg.status if s.level != s.OK), 50)
         node.create_subscription(PointStamped, 'carrier_position', self._on_position, deep)
         node.create_subscription(JointState, 'cable_states', self._on_cables, deep)
         node.create_subscription(
@@ -424,12 +427,18 @@ def test_a_stalled_node_resumes_without_a_chase(rig_graph, name):
     go(client, graph, START)
     cruising = start_cruising(client, graph)
     pid = graph.processes[name].pid
+    monitor.warnings.clear()
     os.killpg(pid, signal.SIGSTOP)
     client.spin_for(2.0)
     os.killpg(pid, signal.SIGCONT)
     client.spin_until(lambda: client.status.state == 'reached', 120.0, 'arrival',
                       check=graph.failed)
     client.spin_for(0.5)
+    # the stall is named by the node that waited for the stopped one
+    waiter, topic = {'pd_controller': ('sim_plant', 'motor_commands'),
+                     'sim_plant': ('pd_controller', 'joint_states')}[name]
+    client.spin_until(lambda: any(waiter in w and f's for {topic}' in w for w in monitor.warnings),
+                      30.0, f'{waiter} naming the wait for {topic}', check=graph.failed)
     figures = assert_safe(monitor, cruising, rig, 1.1 * rig.trajectory.max_speed)
     _, p = monitor.between(monitor.positions, cruising)
     static = max(static_tension(q, rig) for q in p[::50])
