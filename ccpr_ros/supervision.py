@@ -173,6 +173,9 @@ class SupervisorAdapter:
         sup = self.supervisor
         if len(sup.trips) > self._reported_trips:
             for trip in sup.trips[self._reported_trips:]:
+                if trip.cause == safety.REQUESTED:
+                    self.node.get_logger().info(f'controlled stop: {trip.detail}')
+                    continue
                 what = 'stopping the carrier' if trip.controlled else 'braking the winches'
                 self.node.get_logger().error(f'safety trip, {what}: {trip.describe()} '
                                              f'(latched until ~/reset_faults)')
@@ -202,9 +205,16 @@ class SupervisorAdapter:
             return State.WAITING
         return state
 
+    def requested_stop(self) -> bool:
+        """Whether the only latched trip is a stop the driver asked for (no fault)."""
+        trips = self.supervisor.trips
+        return bool(trips) and all(trip.cause == safety.REQUESTED for trip in trips)
+
     def message(self) -> str:
         """The supervisor's state in words."""
         sup = self.supervisor
+        if sup.state.tripped and self.requested_stop():
+            return f'{sup.state.value}: {sup.fault_text()}'
         if sup.state.tripped:
             return f'{sup.state.value} (latched until ~/reset_faults): {sup.fault_text()}'
         if self.state() is State.WAITING and not sup.enabled:
@@ -222,7 +232,8 @@ class SupervisorAdapter:
                                   'checks': sup.checks}
         for cause, count in sorted(self.log.counts.items()):
             values[f'rejected: {cause}'] = count
-        level, message = _LEVEL[self.state()], self.message()
+        level = diagnostics.OK if self.requested_stop() else _LEVEL[self.state()]
+        message = self.message()
         refused = self.log.take_recent()
         if refused:
             level = diagnostics.worst((level, diagnostics.WARN))

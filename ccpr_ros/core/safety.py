@@ -71,6 +71,9 @@ SLACK = 'rope slack'
 STATE = 'plant state'
 WATCHDOG = 'command watchdog'
 COMMAND_SOURCE = 'command source'
+# Not a fault: a stop the driver asks for itself (deactivate, shutdown), through the same
+# controlled stop; logged as what it is, not as a safety trip.
+REQUESTED = 'stop requested'
 
 
 @dataclasses.dataclass(frozen=True)

@@ -52,7 +52,10 @@ def test_holds_measured_position_without_setpoint(ros):
 
 def test_one_command_per_state_with_eq20_value(ros):
     rig = load_rig()
-    node, commands, setpoints, states = _setup(ros)
+    # The setpoint must stay fresh for all five states: on a loaded host they came more than
+    # the shipped 0.1 s after it, and the node rightly held it with zero rate (its own test:
+    # test_stale_state_raises_error_and_stale_setpoint_holds).
+    node, commands, setpoints, states = _setup(ros, setpoint_timeout=30.0)
     joints = list(rig.joints)
     theta_ref = THETA.copy()
     rate_ref = np.array([0.5, -0.2, 0.1, 0.0])

@@ -512,7 +512,9 @@ def test_two_lockstep_graphs_keep_their_own_clocks(tmp_path):
             counts = {who: len(s) for who, s in stamps[key].stamps.items()}
             print(f'{spaces[key]}: backward steps {steps} in {counts} stamps')
             assert steps == dict.fromkeys(steps, 0)
-            assert min(counts.values()) >= 100, counts
+            # enough of each stream for the order to mean something (a loaded host's client
+            # gets a fraction of them: the writers keep only their last few for a slow reader)
+            assert min(counts.values()) >= 30, counts
             other = next(k for k in goals if k != key)
             # each carrier went to its own goal, 0.5 m and more apart
             assert np.linalg.norm(clients[key].position - goals[other]) > 0.4

@@ -93,7 +93,7 @@ class Cause:
     REBOOT = 'drive rebooted'
     LEFT_ENABLED = 'drive left Operation Enabled'
     ENABLE = 'enable failed'
-    STOP = 'stop requested'
+    STOP = safety.REQUESTED
 
 
 @dataclasses.dataclass(frozen=True)
