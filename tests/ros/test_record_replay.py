@@ -39,6 +39,18 @@ def test_a_recorded_flight_is_replayed_with_its_spacing_and_stamps(ros, tmp_path
         sticks = ros.probe.create_publisher(TwistStamped, '/ccpr/cmd_vel', qos.COMMAND_PUB)
         assert ros.spin_until(lambda: goals.get_subscription_count() and
                               sticks.get_subscription_count(), timeout=30.0)
+        # A writer may match the recorder's reader before that reader matches it, and what it
+        # sends meanwhile reaches nobody (on a loaded host the first 3 goals were lost): the
+        # stick goes out until the recorder has one, then the goals.
+        stick = TwistStamped()
+        stick.header.frame_id = 'world'
+        stick.twist.linear.x = 0.2
+        deadline = time.monotonic() + 30.0
+        while not ready.exists():
+            assert time.monotonic() < deadline, 'the recorder recorded nothing in 30 s'
+            sticks.publish(stick)
+            ros.spin_for(0.1)
+        ros.spin_for(0.5)
         sent = []
         for k in range(10):  # a subject at 20 Hz, stamped
             msg = conversions.point_stamped([1.5, 0.6 + 0.01 * k, -0.6], 'world',
@@ -46,11 +58,6 @@ def test_a_recorded_flight_is_replayed_with_its_spacing_and_stamps(ros, tmp_path
             goals.publish(msg)
             sent.append(('goal', msg.point.y, 100.0 + 0.05 * k))
             ros.spin_for(0.05)
-        stick = TwistStamped()
-        stick.header.frame_id = 'world'
-        stick.twist.linear.x = 0.2
-        sticks.publish(stick)
-        assert ros.spin_until(ready.exists, timeout=10.0)
         ros.spin_for(0.3)
     finally:
         recorder.terminate()
@@ -81,8 +88,9 @@ def test_a_recorded_flight_is_replayed_with_its_spacing_and_stamps(ros, tmp_path
     # the spacing of the replay follows the recording (within the host's scheduling)
     gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
     assert 0.03 < sum(gaps) / len(gaps) < 0.12
-    assert len(got_sticks) == 1 and got_sticks[0].twist.linear.x == 0.2
-    assert got_sticks[0].header.stamp.sec == 0  # sent without a stamp: replayed without
+    assert got_sticks and all(m.twist.linear.x == 0.2 for m in got_sticks)
+    # sent without a stamp: replayed without
+    assert all(m.header.stamp.sec == m.header.stamp.nanosec == 0 for m in got_sticks)
 
 
 def test_replay_without_a_graph_or_commands_says_so(tmp_path, capsys):

@@ -192,6 +192,21 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
             started['recorder'] = int(re.search(r'started the recorder \(pid (\d+)\)',
                                                 bringup.text())[1])
         assert sorted(started.values()) == sorted(pids) and sorted(started) == sorted(expected)
+        position_topic = f'/{namespace}/carrier_position'
+        recorded = 0
+        if record:
+            from ccpr_ros.recording import topic_summary
+
+            # the recorder finds topics as they appear (on a loaded host, after the graph is
+            # up): the stop comes once its bag, complete after every flush, holds the carrier
+            deadline = time.monotonic() + 60.0
+            while recorded <= 100:
+                assert time.monotonic() < deadline, 'no carrier_position in the bag after 60 s'
+                time.sleep(0.2)
+                try:
+                    recorded = topic_summary(tmp_path / 'bag').get(position_topic, ('', 0))[1]
+                except Exception:  # noqa: BLE001 (not there yet, or read in mid-write)
+                    pass
         os.kill(bringup.proc.pid, sig)
         gone = wait_gone(pids, KILL_BOUND if sig == signal.SIGKILL else STOP_BOUND)
         names = {pid: name for name, pid in started.items()}
@@ -211,10 +226,8 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
         assert not with_marker(f'__ns:=/{namespace}')
         assert sorted(bringup.tmp.iterdir()) == []
         assert_nobody_answers(client)
-        if record:
-            from ccpr_ros.recording import topic_summary
-            counts = topic_summary(tmp_path / 'bag')
-            assert counts[f'/{namespace}/carrier_position'][1] > 100, counts
+        if record:  # stopped cleanly: nothing it had is lost
+            assert topic_summary(tmp_path / 'bag')[position_topic][1] >= recorded
     finally:
         client.close()
         bringup.close()
