@@ -20,6 +20,7 @@
       command_timeout: 0.1                  # [s] watchdog: the supervisor stops the carrier if no valid command answers the published states for this long (50 cycles at 500 Hz; as sim_plant)
       lockstep_timeout: 5.0                 # [s] of wall time, lockstep only (emulated drives: ccpr_drive_emulator --lockstep, sim_can --lockstep): no answer from a peer (the controller to a state, the drives to a SYNC, the driver's next SYNC) for this long means it died; the simulated clock waits for it until then, so a slow host only slows the run down
       realtime_priority: 50                 # SCHED_FIFO priority of the driver's threads (0 = normal; needs CAP_SYS_NICE or an rtprio limit)
+      tf_rate_hz: 50.0                      # [Hz] world -> carrier (forward kinematics) on /tf (0 = every cycle); carrier -> camera_mount once on /tf_static
       max_lost_tpdo: 3                      # consecutive SYNC cycles without a TPDO from a drive before it counts as lost
       csv_position_gain: 20.0               # [1/s] csv: target velocity = winch_setpoint velocity + gain * position error
       max_setpoint_jump: 0.2                # [rad] csp/csv: refuse to enable if winch_setpoint is farther than this from the winch (below it, the set-points ramp in from the winch)

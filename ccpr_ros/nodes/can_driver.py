@@ -71,6 +71,7 @@ from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.lifecycle import refuse_unavailable_transitions
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import SupervisorAdapter
+from ccpr_ros.tf import RigTf
 
 NAME = 'can_driver'
 MARKERS_PERIOD = 0.1  # [s] markers are for viewers only
@@ -142,6 +143,9 @@ class CanDriverNode(LifecycleNode):
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
                                                    qos.STATE_PUB)
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
+        # world -> carrier by forward kinematics at can.tf_rate_hz of the state stamps, and the
+        # static camera mount once (transient local), as sim_plant
+        self._tf = RigTf(self, rig, rate_hz=self._settings.tf_rate_hz)
         # The loop topics travel as bytes (ccpr_ros.wire), as between sim_plant and the controller.
         self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
         self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
@@ -434,6 +438,7 @@ class CanDriverNode(LifecycleNode):
             position = self._position_writer.write(stamp, fk[0]) if fk is not None else None
             if position is not None:
                 self._position_pub.publish(position)
+                self._tf.carrier(stamp, fk[0])
             if self._lockstep:
                 self._published_stamp = conversions.nanoseconds(stamp)
                 self._last_state = (joint, position)

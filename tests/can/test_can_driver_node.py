@@ -167,9 +167,12 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
     the clock waits for them (a slow controller is not a dead one); after can.lockstep_timeout of
     wall time the command watchdog trips, and the clock runs on so that the supervisor's stop
     plays out."""
+    from geometry_msgs.msg import PointStamped
     from rosgraph_msgs.msg import Clock as ClockMsg
+    from tf2_msgs.msg import TFMessage
     from ccpr_ros import conversions
-    from ccpr_ros.core import safety
+    from ccpr_ros.core import frames, safety
+    from ccpr_ros.tf import TF_QOS, TF_STATIC_QOS
     from ccpr_ros.nodes.pd_controller import PdControllerNode
     from ccpr_ros.nodes.sim_can import SimCanNode
     context = Context()
@@ -181,8 +184,13 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
     pd = PdControllerNode(namespace='lockcan', context=context,
                           parameter_overrides=[Parameter('use_sim_time', value=True)])
     clock, states, plant_states = [], [], []
+    positions, transforms, static = {}, [], []
     sim.create_subscription(DiagnosticStatus, 'safety_state', lambda m: plant_states.append(
         {kv.key: kv.value for kv in m.values}['state']), 100)
+    sim.create_subscription(PointStamped, 'carrier_position', lambda m: positions.update(
+        {conversions.nanoseconds(m.header.stamp): (m.point.x, m.point.y, m.point.z)}), 1000)
+    sim.create_subscription(TFMessage, '/tf', lambda m: transforms.extend(
+        t for t in m.transforms if t.child_frame_id == frames.CARRIER_FRAME), TF_QOS)
     sim.create_subscription(ClockMsg, '/clock', lambda m: clock.append(
         conversions.nanoseconds(m.clock)), 100)
     sim.create_subscription(JointState, 'joint_states', lambda m: states.append(
@@ -212,6 +220,28 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
         # the carrier holds at the home position through it all
         home = sim._settings.home_position
         assert np.linalg.norm(master.carrier_position()[0] - home) < 3e-3
+        # TF: world -> carrier by forward kinematics, the carrier_position of the same stamp,
+        # at can.tf_rate_hz of the state stamps; carrier -> camera_mount on /tf_static for a
+        # late subscriber of the standard tf2_msgs type (transient local)
+        sim.create_subscription(TFMessage, '/tf_static', static.append, TF_STATIC_QOS)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not static:
+            executor.spin_once(timeout_sec=0.01)
+        stamps = [conversions.nanoseconds(t.header.stamp) for t in transforms]
+        period_tf = 1e9 / sim._settings.tf_rate_hz
+        assert len(stamps) >= 0.8 * (states[-1] - states[0]) / period_tf
+        assert min(np.diff(stamps)) >= period_tf - 1
+        for t in transforms:
+            assert t.header.frame_id == rig.world_frame
+            assert (t.transform.translation.x, t.transform.translation.y,
+                    t.transform.translation.z) == pytest.approx(
+                positions[conversions.nanoseconds(t.header.stamp)], abs=1e-12)
+        mount = static[-1].transforms[0]
+        assert (mount.header.frame_id, mount.child_frame_id) == (frames.CARRIER_FRAME,
+                                                                  frames.MOUNT_FRAME)
+        assert (mount.transform.translation.x, mount.transform.translation.y,
+                mount.transform.translation.z) == pytest.approx(
+            tuple(frames.mount_transform(rig).translation), abs=1e-12)
 
         executor.remove_node(pd)  # the controller goes silent
         silent = time.monotonic()

@@ -51,6 +51,8 @@ CAN_PARAMETERS: tuple[ParamSpec, ...] = (
        positive=True),
     _p('can.realtime_priority', 'int', "SCHED_FIFO priority of the driver's threads (0 = normal "
        'scheduling; the node warns and runs normally if the OS refuses)', low=0, high=99),
+    _p('can.tf_rate_hz', 'float', 'world -> carrier (forward kinematics) on /tf per second '
+       '[Hz] (0 = every cycle); carrier -> camera_mount goes once on /tf_static', low=0.0),
     _p('can.max_lost_tpdo', 'int', 'consecutive cycles without TPDO before a drive is lost',
        low=1, high=1000),
     _p('can.csv_position_gain', 'float', 'csv position correction gain [1/s]', low=0.0),
@@ -104,6 +106,7 @@ class CanSettings:
     command_timeout: float
     lockstep_timeout: float  # [s] of wall time: a dead peer in lockstep
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
+    tf_rate_hz: float  # [Hz] world -> carrier on /tf, 0 = every cycle
     max_lost_tpdo: int
     csv_position_gain: float
     max_setpoint_jump: float
@@ -179,7 +182,7 @@ def settings_from_params(params: Mapping[str, Any]) -> CanSettings:
         max_bus_load=p['can.max_bus_load'], boot_timeout=p['can.boot_timeout'],
         sdo_timeout=p['can.sdo_timeout'], sdo_retries=p['can.sdo_retries'],
         command_timeout=p['can.command_timeout'], lockstep_timeout=p['can.lockstep_timeout'],
-        realtime_priority=p['can.realtime_priority'],
+        realtime_priority=p['can.realtime_priority'], tf_rate_hz=p['can.tf_rate_hz'],
         max_lost_tpdo=p['can.max_lost_tpdo'], csv_position_gain=p['can.csv_position_gain'],
         max_setpoint_jump=p['can.max_setpoint_jump'],
         master_heartbeat_period=p['can.heartbeat.master_period'],
