@@ -9,6 +9,8 @@ sequences).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -24,6 +26,7 @@ from ccpr_ros.core.trajectory.tension import (centred_tensions, CONTROLLER_MARGI
                                               wrench_margin)
 
 RIG = load_rig()
+PAPER_SPEED = 0.417  # [m/s] the paper's path speed (section III)
 START, END = np.array([1.8, 0.3, -0.3]), np.array([1.2, 0.9, -0.9])
 
 
@@ -93,13 +96,14 @@ def test_centred_tensions_are_the_tension_distribution():
 
 def test_the_paper_move_at_its_limits_needs_more_than_the_motors_and_is_slowed_until_not():
     """Winch 1 needs about 24 V at 0.417 m/s (U_max 22.5 V): the check says so; the planner
-    slows the move until eq. 3 stays within (1 - margin) U_max at every sample."""
+    slows the move until eq. 3 stays within (1 - margin) U_max at every sample (the paper's
+    path speed, not the config's, which is below it)."""
     check = TensionCheck(RIG, disturbance=0.0)
-    move = TrapezoidalMove(START, END, RIG.trajectory.max_speed,
-                           RIG.trajectory.max_acceleration)
+    limits = dataclasses.replace(RIG.trajectory, max_speed=PAPER_SPEED)
+    move = TrapezoidalMove(START, END, limits.max_speed, limits.max_acceleration)
     result = check.check(*move.sample(np.linspace(0, move.duration, 400)))
     assert not result.ok and 'V' in result.reason and result.voltage_use > 1.0
-    planner = OnlinePlanner(RIG.control.period, RIG.trajectory, START, check=check)
+    planner = OnlinePlanner(RIG.control.period, limits, START, check=check)
     duration = planner.set_target(END)
     assert 0.5 < planner.scale < 1.0 and duration > move.duration
     t = np.linspace(0.0, duration, 600)

@@ -52,7 +52,7 @@ from ccpr_ros.core.trajectory.ruckig_planner import _plan
 from ccpr_ros.core.trajectory.segments import _Brake, _Chain
 
 _WINDOW_GOALS = 8  # most goals in one fit (the window usually bounds it first)
-_SUBJECT_SPEED_SHARE = 0.8  # of v_max the subject may take; the rest corrects errors
+_SUBJECT_SPEED_SHARE = 0.9  # of v_max the subject may take; the rest corrects errors
 _SUBJECT_ACCEL_SHARE = 0.7  # of a_max (and j_max) for the subject's path; the rest corrects
 _STOP_SHARE = 0.25  # of a_max at least for the subject's predicted stop
 _ACCEL_PERIODS = 1.5  # goal periods the subject keeps its estimated acceleration
@@ -249,7 +249,10 @@ def plan_to_subject(position: np.ndarray, velocity: np.ndarray, acceleration: np
     share = dataclasses.replace(limits, max_acceleration=a_sub,
                                 max_jerk=_SUBJECT_ACCEL_SHARE * limits.max_jerk)
     subject = subject_path(p_s, v_s, a_s, accelerate, coast_time(estimate), share)
-    relative = dataclasses.replace(limits, max_speed=v_max - speed, max_acceleration=a_max - a_sub,
+    # the subject's fastest on its predicted path: at the end of its acceleration (a turn or a
+    # speed-up raises |v|), else now; the correction gets what that leaves of v_max
+    peak = max(speed, _norm(v_s + a_s * accelerate))
+    relative = dataclasses.replace(limits, max_speed=v_max - peak, max_acceleration=a_max - a_sub,
                                    max_jerk=(1.0 - _SUBJECT_ACCEL_SHARE) * limits.max_jerk)
     _, _, a_path = subject.sample(0.0)
     correction = _plan(position - p_s, velocity - v_s, acceleration - a_path, np.zeros(_DOF),
