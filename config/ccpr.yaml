@@ -105,7 +105,16 @@
       max_speed: 0.3                        # [m/s] (assumed, see above)
       max_acceleration: 1.668               # [m/s^2] assumed: reaches 0.417 m/s in 0.25 s (move lasts 2.74 s)
       max_jerk: 0.0                         # [m/s^3] 0 = unlimited (trapezoidal, as the paper)
+      # Teleop jerk and planning floor, MEASURED together (elastic model, 5 kg, no wind): a
+      # stick step with unlimited jerk steps the acceleration, which rings the elastic ropes and
+      # dips a rope up to 12 N below its quasi-static tension. 1,000 stick episodes
+      # (scripts/bench_fences.py): jerk 0 with a 10 N floor, 113 rope samples below t_min
+      # (least 0 N); jerk 20 with 5 N: 0 (least 5.2 N); with 3 N: 133 (10,000 with a keep-out
+      # box: 222, least 1.85 N: README). The floor costs goals:
+      # of 300 random goals it refuses 11 % at 0 N, 26 % at 5 N, 41 % at 10 N.
+      teleop_jerk: 20.0                     # [m/s^3] jerk limit of cmd_vel teleoperation (0 = unlimited)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
+      tension_margin: 5.0                   # [N] planning floor: every plan keeps each rope this far above rope.tension_min (MEASURED: see above)
 
     control:
       rate_hz: 500.0                        # [Hz] PD rate; what a 1 Mbit/s CAN bus carries for 4 drives

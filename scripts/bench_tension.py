@@ -19,23 +19,23 @@ import time
 import numpy as np
 
 from ccpr_ros.core.config import load_rig, parse_value
-from ccpr_ros.core.statics import required_rope_force, tension_distribution
+from ccpr_ros.core.statics import disturbance_margin, required_rope_force, tension_distribution
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
 from ccpr_ros.core.trajectory.goal_sequences import run_sequences, SequenceStats
-from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck, wrench_margin
+from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck
 
 
 def costs(rig) -> None:
     rng = np.random.default_rng(0)
     p = rng.uniform([0.3, 0.3, -1.0], [2.7, 0.9, -0.2], (2000, 3))
     f = required_rope_force(rng.normal(0, 1, (2000, 3)), np.zeros(3), rig)
-    wrench_margin(p[:2], f[:2], rig)
+    disturbance_margin(p[:2], f[:2], rig)
     t0 = time.perf_counter()
-    wrench_margin(p, f, rig)
+    disturbance_margin(p, f, rig)
     batched = (time.perf_counter() - t0) / len(p) * 1e6
     t0 = time.perf_counter()
     for k in range(300):
-        wrench_margin(p[k], f[k], rig)
+        disturbance_margin(p[k], f[k], rig)
     single = (time.perf_counter() - t0) / 300 * 1e6
     t0 = time.perf_counter()
     for k in range(300):

@@ -108,8 +108,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        'limits.max_acceleration', positive=True, live=True),
     _f('trajectory.max_jerk', 'jerk limit [m/s^3], 0 = unlimited (trapezoid)', low=0.0,
        high=1.0e4, live=True),
+    _f('trajectory.teleop_jerk', 'jerk limit of teleoperation (cmd_vel) [m/s^3], 0 = '
+       'unlimited', low=0.0, high=1.0e4, live=True),
     _f('trajectory.goal_tolerance', 'distance at which a goal counts as reached [m]',
        positive=True, high=0.05, live=True),
+    _f('trajectory.tension_margin', 'planning floor above rope.tension_min [N]: every plan '
+       'keeps the ropes this much tauter, for what a quasi-static check leaves out (the swing '
+       'of an elastic carrier, tracking errors)', low=0.0),
     _f('control.rate_hz', 'control rate [Hz]', positive=True),
     ParamSpec('control.command_interface', 'str', 'quantity in motor_commands.effort',
               choices=('voltage',)),
@@ -168,6 +173,8 @@ class TrajectoryLimits:
     max_acceleration: float
     max_jerk: float  # 0 = unlimited
     goal_tolerance: float
+    tension_margin: float = 0.0  # [N] planning floor above rope.tension_min (tension.py)
+    teleop_jerk: float = 0.0  # [m/s^3] jerk limit of teleoperation, 0 = unlimited (teleop.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -523,6 +530,10 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
     if p['rope.tension_min'] >= p['rope.tension_max']:
         raise ConfigError(f"rope.tension_min = {p['rope.tension_min']} must be below "
                           f"rope.tension_max = {p['rope.tension_max']}")
+    if p['rope.tension_min'] + p['trajectory.tension_margin'] >= p['rope.tension_max']:
+        raise ConfigError(f"trajectory.tension_margin = {p['trajectory.tension_margin']} leaves "
+                          f"no tensions between rope.tension_min = {p['rope.tension_min']} + "
+                          f"it and rope.tension_max = {p['rope.tension_max']}")
     keep_out = _check_safety(p, box)
     for key in ('camera.pan_limits', 'camera.tilt_limits'):
         if p[key][0] >= p[key][1]:
@@ -574,7 +585,9 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
         trajectory=TrajectoryLimits(
             max_speed=p['trajectory.max_speed'],
             max_acceleration=p['trajectory.max_acceleration'],
-            max_jerk=p['trajectory.max_jerk'], goal_tolerance=p['trajectory.goal_tolerance']),
+            max_jerk=p['trajectory.max_jerk'], goal_tolerance=p['trajectory.goal_tolerance'],
+            tension_margin=p['trajectory.tension_margin'],
+            teleop_jerk=p['trajectory.teleop_jerk']),
         control=ControlParams(
             rate_hz=p['control.rate_hz'], command_interface=p['control.command_interface'],
             kp=p['control.kp'], kd=p['control.kd'], feedforward=p['control.feedforward']),

@@ -13,9 +13,12 @@ Two different things are called "rope force" here, on purpose:
   tensions as far as possible inside ``[tension_min, tension_max]``.
 
 Wrench feasibility (can bounded tensions hold the carrier here, under this force?) is closed
-form: :func:`feasible_tension_interval` and :func:`is_wrench_feasible` for one pose (the
-planner's per-tick check), :func:`wrench_feasibility` for many points and a set of forces (the
-workspace map, :mod:`ccpr_ros.core.workspace`).
+form, one set of compiled kernels for every user: :func:`feasible_tension_interval`,
+:func:`is_wrench_feasible`, :func:`tension_margin` and :func:`tension_distribution` for one
+pose, :func:`centred_tensions` and :func:`disturbance_margin` for many (the planner's rope check,
+:mod:`ccpr_ros.core.trajectory.tension`, and its per-tick guard), :func:`wrench_feasibility`
+for many points and a set of forces (the workspace map, :mod:`ccpr_ros.core.workspace`), and
+:func:`elastic_winch_reference`, the elastic model's inverse kinematics.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from numba import njit, prange
 import numpy as np
 
 from ccpr_ros.core.config import Rig
-from ccpr_ros.core.kinematics import rope_directions, rope_lengths, winch_angles
+from ccpr_ros.core import kinematics
+from ccpr_ros.core.kinematics import rope_directions
 
 
 def projection_matrix(p: np.ndarray, rig: Rig) -> np.ndarray:
@@ -61,7 +65,8 @@ def required_rope_force(acceleration: np.ndarray, external: np.ndarray, rig: Rig
 class TensionResult:
     """A rope tension distribution for one carrier position.
 
-    :ivar tensions: T_1..T_4 [N], shape (4,); for an infeasible force, the best compromise.
+    :ivar tensions: T_1..T_4 [N], shape (4,); for an infeasible force, the best compromise
+        (NaN for a degenerate pose).
     :ivar feasible: whether every tension lies in ``[tension_min, tension_max]``.
     :ivar margin: least distance of any tension to its bounds [N]; negative when infeasible
         (by how much the worst rope breaks its bound).
@@ -80,88 +85,43 @@ def tension_distribution(p: np.ndarray, rope_force: np.ndarray, rig: Rig,
     """Tensions that balance ``rope_force`` exactly, centred within the tension bounds.
 
     The solutions of ``W T = f`` form a line ``T = T_0 + lam n`` (``T_0`` the minimum-norm
-    solution, ``n`` spanning the null space of W). The margin ``min_i min(T_i - t_min,
-    t_max - T_i)`` is concave and piecewise linear in ``lam``; its maximum lies where two of the
-    bounding lines cross, so the best ``lam`` is found exactly by checking those crossings.
+    solution, ``n`` spanning the null space of W); the centred choice is the ``lam`` where the
+    margin ``min_i min(T_i - t_min, t_max - T_i)`` peaks (:func:`interval_and_margin`, closed
+    form, the kernels below).
 
     :param p: carrier position [m], shape (3,).
     :param rope_force: force the ropes must exert on the carrier [N], shape (3,); see
         :func:`required_rope_force`.
     """
-    t_lo = rig.rope.tension_min if tension_min is None else tension_min
-    t_hi = rig.rope.tension_max if tension_max is None else tension_max
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    t0, n = np.empty(4), np.empty(4)
+    lo, hi, margin, lam = tension_interval(p[0], p[1], p[2], rope_force[0], rope_force[1],
+                                           rope_force[2], rig.anchors, t_lo, t_hi, t0, n)
+    tensions = t0 + lam * n
     w = structure_matrix(np.asarray(p, dtype=float), rig)
-    f = np.asarray(rope_force, dtype=float)
-    t0 = np.linalg.lstsq(w, f, rcond=None)[0]
-    n = np.linalg.svd(w)[2][-1]
-    # Bounding lines of the margin: T_i - t_lo = t0_i - t_lo + lam n_i and t_hi - T_i.
-    offsets = np.concatenate([t0 - t_lo, t_hi - t0])
-    slopes = np.concatenate([n, -n])
-    candidates = [0.0]
-    for i in range(len(slopes)):
-        for j in range(i + 1, len(slopes)):
-            if abs(slopes[i] - slopes[j]) > 1e-12:
-                candidates.append((offsets[j] - offsets[i]) / (slopes[i] - slopes[j]))
-    lam = np.array(candidates)
-    margins = np.min(offsets[:, None] + slopes[:, None] * lam[None, :], axis=0)
-    best = int(np.argmax(margins))
-    tensions = t0 + lam[best] * n
-    margin = float(margins[best])
-    return TensionResult(tensions=tensions, feasible=margin >= 0.0, margin=margin,
-                         residual=float(np.linalg.norm(w @ tensions - f)))
+    return TensionResult(tensions=tensions, feasible=bool(lo <= hi), margin=float(margin),
+                         residual=float(np.linalg.norm(w @ tensions - rope_force)))
 
 
-def elastic_winch_angles(p: np.ndarray, rig: Rig, acceleration: np.ndarray | None = None
-                         ) -> np.ndarray:
-    """Winch angles that give the elastic ropes the statics tensions at carrier position(s) p.
+def elastic_winch_reference(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Rig
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Winch angles, rates and accelerations that give elastic ropes the centred tensions at a
+    carrier reference ``(p, v, a)``, each (..., 4): the elastic model's inverse kinematics.
 
-    The plain IK (``theta = l / R``) makes each free length equal to the geometric length,
-    i.e. every rope exactly unstretched; an elastic carrier commanded that way sags until the
-    ropes have stretched (millimetres where the ropes are nearly horizontal). With
-    ``T = tension_distribution(p, m (a + g e_z))`` the free lengths ``L = l / (1 + T / EA)``
-    put the stretched ropes exactly at p (as :meth:`ccpr_ros.core.plants.ElasticPlant.reset` does). Used as the
-    elastic model's reference together with the feedforward holding voltage, the carrier rests
-    exactly at p.
-
-    :param p: positions [m], shape ``(..., 3)``.
-    :param acceleration: carrier accelerations for the tensions [m/s^2] (default 0).
-    :returns: winch angles [rad], shape ``(..., 4)``.
+    A rope of free length ``L0`` stretched to ``l`` pulls ``EA (l - L0) / L0``; for the centred
+    tensions ``T`` of ``m (p_dd + g e_z)`` (:func:`tension_distribution`) that is
+    ``L0 = l / (1 + T / EA)``, so ``theta = L0 / R``. The plain IK (``theta = l / R``) leaves
+    every rope unstretched: an elastic carrier commanded that way sags until they have
+    stretched (up to 30 mm where the ropes are nearly horizontal), and its own compliance picks
+    the distribution, which near the walls leaves a rope below ``t_min`` at rest. The rates
+    and accelerations are those of the rigid reference scaled the same way (the tension rate's
+    share, ``l T_d / EA``, is below 1e-3 of them). Used by ``inverse_kinematics`` at 500 Hz and
+    by the headless closed-loop studies, so both command the same angles.
     """
-    p = np.asarray(p, dtype=float)
-    acc = np.zeros_like(p) if acceleration is None else np.broadcast_to(acceleration, p.shape)
-    load = required_rope_force(acc, np.zeros(3), rig).reshape(-1, 3)
-    flat = p.reshape(-1, 3)
-    tensions = np.array([tension_distribution(x, f, rig).tensions
-                         for x, f in zip(flat, load)]).reshape(p.shape[:-1] + (4,))
-    lengths = rope_lengths(p, rig.anchors)
-    return lengths / (1.0 + tensions / rig.rope.axial_stiffness) / rig.winch_radius
-
-
-class RopeStretch:
-    """How much shorter than the carrier's distance the free length of each elastic rope must
-    be to hold it at rest there, as winch angles: ``l / R - L / R`` with
-    ``L = l / (1 + T / EA)`` and T the static tensions of :func:`elastic_winch_angles`.
-
-    For the 500 Hz inverse kinematics: subtracted from ``theta = l / R`` it makes the rigid-rope
-    reference hold an elastic carrier where it is meant to be (the PD alone leaves it up to 30 mm
-    low where the ropes are nearly horizontal, 1.3 mm with this). The tensions change slowly with
-    the position, so they are computed again only when the point has moved ``resolution`` (the
-    statics cost about 0.3 ms; the inertial part of the load is left to the PD).
-    """
-
-    def __init__(self, rig: Rig, resolution: float = 0.005) -> None:
-        self.rig = rig
-        self.resolution = resolution
-        self._at: np.ndarray | None = None
-        self._angles = np.zeros(len(rig.joints))
-
-    def angles(self, p: np.ndarray) -> np.ndarray:
-        """The correction [rad] (4,) at carrier position ``p`` [m]."""
-        if self._at is None or np.max(np.abs(p - self._at)) > self.resolution:
-            self._at = np.array(p, dtype=float)
-            rigid = winch_angles(self._at, self.rig)
-            self._angles = rigid - elastic_winch_angles(self._at, self.rig)
-        return self._angles
+    theta, theta_d, theta_dd = kinematics.winch_reference(p, v, a, rig)
+    tensions, _ = centred_tensions(p, required_rope_force(a, np.zeros(3), rig), rig)
+    stretch = 1.0 + tensions / rig.rope.axial_stiffness
+    return theta / stretch, theta_d / stretch, theta_dd / stretch
 
 
 # --------------------------------------------------------------------------- wrench feasibility
@@ -169,8 +129,12 @@ class RopeStretch:
 # Four ropes, three force components: the tensions that balance a force f are the line
 # T = T0 + lam n (T0 the minimum-norm solution of W T = f, n the unit null vector of W). The
 # bounds t_min <= T_i <= t_max cut that line to an interval [lam_low, lam_high], empty when no
-# tensions within bounds hold the carrier. Everything below is closed form (no LP, no SVD), in
-# numba kernels shared by the one-pose path (planner, per control tick) and the workspace map.
+# tensions within bounds hold the carrier; the centred tensions sit where the margin to the
+# bounds peaks inside it. Everything below is closed form (no LP, no SVD), in numba kernels
+# shared by every user: the planner's rope check (per plan sample and per control tick), the
+# elastic inverse kinematics, the workspace map and the one-pose functions.
+
+_KERNEL = dict(cache=True, error_model='numpy')
 
 
 class TensionInterval(NamedTuple):
@@ -198,31 +162,42 @@ class TensionInterval(NamedTuple):
         return self.t0 + lam * self.n
 
 
-@njit(cache=True, error_model='numpy')
+@njit(**_KERNEL)
 def _det3(a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """det of the 3x3 matrix with columns a, b, c."""
     return a0 * (b1 * c2 - b2 * c1) - b0 * (a1 * c2 - a2 * c1) + c0 * (a1 * b2 - a2 * b1)
 
 
-@njit(cache=True, error_model='numpy')
-def tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
-    """Write the balancing line ``T = t0 + lam n`` of the carrier at p under the rope force f
-    into ``t0`` (4) and ``n`` (4); returns False for a degenerate pose (the carrier at an anchor,
-    or the four ropes in one plane, e.g. at z = 0: W has rank < 3 and no finite tensions hold a
-    vertical load), leaving NaN in both."""
-    w = np.empty((3, 4))
+@njit(**_KERNEL)
+def rope_units(px, py, pz, anchors, w):
+    """Write the unit vectors from the carrier at p to the anchors into the columns of ``w``
+    (3, 4): column i is the pull of a unit tension in rope i. False (NaN in ``w``) for a
+    carrier at an anchor."""
     for i in range(4):
         dx = anchors[i, 0] - px
         dy = anchors[i, 1] - py
         dz = anchors[i, 2] - pz
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
         if length < 1e-12:
-            t0[:] = np.nan
-            n[:] = np.nan
+            w[:, :] = np.nan
             return False
-        w[0, i] = dx / length  # column i of W: the pull of a unit tension in rope i
+        w[0, i] = dx / length
         w[1, i] = dy / length
         w[2, i] = dz / length
+    return True
+
+
+@njit(**_KERNEL)
+def tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
+    """Write the balancing line ``T = t0 + lam n`` of the carrier at p under the rope force f
+    into ``t0`` (4) and ``n`` (4); returns False for a degenerate pose (the carrier at an anchor,
+    or the four ropes in one plane, e.g. at z = 0: W has rank < 3 and no finite tensions hold a
+    vertical load), leaving NaN in both."""
+    w = np.empty((3, 4))
+    if not rope_units(px, py, pz, anchors, w):
+        t0[:] = np.nan
+        n[:] = np.nan
+        return False
     # Null vector by the generalised cross product: n_i = (-1)^i det(W without column i).
     m = np.empty(4)
     for i in range(4):
@@ -262,10 +237,11 @@ def tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
     return True
 
 
-@njit(cache=True, error_model='numpy')
+@njit(**_KERNEL)
 def interval_and_margin(t0, n, t_lo, t_hi):
-    """``(lam_low, lam_high, margin)`` of a balancing line: the feasible interval of lam and the
-    tension margin ``max_lam min_i min(T_i - t_lo, t_hi - T_i)`` [N] (< 0 when infeasible).
+    """``(lam_low, lam_high, margin, lam)`` of a balancing line: the feasible interval of lam,
+    the tension margin ``max_lam min_i min(T_i - t_lo, t_hi - T_i)`` [N] (< 0 when
+    infeasible) and the ``lam`` where it peaks (the centred tensions ``t0 + lam n``).
 
     With ``a_i = t0_i - (t_lo + t_hi) / 2`` the margin is ``(t_hi - t_lo) / 2 -
     min_lam max_i |a_i + lam n_i|``: a convex piecewise-linear minimum, reached where two of
@@ -285,6 +261,7 @@ def interval_and_margin(t0, n, t_lo, t_hi):
             hi = -np.inf
     mid = 0.5 * (t_lo + t_hi)
     best = np.inf
+    best_lam = 0.0
     for i in range(4):
         ai = t0[i] - mid
         for k in range(i, 4):
@@ -299,30 +276,78 @@ def interval_and_margin(t0, n, t_lo, t_hi):
                 worst = 0.0
                 for q in range(4):
                     worst = max(worst, abs(t0[q] - mid + lam * n[q]))
-                best = min(best, worst)
+                if worst < best:
+                    best, best_lam = worst, lam
     if best == np.inf:  # n == 0 cannot happen for a valid line; keep lam = 0
         best = 0.0
         for q in range(4):
             best = max(best, abs(t0[q] - mid))
-    return lo, hi, 0.5 * (t_hi - t_lo) - best
+    return lo, hi, 0.5 * (t_hi - t_lo) - best, best_lam
 
 
-@njit(cache=True, error_model='numpy')
-def _interval_one(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, t0, n):
+@njit(**_KERNEL)
+def tension_interval(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, t0, n):
+    """:func:`tension_line` then :func:`interval_and_margin`: ``(lam_low, lam_high, margin,
+    lam)``; a degenerate pose is ``(inf, -inf, -inf, 0)`` with NaN in ``t0`` and ``n``."""
     if not tension_line(px, py, pz, fx, fy, fz, anchors, t0, n):
-        return np.inf, -np.inf, -np.inf
+        return np.inf, -np.inf, -np.inf, 0.0
     return interval_and_margin(t0, n, t_lo, t_hi)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(**_KERNEL)
+def centred(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, out):
+    """Write the centred tensions into ``out`` (4); returns ``(feasible, margin)``."""
+    n = np.empty(4)
+    lo, hi, margin, lam = tension_interval(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi, out, n)
+    for i in range(4):
+        out[i] += lam * n[i]
+    return lo <= hi, margin
+
+
+@njit(**_KERNEL)
+def disturbance_margin_one(px, py, pz, fx, fy, fz, anchors, t_lo, t_hi):
+    """The largest force [N], in any direction, that tensions within ``[t_lo, t_hi]`` still
+    balance on top of the rope force f (negative: f itself is not held; -inf: degenerate).
+
+    The forces the four ropes exert, ``W T`` for ``T`` in the box, form a zonotope whose 12
+    facets are spanned by pairs of rope directions, normals ``+-(w_i x w_j) / |w_i x w_j|``;
+    this is the distance of f to its nearest facet, ``min_k (h(n_k) - n_k . f)`` with the
+    support function ``h(n) = n . W (t_lo + t_hi) / 2 + (t_hi - t_lo) / 2 sum_i |n . w_i|``.
+    It is >= 0 exactly when :func:`tension_interval` is non-empty.
+    """
+    w = np.empty((3, 4))
+    if not rope_units(px, py, pz, anchors, w):
+        return -np.inf
+    best = np.inf
+    for a in range(4):
+        for b in range(a + 1, 4):
+            nx = w[1, a] * w[2, b] - w[2, a] * w[1, b]
+            ny = w[2, a] * w[0, b] - w[0, a] * w[2, b]
+            nz = w[0, a] * w[1, b] - w[1, a] * w[0, b]
+            size = math.sqrt(nx * nx + ny * ny + nz * nz)
+            if size < 1e-12:  # two ropes along one line: no facet of their own
+                continue
+            nx, ny, nz = nx / size, ny / size, nz / size
+            spread, along = 0.0, 0.0
+            for i in range(4):
+                dot = nx * w[0, i] + ny * w[1, i] + nz * w[2, i]
+                spread += abs(dot)
+                along += dot
+            offset = 0.5 * (t_lo + t_hi) * along - (nx * fx + ny * fy + nz * fz)
+            spread *= 0.5 * (t_hi - t_lo)
+            best = min(best, spread + offset, spread - offset)
+    return best
+
+
+@njit(**_KERNEL)
 def point_feasibility(px, py, pz, forces, anchors, t_lo, t_hi, t0, n):
     """One point against every force of a set (M, 3): ``(feasible for all, least margin)``;
     ``t0`` and ``n`` (4) are work space."""
     ok = True
     least = np.inf
     for m in range(forces.shape[0]):
-        lo, hi, marg = _interval_one(px, py, pz, forces[m, 0], forces[m, 1], forces[m, 2],
-                                     anchors, t_lo, t_hi, t0, n)
+        lo, hi, marg, _ = tension_interval(px, py, pz, forces[m, 0], forces[m, 1], forces[m, 2],
+                                           anchors, t_lo, t_hi, t0, n)
         ok = ok and lo <= hi
         least = min(least, marg)
     return ok, least
@@ -337,10 +362,32 @@ def _feasibility_many(points, forces, anchors, t_lo, t_hi, feasible, margin):
                                                    forces, anchors, t_lo, t_hi, t0, n)
 
 
+@njit(**_KERNEL)
+def _centred_many(points, forces, anchors, t_lo, t_hi, tensions, margin):
+    for k in range(points.shape[0]):
+        _, margin[k] = centred(points[k, 0], points[k, 1], points[k, 2], forces[k, 0],
+                               forces[k, 1], forces[k, 2], anchors, t_lo, t_hi, tensions[k])
+
+
+@njit(**_KERNEL)
+def _disturbance_many(points, forces, anchors, t_lo, t_hi, out):
+    for k in range(points.shape[0]):
+        out[k] = disturbance_margin_one(points[k, 0], points[k, 1], points[k, 2], forces[k, 0],
+                                        forces[k, 1], forces[k, 2], anchors, t_lo, t_hi)
+
+
 def _bounds(rig: Rig, tension_min: float | None, tension_max: float | None
             ) -> tuple[float, float]:
     return (rig.rope.tension_min if tension_min is None else float(tension_min),
             rig.rope.tension_max if tension_max is None else float(tension_max))
+
+
+def _rows(p: np.ndarray, force: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Positions (..., 3) and forces broadcast to them, as contiguous rows (K, 3)."""
+    p = np.asarray(p, dtype=float)
+    f = np.broadcast_to(np.asarray(force, dtype=float), p.shape)
+    return (np.ascontiguousarray(p.reshape(-1, 3)), np.ascontiguousarray(f.reshape(-1, 3)),
+            p.shape[:-1])
 
 
 def feasible_tension_interval(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
@@ -359,8 +406,8 @@ def feasible_tension_interval(p: Sequence[float], rope_force: Sequence[float], r
     t_lo, t_hi = _bounds(rig, tension_min, tension_max)
     t0 = np.empty(4)
     n = np.empty(4)
-    lo, hi, _ = _interval_one(p[0], p[1], p[2], rope_force[0], rope_force[1], rope_force[2],
-                              rig.anchors, t_lo, t_hi, t0, n)
+    lo, hi, _, _ = tension_interval(p[0], p[1], p[2], rope_force[0], rope_force[1],
+                                    rope_force[2], rig.anchors, t_lo, t_hi, t0, n)
     return TensionInterval(lo, hi, t0, n)
 
 
@@ -380,12 +427,46 @@ def tension_margin(p: Sequence[float], rope_force: Sequence[float], rig: Rig,
                    tension_min: float | None = None, tension_max: float | None = None) -> float:
     """The best tension margin [N]: how far the best balancing tensions stay inside the bounds
     (negative: by how much the best compromise breaks one; ``-inf`` for a degenerate pose).
-    Equal to :func:`tension_distribution`'s ``margin``, in closed form."""
+    Equal to :func:`tension_distribution`'s ``margin``."""
     t_lo, t_hi = _bounds(rig, tension_min, tension_max)
     t0 = np.empty(4)
     n = np.empty(4)
-    return float(_interval_one(p[0], p[1], p[2], rope_force[0], rope_force[1], rope_force[2],
-                               rig.anchors, t_lo, t_hi, t0, n)[2])
+    return float(tension_interval(p[0], p[1], p[2], rope_force[0], rope_force[1],
+                                  rope_force[2], rig.anchors, t_lo, t_hi, t0, n)[2])
+
+
+def centred_tensions(p: np.ndarray, rope_force: np.ndarray, rig: Rig,
+                     tension_min: float | None = None, tension_max: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tension_distribution` for many poses at once, compiled: the centred tensions
+    (..., 4) [N] and their margin (...) [N] (< 0: not held within the bounds).
+
+    :param p: carrier positions (..., 3) [m]; ``rope_force`` (..., 3) [N] broadcast to them.
+    """
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    rows, forces, shape = _rows(p, rope_force)
+    tensions = np.empty((len(rows), 4))
+    margin = np.empty(len(rows))
+    _centred_many(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float), t_lo, t_hi,
+                  tensions, margin)
+    return tensions.reshape(shape + (4,)), margin.reshape(shape)
+
+
+def disturbance_margin(p: np.ndarray, rope_force: np.ndarray, rig: Rig,
+                       tension_min: float | None = None, tension_max: float | None = None
+                       ) -> np.ndarray:
+    """The largest disturbance [N], in any direction, on top of ``rope_force`` that tensions
+    within the bounds still balance (:func:`disturbance_margin_one`), shape (...); negative
+    when ``rope_force`` itself is not held.
+
+    :param p: carrier positions (..., 3) [m]; ``rope_force`` (..., 3) [N] broadcast to them.
+    """
+    t_lo, t_hi = _bounds(rig, tension_min, tension_max)
+    rows, forces, shape = _rows(p, rope_force)
+    out = np.empty(len(rows))
+    _disturbance_many(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float), t_lo, t_hi,
+                      out)
+    return out.reshape(shape)
 
 
 def wrench_feasibility(points: np.ndarray, rope_forces: np.ndarray, rig: Rig,

@@ -3,10 +3,11 @@
 
 Each setpoint is converted as it arrives (no timer): theta = l / R, theta_dot = J p_dot (eq. 1),
 theta_ddot = J p_ddot + J_dot p_dot (:mod:`ccpr_ros.core.kinematics`). With elastic ropes
-(``plant.model: elastic``, the physical rig) theta is shortened by the ropes' static stretch
-(:class:`~ccpr_ros.core.statics.RopeStretch`), so the carrier rests where it is sent (the rigid
-inverse kinematics of the paper leaves it up to 30 mm low where the ropes are nearly
-horizontal). The output keeps the
+(``plant.model: elastic``, the physical rig) the references are shortened by the ropes' stretch
+under the centred tensions of ``m (p_ddot + g e_z)``
+(:func:`~ccpr_ros.core.statics.elastic_winch_reference`, the same closed form as the headless
+studies), so the carrier rests where it is sent (the rigid inverse kinematics of the paper
+leaves it up to 30 mm low where the ropes are nearly horizontal). The output keeps the
 input's stamp, so the age of a reference can be traced from the trajectory generator onwards.
 A setpoint with the wrong joint, frame or a non-finite value is dropped and counted; one outside
 the safety envelope (:class:`~ccpr_ros.core.safety.Envelope`) or faster than ``safety.max_speed``
@@ -27,7 +28,7 @@ from ccpr_ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.safety import Envelope
-from ccpr_ros.core.statics import RopeStretch
+from ccpr_ros.core.statics import elastic_winch_reference
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.nodes.common import run
 from ccpr_ros.supervision import ThrottledLog
@@ -46,7 +47,7 @@ class InverseKinematicsNode(Node):
         self._dropped = 0
         self._last_error = ''
         self._envelope = Envelope(self._rig)
-        self._stretch = RopeStretch(self._rig) if self._rig.plant.model == 'elastic' else None
+        self._elastic = self._rig.plant.model == 'elastic'
         self._max_speed = self._rig.safety.max_speed
         self._held = None  # the last good winch angles [rad]
         self._log = ThrottledLog(self.get_logger())
@@ -76,9 +77,10 @@ class InverseKinematicsNode(Node):
                 zero = np.zeros(len(self._held))
                 self._pub.publish(self._writer.write(msg.header.stamp, self._held, zero, zero))
             return
-        reference = kinematics.winch_reference(p, v, a, self._rig)
-        if self._stretch is not None:
-            reference = (reference[0] - self._stretch.angles(p), *reference[1:])
+        if self._elastic:
+            reference = elastic_winch_reference(p, v, a, self._rig)
+        else:
+            reference = kinematics.winch_reference(p, v, a, self._rig)
         self._held = reference[0]
         self._pub.publish(self._writer.write(msg.header.stamp, *reference))
         self._monitor.tick(self.get_clock().now().nanoseconds * 1e-9)

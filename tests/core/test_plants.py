@@ -19,7 +19,7 @@ from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant,
                                   pack_params, paper_derivative_numpy)
 from ccpr_ros.core.simulation import simulate, simulate_batch
-from ccpr_ros.core.statics import elastic_winch_angles
+from ccpr_ros.core.statics import elastic_winch_reference
 from ccpr_ros.core.trajectory import TrapezoidalMove
 
 START = np.array([1.8, 0.3, -0.3])
@@ -319,13 +319,13 @@ def test_batch_matches_single_runs(windy):
 
 def test_stretch_compensated_reference_rests_exactly_on_target(rig):
     # Elastic model with feedforward (the holding voltage) and the stretch-compensated reference
-    # of elastic_winch_angles: the closed-loop rest is the target itself, with the statics
+    # of elastic_winch_reference: the closed-loop rest is the target itself, with the statics
     # tensions; the plain IK reference sags by millimetres.
     r = rig.replace({'control.feedforward': True})
     t = np.arange(501) * r.control.period
     ones = np.ones((t.size, 1))
     u_ff = feedforward_voltage(r, START, np.zeros(3), np.zeros(3), 'elastic') * ones
-    theta = elastic_winch_angles(START, r) * ones
+    theta = elastic_winch_reference(START, np.zeros(3), np.zeros(3), r)[0] * ones
     sim = simulate(r, 'elastic', t, theta, np.zeros_like(theta), u_ff, None, START)
     assert np.max(np.abs(sim.p - START)) < 1e-9
     wanted = statics.tension_distribution(
@@ -354,7 +354,8 @@ def _static_equilibrium(rig, model, theta_ref, force, guess):
 
     x = guess.copy() if model == 'elastic' else theta_ref.copy()
     if model == 'elastic':
-        x = np.concatenate([elastic_winch_angles(guess, rig), guess])
+        x = np.concatenate([elastic_winch_reference(guess, np.zeros(3), np.zeros(3), rig)[0],
+                            guess])
     for _ in range(30):
         r0 = residual(x)
         jac = np.empty((x.size, x.size))

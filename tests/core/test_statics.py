@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from ccpr_ros.core import statics
+from ccpr_ros.core import kinematics, statics
 from ccpr_ros.core.config import load_rig
 from ccpr_ros.core.kinematics import jacobian
 
@@ -91,3 +91,23 @@ def test_wind_peak_at_start_point_is_feasible_but_tight(rig):
     result = statics.tension_distribution(p, f, rig)
     assert result.feasible
     assert result.margin < 10.0
+
+
+@pytest.mark.parametrize('accel', [[0.0, 0.0, 0.0], [0.8, -0.5, 1.2]])
+def test_elastic_winch_reference_gives_the_elastic_ropes_the_centred_tensions(rig, accel):
+    """The rope law EA (l - L0) / L0 of the free lengths it commands gives exactly the centred
+    tensions of m (a + g e_z); its rates are the rigid ones scaled by the same stretch."""
+    p = np.array([[1.5, 0.6, -0.6], [0.3, 1.0, -0.2], [2.7, 0.2, -1.0]])
+    a = np.broadcast_to(np.array(accel), p.shape)
+    v = np.array([0.1, -0.2, 0.05])
+    theta, theta_d, theta_dd = statics.elastic_winch_reference(p, v, a, rig)
+    free = theta * rig.winch_radius
+    length = kinematics.rope_lengths(p, rig.anchors)
+    pull = rig.rope.axial_stiffness * (length - free) / free
+    wanted = [statics.tension_distribution(x, f, rig).tensions for x, f in
+              zip(p, statics.required_rope_force(a, np.zeros(3), rig))]
+    np.testing.assert_allclose(pull, wanted, rtol=1e-9)
+    stretch = length / free
+    rigid = kinematics.winch_reference(p, v, a, rig)
+    np.testing.assert_allclose(theta_d * stretch, rigid[1], rtol=1e-12)
+    np.testing.assert_allclose(theta_dd * stretch, rigid[2], rtol=1e-12)

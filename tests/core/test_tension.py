@@ -18,12 +18,11 @@ from scipy.optimize import linprog
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import load_rig
-from ccpr_ros.core.statics import required_rope_force, structure_matrix, tension_distribution
+from ccpr_ros.core.statics import (centred_tensions, disturbance_margin, required_rope_force,
+                                   structure_matrix, tension_distribution)
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError, TrapezoidalMove
 from ccpr_ros.core.trajectory.goal_sequences import run_sequences
-from ccpr_ros.core.trajectory.tension import (centred_tensions, CONTROLLER_MARGIN,
-                                              pretensioned_winch_angles, TensionCheck,
-                                              wrench_margin)
+from ccpr_ros.core.trajectory.tension import CONTROLLER_MARGIN, TensionCheck
 
 RIG = load_rig()
 PAPER_SPEED = 0.417  # [m/s] the paper's path speed (section III)
@@ -43,12 +42,14 @@ def lp_feasible(p, f, lo, hi):
     return result.status == 0
 
 
-def test_margin_sign_agrees_with_a_linear_program_and_the_tension_distribution():
+def test_disturbance_margin_sign_agrees_with_a_linear_program_and_the_tension_interval():
+    """Two closed forms of one question (the zonotope's facets, the tension line's interval)
+    and a linear program agree on which forces the ropes hold."""
     p, f = random_poses(3000, 1)
-    margin = wrench_margin(p, f, RIG)
+    margin = disturbance_margin(p, f, RIG)
     lo, hi = RIG.rope.tension_min, RIG.rope.tension_max
     lp = np.array([lp_feasible(pi, fi, lo, hi) for pi, fi in zip(p, f)])
-    centred = np.array([tension_distribution(pi, fi, RIG).feasible for pi, fi in zip(p, f)])
+    centred = centred_tensions(p, f, RIG)[1] >= 0.0
     assert 0.2 < lp.mean() < 0.8  # both kinds of pose are there
     decided = np.abs(margin) > 1e-7  # (none is this close in practice)
     assert decided.mean() > 0.999
@@ -56,12 +57,12 @@ def test_margin_sign_agrees_with_a_linear_program_and_the_tension_distribution()
     np.testing.assert_array_equal((margin >= 0)[decided], centred[decided])
 
 
-def test_margin_is_the_largest_disturbance_the_ropes_still_balance():
+def test_disturbance_margin_is_the_largest_disturbance_the_ropes_still_balance():
     """f + d stays feasible for |d| up to the margin, in every direction tried, and fails
     just beyond it in the worst one."""
     rng = np.random.default_rng(2)
     p, f = random_poses(400, 3)
-    margin = wrench_margin(p, f, RIG)
+    margin = disturbance_margin(p, f, RIG)
     lo, hi = RIG.rope.tension_min, RIG.rope.tension_max
     inside = np.nonzero(margin > 1.0)[0][:60]
     assert len(inside) == 60
@@ -69,7 +70,7 @@ def test_margin_is_the_largest_disturbance_the_ropes_still_balance():
         directions = rng.normal(size=(20, 3))
         directions /= np.linalg.norm(directions, axis=1, keepdims=True)
         assert all(lp_feasible(p[i], f[i] + 0.999 * margin[i] * u, lo, hi) for u in directions)
-        beyond = wrench_margin(np.repeat(p[i][None], 20, 0),
+        beyond = disturbance_margin(np.repeat(p[i][None], 20, 0),
                                f[i] + 1.001 * margin[i] * directions, RIG)
         # the margin of a point moved by m u shrinks by at most m (a distance to facets)
         assert beyond.min() >= -0.002 * margin[i] - 1e-9
@@ -84,14 +85,23 @@ def test_margin_is_the_largest_disturbance_the_ropes_still_balance():
     assert worst is not None
 
 
-def test_centred_tensions_are_the_tension_distribution():
-    p, f = random_poses(500, 4)
-    expected = np.array([tension_distribution(pi, fi, RIG).tensions for pi, fi in zip(p, f)])
-    np.testing.assert_allclose(centred_tensions(p, f, RIG), expected, atol=1e-8)
-    # and they balance the force exactly
+def test_centred_tensions_balance_the_force_and_have_the_linear_programs_best_margin():
+    """Against an LP that maximises s subject to W T = f, t_min + s <= T <= t_max - s."""
+    p, f = random_poses(300, 4)
+    lo, hi = RIG.rope.tension_min, RIG.rope.tension_max
+    tensions, margin = centred_tensions(p, f, RIG)
     w = structure_matrix(p, RIG)
-    np.testing.assert_allclose(np.einsum('kij,kj->ki', w, centred_tensions(p, f, RIG)), f,
+    np.testing.assert_allclose(np.einsum('kij,kj->ki', w, tensions), f, atol=1e-9)
+    np.testing.assert_allclose(margin, np.minimum(tensions - lo, hi - tensions).min(-1),
                                atol=1e-9)
+    for k in range(len(p)):
+        a_ub = np.vstack([np.hstack([np.eye(4), np.ones((4, 1))]),
+                          np.hstack([-np.eye(4), np.ones((4, 1))])])
+        result = linprog(np.r_[np.zeros(4), -1.0], A_ub=a_ub,
+                         b_ub=np.r_[np.full(4, hi), np.full(4, -lo)],
+                         A_eq=np.hstack([w[k], np.zeros((3, 1))]), b_eq=f[k],
+                         bounds=(None, None), method='highs')
+        assert margin[k] == pytest.approx(result.x[4], abs=1e-6)
 
 
 def test_the_paper_move_at_its_limits_needs_more_than_the_motors_and_is_slowed_until_not():
@@ -123,17 +133,6 @@ def test_with_the_papers_wind_the_planner_says_it_cannot():
     with pytest.raises(TrajectoryError, match='300 N'):
         planner.set_target(END)
     assert planner.done and np.array_equal(planner.state.position, START)  # nothing moved
-
-
-def test_pretension_gives_the_elastic_ropes_the_centred_tensions():
-    p = np.array([[1.5, 0.6, -0.6], [0.3, 1.0, -0.2]])
-    zero = np.zeros_like(p)
-    theta, _ = pretensioned_winch_angles(p, zero, zero, RIG)
-    free = theta * RIG.winch_radius
-    length = kinematics.rope_lengths(p, RIG.anchors)
-    pull = RIG.rope.axial_stiffness * (length - free) / free  # the elastic rope law
-    np.testing.assert_allclose(pull, centred_tensions(p, required_rope_force(zero, zero, RIG),
-                                                      RIG), rtol=1e-9)
 
 
 @pytest.mark.parametrize('disturbance', [None, 10.0])

@@ -11,7 +11,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory  # noqa
 from ccpr_ros import conversions  # noqa: E402
 from ccpr_ros.core import kinematics  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
-from ccpr_ros.core.statics import RopeStretch  # noqa: E402
+from ccpr_ros.core.statics import elastic_winch_reference  # noqa: E402
 from ccpr_ros.nodes.inverse_kinematics import InverseKinematicsNode  # noqa: E402
 
 
@@ -32,15 +32,17 @@ def test_winch_setpoint_equals_core_ik(ros):
     assert list(msg.joint_names) == list(rig.joints)
     assert msg.header.stamp == stamp
     point = msg.points[0]
-    # the rigid inverse kinematics shortened by the elastic ropes' static stretch (plant.model
-    # elastic): the free lengths that hold the carrier at p (checked against the plant below)
-    stretch = RopeStretch(rig).angles(p)
+    # the elastic inverse kinematics (plant.model elastic): the free lengths whose stretch gives
+    # the centred tensions of m (a + g e_z) (checked against the plant below and in
+    # tests/core/test_statics.py), the rates scaled by the same stretch
+    theta, theta_d, theta_dd = elastic_winch_reference(p, v, a, rig)
+    stretch = kinematics.winch_angles(p, rig) - theta
     assert 0.005 < stretch.max() < 0.2  # [rad]: 0.25-10 mm of rope
-    np.testing.assert_allclose(point.positions, kinematics.winch_angles(p, rig) - stretch,
-                               rtol=0, atol=1e-12)
-    np.testing.assert_allclose(point.velocities, kinematics.winch_rates(p, v, rig), atol=1e-12)
-    np.testing.assert_allclose(point.accelerations,
-                               kinematics.winch_accelerations(p, v, a, rig), atol=1e-12)
+    np.testing.assert_allclose(point.positions, theta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(point.velocities, theta_d, atol=1e-12)
+    np.testing.assert_allclose(point.accelerations, theta_dd, atol=1e-12)
+    rigid_rates = kinematics.winch_rates(p, v, rig)
+    np.testing.assert_allclose(point.velocities, rigid_rates, rtol=2e-3)  # stretch < 0.2 %
 
 
 def test_bad_setpoint_is_dropped_and_counted(ros):
@@ -79,8 +81,9 @@ def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, 
     assert node._dropped == 1 and words in node._last_error, node._last_error
     held = out[1]
     assert held.header.stamp == conversions.time_msg(1.002)  # fresh: pd_controller keeps going
-    np.testing.assert_allclose(held.points[0].positions, kinematics.winch_angles(good, rig)
-                               - RopeStretch(rig).angles(good), atol=1e-12)
+    # the last good angles: those of the good setpoint (its acceleration, zero, sets the stretch)
+    np.testing.assert_allclose(held.points[0].positions, elastic_winch_reference(
+        good, np.array([0.1, 0.0, 0.0]), np.zeros(3), rig)[0], atol=1e-12)
     np.testing.assert_allclose(held.points[0].velocities, 0.0)
     np.testing.assert_allclose(held.points[0].accelerations, 0.0)
 
@@ -107,13 +110,13 @@ def test_the_stretch_makes_the_elastic_carrier_rest_where_it_is_sent():
     2 mm of the point (on the rigid reference up to 35 mm low where the ropes are flat)."""
     from ccpr_ros.core.simulation import simulate
     rig = load_rig()
-    stretch = RopeStretch(rig)
+    zero = np.zeros(3)
     for p in (np.array([1.8, 0.3, -0.3]), np.array([1.5, 0.1, -0.12]),
               np.array([0.4, 1.0, -1.0])):
         t = np.arange(1501) * rig.control.period
         errors = []
         for theta in (kinematics.winch_angles(p, rig),
-                      kinematics.winch_angles(p, rig) - stretch.angles(p)):
+                      elastic_winch_reference(p, zero, zero, rig)[0]):
             ref = np.tile(theta, (t.size, 1))
             sim = simulate(rig, 'elastic', t, ref, np.zeros_like(ref), None, None, p)
             errors.append(np.linalg.norm(sim.p[-1] - p))

@@ -7,7 +7,8 @@ milliseconds (dozens of tiny-array calls) and these cost microseconds. Every fun
 carrier; the ``*_batch`` ones loop over many with ``prange``.
 
 Packed inputs: ``fence`` = ``[low(3), high(3), radius]``, ``anchors`` (4, 3), ``boxes``
-(K, 2, 3) (the planner's fences); ``bounds`` = ``[t_min, t_max]``.
+(K, 2, 3) (the planner's fences); ``guard`` (:class:`~.tension.HoldGuard`). The rope statics
+are the kernels of :mod:`ccpr_ros.core.statics`.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from ccpr_ros.core.statics import centred, disturbance_margin_one, rope_units, tension_interval
+
 _OPTS = dict(cache=True, error_model='numpy')
 _TINY = 1e-12
 _SURFACE = 1e-9
 _PASSES = 3
-_PAIRS = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
 
 @njit(**_OPTS)
@@ -113,104 +115,62 @@ def fence_limit(p, v, deceleration, dt, jerk, fence, anchors, boxes, out):
 
 
 @njit(**_OPTS)
-def _rope_units(p, anchors, cols):
-    for i in range(4):
-        length = 0.0
-        for j in range(3):
-            cols[i, j] = anchors[i, j] - p[j]
-            length += cols[i, j] * cols[i, j]
-        length = max(math.sqrt(length), 1e-9)
-        for j in range(3):
-            cols[i, j] /= length
-
-
-@njit(**_OPTS)
-def wrench_margin(p, force, anchors, lo, hi):
-    """Distance [N] of ``force`` to the nearest facet of the rope zonotope (tension.py)."""
-    cols = np.empty((4, 3))
-    _rope_units(p, anchors, cols)
-    best = math.inf
-    for k in range(6):
-        a, b = cols[_PAIRS[k, 0]], cols[_PAIRS[k, 1]]
-        nx = a[1] * b[2] - a[2] * b[1]
-        ny = a[2] * b[0] - a[0] * b[2]
-        nz = a[0] * b[1] - a[1] * b[0]
-        size = math.sqrt(nx * nx + ny * ny + nz * nz)
-        nx, ny, nz = nx / size, ny / size, nz / size
-        spread, along = 0.0, 0.0
-        for i in range(4):
-            dot = nx * cols[i, 0] + ny * cols[i, 1] + nz * cols[i, 2]
-            spread += abs(dot)
-            along += dot
-        offset = 0.5 * (lo + hi) * along - (nx * force[0] + ny * force[1] + nz * force[2])
-        spread *= 0.5 * (hi - lo)
-        best = min(best, spread + offset, spread - offset)
-    return best
-
-
-@njit(**_OPTS)
-def centred_tensions(p, force, anchors, lo, hi, out):
-    """The tensions that exert ``force`` farthest inside [lo, hi] (tension.centred_tensions)."""
-    cols = np.empty((4, 3))
-    _rope_units(p, anchors, cols)
-    w = cols.T.copy()  # (3, 4)
-    t0 = w.T @ np.linalg.solve(w @ w.T, force)
-    null = np.empty(4)
-    for i in range(4):
-        keep = [c for c in range(4) if c != i]
-        sub = np.empty((3, 3))
-        for c in range(3):
-            sub[:, c] = w[:, keep[c]]
-        null[i] = (-1.0) ** i * np.linalg.det(sub)
-    null /= math.sqrt((null * null).sum())
-    offsets = np.empty(8)
-    slopes = np.empty(8)
-    for i in range(4):
-        offsets[i], slopes[i] = t0[i] - lo, null[i]
-        offsets[4 + i], slopes[4 + i] = hi - t0[i], -null[i]
-    best_lam, best = 0.0, -math.inf
-    for i in range(8):
-        for j in range(i + 1, 8):
-            ds = slopes[i] - slopes[j]
-            lam = (offsets[j] - offsets[i]) / ds if abs(ds) > 1e-12 else 0.0
-            worst = math.inf
-            for k in range(8):
-                worst = min(worst, offsets[k] + slopes[k] * lam)
-            if worst > best:
-                best, best_lam = worst, lam
-    for i in range(4):
-        out[i] = t0[i] + best_lam * null[i]
-
-
-@njit(**_OPTS)
-def wrench_margin_batch(p, force, anchors, lo, hi, out):
-    for k in prange(p.shape[0]):
-        out[k] = wrench_margin(p[k], force[k], anchors, lo, hi)
-
-
-@njit(**_OPTS)
-def centred_tensions_batch(p, force, anchors, lo, hi, out):
-    for k in prange(p.shape[0]):
-        centred_tensions(p[k], force[k], anchors, lo, hi, out[k])
-
-
-@njit(**_OPTS)
 def holds(p, a, anchors, guard):
     """The tension margins of TensionCheck at one pose and acceleration (tension.HoldGuard).
 
-    ``guard`` = ``[mass, gravity, t_min, t_max, disturbance, wind_x, wind_y, wind_z, ...]``.
+    ``guard`` = ``[mass, gravity, t_min, t_max, disturbance, wind_x, wind_y, wind_z, ...,
+    floor]`` (``floor``: ``t_min`` plus the planning margin, at index 13).
     """
-    m, g, lo, hi, dist = guard[0], guard[1], guard[2], guard[3], guard[4]
-    f = np.empty(3)
+    m, g, hi, dist, floor = guard[0], guard[1], guard[3], guard[4], guard[13]
+    t0 = np.empty(4)
+    n = np.empty(4)
+    windless = guard[5] == 0.0 and guard[6] == 0.0 and guard[7] == 0.0
     for sign in (1.0, -1.0):
-        for j in range(3):
-            f[j] = m * a[j] + sign * guard[5 + j]
-        f[2] += m * g
-        if wrench_margin(p, f, anchors, lo, hi) < 0.0:
+        if sign < 0.0 and windless:
+            break  # the same force twice
+        fx = m * a[0] + sign * guard[5]
+        fy = m * a[1] + sign * guard[6]
+        fz = m * a[2] + sign * guard[7] + m * g
+        lo, up, _, _ = tension_interval(p[0], p[1], p[2], fx, fy, fz, anchors, floor, hi, t0, n)
+        if not lo <= up:
             return False
-        if wrench_margin(p, f, anchors, 0.0, hi) < dist:
+        if disturbance_margin_one(p[0], p[1], p[2], fx, fy, fz, anchors, 0.0, hi) < dist:
             return False
     return True
+
+
+_HOLD_SCAN = 0.005  # [m] steps of the look-ahead for where the ropes stop holding the carrier
+_HOLD_RESOLUTION = 1e-6  # [m] that edge found to this (coarser: its steps jerk the braking)
+
+
+@njit(**_OPTS)
+def hold_distance(p, u, reach, anchors, guard):
+    """How far from ``p`` along the unit vector ``u`` the ropes still hold the carrier at rest
+    (:func:`holds`) [m]: the first edge of that region within ``reach`` (scanned every
+    :data:`_HOLD_SCAN`, then bisected), or ``reach`` if none."""
+    zero = np.zeros(3)
+    q = np.empty(3)
+    below = 0.0
+    s = 0.0
+    while below < reach:
+        s = min(below + _HOLD_SCAN, reach)
+        for j in range(3):
+            q[j] = p[j] + s * u[j]
+        if not holds(q, zero, anchors, guard):
+            break
+        below = s
+    else:
+        return reach
+    above = s
+    while above - below > _HOLD_RESOLUTION:
+        mid = 0.5 * (below + above)
+        for j in range(3):
+            q[j] = p[j] + mid * u[j]
+        if holds(q, zero, anchors, guard):
+            below = mid
+        else:
+            above = mid
+    return below
 
 
 @njit(**_OPTS)
@@ -221,15 +181,14 @@ def rope_speed_ratio(p, v, anchors, guard):
     m/s of rope speed]`` (tension.HoldGuard).
     """
     rest = np.empty(4)
-    weight = np.array([0.0, 0.0, guard[0] * guard[1]])
-    centred_tensions(p, weight, anchors, guard[2], guard[3], rest)
-    cols = np.empty((4, 3))
-    _rope_units(p, anchors, cols)
+    centred(p[0], p[1], p[2], 0.0, 0.0, guard[0] * guard[1], anchors, guard[2], guard[3], rest)
+    w = np.empty((3, 4))
+    rope_units(p[0], p[1], p[2], anchors, w)
     ratio = 1.0
     for i in range(4):
         room = guard[8] - guard[9] - guard[10] * (rest[i] + guard[11])
         limit = max(room, 0.0) / guard[12]
-        speed = abs(cols[i, 0] * v[0] + cols[i, 1] * v[1] + cols[i, 2] * v[2])
+        speed = abs(w[0, i] * v[0] + w[1, i] * v[1] + w[2, i] * v[2])
         if speed > limit:
             ratio = min(ratio, limit / speed)
     return ratio
@@ -298,6 +257,19 @@ def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guar
     guarded = guard.shape[0] > 0
     if guarded:
         target *= rope_speed_ratio(p, target, anchors, guard)
+        # where the ropes stop holding the carrier is a fence too: along the command, the
+        # speed from which it stops before that edge (without it the stop check below brakes
+        # and releases in turn there, a bang-bang acceleration that sets the ropes ringing)
+        speed = math.sqrt((target * target).sum())
+        if speed > 0.0:
+            decel = share * limits[1]
+            reach = limits[0] * limits[0] / (2.0 * decel) + 2.0 * limits[0] * dt + _HOLD_SCAN
+            # (short of the edge by a step at v_max: the stop check below estimates the stop
+            # continuously, half a step farther than these braking steps go)
+            edge = hold_distance(p, target / speed, reach, anchors, guard) - limits[0] * dt
+            allowed = braking_speed(edge, decel, share * limits[2], dt)
+            if speed > allowed:
+                target *= allowed / speed
     limited = np.empty(3)
     fence_limit(p, target, share * limits[1], dt, share * limits[2], fence, anchors, boxes,
                 limited)
@@ -343,10 +315,8 @@ def compile_all() -> None:
     boxes = np.array([[[1.0, 0.4, -0.8], [1.4, 0.8, -0.5]]])
     p = np.array([[1.5, 0.6, -0.6]])
     v, a, command = np.zeros((1, 3)), np.zeros((1, 3)), np.array([[0.1, 0.0, 0.0]])
-    guard = np.array([5.0, 9.81, 5.0, 360.0, 1.0, 0.0, 0.0, 0.0, 18.0, 1.0, 0.01, 5.0, 60.0])
-    force = np.array([[0.0, 0.0, 49.0]])
-    wrench_margin_batch(p, force, anchors, 5.0, 360.0, np.empty(1))
-    centred_tensions_batch(p, force, anchors, 5.0, 360.0, np.empty((1, 4)))
+    guard = np.array([5.0, 9.81, 5.0, 360.0, 1.0, 0.0, 0.0, 0.0, 18.0, 1.0, 0.01, 5.0, 60.0,
+                      15.0])
     for packed in (guard, np.empty(0)):
         for jerk in (0.0, 10.0):
             teleop_step_batch(p.copy(), v.copy(), a.copy(), command, 0.002,

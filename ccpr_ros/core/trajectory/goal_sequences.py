@@ -6,7 +6,8 @@ each planned by :class:`~.online.OnlinePlanner` with a :class:`~.tension.Tension
 time-scaled until the ropes and motors can hold it, or refused). Goals are drawn where the
 goal check accepts them (``goal_check.goal_rejection``); those the planner refuses are counted.
 The reference drives the compiled closed loop (PD of eq. 20, saturation, ``elastic`` plant)
-through the pretensioned winch reference (:func:`~.tension.pretensioned_winch_angles`), and
+through the pretensioned winch reference (:func:`~ccpr_ros.core.statics.elastic_winch_reference`,
+as inverse_kinematics commands it), and
 every rope sample below ``t_min`` is counted.
 """
 
@@ -21,9 +22,10 @@ from ccpr_ros.core.config import Rig
 from ccpr_ros.core.disturbance import disturbance_from_rig
 from ccpr_ros.core.goal_check import goal_rejection
 from ccpr_ros.core.simulation import simulate_batch
+from ccpr_ros.core.statics import elastic_winch_reference
 from ccpr_ros.core.trajectory._common import TrajectoryError
 from ccpr_ros.core.trajectory.online import OnlinePlanner
-from ccpr_ros.core.trajectory.tension import pretensioned_winch_angles, TensionCheck
+from ccpr_ros.core.trajectory.tension import TensionCheck
 
 
 @dataclasses.dataclass
@@ -90,7 +92,7 @@ def run_sequences(rig: Rig, n: int, goals: int = 3, seed: int = 0,
         samples = samples + [samples[-1]] * (steps - len(samples))
         for k in range(3):
             ref[k, i] = [s[k] for s in samples]
-    theta, theta_dot = pretensioned_winch_angles(ref[0], ref[1], ref[2], rig)
+    theta, theta_dot, _ = elastic_winch_reference(ref[0], ref[1], ref[2], rig)
     sim = simulate_batch([rig] * n, 'elastic', np.arange(steps) * dt, theta, theta_dot,
                          force_at=disturbance_from_rig(rig), p0=np.array(starts))
     stats.samples = int(sim.force.size)

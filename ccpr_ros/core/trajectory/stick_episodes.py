@@ -7,7 +7,7 @@ times the speed limit, released (zero) a fifth of the time; the last ``push`` se
 straight at the nearest fence at full stick. The reference comes from :func:`~.teleop.teleop_step`
 (with the rope and motor guard), the carrier from the compiled closed loop (PD of eq. 20,
 saturation, the ``elastic`` plant) fed with the pretensioned winch reference
-(:func:`~.tension.pretensioned_winch_angles`).
+(:func:`~ccpr_ros.core.statics.elastic_winch_reference`, as inverse_kinematics commands it).
 
 What is counted: the reference beyond a fence (a penetration: must never happen), the carrier
 beyond the fences and outside the safety envelope, ropes below ``t_min``, motors saturated, and
@@ -23,9 +23,10 @@ import numpy as np
 
 from ccpr_ros.core.config import Rig
 from ccpr_ros.core.simulation import simulate_batch
+from ccpr_ros.core.statics import elastic_winch_reference
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.teleop import teleop_step
-from ccpr_ros.core.trajectory.tension import HoldGuard, pretensioned_winch_angles, TensionCheck
+from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck
 
 
 _ROUNDING = 1e-9  # [m]
@@ -109,7 +110,7 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
     stats.max_acceleration = float(np.linalg.norm(ref[2], axis=-1).max())
     if not closed_loop:
         return stats
-    theta, theta_dot = pretensioned_winch_angles(ref[0], ref[1], ref[2], rig)
+    theta, theta_dot, _ = elastic_winch_reference(ref[0], ref[1], ref[2], rig)
     sim = simulate_batch([rig] * n, 'elastic', np.arange(steps) * dt, theta, theta_dot,
                          p0=ref[0][:, 0])
     stats.carrier_depth = float(fences.penetration(sim.p).max())

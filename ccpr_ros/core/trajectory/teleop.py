@@ -8,7 +8,9 @@ Every control step (:func:`teleop_step`, for one carrier or many at once):
    the fence at :data:`FENCE_SHARE` of the acceleration limit (:meth:`Fences.limit`);
 3. the reference velocity moves toward that target within the acceleration limit (a step of
    at most ``a_max dt``, of which what the fences need of the current velocity comes first);
-   with a jerk limit the acceleration moves toward
+   with a jerk limit (``trajectory.teleop_jerk``, its own: a stick moved at once would
+   otherwise step the acceleration, and an acceleration step rings elastic ropes far below
+   their quasi-static tensions) the acceleration moves toward
    ``min(a_max, sqrt((j dt / 2)^2 + 2 j |e|) - j dt / 2) e / |e|`` (``e`` the velocity error:
    the fastest approach that still removes the acceleration in time, in steps of ``dt``) by at
    most ``j dt`` (a step change of the command is thus overshot by at most about ``j dt^2``);
@@ -62,7 +64,7 @@ def teleop_step(p: np.ndarray, v: np.ndarray, a: np.ndarray, command: np.ndarray
     rows = [np.array(np.broadcast_to(np.asarray(x, dtype=float), shape)).reshape(-1, 3)
             for x in (p, v, a, command)]
     packed = guard.packed if guard is not None else np.empty(0)
-    bounds = np.array([limits.max_speed, limits.max_acceleration, limits.max_jerk])
+    bounds = np.array([limits.max_speed, limits.max_acceleration, limits.teleop_jerk])
     _k.teleop_step_batch(*rows, dt, bounds, FENCE_SHARE, *fences.packed, packed)
     return rows[0].reshape(shape), rows[1].reshape(shape), rows[2].reshape(shape)
 

@@ -3,26 +3,22 @@
 
 **Ropes.** Four ropes pulling with tensions ``T`` in ``[t_min, t_max]`` exert on the carrier the
 forces ``W T`` (``W`` the structure matrix, columns the unit vectors from carrier to anchor).
-That set is a zonotope: a convex polytope whose facets are spanned by pairs of rope directions,
-so for 4 ropes and 3 DOF there are 12 facets, normals ``+-(w_i x w_j) / |w_i x w_j|``. The ropes
-can exert a force ``f`` iff it lies inside, and the distance from ``f`` to the nearest facet,
-
-    ``margin(p, f) = min_k (h(n_k) - n_k . f)``,  ``h(n) = n . W (t_min + t_max) / 2
-    + (t_max - t_min) / 2 sum_i |n . w_i|`` (the support function),
-
-is the largest disturbance force, in any direction, that they can still balance (negative
-outside: then no distribution exists). :func:`wrench_margin` evaluates it for many poses at
-once (closed form, compiled: about 1 us per pose); it agrees with
-:func:`ccpr_ros.core.statics.tension_distribution` and with a linear program
-(``tests/core/test_tension.py``). The force the ropes must exert is
-``f = m (p_dd + g e_z) - d`` (:func:`~ccpr_ros.core.statics.required_rope_force`), with ``d``
-the disturbance.
+The force they must exert is ``f = m (p_dd + g e_z) - d``
+(:func:`~ccpr_ros.core.statics.required_rope_force`), with ``d`` the disturbance. The closed
+forms are those of :mod:`ccpr_ros.core.statics` (one implementation for the planner, the
+inverse kinematics and the workspace map): the tensions that balance ``f`` are a line cut by
+the bounds to an interval (:func:`~ccpr_ros.core.statics.centred_tensions`: the centred ones
+and their margin), and the distance of ``f`` to the nearest facet of the zonotope ``W [t_lo,
+t_hi]^4`` is the largest disturbance, in any direction, the ropes still balance
+(:func:`~ccpr_ros.core.statics.disturbance_margin`).
 
 What a plan must satisfy at every sample (:class:`TensionCheck`):
 
 * with the configured wind (``disturbance.wind.*``, when enabled: its peak ``sum |A_k|`` either
-  way along its axis, a convex set whose two ends decide) every rope keeps ``t_min``:
-  ``margin >= 0``;
+  way along its axis, a convex set whose two ends decide) every rope keeps
+  ``t_min + trajectory.tension_margin``: the planning floor. The check is quasi-static (the
+  tensions of the reference's own acceleration); on elastic ropes the carrier also swings about
+  its reference and the PD lags it, and those dynamic dips come out of the floor;
 * a further disturbance of up to ``safety.max_disturbance`` in any direction (what the
   ``disturbance`` topic may add) slackens no rope: the margin with ``t_min = 0`` is at least
   that bound;
@@ -36,10 +32,6 @@ What a plan must satisfy at every sample (:class:`TensionCheck`):
 forces fall with ``s^2``, motor speeds with ``s``), for the largest ``s`` of a bisection that
 passes. If even ``s = MIN_SCALE`` fails, or the goal itself cannot be held at rest, the planner
 says so instead of flying it.
-
-**The wheel swap.** ``statics.feasible_tension_interval`` / ``is_wrench_feasible`` (the
-wrench-feasibility functions of :mod:`ccpr_ros.core.statics`, in progress) have the meaning of
-``wrench_margin(p, f, rig) >= 0``; :func:`wrench_margin` is the one place to swap.
 """
 
 from __future__ import annotations
@@ -53,7 +45,7 @@ import numpy as np
 from ccpr_ros.core import kinematics
 from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import Rig, TrajectoryLimits
-from ccpr_ros.core.statics import required_rope_force
+from ccpr_ros.core.statics import centred_tensions, disturbance_margin, required_rope_force
 from ccpr_ros.core.trajectory import _kernels as _k
 
 #: Share of U_max the plan may use; the PD law keeps the rest to correct tracking errors.
@@ -66,47 +58,6 @@ CHECK_STEP = 0.02
 _BISECTIONS = 5  # scale found to 1/32 of the range
 
 
-def _rows(p: Any, force: Any) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    p = np.asarray(p, dtype=float)
-    f = np.broadcast_to(np.asarray(force, dtype=float), p.shape)
-    shape = p.shape[:-1]
-    return (np.ascontiguousarray(p.reshape(-1, 3)), np.ascontiguousarray(f.reshape(-1, 3)),
-            shape)
-
-
-def wrench_margin(p: Any, force: Any, rig: Rig, tension_min: float | None = None,
-                  tension_max: float | None = None) -> np.ndarray:
-    """Largest disturbance [N] the ropes still balance on top of ``force`` at ``p`` (module
-    docstring); negative when no tensions in the bounds exert ``force``.
-
-    :param p: carrier positions (..., 3) [m].
-    :param force: force the ropes must exert on the carrier (..., 3) [N].
-    :returns: shape (...) [N].
-    """
-    lo = rig.rope.tension_min if tension_min is None else tension_min
-    hi = rig.rope.tension_max if tension_max is None else tension_max
-    rows, forces, shape = _rows(p, force)
-    out = np.empty(len(rows))
-    _k.wrench_margin_batch(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float),
-                           float(lo), float(hi), out)
-    return out.reshape(shape)
-
-
-def centred_tensions(p: Any, force: Any, rig: Rig) -> np.ndarray:
-    """The tensions (..., 4) that exert ``force`` and lie farthest inside the bounds (the same
-    choice as :func:`~ccpr_ros.core.statics.tension_distribution`, for many poses at once).
-
-    ``T = T_0 + lam n`` (``T_0`` the least-norm solution, ``n`` the null space of W); the margin
-    ``min_i min(T_i - t_min, t_max - T_i)`` is concave in ``lam`` and peaks where two of its
-    eight lines cross, so the 28 crossings are tried.
-    """
-    rows, forces, shape = _rows(p, force)
-    out = np.empty((len(rows), 4))
-    _k.centred_tensions_batch(rows, forces, np.ascontiguousarray(rig.anchors, dtype=float),
-                              rig.rope.tension_min, rig.rope.tension_max, out)
-    return out.reshape(shape + (4,))
-
-
 @dataclasses.dataclass(frozen=True)
 class CheckResult:
     """What a plan check found. ``ok`` when every sample passed; else the first failure."""
@@ -114,7 +65,7 @@ class CheckResult:
     ok: bool
     reason: str = ''
     index: int = -1  # first failing sample
-    tension_margin: float = math.inf  # [N] least margin with the wind (t_min bound)
+    tension_margin: float = math.inf  # [N] least margin above the floor, with the wind
     disturbance_margin: float = math.inf  # [N] least margin with t_min = 0
     voltage_use: float = 0.0  # most |u| / U_max
 
@@ -126,13 +77,18 @@ class TensionCheck:
         ``safety.max_disturbance``).
     :param wind: the peak wind force vector [N] (default: the configured wind's
         ``sum |A_k|`` along its axis when enabled, else none).
+    :param floor: the planning floor above ``rope.tension_min`` [N] (default
+        ``trajectory.tension_margin``).
     """
 
     def __init__(self, rig: Rig, disturbance: float | None = None,
                  wind: np.ndarray | None = None,
-                 controller_margin: float = CONTROLLER_MARGIN) -> None:
+                 controller_margin: float = CONTROLLER_MARGIN,
+                 floor: float | None = None) -> None:
         self.rig = rig
         self.disturbance = rig.safety.max_disturbance if disturbance is None else disturbance
+        self.floor = rig.trajectory.tension_margin if floor is None else float(floor)
+        self.tension_low = rig.rope.tension_min + self.floor  # [N] what every plan keeps
         if wind is None:
             d = rig.disturbance
             peak = float(np.abs(d.amplitudes).sum()) if d.wind_enabled else 0.0
@@ -147,10 +103,11 @@ class TensionCheck:
         rig = self.rig
         f = required_rope_force(a, np.zeros(3), rig)
         forces = (f + self.wind, f - self.wind) if self.wind.any() else (f,)
-        margin = np.min([wrench_margin(p, x, rig) for x in forces], axis=0)
-        slack = np.min([wrench_margin(p, x, rig, tension_min=0.0) for x in forces], axis=0)
+        margin = np.min([centred_tensions(p, x, rig, tension_min=self.tension_low)[1]
+                         for x in forces], axis=0)
+        slack = np.min([disturbance_margin(p, x, rig, tension_min=0.0) for x in forces], axis=0)
         theta, theta_d, theta_dd = kinematics.winch_reference(p, v, a, rig)
-        tensions = centred_tensions(p, f, rig)
+        tensions, _ = centred_tensions(p, f, rig)
         u = self.actuator.voltage(theta_dd, theta_d, -rig.winch_radius * tensions)
         use = np.abs(u).max(-1) / rig.motor.voltage_limit
         stats = dict(tension_margin=float(margin.min()), disturbance_margin=float(slack.min()),
@@ -166,9 +123,9 @@ class TensionCheck:
         if bad_t[k]:
             wind = f' with the wind of {np.linalg.norm(self.wind):.0f} N' if self.wind.any() \
                 else ''
-            reason = (f'no rope tensions in [rope.tension_min, rope.tension_max] = '
-                      f'[{rig.rope.tension_min:g}, {rig.rope.tension_max:g}] N hold the carrier '
-                      f'{where}{wind} (short by {-margin[k]:.1f} N)')
+            reason = (f'no rope tensions in [rope.tension_min + trajectory.tension_margin, '
+                      f'rope.tension_max] = [{self.tension_low:g}, {rig.rope.tension_max:g}] N '
+                      f'hold the carrier {where}{wind} (short by {-margin[k]:.1f} N)')
         elif bad_d[k]:
             reason = (f'a disturbance of safety.max_disturbance = {self.disturbance:g} N would '
                       f'slacken a rope {where} (the ropes hold {max(slack[k], 0.0):.1f} N)')
@@ -194,7 +151,8 @@ class TensionCheck:
 
 class HoldGuard:
     """The checks of :class:`TensionCheck` for a reference made step by step (teleoperation),
-    compiled for every control step (:mod:`._kernels`):
+    compiled for every control step (:mod:`._kernels`, on the kernels of
+    :mod:`ccpr_ros.core.statics`):
 
     * rope speeds: eq. 3 solved for them. With the acceleration limit (``G a_max / R``) and the
       centred tensions at rest plus the most the acceleration adds (``m a_max``) taking their
@@ -214,7 +172,8 @@ class HoldGuard:
             float(act.G[0]) * max_acceleration / rig.winch_radius,  # inertial volts
             float(act.S[0]) * rig.winch_radius,  # volts per N of tension
             rig.carrier_mass * max_acceleration,  # most tension the acceleration adds [N]
-            float(act.L[0]) / rig.winch_radius])  # volts per m/s of rope speed
+            float(act.L[0]) / rig.winch_radius,  # volts per m/s of rope speed
+            check.tension_low])  # the planning floor [N]
 
     def speed_ratio(self, p: Any, v: Any) -> float:
         """Factor (<= 1) that keeps every rope of ``v`` at ``p`` within its motor's speed."""
@@ -261,25 +220,5 @@ def time_scaled(plan_with: Callable[[TrajectoryLimits], Any], limits: Trajectory
     return good_plan, good, good_result
 
 
-def pretensioned_winch_angles(p: Any, v: Any, a: Any, rig: Rig
-                              ) -> tuple[np.ndarray, np.ndarray]:
-    """Winch angles and rates that give elastic ropes the centred tensions at the reference.
-
-    A rope of free length ``L0`` stretched to ``l`` pulls ``EA (l - L0) / L0``; for the
-    centred tensions ``T`` of ``m (p_dd + g e_z)`` at the reference that is
-    ``L0 = l / (1 + T / EA)``, so ``theta = L0 / R``. Without it the plant's own compliance
-    picks the distribution and, near the walls, leaves a rope below ``t_min`` at rest (where
-    the centred choice has margin). The rate is ``theta_d`` of the rigid reference scaled the
-    same way (the tension rate's share, ``l T_d / EA``, is below 1e-3 of it).
-
-    :returns: ``(theta, theta_d)`` (..., 4) [rad, rad/s].
-    """
-    theta, theta_d, _ = kinematics.winch_reference(p, v, a, rig)
-    tensions = centred_tensions(p, required_rope_force(a, np.zeros(3), rig), rig)
-    stretch = 1.0 + tensions / rig.rope.axial_stiffness
-    return theta / stretch, theta_d / stretch
-
-
-__all__ = ['centred_tensions', 'CheckResult', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE',
-           'pretensioned_winch_angles', 'scaled_limits', 'TensionCheck', 'time_scaled',
-           'wrench_margin']
+__all__ = ['CheckResult', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE', 'scaled_limits',
+           'TensionCheck', 'time_scaled']
