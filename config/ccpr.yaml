@@ -174,6 +174,7 @@
     publish_clock: false                    # publish /clock even at real time
     start_enabled: true                     # sim motors enabled at start (false: zero voltage until ~/enable)
     markers_rate_hz: 20.0                   # [Hz] markers publication rate
+    tf_rate_hz: 50.0                        # [Hz] world -> carrier on /tf (0 = every 2 ms control period); carrier -> camera_mount once on /tf_static
     command_source: pd_controller           # the only node that may publish motor_commands (another one stops the rig)
     realtime_priority: 50                   # SCHED_FIFO priority of the node's threads (0 = normal)
 

@@ -128,6 +128,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('start_enabled', 'bool',
                   'motors enabled at start (false: zero voltage until ~/enable)'),
         ParamSpec('markers_rate_hz', 'float', 'markers publication rate [Hz]', positive=True),
+        ParamSpec('tf_rate_hz', 'float',
+                  'world -> carrier transforms on /tf per second [Hz] (0 = every control '
+                  'period); carrier -> camera_mount goes once on /tf_static', low=0.0),
         COMMAND_SOURCE,
         REALTIME_PRIORITY,
     ),
@@ -187,6 +190,7 @@ class SimPlantSettings:
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
+    tf_rate_hz: float  # [Hz] world -> carrier on /tf, 0 = every control period
     command_source: str
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
 
@@ -241,4 +245,4 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
         lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
         start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'],
-        command_source=p['command_source'], realtime_priority=p['realtime_priority'])
+        tf_rate_hz=p['tf_rate_hz'], command_source=p['command_source'], realtime_priority=p['realtime_priority'])

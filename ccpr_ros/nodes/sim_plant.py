@@ -75,6 +75,7 @@ from ccpr_ros.core.plants import make_plant, warm_up
 from ccpr_ros.core.sim_readout import cable_readout, rope_tensions
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import log_result, SupervisorAdapter
+from ccpr_ros.tf import RigTf
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -131,6 +132,9 @@ class SimPlantNode(Node):
         self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
                                                    qos.STATE_PUB)
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
+        # world -> carrier (the plant's carrier) at tf_rate_hz of the state stamps, and the
+        # static camera mount once (transient local)
+        self._tf = RigTf(self, rig, rate_hz=settings.tf_rate_hz)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
                            if settings.publish_clock else None)
         # The loop topics travel as bytes (ccpr_ros.wire): rclpy's message conversion costs more
@@ -347,6 +351,7 @@ class SimPlantNode(Node):
             lengths, rates, tensions = cable_readout(state, rig, self._model)
             self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates, tensions))
         self._position_pub.publish(self._position_writer.write(stamp, state.position))
+        self._tf.carrier(stamp, state.position)
 
     def _publish_markers(self) -> None:
         _, _, tensions = cable_readout(self._state, self._rig, self._model)

@@ -70,7 +70,8 @@ def test_node_settings_refuse_bad_values(rig):
     plant = {'initial_position': [1.8, 0.3, -0.3], 'command_timeout': 0.1,
              'real_time_factor': 1.0, 'lockstep': False, 'lockstep_timeout': 1.0,
              'publish_clock': False,
-             'start_enabled': True, 'markers_rate_hz': 20.0, 'realtime_priority': 0,
+             'start_enabled': True, 'markers_rate_hz': 20.0, 'tf_rate_hz': 50.0,
+             'realtime_priority': 0,
              'command_source': 'pd_controller'}
     assert not sim_plant_settings(plant, rig).publish_clock
     assert sim_plant_settings({**plant, 'real_time_factor': 4.0}, rig).publish_clock

@@ -280,3 +280,35 @@ def test_disturbance_message_is_checked(frame, force, ok):
     else:
         with pytest.raises(conversions.MessageError, match="must be finite and in 'world'"):
             conversions.disturbance_force(msg, 'world')
+
+
+def test_tf_world_to_carrier_at_its_rate_and_the_static_mount(ros):
+    """A subscriber of the standard tf2_msgs/TFMessage gets world -> carrier, equal to the
+    carrier_position of the same stamp, at most tf_rate_hz of the 500 Hz state stamps; one
+    that subscribes later still gets the static carrier -> camera_mount."""
+    from tf2_msgs.msg import TFMessage
+    from ccpr_ros.tf import TF_QOS, TF_STATIC_QOS
+    rig = load_rig()
+    node, _ = _setup(ros, tf_rate_hz=50.0)
+    dynamic = ros.listen(TFMessage, '/tf', TF_QOS)
+    positions = ros.listen(PointStamped, 'carrier_position')
+    assert ros.spin_until(lambda: len(dynamic) >= 6 and node.count_subscribers('/tf') >= 1)
+    by_stamp = {conversions.nanoseconds(m.header.stamp): conversions.vector(m.point)
+                for m in positions}
+    stamps = []
+    for msg in dynamic:
+        (t,) = msg.transforms
+        assert (t.header.frame_id, t.child_frame_id) == (rig.world_frame, 'carrier')
+        stamp = conversions.nanoseconds(t.header.stamp)
+        stamps.append(stamp)
+        if stamp in by_stamp:  # (the listener may have joined after the first ones)
+            np.testing.assert_array_equal(conversions.vector(t.transform.translation),
+                                          by_stamp[stamp])
+    assert sum(s in by_stamp for s in stamps) >= 3
+    assert np.diff(stamps).min() >= 20_000_000  # 50 Hz of the state stamps, never more
+    static = ros.listen(TFMessage, '/tf_static', TF_STATIC_QOS)
+    assert ros.spin_until(lambda: len(static) == 1)
+    (mount,) = static[0].transforms
+    assert (mount.header.frame_id, mount.child_frame_id) == ('carrier', 'camera_mount')
+    np.testing.assert_allclose(conversions.vector(mount.transform.translation),
+                               rig.camera.mount[:3])
