@@ -4,8 +4,12 @@
 It starts by holding where the carrier is (first ``carrier_position``, or forward kinematics of
 the first ``joint_states``) and publishes nothing before that, so the first setpoint never jumps.
 From rest a goal is the paper's straight trapezoid; a goal arriving while moving is planned from
-the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`), so a stream of
-goals follows a moving object.
+the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`). Stamped goals
+are a stream (:meth:`~ccpr_ros.core.trajectory.OnlinePlanner.track`): the subject's velocity
+and acceleration are estimated from the stamps and the reference is planned onto its predicted
+moving state, so it follows a moving subject without lag (``goal_status``: 'tracking ...'); a
+single goal, a far jump, an unstamped or repeated stamp or a subject that stands is an
+ordinary move.
 
 A goal is refused, and the current motion kept, if it is not in ``world``, not finite, outside
 the workspace or where no static tension distribution holds the carrier
@@ -248,11 +252,19 @@ class TrajectoryGeneratorNode(Node):
                 self._reject(msg, f'the plant does not follow commands ({self._plant_state}: '
                              f'{self._plant_message})')
                 return
+            # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked
+            # on its predicted moving state; a single goal, a far jump, a repeated or unstamped
+            # (0) stamp, or a subject that stands is an ordinary move. ``now``: the time of the
+            # reference state, the last tick, in the goals' clock (ROS time).
+            stamp = conversions.nanoseconds(msg.header.stamp) * 1e-9
+            now = self._last_tick * 1e-9 if self._last_tick is not None else stamp
             try:
-                duration = self._planner.set_target(p)
+                duration = self._planner.track(p, stamp, now=now)
             except TrajectoryError as exc:
                 self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
                 return
+            subject = self._planner.subject
+            tracking = subject is not None and subject.moving
             self._goal, self._goal_msg = p, msg
             self._plan_end = None
             self._accepted += 1
@@ -260,9 +272,15 @@ class TrajectoryGeneratorNode(Node):
             self._state = 'accepted'
             path = self._path()
         # messages built outside the lock: a stream of goals must not hold up the loop thread
-        self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
-        self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
-                             duration=duration)
+        if tracking:  # up to 20 a second: no log line for each
+            speed = np.round(subject.velocity, 3).tolist()
+            self._publish_status(diagnostics.OK, f'tracking a subject at '
+                                 f'{np.round(p, 4).tolist()} moving at {speed} m/s',
+                                 duration=duration)
+        else:
+            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+            self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
+                                 duration=duration)
         self._publish_path(path)
 
     def _reject(self, msg: PointStamped, reason: str) -> None:

@@ -352,3 +352,54 @@ def test_a_reference_loop_that_dies_is_an_error_in_diagnostics(ros, generator):
     level, message, _ = next(node._statuses())[1:]
     assert level == diagnostics.ERROR
     assert message == 'reference loop died: RuntimeError: writer broke'
+
+
+def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
+    """Under sim time, ticked by /clock and followed by a perfect plant: a subject circling at
+    0.25 m/s (r 0.25 m), goals at 20 Hz stamped with its time, is tracked: after 1.5 s the
+    reference is within 1 mm of the subject (a goal planned at rest lags by tens of mm), at its
+    speed within 10 %; then a far goal is an ordinary move that ends at rest on it."""
+    from rosgraph_msgs.msg import Clock
+    rig = load_rig()
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
+    statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
+    clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
+    position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: clock.get_subscription_count() > 0
+                          and position.get_subscription_count() > 0
+                          and goals.get_subscription_count() > 0)
+    centre, period = np.array([1.5, 0.6, -0.6]), rig.control.period
+
+    def subject(t):
+        return centre + 0.25 * np.array([np.cos(t), np.sin(t), 0.0])  # 0.25 m/s on r 0.25 m
+
+    position.publish(conversions.point_stamped(subject(0.0), 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    t0, gaps, speeds = 10.0, [], []
+    for k in range(1500):  # 3 s
+        t = t0 + k * period
+        if k % 25 == 0:
+            accepted = node._accepted
+            goals.publish(conversions.point_stamped(subject(k * period), 'world',
+                                                    conversions.time_msg(t)))
+            assert ros.spin_until(lambda: node._accepted == accepted + 1)
+        count = len(setpoints)
+        clock.publish(conversions.clock_msg(t))
+        assert ros.spin_until(lambda: len(setpoints) > count)
+        p, v, _ = _reference(setpoints[-1])
+        position.publish(conversions.point_stamped(p, 'world', conversions.time_msg(t)))
+        if k * period >= 1.5:
+            gaps.append(np.linalg.norm(p - subject(k * period)))
+            speeds.append(np.linalg.norm(v))
+    assert np.percentile(gaps, 95) < 1e-3, f'p95 {np.percentile(gaps, 95) * 1e3:.2f} mm'
+    assert np.abs(np.array(speeds) / 0.25 - 1.0).max() < 0.1
+    assert 'tracking a subject' in statuses[-1].message
+    # a far jump: an ordinary move, to rest on the goal
+    far = np.array([0.6, 0.6, -0.6])
+    goals.publish(conversions.point_stamped(far, 'world', conversions.time_msg(t + period)))
+    assert ros.spin_until(lambda: 'moving to' in statuses[-1].message)
+    assert not node._planner.subject.moving
+    np.testing.assert_allclose(node._planner.target, far)
