@@ -155,6 +155,7 @@
     replan_error: 0.05                      # [m] reference this far from a carrier that has stopped (dead loop): replan from the carrier; 0 = never
     state_timeout: 0.1                      # [s] no carrier_position this long: a stall; the plan pauses and resumes from the carrier
     arrival_timeout: 3.0                    # [s] after the plan ends, the carrier must be within goal_tolerance this soon or the goal failed
+    cmd_vel_timeout: 0.25                   # [s] dead man: no cmd_vel this long brings the carrier to a smooth stop
 
 /**/pd_controller:
   ros__parameters:

@@ -73,6 +73,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('arrival_timeout', 'float',
                   'a goal whose plan has ended counts as failed when the carrier is still not '
                   'within trajectory.goal_tolerance this long after [s]', positive=True),
+        ParamSpec('cmd_vel_timeout', 'float',
+                  'dead man: no cmd_vel for this long brings the carrier to a smooth stop [s]',
+                  positive=True),
     ),
     'inverse_kinematics': (),
     'teleop_joy': (
@@ -145,6 +148,7 @@ class TrajectoryNodeSettings:
     replan_error: float  # [m], 0 = off
     state_timeout: float  # [s]
     arrival_timeout: float  # [s]
+    cmd_vel_timeout: float = 0.25  # [s] dead man of cmd_vel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,7 +220,8 @@ def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
     p = check_node_params('trajectory_generator', params)
     return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'],
                                   state_timeout=p['state_timeout'],
-                                  arrival_timeout=p['arrival_timeout'])
+                                  arrival_timeout=p['arrival_timeout'],
+                                  cmd_vel_timeout=p['cmd_vel_timeout'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:

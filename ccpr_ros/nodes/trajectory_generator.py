@@ -46,7 +46,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, TwistStamped
 from nav_msgs.msg import Path
 import numpy as np
 from rclpy.clock import ClockType
@@ -64,6 +64,8 @@ from ccpr_ros.core.goal_check import goal_rejection
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.trajectory.fences import Fences
+from ccpr_ros.core.trajectory.teleop import TeleopSettings
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import ThrottledLog
 
@@ -121,6 +123,10 @@ class TrajectoryGeneratorNode(Node):
         self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
         self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
+        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel, qos.GOAL_SUB)
+        self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
+        self._last_cmd_vel: int | None = None  # [ns] node clock at the last cmd_vel
+        self._cmd_vels = 0  # cmd_vel messages received
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                  qos.LOOP_SUB, raw=True)
         self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
@@ -187,7 +193,9 @@ class TrajectoryGeneratorNode(Node):
         with self._lock:
             if self._planner is not None:
                 return
-            self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
+            self._planner = OnlinePlanner(
+                self._rig.control.period, self._rig.trajectory, p, fences=Fences(self._rig),
+                teleop=TeleopSettings(timeout=self._settings.cmd_vel_timeout))
             # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
             self.destroy_subscription(self._joint_states_sub)
             self._state = 'holding'
@@ -225,7 +233,9 @@ class TrajectoryGeneratorNode(Node):
         measured = self._measured()
         if self._planner is not None and measured is not None:
             self._planner.reset(measured)
-        if self._state not in ('accepted', 'stopping'):
+        if self._state == 'teleop':
+            self._teleop_held = True  # a stick still pushed does not start it again by itself
+        if self._state not in ('accepted', 'stopping', 'teleop'):
             return
         goal, self._goal = self._goal, None
         self._state = 'aborted'
@@ -265,6 +275,7 @@ class TrajectoryGeneratorNode(Node):
                 return
             subject = self._planner.subject
             tracking = subject is not None and subject.moving
+            superseded = ' (teleop superseded)' if self._state == 'teleop' else ''
             self._goal, self._goal_msg = p, msg
             self._plan_end = None
             self._accepted += 1
@@ -279,9 +290,55 @@ class TrajectoryGeneratorNode(Node):
                                  duration=duration)
         else:
             self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
-            self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
+            self._publish_status(diagnostics.OK,
+                                 f'moving to {np.round(p, 4).tolist()}{superseded}',
                                  duration=duration)
         self._publish_path(path)
+
+    def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        """Teleoperation (OnlinePlanner.set_velocity): the latest command wins over a goal or
+        a stop and the next goal wins over it; no command for ``cmd_vel_timeout`` brakes to
+        rest. After the plant stopped following (an abort) the stick must be released (a zero
+        command, or none for ``cmd_vel_timeout``) before it moves the carrier again."""
+        v = conversions.vector(msg.twist.linear)
+        frame = msg.header.frame_id
+        now = self.get_clock().now().nanoseconds
+        gap = None if self._last_cmd_vel is None else (now - self._last_cmd_vel) * 1e-9
+        self._last_cmd_vel = now
+        self._cmd_vels += 1
+        if frame != self._rig.world_frame:
+            self._refuse_cmd_vel(f"frame_id {frame!r} (cmd_vel is taken in "
+                                 f"'{self._rig.world_frame}' only)")
+            return
+        if not np.isfinite(v).all():
+            self._refuse_cmd_vel(f'linear velocity {v.tolist()} is not finite')
+            return
+        with self._lock:
+            if self._planner is None or not self._plant_follows() \
+                    or self._plant_state == 'waiting':
+                self._refuse_cmd_vel('the carrier position is unknown' if self._planner is None
+                                     else f'the plant does not follow commands '
+                                     f'({self._plant_state}: {self._plant_message})')
+                return
+            if self._teleop_held:
+                if v.any() and (gap is None or gap <= self._settings.cmd_vel_timeout):
+                    return  # still the stick of before the abort: release it first
+                self._teleop_held = False
+            was = self._state
+            self._planner.set_velocity(v)
+            self._goal = None
+            self._state = 'teleop'
+        if was != 'teleop':
+            what = {'accepted': 'the goal under way is superseded',
+                    'stopping': 'the stop is superseded'}.get(was, 'from rest')
+            self.get_logger().info(f'teleoperation (cmd_vel): {what}')
+            self._publish_status(diagnostics.OK, f'teleop: cmd_vel drives the carrier ({what})')
+
+    def _refuse_cmd_vel(self, reason: str) -> None:
+        self._rejected += 1
+        self._last_rejection = f'cmd_vel: {reason}'
+        self._log('error', 'cmd_vel ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                  f'cmd_vel refused, nothing changed: {reason}')
 
     def _reject(self, msg: PointStamped, reason: str) -> None:
         self._rejected += 1
@@ -360,6 +417,11 @@ class TrajectoryGeneratorNode(Node):
                 self._state = 'stopped'
                 self._publish_status(diagnostics.OK,
                                      f'stopped at {np.round(ref.position, 4).tolist()}')
+            elif self._state == 'teleop' and not self._planner.teleoperated:
+                self._state = 'stopped'
+                self._publish_status(diagnostics.OK, f'teleop ended (no cmd_vel for '
+                                     f'{self._settings.cmd_vel_timeout:g} s): stopped at '
+                                     f'{np.round(ref.position, 4).tolist()}')
 
     def _check_arrival(self, now: int) -> None:
         """The plan has ended: 'reached' once the measured carrier is at the goal (hold the

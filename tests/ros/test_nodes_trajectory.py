@@ -403,3 +403,109 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
     assert ros.spin_until(lambda: 'moving to' in statuses[-1].message)
     assert not node._planner.subject.moving
     np.testing.assert_allclose(node._planner.target, far)
+
+
+def _lockstep_generator(ros):
+    """A trajectory generator under sim time, ticked by ``tick(t)`` with a perfect plant."""
+    from rosgraph_msgs.msg import Clock
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
+    statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
+    clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
+    position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
+    assert ros.spin_until(lambda: clock.get_subscription_count() > 0
+                          and position.get_subscription_count() > 0)
+
+    def tick(t):
+        count = len(setpoints)
+        clock.publish(conversions.clock_msg(t))
+        assert ros.spin_until(lambda: len(setpoints) > count)
+        p, v, a = _reference(setpoints[-1])
+        position.publish(conversions.point_stamped(p, 'world', conversions.time_msg(t)))
+        return p, v, a
+
+    return node, statuses, position, tick
+
+
+def _twist(v, frame='world'):
+    from geometry_msgs.msg import TwistStamped
+    msg = TwistStamped()
+    msg.header.frame_id = frame
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(x) for x in v)
+    return msg
+
+
+def test_cmd_vel_flies_within_the_limits_stops_on_the_dead_man_and_yields_to_a_goal(ros):
+    """In lockstep: cmd_vel at 20 Hz moves the reference at the commanded velocity within
+    v_max and a_max; bad frames and NaN are refused, nothing changed; 0.25 s of sim time
+    without cmd_vel brakes it to rest; a goal supersedes teleop and cmd_vel the goal; a plant
+    that stops following ends teleop, and the stick still pushed does not restart it until
+    released."""
+    from geometry_msgs.msg import TwistStamped
+    rig = load_rig()
+    lim, period = rig.trajectory, rig.control.period
+    node, statuses, position, tick = _lockstep_generator(ros)
+    sticks = ros.probe.create_publisher(TwistStamped, 'cmd_vel', qos.COMMAND_PUB)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    safety = ros.probe.create_publisher(DiagnosticStatus, 'safety_state', qos.LATCHED)
+    assert ros.spin_until(lambda: sticks.get_subscription_count() > 0
+                          and goals.get_subscription_count() > 0)
+    start = np.array([1.5, 0.6, -0.6])
+    position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    for bad, words in (([0.1, 0.0, 0.0], "frame_id 'map'"), ([np.nan, 0.0, 0.0], 'not finite')):
+        rejected = node._rejected
+        sticks.publish(_twist(bad, 'map' if 'frame' in words else 'world'))
+        assert ros.spin_until(lambda: node._rejected == rejected + 1)
+        assert words in node._last_rejection and node._state == 'holding'
+    command = np.array([0.1, -0.05, 0.02])
+    t, track = 5.0, []
+
+    def fly(seconds, stick=None):
+        nonlocal t
+        for k in range(int(round(seconds / period))):
+            if stick is not None and k % 25 == 0:
+                received = node._cmd_vels
+                sticks.publish(_twist(stick))
+                assert ros.spin_until(lambda: node._cmd_vels == received + 1)
+            t += period
+            track.append(tick(t))
+
+    fly(1.0, command)
+    assert node._state == 'teleop'
+    assert ros.spin_until(lambda: 'teleop: cmd_vel drives' in statuses[-1].message)
+    p, v, a = (np.array(x) for x in zip(*track))
+    np.testing.assert_allclose(v[-1], command, atol=1e-9)  # at the commanded velocity
+    assert np.linalg.norm(v, axis=1).max() <= lim.max_speed * (1 + 1e-9)
+    assert np.linalg.norm(a, axis=1).max() <= lim.max_acceleration * (1 + 1e-9)
+    # the dead man: no cmd_vel for 0.25 s of sim time, then a stop within a_max, at rest
+    released = len(track)
+    fly(1.0)
+    v = np.array([x[1] for x in track[released:]])
+    speed = np.linalg.norm(v, axis=1)
+    dead = int(round((0.25 - 0.05) / period))  # (the last cmd_vel came 0.05 s before)
+    assert np.abs(v[:dead - 1] - command).max() <= 1e-9  # still flying until then
+    assert speed[dead + 5] < speed[dead - 2] - 1e-4  # then braking (jerk-limited)
+    assert speed[-1] == 0.0 and node._state == 'stopped'
+    assert ros.spin_until(lambda: 'teleop ended' in statuses[-1].message)
+    # a goal supersedes teleop, and cmd_vel the goal
+    fly(0.2, command)
+    goals.publish(conversions.point_stamped([1.2, 0.6, -0.6], 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: 'teleop superseded' in statuses[-1].message)
+    assert node._state == 'accepted'
+    fly(0.1, command)
+    assert node._state == 'teleop'
+    assert ros.spin_until(lambda: 'goal under way is superseded' in statuses[-1].message)
+    # the plant stops following: teleop ends at the carrier and the pushed stick waits
+    safety.publish(_safety_state('stopped'))
+    assert ros.spin_until(lambda: node._state == 'aborted')
+    safety.publish(_safety_state('following'))
+    assert ros.spin_until(lambda: node._plant_state == 'following')
+    here = track[-1][0]
+    fly(0.5, command)
+    assert node._state == 'aborted' and not node._planner.teleoperated
+    np.testing.assert_allclose(track[-1][0], here, atol=1e-12)  # did not move
+    fly(0.1, [0.0, 0.0, 0.0])  # released: the stick drives again
+    fly(0.3, command)
+    assert node._state == 'teleop' and np.linalg.norm(track[-1][0] - here) > 0.01
