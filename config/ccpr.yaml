@@ -156,6 +156,8 @@
     state_timeout: 0.1                      # [s] no carrier_position this long: a stall; the plan pauses and resumes from the carrier
     arrival_timeout: 3.0                    # [s] after the plan ends, the carrier must be within goal_tolerance this soon or the goal failed
     cmd_vel_timeout: 0.25                   # [s] dead man: no cmd_vel this long brings the carrier to a smooth stop
+    path_mode: once                         # carrier_path: once (to rest at the last waypoint) | loop | ping-pong
+    path_blend: 0.05                        # [m] carrier_path blend radius (at most half the shorter leg)
 
 /**/pd_controller:
   ros__parameters:

@@ -76,6 +76,12 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('cmd_vel_timeout', 'float',
                   'dead man: no cmd_vel for this long brings the carrier to a smooth stop [s]',
                   positive=True),
+        ParamSpec('path_mode', 'str', 'how carrier_path is flown: once (to rest at the last '
+                  'waypoint), loop, ping-pong (until another command)',
+                  choices=('once', 'loop', 'ping-pong')),
+        ParamSpec('path_blend', 'float', 'blend radius of carrier_path waypoints (at most half '
+                  'the shorter leg): corners cut by at most this, no stop at each [m]',
+                  low=0.0, high=1.0),
     ),
     'inverse_kinematics': (),
     'teleop_joy': (
@@ -149,6 +155,8 @@ class TrajectoryNodeSettings:
     state_timeout: float  # [s]
     arrival_timeout: float  # [s]
     cmd_vel_timeout: float = 0.25  # [s] dead man of cmd_vel
+    path_mode: str = 'once'  # once | loop | ping-pong
+    path_blend: float = 0.05  # [m]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,7 +229,8 @@ def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
     return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'],
                                   state_timeout=p['state_timeout'],
                                   arrival_timeout=p['arrival_timeout'],
-                                  cmd_vel_timeout=p['cmd_vel_timeout'])
+                                  cmd_vel_timeout=p['cmd_vel_timeout'],
+                                  path_mode=p['path_mode'], path_blend=p['path_blend'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:

@@ -124,6 +124,7 @@ class TrajectoryGeneratorNode(Node):
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
         self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
         self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel, qos.GOAL_SUB)
+        self.create_subscription(Path, 'carrier_path', self._on_path, qos.GOAL_SUB)
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] node clock at the last cmd_vel
         self._cmd_vels = 0  # cmd_vel messages received
@@ -235,7 +236,7 @@ class TrajectoryGeneratorNode(Node):
             self._planner.reset(measured)
         if self._state == 'teleop':
             self._teleop_held = True  # a stick still pushed does not start it again by itself
-        if self._state not in ('accepted', 'stopping', 'teleop'):
+        if self._state not in ('accepted', 'stopping', 'teleop', 'path'):
             return
         goal, self._goal = self._goal, None
         self._state = 'aborted'
@@ -268,6 +269,8 @@ class TrajectoryGeneratorNode(Node):
             # reference state, the last tick, in the goals' clock (ROS time).
             stamp = conversions.nanoseconds(msg.header.stamp) * 1e-9
             now = self._last_tick * 1e-9 if self._last_tick is not None else stamp
+            superseded = (' (path superseded)' if self._planner.path is not None else
+                          ' (teleop superseded)' if self._state == 'teleop' else '')
             try:
                 duration = self._planner.track(p, stamp, now=now)
             except TrajectoryError as exc:
@@ -275,7 +278,6 @@ class TrajectoryGeneratorNode(Node):
                 return
             subject = self._planner.subject
             tracking = subject is not None and subject.moving
-            superseded = ' (teleop superseded)' if self._state == 'teleop' else ''
             self._goal, self._goal_msg = p, msg
             self._plan_end = None
             self._accepted += 1
@@ -330,9 +332,68 @@ class TrajectoryGeneratorNode(Node):
             self._state = 'teleop'
         if was != 'teleop':
             what = {'accepted': 'the goal under way is superseded',
+                    'path': 'the path under way is superseded',
                     'stopping': 'the stop is superseded'}.get(was, 'from rest')
             self.get_logger().info(f'teleoperation (cmd_vel): {what}')
             self._publish_status(diagnostics.OK, f'teleop: cmd_vel drives the carrier ({what})')
+
+    def _on_path(self, msg: Path) -> None:
+        """Fly through the waypoints (OnlinePlanner.follow_path) with ``path_mode`` and
+        ``path_blend``; every waypoint must be a goal the node would accept, else the path is
+        refused naming the first bad one and nothing changes. ``once`` ends like a goal
+        (``reached`` at the last waypoint); ``loop`` and ``ping-pong`` fly until another
+        command."""
+        frame = msg.header.frame_id
+        points = np.array([conversions.vector(pose.pose.position) for pose in msg.poses])
+        reason = None
+        if not len(points):
+            reason = 'it has no waypoints'
+        for k, (pose, p) in enumerate(zip(msg.poses, points)):
+            pose_frame = pose.header.frame_id or frame
+            why = goal_rejection(p, pose_frame if pose_frame == frame else
+                                 f'{pose_frame} (the path is in {frame})', self._rig)
+            if why is not None:
+                reason = f'waypoint {k} {np.round(p, 4).tolist()}: {why}'
+                break
+        if reason is None:
+            with self._lock:
+                if self._planner is None or not self._plant_follows() \
+                        or self._plant_state == 'waiting':
+                    reason = ('the carrier position is unknown' if self._planner is None else
+                              f'the plant does not follow commands ({self._plant_state}: '
+                              f'{self._plant_message})')
+                else:
+                    was = self._state
+                    settings = self._settings
+                    try:
+                        duration = self._planner.follow_path(points, settings.path_mode,
+                                                             settings.path_blend)
+                    except TrajectoryError as exc:
+                        reason = str(exc)
+                    else:
+                        once = settings.path_mode == 'once'
+                        self._goal = points[-1] if once else None
+                        self._goal_msg = conversions.point_stamped(points[-1], frame,
+                                                                   msg.header.stamp)
+                        self._plan_end = None
+                        self._accepted += 1
+                        self._last_goal_rejected = False
+                        self._state = 'accepted' if once else 'path'
+        if reason is not None:
+            self._rejected += 1
+            self._last_rejection = f'carrier_path: {reason}'
+            self._last_goal_rejected = True
+            self._log('error', 'carrier_path ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                      f'carrier_path refused, keeping the current motion: {reason}')
+            self._publish_status(diagnostics.ERROR, f'rejected carrier_path: {reason}',
+                                 state='rejected')
+            return
+        what = {'teleop': ' (teleop superseded)', 'path': ' (path superseded)',
+                'accepted': ' (goal superseded)'}.get(was, '')
+        text = (f'following a path of {len(points)} waypoints ({self._settings.path_mode}, '
+                f'blend {self._settings.path_blend:g} m){what}')
+        self.get_logger().info(text)
+        self._publish_status(diagnostics.OK, text, duration=duration)
 
     def _refuse_cmd_vel(self, reason: str) -> None:
         self._rejected += 1

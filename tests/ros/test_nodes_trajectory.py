@@ -509,3 +509,93 @@ def test_cmd_vel_flies_within_the_limits_stops_on_the_dead_man_and_yields_to_a_g
     fly(0.1, [0.0, 0.0, 0.0])  # released: the stick drives again
     fly(0.3, command)
     assert node._state == 'teleop' and np.linalg.norm(track[-1][0] - here) > 0.01
+
+
+def test_carrier_path_is_flown_through_without_stopping_and_bad_paths_are_refused(ros):
+    """In lockstep: a path of three waypoints (once) is flown within the limits, past the
+    middle one within the blend radius without stopping, to rest on the last (reached); a path
+    in another frame or with a waypoint outside the workspace is refused naming it, nothing
+    changed; a goal supersedes a path."""
+    rig = load_rig()
+    lim, period = rig.trajectory, rig.control.period
+    node, statuses, position, tick = _lockstep_generator(ros)
+    paths = ros.probe.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: paths.get_subscription_count() > 0
+                          and goals.get_subscription_count() > 0)
+    start = np.array([1.0, 0.6, -0.6])
+    position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    waypoints = np.array([[1.3, 0.6, -0.6], [1.3, 0.8, -0.6], [1.6, 0.8, -0.5]])
+    stamp = conversions.time_msg(0)
+    for msg, words in ((conversions.path_msg(waypoints, 'map', stamp), "frame 'map'"),
+                       (conversions.path_msg(np.vstack([waypoints, [1.5, 0.6, 0.5]]),
+                                             'world', stamp), 'waypoint 3 [1.5, 0.6, 0.5]')):
+        rejected = node._rejected
+        paths.publish(msg)
+        assert ros.spin_until(lambda: node._rejected == rejected + 1)
+        assert words in node._last_rejection, node._last_rejection
+        assert node._state == 'holding' and node._planner.path is None  # nothing changed
+    paths.publish(conversions.path_msg(waypoints, 'world', stamp))
+    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
+    assert ros.spin_until(lambda: 'following a path of 3 waypoints (once, blend 0.05 m)'
+                          in statuses[-1].message)
+    t, track = 5.0, []
+    for _ in range(int(6.0 / period)):
+        t += period
+        track.append(tick(t))
+        if node._state == 'reached':
+            break
+    assert node._state == 'reached'
+    p, v, a = (np.array(x) for x in zip(*track))
+    np.testing.assert_allclose(p[-1], waypoints[-1], atol=1e-9)
+    assert np.linalg.norm(v, axis=1).max() <= lim.max_speed * (1 + 1e-9)
+    assert np.linalg.norm(a, axis=1).max() <= lim.max_acceleration * (1 + 1e-9)
+    near = np.linalg.norm(p - waypoints[1], axis=1)
+    assert near.min() <= 0.05  # within the blend radius of the middle waypoint
+    assert np.linalg.norm(v[np.argmin(near)]) > 0.1  # and it did not stop there
+    # a goal supersedes a path under way
+    paths.publish(conversions.path_msg(waypoints[::-1], 'world', stamp))
+    assert ros.spin_until(lambda: 'following a path' in statuses[-1].message)
+    for _ in range(100):
+        t += period
+        tick(t)
+    goals.publish(conversions.point_stamped([1.2, 0.6, -0.6], 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: 'path superseded' in statuses[-1].message)
+    assert node._planner.path is None
+
+
+@pytest.mark.parametrize('mode, back', [('loop', 0), ('ping-pong', 1)])
+def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode, back):
+    """path_mode loop goes from the last waypoint to the first, ping-pong turns back to the
+    one before it; neither ends, and the state says 'path' until a stop."""
+    from rclpy.parameter import Parameter as P
+    rig = load_rig()
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
+        P('use_sim_time', value=True), P('path_mode', value=mode)]))
+    from rosgraph_msgs.msg import Clock
+    setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
+    clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
+    position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
+    paths = ros.probe.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: clock.get_subscription_count() > 0
+                          and paths.get_subscription_count() > 0)
+    waypoints = np.array([[1.0, 0.6, -0.6], [1.3, 0.6, -0.6], [1.3, 0.8, -0.6]])
+    position.publish(conversions.point_stamped(waypoints[0], 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._state == 'path')
+    t, seen = 5.0, []
+    for _ in range(int(6.0 / rig.control.period)):
+        t += rig.control.period
+        count = len(setpoints)
+        clock.publish(conversions.clock_msg(t))
+        assert ros.spin_until(lambda: len(setpoints) > count)
+        p = _reference(setpoints[-1])[0]
+        position.publish(conversions.point_stamped(p, 'world', conversions.time_msg(t)))
+        if not seen or seen[-1] != node._planner.path.index:
+            seen.append(node._planner.path.index)
+        if len(seen) >= 4:
+            break
+    assert seen[:4] == [1, 2, back, 1 if back == 0 else 0], seen
+    assert node._state == 'path' and not node._planner.done
