@@ -73,6 +73,15 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('arrival_timeout', 'float',
                   'a goal whose plan has ended counts as failed when the carrier is still not '
                   'within trajectory.goal_tolerance this long after [s]', positive=True),
+        ParamSpec('cmd_vel_timeout', 'float',
+                  'dead man: no cmd_vel for this long brings the carrier to a smooth stop [s]',
+                  positive=True),
+        ParamSpec('path_mode', 'str', 'how carrier_path is flown: once (to rest at the last '
+                  'waypoint), loop, ping-pong (until another command)',
+                  choices=('once', 'loop', 'ping-pong')),
+        ParamSpec('path_blend', 'float', 'blend radius of carrier_path waypoints (at most half '
+                  'the shorter leg): corners cut by at most this, no stop at each [m]',
+                  low=0.0, high=1.0),
     ),
     'inverse_kinematics': (),
     'teleop_joy': (
@@ -128,6 +137,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('start_enabled', 'bool',
                   'motors enabled at start (false: zero voltage until ~/enable)'),
         ParamSpec('markers_rate_hz', 'float', 'markers publication rate [Hz]', positive=True),
+        ParamSpec('tf_rate_hz', 'float',
+                  'world -> carrier transforms on /tf per second [Hz] (0 = every control '
+                  'period); carrier -> camera_mount goes once on /tf_static', low=0.0),
         COMMAND_SOURCE,
         REALTIME_PRIORITY,
     ),
@@ -142,6 +154,9 @@ class TrajectoryNodeSettings:
     replan_error: float  # [m], 0 = off
     state_timeout: float  # [s]
     arrival_timeout: float  # [s]
+    cmd_vel_timeout: float = 0.25  # [s] dead man of cmd_vel
+    path_mode: str = 'once'  # once | loop | ping-pong
+    path_blend: float = 0.05  # [m]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +202,7 @@ class SimPlantSettings:
     publish_clock: bool  # True whenever /clock is published (lockstep or real_time_factor != 1)
     start_enabled: bool
     markers_rate_hz: float
+    tf_rate_hz: float  # [Hz] world -> carrier on /tf, 0 = every control period
     command_source: str
     realtime_priority: int  # SCHED_FIFO priority, 0 = normal
 
@@ -212,7 +228,9 @@ def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
     p = check_node_params('trajectory_generator', params)
     return TrajectoryNodeSettings(path_step=p['path_step'], replan_error=p['replan_error'],
                                   state_timeout=p['state_timeout'],
-                                  arrival_timeout=p['arrival_timeout'])
+                                  arrival_timeout=p['arrival_timeout'],
+                                  cmd_vel_timeout=p['cmd_vel_timeout'],
+                                  path_mode=p['path_mode'], path_blend=p['path_blend'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:
@@ -241,4 +259,4 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
         lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
         start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'],
-        command_source=p['command_source'], realtime_priority=p['realtime_priority'])
+        tf_rate_hz=p['tf_rate_hz'], command_source=p['command_source'], realtime_priority=p['realtime_priority'])

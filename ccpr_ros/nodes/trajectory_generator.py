@@ -4,8 +4,12 @@
 It starts by holding where the carrier is (first ``carrier_position``, or forward kinematics of
 the first ``joint_states``) and publishes nothing before that, so the first setpoint never jumps.
 From rest a goal is the paper's straight trapezoid; a goal arriving while moving is planned from
-the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`), so a stream of
-goals follows a moving object.
+the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`). Stamped goals
+are a stream (:meth:`~ccpr_ros.core.trajectory.OnlinePlanner.track`): the subject's velocity
+and acceleration are estimated from the stamps and the reference is planned onto its predicted
+moving state, so it follows a moving subject without lag (``goal_status``: 'tracking ...'); a
+single goal, a far jump, an unstamped or repeated stamp or a subject that stands is an
+ordinary move.
 
 A goal is refused, and the current motion kept, if it is not in ``world``, not finite, outside
 the workspace or where no static tension distribution holds the carrier
@@ -42,7 +46,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, TwistStamped
 from nav_msgs.msg import Path
 import numpy as np
 from rclpy.clock import ClockType
@@ -60,6 +64,8 @@ from ccpr_ros.core.goal_check import goal_rejection
 from ccpr_ros.core.loop_monitor import LoopMonitor
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.trajectory.fences import Fences
+from ccpr_ros.core.trajectory.teleop import TeleopSettings
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import ThrottledLog
 
@@ -117,6 +123,11 @@ class TrajectoryGeneratorNode(Node):
         self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
         self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
+        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel, qos.GOAL_SUB)
+        self.create_subscription(Path, 'carrier_path', self._on_path, qos.GOAL_SUB)
+        self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
+        self._last_cmd_vel: int | None = None  # [ns] node clock at the last cmd_vel
+        self._cmd_vels = 0  # cmd_vel messages received
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                  qos.LOOP_SUB, raw=True)
         self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
@@ -183,7 +194,9 @@ class TrajectoryGeneratorNode(Node):
         with self._lock:
             if self._planner is not None:
                 return
-            self._planner = OnlinePlanner(self._rig.control.period, self._rig.trajectory, p)
+            self._planner = OnlinePlanner(
+                self._rig.control.period, self._rig.trajectory, p, fences=Fences(self._rig),
+                teleop=TeleopSettings(timeout=self._settings.cmd_vel_timeout))
             # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
             self.destroy_subscription(self._joint_states_sub)
             self._state = 'holding'
@@ -221,7 +234,9 @@ class TrajectoryGeneratorNode(Node):
         measured = self._measured()
         if self._planner is not None and measured is not None:
             self._planner.reset(measured)
-        if self._state not in ('accepted', 'stopping'):
+        if self._state == 'teleop':
+            self._teleop_held = True  # a stick still pushed does not start it again by itself
+        if self._state not in ('accepted', 'stopping', 'teleop', 'path'):
             return
         goal, self._goal = self._goal, None
         self._state = 'aborted'
@@ -248,11 +263,21 @@ class TrajectoryGeneratorNode(Node):
                 self._reject(msg, f'the plant does not follow commands ({self._plant_state}: '
                              f'{self._plant_message})')
                 return
+            # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked
+            # on its predicted moving state; a single goal, a far jump, a repeated or unstamped
+            # (0) stamp, or a subject that stands is an ordinary move. ``now``: the time of the
+            # reference state, the last tick, in the goals' clock (ROS time).
+            stamp = conversions.nanoseconds(msg.header.stamp) * 1e-9
+            now = self._last_tick * 1e-9 if self._last_tick is not None else stamp
+            superseded = (' (path superseded)' if self._planner.path is not None else
+                          ' (teleop superseded)' if self._state == 'teleop' else '')
             try:
-                duration = self._planner.set_target(p)
+                duration = self._planner.track(p, stamp, now=now)
             except TrajectoryError as exc:
                 self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
                 return
+            subject = self._planner.subject
+            tracking = subject is not None and subject.moving
             self._goal, self._goal_msg = p, msg
             self._plan_end = None
             self._accepted += 1
@@ -260,10 +285,121 @@ class TrajectoryGeneratorNode(Node):
             self._state = 'accepted'
             path = self._path()
         # messages built outside the lock: a stream of goals must not hold up the loop thread
-        self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
-        self._publish_status(diagnostics.OK, f'moving to {np.round(p, 4).tolist()}',
-                             duration=duration)
+        if tracking:  # up to 20 a second: no log line for each
+            speed = np.round(subject.velocity, 3).tolist()
+            self._publish_status(diagnostics.OK, f'tracking a subject at '
+                                 f'{np.round(p, 4).tolist()} moving at {speed} m/s',
+                                 duration=duration)
+        else:
+            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+            self._publish_status(diagnostics.OK,
+                                 f'moving to {np.round(p, 4).tolist()}{superseded}',
+                                 duration=duration)
         self._publish_path(path)
+
+    def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        """Teleoperation (OnlinePlanner.set_velocity): the latest command wins over a goal or
+        a stop and the next goal wins over it; no command for ``cmd_vel_timeout`` brakes to
+        rest. After the plant stopped following (an abort) the stick must be released (a zero
+        command, or none for ``cmd_vel_timeout``) before it moves the carrier again."""
+        v = conversions.vector(msg.twist.linear)
+        frame = msg.header.frame_id
+        now = self.get_clock().now().nanoseconds
+        gap = None if self._last_cmd_vel is None else (now - self._last_cmd_vel) * 1e-9
+        self._last_cmd_vel = now
+        self._cmd_vels += 1
+        if frame != self._rig.world_frame:
+            self._refuse_cmd_vel(f"frame_id {frame!r} (cmd_vel is taken in "
+                                 f"'{self._rig.world_frame}' only)")
+            return
+        if not np.isfinite(v).all():
+            self._refuse_cmd_vel(f'linear velocity {v.tolist()} is not finite')
+            return
+        with self._lock:
+            if self._planner is None or not self._plant_follows() \
+                    or self._plant_state == 'waiting':
+                self._refuse_cmd_vel('the carrier position is unknown' if self._planner is None
+                                     else f'the plant does not follow commands '
+                                     f'({self._plant_state}: {self._plant_message})')
+                return
+            if self._teleop_held:
+                if v.any() and (gap is None or gap <= self._settings.cmd_vel_timeout):
+                    return  # still the stick of before the abort: release it first
+                self._teleop_held = False
+            was = self._state
+            self._planner.set_velocity(v)
+            self._goal = None
+            self._state = 'teleop'
+        if was != 'teleop':
+            what = {'accepted': 'the goal under way is superseded',
+                    'path': 'the path under way is superseded',
+                    'stopping': 'the stop is superseded'}.get(was, 'from rest')
+            self.get_logger().info(f'teleoperation (cmd_vel): {what}')
+            self._publish_status(diagnostics.OK, f'teleop: cmd_vel drives the carrier ({what})')
+
+    def _on_path(self, msg: Path) -> None:
+        """Fly through the waypoints (OnlinePlanner.follow_path) with ``path_mode`` and
+        ``path_blend``; every waypoint must be a goal the node would accept, else the path is
+        refused naming the first bad one and nothing changes. ``once`` ends like a goal
+        (``reached`` at the last waypoint); ``loop`` and ``ping-pong`` fly until another
+        command."""
+        frame = msg.header.frame_id
+        points = np.array([conversions.vector(pose.pose.position) for pose in msg.poses])
+        reason = None
+        if not len(points):
+            reason = 'it has no waypoints'
+        for k, (pose, p) in enumerate(zip(msg.poses, points)):
+            pose_frame = pose.header.frame_id or frame
+            why = goal_rejection(p, pose_frame if pose_frame == frame else
+                                 f'{pose_frame} (the path is in {frame})', self._rig)
+            if why is not None:
+                reason = f'waypoint {k} {np.round(p, 4).tolist()}: {why}'
+                break
+        if reason is None:
+            with self._lock:
+                if self._planner is None or not self._plant_follows() \
+                        or self._plant_state == 'waiting':
+                    reason = ('the carrier position is unknown' if self._planner is None else
+                              f'the plant does not follow commands ({self._plant_state}: '
+                              f'{self._plant_message})')
+                else:
+                    was = self._state
+                    settings = self._settings
+                    try:
+                        duration = self._planner.follow_path(points, settings.path_mode,
+                                                             settings.path_blend)
+                    except TrajectoryError as exc:
+                        reason = str(exc)
+                    else:
+                        once = settings.path_mode == 'once'
+                        self._goal = points[-1] if once else None
+                        self._goal_msg = conversions.point_stamped(points[-1], frame,
+                                                                   msg.header.stamp)
+                        self._plan_end = None
+                        self._accepted += 1
+                        self._last_goal_rejected = False
+                        self._state = 'accepted' if once else 'path'
+        if reason is not None:
+            self._rejected += 1
+            self._last_rejection = f'carrier_path: {reason}'
+            self._last_goal_rejected = True
+            self._log('error', 'carrier_path ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                      f'carrier_path refused, keeping the current motion: {reason}')
+            self._publish_status(diagnostics.ERROR, f'rejected carrier_path: {reason}',
+                                 state='rejected')
+            return
+        what = {'teleop': ' (teleop superseded)', 'path': ' (path superseded)',
+                'accepted': ' (goal superseded)'}.get(was, '')
+        text = (f'following a path of {len(points)} waypoints ({self._settings.path_mode}, '
+                f'blend {self._settings.path_blend:g} m){what}')
+        self.get_logger().info(text)
+        self._publish_status(diagnostics.OK, text, duration=duration)
+
+    def _refuse_cmd_vel(self, reason: str) -> None:
+        self._rejected += 1
+        self._last_rejection = f'cmd_vel: {reason}'
+        self._log('error', 'cmd_vel ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                  f'cmd_vel refused, nothing changed: {reason}')
 
     def _reject(self, msg: PointStamped, reason: str) -> None:
         self._rejected += 1
@@ -342,6 +478,11 @@ class TrajectoryGeneratorNode(Node):
                 self._state = 'stopped'
                 self._publish_status(diagnostics.OK,
                                      f'stopped at {np.round(ref.position, 4).tolist()}')
+            elif self._state == 'teleop' and not self._planner.teleoperated:
+                self._state = 'stopped'
+                self._publish_status(diagnostics.OK, f'teleop ended (no cmd_vel for '
+                                     f'{self._settings.cmd_vel_timeout:g} s): stopped at '
+                                     f'{np.round(ref.position, 4).tolist()}')
 
     def _check_arrival(self, now: int) -> None:
         """The plan has ended: 'reached' once the measured carrier is at the goal (hold the
