@@ -30,6 +30,7 @@ from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.safety import Envelope
 from ccpr_ros.core.statics import elastic_winch_reference
 from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.memory import release_library_pages
 from ccpr_ros.nodes.common import run
 from ccpr_ros.supervision import ThrottledLog
 
@@ -58,6 +59,10 @@ class InverseKinematicsNode(Node):
                                  qos.LOOP_SUB, raw=True)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self._elastic:  # load the compiled statics now, not in the first 500 Hz tick
+            centre = np.array([self._rig.box[0] / 2, self._rig.box[1] / 2, -self._rig.box[2] / 2])
+            elastic_winch_reference(centre, np.zeros(3), np.zeros(3), self._rig)
+        release_library_pages('libllvmlite')  # ~65 MB of LLVM pages only the loading touched
 
     def _on_setpoint(self, data: bytes) -> None:
         try:

@@ -56,6 +56,7 @@ from ccpr_ros.core.control import PdController
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.joint_feedforward import winch_feedforward
 from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.memory import release_library_pages
 from ccpr_ros.core.node_config import pd_settings
 from ccpr_ros.core.stability import gain_problem
 from ccpr_ros.nodes.common import run
@@ -80,6 +81,7 @@ class PdControllerNode(Node):
         problem = gain_problem(self._rig)
         if problem is not None:
             raise ConfigError(problem)
+        release_library_pages('libllvmlite')  # the check loaded the model's compiled kernels
         self._controller = PdController.from_rig(self._rig)
         self._jumps = safety.StateJumpCheck(self._rig)
         self._setpoint_check = safety.SetpointCheck(self._rig)

@@ -62,8 +62,10 @@ from ccpr_ros.core import kinematics
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.goal_check import goal_rejection
 from ccpr_ros.core.loop_monitor import LoopMonitor
+from ccpr_ros.core.memory import release_library_pages
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.trajectory._kernels import compile_all
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.teleop import TeleopSettings
 from ccpr_ros.nodes.common import LoopThread, run
@@ -145,6 +147,12 @@ class TrajectoryGeneratorNode(Node):
                                     self._on_tick)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        # Load the compiled kernels (teleop, fences, rope statics) now, not in the first goal
+        # or stick command, then give back the LLVM pages only the loading touched (~65 MB).
+        compile_all()
+        centre = np.array([self._rig.box[0] / 2, self._rig.box[1] / 2, -self._rig.box[2] / 2])
+        goal_rejection(centre, self._rig.world_frame, self._rig)
+        release_library_pages('libllvmlite')
         self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
         if self._loop is not None:
             self._loop.start()
