@@ -224,8 +224,8 @@ def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
 
 # --- a moving object -----------------------------------------------------------------------------
 
-RADIUS = 0.2        # [m]
-OMEGA = 1.0         # [rad/s]: 0.2 m/s, 0.2 m/s^2 centripetal
+RADIUS = 0.25       # [m]
+OMEGA = 1.0         # [rad/s]: 0.25 m/s, 0.25 m/s^2 centripetal
 CENTRE = np.array([1.5, 0.6, -0.6])
 GOAL_PERIOD = 0.05  # [s]: goals at 20 Hz (graph time)
 
@@ -234,20 +234,6 @@ def circle(t: np.ndarray | float) -> np.ndarray:
     t = np.asarray(t, dtype=float)
     return np.stack([CENTRE[0] + RADIUS * np.cos(OMEGA * t), CENTRE[1] + RADIUS *
                      np.sin(OMEGA * t), np.full_like(t, CENTRE[2])], -1)
-
-
-def circle_lag_bound(rig) -> float:
-    """How far behind the object [s] the carrier may run in steady state.
-
-    The planner brings each goal to rest, so the reference trails the object by the braking
-    distance ``v^2 / (2 a_max)`` plus what the object moves in one goal period: at v = 0.2 m/s
-    that is ``v / (2 a_max) + T_goal`` = 0.17 s (the core planner test measures 0.033 m, i.e.
-    0.166 s). The graph adds the DDS hops goal -> trajectory_generator -> inverse_kinematics ->
-    pd_controller and the scheduling of five processes on the host, allowed 0.12 s of graph
-    time. Measured on a loaded 2-core VM: 0.155 s in all.
-    """
-    v = RADIUS * OMEGA
-    return v / (2 * rig.trajectory.max_acceleration) + GOAL_PERIOD + 0.12
 
 
 def time_lag(times: np.ndarray, positions: np.ndarray, t0: int) -> tuple[float, float]:
@@ -287,19 +273,26 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
     # misses some, and the fit of the delay needs a few hundred spread over the window.
     assert len(times) > 200 and (times[-1] - times[0]) * 1e-9 > 2.5
     tau, residual = time_lag(times, positions, t0)
-    bound = circle_lag_bound(rig)
     distance = np.linalg.norm(positions - circle((times - t0) * 1e-9), axis=1)
-    print(f'circle: carrier {tau:.3f} s behind the object (bound {bound:.3f} s), '
-          f'{residual * 1e3:.1f} mm RMS off the delayed circle; distance to the object max '
-          f'{distance.max() * 1e3:.1f} mm; {sent} goals')
-    assert tau <= bound, f'the carrier trails the object by {tau:.3f} s > {bound:.3f} s'
-    # It follows the shape, not just the centre: within 20 mm (RMS) of the delayed circle; the
-    # rest is the planner braking towards each goal (measured 10 mm).
-    assert residual <= 0.020
-    # It really follows: the carrier moves at the object's speed, not just close to the centre.
-    dist = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
+    print(f'circle: carrier {tau:.3f} s behind the object, {residual * 1e3:.1f} mm RMS off the '
+          f'delayed circle; distance to the object p50 {np.median(distance) * 1e3:.1f} mm, '
+          f'p95 {np.percentile(distance, 95) * 1e3:.1f} mm, max {distance.max() * 1e3:.1f} mm; '
+          f'{sent} goals')
+    # The stamped goals are a stream: the trajectory generator tracks the subject's predicted
+    # moving state, so the carrier is on it, not behind it. Before (each goal planned to rest):
+    # 0.16 s behind, 31 mm p50. Measured here: 5 ms, 1.1 mm max.
+    assert np.percentile(distance, 95) <= 0.010, f'{np.percentile(distance, 95) * 1e3:.1f} mm'
+    assert tau <= 0.05 and residual <= 0.005
+    # At the subject's speed (within 40 % over every 0.1 s), never above the limit.
     span = (times[-1] - times[0]) * 1e-9
-    assert dist / span == pytest.approx(RADIUS * OMEGA, rel=0.15)
+    speed = RADIUS * OMEGA
+    dist = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
+    assert dist / span == pytest.approx(speed, rel=0.1)
+    edges = np.searchsorted(times, np.arange(times[0], times[-1], int(0.1e9)))
+    window = [np.linalg.norm(positions[j] - positions[i]) / ((times[j] - times[i]) * 1e-9)
+              for i, j in zip(edges, edges[1:]) if times[j] > times[i]]
+    assert 0.6 * speed <= min(window) and max(window) <= min(1.4 * speed,
+                                                             rig.trajectory.max_speed)
 
 
 # --- ccpr_goto -----------------------------------------------------------------------------------
