@@ -300,10 +300,11 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
         position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
         return node._replans >= 1
     assert ros.spin_until(left_behind, timeout=5.0)
-    ref = node._planner.state
+    with node._lock:  # the loop thread may be restarting again (reset, then the checked plan)
+        ref, target, state = node._planner.state, node._planner.target, node._state
     assert np.linalg.norm(ref.position - START) < 0.5 * limit
-    np.testing.assert_allclose(node._planner.target, GOAL)  # still heading for the goal
-    assert node._state == 'accepted'
+    np.testing.assert_allclose(target, GOAL)  # still heading for the goal
+    assert state == 'accepted'
 
 
 def test_under_sim_time_every_clock_sample_is_a_tick(ros):
