@@ -216,8 +216,9 @@ def test_bad_goals_are_rejected_and_the_move_goes_on(graph):
     # that passed, so the move is measured in graph time, not in ticks.
     periods = np.maximum(np.round(dt / rig.control.period), 1.0)
     moving = periods[step > 1e-12].sum()
-    # (1 %: a loaded client may miss a few of the 500 setpoints a second it listens to)
-    assert moving * rig.control.period == pytest.approx(announced[0], rel=0.01)
+    # (3 %: a loaded client misses some of the 500 setpoints a second it listens to, the first
+    # ones after the goal among them: 1.3 % short measured with two CPU hogs)
+    assert moving * rig.control.period == pytest.approx(announced[0], rel=0.03)
     assert (step / (periods * rig.control.period)).max() == pytest.approx(
         rig.trajectory.max_speed, rel=0.02)
 

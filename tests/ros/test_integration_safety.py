@@ -233,20 +233,24 @@ def test_a_rogue_motor_commands_publisher_stops_the_rig(rig_graph, rogue):
     go(client, graph, START)
     cruise_start = start_cruising(client, graph)
     pub = rogue.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
-    deadline = time.monotonic() + 1.5
+    # Its messages are ignored from the first (not from the command source's GID); the trip
+    # comes once discovery names the node (nameless endpoints get 2 s), so it publishes on
+    # until then.
+    deadline = time.monotonic() + 30.0
     k = 0
-    while time.monotonic() < deadline:
+    while monitor.state not in ('stopping', 'holding'):
+        assert time.monotonic() < deadline, 'no stop 30 s after the rogue began'
         u = (0.0, 1e308, -1e308)[k % 3]
         pub.publish(conversions.joint_state_msg(rig.joints, rogue.get_clock().now().to_msg(),
                                                 effort=np.full(4, u)))
         k += 1
         client.spin_for(0.01)
-    client.spin_until(lambda: monitor.state in ('stopping', 'holding'), 30.0, 'the stop',
-                      check=graph.failed)
     reason = monitor.states[-1][1]
     assert 'command source' in reason and rogue.get_name() in reason, reason
-    client.spin_until(lambda: client.status.state == 'aborted', 30.0, 'the goal aborted',
-                      check=graph.failed)
+    # the goal under way is aborted (on a loaded host the graph may have flown it to its end
+    # before discovery named the rogue: then it was reached, and the rig stops from rest)
+    client.spin_until(lambda: client.status.state in ('aborted', 'reached'), 30.0,
+                      'the goal aborted', check=graph.failed)
     graph_seconds(client, 0.8, graph)
     figures = assert_safe(monitor, cruise_start, rig, 1.1 * rig.trajectory.max_speed)
     print(f'rogue motor_commands: {figures}')
