@@ -10,6 +10,7 @@ except the stall test, which is about wall-clock time. Every wait is bounded.
 
 from __future__ import annotations
 
+import math
 import os
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -409,16 +410,19 @@ def test_a_flood_of_bad_goals_is_logged_a_line_a_second(rig_graph):
     msg = PointStamped()
     msg.header.frame_id = 'world'
     msg.point.x, msg.point.y, msg.point.z = 5.0, 0.6, -0.6
-    sent, deadline = 0, time.monotonic() + 1.0
-    while time.monotonic() < deadline:
+    # 3000 goals as fast as this client can (10 kHz on a quiet host, 1 kHz with two CPU hogs):
+    # one log line a second for the cause, the count in the next
+    began, sent = time.monotonic(), 0
+    while sent < 3000:
         client.goal_pub.publish(msg)
         sent += 1
         if sent % 100 == 0:
             client.executor.spin_once(timeout_sec=0.0)
     client.spin_for(1.0)
+    elapsed = time.monotonic() - began
     lines = log.read_text().count('goal rejected') - before
-    print(f'flood: {sent} bad goals in 1 s, {lines} log lines')
-    assert sent > 2000 and lines <= 4
+    print(f'flood: {sent} bad goals in {elapsed - 1.0:.2f} s, {lines} log lines')
+    assert lines <= math.ceil(elapsed) + 2
     assert client.now_ns() > start  # the graph went on
     go(client, graph, START)  # and takes a good goal
 
