@@ -22,7 +22,14 @@ torque) and which ropes are slack. It trips on
 What a trip does: with the state known, a **controlled stop** that does not rely on anything
 upstream: the supervisor brakes the carrier along its current motion at
 ``safety.braking_deceleration`` (and ``safety.braking_jerk``) to rest (:class:`BrakingStop`), maps that reference through the
-inverse kinematics to the winches and closes the PD law of eq. 20 itself, then holds. Without a
+inverse kinematics to the winches and closes the PD law of eq. 20 itself, then holds. The PD
+takes over bumplessly (:meth:`SafetySupervisor.output`): on top of eq. 20 it applies the inertia
+and back-EMF terms of eq. 3 along the braking reference and the load voltage ``S M`` that was
+holding the carrier when it took over (what the last applied voltages leave after the PD and
+those terms), bounded to what ropes pulling with ``[0, rope.tension_max]`` need. Without it a
+PD-only controller's holding voltage (its error times ``kp``) would vanish at the switch, the
+carrier would drop into its ropes until the error built up again, and the ropes would ring: the
+stop's peak tension was 1.9 x the static one at 0.56 m depth; with it, 1.4 x. Without a
 trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop). Every trip
 names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands then blend
 in from the supervisor's hold over ``safety.enable_ramp`` (as after :meth:`set_enabled`).
@@ -312,6 +319,11 @@ class SafetySupervisor:
         self.ramp = s.enable_ramp
         self.watchdog_timeout = watchdog_timeout
         self.controller = PdController.from_rig(rig).with_feedforward(False)
+        actuator = self.controller.actuator
+        # [V] the load voltage S M of ropes pulling with rope.tension_max (M = -T R, eq. 4)
+        self._load_min = -actuator.S * rig.winch_radius * rig.rope.tension_max
+        self._applied: np.ndarray | None = None  # [V] the last voltages that drove the motors
+        self._load: np.ndarray | None = None  # [V] the load voltage the supervisor holds with
         self.state = State.WAITING
         self.enabled = True
         self.trips: list[Trip] = []
@@ -437,6 +449,7 @@ class SafetySupervisor:
             velocity = self._last_v if self.enabled else np.zeros(3)
             self._stop = BrakingStop(self._last_p, velocity, self.braking, t, self.jerk)
             self._offset = self._anchor_offset()
+            self._load = None
             self.state = State.STOPPING if self._stop.duration > 0.0 else State.HOLDING
         return True
 
@@ -475,6 +488,7 @@ class SafetySupervisor:
             # brake that bites at speed throws it on its ropes), then hold it on the brakes.
             self._stop = BrakingStop(self._last_p, self._last_v, self.braking, t, self.jerk)
             self._offset = self._anchor_offset()
+            self._load = None
             self.state = State.DISABLED
             return True, 'disabling: the carrier is braked to rest, then the brakes hold'
         if self.state.tripped:
@@ -492,6 +506,7 @@ class SafetySupervisor:
         zero = np.zeros(len(self.rig.joints))
         self._hold_ref = (np.array(self._last_theta, dtype=float), zero, zero)
         self._ramp_start = t
+        self._load = None
         self.state = State.FOLLOWING
 
     def _anchor_offset(self) -> np.ndarray:
@@ -533,6 +548,12 @@ class SafetySupervisor:
         :param hold: what the plant holds with before the first command (its equilibrium
             voltage); None = the supervisor's own hold at the current position.
         """
+        u = self._output(t, command, theta, theta_dot, hold)
+        if not self.brakes and self.state is not State.FAULTED:
+            self._applied = np.array(u, dtype=float)  # the caller may reuse its buffer
+        return u
+
+    def _output(self, t: float, command, theta, theta_dot, hold) -> np.ndarray:
         state = self.state
         if state is State.FOLLOWING:
             if command is None:
@@ -540,25 +561,37 @@ class SafetySupervisor:
                     self._hold_ref = kinematics.winch_reference(self._last_p, np.zeros(3),
                                                                 np.zeros(3), self.rig)
                 self._ramp_start = t
-                return self.controller.command(self._hold_ref[0], self._hold_ref[1], theta,
-                                               theta_dot)[0]
+                return self._take_over(self._hold_ref, theta, theta_dot)
+            command = np.asarray(command, dtype=float)
             if self._ramp_start is None:
                 return command
             alpha = (t - self._ramp_start) / self.ramp if self.ramp > 0.0 else 1.0
             if alpha >= 1.0:
                 self._ramp_start = None
                 return command
-            held, _ = self.controller.command(self._hold_ref[0], self._hold_ref[1], theta,
-                                              theta_dot)
-            return alpha * np.asarray(command) + (1.0 - alpha) * held
+            held = self._take_over(self._hold_ref, theta, theta_dot)
+            return alpha * command + (1.0 - alpha) * held
         if state is State.FAULTED or self.brakes:
             return np.zeros(len(theta))
         if state is State.WAITING:
             if hold is not None:
-                return hold
-        ref = self.stop_reference(t)
-        u, _ = self.controller.command(ref[0], ref[1], theta, theta_dot)
-        return u
+                return np.asarray(hold, dtype=float)
+        return self._take_over(self.stop_reference(t), theta, theta_dot)
+
+    def _take_over(self, reference, theta, theta_dot) -> np.ndarray:
+        """The supervisor's own control of a stop or hold: eq. 20 on ``reference`` (theta,
+        theta_dot, theta_ddot) plus eq. 3's inertia and back-EMF terms along it, plus the load
+        voltage that held the carrier when the supervisor took over (module docstring)."""
+        act = self.controller.actuator
+        pd = self.controller.pd(reference[0], reference[1], theta, theta_dot)
+        motion = act.G * reference[2] + act.L * reference[1]
+        if self._load is None:
+            # First tick of this stop or hold: what drove the motors, less this tick's PD and
+            # motion terms, is the rope load they were holding; a rope only pulls, and no more
+            # than rope.tension_max (a runaway command must not be carried into the stop).
+            self._load = np.zeros(len(theta)) if self._applied is None else np.clip(
+                self._applied - pd - motion, self._load_min, 0.0)
+        return act.saturate(pd + motion + self._load, theta_dot)[0]
 
     def fault_text(self) -> str:
         """The latched trips in one line ('' when none)."""

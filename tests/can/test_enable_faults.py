@@ -269,9 +269,13 @@ def test_carrier_trip_is_a_controlled_stop(bench):
         positions.append(bench.emulator.position())
     assert bench.master.supervisor.state is safety.State.HOLDING
     assert bench.states() == [State.OPERATION_ENABLED] * 4
-    # held: the stop (infinite jerk) leaves the carrier bouncing on the elastic ropes, lightly
-    # damped (measured: 0.05 m/s peaks, -4 % per 0.4 s) by +-3 mm
-    assert np.max(np.ptp(np.array(positions[-200:]), axis=0)) < 0.01
+    # held: the carrier bounces on the elastic ropes. Near the anchor plane they are nearly
+    # horizontal, so its vertical mode is soft and lightly damped, and the stop excites it: the
+    # ropes' pull that was driving the carrier up goes, and it sinks about 40 mm from the trip
+    # point onto its ropes (measured: 10.8 mm peak to peak just after, 7.9 mm 2 s later, in 0.2
+    # to 0.4 s swings). 15 mm bounds that bounce; a carrier drifting away at 40 mm/s or more
+    # (a hold that is not holding) breaks it within these 0.4 s.
+    assert np.max(np.ptp(np.array(positions[-200:]), axis=0)) < 0.015
     assert max(speeds[-200:]) < max(speeds[200:400]) < 0.1
     envelope = bench.master.supervisor.envelope
     assert envelope.violation(bench.emulator.position()) is None

@@ -10,11 +10,14 @@ import pytest
 
 from ccpr_ros.core import kinematics, safety
 from ccpr_ros.core.config import load_rig
+from ccpr_ros.core.control import PdController
 from ccpr_ros.core.errors import ConfigError
 from ccpr_ros.core.plants import make_plant
 from ccpr_ros.core.safety import (CommandGate, Envelope, SafetySupervisor, SetpointCheck, State,
                                   StateJumpCheck)
 from ccpr_ros.core.sim_readout import rope_tensions
+from ccpr_ros.core.statics import (elastic_winch_reference, required_rope_force,
+                                   tension_distribution)
 
 CENTRE = np.array([1.5, 0.6, -0.6])
 
@@ -255,6 +258,70 @@ def test_controlled_stop_brakes_within_its_deceleration_and_holds(rig, model):
         # the ropes stay taut (the paper model's projections can be negative: no tensions)
         assert tensions.min() > 0.0
         assert tensions.max() < rig.rope.tension_max
+
+
+def _cruise_then_stop(rig, trip_point, direction, how, speed=0.3, after=1.5):
+    """The elastic plant under the PD law of eq. 20 (no feedforward, as shipped), following a
+    reference that reaches ``speed`` along ``direction`` in 0.15 s and cruises through
+    ``trip_point``, where the supervisor takes over: ``how`` = 'disable' (~/enable false) or
+    'trip'. Returns (carrier at the trip, samples (t, p, tensions) after it, supervisor)."""
+    d = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    t_acc, cruise = 0.15, 0.6
+    start = np.asarray(trip_point) - d * speed * cruise
+    plant = make_plant('elastic', rig)
+    plant.reset(start)
+    sup = SafetySupervisor(rig, watchdog_timeout=0.1)
+    pd = PdController.from_rig(rig)
+    t_trip = t_acc / 2.0 + cruise
+    at_trip, after_trip = None, []
+    for _ in range(int((t_trip + after) / rig.control.period)):
+        state = plant.state
+        t = state.t
+        sup.check(t, state.theta, state.position, state.velocity,
+                  rope_tensions(state, 'elastic'), state.slack)
+        if at_trip is None and t >= t_trip:
+            at_trip = state.position.copy()
+            if how == 'disable':
+                assert sup.set_enabled(False, t)[0]
+            else:
+                assert sup.trip('test', 'stop now', t)
+        tau = min(t, t_acc)
+        along = speed * tau * tau / (2.0 * t_acc) + speed * (t - tau)
+        theta, rate, _ = elastic_winch_reference(start + d * along, d * speed * tau / t_acc,
+                                                 d * speed / t_acc * (t < t_acc), rig)
+        sup.command_applied(t)
+        u = sup.output(t, pd.command(theta, rate, state.theta, state.theta_dot)[0],
+                       state.theta, state.theta_dot)
+        plant.locked = sup.brakes
+        state = plant.step(u, rig.control.period)
+        if at_trip is not None:
+            after_trip.append((state.t, state.position.copy(), rope_tensions(state, 'elastic')))
+    return at_trip, after_trip, sup
+
+
+@pytest.mark.parametrize('how', ['disable', 'trip'])
+@pytest.mark.parametrize('depth', [0.33, 0.56, 0.75])
+@pytest.mark.parametrize('direction', [(-1.0, 1.0, -1.0), (0.0, 0.0, -1.0)])
+def test_the_supervisor_takes_over_a_moving_carrier_bumplessly(rig, how, depth, direction):
+    """The stop after a disable or a trip at 0.3 m/s keeps the ropes within 1.5 x the static
+    tension at that spot (the issue's target). The bump was the loss of the PD's holding
+    voltage at the switch: without the taken-over load voltage the peak was 1.76 x at 0.56 m
+    and 0.75 m along (-1, 1, -1) (measured); with it, 1.40 x at most over these cases."""
+    at_trip, samples, sup = _cruise_then_stop(rig, np.array([1.5, 0.6, -depth]), direction,
+                                              how)
+    weight = required_rope_force(np.zeros(3), np.zeros(3), rig)
+    static = tension_distribution(at_trip, weight, rig).tensions.max()
+    tensions = np.array([s[2] for s in samples])
+    p = np.array([s[1] for s in samples])
+    assert tensions.max() <= 1.5 * static, (tensions.max(), static)
+    assert tensions.min() > 0.0  # taut throughout
+    assert sup.state is (State.DISABLED if how == 'disable' else State.HOLDING)
+    # at rest where braking takes it: 0.3 m/s at 2.5 m/s^2 and 25 m/s^3 needs 33 mm; the
+    # elastic carrier settles within a few mm of that on its ropes
+    stop = safety.stopping_distance(0.3, rig.safety.braking_deceleration,
+                                    rig.safety.braking_jerk)
+    assert abs(np.linalg.norm(p[-1] - at_trip) - stop) < 0.006
+    assert np.linalg.norm(p[-1] - p[-50]) < 1e-3  # still over the last 0.1 s
 
 
 def test_trips_latch_and_reset_blends_in(rig):

@@ -358,17 +358,16 @@ def test_disable_then_enable_mid_move_is_bumpless(rig_graph):
     moved = np.linalg.norm(p - held, axis=1).max()
     v = speeds(t, p)
     figures = assert_safe(monitor, disabled, rig, max(cruise, rig.trajectory.max_speed) * 1.1)
-    # No rope pulls more than twice its largest static tension along the braking and the hold.
-    # Where the stop happens depends on when the call takes effect (a loaded host: up to 1 s of
-    # graph time later): measured 97 N against 69 N static (1.40 x) at 0.39 m depth, 76 N
-    # against 40 N (1.92 x) at 0.56 m, where the static tensions are lower and the braking's
-    # m a (12.5 N on 5 kg) and the elastic ropes' ringing add about as much (28-37 N).
+    # The issue's target: no rope pulls more than 1.5 x its largest static tension along the
+    # braking and the hold (the supervisor takes over the controller's holding voltage; the
+    # headless test_the_supervisor_takes_over_a_moving_carrier_bumplessly measures 1.40 x at
+    # most over 0.33-0.75 m depth; before, this graph measured 1.92 x at 0.56 m).
     _, p_window = monitor.between(monitor.positions, disabled)
     static = max(static_tension(q, rig) for q in p_window[::25])
     print(f'disable/enable: cruise {cruise:.3f} m/s, after enable moved {moved * 1e3:.2f} mm at '
           f'{v.max() * 1e3:.1f} mm/s; from the disable {figures}, static up to {static:.1f} N')
     assert moved < 5e-3 and v.max() < 0.1 * rig.trajectory.max_speed
-    assert figures['peak tension [N]'] <= 2.0 * static
+    assert figures['peak tension [N]'] <= 1.5 * static
     go(client, graph, END)
 
 
