@@ -195,6 +195,9 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
         conversions.nanoseconds(m.clock)), 100)
     sim.create_subscription(JointState, 'joint_states', lambda m: states.append(
         conversions.nanoseconds(m.header.stamp)), 100)
+    answered = []  # [s] wall times the controller's commands arrived
+    sim.create_subscription(JointState, 'motor_commands',
+                            lambda m: answered.append(time.monotonic()), 100)
     for node in (sim, pd):
         executor.add_node(node)
     rig = load_rig()
@@ -206,8 +209,11 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
             executor.spin_once(timeout_sec=0.01)
         assert master.enabled and not master.faults, [f.describe() for f in master.faults]
         # until its automatic enable the plant is 'waiting' (goals wait), never 'disabled'
-        # (goals refused), as sim_plant before its first command
-        executor.spin_once(timeout_sec=0.01)
+        # (goals refused), as sim_plant before its first command. The 'following' message may
+        # still be on its way through DDS on a loaded host: wait for it (at most 10 s of wall).
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and 'following' not in plant_states:
+            executor.spin_once(timeout_sec=0.01)
         seen = [s for k, s in enumerate(plant_states) if k == 0 or s != plant_states[k - 1]]
         assert seen == ['waiting', 'following'], plant_states
         # /clock advances by exactly one period per cycle, and so do the states (a state the
@@ -251,11 +257,13 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
         deadline = silent + 30.0
         while time.monotonic() < deadline and not master.faults:
             executor.spin_once(timeout_sec=0.01)
-        waited = time.monotonic() - silent
+        waited = time.monotonic() - answered[-1]
         faults = master.faults
         assert faults and faults[0].cause == safety.WATCHDOG, [f.describe() for f in faults]
-        # found on the wall clock, while the simulated clock waited (no cycle without an answer)
-        assert timeout <= waited < timeout + 5.0
+        # found on the wall clock, while the simulated clock waited (no cycle without an answer),
+        # counted from the controller's last answer (it can arrive before `silent` was taken).
+        # The driver and this test see that answer a few spins of 10 ms apart: 0.05 s of slack.
+        assert timeout - 0.05 <= waited < timeout + 5.0
         assert faults[0].time == pytest.approx(stopped_at, abs=1e-9)
         assert not any(d.lost_tpdo for d in master.drives)
         # then the cycles go on: the supervisor's stop plays out in simulated time

@@ -74,6 +74,7 @@ logger = logging.getLogger(__name__)
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 FAULT_RESET_CYCLES = 50  # cycles to keep trying a fault reset before giving up
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
+_BUS_FAILED = object()  # what _receive returns when the bus failed
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL, NMT_RESET = 0x01, 0x02, 0x80, 0x81
 SHUTDOWN_CYCLES = 250  # most cycles a clean shutdown or park may take (0.5 s at 500 Hz)
 # [s] low-pass of the tension estimate before the supervisor checks it: its acceleration term
@@ -728,23 +729,15 @@ class CanMaster:
         waiting = [d for d in self.drives if d.nmt_state == NMT_OPERATIONAL and not d.rebooted
                    and d.consecutive_lost == 0]
         deadline = time.monotonic() + self.settings.lockstep_timeout
-        bus, decoder = self.bus, self.decoder
         while True:
             waiting = [d for d in waiting if d.answers < want]
             left = deadline - time.monotonic()
             if not waiting or left <= 0.0:
                 break
-            try:
-                msg = bus.recv(left)
-            except (can.CanError, OSError) as exc:
-                decoder.bus_errors += 1
-                self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
+            if self._receive(left, now) is _BUS_FAILED:
                 return
-            if msg is not None:
-                self._frames_in += 1
-                decoder.handle(msg, now)
         for drive in waiting:
-            self._trip(drive, Cause.TPDO_LOST, f'no TPDO answering SYNC {decoder.sync_no} '
+            self._trip(drive, Cause.TPDO_LOST, f'no TPDO answering SYNC {self.decoder.sync_no} '
                        f'within can.lockstep_timeout = {self.settings.lockstep_timeout:g} s of '
                        f'wall time (lockstep: the drives\' process died or stalled)')
 
@@ -763,21 +756,29 @@ class CanMaster:
             self._supervise(self.clock())
         return any(t.cause == safety.WATCHDOG for t in self.supervisor.trips)
 
+    def _receive(self, wait: float, now: float):
+        """One frame received (within ``wait`` s) and handled: the frame, None when none came,
+        or ``_BUS_FAILED`` when the bus failed (a bus-error fault, latched)."""
+        try:
+            msg = self.bus.recv(wait)
+        except (can.CanError, OSError) as exc:
+            self.decoder.bus_errors += 1
+            self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
+            return _BUS_FAILED
+        if msg is not None:
+            self._frames_in += 1
+            self.decoder.handle(msg, now)
+        return msg
+
     def _drain(self, now: float, wait: float = 0.0) -> None:
-        bus = self.bus
         decoder = self.decoder
         for _ in range(MAX_FRAMES_PER_CYCLE):
-            try:
-                msg = bus.recv(wait)
-            except (can.CanError, OSError) as exc:
-                decoder.bus_errors += 1
-                self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
+            msg = self._receive(wait, now)
+            if msg is _BUS_FAILED:
                 return
             wait = 0.0
             if msg is None:
                 break
-            self._frames_in += 1
-            decoder.handle(msg, now)
         if decoder.new_sample:
             decoder.new_sample = False
             self._update_feedback()
