@@ -12,15 +12,11 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import time
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
-
-import signal  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
 pytest.importorskip('rclpy')
 

@@ -9,15 +9,11 @@ down without changing its physics. Every wait is bounded; process groups are kil
 from __future__ import annotations
 
 import os
+import re
+import subprocess
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
-
-import re  # noqa: E402
-import subprocess  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
 pytest.importorskip('rclpy')
 
