@@ -1,11 +1,17 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """The node graph of each mode: the one table ``ccpr_bringup`` and ``launch/ccpr.launch.py`` read.
 
-A mode names the plant or driver; the three control nodes are the same in every mode::
+A mode names the plant or driver; the three control nodes and the operator's nodes are the
+same in every mode::
 
     sim       sim_plant   (the simulated rig)
     sim_can   sim_can     (can_driver against four emulated CiA 402 drives, virtual CAN)
     hardware  can_driver  (the real drives on SocketCAN)
+
+The operator's nodes come after the control nodes: ``look_at`` always (it aims the camera head
+at ``camera_target`` and publishes the camera frame; with no target it publishes nothing), and
+``teleop_joy`` when asked for (``joy=True``: ``ccpr_bringup --joy``, ``joy:=true``), since
+without a gamepad driver publishing ``joy`` it has nothing to do.
 
 On the sim clock (``lockstep``, or a ``real_time_factor`` other than 1) the plant publishes the
 clock and every other node runs on ``use_sim_time``. That clock lives inside the graph's
@@ -13,13 +19,18 @@ namespace (every node gets ``-r /clock:=/<namespace>/clock``, the plant's publis
 ``use_sim_time`` subscription of rclpy's time source alike), so two graphs in two namespaces
 never read each other's clock.
 
-Every node is critical: when one exits, the graph is stopped (``ccpr_bringup`` names it and
-exits non-zero; the launch file shuts down). A graph without its controller only holds, one
-without its planner ignores goals: neither is a state to leave running unattended.
+Every node of the motion chain (plant or driver, controller, inverse kinematics, planner) is
+critical: when one exits, the graph is stopped (``ccpr_bringup`` names it and exits non-zero;
+the launch file shuts down). A graph without its controller only holds, one without its planner
+ignores goals: neither is a state to leave running unattended. The operator's nodes are not:
+neither is on the way to the motors, and stopping a flying rig because its camera aim or its
+gamepad bridge died would be worse than flying on (a dead ``teleop_joy`` stops the carrier by
+the trajectory generator's ``cmd_vel`` dead man anyway); their exit is named and the graph runs
+on, as it does without the recorder.
 
 Start order: the plant first (it publishes the state the others wait for), then the controller,
-then the reference chain. Stop order is the reverse: the planner first, so nothing new is asked
-for; the controller holds the last setpoint until it stops; the plant or driver last, so that no
+then the reference chain, then the operator's nodes. Stop order is the reverse: the operator's
+nodes and the planner first, so nothing new is asked for; the controller holds the last setpoint until it stops; the plant or driver last, so that no
 controller ever outlives the plant's ability to hold, and the plant still gets to stop its motors
 (its ``destroy_node`` disables the drives; a stopped controller trips its watchdog first).
 """
@@ -34,6 +45,10 @@ PLANTS = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
 MODES = tuple(PLANTS)
 #: the control nodes, in start order after the plant
 CONTROL_NODES = ('pd_controller', 'inverse_kinematics', 'trajectory_generator')
+#: the operator's nodes, after the control nodes, not critical: always in the graph
+OPERATOR_NODES = ('look_at',)
+#: the gamepad bridge, after the operator's nodes, not critical: only with ``joy=True``
+JOY_NODE = 'teleop_joy'
 MANAGED = ('can_driver',)  # lifecycle nodes: bringup and the launch file configure and activate them
 #: modes whose plant can run at another real-time factor (it then publishes the clock); every
 #: plant runs in lockstep (hardware with emulated drives only, ``ccpr_drive_emulator
@@ -93,9 +108,11 @@ def check_options(mode: str, lockstep: bool = False,
 
 def graph_nodes(mode: str, namespace: str = DEFAULT_NAMESPACE, *, lockstep: bool = False,
                 real_time_factor: float | None = None, model: str | None = None,
-                parameters: Mapping[str, Any] | None = None) -> list[GraphNode]:
+                parameters: Mapping[str, Any] | None = None,
+                joy: bool = False) -> list[GraphNode]:
     """The nodes of a mode, in start order (stop them in reverse).
 
+    :param joy: also ``teleop_joy`` (a gamepad driver publishes ``joy`` in the namespace).
     :param model: ``plant.model`` for every node (the controller's feedforward uses the same
         model as the plant); ``None``: from the parameter files.
     :param parameters: extra parameters for every node.
@@ -116,8 +133,10 @@ def graph_nodes(mode: str, namespace: str = DEFAULT_NAMESPACE, *, lockstep: bool
     if real_time_factor is not None:
         plant['real_time_factor'] = float(real_time_factor)
     control = {**common, 'use_sim_time': True} if on_sim_clock else common
+    operators = OPERATOR_NODES + ((JOY_NODE,) if joy else ())
     return [GraphNode(PLANTS[mode], True, plant, remappings, PLANT_CONFIG_FILES.get(mode, ())),
-            *(GraphNode(name, True, control, remappings) for name in CONTROL_NODES)]
+            *(GraphNode(name, True, control, remappings) for name in CONTROL_NODES),
+            *(GraphNode(name, False, control, remappings) for name in operators)]
 
 
 def overrides_document(nodes: Iterable[GraphNode]) -> dict[str, Any]:

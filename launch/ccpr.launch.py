@@ -8,6 +8,7 @@ On a ROS 2 Jazzy machine::
     ros2 launch ccpr_ros ccpr.launch.py mode:=sim_can lockstep:=true    # emulated CAN drives
     ros2 launch ccpr_ros ccpr.launch.py mode:=hardware can_bus_file:=/path/to/my_can_bus.yaml
     ros2 launch ccpr_ros ccpr.launch.py record:=/tmp/run1               # also record (MCAP)
+    ros2 launch ccpr_ros ccpr.launch.py joy:=true                       # and fly it with a gamepad
 
 ``mode`` picks the plant or driver: ``sim_plant`` (sim), ``sim_can`` (can_driver against four
 emulated CiA 402 drives on a virtual bus) or ``can_driver`` (hardware, SocketCAN: ``ip link set
@@ -16,8 +17,11 @@ the table in ``ccpr_ros.graph``, which ``ccpr_bringup`` (the same graph without 
 launch``) reads too. In lockstep the plant publishes the graph's clock on ``/<namespace>/clock``
 and every other node runs on ``use_sim_time``, reading it there.
 
-Every node is critical: when one exits (the plant or driver above all), the launch shuts down,
-naming it. The recorder is not: the rig runs on without it. ``ros2 launch`` stops all nodes at
+``look_at`` (camera head aim) is always started; ``teleop_joy`` (``joy`` -> ``cmd_vel``) with
+``joy:=true`` only (run a gamepad driver too, e.g. ``ros2 run joy joy_node --ros-args -r
+__ns:=/ccpr``). Every node of the motion chain is critical: when one exits (the plant or driver
+above all), the launch shuts down, naming it. ``look_at``, ``teleop_joy`` and the recorder are
+not: the rig runs on without them. ``ros2 launch`` stops all nodes at
 once on Ctrl-C; each one shuts down cleanly (the plant or driver stops its motors), where
 ``ccpr_bringup`` stops them one by one, the plant last.
 """
@@ -74,6 +78,9 @@ def _arguments():
                               description='bag folder to record every topic to (MCAP, python '
                               '-m ccpr_ros.recording; must not exist or be empty); empty: '
                               'no recording'),
+        DeclareLaunchArgument('joy', default_value='false', choices=['true', 'false'],
+                              description='also start teleop_joy: a gamepad (sensor_msgs/Joy '
+                              'on <namespace>/joy) flies the carrier through cmd_vel'),
     ]
 
 
@@ -94,7 +101,8 @@ def _graph(context):
         raise ValueError(f'real_time_factor must be a number, got {factor!r}') from None
     namespace = graph.normalized_namespace(value('namespace'))
     nodes = graph.graph_nodes(value('mode'), namespace, lockstep=value('lockstep') == 'true',
-                              real_time_factor=real_time_factor, model=value('model') or None)
+                              real_time_factor=real_time_factor, model=value('model') or None,
+                              joy=value('joy') == 'true')
     actions = []
     if value('record'):
         clock = graph.clock_topic(namespace) if graph.sim_clock(

@@ -9,8 +9,8 @@ Usage::
 
 Baseline: two processes exchange a ``JointState`` at the control rate, ``joint_states`` out
 (stamped with the send time) and ``motor_commands`` back with the same stamp, the loop shape of
-sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: the four nodes,
-each in its own process with the arguments ``ccpr_bringup sim`` gives them; sim_plant runs with
+sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: the nodes of
+``ccpr_ros.graph`` (the four of the loop and look_at), each in its own process with the arguments ``ccpr_bringup sim`` gives them; sim_plant runs with
 its ``motor_commands`` callback wrapped to time the round trip where it happens (receive time
 minus the stamp of the ``joint_states`` it answers, which pd_controller copies). A probe
 process also records the same round trip from outside, for both.
@@ -92,7 +92,8 @@ def process_label(pid: int) -> str:
     words = [w.rsplit('.', 1)[-1] if w.startswith('ccpr_ros.nodes.') else w for w in words]
     for w in words:
         if w in ('trajectory_generator', 'inverse_kinematics', 'pd_controller', 'sim_plant',
-                 'can_driver', 'ccpr_bringup', 'ccpr_ros.tools.bringup'):
+                 'can_driver', 'look_at', 'teleop_joy', 'ccpr_bringup',
+                 'ccpr_ros.tools.bringup'):
             return w
     if '--role' in words:
         return words[words.index('--role') + 1]
@@ -418,7 +419,10 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
     else:
         nodes = {'sim_plant': _spawn([sys.executable, str(Path(__file__).resolve()), '--role',
                                       'sim_plant', '--out', str(rtt_file), *ros_args], env)}
-        for name in ('trajectory_generator', 'inverse_kinematics', 'pd_controller'):
+        from ccpr_ros.graph import graph_nodes, PLANTS
+        # the rest of the table ccpr_bringup sim starts (look_at too), in reverse start order
+        for name in [n.name for n in reversed(graph_nodes('sim'))][:-1]:
+            assert name != PLANTS['sim']
             nodes[name] = _spawn([sys.executable, '-m', f'ccpr_ros.nodes.{name}', *ros_args],
                                  env)
     probe = _spawn(_role_cmd('probe', ns, rate), env, capture=True)

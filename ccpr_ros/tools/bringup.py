@@ -5,7 +5,7 @@
 
     ccpr_bringup sim [--single-process] [--params-file F ...] [--namespace ccpr]
                      [--model elastic|paper] [--log-level L] [--lockstep | --real-time-factor X]
-                     [--set KEY=VALUE ...] [--record DIR]
+                     [--set KEY=VALUE ...] [--record DIR] [--joy]
     ccpr_bringup sim_can ...     # sim_can (drives emulated on virtual CAN) instead of sim_plant
     ccpr_bringup hardware ...    # can_driver (SocketCAN) instead of sim_plant
 
@@ -15,9 +15,10 @@ what the console scripts run); ``--single-process`` builds them all in this proc
 executor.
 
 bringup owns its children. SIGINT, SIGTERM or SIGHUP stop them one after another, in the reverse
-of the start order (planner, inverse kinematics, controller, then the plant or driver: see
-:mod:`ccpr_ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if one node exits on its
-own, the others are stopped too, the one that died is named and the exit code is non-zero. If
+of the start order (the operator's nodes, planner, inverse kinematics, controller, then the
+plant or driver: see :mod:`ccpr_ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if a
+node of the motion chain exits on its own, the others are stopped too, the one that died is
+named and the exit code is non-zero. If
 bringup itself is killed outright, the kernel SIGTERMs every node
 (:mod:`ccpr_ros.tools.children`). The parameter overrides live in an anonymous in-memory file
 (``memfd``) the nodes read through ``/proc/self/fd``: nothing is left on disk, however bringup
@@ -27,6 +28,10 @@ ends.
 clock, ``/<namespace>/clock``; the other nodes then get ``use_sim_time:=true`` and read it
 there. ``hardware --lockstep`` is for drives emulated by ``ccpr_drive_emulator --lockstep``
 (can_driver refuses it on a real bus).
+
+``--joy`` adds ``teleop_joy`` (a gamepad driver publishing ``joy`` in the namespace flies the
+carrier); ``look_at`` is always there. Those two are not critical: when one exits it is named
+and the graph runs on.
 """
 
 from __future__ import annotations
@@ -49,9 +54,9 @@ _STOP_GRACE = 5.0  # [s] after SIGTERM before SIGKILL, per node
 _POLL = 0.1  # [s]
 
 
-def node_names(mode: str) -> list[str]:
+def node_names(mode: str, joy: bool = False) -> list[str]:
     """Executables of a mode, in start order (the plant or driver first)."""
-    return [node.name for node in graph.graph_nodes(mode)]
+    return [node.name for node in graph.graph_nodes(mode, joy=joy)]
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -84,6 +89,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--record', metavar='DIR',
                         help='also record every topic to the MCAP bag folder DIR (python -m '
                         'ccpr_ros.recording; it must not exist or be empty)')
+    parser.add_argument('--joy', action='store_true',
+                        help='also run teleop_joy: a gamepad (sensor_msgs/Joy on joy, e.g. '
+                        'from the joy package\'s joy_node) flies the carrier through cmd_vel')
     args = parser.parse_args(argv)
     args.params_files = args.params_files or [str(default_config_path())]
     for path in args.params_files:
@@ -115,7 +123,7 @@ def graph_nodes(args: argparse.Namespace) -> list[graph.GraphNode]:
     """The nodes of the command line's graph, in start order."""
     return graph.graph_nodes(args.mode, args.namespace, lockstep=args.lockstep,
                              real_time_factor=args.real_time_factor, model=args.model,
-                             parameters=set_parameters(args))
+                             parameters=set_parameters(args), joy=args.joy)
 
 
 def node_overrides(args: argparse.Namespace, name: str) -> dict[str, Any]:

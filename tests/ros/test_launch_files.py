@@ -270,6 +270,9 @@ CASES = {
                          ['sim_can', '--lockstep', '--namespace', '/a/b/']),
     'hardware': ({'mode': 'hardware', 'model': 'elastic'},
                  ['hardware', '--model', 'elastic']),
+    'sim-joy': ({'joy': 'true'}, ['sim', '--joy']),
+    'sim-lockstep-joy': ({'lockstep': 'true', 'joy': 'true', 'namespace': 'rig3'},
+                         ['sim', '--lockstep', '--joy', '--namespace', 'rig3']),
 }
 
 
@@ -281,13 +284,16 @@ def test_launch_file_and_bringup_start_the_same_graph(case, monkeypatch):
     assert ours == theirs
     # And it is the graph of the table, which the other tests run.
     args = bringup.parse_args(argv)
-    assert [p['executable'] for p in ours] == [graph.PLANTS[args.mode], *graph.CONTROL_NODES]
+    # look_at always, teleop_joy with joy:=true / --joy only, after the control nodes
+    operators = ['look_at', *(['teleop_joy'] if args.joy else [])]
+    assert [p['executable'] for p in ours] == [graph.PLANTS[args.mode], *graph.CONTROL_NODES,
+                                               *operators]
     clock = [p['remappings'] for p in ours]
     on_sim_clock = graph.sim_clock(args.lockstep, args.real_time_factor)
     expected = [('/clock', graph.clock_topic(args.namespace))] if on_sim_clock else []
-    assert clock == [expected] * 4
+    assert clock == [expected] * len(ours)  # teleop_joy stamps cmd_vel on the graph's clock
     sim_time = [p['parameters'].get('use_sim_time', False) for p in ours]
-    assert sim_time == [False, *[on_sim_clock] * 3]
+    assert sim_time == [False, *[on_sim_clock] * (len(ours) - 1)]
     assert ours[0]['parameters'].get('lockstep', False) == args.lockstep
     shipped = {f.name for p in ours for f in p['files'] if f.parent == REPO / 'config'}
     assert shipped == ({'ccpr.yaml', 'can_bus.yaml'} if args.mode != 'sim' else {'ccpr.yaml'})
@@ -300,17 +306,25 @@ def test_the_example_clock_remap():
     assert graph.clock_topic('/') == '/clock' and graph.clock_topic('/a/b/') == '/a/b/clock'
 
 
-def test_every_graph_node_shuts_the_launch_down_and_the_recorder_does_not(monkeypatch,
-                                                                          tmp_path):
+def test_every_motion_node_shuts_the_launch_down_and_the_others_do_not(monkeypatch,
+                                                                        tmp_path):
+    """The plant, controller, inverse kinematics and planner shut the launch down when they
+    exit; look_at, teleop_joy and the recorder do not (ccpr_bringup: named, the graph runs on)."""
     folder = str(tmp_path / 'bag')
-    launched = launch(monkeypatch, mode='hardware', record=folder)
+    launched = launch(monkeypatch, mode='hardware', record=folder, joy='true')
     targets = {id(h.target_action): h for h in launched.handlers}
-    for node in launched.nodes:
+    critical = [n for n in launched.nodes if n.kwargs['executable'] not in
+                ('look_at', 'teleop_joy')]
+    assert [n.kwargs['executable'] for n in critical] == ['can_driver', *graph.CONTROL_NODES]
+    assert len(launched.nodes) == len(critical) + 2
+    for node in critical:
         handler = targets.pop(id(node))
         reply = handler.on_exit(types.SimpleNamespace(returncode=3), launched.context)
         assert [type(a) for a in reply] == [Shutdown]
         assert reply[0].reason == f"{node.kwargs['executable']} exited with code 3"
-    assert not targets, 'an exit handler for something that is not a graph node'
+    assert not targets, 'an exit handler for something that is not a motion node'
+    assert {n.name for n in graph.graph_nodes('sim', joy=True) if not n.critical} == {
+        'look_at', 'teleop_joy'}
     # The recorder: the same command as ccpr_bringup --record, started first, not critical.
     (recorder,) = launched.processes
     assert recorder.kwargs['cmd'] == [sys.executable, '-m', 'ccpr_ros.recording', folder]
@@ -397,7 +411,8 @@ def test_nodes_arguments_and_files(mode, monkeypatch):
     undeclared = RECORDER.configurations - set(RECORDER.arguments)
     assert not undeclared, f'LaunchConfiguration used but never declared: {sorted(undeclared)}'
     assert {'mode', 'model', 'lockstep', 'namespace', 'params_file', 'record',
-            'log_level'} <= set(RECORDER.arguments)
+            'log_level', 'joy'} <= set(RECORDER.arguments)
+    assert RECORDER.arguments['joy'].default_value == 'false'  # no gamepad: no teleop_joy
     for name, argument in RECORDER.arguments.items():
         assert argument.description, f'argument {name} has no description'
         assert argument.default_value is not None, f'argument {name} has no default'

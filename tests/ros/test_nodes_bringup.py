@@ -17,7 +17,14 @@ from ccpr_ros.tools import bringup  # noqa: E402
 def test_lockstep_overrides_go_to_the_right_nodes(tmp_path):
     args = bringup.parse_args(['sim', '--lockstep', '--model', 'paper', '--namespace', 'x'])
     assert bringup.node_names('sim') == ['sim_plant', 'pd_controller', 'inverse_kinematics',
-                                         'trajectory_generator']
+                                         'trajectory_generator', 'look_at']
+    assert bringup.node_names('sim', joy=True)[-2:] == ['look_at', 'teleop_joy']
+    joy = bringup.parse_args(['sim', '--lockstep', '--joy', '--namespace', 'x'])
+    assert [n.name for n in bringup.graph_nodes(joy)][-1] == 'teleop_joy'
+    # teleop_joy stamps cmd_vel on the graph's clock, as the planner reads it
+    assert bringup.node_overrides(joy, 'teleop_joy') == {'use_sim_time': True}
+    assert bringup.node_overrides(args, 'look_at') == {'plant.model': 'paper',
+                                                       'use_sim_time': True}
     assert bringup.node_overrides(args, 'sim_plant') == {'plant.model': 'paper',
                                                          'lockstep': True}
     assert bringup.node_overrides(args, 'pd_controller') == {'plant.model': 'paper',
@@ -98,6 +105,40 @@ def test_a_dying_node_is_named_and_stops_the_graph():
     assert 'all nodes stopped' in out
 
 
+def test_an_operator_node_that_dies_is_named_and_the_graph_runs_on():
+    """look_at and teleop_joy are not on the way to the motors: their exit is named, the motion
+    chain runs on, and a stop signal still stops everything cleanly."""
+    proc = subprocess.Popen([sys.executable, '-m', 'ccpr_ros.tools.bringup', 'sim', '--joy',
+                             '--namespace', f'operator{os.getpid()}', '--log-level', 'warn'],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        pids, lines = {}, []
+        deadline = time.monotonic() + 30.0
+        while len(pids) < 6 and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            lines.append(line)
+            if 'started ' in line and '(pid ' in line:
+                name = line.split('started ')[1].split(' ')[0]
+                pids[name] = int(line.split('pid ')[1].rstrip(')\n'))
+        assert list(pids) == bringup.node_names('sim', joy=True), ''.join(lines)
+        for name in ('teleop_joy', 'look_at'):
+            os.kill(pids[name], signal.SIGKILL)
+            deadline = time.monotonic() + 30.0
+            while not any(f'{name} (pid {pids[name]}) exited' in x for x in lines):
+                assert time.monotonic() < deadline, ''.join(lines)
+                lines.append(proc.stderr.readline())
+            assert 'the graph runs on' in lines[-1], lines[-1]
+        time.sleep(1.0)  # bringup polls its children every 0.1 s
+        assert proc.poll() is None, 'bringup stopped the graph for an operator node'
+        for name in ('sim_plant', 'pd_controller', 'inverse_kinematics', 'trajectory_generator'):
+            os.kill(pids[name], 0)  # still running (ProcessLookupError otherwise)
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, rest = proc.communicate(timeout=60.0)
+    assert proc.returncode == 0, ''.join(lines) + rest
+    assert 'all nodes stopped' in rest and 'exit code' not in rest.splitlines()[-1]
+
+
 def test_real_time_loop_nodes_ask_for_sched_fifo():
     """In real time, sim_plant and pd_controller put all their threads under SCHED_FIFO at
     realtime_priority (50, shipped); the reference chain keeps normal scheduling."""
@@ -114,13 +155,14 @@ def test_real_time_loop_nodes_ask_for_sched_fifo():
     try:
         pids, lines = {}, []
         deadline = time.monotonic() + 30.0
-        while len(pids) < 4 and time.monotonic() < deadline:
+        names = bringup.node_names('sim')
+        while len(pids) < len(names) and time.monotonic() < deadline:
             line = proc.stderr.readline()
             lines.append(line)
             if 'started ' in line and '(pid ' in line:
                 name = line.split('started ')[1].split(' ')[0]
                 pids[name] = int(line.split('pid ')[1].rstrip(')\n'))
-        assert len(pids) == 4, ''.join(lines)
+        assert list(pids) == names, ''.join(lines)
         expected = {(os.SCHED_FIFO, priority)} if permitted else {(os.SCHED_OTHER, 0)}
         deadline = time.monotonic() + 60.0  # the nodes switch once built (kernels loaded)
         while time.monotonic() < deadline and not all(
@@ -128,7 +170,7 @@ def test_real_time_loop_nodes_ask_for_sched_fifo():
             time.sleep(0.2)
         for name in ('sim_plant', 'pd_controller'):
             assert thread_policies(pids[name]) == expected, name
-        for name in ('trajectory_generator', 'inverse_kinematics'):
+        for name in ('trajectory_generator', 'inverse_kinematics', 'look_at'):
             assert thread_policies(pids[name]) == {(os.SCHED_OTHER, 0)}, name
     finally:
         os.killpg(proc.pid, signal.SIGTERM)

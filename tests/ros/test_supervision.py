@@ -42,9 +42,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 START = np.array([1.8, 0.3, -0.3])
 GOAL = np.array([1.5, 0.6, -0.5])
-STOP_BOUND = 15.0  # [s] all children gone: 4 nodes stop in turn, measured 0.2-0.6 s each
+STOP_BOUND = 15.0  # [s] all children gone: 5 nodes stop in turn, measured 0.2-0.6 s each
 KILL_BOUND = 10.0  # [s] all children gone after SIGKILL of the parent (they stop in parallel)
-STOP_ORDER = [*reversed(graph.CONTROL_NODES), 'sim_plant']
+STOP_ORDER = [n.name for n in reversed(graph.graph_nodes('sim'))]  # look_at first
 
 
 # -- processes ------------------------------------------------------------------------------------
@@ -272,7 +272,7 @@ def test_sigkill_of_bringup_removes_the_sim_can_homing_file(tmp_path):
             assert time.monotonic() < deadline and bringup.proc.poll() is None, bringup.text()
             time.sleep(0.05)
         pids = descendants(bringup.proc.pid)
-        assert len(pids) == 4
+        assert len(pids) == len(graph.graph_nodes('sim_can'))
         os.kill(bringup.proc.pid, signal.SIGKILL)
         wait_gone(pids, KILL_BOUND)
         assert sorted(bringup.tmp.iterdir()) == []
@@ -297,11 +297,12 @@ def test_a_signal_to_the_demo_stops_the_recorder_and_the_graph(sig, tmp_path):
         # The graph runs (the demo still waits for its loop to close, or moves already).
         client.spin_until(lambda: client.position is not None
                           and client.goal_pub.get_subscription_count() > 0
-                          and len(descendants(demo.pid)) == 6, 120.0, 'the demo graph',
+                          and len(descendants(demo.pid)) == 2 + len(STOP_ORDER), 120.0,
+                          'the demo graph',
                           check=lambda: (f'the demo exited ({demo.returncode})'
                                          if demo.poll() is not None else None))
         pids = descendants(demo.pid)
-        # the recorder, ccpr_bringup and its four nodes
+        # the recorder, ccpr_bringup and its nodes
         names = sorted(node_name(p) or ('recorder' if 'ccpr_ros.recording' in
                                         Path(f'/proc/{p}/cmdline').read_text() else 'bringup')
                        for p in pids)
@@ -339,11 +340,11 @@ def test_a_second_graph_in_the_same_namespace_refuses_to_start(tmp_path):
     others = []
     try:
         graph_up(client, first)
-        # ros2 node list: the four nodes by name (the start-up probes are gone)
+        # ros2 node list: the graph's nodes by name (the start-up probes are gone)
         client.spin_until(lambda: {n for n, ns in client.node.get_node_names_and_namespaces()
                                    if ns == f'/{namespace}'} == {*STOP_ORDER,
                                                                  client.node.get_name()},
-                          10.0, 'the four nodes listed by name')
+                          10.0, 'the graph nodes listed by name')
         pids = descendants(first.proc.pid)
         twins = [Bringup(tmp_path / argv[-1], *argv, '--namespace', namespace)
                  for argv in (['sim'], ['sim', '--single-process'])]
