@@ -56,6 +56,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -125,6 +126,7 @@ class SimPlantNode(Node):
         self._monitor = LoopMonitor(self._period / settings.real_time_factor)
         self._wall_start = time.monotonic()
         self._ticks_done = 0  # control periods stepped since _wall_start (real-time loop)
+        self._on_grid = False  # real-time loop running: states are stamped at their grid point
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
@@ -178,6 +180,7 @@ class SimPlantNode(Node):
         self._publish_state()
         if self._loop is not None:
             self._wall_start, self._ticks_done = time.monotonic(), 0
+            self._on_grid = True
             self._loop.start()
 
     # -- inputs --------------------------------------------------------------------------------
@@ -334,7 +337,16 @@ class SimPlantNode(Node):
     def _stamp(self):
         if self._clock_pub is not None:
             return conversions.time_msg(self._plant.time)
-        return self.get_clock().now().to_msg()
+        now = self.get_clock().now().nanoseconds
+        if self._on_grid:
+            # Real time: the instant of the grid point the state was stepped to, not the
+            # instant it goes out. A late wake-up steps the periods due and publishes at once,
+            # so a publish-time stamp put 2 ms of physics 0.2 ms after the previous state, and
+            # pd_controller's jump check refused it as a winch turning too fast (seen on a
+            # loaded host: 'winch 2 jumped -0.0097 rad in 0.0002 s', then a watchdog trip).
+            late = time.monotonic() - (self._wall_start + self._ticks_done * self._period)
+            now -= max(int(late * 1e9), 0)
+        return Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
 
     def _publish_state(self) -> None:
         rig, state = self._rig, self._state

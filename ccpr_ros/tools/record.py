@@ -4,12 +4,18 @@
 Records the commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``, ``camera_target``) with
 their stamps and the carrier they moved (``carrier_position``, ``carrier_setpoint``) to a ROS 2
 bag in MCAP format (:mod:`ccpr_ros.recording`: ``ros2 bag``, Foxglove and PlotJuggler open it),
-until Ctrl-C. Exit codes: 0 recorded, 2 bad arguments (an existing, non-empty folder).
+until Ctrl-C. A graph on sim time (``ccpr_bringup --lockstep`` or another real-time factor) is
+recorded with ``--use-sim-time``: the log times are then the graph's clock
+(``/<namespace>/clock``), and ``ccpr_replay --use-sim-time`` replays on that clock, so the
+commands keep their spacing in the graph's time however fast the lockstep graph runs. Exit
+codes: 0 recorded, 2 bad arguments (an existing, non-empty folder).
 
 Examples::
 
     ccpr_record out/flight1                 # fly with ccpr_goto, a gamepad, a tracker ...
     ccpr_replay out/flight1                 # ... and fly it again
+    ccpr_record out/f2 --use-sim-time       # a lockstep graph: its clock, /ccpr/clock
+    ccpr_replay out/f2 --use-sim-time
 """
 
 from __future__ import annotations
@@ -41,11 +47,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--commands-only', action='store_true',
                         help='leave out carrier_position and carrier_setpoint')
     parser.add_argument('--ready-file', help='write the pid here once the first message is in')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help="log on the graph's clock /<namespace>/clock (a lockstep graph, or "
+                        'one at another real-time factor)')
     args = parser.parse_args(argv)
+    from ccpr_ros.graph import clock_topic
     from ccpr_ros.recording import record
     try:
         folder = record(args.folder, topics(args.namespace, not args.commands_only),
-                        ready_file=args.ready_file)
+                        ready_file=args.ready_file, use_sim_time=args.use_sim_time,
+                        clock_topic=clock_topic(args.namespace))
     except FileExistsError as exc:
         print(f'ccpr_record: error: {exc}', file=sys.stderr)
         return 2

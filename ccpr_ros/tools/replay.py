@@ -6,7 +6,10 @@ Publishes the recorded commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``
 stamp moved by the same offset (the time between recording and replay), so a tracked subject
 keeps the spacing of its stamps, and a goal sent without a stamp stays without. It waits for
 the trajectory generator to subscribe first. The same commands give the same reference
-(``ccpr_ros.core.trajectory.commands``). Exit codes: 0 replayed, 2 bad arguments or no
+(``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on the graph's
+clock (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim time
+(lockstep), whose clock runs at whatever pace the host allows, with a recording made with
+``ccpr_record --use-sim-time``. Exit codes: 0 replayed, 2 bad arguments or no
 commands in the file, 4 when nothing subscribes (no graph in this ROS domain).
 """
 
@@ -39,22 +42,26 @@ def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
 
 
 def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float = 10.0,
-           quiet: bool = False) -> int:
+           quiet: bool = False, use_sim_time: bool = False) -> int:
     """Publish the recording (module docstring); return the exit code."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
 
     from ccpr_ros import qos
+    from ccpr_ros.graph import clock_topic
     from ccpr_ros.recording import message_class
 
     messages = load(folder, namespace)
     if not messages:
         print(f'ccpr_replay: error: no {", ".join(COMMAND_TOPICS)} in {folder}', file=sys.stderr)
         return 2
-    rclpy.init(args=['--ros-args', '--disable-rosout-logs'])
+    clock = ['-r', f'/clock:={clock_topic(namespace)}'] if use_sim_time else []
+    rclpy.init(args=['--ros-args', '--disable-rosout-logs', *clock])
     node = rclpy.create_node(f'ccpr_replay_{os.getpid()}', namespace=namespace,
-                             start_parameter_services=False)
+                             start_parameter_services=False, parameter_overrides=[
+                                 Parameter('use_sim_time', value=use_sim_time)])
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
@@ -71,14 +78,28 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
                       f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}?", file=sys.stderr)
                 return EXIT_NO_GRAPH
             executor.spin_once(timeout_sec=0.05)
+        clock = node.get_clock()
+        while use_sim_time and clock.now().nanoseconds == 0:  # the graph's clock not yet heard
+            if time.monotonic() > deadline:
+                print(f'ccpr_replay: error: no clock on {clock_topic(namespace)} after '
+                      f'{wait:.0f} s: is the graph on sim time?', file=sys.stderr)
+                return EXIT_NO_GRAPH
+            executor.spin_once(timeout_sec=0.05)
         first = messages[0][1]
-        start_ns = node.get_clock().now().nanoseconds
-        start = time.monotonic()
+        start_ns = clock.now().nanoseconds
         offset = start_ns - first  # recorded stamps move by this
+        if use_sim_time:  # the graph's clock: a lockstep graph runs at the host's pace
+            def now() -> int:
+                return clock.now().nanoseconds
+        else:  # the wall clock, monotonic (a system clock step must not bunch the commands)
+            mono = time.monotonic_ns() - start_ns
+
+            def now() -> int:
+                return time.monotonic_ns() - mono
         for k, (topic, log_time, data, _) in enumerate(messages):
-            due = start + (log_time - first) * 1e-9 / speed
-            while time.monotonic() < due:
-                executor.spin_once(timeout_sec=min(0.01, max(due - time.monotonic(), 0.0)))
+            due = start_ns + int((log_time - first) / speed)
+            while (left := due - now()) > 0:
+                executor.spin_once(timeout_sec=0.001 if use_sim_time else min(0.01, left * 1e-9))
             msg = deserialize_message(data, types[topic])
             header = getattr(msg, 'header', None)
             stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header else 0
@@ -105,12 +126,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--wait', type=float, default=10.0,
                         help='seconds to wait for subscribers (default 10)')
     parser.add_argument('--quiet', action='store_true')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help="pace on the graph's clock /<namespace>/clock (a graph on sim time; "
+                        'record it with ccpr_record --use-sim-time)')
     args = parser.parse_args(argv)
     if not args.speed > 0.0:
         print(f'ccpr_replay: error: --speed must be > 0, got {args.speed}', file=sys.stderr)
         return 2
     try:
-        return replay(args.folder, args.namespace, args.speed, args.wait, args.quiet)
+        return replay(args.folder, args.namespace, args.speed, args.wait, args.quiet,
+                      args.use_sim_time)
     except FileNotFoundError as exc:
         print(f'ccpr_replay: error: {exc}', file=sys.stderr)
         return 2

@@ -270,6 +270,139 @@ def test_a_rogue_motor_commands_publisher_stops_the_rig(rig_graph, rogue):
                       check=graph.failed)
 
 
+class GoalStatuses:
+    """Every ``goal_status`` of the trajectory generator, in order: ``(state, message)``."""
+
+    def __init__(self, client: GraphClient) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from ccpr_ros import qos
+        self.seen: list[tuple[str, str]] = []
+        self._sub = client.node.create_subscription(
+            DiagnosticStatus, 'trajectory_generator/goal_status', self._on_status, qos.LATCHED)
+        self._node = client.node
+
+    def _on_status(self, msg) -> None:
+        values = {kv.key: kv.value for kv in msg.values}
+        self.seen.append((values.get('state'), msg.message))
+
+    @property
+    def state(self) -> str | None:
+        return self.seen[-1][0] if self.seen else None
+
+    def close(self) -> None:
+        self._node.destroy_subscription(self._sub)
+
+
+def _resting_since(t: np.ndarray, p: np.ndarray, speed: float, window: float = 0.1) -> float:
+    """The first stamp [s] from which the carrier's speed over every ``window`` stays below
+    ``speed`` [m/s] to the end of the samples."""
+    edges = np.searchsorted(t, np.arange(t[0], t[-1], window))
+    moving = [t[i] for i, j in zip(edges, edges[1:])
+              if j > i and np.linalg.norm(p[j] - p[i]) / (t[j] - t[i]) >= speed]
+    return float(moving[-1] + window) if moving else float(t[0])
+
+
+# a path of four legs (2.5 m: about 9 s at trajectory.max_speed), flown once
+PATH = np.array([[1.2, 0.4, -0.4], [1.2, 0.9, -0.7], [1.9, 0.9, -0.8], [1.9, 0.4, -0.5]])
+REST_SPEED = 1e-3  # [m/s] at rest
+REST_WITHIN = 2.0  # [s] of graph time after the trip. The stop brakes 0.3 m/s at 2.5 m/s^2
+#                    (0.22 s with its 0.1 s jerk ramps), then the elastic ropes ring down
+#                    (about 2 % of critical damping per rope): measured in the note below.
+
+
+def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_graph, rogue):
+    """A carrier_path under way, a real trip mid-path (a rogue motor_commands publisher: the
+    command-source check): the path is aborted in goal_status naming the cause, the carrier
+    comes to rest inside the envelope, and after ~/reset_faults it stays there until a new
+    command, which is flown."""
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from ccpr_ros import conversions, qos
+    rig = load_rig()
+    graph, client = rig_graph
+    monitor = client.monitor
+    go(client, graph, START)
+    statuses = GoalStatuses(client)
+    paths = client.node.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    pub = None
+    try:
+        client.spin_until(lambda: paths.get_subscription_count() > 0, 30.0,
+                          'carrier_path subscriber', check=graph.failed)
+        stamp = client.node.get_clock().now().to_msg()
+        msg = conversions.path_msg(PATH, rig.world_frame, stamp)
+        paths.publish(msg)
+        client.spin_until(lambda: statuses.state == 'accepted' and 'following a path'
+                          in statuses.seen[-1][1], 30.0, 'the path accepted',
+                          check=graph.failed)
+        start = graph_seconds(client, 1.5, graph)  # cruising on the first leg
+        _, p = monitor.between(monitor.positions, start - 0.1)
+        assert np.linalg.norm(p[-1] - START) > 0.2, 'not under way'
+        # The trip: a second motor_commands publisher (ignored from its first message; the
+        # stop comes once discovery names it, so it publishes until then)
+        pub = rogue.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
+        deadline = time.monotonic() + 30.0
+        while monitor.state not in ('stopping', 'holding'):
+            assert time.monotonic() < deadline, 'no trip 30 s after the rogue began'
+            pub.publish(conversions.joint_state_msg(rig.joints, rogue.get_clock().now().to_msg(),
+                                                    effort=np.zeros(4)))
+            client.spin_for(0.01)
+        tripped = client.now_ns() * 1e-9
+        reason = monitor.states[-1][1]
+        assert 'command source' in reason and rogue.get_name() in reason, reason
+        # goal_status: the path is aborted, naming the plant and the cause
+        client.spin_until(lambda: statuses.state == 'aborted', 30.0, 'the path aborted',
+                          check=graph.failed)
+        state, message = statuses.seen[-1]
+        assert 'sim_plant' in message and 'command source' in message, message
+        assert rogue.get_name() in message, message
+        # the carrier comes to rest, inside the envelope, short of the path's end
+        graph_seconds(client, REST_WITHIN + 1.0, graph)
+        t, p = monitor.between(monitor.positions, tripped - 0.2)
+        rest = _resting_since(t, p, REST_SPEED)
+        figures = assert_safe(monitor, tripped - 0.2, rig, 1.1 * rig.trajectory.max_speed)
+        print(f'trip mid-path: at rest (< {REST_SPEED * 1e3:g} mm/s over 0.1 s) '
+              f'{rest - tripped:.3f} s after the trip, {figures}')
+        assert rest - tripped <= REST_WITHIN, f'{rest - tripped:.3f} s'
+        held = p[-1]
+        assert np.linalg.norm(held - PATH[-1]) > 0.3  # stopped, not flown to the end
+        # reset: the rogue gone first (the reset is refused while it publishes)
+        rogue.destroy_publisher(pub)
+        pub = None
+        deadline = time.monotonic() + 20.0
+        while True:
+            result = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+            if result.success or time.monotonic() > deadline:
+                break
+            client.spin_for(0.5)
+        assert result.success, result.message
+        client.spin_until(lambda: monitor.state == 'following', 30.0, 'following again',
+                          check=graph.failed)
+        reset = client.now_ns() * 1e-9
+        aborted_at = len(statuses.seen)
+        graph_seconds(client, 3.0, graph)  # the path would be well under way again by now
+        t, p = monitor.between(monitor.positions, reset)
+        drift = float(np.linalg.norm(p - held, axis=1).max())
+        print(f'after the reset: {drift * 1e3:.2f} mm from where it stopped in 3 s')
+        # the enable ramp settles the ropes by a fraction of a millimetre (doc/safety.md)
+        assert drift < 2e-3, f'{drift * 1e3:.2f} mm'
+        assert statuses.state == 'aborted' and len(statuses.seen) == aborted_at, \
+            statuses.seen[aborted_at - 1:]
+        # a new command is flown
+        go(client, graph, PATH[0])
+        assert np.linalg.norm(monitor.positions[-1][1] - PATH[0]) <= 2 * \
+            rig.trajectory.goal_tolerance
+    finally:
+        if pub is not None:
+            rogue.destroy_publisher(pub)
+        client.node.destroy_publisher(paths)
+        statuses.close()
+        if monitor.state != 'following':
+            reset_faults(client, graph)
+
+
 def test_rogue_joint_states_do_not_steer_the_controller(rig_graph, rogue):
     """Plausible but rogue joint_states (+2 rad) lifted the carrier to z = +0.31 m."""
     from sensor_msgs.msg import JointState

@@ -1,0 +1,194 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""Record and replay through the real nodes: a session flown on a lockstep sim graph (goals, a
+stick on ``cmd_vel``, a stamped moving subject) is recorded by ``ccpr_record --use-sim-time``,
+replayed by ``ccpr_replay --use-sim-time`` on a fresh lockstep graph, and the replayed carrier
+path repeats the recorded one within 1 mm.
+
+The metric: both runs are recorded (``carrier_position`` with the plant's stamps, graph time);
+each run's time is counted from the tick at which its reference first leaves the start (the
+first command taking effect: ``carrier_setpoint``); over the samples both runs have at the same
+such time, the largest distance between the two carriers. Both graphs run in lockstep, so the
+physics do not depend on the host's load; what can differ is the tick at which each later
+command reaches the trajectory generator (DDS delivery against the lockstep clock), and one
+control period late moves a command's effect by ``max_speed * dt`` = 0.6 mm at most
+(``tests/core/test_replay.py``: 0.9 mm headless, a path's re-targeting a step late too).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/ros/conftest.py
+
+from pathlib import Path  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+pytest.importorskip('rclpy')
+
+from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.recording import read_messages  # noqa: E402
+from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
+from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+START = np.array([1.6, 0.5, -0.5])
+GOAL_1 = np.array([1.3, 0.7, -0.7])
+STICK = np.array([0.12, -0.06, 0.05])  # [m/s]
+GOAL_2 = np.array([1.5, 0.6, -0.6])
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def wait_graph(client: GraphClient, graph, seconds: float, wall_limit: float = 120.0) -> None:
+    start = client.now_ns()
+    client.spin_until(lambda: client.now_ns() - start >= seconds * 1e9, wall_limit,
+                      f'{seconds} s of graph time', check=graph.failed)
+
+
+def start_recorder(folder: Path, namespace: str, client: GraphClient, graph) -> subprocess.Popen:
+    """``ccpr_record --use-sim-time`` in a process of its own, once it reads the graph's
+    clock, carrier_position and carrier_setpoint and the client's command publishers."""
+    ready = folder.with_suffix('.ready')
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'ccpr_ros.tools.record', str(folder), '--namespace', namespace,
+         '--use-sim-time', '--ready-file', str(ready)], env=ros_environment(),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    topics = [f'/{namespace}/{name}' for name in ('carrier_position', 'carrier_setpoint',
+                                                  'clock')]
+    client.spin_until(lambda: ready.exists() and client.subscribed(topics, 'ccpr_recorder'),
+                      60.0, 'the recorder', check=lambda: graph.failed() or (
+                          f'recorder exited {recorder.returncode}' if recorder.poll() is not None
+                          else None))
+    return recorder
+
+
+def stop_recorder(recorder: subprocess.Popen) -> None:
+    recorder.terminate()
+    out, _ = recorder.communicate(timeout=60)
+    assert recorder.returncode == 0, out
+
+
+def fly_session(client: GraphClient, graph, sticks) -> int:
+    """Goal, stick, stamped subject, goal, each paced on the graph's clock; the number of
+    commands sent."""
+    rig = load_rig()
+    sent = 0
+
+    def go(goal) -> None:
+        nonlocal sent
+        client.send_goal(goal, rig.world_frame)
+        sent += 1
+        client.spin_until(lambda: client.status.state == 'reached', 120.0,
+                          f'arrival at {list(goal)}', check=graph.failed)
+
+    def stream(seconds: float, period: float, send) -> None:
+        nonlocal sent
+        t0 = client.now_ns()
+        k = 0
+        while (t := (client.now_ns() - t0) * 1e-9) < seconds:
+            if t >= k * period:
+                send(t)
+                sent += 1
+                k += 1
+            client.executor.spin_once(timeout_sec=0.001)
+            assert graph.failed() is None
+
+    def stick(_t) -> None:
+        from geometry_msgs.msg import TwistStamped
+        msg = TwistStamped()
+        msg.header.frame_id = rig.world_frame
+        msg.header.stamp = client.node.get_clock().now().to_msg()
+        msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = STICK.tolist()
+        sticks.publish(msg)
+
+    def subject(t) -> None:  # a subject moving at 0.15 m/s along x, stamped (tracking)
+        client.send_goal(GOAL_1 + np.array([0.15 * t, 0.0, 0.0]), rig.world_frame)
+
+    go(GOAL_1)
+    wait_graph(client, graph, 0.3)
+    stream(1.5, 0.05, stick)     # the stick at 20 Hz, then let go (dead man after 0.25 s)
+    wait_graph(client, graph, 1.0)
+    go(GOAL_1)                   # back, then the subject from there
+    stream(2.0, 0.05, subject)
+    go(GOAL_2)
+    wait_graph(client, graph, 0.5)
+    return sent
+
+
+def carrier_path(bag: Path, namespace: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t [ns] from the first command's effect, carrier positions)`` of a recording."""
+    setpoints = [(_stamp(m), m.points[0].transforms[0].translation) for _, _, m in
+                 read_messages(bag, [f'/{namespace}/carrier_setpoint'])]
+    setpoints.sort(key=lambda s: s[0])
+    hold = np.array([setpoints[0][1].x, setpoints[0][1].y, setpoints[0][1].z])
+    depart = next(t for t, p in setpoints
+                  if np.linalg.norm(np.array([p.x, p.y, p.z]) - hold) > 1e-6)
+    positions = {_stamp(m): (m.point.x, m.point.y, m.point.z) for _, _, m in
+                 read_messages(bag, [f'/{namespace}/carrier_position'])}
+    times = np.array(sorted(positions), dtype=np.int64)
+    return times - depart, np.array([positions[t] for t in times])
+
+
+def _read(path, topics):
+    return list(read_messages(path, topics))
+
+
+def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetre(tmp_path):
+    from geometry_msgs.msg import TwistStamped
+
+    from ccpr_ros import qos
+    namespace = f'replay{os.getpid()}'
+    recorded, replayed = tmp_path / 'recorded', tmp_path / 'replayed'
+    # 1. fly the session on one lockstep graph, recorded
+    with lockstep_graph(tmp_path / 'a', namespace, START, bringup=True,
+                        client_name='fly') as (graph, client):
+        sticks = client.node.create_publisher(TwistStamped, 'cmd_vel', qos.COMMAND_PUB)
+        recorder = start_recorder(recorded, namespace, client, graph)
+        try:
+            client.spin_until(lambda: client.goal_pub.get_subscription_count() >= 2
+                              and sticks.get_subscription_count() >= 2, 30.0,
+                              'the recorder on carrier_goal and cmd_vel', check=graph.failed)
+            wait_graph(client, graph, 0.5)
+            sent = fly_session(client, graph, sticks)
+        finally:
+            stop_recorder(recorder)
+    # 2. replay it on a fresh one, recorded the same way
+    with lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
+                        client_name='watch') as (graph, client):
+        recorder = start_recorder(replayed, namespace, client, graph)
+        try:
+            wait_graph(client, graph, 0.5)
+            result = subprocess.run(
+                [sys.executable, '-m', 'ccpr_ros.tools.replay', str(recorded), '--namespace',
+                 namespace, '--use-sim-time', '--quiet', '--wait', '30'],
+                env=ros_environment(), capture_output=True, text=True, timeout=600)
+            assert result.returncode == 0, result.stderr
+            wait_graph(client, graph, 1.0)
+        finally:
+            stop_recorder(recorder)
+    commands = [f'/{namespace}/{name}' for name in ('carrier_goal', 'cmd_vel')]
+    assert len(_read(recorded, commands)) == sent
+    assert len(_read(replayed, commands)) == sent  # the replay sent every command
+    t_a, p_a = carrier_path(recorded, namespace)
+    t_b, p_b = carrier_path(replayed, namespace)
+    common, i, j = np.intersect1d(t_a, t_b, return_indices=True)
+    keep = common >= 0
+    i, j, common = i[keep], j[keep], common[keep]
+    # the whole flight (a lost sample here and there: the recorders are best effort)
+    assert len(common) >= 0.9 * t_a[t_a >= 0].size and common[-1] * 1e-9 > 8.0
+    moved = np.linalg.norm(p_a[i] - p_a[i][0], axis=1).max()
+    gap = np.linalg.norm(p_a[i] - p_b[j], axis=1)
+    worst = int(np.argmax(gap))
+    print(f'replay: {sent} commands, {len(common)} samples over {common[-1] * 1e-9:.1f} s, '
+          f'carrier moved up to {moved:.3f} m; recorded vs replayed: max {gap.max() * 1e3:.3f} '
+          f'mm (at {common[worst] * 1e-9:.3f} s), p95 {np.percentile(gap, 95) * 1e3:.3f} mm')
+    assert moved > 0.2  # it flew
+    assert gap.max() <= 1e-3, f'{gap.max() * 1e3:.3f} mm at {common[worst] * 1e-9:.3f} s'
