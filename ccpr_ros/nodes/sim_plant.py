@@ -12,7 +12,10 @@ Clocking (parameters of the ``sim_plant`` section):
 
 * default: a loop thread of its own wakes on an absolute grid of control periods (a sleep to
   each deadline, not an executor timer: rclpy timers on a loaded 2-core host fired at 85-94 % of
-  500 Hz); stamps are ROS time. The executor thread only handles the inputs (commands,
+  500 Hz); stamps are ROS time, that of the grid point a state was stepped to (not the instant
+  it goes out: a late wake-up must not put 2 ms of physics a fraction of a millisecond after
+  the previous state, which pd_controller refuses as a winch turning too fast). The executor
+  thread only handles the inputs (commands,
   services, parameters) and swaps in the new voltages; the loop thread owns the plant. A late
   wake-up steps every period that has come due (up to 10, with the last voltages held, as a
   late controller would leave them) and publishes once, so simulated time keeps up with the

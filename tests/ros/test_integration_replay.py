@@ -4,10 +4,12 @@ stick on ``cmd_vel``, a stamped moving subject) is recorded by ``ccpr_record --u
 replayed by ``ccpr_replay --use-sim-time`` on a fresh lockstep graph, and the replayed carrier
 path repeats the recorded one within 1 mm.
 
-The metric: both runs are recorded (``carrier_position`` with the plant's stamps, graph time);
-each run's time is counted from the tick at which its reference first leaves the start (the
-first command taking effect: ``carrier_setpoint``); over the samples both runs have at the same
-such time, the largest distance between the two carriers. Both graphs run in lockstep, so the
+The metric: in both runs the test's client keeps every ``carrier_position`` (the plant's stamps,
+graph time) and ``carrier_setpoint``; each run's time is counted from the tick at which its
+reference first leaves the start (the first command taking effect); over the samples both runs
+have at the same such time, the largest distance between the two carriers. (The bag of the
+first run holds the same carrier path; the client reads it live because a recorder on a loaded
+host falls seconds behind a lockstep graph and is cut short when stopped.) Both graphs run in lockstep, so the
 physics do not depend on the host's load; what can differ is the tick at which each later
 command reaches the trajectory generator (DDS delivery against the lockstep clock), and one
 control period late moves a command's effect by ``max_speed * dt`` = 0.6 mm at most
@@ -123,21 +125,45 @@ def fly_session(client: GraphClient, graph, sticks) -> int:
     return sent
 
 
-def carrier_path(bag: Path, namespace: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(t [ns] from the first command's effect, carrier positions)`` of a recording."""
-    setpoints = [(_stamp(m), m.points[0].transforms[0].translation) for _, _, m in
-                 read_messages(bag, [f'/{namespace}/carrier_setpoint'])]
-    setpoints.sort(key=lambda s: s[0])
-    hold = np.array([setpoints[0][1].x, setpoints[0][1].y, setpoints[0][1].z])
-    depart = next(t for t, p in setpoints
-                  if np.linalg.norm(np.array([p.x, p.y, p.z]) - hold) > 1e-6)
-    positions = {_stamp(m): (m.point.x, m.point.y, m.point.z) for _, _, m in
-                 read_messages(bag, [f'/{namespace}/carrier_position'])}
-    times = np.array(sorted(positions), dtype=np.int64)
-    return times - depart, np.array([positions[t] for t in times])
+class Track:
+    """Every ``carrier_position`` and ``carrier_setpoint`` the client receives, by stamp."""
+
+    def __init__(self, client: GraphClient) -> None:
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+        deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        self.positions: dict[int, tuple[float, float, float]] = {}
+        self.setpoints: dict[int, tuple[float, float, float]] = {}
+        client.node.create_subscription(PointStamped, 'carrier_position', lambda m: self
+                                        .positions.__setitem__(_stamp(m), (m.point.x, m.point.y,
+                                                                           m.point.z)), deep)
+        client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', lambda m:
+                                        self.setpoints.__setitem__(_stamp(m), _translation(m)),
+                                        deep)
+
+    def newest(self) -> int:
+        return max(self.positions, default=0)
+
+    def path(self, period_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(t [ns] from the first command's effect, carrier positions)``."""
+        stamps = sorted(self.setpoints)
+        hold = np.array(self.setpoints[stamps[0]])
+        k = next(k for k, t in enumerate(stamps)
+                 if np.linalg.norm(np.array(self.setpoints[t]) - hold) > 1e-6)
+        # the tick before it was received too, so this is the first moving one
+        assert stamps[k] - stamps[k - 1] == period_ns, 'the departure tick was not received'
+        times = np.array(sorted(self.positions), dtype=np.int64)
+        return times - stamps[k], np.array([self.positions[t] for t in times])
 
 
-def _read(path, topics):
+def _translation(msg) -> tuple[float, float, float]:
+    p = msg.points[0].transforms[0].translation
+    return (p.x, p.y, p.z)
+
+
+def _read(path: Path, topics: list[str]) -> list:
     return list(read_messages(path, topics))
 
 
@@ -151,6 +177,7 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     with lockstep_graph(tmp_path / 'a', namespace, START, bringup=True,
                         client_name='fly') as (graph, client):
         sticks = client.node.create_publisher(TwistStamped, 'cmd_vel', qos.COMMAND_PUB)
+        track_a = Track(client)
         recorder = start_recorder(recorded, namespace, client, graph)
         try:
             client.spin_until(lambda: client.goal_pub.get_subscription_count() >= 2
@@ -158,32 +185,53 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
                               'the recorder on carrier_goal and cmd_vel', check=graph.failed)
             wait_graph(client, graph, 0.5)
             sent = fly_session(client, graph, sticks)
-        finally:
-            stop_recorder(recorder)
-    # 2. replay it on a fresh one, recorded the same way
-    with lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
-                        client_name='watch') as (graph, client):
-        recorder = start_recorder(replayed, namespace, client, graph)
-        try:
-            wait_graph(client, graph, 0.5)
-            result = subprocess.run(
-                [sys.executable, '-m', 'ccpr_ros.tools.replay', str(recorded), '--namespace',
-                 namespace, '--use-sim-time', '--quiet', '--wait', '30'],
-                env=ros_environment(), capture_output=True, text=True, timeout=600)
-            assert result.returncode == 0, result.stderr
-            wait_graph(client, graph, 1.0)
+            end_a = client.now_ns()
+            client.spin_until(lambda: track_a.newest() >= end_a, 60.0, 'the last samples',
+                              check=graph.failed)
         finally:
             stop_recorder(recorder)
     commands = [f'/{namespace}/{name}' for name in ('carrier_goal', 'cmd_vel')]
+    period = int(round(load_rig().control.period * 1e9))
+    t_a, p_a = track_a.path(period)
+    # the bag holds the same carrier path (the part the recorder had taken)
+    in_bag = {_stamp(m): (m.point.x, m.point.y, m.point.z) for _, _, m in
+              read_messages(recorded, [f'/{namespace}/carrier_position'])}
+    shared = [t for t in track_a.positions if t in in_bag]
+    assert len(shared) > 0.5 * len(track_a.positions)
+    assert all(in_bag[t] == track_a.positions[t] for t in shared)
+    # 2. replay it on a fresh one (recorded too: the replayed commands)
+    with lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
+                        client_name='watch') as (graph, client):
+        track_b = Track(client)
+        recorder = start_recorder(replayed, namespace, client, graph)
+        try:
+            wait_graph(client, graph, 0.5)
+            replay = subprocess.Popen(
+                [sys.executable, '-m', 'ccpr_ros.tools.replay', str(recorded), '--namespace',
+                 namespace, '--use-sim-time', '--quiet', '--wait', '30'],
+                env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                text=True)
+            try:
+                client.spin_until(lambda: replay.poll() is not None, 600.0, 'the replay',
+                                  check=graph.failed)
+            finally:
+                if replay.poll() is None:
+                    replay.kill()
+                out, _ = replay.communicate(timeout=30)
+            assert replay.returncode == 0, out
+            # on as long after the first command's effect as the first run went
+            client.spin_until(lambda: track_b.path(period)[0][-1] >= t_a[-1], 120.0,
+                              'the replayed flight to its end', check=graph.failed)
+        finally:
+            stop_recorder(recorder)
     assert len(_read(recorded, commands)) == sent
     assert len(_read(replayed, commands)) == sent  # the replay sent every command
-    t_a, p_a = carrier_path(recorded, namespace)
-    t_b, p_b = carrier_path(replayed, namespace)
+    t_b, p_b = track_b.path(period)
     common, i, j = np.intersect1d(t_a, t_b, return_indices=True)
     keep = common >= 0
     i, j, common = i[keep], j[keep], common[keep]
     # the whole flight (a lost sample here and there: the recorders are best effort)
-    assert len(common) >= 0.9 * t_a[t_a >= 0].size and common[-1] * 1e-9 > 8.0
+    assert len(common) >= 0.9 * t_a[t_a >= 0].size and common[-1] >= t_a[-1] - int(0.1e9)
     moved = np.linalg.norm(p_a[i] - p_a[i][0], axis=1).max()
     gap = np.linalg.norm(p_a[i] - p_b[j], axis=1)
     worst = int(np.argmax(gap))

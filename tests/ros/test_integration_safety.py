@@ -308,7 +308,7 @@ PATH = np.array([[1.2, 0.4, -0.4], [1.2, 0.9, -0.7], [1.9, 0.9, -0.8], [1.9, 0.4
 REST_SPEED = 1e-3  # [m/s] at rest
 REST_WITHIN = 2.0  # [s] of graph time after the trip. The stop brakes 0.3 m/s at 2.5 m/s^2
 #                    (0.22 s with its 0.1 s jerk ramps), then the elastic ropes ring down
-#                    (about 2 % of critical damping per rope): measured in the note below.
+#                    (about 2 % of critical damping per rope): measured 0.70 s.
 
 
 def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_graph, rogue):
@@ -324,6 +324,8 @@ def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_g
     rig = load_rig()
     graph, client = rig_graph
     monitor = client.monitor
+    if monitor.state != 'following':  # a test before left it tripped
+        reset_faults(client, graph)
     go(client, graph, START)
     statuses = GoalStatuses(client)
     paths = client.node.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
