@@ -130,6 +130,7 @@ class SimPlantNode(Node):
         self._wall_start = time.monotonic()
         self._ticks_done = 0  # control periods stepped since _wall_start (real-time loop)
         self._on_grid = False  # real-time loop running: states are stamped at their grid point
+        self._ros_offset = 0  # [ns] ROS time minus monotonic time, while on the grid
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
@@ -183,6 +184,7 @@ class SimPlantNode(Node):
         self._publish_state()
         if self._loop is not None:
             self._wall_start, self._ticks_done = time.monotonic(), 0
+            self._ros_offset = min(self._clock_offset() for _ in range(5))
             self._on_grid = True
             self._loop.start()
 
@@ -340,16 +342,25 @@ class SimPlantNode(Node):
     def _stamp(self):
         if self._clock_pub is not None:
             return conversions.time_msg(self._plant.time)
-        now = self.get_clock().now().nanoseconds
-        if self._on_grid:
-            # Real time: the instant of the grid point the state was stepped to, not the
-            # instant it goes out. A late wake-up steps the periods due and publishes at once,
-            # so a publish-time stamp put 2 ms of physics 0.2 ms after the previous state, and
-            # pd_controller's jump check refused it as a winch turning too fast (seen on a
-            # loaded host: 'winch 2 jumped -0.0097 rad in 0.0002 s', then a watchdog trip).
-            late = time.monotonic() - (self._wall_start + self._ticks_done * self._period)
-            now -= max(int(late * 1e9), 0)
-        return Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
+        if not self._on_grid:
+            return self.get_clock().now().to_msg()
+        # Real time: the instant of the grid point the state was stepped to, in ROS time, not
+        # the instant it goes out. A late wake-up steps the periods due and publishes at once,
+        # so a publish-time stamp put 2 ms of physics 0.2 ms after the previous state, and
+        # pd_controller's jump check refused it as a winch turning too fast (seen on a loaded
+        # host: 'winch 2 jumped -0.0097 rad in 0.0002 s', then a watchdog trip). Preemption
+        # between the two clock reads only raises the offset, so its least value is kept
+        # (that also follows a system clock that slews or steps back; one that steps forward
+        # leaves the stamps behind ROS time, which only makes them look older).
+        self._ros_offset = min(self._ros_offset, self._clock_offset())
+        grid = self._wall_start + self._ticks_done * self._period
+        ns = self._ros_offset + int(round(grid * 1e9))
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def _clock_offset(self) -> int:
+        """ROS time minus monotonic time [ns], from one pair of reads."""
+        mono = time.monotonic_ns()
+        return self.get_clock().now().nanoseconds - mono
 
     def _publish_state(self) -> None:
         rig, state = self._rig, self._state

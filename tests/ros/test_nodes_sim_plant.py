@@ -312,3 +312,24 @@ def test_tf_world_to_carrier_at_its_rate_and_the_static_mount(ros):
     assert (mount.header.frame_id, mount.child_frame_id) == ('carrier', 'camera_mount')
     np.testing.assert_allclose(conversions.vector(mount.transform.translation),
                                rig.camera.mount[:3])
+
+
+def test_real_time_states_are_stamped_on_the_control_grid(ros):
+    """In real time each state carries the instant of the grid point it was stepped to: stamps
+    a whole number of control periods apart, however late the loop woke (a publish-time stamp
+    put a late wake-up's 2 ms of physics 0.2 ms after the previous state, which pd_controller
+    refused as a winch turning too fast). Load-proof: lateness changes how many periods lie
+    between two states, never that the gap is whole."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    rig = load_rig()
+    _setup(ros)
+    states = ros.listen(JointState, 'joint_states',
+                        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    assert ros.spin_until(lambda: len(states) > 300, timeout=60.0)
+    stamps = np.array([conversions.nanoseconds(m.header.stamp) for m in states])
+    periods = np.diff(stamps) / (rig.control.period * 1e9)
+    assert np.all(periods >= 0.999), periods.min()  # strictly later, at least a period
+    np.testing.assert_allclose(periods, np.round(periods), atol=1e-3)  # 2 us of 2 ms
+    # ROS time: the newest state is behind the probe's clock by its delivery, not ahead
+    lag = ros.probe.get_clock().now().nanoseconds - stamps[-1]
+    assert 0 <= lag < 1e9, lag
