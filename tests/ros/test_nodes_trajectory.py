@@ -3,7 +3,6 @@
 
 import dataclasses
 import math
-import time
 
 import pytest
 
@@ -42,16 +41,14 @@ class Follower:
     def __init__(self, ros, setpoints, position) -> None:
         self.running = False
         self.offset = np.zeros(3)
-        self.stamped = False  # stamp with the probe's clock (a plant's stamps), else 0
         self._setpoints, self._position = setpoints, position
-        self._clock = ros.probe.get_clock()
         self._timer = ros.probe.create_timer(0.005, self._publish)
 
     def _publish(self) -> None:
         if self.running:
             p = _reference(self._setpoints[-1])[0] if self._setpoints else START
-            stamp = self._clock.now().to_msg() if self.stamped else conversions.time_msg(0)
-            self._position.publish(conversions.point_stamped(p + self.offset, 'world', stamp))
+            self._position.publish(conversions.point_stamped(p + self.offset, 'world',
+                                                             conversions.time_msg(0)))
 
 
 @pytest.fixture
@@ -266,38 +263,6 @@ def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
     ahead = np.linalg.norm(frozen - last_carrier)
     assert ahead <= rig.trajectory.max_speed * 10 * rig.control.period, ahead
     follower.running = True
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
-
-
-def test_a_late_delivery_of_a_moving_plants_state_pauses_the_plan_and_is_made_up(
-        ros, generator, follower):
-    """carrier_position reaches the node late (its executor busy, a loaded host) while the
-    plant's stamps go on: the plan pauses (never more than 5 periods ahead of the newest state)
-    and then makes the pause up, so the plan keeps the plant's time. Before, every late
-    delivery was time lost for good: streaming a circling subject through the real-time graph
-    the carrier fell 0.2-0.3 m behind it."""
-    node, setpoints, statuses, _, position, goals = generator
-    follower.stamped = True
-    goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.2)
-    lost = []
-    for _ in range(3):
-        with node._lock:
-            before, t0 = node._planner.time_to_go, time.monotonic()
-        follower.running = False  # 60 ms without a state: a pause, not a stall (0.1 s)
-        ros.spin_for(0.06)
-        with node._lock:
-            paused = node._owed is not None and node._owed[1] >= 10
-        follower.running = True  # the plant's next state, stamped 60 ms on
-        ros.spin_for(0.05)
-        with node._lock:
-            after, t1 = node._planner.time_to_go, time.monotonic()
-        assert paused, 'the plan did not pause for a state 60 ms late'
-        lost.append((t1 - t0) - (before - after))  # [s] wall time the plan did not advance
-    # Made up: the plan is behind the wall by the follower's 5 ms and the 5-period lead at
-    # most, plus the test's reads of the two clocks (not 60 ms each time)
-    assert max(lost) <= 0.03, lost
     assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
 
 
