@@ -33,8 +33,7 @@ Never ahead of the rig:
   carrier is, with nothing to catch up;
 * the plan's time follows the plant's state: in real time it does not advance while the newest
   ``carrier_position`` is more than five control periods old (so it never runs more than 10 ms
-  ahead of the rig), and makes the pause up once the state is fresh again by as much as the
-  plant's stamps moved meanwhile (a state that only reached this node late), and a tick of this node's own loop more than 25 periods late does not catch
+  ahead of the rig), and a tick of this node's own loop more than 25 periods late does not catch
   up; a gap longer than ``state_timeout`` is a stall: when the state returns the plan resumes,
   from the carrier if the two have come more than ``replan_error`` apart.
 """
@@ -114,8 +113,6 @@ class TrajectoryGeneratorNode(Node):
         self._stalled_since: int | None = None  # [ns] node clock when the stall began
         self._plan_end: int | None = None  # [ns] when the current plan came to rest
         self._stalls = 0
-        # [newest state stamp (ns, the plant's clock), periods] of a pause of the plan's time
-        self._owed: list[int] | None = None
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
         # from the executor thread (re-entrant: a pending goal is taken while starting).
         self._lock = threading.RLock()
@@ -469,13 +466,10 @@ class TrajectoryGeneratorNode(Node):
                             f'{self._plant_message})')
                 periods = 0
             elif self._loop is not None and self._state_late(now.nanoseconds):
-                self._owe(periods)
                 periods = 0  # the plan's time follows the plant's state, not the wall clock
             elif self._stalled_since is not None:
-                self._owed = None
                 self._resume(now.nanoseconds)
             else:
-                periods += self._repay()
                 self._restart_if_left_behind(now.nanoseconds)
             ref = self._planner.state
             for _ in range(min(periods, _MAX_CATCH_UP)):
@@ -529,40 +523,6 @@ class TrajectoryGeneratorNode(Node):
         if age > self._settings.state_timeout:
             self._stall_began(self._measured_time)
         return age > _STATE_LEAD * self._rig.control.period
-
-    def _owe(self, periods: int) -> None:
-        """The plan's time pauses for ``periods`` (hold the lock): remember the newest state's
-        stamp, so that :meth:`_repay` can tell a plant that stood from a late delivery."""
-        if self._owed is None:
-            self._owed = [self._state_stamp(), 0]
-        self._owed[1] += periods
-
-    def _repay(self) -> int:
-        """Periods of a pause to make up now that the state is fresh again (hold the lock).
-
-        The state only looked late: it reached this node late (its executor busy with a goal,
-        a path message, a status; a loaded host), while the plant went on, as its stamps say.
-        The plan then makes up the paused periods the plant has moved on by (stamp
-        differences, the plant's own clock), so the reference keeps the plant's time instead of
-        losing it at every late delivery: streaming a circling subject through the real-time
-        graph, 50-87 % of the ticks paused and the carrier fell 0.2-0.3 m behind it. A plant
-        that stood (its stamps did not move) gets nothing made up, as before.
-        """
-        if self._owed is None:
-            return 0
-        (stamp, owed), self._owed = self._owed, None
-        moved = round((self._state_stamp() - stamp) * 1e-9 / self._rig.control.period)
-        return max(0, min(owed, moved))
-
-    def _state_stamp(self) -> int:
-        """Stamp [ns] of the newest carrier_position, 0 if there is none."""
-        if self._position_data is None:
-            return 0
-        try:
-            return conversions.nanoseconds(wire.read_point_stamped(self._position_data)
-                                           .header.stamp)
-        except conversions.MessageError:
-            return 0
 
     def _stall_began(self, since: int) -> None:
         if self._stalled_since is None:
