@@ -37,7 +37,6 @@ import os
 from pathlib import Path
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -182,6 +181,10 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
     stamps = np.array([s for s, _ in samples.positions if window[0] <= s <= window[1]])
     gaps = np.diff(np.unique(stamps)) * 1e-6
     goal_gaps = np.diff(np.array(sent)) * 1e-6
+    # a tick whose reference equals the one before while the subject moves: the plan's time
+    # paused (trajectory_generator waits while its newest carrier_position is > 5 periods old)
+    paused = float(np.mean(np.all(sp[1:] == sp[:-1], axis=1))) if len(sp) > 1 else 0.0
+    trips = [w for w in warnings if 'safety trip' in w]
     ref_speed = np.linalg.norm(sp[:, :3], axis=1)
     ref_accel = np.linalg.norm(sp[:, 3:], axis=1)
     return {
@@ -206,6 +209,9 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
         'goals': {'sent': len(sent), 'spacing_p50_ms': float(np.median(goal_gaps)),
                   'spacing_max_ms': float(goal_gaps.max())},
         'samples': int(len(t)),
+        'setpoint_samples': int(len(ts)),
+        'paused_fraction': paused,
+        'trips': trips,
         'status': status_message,
         'warnings': warnings,
         'exit_codes': codes,
@@ -217,6 +223,7 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
 def verdicts(r: dict) -> list[tuple[str, bool, str]]:
     low, high = GOALS['speed_ratio']
     return [
+        ('no safety trip', not r['trips'], f"{len(r['trips'])}"),
         ('p95 distance <= 10 mm', r['distance_mm']['p95'] <= GOALS['p95_mm'],
          f"{r['distance_mm']['p95']:.2f} mm"),
         ('speed within +-40 % of the subject', low <= r['speed_ratio']['min']
@@ -252,12 +259,14 @@ def report(r: dict) -> str:
         f"m/s, {r['limits']['max_acceleration']:g} m/s^2)",
         f"graph rate {r['rate_hz']:.1f} Hz (control.rate_hz {r['control_rate_hz']:g}), longest "
         f"gap {r['longest_gap_ms']:.1f} ms, {r['gaps_over_10ms']} gaps > 10 ms",
+        f"reference ticks received {r['setpoint_samples']}, paused (same as the one before) "
+        f"{100 * r['paused_fraction']:.0f} %; safety trips: {len(r['trips'])}",
         f"goals sent {r['goals']['sent']}, spacing p50 {r['goals']['spacing_p50_ms']:.1f} ms, "
         f"max {r['goals']['spacing_max_ms']:.1f} ms",
         f"load average (1/5/15 min) before {', '.join(f'{x:.2f}' for x in r['load_average']['before'])}"
         f"; after {', '.join(f'{x:.2f}' for x in r['load_average']['after'])}; {r['cpus']} CPUs",
     ]
-    lines += [f'graph: {w}' for w in r['warnings'][:20]]
+    lines += [f'graph: {w}' for w in r['warnings'][:8]]
     for name, ok, value in verdicts(r):
         lines.append(f"{'PASS' if ok else 'MISS'}  {name}: {value}")
     return '\n'.join(lines)
