@@ -135,7 +135,8 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
             client.spin_for(1.0)  # the start-up settles (the PD takes the weight)
             client.send_goal(start, rig.world_frame)
             client.spin_until(lambda: client.status.state == 'reached', 30.0,
-                              'arrival at the start', check=graph.failed)
+                              'arrival at the start', check=lambda: graph.failed() or (
+                                  client.status.rejection()))
             say(f'circling for {duration:g} s ...')
             t0 = client.now_ns()
             sent: list[int] = []
@@ -154,6 +155,8 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
                     raise RuntimeError(problem)
             client.spin_for(0.3)  # the last samples in
             status_message = client.status.message
+        except (RuntimeError, TimeoutError) as exc:
+            raise RuntimeError(f'{exc}; the graph said:\n{graph.log_tail(8)}') from None
         finally:
             if client is not None:
                 client.close()
@@ -286,7 +289,11 @@ def main(argv=None) -> int:
         parser.error(f'--duration must exceed --settle by more than 1 s, got {args.duration} '
                      f'and {args.settle}')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    result = measure(args.duration, args.settle, raw=args.raw)
+    try:
+        result = measure(args.duration, args.settle, raw=args.raw)
+    except RuntimeError as exc:
+        print(f'bench_tracking: error: {exc}', file=sys.stderr)
+        return 2
     print(report(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
