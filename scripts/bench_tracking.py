@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 from pathlib import Path
 import sys
 import tempfile
@@ -187,7 +188,11 @@ def measure(duration: float, settle: float, quiet: bool = False, raw: str | None
     # a tick whose reference equals the one before while the subject moves: the plan's time
     # paused (trajectory_generator waits while its newest carrier_position is > 5 periods old)
     paused = float(np.mean(np.all(sp[1:] == sp[:-1], axis=1))) if len(sp) > 1 else 0.0
-    trips = [w for w in warnings if 'safety trip' in w]
+    # trips while circling (the stop at the end trips the plant's watchdog: the controller stops
+    # before the plant, by design); a log line's stamp is ROS time, the clock of t0
+    end_s = (t0 + duration * 1e9) * 1e-9 + 0.3
+    trips = [w for w in warnings if 'safety trip' in w and (
+        (m := re.search(r'\[(\d+\.\d+)\]', w)) is None or float(m.group(1)) <= end_s)]
     ref_speed = np.linalg.norm(sp[:, :3], axis=1)
     ref_accel = np.linalg.norm(sp[:, 3:], axis=1)
     return {
