@@ -113,6 +113,7 @@
       # box: 222, least 1.85 N: README). The floor costs goals:
       # of 300 random goals it refuses 11 % at 0 N, 26 % at 5 N, 41 % at 10 N.
       teleop_jerk: 20.0                     # [m/s^3] jerk limit of cmd_vel teleoperation (0 = unlimited)
+      elastic_jerk: 20.0                    # [m/s^3] jerk limit of rope-checked goal and path plans with plant.model elastic (0 = max_jerk): the trapezoid's acceleration steps dip a rope up to 7.4 N below its quasi-static tension (PD lag and ringing; 59 samples below t_min in 1,000 goal sequences), 20 m/s^3 (MEASURED, scripts/bench_tension.py)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
       tension_margin: 5.0                   # [N] planning floor: every plan keeps each rope this far above rope.tension_min (MEASURED: see above)
 

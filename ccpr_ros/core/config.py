@@ -110,6 +110,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        high=1.0e4, live=True),
     _f('trajectory.teleop_jerk', 'jerk limit of teleoperation (cmd_vel) [m/s^3], 0 = '
        'unlimited', low=0.0, high=1.0e4, live=True),
+    _f('trajectory.elastic_jerk', 'jerk limit of rope-checked goal and path plans when '
+       'plant.model is elastic [m/s^3] (an acceleration step rings the ropes), 0 = max_jerk',
+       low=0.0, high=1.0e4, live=True),
     _f('trajectory.goal_tolerance', 'distance at which a goal counts as reached [m]',
        positive=True, high=0.05, live=True),
     _f('trajectory.tension_margin', 'planning floor above rope.tension_min [N]: every plan '
@@ -175,6 +178,7 @@ class TrajectoryLimits:
     goal_tolerance: float
     tension_margin: float = 0.0  # [N] planning floor above rope.tension_min (tension.py)
     teleop_jerk: float = 0.0  # [m/s^3] jerk limit of teleoperation, 0 = unlimited (teleop.py)
+    elastic_jerk: float = 0.0  # [m/s^3] of checked goal plans, elastic plant (tension.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -587,7 +591,8 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
             max_acceleration=p['trajectory.max_acceleration'],
             max_jerk=p['trajectory.max_jerk'], goal_tolerance=p['trajectory.goal_tolerance'],
             tension_margin=p['trajectory.tension_margin'],
-            teleop_jerk=p['trajectory.teleop_jerk']),
+            teleop_jerk=p['trajectory.teleop_jerk'],
+            elastic_jerk=p['trajectory.elastic_jerk']),
         control=ControlParams(
             rate_hz=p['control.rate_hz'], command_interface=p['control.command_interface'],
             kp=p['control.kp'], kd=p['control.kd'], feedforward=p['control.feedforward']),

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 from typing import Any
 
 import numpy as np
@@ -12,12 +14,27 @@ from ccpr_ros.core.trajectory._common import (_DOF, _number, _RETRY_STEPS, _vect
                                               check_limits, TrajectoryError)
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.paths import BLEND, PathFollower
-from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan
+from ccpr_ros.core.trajectory.ruckig_planner import _Deferred, _plan, _plan_scaled
 from ccpr_ros.core.trajectory.segments import _Hold, _Teleop, ReferenceState
 from ccpr_ros.core.trajectory.teleop import at_rest, Teleop, teleop_step, TeleopSettings
-from ccpr_ros.core.trajectory.tension import CheckResult, HoldGuard, TensionCheck, time_scaled
+from ccpr_ros.core.trajectory.tension import (checked_limits, CheckResult, HoldGuard, TensionCheck,
+                                                 time_scaled)
 from ccpr_ros.core.trajectory.tracking import plan_to_subject, SubjectEstimate, SubjectFilter
 from ccpr_ros.core.trajectory.trapezoid import TrapezoidalMove
+
+
+def _command(method):
+    """A command: once it has succeeded, forks made before it are stale and scheduled swaps
+    are dropped (:meth:`OnlinePlanner.schedule`); a refused one changes nothing."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        result = method(self, *args, **kwargs)
+        if method.__name__ != 'set_limits':
+            self.path_error = None
+        self._generation += 1
+        self._scheduled = []
+        return result
+    return wrapper
 
 
 class OnlinePlanner:
@@ -65,6 +82,11 @@ class OnlinePlanner:
         self._path: PathFollower | None = None
         self.last_check: CheckResult | None = None
         self.scale = 1.0  # time-scaling of the last goal's plan (1 = at the limits)
+        self.path_error: str | None = None  # why the last path was dropped (a leg refused)
+        self._path_retry: np.ndarray | None = None  # a refused leg, tried again from rest
+        self._generation = 0  # commands taken (fork/schedule: a fork of an older one is stale)
+        self._forked_from: int | None = None  # a fork: the generation of what it was made of
+        self._scheduled: list[tuple[float, OnlinePlanner]] = []  # (planner time, fork) swaps
         self.reset(start_position)
 
     # -- state ---------------------------------------------------------------------------------
@@ -122,8 +144,53 @@ class OnlinePlanner:
         """Duration of the current plan from its start [s]; 0 while holding."""
         return self._segment.duration
 
+    # -- planning off the control loop --------------------------------------------------------
+
+    def fork(self) -> OnlinePlanner:
+        """A copy of this planner (of its last :meth:`schedule`\ d fork, if one is due) that
+        advances and takes commands exactly as this one would, without touching it.
+
+        For planning outside the lock a control loop waits on: fork under the lock, then
+        (without it) :meth:`update` the fork ``n`` times to where this planner will be when the
+        plan is ready, give it the command, and :meth:`schedule` it at that time under the lock
+        again. The steps are the same arithmetic on the same state, so the fork's state at that
+        time *is* this planner's: the swap does not jump.
+        """
+        source = self._scheduled[-1][1] if self._scheduled else self
+        twin = copy.copy(source)
+        twin._p, twin._v, twin._a = source._p.copy(), source._v.copy(), source._a.copy()
+        if isinstance(source._segment, _Teleop):
+            twin._segment = _Teleop(source._segment.end)
+        twin._path = copy.deepcopy(source._path)
+        twin._subject = copy.deepcopy(source._subject)
+        twin._teleop = copy.deepcopy(source._teleop)
+        twin._scheduled = []
+        twin._forked_from = self._generation
+        return twin
+
+    def schedule(self, twin: OnlinePlanner, at: float) -> bool:
+        """Become ``twin`` (a :meth:`fork` updated to planner time ``at``, then commanded) at
+        the end of the :meth:`update` that reaches ``at`` (now, if this planner is there).
+
+        :returns: False, and nothing changes, if this planner is already past ``at`` or took a
+            command after the fork (plan again from a new fork).
+        """
+        if twin._forked_from != self._generation or self._clock > at + 0.5 * self._dt:
+            return False
+        self._scheduled.append((at, twin))
+        self._swap_due()
+        return True
+
+    def _swap_due(self) -> None:
+        while self._scheduled and self._clock >= self._scheduled[0][0] - 0.5 * self._dt:
+            _, twin = self._scheduled.pop(0)
+            queue, generation = self._scheduled, self._generation
+            self.__dict__.update(twin.__dict__)
+            self._scheduled, self._generation, self._forked_from = queue, generation, None
+
     # -- commands ------------------------------------------------------------------------------
 
+    @_command
     def reset(self, position: Any) -> ReferenceState:
         """Hold still at ``position`` (3,) [m], dropping any plan and goal; returns the state."""
         p = _vector3('position', position)
@@ -131,11 +198,12 @@ class OnlinePlanner:
         self._target = None
         self._pending = None
         self._stopping = False
-        self._path = None
+        self._path, self._path_retry = None, None
         self._subject.reset()
         self._hold(p)
         return self.state
 
+    @_command
     def set_target(self, target: Any) -> float:
         """Plan from the current reference to ``target`` (3,) [m], arriving at rest.
 
@@ -144,7 +212,7 @@ class OnlinePlanner:
         :raises TrajectoryError: for a non-finite target or one not of shape (3,).
         """
         duration = self._goto(_vector3('target', target))
-        self._path = None
+        self._path, self._path_retry = None, None
         return duration
 
     def _goto(self, goal: np.ndarray) -> float:
@@ -170,8 +238,9 @@ class OnlinePlanner:
             raise TrajectoryError(f'the ropes cannot hold the carrier at {goal.tolist()}: {rest}')
         p, v, a = self._p.copy(), self._v.copy(), self._a.copy()
         try:
-            plan, scale, result = time_scaled(lambda limits: _plan(p, v, a, goal, limits),
-                                              self._limits, self._check)
+            limits = checked_limits(self._limits, self._check)
+            plan, scale, result = time_scaled(
+                lambda scale: _plan_scaled(p, v, a, goal, limits, scale), self._check)
         except _Deferred:
             raise TrajectoryError(f'no plan to {goal.tolist()} from this state yet (its '
                                   f'acceleration still carries it beyond the jerk limit); '
@@ -184,6 +253,7 @@ class OnlinePlanner:
         self._target, self._stopping, self.scale = goal, False, scale
         return plan.duration
 
+    @_command
     def follow_path(self, waypoints: Any, mode: str = 'once', blend: float = BLEND) -> float:
         """Fly through ``waypoints`` (N, 3) [m] without stopping at each (:mod:`.paths`):
         ``once`` (to rest at the last), ``loop`` or ``ping-pong`` (until another command).
@@ -194,7 +264,7 @@ class OnlinePlanner:
         """
         path = PathFollower(waypoints, mode, blend)
         duration = self._goto(path.target)
-        self._path = path
+        self._path, self._path_retry = path, None
         return duration
 
     @property
@@ -202,6 +272,7 @@ class OnlinePlanner:
         """The path being flown, or None."""
         return self._path
 
+    @_command
     def set_velocity(self, velocity: Any, now: float | None = None) -> None:
         """Teleoperation: follow the velocity command [m/s] in ``world`` (:mod:`.teleop`).
 
@@ -214,7 +285,7 @@ class OnlinePlanner:
         if self._fences is None:
             raise TrajectoryError('teleoperation needs the planner\'s fences (fences=...)')
         self._teleop.set_command(velocity, self._clock if now is None else now)
-        self._path = None
+        self._path, self._path_retry = None, None
         if not isinstance(self._segment, _Teleop):
             self._subject.reset()
             self._segment, self._t, self._pending = _Teleop(self._p), 0.0, None
@@ -231,6 +302,7 @@ class OnlinePlanner:
         """Planner time [s]: ``dt`` per :meth:`update`."""
         return self._clock
 
+    @_command
     def track(self, position: Any, stamp: float, now: float | None = None) -> float:
         """Follow a moving subject: one stamped goal of a stream (:mod:`.tracking`).
 
@@ -247,7 +319,7 @@ class OnlinePlanner:
         :raises TrajectoryError: for a bad goal or stamp, or when no plan can be made.
         """
         estimate = self._subject.add(position, stamp)
-        self._path = None
+        self._path, self._path_retry = None, None
         now = estimate.stamp if now is None else _number('now', now, positive=False)
         self._target = estimate.position.copy()
         self._stopping = False
@@ -271,6 +343,7 @@ class OnlinePlanner:
         """The subject estimate of the last :meth:`track` goal (``None`` without one)."""
         return self._subject.estimate
 
+    @_command
     def stop(self) -> float:
         """Brake within the limits to rest and hold where the reference comes to rest.
 
@@ -280,13 +353,14 @@ class OnlinePlanner:
         :returns: the time to rest [s].
         """
         self._pending = None
-        self._path = None
+        self._path, self._path_retry = None, None
         self._subject.reset()
         self._replan(None)
         self._target = None
         self._stopping = True
         return self._segment.duration
 
+    @_command
     def set_limits(self, limits: TrajectoryLimits) -> None:
         """Change the limits live; they apply from the next goal (or stop) on.
 
@@ -306,6 +380,13 @@ class OnlinePlanner:
         is the plan's end point exactly, at rest, with ``done`` true (unless a waiting goal
         is planned from there).
         """
+        state = self._step()
+        if self._scheduled:
+            self._swap_due()
+            return self.state
+        return state
+
+    def _step(self) -> ReferenceState:
         self._clock += self._dt
         if isinstance(self._segment, _Teleop):
             return self._teleop_update()
@@ -324,14 +405,23 @@ class OnlinePlanner:
         return self.state
 
     def _path_update(self) -> None:
-        following = self._path.advance(self._p)
-        if following is None:
-            return
         path = self._path
+        if self._path_retry is not None:  # a leg refused on the way: again from rest
+            if not isinstance(self._segment, _Hold):
+                return
+            following, self._path_retry = self._path_retry, None
+        else:
+            following = path.advance(self._p)
+            if following is None:
+                return
         try:
             self._goto(following)
-        except TrajectoryError:
-            self._path = None  # (a check refused the next leg) finish the current one, stop
+        except TrajectoryError as exc:
+            if isinstance(self._segment, _Hold):  # refused from rest too: the path ends here
+                self._path, self.path_error = None, (f'waypoint {path.index} '
+                                                     f'{np.round(following, 4).tolist()}: {exc}')
+            else:  # (a check refused the leg from the moving state) end the current leg at
+                self._path_retry = following  # rest on its waypoint, then try from there
             return
         self._path = path
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -253,3 +254,48 @@ def _plan(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
         return _Line(TrapezoidalMove(position, target, limits.max_speed,
                                      limits.max_acceleration))
     return _ruckig_plan(position, velocity, acceleration, target, limits)
+
+
+def _scaled(limits: TrajectoryLimits, scale: float) -> TrajectoryLimits:
+    """The limits of the same plans ``1 / scale`` times slower: ``v s``, ``a s^2``, ``j s^3``."""
+    return dataclasses.replace(limits, max_speed=limits.max_speed * scale,
+                               max_acceleration=limits.max_acceleration * scale ** 2,
+                               max_jerk=limits.max_jerk * scale ** 3)
+
+
+def _plan_scaled(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                 target: np.ndarray, limits: TrajectoryLimits, scale: float) -> Any:
+    """The plan to ``target`` ``1 / scale`` times slower than :func:`_plan`'s, from a moving
+    state too (:mod:`.tension`, "Time-scaling").
+
+    A plan ``x(t)`` within ``limits`` from ``(p, v, a)`` slowed down, ``x(s t)``, is a plan
+    within the scaled limits from ``(p, s v, s^2 a)``: the same path. So the current motion is
+    first *absorbed at the full limits*: its velocity changed along itself to ``s v`` and its
+    acceleration taken to zero (unlimited jerk: a straight brake at ``a_max``; with a jerk
+    limit: ruckig's velocity interface), and only then the move flies the scaled limits, from
+    that state. Planning the scaled limits from the moving state itself would brake it at
+    ``a_max s^2`` (ruckig's braking phase), a braking distance ``1 / s^2`` times longer.
+    """
+    if scale >= 1.0:
+        return _plan(position, velocity, acceleration, target, limits)
+    slow = _scaled(limits, scale)
+    jerk_free = limits.max_jerk == 0.0
+    if not velocity.any() and (jerk_free or not acceleration.any()):
+        return _plan(position, velocity, acceleration, target, slow)
+    speed = _norm(velocity)
+    if jerk_free:
+        first: Any = _Brake(position, velocity, limits.max_acceleration,
+                            scale * min(speed, limits.max_speed))
+        end_velocity = first.end_velocity
+        end_acceleration = np.zeros(_DOF)
+    else:
+        first = _box_plan(position, velocity, acceleration, None, limits,
+                          final_speed=scale * min(speed, limits.max_speed),
+                          over_limits=True)
+        if isinstance(first, str):
+            raise TrajectoryError(f'ruckig found no speed change from v={velocity.tolist()}, '
+                                  f'a={acceleration.tolist()} with {limits}: {first}')
+        _, end_velocity, end_acceleration = first.sample(first.duration)
+        end_acceleration = np.zeros(_DOF)  # ruckig's target acceleration; rounding removed
+    rest = _plan(first.end, end_velocity, end_acceleration, target, slow)
+    return _Chain(first, rest)

@@ -47,6 +47,7 @@ from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import Rig, TrajectoryLimits
 from ccpr_ros.core.statics import centred_tensions, disturbance_margin, required_rope_force
 from ccpr_ros.core.trajectory import _kernels as _k
+from ccpr_ros.core.trajectory.ruckig_planner import _scaled as scaled_limits
 
 #: Share of U_max the plan may use; the PD law keeps the rest to correct tracking errors.
 CONTROLLER_MARGIN = 0.2
@@ -79,13 +80,18 @@ class TensionCheck:
         ``sum |A_k|`` along its axis when enabled, else none).
     :param floor: the planning floor above ``rope.tension_min`` [N] (default
         ``trajectory.tension_margin``).
+    :param model: the plant the plans drive (default ``plant.model``): for ``elastic`` ropes
+        the plans it checks are jerk-limited (:attr:`jerk`, module docstring).
     """
 
     def __init__(self, rig: Rig, disturbance: float | None = None,
                  wind: np.ndarray | None = None,
                  controller_margin: float = CONTROLLER_MARGIN,
-                 floor: float | None = None) -> None:
+                 floor: float | None = None, model: str | None = None) -> None:
         self.rig = rig
+        self.model = rig.plant.model if model is None else model
+        #: [m/s^3] jerk limit of the goal plans this check passes (0: the planner's own)
+        self.jerk = rig.trajectory.elastic_jerk if self.model == 'elastic' else 0.0
         self.disturbance = rig.safety.max_disturbance if disturbance is None else disturbance
         self.floor = rig.trajectory.tension_margin if floor is None else float(floor)
         self.tension_low = rig.rope.tension_min + self.floor  # [N] what every plan keeps
@@ -186,32 +192,29 @@ class HoldGuard:
                              self.anchors, self.packed))
 
 
-def scaled_limits(limits: TrajectoryLimits, scale: float) -> TrajectoryLimits:
-    """The limits of the same plans ``1 / scale`` times slower: ``v s``, ``a s^2``, ``j s^3``."""
-    return dataclasses.replace(limits, max_speed=limits.max_speed * scale,
-                               max_acceleration=limits.max_acceleration * scale ** 2,
-                               max_jerk=limits.max_jerk * scale ** 3)
+def time_scaled(plan_at: Callable[[float], Any], check: TensionCheck) -> tuple[Any, float,
+                                                                            CheckResult]:
+    """The fastest plan ``plan_at(scale)`` whose samples pass ``check`` (module docstring).
 
-
-def time_scaled(plan_with: Callable[[TrajectoryLimits], Any], limits: TrajectoryLimits,
-                check: TensionCheck) -> tuple[Any, float, CheckResult]:
-    """The fastest plan (of ``plan_with(limits)``) whose samples pass ``check``.
+    ``plan_at(1)`` is the plan at the full limits; ``plan_at(s)`` the one ``1 / s`` times
+    slower after the current motion has been absorbed at the full limits
+    (:func:`~.ruckig_planner._plan_scaled`).
 
     :returns: ``(plan, scale, result)``; ``plan`` is None (and ``result`` the failure at
         :data:`MIN_SCALE`) when even the slowest plan fails.
     """
-    plan = plan_with(limits)
+    plan = plan_at(1.0)
     result = check.check_plan(plan)
     if result.ok:
         return plan, 1.0, result
-    slow = plan_with(scaled_limits(limits, MIN_SCALE))
+    slow = plan_at(MIN_SCALE)
     slow_result = check.check_plan(slow)
     if not slow_result.ok:
         return None, MIN_SCALE, slow_result
     good, good_plan, good_result, bad = MIN_SCALE, slow, slow_result, 1.0
     for _ in range(_BISECTIONS):
         mid = 0.5 * (good + bad)
-        candidate = plan_with(scaled_limits(limits, mid))
+        candidate = plan_at(mid)
         candidate_result = check.check_plan(candidate)
         if candidate_result.ok:
             good, good_plan, good_result = mid, candidate, candidate_result
@@ -220,5 +223,13 @@ def time_scaled(plan_with: Callable[[TrajectoryLimits], Any], limits: Trajectory
     return good_plan, good, good_result
 
 
-__all__ = ['CheckResult', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE', 'scaled_limits',
+def checked_limits(limits: TrajectoryLimits, check: TensionCheck) -> TrajectoryLimits:
+    """The limits of a goal plan under ``check``: ``limits`` with the check's jerk limit
+    (the lower of the two where both limit jerk)."""
+    if check.jerk <= 0.0 or 0.0 < limits.max_jerk <= check.jerk:
+        return limits
+    return dataclasses.replace(limits, max_jerk=check.jerk)
+
+
+__all__ = ['CheckResult', 'checked_limits', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE', 'scaled_limits',
            'TensionCheck', 'time_scaled']
