@@ -112,7 +112,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        'unlimited', low=0.0, high=1.0e4, live=True),
     _f('trajectory.elastic_jerk', 'jerk limit of rope-checked goal and path plans when '
        'plant.model is elastic [m/s^3] (an acceleration step rings the ropes), 0 = max_jerk',
-       low=0.0, high=1.0e4, live=True),
+       low=0.0, high=1.0e4),
     _f('trajectory.goal_tolerance', 'distance at which a goal counts as reached [m]',
        positive=True, high=0.05, live=True),
     _f('trajectory.tension_margin', 'planning floor above rope.tension_min [N]: every plan '

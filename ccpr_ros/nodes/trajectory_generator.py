@@ -68,6 +68,7 @@ from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
 from ccpr_ros.core.trajectory._kernels import compile_all
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.teleop import TeleopSettings
+from ccpr_ros.core.trajectory.tension import TensionCheck
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.supervision import ThrottledLog
 
@@ -81,6 +82,13 @@ _STILL = 0.25  # a carrier slower than this fraction of max_speed has been left 
 _LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
 _STATE_LEAD = 5  # periods: how far the plan's time may run ahead of the plant's newest state
 _PREFER_POSITION = 0.3  # [s] joint_states locate the carrier only if no carrier_position came
+
+
+_PLAN_TRIES = 3  # plans off the loop before one under the lock (_plan_off_loop)
+
+
+class _Refused(Exception):
+    """A command the node refuses before planning it (the reason is the message)."""
 
 
 class TrajectoryGeneratorNode(Node):
@@ -113,6 +121,10 @@ class TrajectoryGeneratorNode(Node):
         self._stalled_since: int | None = None  # [ns] node clock when the stall began
         self._plan_end: int | None = None  # [ns] when the current plan came to rest
         self._stalls = 0
+        self._plan_seconds = 0.005  # [s] how long a plan took lately (the lead of the next)
+        self._late_plans = 0  # plans the loop overtook (made again with a longer lead)
+        self._check: TensionCheck | None = None
+        self._path_error: str | None = None  # the last path_error reported
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
         # from the executor thread (re-entrant: a pending goal is taken while starting).
         self._lock = threading.RLock()
@@ -202,9 +214,12 @@ class TrajectoryGeneratorNode(Node):
         with self._lock:
             if self._planner is not None:
                 return
+            # The rope and motor check of every plan (core/trajectory/tension.py), for the
+            # configured plant model: with elastic ropes goal plans are also jerk-limited.
+            self._check = TensionCheck(self._rig)
             self._planner = OnlinePlanner(
                 self._rig.control.period, self._rig.trajectory, p, fences=Fences(self._rig),
-                teleop=TeleopSettings(timeout=self._settings.cmd_vel_timeout))
+                check=self._check, teleop=TeleopSettings(timeout=self._settings.cmd_vel_timeout))
             # joint_states only find the start; at 500 Hz they would cost CPU for nothing after
             self.destroy_subscription(self._joint_states_sub)
             self._state = 'holding'
@@ -267,31 +282,37 @@ class TrajectoryGeneratorNode(Node):
                     f'the plant follows commands ({self._plant_message})'
                 self.get_logger().info(f'goal {p.tolist()} waits until {what}')
                 return
-            if not self._plant_follows():
-                self._reject(msg, f'the plant does not follow commands ({self._plant_state}: '
-                             f'{self._plant_message})')
-                return
-            # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked
-            # on its predicted moving state; a single goal, a far jump, a repeated or unstamped
-            # (0) stamp, or a subject that stands is an ordinary move. ``now``: the time of the
-            # reference state, the last tick, in the goals' clock (ROS time).
-            stamp = conversions.nanoseconds(msg.header.stamp) * 1e-9
-            now = self._last_tick * 1e-9 if self._last_tick is not None else stamp
-            superseded = (' (path superseded)' if self._planner.path is not None else
+        # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked on
+        # its predicted moving state; a single goal, a far jump, a repeated or unstamped (0)
+        # stamp, or a subject that stands is an ordinary move. ``now``: the time of the
+        # reference state the plan starts from, in the goals' clock (ROS time).
+        stamp = conversions.nanoseconds(msg.header.stamp) * 1e-9
+        superseded = ''
+
+        def command(planner: OnlinePlanner, now: float | None) -> float:
+            nonlocal superseded
+            superseded = (' (path superseded)' if planner.path is not None else
                           ' (teleop superseded)' if self._state == 'teleop' else '')
-            try:
-                duration = self._planner.track(p, stamp, now=now)
-            except TrajectoryError as exc:
-                self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
-                return
-            subject = self._planner.subject
-            tracking = subject is not None and subject.moving
+            return planner.track(p, stamp, now=stamp if now is None else now)
+
+        def commit(duration: float) -> None:
             self._goal, self._goal_msg = p, msg
             self._plan_end = None
             self._accepted += 1
             self._last_goal_rejected = False
             self._state = 'accepted'
-            path = self._path()
+
+        try:
+            duration, plan = self._plan_off_loop(command, commit)
+        except _Refused as exc:
+            self._reject(msg, str(exc))
+            return
+        except TrajectoryError as exc:
+            self._reject(msg, f'no trajectory to {p.tolist()}: {exc}')
+            return
+        subject = plan.subject
+        tracking = subject is not None and subject.moving
+        path = self._path(plan)
         # messages built outside the lock: a stream of goals must not hold up the loop thread
         if tracking:  # up to 20 a second: no log line for each
             speed = np.round(subject.velocity, 3).tolist()
@@ -299,11 +320,65 @@ class TrajectoryGeneratorNode(Node):
                                  f'{np.round(p, 4).tolist()} moving at {speed} m/s',
                                  duration=duration)
         else:
-            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s')
+            slowed = (f' (slowed to {plan.scale:.2f} of the limits: the ropes and motors hold '
+                      f'it)' if plan.scale < 1.0 else '')
+            self.get_logger().info(f'goal {np.round(p, 4).tolist()} accepted: {duration:.3f} s'
+                                   f'{slowed}')
             self._publish_status(diagnostics.OK,
-                                 f'moving to {np.round(p, 4).tolist()}{superseded}',
+                                 f'moving to {np.round(p, 4).tolist()}{superseded}{slowed}',
                                  duration=duration)
         self._publish_path(path)
+
+    def _plan_off_loop(self, command, commit) -> tuple[Any, OnlinePlanner]:
+        """Plan ``command(planner, now)`` without holding the lock the control loop waits on.
+
+        Under the lock: a :meth:`~OnlinePlanner.fork` of the planner. Without it: the fork is
+        stepped to where the loop will be once the plan is made (``lead`` ticks, from the
+        planning times seen so far; none under sim time, where ticks and goals take turns on
+        the executor) and takes the command there (the rope check and its time-scaling are the
+        2-7 ms of it). Under the lock again: the fork is scheduled to take over at that tick
+        (:meth:`~OnlinePlanner.schedule`, exact: the same steps from the same state) and
+        ``commit(result)`` records the goal. If the loop got there first, or the planner was
+        reset meanwhile (an abort, a restart from the carrier), it is done again with a longer
+        lead; the last try plans under the lock. ``now`` is the fork's tick in ROS time.
+
+        :raises _Refused: the plant does not follow commands (nothing changed).
+        :raises TrajectoryError: the command refused (nothing changed).
+        """
+        period = self._rig.control.period
+        lead = 0 if self._loop is None else int(np.ceil(2.0 * self._plan_seconds / period)) + 2
+        for attempt in range(_PLAN_TRIES):
+            last = attempt == _PLAN_TRIES - 1
+            if last:
+                self._lock.acquire()
+            try:
+                with self._lock:
+                    if not self._plant_follows() or self._plant_state == 'waiting':
+                        raise _Refused(f'the plant does not follow commands '
+                                       f'({self._plant_state}: {self._plant_message})')
+                    plan = self._planner.fork()
+                    tick = self._last_tick
+                    ahead = plan.clock - self._planner.clock  # a fork of a scheduled one
+                t0 = time.perf_counter()
+                steps = 0 if last else lead
+                for _ in range(steps):
+                    plan.update()
+                at = plan.clock
+                now = None if tick is None else tick * 1e-9 + ahead + steps * period
+                result = command(plan, now)
+                took = time.perf_counter() - t0
+                self._plan_seconds = max(0.9 * self._plan_seconds + 0.1 * took, took)
+                with self._lock:
+                    if self._planner.schedule(plan, at):
+                        commit(result)
+                        return result, plan
+                    self._late_plans += 1
+            finally:
+                if last:
+                    self._lock.release()
+            lead = 2 * lead + int(np.ceil(took / period))
+        raise TrajectoryError('the planner was reset while the goal was planned (an abort or a '
+                              'restart from the carrier): send it again')
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
         """Teleoperation (OnlinePlanner.set_velocity): the latest command wins over a goal or
@@ -363,30 +438,27 @@ class TrajectoryGeneratorNode(Node):
             if why is not None:
                 reason = f'waypoint {k} {np.round(p, 4).tolist()}: {why}'
                 break
+        was, duration = self._state, 0.0
+        if reason is None and self._planner is None:
+            reason = 'the carrier position is unknown'
         if reason is None:
-            with self._lock:
-                if self._planner is None or not self._plant_follows() \
-                        or self._plant_state == 'waiting':
-                    reason = ('the carrier position is unknown' if self._planner is None else
-                              f'the plant does not follow commands ({self._plant_state}: '
-                              f'{self._plant_message})')
-                else:
-                    was = self._state
-                    settings = self._settings
-                    try:
-                        duration = self._planner.follow_path(points, settings.path_mode,
-                                                             settings.path_blend)
-                    except TrajectoryError as exc:
-                        reason = str(exc)
-                    else:
-                        once = settings.path_mode == 'once'
-                        self._goal = points[-1] if once else None
-                        self._goal_msg = conversions.point_stamped(points[-1], frame,
-                                                                   msg.header.stamp)
-                        self._plan_end = None
-                        self._accepted += 1
-                        self._last_goal_rejected = False
-                        self._state = 'accepted' if once else 'path'
+            settings = self._settings
+            once = settings.path_mode == 'once'
+
+            def commit(_: float) -> None:
+                self._goal = points[-1] if once else None
+                self._goal_msg = conversions.point_stamped(points[-1], frame, msg.header.stamp)
+                self._plan_end = None
+                self._accepted += 1
+                self._last_goal_rejected = False
+                self._state = 'accepted' if once else 'path'
+
+            try:
+                duration, _ = self._plan_off_loop(
+                    lambda planner, now: planner.follow_path(points, settings.path_mode,
+                                                             settings.path_blend), commit)
+            except (_Refused, TrajectoryError) as exc:
+                reason = str(exc)
         if reason is not None:
             self._rejected += 1
             self._last_rejection = f'carrier_path: {reason}'
@@ -478,6 +550,14 @@ class TrajectoryGeneratorNode(Node):
                 wire.Time(*divmod(now.nanoseconds, 1_000_000_000)), ref.position, ref.velocity,
                 ref.acceleration))
             self._monitor.tick(now.nanoseconds * 1e-9)
+            error = self._planner.path_error
+            if error is not None and error != self._path_error \
+                    and self._state in ('accepted', 'path'):
+                # a leg the ropes cannot hold, from rest either: the path ends where it stands
+                self._path_error, self._goal, self._state = error, None, 'failed'
+                self.get_logger().error(f'carrier_path failed: {error}')
+                self._publish_status(diagnostics.ERROR, f'failed: carrier_path stopped at its '
+                                     f'last safe waypoint: {error}')
             if not ref.done or periods == 0:
                 return
             if self._state == 'accepted':
@@ -544,12 +624,25 @@ class TrajectoryGeneratorNode(Node):
             return
         goal = self._goal if self._state == 'accepted' else None
         self._planner.reset(measured)
-        if goal is not None:
-            self._planner.set_target(goal)
+        if goal is not None and not self._retarget(goal):
+            return
         self.get_logger().warning(
             f'stalled {stalled:.3f} s with the reference {gap:.3f} m from the carrier: '
             f'the plan restarts from {np.round(measured, 4).tolist()}'
             + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'))
+
+    def _retarget(self, goal: np.ndarray) -> bool:
+        """Plan the goal again from a restarted reference (hold the lock; the loop thread, so
+        under the lock: rare); one the rope check refuses from there ends as 'aborted'."""
+        try:
+            self._planner.set_target(goal)
+        except TrajectoryError as exc:
+            self._goal, self._state = None, 'aborted'
+            self.get_logger().error(f'goal {np.round(goal, 4).tolist()} aborted: {exc}')
+            self._publish_status(diagnostics.ERROR, f'aborted: restarted from the carrier, '
+                                 f'the goal cannot be planned from there: {exc}')
+            return False
+        return True
 
     def _restart_if_left_behind(self, now: int) -> None:
         """Restart the plan from the measured carrier when the loop has let it fall far behind.
@@ -586,8 +679,7 @@ class TrajectoryGeneratorNode(Node):
         self._replans += 1
         self._planner.reset(measured)
         goal = self._goal if self._state in ('accepted', 'reached') else None
-        if goal is not None:
-            self._planner.set_target(goal)
+        if goal is not None and self._retarget(goal):
             self._state = 'accepted'  # 'reached' is announced again on arrival
         self.get_logger().warning(
             f'reference {error:.3f} m from the carrier (replan_error {limit} m): restarting the '
@@ -595,9 +687,10 @@ class TrajectoryGeneratorNode(Node):
             + (f' to {np.round(goal, 4).tolist()}' if goal is not None else ', holding'),
             throttle_duration_sec=1.0)
 
-    def _path(self) -> np.ndarray:
-        """Positions along the rest of the plan, every ``path_step`` (hold the lock)."""
-        planner = self._planner
+    def _path(self, planner: OnlinePlanner | None = None) -> np.ndarray:
+        """Positions along the rest of the plan, every ``path_step`` (hold the lock, or pass a
+        fork of the planner that nothing else steps)."""
+        planner = planner or self._planner
         steps = int(np.ceil(planner.time_to_go / self._settings.path_step))
         times = np.append(np.arange(steps) * self._settings.path_step, planner.time_to_go)
         positions, _, _ = planner.preview(times)
@@ -660,6 +753,7 @@ class TrajectoryGeneratorNode(Node):
                f'last rejection: {self._last_rejection}' if self._rejected else 'no rejections',
                {'accepted': self._accepted, 'rejected': self._rejected,
                 'restarts from the carrier': self._replans, 'stalls': self._stalls,
+                'plans overtaken by the loop': self._late_plans,
                 'plant': self._plant_state or 'unknown'})
 
 

@@ -147,7 +147,7 @@ class OnlinePlanner:
     # -- planning off the control loop --------------------------------------------------------
 
     def fork(self) -> OnlinePlanner:
-        """A copy of this planner (of its last :meth:`schedule`\ d fork, if one is due) that
+        """A copy of this planner (of the last fork it has scheduled, if any) that
         advances and takes commands exactly as this one would, without touching it.
 
         For planning outside the lock a control loop waits on: fork under the lock, then

@@ -231,5 +231,5 @@ def checked_limits(limits: TrajectoryLimits, check: TensionCheck) -> TrajectoryL
     return dataclasses.replace(limits, max_jerk=check.jerk)
 
 
-__all__ = ['CheckResult', 'checked_limits', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE', 'scaled_limits',
-           'TensionCheck', 'time_scaled']
+__all__ = ['CheckResult', 'checked_limits', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE',
+           'scaled_limits', 'TensionCheck', 'time_scaled']
