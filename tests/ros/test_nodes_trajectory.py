@@ -20,6 +20,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 from ccpr_ros import conversions, diagnostics, qos  # noqa: E402
 from ccpr_ros.core import kinematics  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.core.trajectory import OnlinePlanner  # noqa: E402
+from ccpr_ros.core.trajectory.tension import TensionCheck  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
 
 START = np.array([1.8, 0.3, -0.3])
@@ -330,10 +332,16 @@ def test_under_sim_time_every_clock_sample_is_a_tick(ros):
         ros.spin_for(0.03)
     assert [conversions.seconds(m.header.stamp) for m in setpoints] == pytest.approx(
         [1.0, 1.0 + period, 1.0 + 4 * period])
-    # the late sample advanced the reference by the three periods that passed
+    # the late sample advanced the reference by the three periods that passed: the plan's
+    # positions after 1, 2 and 5 periods (the node's planner: with the rope check, and for the
+    # elastic plant jerk-limited, so s(t) = j t^3 / 6 at first, not a t^2 / 2)
     moved = [np.linalg.norm(_reference(m)[0] - START) for m in setpoints]
-    accel = rig.trajectory.max_acceleration
-    np.testing.assert_allclose(moved, [0.5 * accel * (n * period) ** 2 for n in (1, 2, 5)],
+    planner = OnlinePlanner(period, rig.trajectory, START, check=TensionCheck(rig))
+    planner.set_target(GOAL)
+    expected = [np.linalg.norm(planner.preview(n * period)[0] - START) for n in (1, 2, 5)]
+    np.testing.assert_allclose(moved, expected, rtol=1e-6)
+    jerk = rig.trajectory.elastic_jerk
+    np.testing.assert_allclose(expected, [jerk * (n * period) ** 3 / 6 for n in (1, 2, 5)],
                                rtol=1e-6)
 
 
@@ -554,7 +562,9 @@ def test_carrier_path_is_flown_through_without_stopping_and_bad_paths_are_refuse
     assert np.linalg.norm(a, axis=1).max() <= lim.max_acceleration * (1 + 1e-9)
     near = np.linalg.norm(p - waypoints[1], axis=1)
     assert near.min() <= 0.05  # within the blend radius of the middle waypoint
-    assert np.linalg.norm(v[np.argmin(near)]) > 0.1  # and it did not stop there
+    # and it did not stop there: a right-angle corner slows nearly to rest anyway (doc/motion.md,
+    # "Paths"); the jerk-limited plans of the elastic plant pass it at 0.06 m/s
+    assert np.linalg.norm(v[np.argmin(near)]) > 0.03
     # a goal supersedes a path under way
     paths.publish(conversions.path_msg(waypoints[::-1], 'world', stamp))
     assert ros.spin_until(lambda: 'following a path' in statuses[-1].message)
@@ -600,3 +610,126 @@ def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode,
             break
     assert seen[:4] == [1, 2, back, 1 if back == 0 else 0], seen
     assert node._state == 'path' and not node._planner.done
+
+
+# -- the rope and motor check in the node (core/trajectory/tension.py) -------------------------
+
+def _fly(node, tick, t, seconds, until=None):
+    """Tick the lockstep generator for up to ``seconds`` (until ``until()``); the reference
+    samples and the planner's time-scaling at each."""
+    track, scales = [], []
+    for _ in range(int(round(seconds / load_rig().control.period))):
+        t += load_rig().control.period
+        track.append(tick(t))
+        scales.append(node._planner.scale)
+        if until is not None and until():
+            break
+    p, v, a = (np.array(x) for x in zip(*track))
+    return t, p, v, a, np.array(scales)
+
+
+def _motor_voltages(p, v, a, rig):
+    """Eq. 3 along a reference with the tension distribution of statics (not the check's)."""
+    from ccpr_ros.core.actuator import ActuatorModel
+    from ccpr_ros.core.statics import required_rope_force, tension_distribution
+    _, theta_d, theta_dd = kinematics.winch_reference(p, v, a, rig)
+    forces = required_rope_force(a, np.zeros(3), rig)
+    tensions = np.array([tension_distribution(pi, fi, rig).tensions
+                         for pi, fi in zip(p, forces)])
+    u = ActuatorModel.from_rig(rig).voltage(theta_dd, theta_d, -rig.winch_radius * tensions)
+    return u, tensions
+
+
+def test_a_goal_the_motors_cannot_fly_at_full_speed_is_flown_time_scaled(ros):
+    """In lockstep: at the paper's 0.417 m/s (a live limit) the paper move needs about 24 V of
+    winch 1 (U_max 22.5 V); the node flies it slowed until eq. 3 stays within 80 % of U_max,
+    says so in goal_status, and the reference keeps the scaled limits v s, a s^2, j s^3."""
+    from ccpr_ros.core.trajectory.tension import CONTROLLER_MARGIN
+    rig = load_rig()
+    period = rig.control.period
+    node, statuses, position, tick = _lockstep_generator(ros)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
+    assert node.set_parameters([Parameter('trajectory.max_speed', value=0.417)])[0].successful
+    position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    goals.publish(_goal(GOAL))
+    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: 'moving to' in statuses[-1].message)
+    scale = node._planner.scale
+    assert 0.5 < scale < 0.9, scale
+    assert f'slowed to {scale:.2f} of the limits' in statuses[-1].message
+    _, p, v, a, _ = _fly(node, tick, 5.0, 8.0, until=lambda: node._state == 'reached')
+    assert node._state == 'reached'
+    np.testing.assert_allclose(p[-1], GOAL, atol=1e-9)
+    lim, jerk = rig.trajectory, node._check.jerk
+    assert jerk == rig.trajectory.elastic_jerk > 0.0  # the shipped plant is elastic
+    assert np.linalg.norm(v, axis=1).max() <= 0.417 * scale * (1 + 1e-9)
+    assert np.linalg.norm(a, axis=1).max() <= lim.max_acceleration * scale ** 2 * (1 + 1e-6)
+    j = np.linalg.norm(np.diff(a, axis=0), axis=1) / period
+    assert j.max() <= jerk * scale ** 3 * (1 + 1e-6)
+    u, tensions = _motor_voltages(p, v, a, rig)
+    u_plan = (1 - CONTROLLER_MARGIN) * rig.motor.voltage_limit
+    # the check samples every 20 ms; between two samples eq. 3 moves by at most 1 % here
+    assert np.abs(u).max() <= u_plan * 1.01, np.abs(u).max()
+    assert np.abs(u).max() > 0.9 * u_plan  # slowed no more than needed (bisection to 1/32)
+    assert tensions.min() >= rig.rope.tension_min + rig.trajectory.tension_margin
+
+
+def test_a_path_with_blended_legs_is_flown_with_the_check_inside_the_envelope(ros):
+    """In lockstep: the three-waypoint path that a check slowing the whole plan (braking
+    included, at a s^2) flew 25 cm past its corner (y 1.05 m, where no tensions hold) and then
+    dropped: the legs are re-planned from the moving state, the last one time-scaled after the
+    current motion is absorbed at the full limits; the corner is cut within the blend radius,
+    y never exceeds the middle waypoint's by more than 5 mm, every sample passes the check, and
+    it ends at rest on the last waypoint."""
+    from ccpr_ros.core.trajectory.fences import Fences
+    rig = load_rig()
+    node, statuses, position, tick = _lockstep_generator(ros)
+    paths = ros.probe.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: paths.get_subscription_count() > 0)
+    start = np.array([1.0, 0.6, -0.6])
+    position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    waypoints = np.array([[1.3, 0.6, -0.6], [1.3, 0.8, -0.6], [1.6, 0.8, -0.5]])
+    paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
+    _, p, v, a, scales = _fly(node, tick, 5.0, 10.0, until=lambda: node._state == 'reached')
+    assert node._state == 'reached', statuses[-1].message
+    np.testing.assert_allclose(p[-1], waypoints[-1], atol=1e-9)
+    assert p[:, 1].max() <= 0.8 + 0.005, p[:, 1].max()  # (was 1.052 m)
+    assert p[:, 0].max() <= 1.6 + 1e-9 and p[:, 2].max() <= -0.5 + 1e-9
+    assert p[:, 0].min() >= 1.0 - 1e-9 and p[:, 1].min() >= 0.6 - 1e-9
+    for k in (0, 1):
+        near = np.linalg.norm(p - waypoints[k], axis=1)
+        assert near.min() <= 0.05 and np.linalg.norm(v[np.argmin(near)]) > 0.1  # no stop
+    assert scales.min() < 1.0  # a leg was slowed (its motors: eq. 3 within 80 % of U_max)
+    result = node._check.check(p, v, a)
+    assert result.ok, result.reason
+    assert Fences(rig).penetration(p).max() <= 0.0  # inside the planner's fences
+    lim = rig.trajectory
+    assert np.linalg.norm(v, axis=1).max() <= lim.max_speed * (1 + 1e-9)
+
+
+def test_a_goal_the_ropes_cannot_hold_at_rest_is_refused_naming_it(ros):
+    """In lockstep: [1.5, 1.1, -0.6] is inside the goal workspace and held by tensions within
+    [t_min, t_max], but not 5 N above t_min (the planning floor): refused in goal_status with
+    the reason and the goal's coordinates; the carrier holds where it was."""
+    node, statuses, position, tick = _lockstep_generator(ros)
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
+    start = np.array([1.5, 0.6, -0.6])
+    position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    bad = [1.5, 1.1, -0.6]
+    goals.publish(_goal(bad))
+    assert ros.spin_until(lambda: _values(statuses[-1]).get('state') == 'rejected')
+    status = statuses[-1]
+    assert status.level == diagnostics.ERROR
+    assert 'the ropes cannot hold the carrier at [1.5, 1.1, -0.6]' in status.message
+    assert 'no rope tensions in [rope.tension_min + trajectory.tension_margin' in status.message
+    values = _values(status)
+    assert [float(values[k]) for k in 'xyz'] == bad
+    _, p, v, _, _ = _fly(node, tick, 5.0, 0.2)
+    np.testing.assert_allclose(p, np.tile(start, (len(p), 1)), atol=1e-12)
+    assert node._state == 'holding' and node._planner.done

@@ -29,8 +29,7 @@ def _command(method):
     @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
         result = method(self, *args, **kwargs)
-        if method.__name__ != 'set_limits':
-            self.path_error = None
+        self.path_error = None
         self._generation += 1
         self._scheduled = []
         return result
@@ -108,7 +107,10 @@ class OnlinePlanner:
 
     @property
     def target(self) -> np.ndarray | None:
-        """Goal being followed or held (3,) [m]; ``None`` after :meth:`stop` or :meth:`reset`."""
+        """Goal being followed or held (3,) [m]; ``None`` after :meth:`stop` or :meth:`reset`.
+        (A fork :meth:`schedule`\ d to take over counts already: its goal.)"""
+        if self._scheduled:
+            return self._scheduled[-1][1].target
         return None if self._target is None else self._target.copy()
 
     @property
@@ -184,9 +186,12 @@ class OnlinePlanner:
     def _swap_due(self) -> None:
         while self._scheduled and self._clock >= self._scheduled[0][0] - 0.5 * self._dt:
             _, twin = self._scheduled.pop(0)
-            queue, generation = self._scheduled, self._generation
+            # the live limits are this planner's (set_limits may have come after the fork)
+            keep = {name: self.__dict__[name] for name in ('_scheduled', '_generation',
+                                                           '_limits', '_guard')}
             self.__dict__.update(twin.__dict__)
-            self._scheduled, self._generation, self._forked_from = queue, generation, None
+            self.__dict__.update(keep)
+            self._forked_from = None
 
     # -- commands ------------------------------------------------------------------------------
 
@@ -269,7 +274,9 @@ class OnlinePlanner:
 
     @property
     def path(self) -> PathFollower | None:
-        """The path being flown, or None."""
+        """The path being flown (or by a fork scheduled to take over), or None."""
+        if self._scheduled:
+            return self._scheduled[-1][1].path
         return self._path
 
     @_command
@@ -360,7 +367,6 @@ class OnlinePlanner:
         self._stopping = True
         return self._segment.duration
 
-    @_command
     def set_limits(self, limits: TrajectoryLimits) -> None:
         """Change the limits live; they apply from the next goal (or stop) on.
 

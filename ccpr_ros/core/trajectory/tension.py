@@ -27,11 +27,45 @@ What a plan must satisfy at every sample (:class:`TensionCheck`):
   and ``T`` the centred tension distribution of ``f``; the margin (:data:`CONTROLLER_MARGIN`)
   is the PD's room to correct errors.
 
-**Time-scaling** (:func:`scaled_limits`): a plan that fails is planned again with the limits
-``v_max s``, ``a_max s^2``, ``j_max s^3`` (the same path family, ``1/s`` times slower; inertial
-forces fall with ``s^2``, motor speeds with ``s``), for the largest ``s`` of a bisection that
-passes. If even ``s = MIN_SCALE`` fails, or the goal itself cannot be held at rest, the planner
-says so instead of flying it.
+**Time-scaling** (:func:`time_scaled`). A plan ``x(t)`` within the limits from the state
+``(p, v, a)``, flown ``1/s`` times slower, ``x(s t)``, is a plan within ``v_max s``,
+``a_max s^2``, ``j_max s^3`` (:func:`scaled_limits`) from ``(p, s v, s^2 a)``: the same path,
+inertial forces ``s^2`` times smaller, motor speeds ``s`` times. From rest that is all. From a
+moving state (a goal that supersedes one under way, a path's next leg, a chase that became an
+ordinary move) the state is not ``(p, s v, s^2 a)``, and planning the scaled limits from it
+would brake the current velocity at ``a_max s^2``: a braking distance ``1/s^2`` times longer
+(at ``s = 0.1`` and 0.3 m/s, 2.7 m instead of 27 mm: a path leg flew 25 cm past its corner to
+where no tensions hold). So a scaled plan is two phases
+(:func:`~ccpr_ros.core.trajectory.ruckig_planner._plan_scaled`):
+
+1. *absorb the current motion at the full limits*: the velocity changed along itself to
+   ``s v`` and the acceleration taken to zero (unlimited jerk: a straight brake at ``a_max``,
+   at most ``|v|^2 / (2 a_max)`` = 27 mm long at the shipped limits; with a jerk limit,
+   ruckig's velocity interface within ``v_max, a_max, j_max``);
+2. *the scaled move* from there: the plan within the scaled limits, which is the full-limit
+   plan from ``(p_1, v)`` slowed ``1/s`` times, so its path is the one the full limits would
+   fly from there, however small ``s``.
+
+The check covers both phases (a first phase the ropes or motors cannot take fails at every
+``s``: the goal is refused and the current motion, checked when it was planned, goes on). The
+largest ``s`` of a bisection (to 1/32)
+whose plan passes is flown; if even ``s = MIN_SCALE`` fails, or the goal itself cannot be held
+at rest, the planner says so instead of flying it (a path leg refused while moving: the
+current leg ends at rest on its waypoint and the next leg is tried from rest there).
+
+**Elastic ropes: no acceleration steps.** The paper's trapezoid steps the acceleration four
+times per move. With the elastic plant (``plant.model: elastic``) and the PD of eq. 20 without
+feedforward, a step of the rope acceleration ``Delta l_dd`` must first build the motor's
+``G Delta l_dd / R`` volts out of a winch error ``G Delta l_dd / (R k_p)``, a rope-length error
+of ``G Delta l_dd / k_p``: ``EA / L`` times that is 7 N per m/s^2 at L = 1.5 m, before the
+ringing it starts. In the closed loop that dipped ropes up to 7.4 N below their quasi-static
+tensions 24-34 ms after a step (position error 0.2-0.4 mm), past the 5 N floor: 59 of 43
+million samples below ``t_min`` over 1,000 goal sequences. So a check for the elastic plant
+also limits the jerk of the goal plans it passes (:attr:`TensionCheck.jerk` =
+``trajectory.elastic_jerk``, 20 m/s^3 as shipped; :func:`checked_limits`): the steps become
+ramps of 83 ms. The paper model's ropes are rigid, its tensions the quasi-static ones: its
+plans keep ``trajectory.max_jerk`` (the paper's trapezoid). Tracking chases keep
+``max_jerk`` too (a jerk limit makes the carrier overshoot a braking subject, :mod:`.tracking`).
 """
 
 from __future__ import annotations
