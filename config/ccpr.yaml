@@ -159,6 +159,7 @@
     cmd_vel_timeout: 0.25                   # [s] dead man: no cmd_vel this long brings the carrier to a smooth stop
     path_mode: once                         # carrier_path: once (to rest at the last waypoint) | loop | ping-pong
     path_blend: 0.05                        # [m] carrier_path blend radius (at most half the shorter leg)
+    rope_check: true                        # every plan and stick step within what the ropes and motors of plant.model hold (time-scaled, or refused saying why); false: limits and fences only (ccpr_demo re-enacts the paper's experiment, wind and all)
 
 /**/pd_controller:
   ros__parameters:

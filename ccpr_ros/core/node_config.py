@@ -82,6 +82,9 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('path_blend', 'float', 'blend radius of carrier_path waypoints (at most half '
                   'the shorter leg): corners cut by at most this, no stop at each [m]',
                   low=0.0, high=1.0),
+        ParamSpec('rope_check', 'bool', 'check every plan and stick step against the ropes and '
+                  'motors of plant.model (time-scaled or refused); false: speed, acceleration '
+                  'and fences only (a re-enacted experiment: ccpr_demo)'),
     ),
     'inverse_kinematics': (),
     'teleop_joy': (
@@ -157,6 +160,7 @@ class TrajectoryNodeSettings:
     cmd_vel_timeout: float = 0.25  # [s] dead man of cmd_vel
     path_mode: str = 'once'  # once | loop | ping-pong
     path_blend: float = 0.05  # [m]
+    rope_check: bool = True  # TensionCheck of every plan and stick step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,7 +234,8 @@ def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
                                   state_timeout=p['state_timeout'],
                                   arrival_timeout=p['arrival_timeout'],
                                   cmd_vel_timeout=p['cmd_vel_timeout'],
-                                  path_mode=p['path_mode'], path_blend=p['path_blend'])
+                                  path_mode=p['path_mode'], path_blend=p['path_blend'],
+                                  rope_check=p['rope_check'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:

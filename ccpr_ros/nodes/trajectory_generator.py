@@ -216,7 +216,7 @@ class TrajectoryGeneratorNode(Node):
                 return
             # The rope and motor check of every plan (core/trajectory/tension.py), for the
             # configured plant model: with elastic ropes goal plans are also jerk-limited.
-            self._check = TensionCheck(self._rig)
+            self._check = TensionCheck(self._rig) if self._settings.rope_check else None
             self._planner = OnlinePlanner(
                 self._rig.control.period, self._rig.trajectory, p, fences=Fences(self._rig),
                 check=self._check, teleop=TeleopSettings(timeout=self._settings.cmd_vel_timeout))

@@ -448,7 +448,10 @@ def run_demo(args: argparse.Namespace) -> int:
     if not args.real_time:
         overrides['use_sim_time'] = True
         plant.update(lockstep=True, publish_clock=True)
-    params_file = write_params_file(out / 'params.yaml', overrides, {'sim_plant': plant})
+    # The scenario is an experiment re-enacted as run_scenario flies it (the paper's move under
+    # the paper's wind, which no rope check passes): the trajectory generator flies it unchecked.
+    params_file = write_params_file(out / 'params.yaml', overrides, {
+        'sim_plant': plant, 'trajectory_generator': {'rope_check': False}})
     phases.note(f'{params_file}')
 
     env = ros_environment()
