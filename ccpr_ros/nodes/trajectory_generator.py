@@ -168,6 +168,11 @@ class TrajectoryGeneratorNode(Node):
         self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
         if self._loop is not None:
             self._loop.start()
+            # a path's legs are planned ahead here, not in the loop's tick (_plan_legs)
+            self._legs_stop = threading.Event()
+            self._legs = threading.Thread(target=self._plan_legs, daemon=True,
+                                          name='trajectory_generator legs')
+            self._legs.start()
 
     # -- where the carrier is -----------------------------------------------------------------
 
@@ -328,6 +333,32 @@ class TrajectoryGeneratorNode(Node):
                                  f'moving to {np.round(p, 4).tolist()}{superseded}{slowed}',
                                  duration=duration)
         self._publish_path(path)
+
+    def _plan_legs(self) -> None:
+        """Real time: plan each next leg of a path ahead, off the loop (its own thread).
+
+        Every 20 ms: if a path is flown and no fork is scheduled, a fork steps on to where the
+        reference enters the next waypoint's blend radius and plans the leg there
+        (:meth:`~OnlinePlanner.plan_next_leg`); it is scheduled to take over at that step. If
+        the loop gets there first (a leg shorter than its planning) it plans the leg itself, as
+        under sim time, where this thread does not run.
+        """
+        tried = None
+        while not self._legs_stop.wait(0.02):
+            with self._lock:
+                planner = self._planner
+                if planner is None or planner.path is None or planner.scheduled:
+                    continue
+                plan = planner.fork()
+                key = (planner.generation, id(plan._segment), plan.path.index)
+                if key == tried:
+                    continue  # this leg is done with (the last one, or the loop planned it)
+            tried = key
+            at = plan.plan_next_leg()
+            if at is None:
+                continue
+            with self._lock:
+                planner.schedule(plan, at)
 
     def _plan_off_loop(self, command, commit) -> tuple[Any, OnlinePlanner]:
         """Plan ``command(planner, now)`` without holding the lock the control loop waits on.
@@ -726,6 +757,7 @@ class TrajectoryGeneratorNode(Node):
     def destroy_node(self) -> None:
         """Stop the loop thread before the publishers go."""
         if self._loop is not None:
+            self._legs_stop.set()
             self._loop.stop()
         super().destroy_node()
 

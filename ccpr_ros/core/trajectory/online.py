@@ -108,7 +108,7 @@ class OnlinePlanner:
     @property
     def target(self) -> np.ndarray | None:
         """Goal being followed or held (3,) [m]; ``None`` after :meth:`stop` or :meth:`reset`.
-        (A fork :meth:`schedule`\ d to take over counts already: its goal.)"""
+        (A fork scheduled to take over counts already: its goal.)"""
         if self._scheduled:
             return self._scheduled[-1][1].target
         return None if self._target is None else self._target.copy()
@@ -192,6 +192,34 @@ class OnlinePlanner:
             self.__dict__.update(twin.__dict__)
             self.__dict__.update(keep)
             self._forked_from = None
+
+    @property
+    def generation(self) -> int:
+        """How many commands this planner has taken (a fork of an older one is stale)."""
+        return self._generation
+
+    @property
+    def scheduled(self) -> int:
+        """How many forks are scheduled to take over (:meth:`schedule`)."""
+        return len(self._scheduled)
+
+    def plan_next_leg(self, horizon: float = 30.0) -> float | None:
+        """On a :meth:`fork`: step on to where the path's next leg is planned (the step at
+        which the reference enters the blend radius), so that the loop need not plan it.
+
+        :returns: the planner time of that step (to :meth:`schedule` the fork at), or None
+            when no leg comes within ``horizon`` seconds (no path, the last leg, a stop).
+        """
+        if self._path is None or self._path.last or self._path_retry is not None:
+            return None
+        index = self._path.index
+        for _ in range(int(horizon / self._dt)):
+            self._step()
+            if self._path is None or self._path.index != index:
+                return self._clock
+            if self.done:
+                return None
+        return None
 
     # -- commands ------------------------------------------------------------------------------
 
@@ -402,6 +430,8 @@ class OnlinePlanner:
             self._hold(self._segment.end)
             p, v, a = self._segment.end.copy(), np.zeros(_DOF), np.zeros(_DOF)
         self._p, self._v, self._a = p, v, a
+        if self._scheduled and self._clock >= self._scheduled[0][0] - 0.5 * self._dt:
+            return self.state  # a fork takes over at this step: what follows, it has done
         if self._path is not None:
             self._path_update()
         if self._pending is not None:
