@@ -88,6 +88,11 @@ class LoopThread:
         self.start_time = time.monotonic()
         self._thread.start()
 
+    @property
+    def stopped(self) -> bool:
+        """Whether :meth:`stop` was called."""
+        return self._stop.is_set()
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():

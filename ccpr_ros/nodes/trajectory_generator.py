@@ -40,6 +40,7 @@ Never ahead of the rig:
 
 from __future__ import annotations
 
+import queue
 import re
 import threading
 import time
@@ -91,6 +92,10 @@ class _Refused(Exception):
     """A command the node refuses before planning it (the reason is the message)."""
 
 
+class _Superseded(Exception):
+    """A goal or path that a later cmd_vel or stop superseded before it was planned."""
+
+
 class TrajectoryGeneratorNode(Node):
     """Plan carrier motions to streamed goals and publish the reference at the control rate."""
 
@@ -123,6 +128,11 @@ class TrajectoryGeneratorNode(Node):
         self._stalls = 0
         self._plan_seconds = 0.005  # [s] how long a plan took lately (the lead of the next)
         self._late_plans = 0  # plans the loop overtook (made again with a longer lead)
+        self._legs_ahead = 0  # path legs planned ahead by the planning thread
+        self._jobs: queue.Queue | None = None  # real time: the planning thread's commands
+        self._seq = 0  # commands received (goals, paths, cmd_vel, stop), in order
+        self._direct_seq = 0  # the last cmd_vel or stop taken (at once, on the executor)
+        self._legs_tried = None  # the leg the planning thread last planned ahead (or tried)
         self._check: TensionCheck | None = None
         self._path_error: str | None = None  # the last path_error reported
         # The real-time loop thread ticks the planner; goals, stop and parameters change it
@@ -168,11 +178,12 @@ class TrajectoryGeneratorNode(Node):
         self._publish_status(diagnostics.WARN, 'waiting for carrier_position or joint_states')
         if self._loop is not None:
             self._loop.start()
-            # a path's legs are planned ahead here, not in the loop's tick (_plan_legs)
-            self._legs_stop = threading.Event()
-            self._legs = threading.Thread(target=self._plan_legs, daemon=True,
-                                          name='trajectory_generator legs')
-            self._legs.start()
+            # goals and paths are planned in a thread of their own (_plan_worker), and a path's
+            # next legs ahead of the loop's tick
+            self._jobs = queue.Queue()
+            self._worker = threading.Thread(target=self._plan_worker, daemon=True,
+                                            name='trajectory_generator planning')
+            self._worker.start()
 
     # -- where the carrier is -----------------------------------------------------------------
 
@@ -287,6 +298,33 @@ class TrajectoryGeneratorNode(Node):
                     f'the plant follows commands ({self._plant_message})'
                 self.get_logger().info(f'goal {p.tolist()} waits until {what}')
                 return
+            self._seq += 1
+            seq = self._seq
+        self._submit(lambda: self._plan_goal(msg, p, seq))
+
+    def _submit(self, job) -> None:
+        """Plan a command: in the planning thread in real time (the executor goes on taking
+        carrier_position, which the loop's clock follows); at once under sim time."""
+        if self._jobs is None:
+            job()
+        else:
+            self._jobs.put(job)
+
+    def _plan_worker(self) -> None:
+        """Real time: the commands the executor hands over, in order; between them, a path's
+        next leg ahead of the loop (:meth:`_plan_leg_ahead`)."""
+        while self._loop is not None and not self._loop.stopped:
+            try:
+                job = self._jobs.get(timeout=0.02)
+            except queue.Empty:
+                job = self._plan_leg_ahead
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 (a broken job must not end the thread)
+                self._log('error', 'planning thread', f'planning failed: {type(exc).__name__}: '
+                          f'{exc}')
+
+    def _plan_goal(self, msg: PointStamped, p: np.ndarray, seq: int) -> None:
         # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked on
         # its predicted moving state; a single goal, a far jump, a repeated or unstamped (0)
         # stamp, or a subject that stands is an ordinary move. ``now``: the time of the
@@ -308,7 +346,11 @@ class TrajectoryGeneratorNode(Node):
             self._state = 'accepted'
 
         try:
-            duration, plan = self._plan_off_loop(command, commit)
+            duration, plan = self._plan_off_loop(command, commit, seq)
+        except _Superseded:
+            self.get_logger().info(f'goal {np.round(p, 4).tolist()} superseded by a later '
+                                   f'command before it was planned')
+            return
         except _Refused as exc:
             self._reject(msg, str(exc))
             return
@@ -334,33 +376,32 @@ class TrajectoryGeneratorNode(Node):
                                  duration=duration)
         self._publish_path(path)
 
-    def _plan_legs(self) -> None:
-        """Real time: plan each next leg of a path ahead, off the loop (its own thread).
+    def _plan_leg_ahead(self) -> None:
+        """Plan a path's next leg ahead, off the loop (the planning thread, every 20 ms).
 
-        Every 20 ms: if a path is flown and no fork is scheduled, a fork steps on to where the
-        reference enters the next waypoint's blend radius and plans the leg there
+        If a path is flown and no fork is scheduled, a fork steps on to where the reference
+        enters the next waypoint's blend radius and plans the leg there
         (:meth:`~OnlinePlanner.plan_next_leg`); it is scheduled to take over at that step. If
         the loop gets there first (a leg shorter than its planning) it plans the leg itself, as
         under sim time, where this thread does not run.
         """
-        tried = None
-        while not self._legs_stop.wait(0.02):
-            with self._lock:
-                planner = self._planner
-                if planner is None or planner.path is None or planner.scheduled:
-                    continue
-                plan = planner.fork()
-                key = (planner.generation, id(plan._segment), plan.path.index)
-                if key == tried:
-                    continue  # this leg is done with (the last one, or the loop planned it)
-            tried = key
-            at = plan.plan_next_leg()
-            if at is None:
-                continue
-            with self._lock:
-                planner.schedule(plan, at)
+        with self._lock:
+            planner = self._planner
+            if planner is None or planner.path is None or planner.scheduled:
+                return
+            plan = planner.fork()
+            key = (planner.generation, id(plan._segment), plan.path.index)
+            if key == self._legs_tried:
+                return  # this leg is done with (the last one, or the loop planned it)
+        self._legs_tried = key
+        at = plan.plan_next_leg()
+        if at is None:
+            return
+        with self._lock:
+            if planner.schedule(plan, at):
+                self._legs_ahead += 1
 
-    def _plan_off_loop(self, command, commit) -> tuple[Any, OnlinePlanner]:
+    def _plan_off_loop(self, command, commit, seq: int) -> tuple[Any, OnlinePlanner]:
         """Plan ``command(planner, now)`` without holding the lock the control loop waits on.
 
         Under the lock: a :meth:`~OnlinePlanner.fork` of the planner. Without it: the fork is
@@ -384,6 +425,8 @@ class TrajectoryGeneratorNode(Node):
                 self._lock.acquire()
             try:
                 with self._lock:
+                    if self._direct_seq > seq:
+                        raise _Superseded()
                     if not self._plant_follows() or self._plant_state == 'waiting':
                         raise _Refused(f'the plant does not follow commands '
                                        f'({self._plant_state}: {self._plant_message})')
@@ -400,6 +443,8 @@ class TrajectoryGeneratorNode(Node):
                 took = time.perf_counter() - t0
                 self._plan_seconds = max(0.9 * self._plan_seconds + 0.1 * took, took)
                 with self._lock:
+                    if self._direct_seq > seq:
+                        raise _Superseded()
                     if self._planner.schedule(plan, at):
                         commit(result)
                         return result, plan
@@ -442,6 +487,8 @@ class TrajectoryGeneratorNode(Node):
                 self._teleop_held = False
             was = self._state
             self._planner.set_velocity(v)
+            self._seq += 1
+            self._direct_seq = self._seq  # a goal or path received before it is superseded
             self._goal = None
             self._state = 'teleop'
         if was != 'teleop':
@@ -469,35 +516,50 @@ class TrajectoryGeneratorNode(Node):
             if why is not None:
                 reason = f'waypoint {k} {np.round(p, 4).tolist()}: {why}'
                 break
-        was, duration = self._state, 0.0
         if reason is None and self._planner is None:
             reason = 'the carrier position is unknown'
-        if reason is None:
-            settings = self._settings
-            once = settings.path_mode == 'once'
-
-            def commit(_: float) -> None:
-                self._goal = points[-1] if once else None
-                self._goal_msg = conversions.point_stamped(points[-1], frame, msg.header.stamp)
-                self._plan_end = None
-                self._accepted += 1
-                self._last_goal_rejected = False
-                self._state = 'accepted' if once else 'path'
-
-            try:
-                duration, _ = self._plan_off_loop(
-                    lambda planner, now: planner.follow_path(points, settings.path_mode,
-                                                             settings.path_blend), commit)
-            except (_Refused, TrajectoryError) as exc:
-                reason = str(exc)
         if reason is not None:
-            self._rejected += 1
-            self._last_rejection = f'carrier_path: {reason}'
-            self._last_goal_rejected = True
-            self._log('error', 'carrier_path ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
-                      f'carrier_path refused, keeping the current motion: {reason}')
-            self._publish_status(diagnostics.ERROR, f'rejected carrier_path: {reason}',
-                                 state='rejected')
+            self._refuse_path(reason)
+            return
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        self._submit(lambda: self._plan_path(msg, points, frame, seq))
+
+    def _refuse_path(self, reason: str) -> None:
+        self._rejected += 1
+        self._last_rejection = f'carrier_path: {reason}'
+        self._last_goal_rejected = True
+        self._log('error', 'carrier_path ' + re.sub(r'[-+]?\d[\d.e+-]*', '#', reason),
+                  f'carrier_path refused, keeping the current motion: {reason}')
+        self._publish_status(diagnostics.ERROR, f'rejected carrier_path: {reason}',
+                             state='rejected')
+
+    def _plan_path(self, msg: Path, points: np.ndarray, frame: str, seq: int) -> None:
+        was, duration, reason = self._state, 0.0, None
+        settings = self._settings
+        once = settings.path_mode == 'once'
+
+        def commit(_: float) -> None:
+            self._goal = points[-1] if once else None
+            self._goal_msg = conversions.point_stamped(points[-1], frame, msg.header.stamp)
+            self._plan_end = None
+            self._accepted += 1
+            self._last_goal_rejected = False
+            self._state = 'accepted' if once else 'path'
+
+        try:
+            duration, _ = self._plan_off_loop(
+                lambda planner, now: planner.follow_path(points, settings.path_mode,
+                                                         settings.path_blend), commit, seq)
+        except _Superseded:
+            self.get_logger().info('carrier_path superseded by a later command before it '
+                                   'was planned')
+            return
+        except (_Refused, TrajectoryError) as exc:
+            reason = str(exc)
+        if reason is not None:
+            self._refuse_path(reason)
             return
         what = {'teleop': ' (teleop superseded)', 'path': ' (path superseded)',
                 'accepted': ' (goal superseded)'}.get(was, '')
@@ -528,6 +590,8 @@ class TrajectoryGeneratorNode(Node):
                 response.message = 'carrier position unknown: nothing to stop'
                 return response
             duration = self._planner.stop()
+            self._seq += 1
+            self._direct_seq = self._seq  # a goal or path received before it is superseded
             self._goal = None
             self._state = 'stopping' if duration > 0.0 else 'stopped'
             path = self._path()
@@ -757,8 +821,8 @@ class TrajectoryGeneratorNode(Node):
     def destroy_node(self) -> None:
         """Stop the loop thread before the publishers go."""
         if self._loop is not None:
-            self._legs_stop.set()
             self._loop.stop()
+            self._worker.join(timeout=2.0)
         super().destroy_node()
 
     def _statuses(self):
@@ -786,6 +850,7 @@ class TrajectoryGeneratorNode(Node):
                {'accepted': self._accepted, 'rejected': self._rejected,
                 'restarts from the carrier': self._replans, 'stalls': self._stalls,
                 'plans overtaken by the loop': self._late_plans,
+                'path legs planned ahead': self._legs_ahead,
                 'plant': self._plant_state or 'unknown'})
 
 

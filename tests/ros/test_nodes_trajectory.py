@@ -733,3 +733,30 @@ def test_a_goal_the_ropes_cannot_hold_at_rest_is_refused_naming_it(ros):
     _, p, v, _, _ = _fly(node, tick, 5.0, 0.2)
     np.testing.assert_allclose(p, np.tile(start, (len(p), 1)), atol=1e-12)
     assert node._state == 'holding' and node._planner.done
+
+
+def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
+        ros, generator, follower):
+    """In real time (the loop thread): a goal and then a path are planned on forks outside the
+    loop's lock; each next leg of the path is planned ahead by the legs thread and taken over
+    at its blend step. The setpoints never jump (each step within v_max times the time between
+    their stamps) and the path arrives. Margin: a leg lasts over 1 s; planning it ahead takes
+    under 0.1 s even on a loaded host (the legs thread looks every 20 ms)."""
+    node, setpoints, statuses, _, _, goals = generator
+    rig = load_rig()
+    paths = ros.probe.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: paths.get_subscription_count() > 0)
+    waypoints = np.array([[1.5, 0.4, -0.45], [1.5, 0.7, -0.55], [1.2, 0.7, -0.6]])
+    first = len(setpoints)
+    paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
+    assert ros.spin_until(lambda: node._state == 'reached', timeout=30.0), statuses[-1].message
+    assert node._legs_ahead == 2  # both legs after the first, none planned in the loop
+    samples = [_reference(m)[0] for m in setpoints[first:]]
+    stamps = np.array([conversions.seconds(m.header.stamp) for m in setpoints[first:]])
+    steps = np.linalg.norm(np.diff(samples, axis=0), axis=1)
+    assert np.all(steps <= rig.trajectory.max_speed * np.maximum(np.diff(stamps), 0.0)
+                  * (1 + 1e-6) + 1e-12)
+    np.testing.assert_allclose(samples[-1], waypoints[-1], atol=1e-9)
+    goals_diag = {s.name: s for s in node._diagnostics.publish().status}
+    assert _values(goals_diag['trajectory_generator: goals'])['path legs planned ahead'] == '2'
