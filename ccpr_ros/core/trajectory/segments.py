@@ -64,6 +64,9 @@ class _Line:
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.move.sample(t)
 
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.move.sample(times)
+
 
 class _Turned:
     """A ruckig trajectory computed in a turned frame: ``world = origin + basis.T @ local``."""
@@ -80,6 +83,18 @@ class _Turned:
             self.end, self._final = target.copy(), (np.zeros(_DOF), np.zeros(_DOF))
         else:
             self.end, self._final = origin + basis.T @ x, (basis.T @ v, basis.T @ a)
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`sample` at each of ``times`` (K,), as (K, 3) arrays: one turn for all."""
+        at = self.trajectory.at_time
+        local = np.array([at(min(max(float(t), 0.0), self.duration)) for t in times])
+        b = self.basis
+        p, v, a = (local[:, k] @ b for k in range(3))
+        p += self.origin
+        late = times >= self.duration
+        if late.any():  # the exact end (on the target, at rest)
+            p[late], v[late], a[late] = self.end, self._final[0], self._final[1]
+        return p, v, a
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         b = self.basis.T
@@ -110,6 +125,17 @@ class _Brake:
         return self._at(min(max(float(t), 0.0), self.duration))
 
 
+def sample_many(segment: Any, times: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A segment's ``sample`` at each of ``times`` (K,): positions, velocities, accelerations,
+    each (K, 3); batched where the segment can (``sample_many``), else one at a time."""
+    times = np.asarray(times, dtype=float)
+    batched = getattr(segment, 'sample_many', None)
+    if batched is not None:
+        return batched(times)
+    samples = [segment.sample(t) for t in times]
+    return tuple(np.array([s[k] for s in samples]).reshape(len(times), _DOF) for k in range(3))
+
+
 class _Chain:
     """One segment after another."""
 
@@ -122,3 +148,13 @@ class _Chain:
         if t < self.first.duration:
             return self.first.sample(t)
         return self.second.sample(t - self.first.duration)
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        first = times < self.first.duration
+        out = [np.empty((len(times), _DOF)) for _ in range(3)]
+        for mask, segment, shift in ((first, self.first, 0.0),
+                                     (~first, self.second, self.first.duration)):
+            if mask.any():
+                for k, x in enumerate(sample_many(segment, times[mask] - shift)):
+                    out[k][mask] = x
+        return out[0], out[1], out[2]

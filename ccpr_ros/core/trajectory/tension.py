@@ -82,6 +82,7 @@ from ccpr_ros.core.config import Rig, TrajectoryLimits
 from ccpr_ros.core.statics import centred_tensions, disturbance_margin, required_rope_force
 from ccpr_ros.core.trajectory import _kernels as _k
 from ccpr_ros.core.trajectory.ruckig_planner import _scaled as scaled_limits
+from ccpr_ros.core.trajectory.segments import sample_many
 
 #: Share of U_max the plan may use; the PD law keeps the rest to correct tracking errors.
 CONTROLLER_MARGIN = 0.2
@@ -179,8 +180,7 @@ class TensionCheck:
         """Check a plan segment (``duration``, ``sample``) from ``t0`` to its end, every
         :data:`CHECK_STEP` and at the end."""
         times = np.append(np.arange(t0, plan.duration, CHECK_STEP), max(plan.duration, t0))
-        samples = [plan.sample(t) for t in times]
-        return self.check(*(np.array([s[k] for s in samples]) for k in range(3)))
+        return self.check(*sample_many(plan, times))
 
     def hold_rejection(self, position: Any) -> str | None:
         """Why the carrier cannot be held at rest at ``position``, or None."""
