@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import time
 
 import numpy as np
@@ -64,6 +65,18 @@ def costs(rig) -> None:
         while not planner.done:
             planner.update()
     print(f'a goal planned with the check and its time-scaling: median '
+          f'{np.median(times) * 1e3:.1f} ms (scale {planner.scale:.3f})')
+    # the paper's move at the paper's 0.417 m/s: winch 1 needs more than 80 % of U_max, so the
+    # plan is bisected to the fastest that passes (seven plans and their checks)
+    paper = dataclasses.replace(rig.trajectory, max_speed=0.417)
+    times = []
+    for _ in range(10):
+        planner = OnlinePlanner(rig.control.period, paper, [1.8, 0.3, -0.3],
+                                check=TensionCheck(rig))
+        t0 = time.perf_counter()
+        planner.set_target([1.2, 0.9, -0.9])
+        times.append(time.perf_counter() - t0)
+    print(f'a time-scaled goal (the paper move at 0.417 m/s): median '
           f'{np.median(times) * 1e3:.1f} ms (scale {planner.scale:.3f})')
 
 

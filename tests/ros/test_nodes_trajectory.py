@@ -755,8 +755,10 @@ def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
     samples = [_reference(m)[0] for m in setpoints[first:]]
     stamps = np.array([conversions.seconds(m.header.stamp) for m in setpoints[first:]])
     steps = np.linalg.norm(np.diff(samples, axis=0), axis=1)
-    assert np.all(steps <= rig.trajectory.max_speed * np.maximum(np.diff(stamps), 0.0)
-                  * (1 + 1e-6) + 1e-12)
+    # a tick advances the plan by the periods elapsed since the last, rounded (at least one)
+    periods = np.maximum(np.round(np.diff(stamps) / rig.control.period), 1.0)
+    assert np.all(steps <= rig.trajectory.max_speed * rig.control.period * periods
+                  * (1 + 1e-6)), (steps / periods).max()
     np.testing.assert_allclose(samples[-1], waypoints[-1], atol=1e-9)
     goals_diag = {s.name: s for s in node._diagnostics.publish().status}
     assert _values(goals_diag['trajectory_generator: goals'])['path legs planned ahead'] == '2'
