@@ -27,11 +27,45 @@ What a plan must satisfy at every sample (:class:`TensionCheck`):
   and ``T`` the centred tension distribution of ``f``; the margin (:data:`CONTROLLER_MARGIN`)
   is the PD's room to correct errors.
 
-**Time-scaling** (:func:`scaled_limits`): a plan that fails is planned again with the limits
-``v_max s``, ``a_max s^2``, ``j_max s^3`` (the same path family, ``1/s`` times slower; inertial
-forces fall with ``s^2``, motor speeds with ``s``), for the largest ``s`` of a bisection that
-passes. If even ``s = MIN_SCALE`` fails, or the goal itself cannot be held at rest, the planner
-says so instead of flying it.
+**Time-scaling** (:func:`time_scaled`). A plan ``x(t)`` within the limits from the state
+``(p, v, a)``, flown ``1/s`` times slower, ``x(s t)``, is a plan within ``v_max s``,
+``a_max s^2``, ``j_max s^3`` (:func:`scaled_limits`) from ``(p, s v, s^2 a)``: the same path,
+inertial forces ``s^2`` times smaller, motor speeds ``s`` times. From rest that is all. From a
+moving state (a goal that supersedes one under way, a path's next leg, a chase that became an
+ordinary move) the state is not ``(p, s v, s^2 a)``, and planning the scaled limits from it
+would brake the current velocity at ``a_max s^2``: a braking distance ``1/s^2`` times longer
+(at ``s = 0.1`` and 0.3 m/s, 2.7 m instead of 27 mm: a path leg flew 25 cm past its corner to
+where no tensions hold). So a scaled plan is two phases
+(:func:`~ccpr_ros.core.trajectory.ruckig_planner._plan_scaled`):
+
+1. *absorb the current motion at the full limits*: the velocity changed along itself to
+   ``s v`` and the acceleration taken to zero (unlimited jerk: a straight brake at ``a_max``,
+   at most ``|v|^2 / (2 a_max)`` = 27 mm long at the shipped limits; with a jerk limit,
+   ruckig's velocity interface within ``v_max, a_max, j_max``);
+2. *the scaled move* from there: the plan within the scaled limits, which is the full-limit
+   plan from ``(p_1, v)`` slowed ``1/s`` times, so its path is the one the full limits would
+   fly from there, however small ``s``.
+
+The check covers both phases (a first phase the ropes or motors cannot take fails at every
+``s``: the goal is refused and the current motion, checked when it was planned, goes on). The
+largest ``s`` of a bisection (to 1/32)
+whose plan passes is flown; if even ``s = MIN_SCALE`` fails, or the goal itself cannot be held
+at rest, the planner says so instead of flying it (a path leg refused while moving: the
+current leg ends at rest on its waypoint and the next leg is tried from rest there).
+
+**Elastic ropes: no acceleration steps.** The paper's trapezoid steps the acceleration four
+times per move. With the elastic plant (``plant.model: elastic``) and the PD of eq. 20 without
+feedforward, a step of the rope acceleration ``Delta l_dd`` must first build the motor's
+``G Delta l_dd / R`` volts out of a winch error ``G Delta l_dd / (R k_p)``, a rope-length error
+of ``G Delta l_dd / k_p``: ``EA / L`` times that is 7 N per m/s^2 at L = 1.5 m, before the
+ringing it starts. In the closed loop that dipped ropes up to 7.4 N below their quasi-static
+tensions 24-34 ms after a step (position error 0.2-0.4 mm), past the 5 N floor: 59 of 43
+million samples below ``t_min`` over 1,000 goal sequences. So a check for the elastic plant
+also limits the jerk of the goal plans it passes (:attr:`TensionCheck.jerk` =
+``trajectory.elastic_jerk``, 20 m/s^3 as shipped; :func:`checked_limits`): the steps become
+ramps of 83 ms. The paper model's ropes are rigid, its tensions the quasi-static ones: its
+plans keep ``trajectory.max_jerk`` (the paper's trapezoid). Tracking chases keep
+``max_jerk`` too (a jerk limit makes the carrier overshoot a braking subject, :mod:`.tracking`).
 """
 
 from __future__ import annotations
@@ -47,6 +81,8 @@ from ccpr_ros.core.actuator import ActuatorModel
 from ccpr_ros.core.config import Rig, TrajectoryLimits
 from ccpr_ros.core.statics import centred_tensions, disturbance_margin, required_rope_force
 from ccpr_ros.core.trajectory import _kernels as _k
+from ccpr_ros.core.trajectory.ruckig_planner import _scaled as scaled_limits
+from ccpr_ros.core.trajectory.segments import sample_many
 
 #: Share of U_max the plan may use; the PD law keeps the rest to correct tracking errors.
 CONTROLLER_MARGIN = 0.2
@@ -79,13 +115,18 @@ class TensionCheck:
         ``sum |A_k|`` along its axis when enabled, else none).
     :param floor: the planning floor above ``rope.tension_min`` [N] (default
         ``trajectory.tension_margin``).
+    :param model: the plant the plans drive (default ``plant.model``): for ``elastic`` ropes
+        the plans it checks are jerk-limited (:attr:`jerk`, module docstring).
     """
 
     def __init__(self, rig: Rig, disturbance: float | None = None,
                  wind: np.ndarray | None = None,
                  controller_margin: float = CONTROLLER_MARGIN,
-                 floor: float | None = None) -> None:
+                 floor: float | None = None, model: str | None = None) -> None:
         self.rig = rig
+        self.model = rig.plant.model if model is None else model
+        #: [m/s^3] jerk limit of the goal plans this check passes (0: the planner's own)
+        self.jerk = rig.trajectory.elastic_jerk if self.model == 'elastic' else 0.0
         self.disturbance = rig.safety.max_disturbance if disturbance is None else disturbance
         self.floor = rig.trajectory.tension_margin if floor is None else float(floor)
         self.tension_low = rig.rope.tension_min + self.floor  # [N] what every plan keeps
@@ -139,8 +180,7 @@ class TensionCheck:
         """Check a plan segment (``duration``, ``sample``) from ``t0`` to its end, every
         :data:`CHECK_STEP` and at the end."""
         times = np.append(np.arange(t0, plan.duration, CHECK_STEP), max(plan.duration, t0))
-        samples = [plan.sample(t) for t in times]
-        return self.check(*(np.array([s[k] for s in samples]) for k in range(3)))
+        return self.check(*sample_many(plan, times))
 
     def hold_rejection(self, position: Any) -> str | None:
         """Why the carrier cannot be held at rest at ``position``, or None."""
@@ -186,32 +226,29 @@ class HoldGuard:
                              self.anchors, self.packed))
 
 
-def scaled_limits(limits: TrajectoryLimits, scale: float) -> TrajectoryLimits:
-    """The limits of the same plans ``1 / scale`` times slower: ``v s``, ``a s^2``, ``j s^3``."""
-    return dataclasses.replace(limits, max_speed=limits.max_speed * scale,
-                               max_acceleration=limits.max_acceleration * scale ** 2,
-                               max_jerk=limits.max_jerk * scale ** 3)
+def time_scaled(plan_at: Callable[[float], Any], check: TensionCheck) -> tuple[Any, float,
+                                                                            CheckResult]:
+    """The fastest plan ``plan_at(scale)`` whose samples pass ``check`` (module docstring).
 
-
-def time_scaled(plan_with: Callable[[TrajectoryLimits], Any], limits: TrajectoryLimits,
-                check: TensionCheck) -> tuple[Any, float, CheckResult]:
-    """The fastest plan (of ``plan_with(limits)``) whose samples pass ``check``.
+    ``plan_at(1)`` is the plan at the full limits; ``plan_at(s)`` the one ``1 / s`` times
+    slower after the current motion has been absorbed at the full limits
+    (:func:`~.ruckig_planner._plan_scaled`).
 
     :returns: ``(plan, scale, result)``; ``plan`` is None (and ``result`` the failure at
         :data:`MIN_SCALE`) when even the slowest plan fails.
     """
-    plan = plan_with(limits)
+    plan = plan_at(1.0)
     result = check.check_plan(plan)
     if result.ok:
         return plan, 1.0, result
-    slow = plan_with(scaled_limits(limits, MIN_SCALE))
+    slow = plan_at(MIN_SCALE)
     slow_result = check.check_plan(slow)
     if not slow_result.ok:
         return None, MIN_SCALE, slow_result
     good, good_plan, good_result, bad = MIN_SCALE, slow, slow_result, 1.0
     for _ in range(_BISECTIONS):
         mid = 0.5 * (good + bad)
-        candidate = plan_with(scaled_limits(limits, mid))
+        candidate = plan_at(mid)
         candidate_result = check.check_plan(candidate)
         if candidate_result.ok:
             good, good_plan, good_result = mid, candidate, candidate_result
@@ -220,5 +257,13 @@ def time_scaled(plan_with: Callable[[TrajectoryLimits], Any], limits: Trajectory
     return good_plan, good, good_result
 
 
-__all__ = ['CheckResult', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE', 'scaled_limits',
-           'TensionCheck', 'time_scaled']
+def checked_limits(limits: TrajectoryLimits, check: TensionCheck) -> TrajectoryLimits:
+    """The limits of a goal plan under ``check``: ``limits`` with the check's jerk limit
+    (the lower of the two where both limit jerk)."""
+    if check.jerk <= 0.0 or 0.0 < limits.max_jerk <= check.jerk:
+        return limits
+    return dataclasses.replace(limits, max_jerk=check.jerk)
+
+
+__all__ = ['CheckResult', 'checked_limits', 'HoldGuard', 'CONTROLLER_MARGIN', 'MIN_SCALE',
+           'scaled_limits', 'TensionCheck', 'time_scaled']
