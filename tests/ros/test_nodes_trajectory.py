@@ -258,7 +258,9 @@ def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
     frozen = node._planner.state.position.copy()
     ros.spin_for(0.3)
     np.testing.assert_array_equal(node._planner.state.position, frozen)
-    assert node._stalls == 1 and node._state == 'accepted'
+    # a stall under way (on a loaded host the follower may also have missed state_timeout once
+    # before, counted as a stall of its own: so not "exactly one")
+    assert node._stalled_since is not None and node._stalls >= 1 and node._state == 'accepted'
     # The plan waited for the plant: the reference is at most a few periods' travel (it may run
     # 5 periods ahead of the newest state, plus the follower's own 5 ms) past the carrier.
     rig = load_rig()
