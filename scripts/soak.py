@@ -92,13 +92,40 @@ def random_goal(rig, rng) -> np.ndarray:
             return p
 
 
-def call(client: GraphClient, graph: Graph, srv_type, name: str, request):
-    service = client.node.create_client(srv_type, f'/{graph.namespace}/{name}')
-    client.spin_until(service.service_is_ready, 60.0, f'service {name}', check=graph.failed)
-    future = service.call_async(request)
-    client.spin_until(future.done, 60.0, f'answer of {name}', check=graph.failed)
-    client.node.destroy_client(service)
-    return future.result()
+LOST_ANSWERS = collections.Counter()  # service calls asked again: their answer never came
+
+
+def call(client: GraphClient, graph: Graph, srv_type, name: str, request, tries: int = 3):
+    """Call a service of the graph. A new client can see the service ready before the
+    server's side has matched it, and its request or answer is then lost (seen once in 168
+    runs at load 8: no answer in 60 s, none logged by the server): ask again, with a new
+    client, after 10 s; such calls are counted in the summary."""
+    for attempt in range(tries):
+        service = client.node.create_client(srv_type, f'/{graph.namespace}/{name}')
+        try:
+            client.spin_until(service.service_is_ready, 60.0, f'service {name}',
+                              check=graph.failed)
+            future = service.call_async(request)
+            deadline = time.monotonic() + 10.0
+            while not future.done() and time.monotonic() < deadline:
+                client.spin_for(0.05)
+            if future.done():
+                return future.result()
+            LOST_ANSWERS[name] += 1
+        finally:
+            client.node.destroy_client(service)
+    raise TimeoutError(f'no answer of {name} in {tries} tries of 10 s')
+
+
+def named_within(client: GraphClient, watch: Watch, kind: str, limit: float = 3.0) -> bool:
+    """Whether the fault is named within ``limit`` s (wall): a node reports a wait at its next
+    1 Hz diagnostics update, which a loaded host delivers late (a 1 s window missed 6 of 200)."""
+    deadline = time.monotonic() + limit
+    while not any(word in text for text in watch.texts for word in NAMES[kind]):
+        if time.monotonic() >= deadline:
+            return False
+        client.spin_for(0.1)
+    return True
 
 
 def recover(client: GraphClient, graph: Graph, watch: Watch, limit: float = 60.0) -> bool:
@@ -220,7 +247,7 @@ def main() -> int:
                               check=graph.failed)
             what = inject(kind, rng, client, graph, rogue, rig)
             client.spin_for(1.0)
-            named = any(word in text for text in watch.texts for word in NAMES[kind])
+            named = named_within(client, watch, kind)
             recovered = recover(client, graph, watch)
             p = np.array(watch.positions).reshape(-1, 3)
             breaches = sum(envelope.violation(q) is not None for q in p)
@@ -256,6 +283,8 @@ def main() -> int:
           f'{totals["not named"]} faults not named, {totals["not recovered"]} not recovered')
     print('faults: ' + ', '.join(f'{k[5:]} {v}' for k, v in sorted(totals.items())
                                  if k.startswith('kind ')))
+    print('service calls asked again (no answer in 10 s): '
+          + (', '.join(f'{k} {v}' for k, v in sorted(LOST_ANSWERS.items())) or 'none'))
     bad = totals['breaches'] + totals['tension over'] + totals['non-finite'] \
         + totals['not named'] + totals['not recovered']
     return 1 if bad else 0
