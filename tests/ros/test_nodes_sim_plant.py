@@ -96,11 +96,17 @@ def test_bad_commands_are_ignored_and_counted(ros):
     statuses = {s.name: s for s in node._diagnostics.publish().status}
     values = {kv.key: kv.value for kv in statuses['sim_plant: safety'].values}
     assert values['rejected: malformed'] == '5' and values['rejected: stamp'] == '3'
-    # a good command in another joint order is applied by name
+    # a good command in another joint order is applied by name. It must answer a state of the
+    # last command_timeout (0.1 s): a loaded host can deliver it later than that, and then it is
+    # refused as stale, rightly; so it answers the newest state again until one is applied.
     order = [3, 2, 1, 0]
-    commands.publish(_answer(node, np.array([1.0, 2.0, 3.0, 4.0])[order],
-                             [joints[i] for i in order]))
-    assert ros.spin_until(lambda: node._commands == 1)
+
+    def answered():
+        if node._commands == 0:
+            commands.publish(_answer(node, np.array([1.0, 2.0, 3.0, 4.0])[order],
+                                     [joints[i] for i in order]))
+        return node._commands >= 1
+    assert ros.spin_until(answered)
     np.testing.assert_allclose(node._u, [1.0, 2.0, 3.0, 4.0])
     assert node._supervisor.state is State.FOLLOWING
 
