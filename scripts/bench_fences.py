@@ -65,8 +65,12 @@ def main() -> None:
     samples = total.episodes * int(round(5.0 / rig.control.period)) * 4
     print(f'rope samples below t_min: {total.below_t_min} of {samples} (least tension '
           f'{total.least_tension:.2f} N); motor samples saturated: {total.saturated}')
-    print(f'reference peaks: {total.max_speed:.4f} m/s, {total.max_acceleration:.4f} m/s^2 '
-          f'(limits {rig.trajectory.max_speed}, {rig.trajectory.max_acceleration})')
+    lim = rig.trajectory
+    print(f'reference peaks: {total.max_speed:.6f} m/s, {total.max_acceleration:.6f} m/s^2, '
+          f'{total.max_jerk:.6f} m/s^3 (limits {lim.max_speed}, {lim.max_acceleration}, '
+          f'{lim.teleop_jerk}; over by {total.max_speed / lim.max_speed - 1:.1e}, '
+          f'{total.max_acceleration / lim.max_acceleration - 1:.1e}, '
+          f'{total.max_jerk / lim.teleop_jerk - 1:.1e})')
     print(f'end gap to the limit pushed at [mm]: p50 {np.median(gaps):.2f}, p95 '
           f'{np.percentile(gaps, 95):.2f}, max {gaps.max():.1f}; within 10 mm: '
           f'{np.mean(gaps <= 10.0):.1%}')

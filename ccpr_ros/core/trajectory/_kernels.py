@@ -203,10 +203,15 @@ def _clip(x, limit):
 
 
 @njit(**_OPTS)
-def _follow(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
-    """Steps 3-5 of teleop.py: toward ``target`` within the limits; out = [p, v, a] (3, 3)."""
+def _norm(x):
+    return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+@njit(**_OPTS)
+def _toward(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
+    """Step 3 of teleop.py: ``out`` = the next velocity toward ``target`` within the limits
+    (the nominal step; :func:`_shielded` decides whether it is taken)."""
     a_max, j_max = limits[1], limits[2]
-    v_new = np.empty(3)
     if j_max == 0.0:
         budget = a_max * dt
         first = np.empty(3)
@@ -214,38 +219,167 @@ def _follow(p, v, a, target, dt, limits, share, fence, anchors, boxes, out):
         for j in range(3):
             first[j] -= v[j]
         _clip(first, budget)
-        rest = budget - math.sqrt((first * first).sum())
+        rest = budget - _norm(first)
         step = target - v - first
         _clip(step, max(rest, 0.0))
         for j in range(3):
-            v_new[j] = v[j] + first[j] + step[j]
-    else:
-        error = target - v
-        size = math.sqrt((error * error).sum())
-        want = np.zeros(3)
-        if size > 0.0:
-            # the acceleration that, lowered by j dt a step, adds exactly the error on the way
-            # to zero: sum a dt = a^2 / (2 j) + a dt / 2 = |e| (the continuous sqrt(2 j |e|)
-            # overshoots by a dt / 2, 1.7 mm/s at 1.7 m/s^2 and 500 Hz)
-            half = 0.5 * j_max * dt
-            reach = math.sqrt(half * half + 2.0 * j_max * size) - half
-            want = error * (min(a_max, reach) / size)
-        change = want - a
-        _clip(change, j_max * dt)
-        a_new = a + change
-        _clip(a_new, a_max)
-        a_size = math.sqrt((a * a).sum())
-        if size <= j_max * dt * dt and a_size <= j_max * dt:
-            v_new[:] = target  # within one jerk step of the target: arrive (no chatter)
-        else:
-            for j in range(3):
-                v_new[j] = v[j] + a_new[j] * dt
-    limited = np.empty(3)
-    fence_limit(p, v_new, a_max, dt, j_max, fence, anchors, boxes, limited)
+            out[j] = v[j] + first[j] + step[j]
+        return
+    jerk_step = j_max * dt
+    error = target - v
+    size = _norm(error)
+    arrive = error / dt  # the acceleration that reaches the target in this step
+    if _norm(arrive) <= jerk_step and _norm(arrive - a) <= jerk_step:
+        out[:] = target  # within one jerk step of it, and of zero acceleration after: arrive
+        return
+    want = np.zeros(3)
+    if size > 0.0:
+        # the acceleration that, lowered by j dt a step, adds exactly the error on the way
+        # to zero: sum a dt = a^2 / (2 j) + a dt / 2 = |e| (the continuous sqrt(2 j |e|)
+        # overshoots by a dt / 2, 1.7 mm/s at 1.7 m/s^2 and 500 Hz)
+        half = 0.5 * jerk_step
+        reach = math.sqrt(half * half + 2.0 * j_max * size) - half
+        want = error * (min(a_max, reach) / size)
+    change = want - a
+    _clip(change, jerk_step)
+    a_new = a + change
+    _clip(a_new, a_max)
     for j in range(3):
-        out[0, j] = p[j] + limited[j] * dt
-        out[1, j] = limited[j]
-        out[2, j] = (limited[j] - v[j]) / dt
+        out[j] = v[j] + a_new[j] * dt
+
+
+@njit(**_OPTS)
+def brake_velocity(v, a, dt, limits, out):
+    """The brake (teleop.py): ``out`` = the next velocity of a stop against ``v`` within the
+    acceleration and jerk limits, exactly zero on arrival (then the acceleration goes).
+    Scalar arithmetic: :func:`brake_is_safe` runs it hundreds of times a step."""
+    a_max, j_max = limits[1], limits[2]
+    vx, vy, vz = v[0], v[1], v[2]
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if j_max == 0.0:
+        if speed <= a_max * dt:
+            out[0] = out[1] = out[2] = 0.0
+        else:
+            f = 1.0 - a_max * dt / speed
+            out[0], out[1], out[2] = vx * f, vy * f, vz * f
+        return
+    jerk_step = j_max * dt
+    # the acceleration that stops in this step: taken when it is within one jerk step of the
+    # current one and of zero (which the next step then reaches)
+    sx, sy, sz = -vx / dt, -vy / dt, -vz / dt
+    ex, ey, ez = sx - a[0], sy - a[1], sz - a[2]
+    if sx * sx + sy * sy + sz * sz <= jerk_step * jerk_step and \
+            ex * ex + ey * ey + ez * ez <= jerk_step * jerk_step:
+        out[0] = out[1] = out[2] = 0.0
+        return
+    wx = wy = wz = 0.0
+    if speed > 0.0:
+        half = 0.5 * jerk_step
+        reach = math.sqrt(half * half + 2.0 * j_max * speed) - half
+        f = -min(a_max, reach) / speed
+        wx, wy, wz = vx * f, vy * f, vz * f
+    cx, cy, cz = wx - a[0], wy - a[1], wz - a[2]
+    size = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if size > jerk_step:
+        f = jerk_step / size
+        cx, cy, cz = cx * f, cy * f, cz * f
+    nx, ny, nz = a[0] + cx, a[1] + cy, a[2] + cz
+    size = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if size > a_max:
+        f = a_max / size
+        nx, ny, nz = nx * f, ny * f, nz * f
+    out[0], out[1], out[2] = vx + nx * dt, vy + ny * dt, vz + nz * dt
+
+
+_SPEED_ROUNDING = 1e-12  # relative: a speed clipped to v_max lands on it to the last bits
+_BRAKE_HOLD_EVERY = 10  # brake steps between rope checks (20 ms at 500 Hz: tension.CHECK_STEP)
+
+
+@njit(**_OPTS)
+def _clear(p, fence, anchors, boxes, d, n):
+    """The least distance to a fence at ``p`` [m] (negative: beyond one)."""
+    fence_distances(p, fence, anchors, boxes, d, n)
+    return d.min()
+
+
+@njit(**_OPTS)
+def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, guard, most_steps):
+    """Whether the state ``(p, v, a)`` and the brake from it (:func:`brake_velocity`, to rest
+    within ``most_steps``) keep the speed limit and the fences, and, with a guard, whether the
+    ropes hold the carrier at the state, every :data:`_BRAKE_HOLD_EVERY` steps of the brake
+    (with its acceleration) and where it comes to rest."""
+    v_max = limits[0] * (1.0 + _SPEED_ROUNDING)
+    count = 6 + anchors.shape[0] + boxes.shape[0]
+    d = np.empty(count)
+    n = np.empty((count, 3))
+    guarded = guard.shape[0] > 0
+    zero = np.zeros(3)
+    if _norm(v) > v_max:
+        return False
+    room = _clear(p, fence, anchors, boxes, d, n)
+    if room < 0.0:
+        return False
+    if guarded and not holds(p, a, anchors, guard):
+        return False
+    q, w, b = p.copy(), v.copy(), a.copy()
+    w_new = np.empty(3)
+    travelled = 0.0
+    for k in range(1, most_steps + 1):
+        if w[0] == 0.0 and w[1] == 0.0 and w[2] == 0.0 and \
+                b[0] == 0.0 and b[1] == 0.0 and b[2] == 0.0:
+            return not guarded or holds(q, zero, anchors, guard)  # at rest
+        brake_velocity(w, b, dt, limits, w_new)
+        for j in range(3):
+            b[j] = (w_new[j] - w[j]) / dt
+            w[j] = w_new[j]
+            q[j] += w[j] * dt
+        speed = _norm(w)
+        if speed > v_max:
+            return False
+        # the distance to a fence changes no faster than the position: check it only once
+        # the brake has gone as far as the room it started with
+        travelled += speed * dt
+        if travelled >= room:
+            if _clear(q, fence, anchors, boxes, d, n) < 0.0:
+                return False
+        if guarded and k % _BRAKE_HOLD_EVERY == 1 and not holds(q, b, anchors, guard):
+            return False
+    return False  # not at rest in time
+
+
+_GENTLER = 4  # nominal steps tried: all of its velocity change, 1/2, 1/4, 1/8 (beyond the brake)
+
+
+@njit(**_OPTS)
+def _shielded(p, v, a, nominal, dt, limits, fence, anchors, boxes, guard, out):
+    """Steps 4-5 of teleop.py: the nominal next velocity, or the nearest one toward it from
+    the brake's after which braking is safe (:func:`brake_is_safe`), else the brake's.
+    ``out`` = [p, v, a] (3, 3)."""
+    a_max, j_max = limits[1], limits[2]
+    brake = np.empty(3)
+    brake_velocity(v, a, dt, limits, brake)
+    chosen = brake.copy()
+    if not (nominal[0] == brake[0] and nominal[1] == brake[1] and nominal[2] == brake[2]):
+        slowest = limits[0] / a_max + (2.0 * a_max / j_max if j_max > 0.0 else 0.0)
+        most_steps = int(1.5 * slowest / dt) + 20
+        candidate = np.empty(3)
+        a_c = np.empty(3)
+        p_c = np.empty(3)
+        fraction = 1.0
+        for _ in range(_GENTLER):
+            for j in range(3):
+                candidate[j] = brake[j] + fraction * (nominal[j] - brake[j])
+                a_c[j] = (candidate[j] - v[j]) / dt
+                p_c[j] = p[j] + candidate[j] * dt
+            if brake_is_safe(p_c, candidate, a_c, dt, limits, fence, anchors, boxes, guard,
+                             most_steps):
+                chosen[:] = candidate
+                break
+            fraction *= 0.5
+    for j in range(3):
+        out[1, j] = chosen[j]
+        out[2, j] = (chosen[j] - v[j]) / dt
+        out[0, j] = p[j] + chosen[j] * dt
 
 
 @njit(**_OPTS)
@@ -254,18 +388,15 @@ def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guar
     ``guard`` empty = no guard. ``out`` (3, 3) = new [p, v, a]."""
     target = command.copy()
     _clip(target, limits[0])
-    guarded = guard.shape[0] > 0
-    if guarded:
+    if guard.shape[0] > 0:
         target *= rope_speed_ratio(p, target, anchors, guard)
         # where the ropes stop holding the carrier is a fence too: along the command, the
-        # speed from which it stops before that edge (without it the stop check below brakes
-        # and releases in turn there, a bang-bang acceleration that sets the ropes ringing)
-        speed = math.sqrt((target * target).sum())
+        # speed from which it stops before that edge (without it the shield brakes and
+        # releases in turn there)
+        speed = _norm(target)
         if speed > 0.0:
             decel = share * limits[1]
             reach = limits[0] * limits[0] / (2.0 * decel) + 2.0 * limits[0] * dt + _HOLD_SCAN
-            # (short of the edge by a step at v_max: the stop check below estimates the stop
-            # continuously, half a step farther than these braking steps go)
             edge = hold_distance(p, target / speed, reach, anchors, guard) - limits[0] * dt
             allowed = braking_speed(edge, decel, share * limits[2], dt)
             if speed > allowed:
@@ -273,29 +404,9 @@ def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guar
     limited = np.empty(3)
     fence_limit(p, target, share * limits[1], dt, share * limits[2], fence, anchors, boxes,
                 limited)
-    if not guarded:
-        _follow(p, v, a, limited, dt, limits, share, fence, anchors, boxes, out)
-        return
-    # The guard: the first of ever gentler velocity changes (all, 1/2, 1/4, 1/8 of this step's)
-    # after which the ropes hold the carrier, and hold it where it would stop; else brake.
-    _follow(p, v, a, limited, dt, limits, share, fence, anchors, boxes, out)
-    full = out[1].copy()
-    zero = np.zeros(3)
-    gentler = np.empty(3)
-    fraction = 1.0
-    for _ in range(4):
-        fence_limit(p, v + fraction * (full - v), limits[1], dt, limits[2], fence, anchors,
-                    boxes, gentler)
-        for j in range(3):
-            out[1, j] = gentler[j]
-            out[0, j] = p[j] + gentler[j] * dt
-            out[2, j] = (gentler[j] - v[j]) / dt
-        speed = math.sqrt((out[1] * out[1]).sum())
-        stop = out[0] + out[1] * (speed / (2.0 * share * limits[1]))
-        if holds(p, out[2], anchors, guard) and holds(stop, zero, anchors, guard):
-            return
-        fraction *= 0.5
-    _follow(p, v, a, zero, dt, limits, share, fence, anchors, boxes, out)
+    nominal = np.empty(3)
+    _toward(p, v, a, limited, dt, limits, share, fence, anchors, boxes, nominal)
+    _shielded(p, v, a, nominal, dt, limits, fence, anchors, boxes, guard, out)
 
 
 @njit(**_OPTS)

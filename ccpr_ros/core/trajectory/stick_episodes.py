@@ -46,13 +46,15 @@ class EpisodeStats:
     saturated: int = 0  # samples (motor x tick) saturated
     max_speed: float = 0.0  # reference [m/s]
     max_acceleration: float = 0.0  # reference [m/s^2]
+    max_jerk: float = 0.0  # reference [m/s^3] (from the first step on, which starts at rest)
     end_gap: list = dataclasses.field(default_factory=list)  # carrier to the pushed fence
 
     def add(self, other: EpisodeStats) -> None:
         for field in ('episodes', 'reference_penetrations', 'outside_envelope', 'below_t_min',
                       'saturated'):
             setattr(self, field, getattr(self, field) + getattr(other, field))
-        for field in ('reference_depth', 'carrier_depth', 'max_speed', 'max_acceleration'):
+        for field in ('reference_depth', 'carrier_depth', 'max_speed', 'max_acceleration',
+                      'max_jerk'):
             setattr(self, field, max(getattr(self, field), getattr(other, field)))
         self.least_tension = min(self.least_tension, other.least_tension)
         self.end_gap.extend(other.end_gap)
@@ -108,6 +110,8 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
     stats.reference_depth = float(depth.max())
     stats.max_speed = float(np.linalg.norm(ref[1], axis=-1).max())
     stats.max_acceleration = float(np.linalg.norm(ref[2], axis=-1).max())
+    jerk = np.diff(ref[2], axis=1, prepend=0.0) / dt  # (the episodes start at rest)
+    stats.max_jerk = float(np.linalg.norm(jerk, axis=-1).max())
     if not closed_loop:
         return stats
     theta, theta_dot, _ = elastic_winch_reference(ref[0], ref[1], ref[2], rig)
