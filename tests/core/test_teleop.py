@@ -44,17 +44,18 @@ def fly(planner, command, seconds, stop_commanding=np.inf):
 
 
 def assert_within(track, limits=LIM):
+    """Every limit kept to the rounding (1e-9 relative), from the first sample on (which
+    starts at rest, as every track here does)."""
     speed = np.linalg.norm(track['v'], axis=1)
     accel = np.linalg.norm(track['a'], axis=1)
-    # a jerk-limited arrival at v_max lands within one jerk step (j dt^2, 80 um/s at 20 m/s^3)
-    assert speed.max() <= limits.max_speed * TOL + limits.teleop_jerk * DT * DT
+    assert speed.max() <= limits.max_speed * TOL
     assert accel.max() <= limits.max_acceleration * TOL
     # position is the integral of velocity, velocity of acceleration (semi-implicit Euler)
     np.testing.assert_allclose(np.diff(track['p'], axis=0), track['v'][1:] * DT, atol=1e-15)
     np.testing.assert_allclose(np.diff(track['v'], axis=0), track['a'][1:] * DT, atol=1e-12)
     if limits.teleop_jerk > 0.0:
-        jerk = np.linalg.norm(np.diff(track['a'], axis=0), axis=1) / DT
-        assert jerk.max() <= limits.teleop_jerk * (1 + 1e-6)
+        jerk = np.linalg.norm(np.diff(track['a'], axis=0, prepend=0.0), axis=1) / DT
+        assert jerk.max() <= limits.teleop_jerk * TOL
 
 
 def test_the_planner_fences_lie_between_the_goal_workspace_and_the_envelope():
@@ -128,6 +129,72 @@ def test_stick_pushed_into_every_fence_stops_on_it(fence, start, push):
     assert np.linalg.norm(track['v'][-1]) <= 1e-3  # pushed on: stays there
 
 
+PUSHES = [  # (name, start, push direction): every face, every face and a corner of the box
+    ('x low', [0.5, 0.6, -0.6], [-1, 0, 0]), ('x high', [2.5, 0.6, -0.6], [1, 0, 0]),
+    ('y low', [0.6, 0.5, -0.6], [0, -1, 0]), ('y high', [0.6, 0.7, -0.6], [0, 1, 0]),
+    ('bottom', [0.6, 0.6, -0.7], [0, 0, -1]), ('top', [0.6, 0.6, -0.5], [0, 0, 1]),
+    ('box -x face', [0.8, 0.6, -0.65], [1, 0, 0]), ('box +x face', [1.9, 0.6, -0.65], [-1, 0, 0]),
+    ('box -y face', [1.4, 0.1, -0.65], [0, 1, 0]), ('box +y face', [1.4, 1.05, -0.65], [0, -1, 0]),
+    ('box top', [1.4, 0.6, -0.2], [0, 0, -1]), ('box bottom', [1.4, 0.6, -1.0], [0, 0, 1]),
+    ('box corner', [1.0, 0.2, -0.3], [1, 1, -1]), ('anchor', [2.5, 0.5, -0.4], [1, -1, 1]),
+    ('top corner', [0.4, 0.4, -0.4], [-1, -1, 1])]
+
+
+def push_track(planner, push, seconds=5.0):
+    push = np.array(push, dtype=float) / np.linalg.norm(push)
+    return fly(planner, 2.0 * push, seconds), push
+
+
+@pytest.mark.parametrize('fence, start, push', PUSHES)
+def test_jerk_limited_stick_pushed_into_every_fence_keeps_every_limit(fence, start, push):
+    """The shipped limits (trajectory.teleop_jerk): full stick into each fence, the reference
+    keeps speed, acceleration and jerk (the old last cut at the fence broke the jerk limit up
+    to 9 times and the speed by j dt^2) and stops on the fence, never beyond."""
+    limits = SHIPPED.trajectory
+    assert limits.teleop_jerk > 0.0
+    fences = Fences(SHIPPED)
+    track, _ = push_track(OnlinePlanner(DT, limits, start, fences=fences), push)
+    assert fences.penetration(track['p']).max() == 0.0
+    assert_within(track, limits)
+    d, n = fences.distances(track['p'][-1])
+    assert d.min() <= 1e-4, f'{fence}: stopped {d.min() * 1e3:.2f} mm short'
+    # pushed on: stays on it (a push at an angle slides along it, into nothing)
+    assert track['v'][-1] @ n[d.argmin()] <= 1e-9
+
+
+def _hold_gap(check, p, direction, reach=0.05):
+    """How far along ``direction`` from ``p`` the ropes still hold the carrier at rest [m]."""
+    lo, hi = 0.0, reach
+    if check.hold_rejection(p + reach * direction) is None:
+        return reach
+    while hi - lo > 1e-5:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if check.hold_rejection(p + mid * direction) is None else (lo, mid)
+    return lo
+
+
+@pytest.mark.parametrize('fence, start, push', [
+    x for x in PUSHES if x[0] not in ('box -y face', 'box +y face')])  # (starts not held)
+def test_where_the_rope_guard_acts_the_stick_keeps_every_limit(fence, start, push):
+    """The same pushes with the rope and motor guard: where it slows or stops the stick (near
+    the top and the walls the ropes flatten) the reference still keeps every limit and every
+    fence, ends within 10 mm of the limit it was pushed at (a fence, or the edge of what the
+    ropes hold at rest), and is held there."""
+    limits = SHIPPED.trajectory
+    fences, check = Fences(SHIPPED), TensionCheck(SHIPPED)
+    assert check.hold_rejection(start) is None
+    track, push = push_track(OnlinePlanner(DT, limits, start, fences=fences, check=check), push)
+    free, _ = push_track(OnlinePlanner(DT, limits, start, fences=fences), push)
+    assert np.abs(track['p'] - free['p']).max() > 1e-6  # the guard acted
+    assert fences.penetration(track['p']).max() == 0.0
+    assert_within(track, limits)
+    end = track['p'][-1]
+    assert check.hold_rejection(end) is None
+    d, _ = fences.distances(end)
+    gap = min(d.min(), _hold_gap(check, end, push))
+    assert gap <= 0.01, f'{fence}: stopped {gap * 1e3:.1f} mm short of the limit'
+
+
 def test_a_goal_cancels_teleop_and_teleop_cancels_a_goal():
     planner = OnlinePlanner(DT, LIM, CENTRE, fences=Fences(RIG))
     planner.set_target([0.6, 0.9, -0.6])
@@ -175,10 +242,9 @@ def test_random_stick_episodes_in_the_closed_loop():
     assert stats.outside_envelope == 0
     assert stats.carrier_depth < planning_clearance(RIG) / 4
     assert stats.below_t_min == 0
+    # every limit to the rounding (the old last cut at the fences broke a_max here by 0.07 %)
     assert stats.max_speed <= LIM.max_speed * TOL
-    # KNOWN DEFECT (jerk-limited teleop, trajectory.teleop_jerk > 0): where the rope guard and
-    # a fence act together the reference breaks a_max, here by 0.07 % (10,000 episodes of
-    # scripts/bench_fences.py: 21 %, and v_max by 5 %); unlimited jerk keeps both within 1e-6
-    assert stats.max_acceleration <= LIM.max_acceleration * (1 + 1e-3)
+    assert stats.max_acceleration <= LIM.max_acceleration * TOL
+    assert stats.max_jerk <= SHIPPED.trajectory.teleop_jerk * TOL
     gaps = np.array(stats.end_gap)
     assert np.median(gaps) <= 0.01
