@@ -162,6 +162,21 @@ def test_jerk_limited_stick_pushed_into_every_fence_keeps_every_limit(fence, sta
     assert track['v'][-1] @ n[d.argmin()] <= 1e-9
 
 
+@pytest.mark.parametrize('command, moves', [([0.2, 0, 0], True), ([0, 0.2, 0], True),
+                                             ([-0.2, 0, 0], False)])
+def test_a_reference_beyond_a_fence_leaves_or_slides_but_goes_no_deeper(command, moves):
+    """Teleop that starts 1 mm beyond the x-low fence (at a carrier that lagged its reference):
+    the stick moves it away or along the fence, never deeper; pushed into it, it stays."""
+    limits = SHIPPED.trajectory
+    fences = Fences(SHIPPED)
+    start = np.array([fences.low[0] - 0.001, 0.6, -0.6])
+    track = fly(OnlinePlanner(DT, limits, start, fences=fences), command, 1.0)
+    assert fences.penetration(track['p']).max() <= 0.001 + 1e-15
+    assert_within(track, limits)
+    travelled = np.linalg.norm(track['p'][-1] - start)
+    assert travelled > 0.1 if moves else travelled == 0.0
+
+
 def _hold_gap(check, p, direction, reach=0.05):
     """How far along ``direction`` from ``p`` the ropes still hold the carrier at rest [m]."""
     lo, hi = 0.0, reach

@@ -296,18 +296,27 @@ _BRAKE_HOLD_EVERY = 10  # brake steps between rope checks (20 ms at 500 Hz: tens
 
 
 @njit(**_OPTS)
-def _clear(p, fence, anchors, boxes, d, n):
-    """The least distance to a fence at ``p`` [m] (negative: beyond one)."""
+def _clear(p, fence, anchors, boxes, floor, d, n):
+    """How far ``p`` is from the nearest fence [m], each fence counted from its ``floor``
+    (negative: deeper than that)."""
     fence_distances(p, fence, anchors, boxes, d, n)
-    return d.min()
+    least = math.inf
+    for k in range(d.shape[0]):
+        least = min(least, d[k] - floor[k])
+    return least
 
 
 @njit(**_OPTS)
-def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, guard, most_steps):
+def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, floor, guard, most_steps):
     """Whether the state ``(p, v, a)`` and the brake from it (:func:`brake_velocity`, to rest
     within ``most_steps``) keep the speed limit and the fences, and, with a guard, whether the
     ropes hold the carrier at the state, every :data:`_BRAKE_HOLD_EVERY` steps of the brake
-    (with its acceleration) and where it comes to rest."""
+    (with its acceleration) and where it comes to rest.
+
+    :param floor: (F,) the least distance each fence may come to [m]: 0 (never beyond it), or,
+        for a reference that is already beyond one (teleop started at a carrier that lags its
+        reference), how far beyond it it is: it may leave or slide along, never go deeper.
+    """
     v_max = limits[0] * (1.0 + _SPEED_ROUNDING)
     count = 6 + anchors.shape[0] + boxes.shape[0]
     d = np.empty(count)
@@ -316,7 +325,7 @@ def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, guard, most_steps)
     zero = np.zeros(3)
     if _norm(v) > v_max:
         return False
-    room = _clear(p, fence, anchors, boxes, d, n)
+    room = _clear(p, fence, anchors, boxes, floor, d, n)
     if room < 0.0:
         return False
     if guarded and not holds(p, a, anchors, guard):
@@ -340,7 +349,7 @@ def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, guard, most_steps)
         # the brake has gone as far as the room it started with
         travelled += speed * dt
         if travelled >= room:
-            if _clear(q, fence, anchors, boxes, d, n) < 0.0:
+            if _clear(q, fence, anchors, boxes, floor, d, n) < 0.0:
                 return False
         if guarded and k % _BRAKE_HOLD_EVERY == 1 and not holds(q, b, anchors, guard):
             return False
@@ -360,6 +369,11 @@ def _shielded(p, v, a, nominal, dt, limits, fence, anchors, boxes, guard, out):
     brake_velocity(v, a, dt, limits, brake)
     chosen = brake.copy()
     if not (nominal[0] == brake[0] and nominal[1] == brake[1] and nominal[2] == brake[2]):
+        count = 6 + anchors.shape[0] + boxes.shape[0]
+        floor = np.empty(count)
+        fence_distances(p, fence, anchors, boxes, floor, np.empty((count, 3)))
+        for k in range(count):
+            floor[k] = min(floor[k], 0.0)
         slowest = limits[0] / a_max + (2.0 * a_max / j_max if j_max > 0.0 else 0.0)
         most_steps = int(1.5 * slowest / dt) + 20
         candidate = np.empty(3)
@@ -371,8 +385,8 @@ def _shielded(p, v, a, nominal, dt, limits, fence, anchors, boxes, guard, out):
                 candidate[j] = brake[j] + fraction * (nominal[j] - brake[j])
                 a_c[j] = (candidate[j] - v[j]) / dt
                 p_c[j] = p[j] + candidate[j] * dt
-            if brake_is_safe(p_c, candidate, a_c, dt, limits, fence, anchors, boxes, guard,
-                             most_steps):
+            if brake_is_safe(p_c, candidate, a_c, dt, limits, fence, anchors, boxes, floor,
+                             guard, most_steps):
                 chosen[:] = candidate
                 break
             fraction *= 0.5

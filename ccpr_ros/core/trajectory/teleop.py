@@ -3,25 +3,43 @@
 
 Every control step (:func:`teleop_step`, for one carrier or many at once):
 
-1. the commanded velocity is clipped to the speed limit;
+1. the commanded velocity is clipped to the speed limit (with the rope and motor guard: also
+   to what the motors drive, and, along the command, to the speed from which the carrier
+   stops before the edge of what the ropes hold at rest);
 2. its speed toward every fence is limited to the speed from which the carrier can stop before
-   the fence at :data:`FENCE_SHARE` of the acceleration limit (:meth:`Fences.limit`);
-3. the reference velocity moves toward that target within the acceleration limit (a step of
-   at most ``a_max dt``, of which what the fences need of the current velocity comes first);
-   with a jerk limit (``trajectory.teleop_jerk``, its own: a stick moved at once would
-   otherwise step the acceleration, and an acceleration step rings elastic ropes far below
-   their quasi-static tensions) the acceleration moves toward
+   the fence at :data:`FENCE_SHARE` of the acceleration and jerk limits (:meth:`Fences.limit`);
+3. the nominal step: the reference velocity moves toward that target within the acceleration
+   limit (a step of at most ``a_max dt``, of which what the fences need of the current
+   velocity comes first); with a jerk limit (``trajectory.teleop_jerk``, its own: a stick
+   moved at once would otherwise step the acceleration, and an acceleration step rings
+   elastic ropes far below their quasi-static tensions) the acceleration moves toward
    ``min(a_max, sqrt((j dt / 2)^2 + 2 j |e|) - j dt / 2) e / |e|`` (``e`` the velocity error:
    the fastest approach that still removes the acceleration in time, in steps of ``dt``) by at
-   most ``j dt`` (a step change of the command is thus overshot by at most about ``j dt^2``);
-4. the result is limited once more against the fences at the full acceleration limit and one
-   step's reach (so the reference never crosses a fence, whatever steps 1-3 did);
+   most ``j dt``, and the target is taken in one step only when that step's acceleration and
+   the next one's (zero) are each within ``j dt``;
+4. the shield: the step taken is the nominal one if, after it, **the brake** keeps every
+   limit, or else the first of 1/2, 1/4, 1/8 of the way from the brake's step to the nominal
+   one that does, or else the brake's step itself. The brake is the stop against the current
+   velocity at the full acceleration limit, the acceleration turned toward it by at most
+   ``j dt`` a step (:func:`._kernels.brake_velocity`); "keeps every limit" is simulated to rest
+   step by step (:func:`._kernels.brake_is_safe`): never faster than ``v_max``, never beyond a
+   fence, and, with the guard, the ropes hold the carrier at the step, every 20 ms of the
+   brake with its acceleration, and where it comes to rest;
 5. the position advances by ``v dt`` (semi-implicit Euler); the acceleration is ``dv / dt``.
 
+Why it holds, by induction from a state at rest: every candidate of step 4 lies on the segment
+between two velocities that each keep ``|a| <= a_max`` and ``|a - a_prev| <= j dt`` (balls,
+so the segment does too); a candidate is taken only after its brake was simulated safe, and
+the brake's own step from a safe state is the first step of that same simulated brake (the
+same arithmetic), so it is safe too. Hence speed, acceleration and jerk limits hold at every
+step to the rounding, no step crosses a fence, and the stick never takes the carrier where the
+brake could not stop it. Steps 1-3 are the smooth preference (they brake early, at the share
+of the limits); the shield only decides, so it acts where the nominal step comes too late (a
+fence curving faster than the profile, the jerk-limited velocity lagging its target, a brake
+that the ropes would not hold).
+
 The fence profile of step 2 uses a share of ``a_max`` (:data:`FENCE_SHARE`): a corner brakes
-for three fences at once, and the share keeps their sum within the limit, so step 4 acts only
-where a fence curves faster than the profile (an anchor sphere at speed), never in the
-10,000 random episodes of ``scripts/bench_fences.py``.
+for three fences at once, and the share keeps their sum within the limit.
 
 :class:`Teleop` holds the command and the dead-man timer for one carrier: a command older than
 ``timeout`` counts as zero, so the carrier brakes smoothly to rest within the limits.
@@ -43,7 +61,7 @@ from ccpr_ros.core.trajectory.tension import HoldGuard
 
 #: Share of the acceleration (and jerk) limit that the fence braking profile uses: at a corner
 #: three fences brake at once, each along its own normal, and sqrt(3) * 0.55 < 1 keeps the sum
-#: within a_max (with 0.8 the reference broke a_max by 41 % running into box corners).
+#: within a_max, so the nominal step brakes smoothly and the shield (step 4) rarely has to.
 FENCE_SHARE = 0.55
 _REST = 1e-9  # [m/s] below this the reference counts as at rest
 
@@ -55,9 +73,9 @@ def teleop_step(p: np.ndarray, v: np.ndarray, a: np.ndarray, command: np.ndarray
     (:func:`._kernels.teleop_step`).
 
     :param guard: the ropes' and motors' limits (:class:`~.tension.HoldGuard`): the target
-        speed is kept within what the motors drive, and a step after which the ropes could not
-        hold the carrier, or could not hold it where it would stop, is tried gentler (half,
-        a quarter, an eighth of the velocity change) and, failing that, brakes instead.
+        speed is kept within what the motors drive and slowed before the edge of what the
+        ropes hold, and the shield (step 4) also requires the ropes to hold the carrier at
+        the step, along the brake and where it would stop.
     :returns: the new position, velocity and acceleration.
     """
     shape = np.shape(p)
