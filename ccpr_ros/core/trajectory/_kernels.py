@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Compiled (numba) per-step kernels of teleoperation: fences, rope margins, the guard.
+"""Compiled (numba) per-step kernels of teleoperation: fences, rope margins, the brake, the shield.
 
 The formulas are documented where they are used (:mod:`.fences`, :mod:`.tension`,
 :mod:`.teleop`); here they run on plain floats, because a 500 Hz reference step in numpy costs
