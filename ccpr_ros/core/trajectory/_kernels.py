@@ -144,11 +144,10 @@ _HOLD_RESOLUTION = 1e-6  # [m] that edge found to this (coarser: its steps jerk 
 
 
 @njit(**_OPTS)
-def hold_distance(p, u, reach, anchors, guard):
-    """How far from ``p`` along the unit vector ``u`` the ropes still hold the carrier at rest
-    (:func:`holds`) [m]: the first edge of that region within ``reach`` (scanned every
-    :data:`_HOLD_SCAN`, then bisected), or ``reach`` if none."""
-    zero = np.zeros(3)
+def hold_distance(p, u, reach, anchors, guard, zero):
+    """How far from ``p`` along the unit vector ``u`` the ropes still hold the carrier with the
+    acceleration ``zero`` (at rest: zeros) (:func:`holds`) [m]: the first edge of that region
+    within ``reach`` (scanned every :data:`_HOLD_SCAN`, then bisected), or ``reach`` if none."""
     q = np.empty(3)
     below = 0.0
     s = 0.0
@@ -411,7 +410,10 @@ def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guar
         if speed > 0.0:
             decel = share * limits[1]
             reach = limits[0] * limits[0] / (2.0 * decel) + 2.0 * limits[0] * dt + _HOLD_SCAN
-            edge = hold_distance(p, target / speed, reach, anchors, guard) - limits[0] * dt
+            # (held while braking toward it: the shield's brake must hold the ropes too)
+            braking = target * (-decel / speed)
+            edge = hold_distance(p, target / speed, reach, anchors, guard, braking) - \
+                limits[0] * dt
             allowed = braking_speed(edge, decel, share * limits[2], dt)
             if speed > allowed:
                 target *= allowed / speed
