@@ -110,7 +110,7 @@
       # dips a rope up to 12 N below its quasi-static tension. 1,000 stick episodes
       # (scripts/bench_fences.py): jerk 0 with a 10 N floor, 113 rope samples below t_min
       # (least 0 N); jerk 20 with 5 N: 0 (least 5.2 N); with 3 N: 133 (10,000 with a keep-out
-      # box: 161, least 1.83 N: README). The floor costs goals:
+      # box: 89, least 1.83 N: README). The floor costs goals:
       # of 300 random goals it refuses 11 % at 0 N, 26 % at 5 N, 41 % at 10 N.
       teleop_jerk: 20.0                     # [m/s^3] jerk limit of cmd_vel teleoperation (0 = unlimited)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
