@@ -66,11 +66,12 @@ def main() -> None:
     print(f'rope samples below t_min: {total.below_t_min} of {samples} (least tension '
           f'{total.least_tension:.2f} N); motor samples saturated: {total.saturated}')
     lim = rig.trajectory
+    jerk_over = (f'{total.max_jerk / lim.teleop_jerk - 1:.1e}' if lim.teleop_jerk > 0.0
+                 else 'unlimited')
     print(f'reference peaks: {total.max_speed:.6f} m/s, {total.max_acceleration:.6f} m/s^2, '
           f'{total.max_jerk:.6f} m/s^3 (limits {lim.max_speed}, {lim.max_acceleration}, '
           f'{lim.teleop_jerk}; over by {total.max_speed / lim.max_speed - 1:.1e}, '
-          f'{total.max_acceleration / lim.max_acceleration - 1:.1e}, '
-          f'{total.max_jerk / lim.teleop_jerk - 1:.1e})')
+          f'{total.max_acceleration / lim.max_acceleration - 1:.1e}, {jerk_over})')
     print(f'end gap to the limit pushed at [mm]: p50 {np.median(gaps):.2f}, p95 '
           f'{np.percentile(gaps, 95):.2f}, max {gaps.max():.1f}; within 10 mm: '
           f'{np.mean(gaps <= 10.0):.1%}')
