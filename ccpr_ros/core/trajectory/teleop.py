@@ -5,7 +5,7 @@ Every control step (:func:`teleop_step`, for one carrier or many at once):
 
 1. the commanded velocity is clipped to the speed limit (with the rope and motor guard: also
    to what the motors drive, and, along the command, to the speed from which the carrier
-   stops before the edge of what the ropes hold at rest);
+   stops before the edge of what the ropes hold while it brakes there);
 2. its speed toward every fence is limited to the speed from which the carrier can stop before
    the fence at :data:`FENCE_SHARE` of the acceleration and jerk limits (:meth:`Fences.limit`);
 3. the nominal step: the reference velocity moves toward that target within the acceleration
