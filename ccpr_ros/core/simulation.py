@@ -275,6 +275,14 @@ def compile_kernels() -> None:
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)
     from ccpr_ros.core.trajectory._kernels import compile_all
     compile_all()  # teleoperation, fences and rope margins
+    # The rope and motor check of a plan (a cold compile made trajectory_generator's first
+    # checked goal take 1.2 s on a fresh checkout)
+    from ccpr_ros.core.trajectory import OnlinePlanner
+    from ccpr_ros.core.trajectory.tension import TensionCheck
+    planner = OnlinePlanner(rig.control.period, rig.trajectory, p0, check=TensionCheck(rig))
+    planner.set_target(p0 + np.array([0.1, 0.0, 0.0]))
+    planner.track(p0 + np.array([0.1, 0.01, 0.0]), 1.0, now=1.0)
+    planner.track(p0 + np.array([0.1, 0.02, 0.0]), 1.05, now=1.05)
     from ccpr_ros.core import statics, workspace
     statics.wrench_feasibility(p0, np.array([0.0, 0.0, 49.0]), rig)
     workspace.map_slab(rig, p0[:1], p0[1:2], p0[2:], np.array([[0.0, 0.0, 49.0]]))
