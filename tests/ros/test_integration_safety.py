@@ -395,6 +395,9 @@ def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_g
     finally:
         if pub is not None:
             rogue.destroy_publisher(pub)
+            # a trip can still come after the rogue is gone (discovery names it late on a
+            # loaded host): let it, then reset, so that the next test starts from a free rig
+            client.spin_for(3.0)
         client.node.destroy_publisher(paths)
         statuses.close()
         if monitor.state != 'following':
