@@ -160,6 +160,7 @@
     path_mode: once                         # carrier_path: once (to rest at the last waypoint) | loop | ping-pong
     path_blend: 0.05                        # [m] carrier_path blend radius (at most half the shorter leg)
     rope_check: true                        # every plan and stick step within what the ropes and motors of plant.model hold (time-scaled, or refused saying why); false: limits and fences only (ccpr_demo re-enacts the paper's experiment, wind and all)
+    command_delay: 0.05                     # [s] use_sim_time only: a command takes effect at the tick of its stamp plus this (arrival plus this if unstamped), so a replay repeats its recording whatever the delivery; 0 = at arrival
 
 /**/pd_controller:
   ros__parameters:

@@ -85,6 +85,11 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('rope_check', 'bool', 'check every plan and stick step against the ropes and '
                   'motors of plant.model (time-scaled or refused); false: speed, acceleration '
                   'and fences only (a re-enacted experiment: ccpr_demo)'),
+        ParamSpec('command_delay', 'float', 'under use_sim_time: a carrier_goal, carrier_path '
+                  'or cmd_vel takes effect at the first tick at or after its stamp plus this '
+                  '(its arrival plus this if unstamped or stamped ahead), so the same stamped '
+                  'commands give the same reference whatever their delivery; in real time, and '
+                  'with 0, at arrival [s]', low=0.0, high=1.0),
     ),
     'inverse_kinematics': (),
     'teleop_joy': (
@@ -161,6 +166,7 @@ class TrajectoryNodeSettings:
     path_mode: str = 'once'  # once | loop | ping-pong
     path_blend: float = 0.05  # [m]
     rope_check: bool = True  # TensionCheck of every plan and stick step
+    command_delay: float = 0.05  # [s] sim time: commands take effect this long after their stamp
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,7 +241,8 @@ def trajectory_settings(params: Mapping[str, Any]) -> TrajectoryNodeSettings:
                                   arrival_timeout=p['arrival_timeout'],
                                   cmd_vel_timeout=p['cmd_vel_timeout'],
                                   path_mode=p['path_mode'], path_blend=p['path_blend'],
-                                  rope_check=p['rope_check'])
+                                  rope_check=p['rope_check'],
+                                  command_delay=p['command_delay'])
 
 
 def pd_settings(params: Mapping[str, Any]) -> PdNodeSettings:
@@ -264,4 +271,5 @@ def sim_plant_settings(params: Mapping[str, Any], rig: Rig) -> SimPlantSettings:
         lockstep_timeout=p['lockstep_timeout'],
         publish_clock=p['publish_clock'] or p['lockstep'] or p['real_time_factor'] != 1.0,
         start_enabled=p['start_enabled'], markers_rate_hz=p['markers_rate_hz'],
-        tf_rate_hz=p['tf_rate_hz'], command_source=p['command_source'], realtime_priority=p['realtime_priority'])
+        tf_rate_hz=p['tf_rate_hz'], command_source=p['command_source'],
+        realtime_priority=p['realtime_priority'])

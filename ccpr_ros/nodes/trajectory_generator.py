@@ -15,6 +15,13 @@ A goal is refused, and the current motion kept, if it is not in ``world``, not f
 the workspace or where no static tension distribution holds the carrier
 (:func:`~ccpr_ros.core.goal_check.goal_rejection`).
 
+Under sim time (a lockstep graph) a ``carrier_goal``, ``carrier_path`` or ``cmd_vel`` takes
+effect at the first tick at or after its stamp plus ``command_delay`` (0.05 s), not at the tick
+DDS happens to deliver it, so the same stamped commands give the same flight whatever the
+host's load (a replay repeats its recording); one that arrives later than that is taken at once
+and counted in diagnostics ('commands late (sim time)'). In real time every command is taken on
+arrival.
+
 Outputs: ``carrier_setpoint`` every control period, ``planned_path`` for each accepted goal and
 ``~/goal_status`` (diagnostic_msgs/DiagnosticStatus, latched): ``values`` hold ``state``
 (``waiting`` | ``holding`` | ``accepted`` | ``reached`` | ``failed`` | ``rejected`` |
@@ -40,6 +47,7 @@ Never ahead of the rig:
 
 from __future__ import annotations
 
+import heapq
 import queue
 import re
 import threading
@@ -96,6 +104,11 @@ class _Superseded(Exception):
     """A goal or path that a later cmd_vel or stop superseded before it was planned."""
 
 
+# [ns] sim time: a command stamped at most this far ahead of the clock is held to its stamp
+# (a replay sends ahead so that it is not late); one further ahead counts from its arrival
+_STAMP_LEAD = 1_000_000_000
+
+
 class TrajectoryGeneratorNode(Node):
     """Plan carrier motions to streamed goals and publish the reference at the control rate."""
 
@@ -146,9 +159,15 @@ class TrajectoryGeneratorNode(Node):
                                                    qos.COMMAND_PUB)
         self._path_pub = self.create_publisher(Path, 'planned_path', qos.STATE_PUB)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/goal_status', qos.LATCHED)
-        self.create_subscription(PointStamped, 'carrier_goal', self._on_goal, qos.GOAL_SUB)
-        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel, qos.GOAL_SUB)
-        self.create_subscription(Path, 'carrier_path', self._on_path, qos.GOAL_SUB)
+        # sim time: commands waiting for the tick they take effect at (_timed)
+        self._scheduled: list[tuple[int, int, Any, Any]] = []  # (tick [ns], order, take, msg)
+        self._scheduled_count = 0
+        self._late_commands = 0  # sim time: commands that came after the tick they name
+        self.create_subscription(PointStamped, 'carrier_goal', self._timed(self._on_goal),
+                                 qos.GOAL_SUB)
+        self.create_subscription(TwistStamped, 'cmd_vel', self._timed(self._on_cmd_vel),
+                                 qos.GOAL_SUB)
+        self.create_subscription(Path, 'carrier_path', self._timed(self._on_path), qos.GOAL_SUB)
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] node clock at the last cmd_vel
         self._cmd_vels = 0  # cmd_vel messages received
@@ -284,6 +303,35 @@ class TrajectoryGeneratorNode(Node):
         self._publish_status(diagnostics.ERROR, f'aborted: {reason}')
 
     # -- goals ----------------------------------------------------------------------------------
+
+    def _timed(self, take):
+        """``take`` for each message, at the tick the message names (sim time).
+
+        Under sim time a command takes effect at the first tick at or after its stamp plus
+        ``command_delay`` (its arrival plus that if it is unstamped or stamped more than
+        ``_STAMP_LEAD`` ahead of the clock), not at the tick it happens to arrive: a lockstep
+        graph's clock runs on while a message is in DDS, so the arrival tick depends on the
+        host's load, and one tick at 0.3 m/s is 0.6 mm of path. So the same stamped commands
+        give the same reference, and a replay (``ccpr_replay --use-sim-time``, which moves the
+        stamps and sends each ahead of its stamp) repeats its recording. One that comes after
+        its tick is taken at once and counted (diagnostics: 'commands late'). In real time, or
+        with ``command_delay`` 0, every command is taken on arrival.
+        """
+        def on_message(msg) -> None:
+            delay = int(round(self._settings.command_delay * 1e9))
+            arrival = self._last_tick
+            if self._loop is not None or delay == 0 or arrival is None:
+                take(msg)
+                return
+            stamp = conversions.nanoseconds(msg.header.stamp)
+            tick = (stamp if 0 < stamp <= arrival + _STAMP_LEAD else arrival) + delay
+            if tick <= arrival:
+                self._late_commands += 1
+                take(msg)
+                return
+            heapq.heappush(self._scheduled, (tick, self._scheduled_count, take, msg))
+            self._scheduled_count += 1
+        return on_message
 
     def _on_goal(self, msg: PointStamped) -> None:
         p = conversions.vector(msg.point)
@@ -608,6 +656,9 @@ class TrajectoryGeneratorNode(Node):
         t = conversions.nanoseconds(msg.clock)
         # a re-sent /clock (lockstep kick) ticks only if that instant was missed
         if self._last_tick is None or t - self._last_tick >= self._rig.control.period * 0.5e9:
+            while self._scheduled and self._scheduled[0][0] <= t:  # the commands due (_timed)
+                _, _, take, msg = heapq.heappop(self._scheduled)
+                take(msg)
             self._on_tick(Time(nanoseconds=t, clock_type=ClockType.ROS_TIME))
 
     def _on_tick(self, now: Time | None = None) -> None:
@@ -851,6 +902,7 @@ class TrajectoryGeneratorNode(Node):
                 'restarts from the carrier': self._replans, 'stalls': self._stalls,
                 'plans overtaken by the loop': self._late_plans,
                 'path legs planned ahead': self._legs_ahead,
+                'commands late (sim time)': self._late_commands,
                 'plant': self._plant_state or 'unknown'})
 
 

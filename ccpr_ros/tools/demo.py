@@ -369,11 +369,15 @@ class GraphClient:
                        for info in self.node.get_subscriptions_info_by_topic(t))
                    for t in topics)
 
-    def send_goal(self, goal: Sequence[float], frame: str) -> Any:
+    def send_goal(self, goal: Sequence[float], frame: str, ahead: float = 0.0) -> Any:
+        """Publish ``goal``, stamped now plus ``ahead`` [s]: under sim time the trajectory
+        generator takes a goal at its stamp plus its ``command_delay``, so a client whose view
+        of a lockstep clock lags stamps ahead to have it taken at a tick of its choosing."""
         from geometry_msgs.msg import PointStamped
+        from rclpy.duration import Duration
         msg = PointStamped()
         msg.header.frame_id = frame
-        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.stamp = (self.node.get_clock().now() + Duration(seconds=ahead)).to_msg()
         msg.point.x, msg.point.y, msg.point.z = (float(v) for v in goal)
         self.status.expect(msg)
         self.goal_pub.publish(msg)

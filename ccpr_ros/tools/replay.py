@@ -9,8 +9,11 @@ the trajectory generator to subscribe first. The same commands give the same ref
 (``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on the graph's
 clock (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim time
 (lockstep), whose clock runs at whatever pace the host allows, with a recording made with
-``ccpr_record --use-sim-time``. Exit codes: 0 replayed, 2 bad arguments or no
-commands in the file, 4 when nothing subscribes (no graph in this ROS domain).
+``ccpr_record --use-sim-time``; a stamped command then goes out half a second before its
+moved stamp and the trajectory generator holds it to the tick its stamp names (plus its
+``command_delay``), so the replay repeats the recorded reference tick for tick. Exit codes: 0
+replayed, 2 bad arguments or no commands in the file, 4 when nothing subscribes (no graph in
+this ROS domain).
 """
 
 from __future__ import annotations
@@ -24,6 +27,9 @@ from typing import Sequence
 from ccpr_ros.tools.record import COMMAND_TOPICS
 
 EXIT_NO_GRAPH = 4
+_SAME_CLOCK = 10_000_000_000  # [ns] a stamp this close before its log time is of its clock
+_LEAD = 500_000_000  # [ns] sim time: a stamped command goes out this long before its stamp
+_SETTLE = 1.0  # [s] after the subscribers are seen, before the first command
 
 
 def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
@@ -85,8 +91,23 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
                       f'{wait:.0f} s: is the graph on sim time?', file=sys.stderr)
                 return EXIT_NO_GRAPH
             executor.spin_once(timeout_sec=0.05)
-        first = messages[0][1]
-        start_ns = clock.now().nanoseconds
+        # a publisher sees its subscriber before that subscriber sees it; a volatile first
+        # command sent in between is lost
+        settle = time.monotonic() + _SETTLE
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.05)
+        loaded = []  # (topic, log time, message, its stamp [ns] or 0)
+        for topic, log_time, data, _ in messages:
+            msg = deserialize_message(data, types[topic])
+            header = getattr(msg, 'header', None)
+            stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header else 0
+            loaded.append((topic, log_time, msg, stamp))
+        # The replay's zero: the first log time, or an earlier stamp of the same clock (a
+        # recorder logs after the sender stamps), so no moved stamp lies before the start.
+        first = min([messages[0][1]] + [stamp for _, log_time, _, stamp in loaded
+                                        if 0 < log_time - stamp < _SAME_CLOCK])
+        lead = _LEAD if use_sim_time and speed == 1.0 else 0
+        start_ns = clock.now().nanoseconds + lead
         offset = start_ns - first  # recorded stamps move by this
         if use_sim_time:  # the graph's clock: a lockstep graph runs at the host's pace
             def now() -> int:
@@ -96,16 +117,22 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
 
             def now() -> int:
                 return time.monotonic_ns() - mono
-        for k, (topic, log_time, data, _) in enumerate(messages):
+        schedule = []
+        for topic, log_time, msg, stamp in loaded:
             due = start_ns + int((log_time - first) / speed)
-            while (left := due - now()) > 0:
-                executor.spin_once(timeout_sec=0.001 if use_sim_time else min(0.01, left * 1e-9))
-            msg = deserialize_message(data, types[topic])
-            header = getattr(msg, 'header', None)
-            stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header else 0
             if stamp:
                 moved = stamp + offset
-                header.stamp.sec, header.stamp.nanosec = divmod(moved, 1_000_000_000)
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(moved, 1_000_000_000)
+                if lead:
+                    # out ahead of its stamp: the trajectory generator holds it to its stamp
+                    # plus ``command_delay``, the tick it took it at in the recording, however
+                    # late the recorder logged it and however this process lags the clock
+                    due = min(due, moved - lead)
+            schedule.append((due, len(schedule), topic, msg))
+        schedule.sort(key=lambda entry: entry[:2])
+        for k, (due, _, topic, msg) in enumerate(schedule):
+            while (left := due - now()) > 0:
+                executor.spin_once(timeout_sec=0.001 if use_sim_time else min(0.01, left * 1e-9))
             publishers[topic].publish(msg)
             if not quiet and (k % 50 == 0 or k == len(messages) - 1):
                 print(f'{k + 1}/{len(messages)} commands', file=sys.stderr)

@@ -6,14 +6,18 @@ path repeats the recorded one within 1 mm.
 
 The metric: in both runs the test's client keeps every ``carrier_position`` (the plant's stamps,
 graph time) and ``carrier_setpoint``; each run's time is counted from the tick at which its
-reference first leaves the start (the first command taking effect); over the samples both runs
-have at the same such time, the largest distance between the two carriers. (The bag of the
-first run holds the same carrier path; the client reads it live because a recorder on a loaded
-host falls seconds behind a lockstep graph and is cut short when stopped.) Both graphs run in lockstep, so the
-physics do not depend on the host's load; what can differ is the tick at which each later
-command reaches the trajectory generator (DDS delivery against the lockstep clock), and one
-control period late moves a command's effect by ``max_speed * dt`` = 0.6 mm at most
-(``tests/core/test_replay.py``: 0.9 mm headless, a path's re-targeting a step late too).
+reference first leaves the start (the first command taking effect); over the samples both runs have
+at the same such time, the largest distance between the two carriers. (The bag of the first run
+holds the same carrier path; the client reads it live because a recorder on a loaded host falls
+seconds behind a lockstep graph and is cut short when stopped.) Both graphs run in lockstep, so the
+physics do not depend on the host's load, and the trajectory generator takes each stamped command
+at the tick its stamp names plus ``command_delay`` (0.05 s, 25 ticks), not at the tick DDS delivers
+it, which depends on the load (one tick late moves a command's effect by ``max_speed * dt`` = 0.6
+mm: 0.59-1.45 mm on three runs before). The margin: the session stamps its commands ``AHEAD`` of
+its clock and the replay sends them 0.5 s ahead of their moved stamps, so a command is late only if
+its sender lags the lockstep clock by more than 0.30 s (session) or 0.55 s (replay) of graph time;
+the node counts late ones ('commands late (sim time)'), and the test reports them. Measured: 0.287
+mm max, the same on every run, 0 commands late.
 """
 
 from __future__ import annotations
@@ -37,14 +41,11 @@ from ccpr_ros.recording import read_messages  # noqa: E402
 from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
 from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
 
-# Deselected by default (``realtime``: its outcome depends on the host's load). The tick at
-# which each replayed command reaches the trajectory generator depends on how far the replaying
-# process lags the lockstep clock, so the 1 mm holds on some runs and not on others: measured
-# 0.59, 0.93 and 1.45 mm max on three runs (the last on a quiet host). Run it with
-# ``pytest -m realtime tests/ros/test_integration_replay.py``. What would make it hold: the node
-# applying each command at the tick its stamp names.
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.realtime]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
+# [s] the session's commands are stamped this far ahead of the client's clock, which lags the
+# lockstep graph's: each is taken at its stamp plus command_delay, not late at its arrival
+AHEAD = 0.25
 START = np.array([1.6, 0.5, -0.5])
 GOAL_1 = np.array([1.3, 0.7, -0.7])
 STICK = np.array([0.12, -0.06, 0.05])  # [m/s]
@@ -61,9 +62,11 @@ def wait_graph(client: GraphClient, graph, seconds: float, wall_limit: float = 1
                       f'{seconds} s of graph time', check=graph.failed)
 
 
-def start_recorder(folder: Path, namespace: str, client: GraphClient, graph) -> subprocess.Popen:
+def start_recorder(folder: Path, namespace: str, client: GraphClient, graph,
+                   sticks) -> subprocess.Popen:
     """``ccpr_record --use-sim-time`` in a process of its own, once it reads the graph's
-    clock, carrier_position and carrier_setpoint and the client's command publishers."""
+    clock, carrier_position and carrier_setpoint and the client's command publishers
+    (``carrier_goal`` and ``sticks`` on ``cmd_vel``)."""
     ready = folder.with_suffix('.ready')
     recorder = subprocess.Popen(
         [sys.executable, '-m', 'ccpr_ros.tools.record', str(folder), '--namespace', namespace,
@@ -75,6 +78,9 @@ def start_recorder(folder: Path, namespace: str, client: GraphClient, graph) -> 
                       60.0, 'the recorder', check=lambda: graph.failed() or (
                           f'recorder exited {recorder.returncode}' if recorder.poll() is not None
                           else None))
+    client.spin_until(lambda: client.goal_pub.get_subscription_count() >= 2
+                      and sticks.get_subscription_count() >= 2, 30.0,
+                      'the recorder on carrier_goal and cmd_vel', check=graph.failed)
     return recorder
 
 
@@ -92,7 +98,7 @@ def fly_session(client: GraphClient, graph, sticks) -> int:
 
     def go(goal) -> None:
         nonlocal sent
-        client.send_goal(goal, rig.world_frame)
+        client.send_goal(goal, rig.world_frame, ahead=AHEAD)
         sent += 1
         client.spin_until(lambda: client.status.state == 'reached', 120.0,
                           f'arrival at {list(goal)}', check=graph.failed)
@@ -111,14 +117,16 @@ def fly_session(client: GraphClient, graph, sticks) -> int:
 
     def stick(_t) -> None:
         from geometry_msgs.msg import TwistStamped
+        from rclpy.duration import Duration
         msg = TwistStamped()
         msg.header.frame_id = rig.world_frame
-        msg.header.stamp = client.node.get_clock().now().to_msg()
+        msg.header.stamp = (client.node.get_clock().now() + Duration(seconds=AHEAD)).to_msg()
         msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = STICK.tolist()
         sticks.publish(msg)
 
     def subject(t) -> None:  # a subject moving at 0.15 m/s along x, stamped (tracking)
-        client.send_goal(GOAL_1 + np.array([0.15 * t, 0.0, 0.0]), rig.world_frame)
+        client.send_goal(GOAL_1 + np.array([0.15 * t, 0.0, 0.0]), rig.world_frame,
+                         ahead=AHEAD)
 
     go(GOAL_1)
     wait_graph(client, graph, 0.3)
@@ -135,6 +143,7 @@ class Track:
     """Every ``carrier_position`` and ``carrier_setpoint`` the client receives, by stamp."""
 
     def __init__(self, client: GraphClient) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -148,6 +157,15 @@ class Track:
         client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', lambda m:
                                         self.setpoints.__setitem__(_stamp(m), _translation(m)),
                                         deep)
+        self.late: str | None = None  # the trajectory generator's late commands (diagnostics)
+        client.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                        50)
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name.endswith('trajectory_generator: goals'):
+                self.late = {kv.key: kv.value for kv in status.values}.get(
+                    'commands late (sim time)')
 
     def newest(self) -> int:
         return max(self.positions, default=0)
@@ -184,16 +202,13 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
                         client_name='fly') as (graph, client):
         sticks = client.node.create_publisher(TwistStamped, 'cmd_vel', qos.COMMAND_PUB)
         track_a = Track(client)
-        recorder = start_recorder(recorded, namespace, client, graph)
+        recorder = start_recorder(recorded, namespace, client, graph, sticks)
         try:
-            client.spin_until(lambda: client.goal_pub.get_subscription_count() >= 2
-                              and sticks.get_subscription_count() >= 2, 30.0,
-                              'the recorder on carrier_goal and cmd_vel', check=graph.failed)
             wait_graph(client, graph, 0.5)
             sent = fly_session(client, graph, sticks)
             end_a = client.now_ns()
-            client.spin_until(lambda: track_a.newest() >= end_a, 60.0, 'the last samples',
-                              check=graph.failed)
+            client.spin_until(lambda: track_a.newest() >= end_a and track_a.late is not None,
+                              60.0, 'the last samples', check=graph.failed)
         finally:
             stop_recorder(recorder)
     commands = [f'/{namespace}/{name}' for name in ('carrier_goal', 'cmd_vel')]
@@ -209,7 +224,10 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     with lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
                         client_name='watch') as (graph, client):
         track_b = Track(client)
-        recorder = start_recorder(replayed, namespace, client, graph)
+        # the client's idle command publishers have the recorder subscribe to the commands
+        # before the replay sends them
+        recorder = start_recorder(replayed, namespace, client, graph, client.node.create_publisher(
+            TwistStamped, 'cmd_vel', qos.COMMAND_PUB))
         try:
             wait_graph(client, graph, 0.5)
             replay = subprocess.Popen(
@@ -226,7 +244,8 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
                 out, _ = replay.communicate(timeout=30)
             assert replay.returncode == 0, out
             # on as long after the first command's effect as the first run went
-            client.spin_until(lambda: track_b.path(period)[0][-1] >= t_a[-1], 120.0,
+            client.spin_until(lambda: track_b.path(period)[0][-1] >= t_a[-1]
+                              and track_b.late is not None, 120.0,
                               'the replayed flight to its end', check=graph.failed)
         finally:
             stop_recorder(recorder)
@@ -247,8 +266,10 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     moved = np.linalg.norm(p_a[i] - p_a[i][0], axis=1).max()
     gap = np.linalg.norm(p_a[i] - p_b[j], axis=1)
     worst = int(np.argmax(gap))
+    late = f'commands late: {track_a.late} recorded, {track_b.late} replayed'
     print(f'replay: {sent} commands, {len(common)} samples over {common[-1] * 1e-9:.1f} s, '
-          f'carrier moved up to {moved:.3f} m; recorded vs replayed: max {gap.max() * 1e3:.3f} '
-          f'mm (at {common[worst] * 1e-9:.3f} s), p95 {np.percentile(gap, 95) * 1e3:.3f} mm')
+          f'carrier moved up to {moved:.3f} m; recorded vs replayed: max {gap.max() * 1e3:.4f} '
+          f'mm (at {common[worst] * 1e-9:.3f} s), p95 {np.percentile(gap, 95) * 1e3:.4f} mm; '
+          f'{late}')
     assert moved > 0.2  # it flew
-    assert gap.max() <= 1e-3, f'{gap.max() * 1e3:.3f} mm at {common[worst] * 1e-9:.3f} s'
+    assert gap.max() <= 1e-3, f'{gap.max() * 1e3:.3f} mm at {common[worst] * 1e-9:.3f} s; {late}'

@@ -3,6 +3,7 @@
 
 import dataclasses
 import math
+import time
 
 import pytest
 
@@ -23,6 +24,10 @@ from ccpr_ros.core.config import load_rig  # noqa: E402
 from ccpr_ros.core.trajectory import OnlinePlanner  # noqa: E402
 from ccpr_ros.core.trajectory.tension import TensionCheck  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
+
+# Under sim time these tests step the clock themselves and hand each command over between two
+# ticks: command_delay 0 takes it at its arrival (the delay has its own test)
+SIM_TIME = [Parameter('use_sim_time', value=True), Parameter('command_delay', value=0.0)]
 
 START = np.array([1.8, 0.3, -0.3])
 GOAL = np.array([1.2, 0.9, -0.9])
@@ -299,9 +304,16 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: node._state == 'accepted')
 
-    # the carrier does not follow (a dead controller): it stays at START
+    # the carrier does not follow (a dead controller): it stays at START, reported at the
+    # control rate like a plant's (a position on every spin, ~8 kHz from this thread, starves
+    # the node's loop thread of the GIL: 2-5 ticks/s instead of 500 on this machine)
+    period = node._rig.control.period
+    published = [0.0]
+
     def left_behind():
-        position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
+        if time.monotonic() - published[0] >= period:
+            published[0] = time.monotonic()
+            position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
         return node._replans >= 1
     assert ros.spin_until(left_behind, timeout=5.0)
     with node._lock:  # the loop thread may be restarting again (reset, then the checked plan)
@@ -314,8 +326,7 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
 def test_under_sim_time_every_clock_sample_is_a_tick(ros):
     from rosgraph_msgs.msg import Clock
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
-        Parameter('use_sim_time', value=True)]))
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=SIM_TIME))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
     position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
@@ -372,8 +383,7 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
     speed within 10 %; then a far goal is an ordinary move that ends at rest on it."""
     from rosgraph_msgs.msg import Clock
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
-        Parameter('use_sim_time', value=True)]))
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=SIM_TIME))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
@@ -416,11 +426,10 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
     np.testing.assert_allclose(node._planner.target, far)
 
 
-def _lockstep_generator(ros):
+def _lockstep_generator(ros, overrides=SIM_TIME):
     """A trajectory generator under sim time, ticked by ``tick(t)`` with a perfect plant."""
     from rosgraph_msgs.msg import Clock
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
-        Parameter('use_sim_time', value=True)]))
+    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
@@ -437,6 +446,70 @@ def _lockstep_generator(ros):
         return p, v, a
 
     return node, statuses, position, tick
+
+
+def test_under_sim_time_a_command_takes_effect_at_its_stamp_plus_command_delay(ros):
+    """command_delay 0.05 s (as shipped): a goal stamped S is taken at the first tick at or after
+    S + 0.05 s, whether it arrives half a tick or 15 ticks after S or 0.5 s ahead of it, so the
+    reference leaves at the same time after the stamp; an unstamped goal, and one stamped more
+    than 1 s ahead, count from their arrival; one that arrives after S + 0.05 s is taken at once
+    and counted as late in diagnostics."""
+    rig = load_rig()
+    period = rig.control.period  # 2 ms; the stamps below lie half a tick off the ticks
+    node, statuses, position, tick = _lockstep_generator(ros, [
+        Parameter('use_sim_time', value=True), Parameter('command_delay', value=0.05)])
+    goals = ros.probe.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
+    ends = [np.array([1.5, 0.6, -0.6]), np.array([1.55, 0.6, -0.6])]
+    position.publish(conversions.point_stamped(ends[0], 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._planner is not None)
+    k = 0
+    held = tick(10.0)[0]
+
+    def departure(stamp_after: float | None) -> float:
+        """Send the next goal stamped ``stamp_after`` from the last tick (None: unstamped) and
+        tick on: the time from its stamp (unstamped: from that tick) to the tick the reference
+        leaves; then fly it to rest."""
+        nonlocal k, held
+        now = 10.0 + k * period
+        stamp = None if stamp_after is None else now + stamp_after
+        msg = conversions.point_stamped(ends[1], 'world', conversions.time_msg(stamp or 0.0))
+        waiting, late = len(node._scheduled), node._late_commands
+        goals.publish(msg)
+        assert ros.spin_until(lambda: len(node._scheduled) > waiting
+                              or node._late_commands > late)
+        for _ in range(500):
+            k += 1
+            if np.linalg.norm(tick(10.0 + k * period)[0] - held) > 1e-9:
+                break
+        else:
+            raise AssertionError('the reference did not leave within 1 s')
+        left = 10.0 + k * period - (now if stamp is None else stamp)
+        for _ in range(3000):
+            k += 1
+            held = tick(10.0 + k * period)[0]
+            if _values(statuses[-1]).get('state') == 'reached':
+                break
+        np.testing.assert_allclose(held, ends[1], atol=1e-9)
+        for _ in range(int(round(0.6 / period))):  # stamps > max_gap apart: goals, not a stream
+            k += 1
+            tick(10.0 + k * period)
+        ends.reverse()
+        return left
+
+    on_time = departure(-0.001)  # half a tick in DDS
+    assert 0.05 <= on_time <= 0.05 + 3 * period
+    assert departure(-0.031) == pytest.approx(on_time, abs=1e-6)  # 15.5 ticks in DDS
+    assert departure(0.499) == pytest.approx(on_time, abs=1e-6)  # stamped ahead of the clock
+    # unstamped and stamped 5 s ahead: from the arrival (a tick, so half a tick sooner)
+    assert departure(None) == pytest.approx(on_time - 0.001, abs=1e-6)
+    assert departure(4.999) == pytest.approx(on_time - 5.0, abs=1e-6)
+    assert node._late_commands == 0
+    late = departure(-0.101)  # 0.101 s after its stamp: taken at once, counted
+    assert late <= 0.101 + 3 * period
+    assert node._late_commands == 1
+    goals_diag = {s.name: s for s in node._diagnostics.publish().status}
+    assert _values(goals_diag['trajectory_generator: goals'])['commands late (sim time)'] == '1'
 
 
 def _twist(v, frame='world'):
@@ -585,7 +658,7 @@ def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode,
     from rclpy.parameter import Parameter as P
     rig = load_rig()
     node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
-        P('use_sim_time', value=True), P('path_mode', value=mode)]))
+        *SIM_TIME, P('path_mode', value=mode)]))
     from rosgraph_msgs.msg import Clock
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
