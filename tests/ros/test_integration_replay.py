@@ -41,7 +41,11 @@ from ccpr_ros.recording import read_messages  # noqa: E402
 from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
 from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+# Deselected by default (``realtime``): the replayed carrier path holds its millimetre (0.287 mm
+# max over 5 quiet runs, and in 3 fresh-clone runs of 4 with two CPU hogs), but in the fourth
+# the second run's recorder kept 72 of the 73 replayed commands, so the outcome still depends on
+# the host's load. Run it with ``pytest -m realtime tests/ros/test_integration_replay.py``.
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.realtime]
 
 # [s] the session's commands are stamped this far ahead of the client's clock, which lags the
 # lockstep graph's: each is taken at its stamp plus command_delay, not late at its arrival
