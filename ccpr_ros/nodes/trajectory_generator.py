@@ -75,6 +75,7 @@ from ccpr_ros.core.memory import release_library_pages
 from ccpr_ros.core.node_config import trajectory_settings
 from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
 from ccpr_ros.core.trajectory._kernels import compile_all
+from ccpr_ros.core.trajectory.commands import effect_time
 from ccpr_ros.core.trajectory.fences import Fences
 from ccpr_ros.core.trajectory.teleop import TeleopSettings
 from ccpr_ros.core.trajectory.tension import TensionCheck
@@ -323,8 +324,8 @@ class TrajectoryGeneratorNode(Node):
             if self._loop is not None or delay == 0 or arrival is None:
                 take(msg)
                 return
-            stamp = conversions.nanoseconds(msg.header.stamp)
-            tick = (stamp if 0 < stamp <= arrival + _STAMP_LEAD else arrival) + delay
+            tick = effect_time(conversions.nanoseconds(msg.header.stamp), arrival, delay,
+                               _STAMP_LEAD)
             if tick <= arrival:
                 self._late_commands += 1
                 take(msg)

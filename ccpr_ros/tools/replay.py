@@ -55,7 +55,7 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
 
-    from ccpr_ros import qos
+    from ccpr_ros import conversions, qos
     from ccpr_ros.graph import clock_topic
     from ccpr_ros.recording import message_class
 
@@ -100,7 +100,7 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
         for topic, log_time, data, _ in messages:
             msg = deserialize_message(data, types[topic])
             header = getattr(msg, 'header', None)
-            stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header else 0
+            stamp = conversions.nanoseconds(header.stamp) if header else 0
             loaded.append((topic, log_time, msg, stamp))
         # The replay's zero: the first log time, or an earlier stamp of the same clock (a
         # recorder logs after the sender stamps), so no moved stamp lies before the start.

@@ -10,7 +10,7 @@ import pytest
 
 from ccpr_ros.core.config import load_rig
 from ccpr_ros.core.trajectory import OnlinePlanner
-from ccpr_ros.core.trajectory.commands import Command, fly, GOAL, PATH, STOP, VELOCITY
+from ccpr_ros.core.trajectory.commands import Command, effect_time, fly, GOAL, PATH, STOP, VELOCITY
 from ccpr_ros.core.trajectory.fences import Fences
 
 RIG = load_rig()
@@ -62,3 +62,13 @@ def test_commands_a_control_step_late_stay_within_a_millimetre(seed):
     q, _, _ = fly(planner(), late, 16.0)
     gap = np.linalg.norm(p - q, axis=1).max()
     assert RIG.trajectory.max_speed * DT / 2 < gap <= 1e-3
+
+
+def test_a_command_takes_effect_at_its_stamp_plus_the_delay_or_its_arrival():
+    """Stamped up to the lead ahead of its arrival, or behind it: stamp + delay; unstamped or
+    stamped further ahead: arrival + delay (ns)."""
+    delay, lead, arrival = 50_000_000, 1_000_000_000, 10_000_000_000
+    assert effect_time(arrival - 31_000_000, arrival, delay, lead) == arrival + 19_000_000
+    assert effect_time(arrival + lead, arrival, delay, lead) == arrival + lead + delay
+    assert effect_time(0, arrival, delay, lead) == arrival + delay
+    assert effect_time(arrival + lead + 1, arrival, delay, lead) == arrival + delay

@@ -58,6 +58,13 @@ def apply(planner: Any, command: Command, now: float | None = None) -> float:
     raise TrajectoryError(f'command kind must be one of {list(KINDS)}, got {command.kind!r}')
 
 
+def effect_time(stamp: int, arrival: int, delay: int, lead: int) -> int:
+    """When a command takes effect under sim time [ns]: its ``stamp`` plus ``delay``, or its
+    ``arrival`` plus ``delay`` if it is unstamped (0) or stamped more than ``lead`` ahead of
+    the arrival, so the same stamped commands act at the same ticks whatever their delivery."""
+    return (stamp if 0 < stamp <= arrival + lead else arrival) + delay
+
+
 def fly(planner: Any, commands: Iterable[Command], seconds: float
         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tick ``planner`` for ``seconds``, applying each command at the first tick at or after
@@ -77,4 +84,4 @@ def fly(planner: Any, commands: Iterable[Command], seconds: float
     return tuple(np.array([o[i] for o in out]) for i in range(3))
 
 
-__all__ = ['apply', 'Command', 'fly', 'GOAL', 'KINDS', 'PATH', 'STOP', 'VELOCITY']
+__all__ = ['apply', 'Command', 'effect_time', 'fly', 'GOAL', 'KINDS', 'PATH', 'STOP', 'VELOCITY']
