@@ -4,13 +4,15 @@
 Publishes the recorded commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``,
 ``camera_target``) in their recorded order and spacing (``--speed`` scales it), each header
 stamp moved by the same offset (the time between recording and replay), so a tracked subject
-keeps the spacing of its stamps, and a goal sent without a stamp stays without. It waits for
-the trajectory generator to subscribe first. The same commands give the same reference
-(``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on the graph's
-clock (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim time
-(lockstep), whose clock runs at whatever pace the host allows, with a recording made with
-``ccpr_record --use-sim-time``; a stamped command then goes out half a second before its
-moved stamp and the trajectory generator holds it to the tick its stamp names (plus its
+keeps the spacing of its stamps, and a goal sent without a stamp stays without. Every
+subscriber gets every command: it starts once its publishers have matched every subscriber the
+graph names (the trajectory generator, a recorder), keeps every command in their history for a
+subscriber that falls behind, and leaves once all are acknowledged. The same commands give the
+same reference (``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on
+the graph's clock (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim
+time (lockstep), whose clock runs at whatever pace the host allows, with a recording made with
+``ccpr_record --use-sim-time``; a stamped command then goes out half a second before its moved
+stamp and the trajectory generator holds it to the tick its stamp names (plus its
 ``command_delay``), so the replay repeats the recorded reference tick for tick. Exit codes: 0
 replayed, 2 bad arguments or no commands in the file, 4 when nothing subscribes (no graph in
 this ROS domain).
@@ -30,6 +32,7 @@ EXIT_NO_GRAPH = 4
 _SAME_CLOCK = 10_000_000_000  # [ns] a stamp this close before its log time is of its clock
 _LEAD = 500_000_000  # [ns] sim time: a stamped command goes out this long before its stamp
 _SETTLE = 1.0  # [s] after the subscribers are seen, before the first command
+_ACKED = 5.0  # [s] at the end, for the subscribers to acknowledge the last commands
 
 
 def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
@@ -51,8 +54,10 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
            quiet: bool = False, use_sim_time: bool = False) -> int:
     """Publish the recording (module docstring); return the exit code."""
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
     from rclpy.serialization import deserialize_message
 
     from ccpr_ros import conversions, qos
@@ -72,11 +77,28 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     executor.add_node(node)
     try:
         types = {topic: message_class(type_name) for topic, _, _, type_name in messages}
-        publishers = {topic: node.create_publisher(cls, topic, qos.COMMAND_PUB)
+        # the command QoS with a history for every command: a reliable reader that falls
+        # behind (a recorder on a loaded host) is re-sent what it missed, not only the newest
+        history = QoSProfile(history=qos.COMMAND_PUB.history, depth=len(messages),
+                             reliability=qos.COMMAND_PUB.reliability,
+                             durability=qos.COMMAND_PUB.durability)
+        publishers = {topic: node.create_publisher(cls, topic, history)
                       for topic, cls in types.items()}
         deadline = time.monotonic() + wait
-        while not all(p.get_subscription_count() for p in publishers.values()):
+
+        def unmatched() -> list[str]:  # topics with a subscriber in the graph not matched yet
+            return [p.topic_name for p in publishers.values() if p.get_subscription_count()
+                    < max(1, node.count_subscribers(p.topic_name))]
+
+        # every subscriber the graph names (the trajectory generator, a recorder ...), or, at
+        # the deadline, at least one on each topic
+        while missing := unmatched():
             if time.monotonic() > deadline:
+                if all(p.get_subscription_count() for p in publishers.values()):
+                    print(f'ccpr_replay: warning: not every subscriber of {", ".join(missing)} '
+                          f'matched after {wait:.0f} s: replaying to those that did',
+                          file=sys.stderr)
+                    break
                 missing = [p.topic_name for p in publishers.values()
                            if not p.get_subscription_count()]
                 print(f'ccpr_replay: error: nothing subscribes to {", ".join(missing)} after '
@@ -136,7 +158,11 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
             publishers[topic].publish(msg)
             if not quiet and (k % 50 == 0 or k == len(messages) - 1):
                 print(f'{k + 1}/{len(messages)} commands', file=sys.stderr)
-        executor.spin_once(timeout_sec=0.1)  # let the last one go out
+        # every matched subscriber has every command before this process leaves
+        for publisher in publishers.values():
+            if not publisher.wait_for_all_acked(Duration(seconds=_ACKED)):
+                print(f'ccpr_replay: warning: a subscriber of {publisher.topic_name} did not '
+                      f'acknowledge every command within {_ACKED:.0f} s', file=sys.stderr)
         return 0
     finally:
         executor.shutdown()

@@ -16,8 +16,8 @@ it, which depends on the load (one tick late moves a command's effect by ``max_s
 mm: 0.59-1.45 mm on three runs before). The margin: the session stamps its commands ``AHEAD`` of
 its clock and the replay sends them 0.5 s ahead of their moved stamps, so a command is late only if
 its sender lags the lockstep clock by more than 0.30 s (session) or 0.55 s (replay) of graph time;
-the node counts late ones ('commands late (sim time)'), and the test reports them. Measured: 0.287
-mm max, the same on every run, 0 commands late.
+the node counts late ones ('commands late (sim time)'), and the test reports them. Measured: 0.002
+to 0.29 mm max over 7 runs beside a fresh-clone CI run with two CPU hogs, 0 commands late.
 """
 
 from __future__ import annotations
@@ -41,11 +41,7 @@ from ccpr_ros.recording import read_messages  # noqa: E402
 from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
 from graph_harness import lockstep_graph  # noqa: E402  (tests/ros is on sys.path)
 
-# Deselected by default (``realtime``): the replayed carrier path holds its millimetre (0.287 mm
-# max over 5 quiet runs, and in 3 fresh-clone runs of 4 with two CPU hogs), but in the fourth
-# the second run's recorder kept 72 of the 73 replayed commands, so the outcome still depends on
-# the host's load. Run it with ``pytest -m realtime tests/ros/test_integration_replay.py``.
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.realtime]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 # [s] the session's commands are stamped this far ahead of the client's clock, which lags the
 # lockstep graph's: each is taken at its stamp plus command_delay, not late at its arrival
@@ -195,6 +191,19 @@ def _read(path: Path, topics: list[str]) -> list:
     return list(read_messages(path, topics))
 
 
+def _assert_replayed_all(recorded: list, replayed: list) -> None:
+    """Every recorded command is in the replayed bag: the same topic at its stamp moved by the
+    replay's one offset (the most common difference of a replayed and a recorded stamp)."""
+    before = [(topic, _stamp(m)) for topic, _, m in recorded]
+    after = {(topic, _stamp(m)) for topic, _, m in replayed}
+    differences = [b - a for _, a in before for _, b in after]
+    offset = max(set(differences), key=differences.count)
+    missing = [(k, topic.rsplit('/', 1)[-1]) for k, (topic, stamp) in enumerate(before)
+               if (topic, stamp + offset) not in after]
+    assert not missing and len(after) == len(before), (
+        f'{len(after)} of {len(before)} commands replayed; missing (index, topic): {missing}')
+
+
 def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetre(tmp_path):
     from geometry_msgs.msg import TwistStamped
 
@@ -246,6 +255,7 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
                 if replay.poll() is None:
                     replay.kill()
                 out, _ = replay.communicate(timeout=30)
+            print(out, end='')  # its warnings, if any (shown with the failure)
             assert replay.returncode == 0, out
             # on as long after the first command's effect as the first run went
             client.spin_until(lambda: track_b.path(period)[0][-1] >= t_a[-1]
@@ -254,7 +264,7 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
         finally:
             stop_recorder(recorder)
     assert len(_read(recorded, commands)) == sent
-    assert len(_read(replayed, commands)) == sent  # the replay sent every command
+    _assert_replayed_all(_read(recorded, commands), _read(replayed, commands))
     t_b, p_b = track_b.path(period)
     common, i, j = np.intersect1d(t_a, t_b, return_indices=True)
     keep = common >= 0
