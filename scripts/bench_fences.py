@@ -62,6 +62,8 @@ def main() -> None:
           f'episodes (deepest sample {total.reference_depth:.2e} m)')
     print(f'carrier: outside the safety envelope in {total.outside_envelope} episodes, '
           f'deepest beyond the fences {total.carrier_depth * 1e3:.2f} mm')
+    print(f'reference: least rope tension margin above the planning floor (quasi-static) '
+          f'{total.plan_margin:.3f} N')
     samples = total.episodes * int(round(5.0 / rig.control.period)) * 4
     print(f'rope samples below t_min: {total.below_t_min} of {samples} (least tension '
           f'{total.least_tension:.2f} N); motor samples saturated: {total.saturated}')

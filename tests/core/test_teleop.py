@@ -248,6 +248,19 @@ def test_the_guard_stops_at_the_edge_of_what_the_ropes_hold():
     assert_within(track)
 
 
+def test_the_stick_reference_never_asks_the_ropes_below_the_planning_floor():
+    """Batch 34 of scripts/bench_fences.py, the reference only: 250 episodes whose quasi-static
+    tensions (at the reference's own acceleration) never fall below the planning floor. With
+    the brake checked every 20 ms (not every step) the brake's acceleration peaks fell between
+    checks and this batch's reference came to 0.79 N below it; and a stick sliding along the
+    floor toward the edge of what the ropes hold braked and released in turn at 12 Hz (the
+    edge was looked for along the stick, which pointed into the floor): a rope rang down to
+    1.83 N in the closed loop."""
+    stats = run_episodes(SHIPPED, 250, seed=34, closed_loop=False)
+    assert stats.reference_penetrations == 0
+    assert stats.plan_margin >= -1e-9, stats.plan_margin
+
+
 def test_random_stick_episodes_in_the_closed_loop():
     """A fast subset of scripts/bench_fences.py: the reference never crosses a fence, the
     elastic carrier never leaves the safety envelope, no rope below t_min (the shipped teleop

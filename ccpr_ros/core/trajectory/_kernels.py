@@ -291,7 +291,6 @@ def brake_velocity(v, a, dt, limits, out):
 
 
 _SPEED_ROUNDING = 1e-12  # relative: a speed clipped to v_max lands on it to the last bits
-_BRAKE_HOLD_EVERY = 10  # brake steps between rope checks (20 ms at 500 Hz: tension.CHECK_STEP)
 
 
 @njit(**_OPTS)
@@ -309,8 +308,10 @@ def _clear(p, fence, anchors, boxes, floor, d, n):
 def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, floor, guard, most_steps):
     """Whether the state ``(p, v, a)`` and the brake from it (:func:`brake_velocity`, to rest
     within ``most_steps``) keep the speed limit and the fences, and, with a guard, whether the
-    ropes hold the carrier at the state, every :data:`_BRAKE_HOLD_EVERY` steps of the brake
-    (with its acceleration) and where it comes to rest.
+    ropes hold the carrier at the state, at every step of the brake (with its acceleration)
+    and where it comes to rest: every step, so that the brake's own step, taken unchecked when
+    nothing better passes, is safe by the same simulation (checked every 20 ms, a brake's
+    acceleration peak between two checks left the reference 0.79 N below the floor).
 
     :param floor: (F,) the least distance each fence may come to [m]: 0 (never beyond it), or,
         for a reference that is already beyond one (teleop started at a carrier that lags its
@@ -350,7 +351,7 @@ def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, floor, guard, most
         if travelled >= room:
             if _clear(q, fence, anchors, boxes, floor, d, n) < 0.0:
                 return False
-        if guarded and k % _BRAKE_HOLD_EVERY == 1 and not holds(q, b, anchors, guard):
+        if guarded and not holds(q, b, anchors, guard):
             return False
     return False  # not at rest in time
 
@@ -401,25 +402,27 @@ def teleop_step(p, v, a, command, dt, limits, share, fence, anchors, boxes, guar
     ``guard`` empty = no guard. ``out`` (3, 3) = new [p, v, a]."""
     target = command.copy()
     _clip(target, limits[0])
-    if guard.shape[0] > 0:
-        target *= rope_speed_ratio(p, target, anchors, guard)
-        # where the ropes stop holding the carrier is a fence too: along the command, the
-        # speed from which it stops before that edge (without it the shield brakes and
-        # releases in turn there)
-        speed = _norm(target)
-        if speed > 0.0:
-            decel = share * limits[1]
-            reach = limits[0] * limits[0] / (2.0 * decel) + 2.0 * limits[0] * dt + _HOLD_SCAN
-            # (held while braking toward it: the shield's brake must hold the ropes too)
-            braking = target * (-decel / speed)
-            edge = hold_distance(p, target / speed, reach, anchors, guard, braking) - \
-                limits[0] * dt
-            allowed = braking_speed(edge, decel, share * limits[2], dt)
-            if speed > allowed:
-                target *= allowed / speed
     limited = np.empty(3)
     fence_limit(p, target, share * limits[1], dt, share * limits[2], fence, anchors, boxes,
                 limited)
+    if guard.shape[0] > 0:
+        limited *= rope_speed_ratio(p, limited, anchors, guard)
+        # where the ropes stop holding the carrier is a fence too: along the velocity the
+        # fences leave of the command (pushed at a fence, it slides along it), the speed from
+        # which it stops before that edge (without it the shield brakes hard there, and the
+        # ropes ring). Held both at rest, where the stop ends, and while braking toward it
+        # at the full limit, as the shield's brake may: the accelerations that hold the
+        # carrier at a pose are a convex set, so those two hold every braking in between.
+        speed = _norm(limited)
+        if speed > 0.0:
+            decel = share * limits[1]
+            reach = limits[0] * limits[0] / (2.0 * decel) + 2.0 * limits[0] * dt + _HOLD_SCAN
+            u = limited / speed
+            edge = min(hold_distance(p, u, reach, anchors, guard, np.zeros(3)),
+                       hold_distance(p, u, reach, anchors, guard, u * -limits[1]))
+            allowed = braking_speed(edge - limits[0] * dt, decel, share * limits[2], dt)
+            if speed > allowed:
+                limited *= allowed / speed
     nominal = np.empty(3)
     _toward(p, v, a, limited, dt, limits, share, fence, anchors, boxes, nominal)
     _shielded(p, v, a, nominal, dt, limits, fence, anchors, boxes, guard, out)

@@ -9,7 +9,8 @@ straight at the nearest fence at full stick. The reference comes from :func:`~.t
 saturation, the ``elastic`` plant) fed with the pretensioned winch reference
 (:func:`~ccpr_ros.core.statics.elastic_winch_reference`, as inverse_kinematics commands it).
 
-What is counted: the reference beyond a fence (a penetration: must never happen), the carrier
+What is counted: the reference beyond a fence (a penetration: must never happen), its least
+rope tension margin above the planning floor (quasi-static: never negative), the carrier
 beyond the fences and outside the safety envelope, ropes below ``t_min``, motors saturated, and
 how close the carrier ends to the limit it was pushed at: a fence, or, where the ropes cannot
 hold the carrier before it, the edge of the region they can (the guard stops it there).
@@ -43,6 +44,9 @@ class EpisodeStats:
     outside_envelope: int = 0  # episodes whose carrier left the safety envelope
     below_t_min: int = 0  # samples (rope x tick) below rope.tension_min
     least_tension: float = np.inf  # [N]
+    # [N] the reference's least rope tension margin above the planning floor at its own
+    # acceleration (quasi-static, tension.TensionCheck): negative = a plan step below the floor
+    plan_margin: float = np.inf
     saturated: int = 0  # samples (motor x tick) saturated
     max_speed: float = 0.0  # reference [m/s]
     max_acceleration: float = 0.0  # reference [m/s^2]
@@ -57,6 +61,7 @@ class EpisodeStats:
                       'max_jerk'):
             setattr(self, field, max(getattr(self, field), getattr(other, field)))
         self.least_tension = min(self.least_tension, other.least_tension)
+        self.plan_margin = min(self.plan_margin, other.plan_margin)
         self.end_gap.extend(other.end_gap)
 
 
@@ -112,6 +117,7 @@ def run_episodes(rig: Rig, n: int, seconds: float = 5.0, push: float = 2.5, seed
     stats.max_acceleration = float(np.linalg.norm(ref[2], axis=-1).max())
     jerk = np.diff(ref[2], axis=1, prepend=0.0) / dt  # (the episodes start at rest)
     stats.max_jerk = float(np.linalg.norm(jerk, axis=-1).max())
+    stats.plan_margin = guard.check.check(*(x.reshape(-1, 3) for x in ref)).tension_margin
     if not closed_loop:
         return stats
     theta, theta_dot, _ = elastic_winch_reference(ref[0], ref[1], ref[2], rig)

@@ -3,11 +3,13 @@
 
 Every control step (:func:`teleop_step`, for one carrier or many at once):
 
-1. the commanded velocity is clipped to the speed limit (with the rope and motor guard: also
-   to what the motors drive, and, along the command, to the speed from which the carrier
-   stops before the edge of what the ropes hold while it brakes there);
+1. the commanded velocity is clipped to the speed limit;
 2. its speed toward every fence is limited to the speed from which the carrier can stop before
    the fence at :data:`FENCE_SHARE` of the acceleration and jerk limits (:meth:`Fences.limit`);
+   with the rope and motor guard, the velocity left (pushed at a fence: along it) is also kept
+   within what the motors drive and slowed, along itself, to the speed from which the carrier
+   stops before the edge of what the ropes hold, both at rest (where the stop ends) and braking
+   at the full acceleration limit (as the shield's brake may);
 3. the nominal step: the reference velocity moves toward that target within the acceleration
    limit (a step of at most ``a_max dt``, of which what the fences need of the current
    velocity comes first); with a jerk limit (``trajectory.teleop_jerk``, its own: a stick
@@ -23,7 +25,7 @@ Every control step (:func:`teleop_step`, for one carrier or many at once):
    velocity at the full acceleration limit, the acceleration turned toward it by at most
    ``j dt`` a step (:func:`._kernels.brake_velocity`); "keeps every limit" is simulated to rest
    step by step (:func:`._kernels.brake_is_safe`): never faster than ``v_max``, never beyond a
-   fence, and, with the guard, the ropes hold the carrier at the step, every 20 ms of the
+   fence, and, with the guard, the ropes hold the carrier at the step, at every step of the
    brake with its acceleration, and where it comes to rest;
 5. the position advances by ``v dt`` (semi-implicit Euler); the acceleration is ``dv / dt``.
 
