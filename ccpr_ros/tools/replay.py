@@ -21,6 +21,7 @@ this ROS domain).
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 import os
 import sys
 import time
@@ -33,6 +34,7 @@ _SAME_CLOCK = 10_000_000_000  # [ns] a stamp this close before its log time is o
 _LEAD = 500_000_000  # [ns] sim time: a stamped command goes out this long before its stamp
 _SETTLE = 1.0  # [s] after the subscribers are seen, before the first command
 _ACKED = 5.0  # [s] at the end, for the subscribers to acknowledge the last commands
+_HISTORY = 1000  # most commands of one topic a publisher keeps for a reader that falls behind
 
 
 def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
@@ -77,13 +79,14 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     executor.add_node(node)
     try:
         types = {topic: message_class(type_name) for topic, _, _, type_name in messages}
-        # the command QoS with a history for every command: a reliable reader that falls
-        # behind (a recorder on a loaded host) is re-sent what it missed, not only the newest
-        history = QoSProfile(history=qos.COMMAND_PUB.history, depth=len(messages),
-                             reliability=qos.COMMAND_PUB.reliability,
-                             durability=qos.COMMAND_PUB.durability)
-        publishers = {topic: node.create_publisher(cls, topic, history)
-                      for topic, cls in types.items()}
+        # the command QoS with a history for each topic's commands (at most _HISTORY, the
+        # recorder's depth, so a long recording does not hold them all): a reliable reader that
+        # falls behind (a recorder on a loaded host) is re-sent what it missed, not only the newest
+        counts = Counter(topic for topic, _, _, _ in messages)
+        publishers = {topic: node.create_publisher(cls, topic, QoSProfile(
+            history=qos.COMMAND_PUB.history, depth=min(counts[topic], _HISTORY),
+            reliability=qos.COMMAND_PUB.reliability, durability=qos.COMMAND_PUB.durability))
+            for topic, cls in types.items()}
         deadline = time.monotonic() + wait
 
         def unmatched() -> list[str]:  # topics with a subscriber in the graph not matched yet
