@@ -7,7 +7,8 @@ What it does, one line per phase:
    wind on, the plant starting at the scenario's start point);
 2. starts the MCAP recorder and the sim graph (``ccpr_bringup sim``: trajectory_generator,
    inverse_kinematics, pd_controller and sim_plant, each in its own process, namespace
-   ``ccpr``), and waits until ``carrier_position`` arrives and the recorder has subscribed;
+   ``ccpr``), and waits until the control loop is closed, the controller tracks the reference
+   (its ``/diagnostics``) and the recorder has subscribed;
 3. sends the scenario's goal on ``carrier_goal`` and shows the distance left;
 4. runs on for ``--settle`` seconds after arrival, then stops the recorder and the graph;
 5. rebuilds the time series from the recording and writes ``DIR/timeseries.csv``, the paper's
@@ -363,6 +364,34 @@ class GraphClient:
             self.node.destroy_subscription(self._setpoint_sub)
         return live
 
+    def watch_controller(self) -> None:
+        """Follow the ``pd_controller``'s ``/diagnostics`` until :meth:`controller_tracking`."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from ccpr_ros import qos
+        self._controller_mode: str | None = None
+        name = f'{self.node.get_namespace().strip("/")}/pd_controller: control loop'
+
+        def on_diagnostics(msg: Any) -> None:
+            for status in msg.status:
+                if status.name == name:
+                    self._controller_mode = next(
+                        (kv.value for kv in status.values if kv.key == 'mode'), None)
+        self._controller_sub = self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', on_diagnostics, qos.DIAGNOSTICS_PUB)
+
+    def controller_tracking(self) -> bool:
+        """Whether the controller tracks ``winch_setpoint`` (its ``/diagnostics`` mode).
+
+        The loop closes before the inverse kinematics' ``winch_setpoint`` has reached the
+        controller (which holds the measured position until it has): a goal sent in between
+        would run its reference ahead of a carrier that does not move.
+        """
+        tracking = self._controller_mode == 'tracking'
+        if tracking:
+            self.node.destroy_subscription(self._controller_sub)
+        return tracking
+
     def subscribed(self, topics: Sequence[str], node_name: str) -> bool:
         """Whether ``node_name`` has subscribed to every topic (fully qualified)."""
         return all(any(info.node_name == node_name
@@ -488,6 +517,7 @@ def run_demo(args: argparse.Namespace) -> int:
         client = GraphClient(ns, use_sim_time=not args.real_time)
         client.watch_commands()
         client.watch_setpoints()
+        client.watch_controller()
         waiting = Progress(quiet=False, stream=sys.stdout, every=5.0)
         waited = client.spin_until(
             client.loop_closed, 90.0,
@@ -498,6 +528,8 @@ def run_demo(args: argparse.Namespace) -> int:
         waiting.done('')
         client.spin_until(client.reference_live, 30.0, 'carrier_setpoint on the graph clock',
                           check=check)
+        client.spin_until(client.controller_tracking, 30.0,
+                          'pd_controller tracking winch_setpoint (its /diagnostics)', check=check)
         needed = recording.relevant_topics(ns) + ([] if args.real_time else [clock_topic(ns)])
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=check)

@@ -18,9 +18,9 @@ def lockstep_graph(folder: Path, namespace: str, start: np.ndarray, bringup: boo
                    client_name: str) -> Iterator[tuple[Graph, GraphClient]]:
     """The elastic sim graph in lockstep (every node on the graph's sim time,
     ``/<namespace>/clock``), the carrier at rest at ``start``; yields once the control loop is
-    closed and the trajectory generator listens. ``bringup``: the graph as ``ccpr_bringup sim``
-    runs it, else one process per node (so a test can kill and restart one). The graph's log
-    tail is printed if the body fails."""
+    closed, the controller tracks the reference and the trajectory generator listens.
+    ``bringup``: the graph as ``ccpr_bringup sim`` runs it, else one process per node (so a
+    test can kill and restart one). The graph's log tail is printed if the body fails."""
     with lockstep_graphs(folder, [namespace], start, bringup, client_name) as graphs:
         yield graphs[0]
 
@@ -40,10 +40,13 @@ def lockstep_graphs(folder: Path, namespaces: list[str], start: np.ndarray, brin
         for graph, namespace in zip(graphs, namespaces):
             clients.append(GraphClient(namespace, use_sim_time=True, name=client_name))
             clients[-1].watch_commands()
+            clients[-1].watch_controller()
         for graph, client in zip(graphs, clients):
             client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
             client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
                               'carrier_goal subscriber', check=graph.failed)
+            client.spin_until(client.controller_tracking, 30.0, 'pd_controller tracking',
+                              check=graph.failed)
         yield list(zip(graphs, clients))
     except Exception:
         for graph in graphs:
