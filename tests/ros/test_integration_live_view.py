@@ -48,6 +48,8 @@ NAMESPACE = 'live'
 START = np.array([1.8, 0.3, -0.3])
 SUBPROTOCOL = 'foxglove.sdk.v1'
 MESSAGE_DATA = 0x01  # binary opcode of a message, server -> client and client -> server
+SUBSCRIBED = [f'/{NAMESPACE}/carrier_position', f'/{NAMESPACE}/markers',
+              f'/{NAMESPACE}/tracking_error']
 
 
 class LiveView:
@@ -83,14 +85,22 @@ def live(tmp_path_factory):
         view = LiveView()
         try:
             view.wait()
+            # Wait until the server has found the topics the tests subscribe to. foxglove-sdk
+            # 0.30.3 can refuse a subscription that follows an advertisement within a few ms
+            # ('Unknown channel ID', 3 connections of 30 beside two CPU hogs); the channels a
+            # server already has are advertised when a client connects, before its first
+            # request is read, so a client that connects after this never meets that race.
+            asyncio.run(_channels(view.port, SUBSCRIBED))
             yield graph, client, view
         finally:
             stop_process(view.process)
 
 
 async def _connect(port: int):
+    # close_timeout: a server still flushing a subscription's backlog answers the close
+    # handshake late, and the default (10 s) would wait for it
     return await websockets.connect(f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL],
-                                    max_size=None)
+                                    max_size=None, close_timeout=1.0)
 
 
 async def _advertised(ws, topics, timeout: float = 30.0) -> tuple[dict, dict]:
@@ -118,14 +128,19 @@ async def _first_messages(port: int, topics: list[str], timeout: float = 30.0):
         await ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
             {'id': k, 'channelId': channels[t]['id']} for k, t in enumerate(topics)]}))
         payloads: dict[str, bytes] = {}
+        counts = {t: 0 for t in topics}
         deadline = time.monotonic() + timeout
         while len(payloads) < len(topics):
             left = deadline - time.monotonic()
-            assert left > 0, f'no message on {set(topics) - set(payloads)}'
-            message = await asyncio.wait_for(ws.recv(), left)
+            try:
+                message = await asyncio.wait_for(ws.recv(), max(left, 0.0))
+            except asyncio.TimeoutError:
+                raise AssertionError(f'no message on {set(topics) - set(payloads)} within '
+                                     f'{timeout} s; messages received: {counts}') from None
             if isinstance(message, bytes) and message[0] == MESSAGE_DATA:
                 subscription, _log_time = struct.unpack_from('<IQ', message, 1)
                 payloads.setdefault(topics[subscription], message[13:])
+                counts[topics[subscription]] += 1
         return info, channels, payloads
     finally:
         await ws.close()
@@ -133,8 +148,7 @@ async def _first_messages(port: int, topics: list[str], timeout: float = 30.0):
 
 def test_a_client_subscribes_and_decodes_the_graph(live):
     _, _, view = live
-    topics = [f'/{NAMESPACE}/carrier_position', f'/{NAMESPACE}/markers',
-              f'/{NAMESPACE}/tracking_error']
+    topics = SUBSCRIBED
     info, channels, payloads = asyncio.run(_first_messages(view.port, topics))
     assert 'clientPublish' in info['capabilities'] and 'cdr' in info['supportedEncodings']
     position_channel = channels[topics[0]]
