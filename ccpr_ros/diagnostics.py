@@ -109,3 +109,64 @@ class DiagnosticsPublisher:
                     for task, level, message, values, *device in self._collect()])
         self._pub.publish(msg)
         return msg
+
+
+#: the value key under which a node reports how many publishers its subscription to a command
+#: topic (relative name) has matched: ``'publishers on carrier_goal': '2'``
+PUBLISHERS_ON = 'publishers on '
+
+
+def publisher_counts(subscriptions: Iterable[Any]) -> dict[str, int]:
+    """``{'publishers on <topic>': matched publishers}`` of each subscription (relative names)."""
+    return {PUBLISHERS_ON + sub.topic_name.rsplit('/', 1)[-1]: sub.get_publisher_count()
+            for sub in subscriptions}
+
+
+class ConsumerMatch:
+    """Whether a command topic's consumer has matched this process's publishers, as the consumer
+    reports it.
+
+    DDS matches the two ends of a topic one at a time: a publisher may count its subscriber
+    (``get_subscription_count``) before that subscriber has matched the publisher, and a reliable
+    volatile command sent in between is lost to it. A replay once lost its first goal that way,
+    and the replayed flight went 0.65 m off the recorded one. So the consumer (the trajectory
+    generator) reports on ``/diagnostics`` how many publishers each of its command subscriptions
+    has matched (:func:`publisher_counts`), and a sender calls :meth:`expect` just before it
+    creates a publisher and sends once :meth:`matched`: each count has grown by one since. (Were
+    another publisher of the same topic to leave at that moment, :meth:`matched` would wait on;
+    a sender gives up at its deadline and says so.)
+
+    :param consumer: the name of the node that takes the commands, in ``node``'s namespace.
+    """
+
+    def __init__(self, node: Node, consumer: str = 'trajectory_generator') -> None:
+        namespace = node.get_namespace().strip('/')
+        self.consumer = f'{namespace}/{consumer}' if namespace else consumer
+        self.counts: dict[str, int] = {}  # topic: matched publishers, the newest report
+        self._needed: dict[str, int] = {}
+        prefix = self.consumer + ':'
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for entry in msg.status:
+                if entry.name.startswith(prefix):
+                    for kv in entry.values:
+                        if kv.key.startswith(PUBLISHERS_ON):
+                            self.counts[kv.key[len(PUBLISHERS_ON):]] = int(kv.value)
+        self._sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics,
+                                             qos.DIAGNOSTICS_PUB)
+
+    def heard(self) -> bool:
+        """Whether the consumer has reported its counts."""
+        return bool(self.counts)
+
+    def expect(self, topic: str) -> None:
+        """Call just before creating a publisher on ``topic`` (relative name)."""
+        self._needed[topic] = max(self.counts.get(topic, 0), self._needed.get(topic, 0)) + 1
+
+    def matched(self) -> bool:
+        """Whether the consumer has matched every publisher :meth:`expect` was called for."""
+        return not self.unmatched()
+
+    def unmatched(self) -> list[str]:
+        """The topics whose expected publishers the consumer has not matched."""
+        return [topic for topic, n in self._needed.items() if self.counts.get(topic, -1) < n]

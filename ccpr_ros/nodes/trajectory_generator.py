@@ -164,11 +164,15 @@ class TrajectoryGeneratorNode(Node):
         self._scheduled: list[tuple[int, int, Any, Any]] = []  # (tick [ns], order, take, msg)
         self._scheduled_count = 0
         self._late_commands = 0  # sim time: commands that came after the tick they name
-        self.create_subscription(PointStamped, 'carrier_goal', self._timed(self._on_goal),
-                                 qos.GOAL_SUB)
-        self.create_subscription(TwistStamped, 'cmd_vel', self._timed(self._on_cmd_vel),
-                                 qos.GOAL_SUB)
-        self.create_subscription(Path, 'carrier_path', self._timed(self._on_path), qos.GOAL_SUB)
+        # the command subscriptions, whose matched publishers the diagnostics report (a sender
+        # waits for its own: diagnostics.ConsumerMatch)
+        self._command_subs = (
+            self.create_subscription(PointStamped, 'carrier_goal', self._timed(self._on_goal),
+                                     qos.GOAL_SUB),
+            self.create_subscription(TwistStamped, 'cmd_vel', self._timed(self._on_cmd_vel),
+                                     qos.GOAL_SUB),
+            self.create_subscription(Path, 'carrier_path', self._timed(self._on_path),
+                                     qos.GOAL_SUB))
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] node clock at the last cmd_vel
         self._cmd_vels = 0  # cmd_vel messages received
@@ -904,7 +908,8 @@ class TrajectoryGeneratorNode(Node):
                 'plans overtaken by the loop': self._late_plans,
                 'path legs planned ahead': self._legs_ahead,
                 'commands late (sim time)': self._late_commands,
-                'plant': self._plant_state or 'unknown'})
+                'plant': self._plant_state or 'unknown',
+                **diagnostics.publisher_counts(self._command_subs)})
 
 
 def main(args: list[str] | None = None) -> int:

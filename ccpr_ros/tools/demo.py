@@ -268,6 +268,7 @@ class GraphClient:
         from geometry_msgs.msg import PointStamped
 
         from ccpr_ros import qos
+        from ccpr_ros.diagnostics import ConsumerMatch
         from ccpr_ros.tools.goto import GoalStatusListener
 
         self._rclpy = rclpy
@@ -283,10 +284,24 @@ class GraphClient:
         self.executor.add_node(self.node)
         self.position: np.ndarray | None = None
         self.positions: list[tuple[float, np.ndarray]] = []
-        self.goal_pub = self.node.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+        self.consumer = ConsumerMatch(self.node)
+        self.goal_pub = self.command_publisher(PointStamped, 'carrier_goal')
         self.node.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                       qos.STATE_SUB)
         self.status = GoalStatusListener(self.node)
+
+    def command_publisher(self, msg_type: Any, topic: str) -> Any:
+        """A publisher of the trajectory generator's ``topic`` (relative), which
+        :meth:`commands_heard` waits for."""
+        from ccpr_ros import qos
+        self.consumer.expect(topic)
+        return self.node.create_publisher(msg_type, topic, qos.COMMAND_PUB)
+
+    def commands_heard(self) -> bool:
+        """Whether the trajectory generator has matched each of :meth:`command_publisher`'s
+        publishers, as it reports (its ``/diagnostics``), and they it: a command sent before
+        would be lost to it (:class:`ccpr_ros.diagnostics.ConsumerMatch`)."""
+        return self.consumer.matched() and self.goal_pub.get_subscription_count() > 0
 
     def _on_position(self, msg: Any) -> None:
         self.position = np.array([msg.point.x, msg.point.y, msg.point.z])
@@ -533,8 +548,8 @@ def run_demo(args: argparse.Namespace) -> int:
         needed = recording.relevant_topics(ns) + ([] if args.real_time else [clock_topic(ns)])
         client.spin_until(lambda: client.subscribed(needed, recording.RECORDER_NODE), 30.0,
                           'recorder subscriptions', check=check)
-        client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                          'subscriber on carrier_goal', check=check)
+        client.spin_until(client.commands_heard, 30.0,
+                          'the trajectory generator on carrier_goal', check=check)
         client.spin_for(0.3)  # let the recorder's readers match every writer
         phases.note(f'graph up in {waited:.1f} s, carrier at '
                     f'{np.round(client.position, 4).tolist()} m; recording '

@@ -183,20 +183,32 @@ def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | Non
         from geometry_msgs.msg import PointStamped
 
         from ccpr_ros import qos
+        from ccpr_ros.diagnostics import ConsumerMatch
 
         latest: dict[str, np.ndarray] = {}
 
         def on_position(msg: PointStamped) -> None:
             latest['p'] = np.array([msg.point.x, msg.point.y, msg.point.z])
 
-        publisher = node.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
         node.create_subscription(PointStamped, 'carrier_position', on_position, qos.STATE_SUB)
         status = GoalStatusListener(node)
-        topic = publisher.topic_name
-
+        # the goal goes out once the trajectory generator reports that it has matched this
+        # publisher (a goal sent before would be lost to it): its count is heard first
+        consumer = ConsumerMatch(node)
         deadline = time.monotonic() + wait
-        while publisher.get_subscription_count() == 0 or 'p' not in latest:
+        while not consumer.heard() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        consumer.expect('carrier_goal')
+        publisher = node.create_publisher(PointStamped, 'carrier_goal', qos.COMMAND_PUB)
+        topic = publisher.topic_name
+        deadline = max(deadline, time.monotonic() + 2.0)  # a moment for the new publisher
+        while publisher.get_subscription_count() == 0 or 'p' not in latest \
+                or not consumer.matched():
             if time.monotonic() > deadline:
+                if publisher.get_subscription_count() and 'p' in latest:
+                    print(f'ccpr_goto: warning: /{consumer.consumer} has not reported that it '
+                          f'hears {topic} after {wait:.0f} s: sending anyway', file=sys.stderr)
+                    break
                 missing = (f'nothing subscribes to {topic}'
                            if publisher.get_subscription_count() == 0
                            else f'nothing publishes {node.resolve_topic_name("carrier_position")}')

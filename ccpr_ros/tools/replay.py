@@ -2,21 +2,21 @@
 """``ccpr_replay FOLDER``: fly a recording of ``ccpr_record`` again.
 
 Publishes the recorded commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``,
-``camera_target``) in their recorded order and spacing (``--speed`` scales it), each header
-stamp moved by the same offset (the time between recording and replay), so a tracked subject
-keeps the spacing of its stamps, and a goal sent without a stamp stays without. Every
-subscriber gets every command: it starts once its publishers have matched every subscriber the
-graph names (the trajectory generator, a recorder), keeps every command in their history for a
-subscriber that falls behind, and leaves once all are acknowledged. The same commands give the
-same reference (``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on
-the graph's clock (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim
-time (lockstep), whose clock runs at whatever pace the host allows, with a recording made with
-``ccpr_record --use-sim-time``; a stamped command then goes out half a second before its moved
-stamp and the trajectory generator holds it to the tick its stamp names (plus its
-``command_delay``), so the replay repeats the recorded reference tick for tick. Exit codes: 0
-replayed, 2 bad arguments or no commands in the file, 4 when nothing subscribes (no graph in
-this ROS domain).
-"""
+``camera_target``) in their recorded order and spacing (``--speed`` scales it), each header stamp
+moved by the same offset (the time between recording and replay), so a tracked subject keeps the
+spacing of its stamps, and a goal sent without a stamp stays without. Every subscriber gets every
+command: it starts once its publishers have matched every subscriber the graph names (the
+trajectory generator, a recorder) and the trajectory generator reports on ``/diagnostics`` that it
+has matched them too (a command sent before that would be lost to it; a graph without one is waited
+for ``--wait`` seconds, with a warning), keeps every command in their history for a subscriber that
+falls behind, and leaves once all are acknowledged. The same commands give the same reference
+(``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on the graph's clock
+(``/<namespace>/clock``) and moves the stamps into it: for a graph on sim time (lockstep), whose
+clock runs at whatever pace the host allows, with a recording made with ``ccpr_record
+--use-sim-time``; a stamped command then goes out half a second before its moved stamp and the
+trajectory generator holds it to the tick its stamp names (plus its ``command_delay``), so the
+replay repeats the recorded reference tick for tick. Exit codes: 0 replayed, 2 bad arguments or no
+commands in the file, 4 when nothing subscribes (no graph in this ROS domain)."""
 
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ EXIT_NO_GRAPH = 4
 _SAME_CLOCK = 10_000_000_000  # [ns] a stamp this close before its log time is of its clock
 _LEAD = 500_000_000  # [ns] sim time: a stamped command goes out this long before its stamp
 _SETTLE = 1.0  # [s] after the subscribers are seen, before the first command
+_MATCH = 2.0  # [s] at least, for the publishers to match the subscribers the graph names
 _ACKED = 5.0  # [s] at the end, for the subscribers to acknowledge the last commands
 _HISTORY = 1000  # most commands of one topic a publisher keeps for a reader that falls behind
 
@@ -62,7 +63,7 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     from rclpy.qos import QoSProfile
     from rclpy.serialization import deserialize_message
 
-    from ccpr_ros import conversions, qos
+    from ccpr_ros import conversions, diagnostics, qos
     from ccpr_ros.graph import clock_topic
     from ccpr_ros.recording import message_class
 
@@ -79,19 +80,36 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     executor.add_node(node)
     try:
         types = {topic: message_class(type_name) for topic, _, _, type_name in messages}
+        deadline = time.monotonic() + wait
+        # The trajectory generator reports how many publishers each of its command topics has
+        # matched: heard before the publishers exist, it confirms it has matched each of them
+        # (a command sent before it has is lost to it, see diagnostics.ConsumerMatch).
+        consumer = diagnostics.ConsumerMatch(node)
+        while not consumer.heard() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if not consumer.heard():
+            print(f'ccpr_replay: warning: no /diagnostics from /{consumer.consumer} after '
+                  f'{wait:.0f} s: cannot confirm that it hears every command', file=sys.stderr)
         # the command QoS with a history for each topic's commands (at most _HISTORY, the
         # recorder's depth, so a long recording does not hold them all): a reliable reader that
         # falls behind (a recorder on a loaded host) is re-sent what it missed, not only the newest
         counts = Counter(topic for topic, _, _, _ in messages)
-        publishers = {topic: node.create_publisher(cls, topic, QoSProfile(
-            history=qos.COMMAND_PUB.history, depth=min(counts[topic], _HISTORY),
-            reliability=qos.COMMAND_PUB.reliability, durability=qos.COMMAND_PUB.durability))
-            for topic, cls in types.items()}
-        deadline = time.monotonic() + wait
+        publishers = {}
+        for topic, cls in types.items():
+            if topic in consumer.counts:
+                consumer.expect(topic)
+            publishers[topic] = node.create_publisher(cls, topic, QoSProfile(
+                history=qos.COMMAND_PUB.history, depth=min(counts[topic], _HISTORY),
+                reliability=qos.COMMAND_PUB.reliability, durability=qos.COMMAND_PUB.durability))
 
-        def unmatched() -> list[str]:  # topics with a subscriber in the graph not matched yet
+        # publishers created after a consumer that never reported still get a moment to match
+        deadline = max(deadline, time.monotonic() + _MATCH)
+
+        def unmatched() -> list[str]:  # topics with a subscriber not matched yet, either way
             return [p.topic_name for p in publishers.values() if p.get_subscription_count()
-                    < max(1, node.count_subscribers(p.topic_name))]
+                    < max(1, node.count_subscribers(p.topic_name))] + [
+                        f'{node.resolve_topic_name(t)} (by /{consumer.consumer})'
+                        for t in consumer.unmatched()]
 
         # every subscriber the graph names (the trajectory generator, a recorder ...), or, at
         # the deadline, at least one on each topic
@@ -116,8 +134,8 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
                       f'{wait:.0f} s: is the graph on sim time?', file=sys.stderr)
                 return EXIT_NO_GRAPH
             executor.spin_once(timeout_sec=0.05)
-        # a publisher sees its subscriber before that subscriber sees it; a volatile first
-        # command sent in between is lost
+        # the same for the subscribers that do not report (a recorder): a moment for them to
+        # match the publishers they were matched by
         settle = time.monotonic() + _SETTLE
         while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)

@@ -43,8 +43,8 @@ def lockstep_graphs(folder: Path, namespaces: list[str], start: np.ndarray, brin
             clients[-1].watch_controller()
         for graph, client in zip(graphs, clients):
             client.spin_until(client.loop_closed, 120.0, 'closed loop', check=graph.failed)
-            client.spin_until(lambda: client.goal_pub.get_subscription_count() > 0, 30.0,
-                              'carrier_goal subscriber', check=graph.failed)
+            client.spin_until(client.commands_heard, 30.0,
+                              'the trajectory generator on carrier_goal', check=graph.failed)
             client.spin_until(client.controller_tracking, 30.0, 'pd_controller tracking',
                               check=graph.failed)
         yield list(zip(graphs, clients))

@@ -213,10 +213,12 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     # 1. fly the session on one lockstep graph, recorded
     with lockstep_graph(tmp_path / 'a', namespace, START, bringup=True,
                         client_name='fly') as (graph, client):
-        sticks = client.node.create_publisher(TwistStamped, 'cmd_vel', qos.COMMAND_PUB)
+        sticks = client.command_publisher(TwistStamped, 'cmd_vel')
         track_a = Track(client)
         recorder = start_recorder(recorded, namespace, client, graph, sticks)
         try:
+            client.spin_until(lambda: client.commands_heard() and sticks.get_subscription_count(),
+                              30.0, 'the trajectory generator on cmd_vel', check=graph.failed)
             wait_graph(client, graph, 0.5)
             sent = fly_session(client, graph, sticks)
             end_a = client.now_ns()

@@ -324,11 +324,11 @@ def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_g
         reset_faults(client, graph)
     go(client, graph, START)
     statuses = GoalStatuses(client)
-    paths = client.node.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    paths = client.command_publisher(Path, 'carrier_path')
     pub = None
     try:
-        client.spin_until(lambda: paths.get_subscription_count() > 0, 30.0,
-                          'carrier_path subscriber', check=graph.failed)
+        client.spin_until(lambda: client.commands_heard() and paths.get_subscription_count(),
+                          30.0, 'the trajectory generator on carrier_path', check=graph.failed)
         stamp = client.node.get_clock().now().to_msg()
         msg = conversions.path_msg(PATH, rig.world_frame, stamp)
         paths.publish(msg)

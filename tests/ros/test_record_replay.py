@@ -67,7 +67,7 @@ def test_a_recorded_flight_is_replayed_with_its_spacing_and_stamps(ros, tmp_path
     got_sticks = ros.listen(TwistStamped, '/ccpr/cmd_vel', qos.GOAL_SUB)
     result = {}
     thread = threading.Thread(target=lambda: result.update(code=replay.replay(
-        str(folder), 'ccpr', wait=20.0, quiet=True)))
+        str(folder), 'ccpr', wait=5.0, quiet=True)))  # no trajectory generator: 5 s for it
     arrivals = []
     got_goals_len = 0
     thread.start()
@@ -97,3 +97,42 @@ def test_replay_without_a_graph_or_commands_says_so(tmp_path, capsys):
     assert replay.main([str(tmp_path / 'none')]) == 2
     assert 'ccpr_replay: error' in capsys.readouterr().err
     assert replay.main([str(tmp_path), '--speed', '0']) == 2
+
+
+def test_the_trajectory_generator_reports_the_publishers_it_has_matched(ros, tmp_path):
+    """The handshake ccpr_replay, ccpr_goto and ccpr_demo send their first command on: the
+    trajectory generator (a process of its own) counts the publishers each command subscription
+    has matched on /diagnostics, and a command sent once it counts a new one reaches it."""
+    from rclpy.node import Node
+
+    from ccpr_ros.diagnostics import ConsumerMatch
+    namespace = f'match{os.getpid()}'
+    log = tmp_path / 'trajectory_generator.log'
+    with log.open('w') as out:
+        node = subprocess.Popen([sys.executable, '-m', 'ccpr_ros.nodes.trajectory_generator',
+                                 '--ros-args', '-r', f'__ns:=/{namespace}'],
+                                env=dict(os.environ), stdout=out, stderr=subprocess.STDOUT)
+    try:
+        sender = ros.add(Node('sender', namespace=namespace, context=ros.context))
+        match = ConsumerMatch(sender, 'trajectory_generator')
+        assert ros.spin_until(match.heard, 30.0), log.read_text()
+        assert match.counts == {'carrier_goal': 0, 'cmd_vel': 0, 'carrier_path': 0}
+        publishers = []
+        for msg_type, topic in ((PointStamped, 'carrier_goal'), (PointStamped, 'carrier_goal'),
+                                (TwistStamped, 'cmd_vel')):
+            match.expect(topic)
+            publishers.append(sender.create_publisher(msg_type, topic, qos.COMMAND_PUB))
+        assert not match.matched() and match.unmatched() == ['carrier_goal', 'cmd_vel']
+        assert ros.spin_until(match.matched, 30.0), match.counts
+        assert match.counts == {'carrier_goal': 2, 'cmd_vel': 1, 'carrier_path': 0}
+        # the first goal sent now reaches it (no carrier yet: it says it waits)
+        publishers[0].publish(conversions.point_stamped([1.5, 0.6, -0.6], 'world',
+                                                        conversions.time_msg(0.0)))
+        assert ros.spin_until(lambda: 'goal [1.5, 0.6, -0.6] waits until the carrier position '
+                              'is known' in log.read_text(), 10.0), log.read_text()
+        # and a publisher that leaves is counted out
+        sender.destroy_publisher(publishers.pop(1))
+        assert ros.spin_until(lambda: match.counts['carrier_goal'] == 1, 30.0), match.counts
+    finally:
+        node.terminate()
+        node.wait(timeout=20)
