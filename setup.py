@@ -40,7 +40,8 @@ setup(
     zip_safe=True,
     maintainer='ccpr_ros maintainers',
     maintainer_email='maintainers@users.noreply.ccprros.example',
-    description='ROS 2 node suite for a four-cable camera robot (CCPR): model, sim and CAN driver.',
+    description='ROS 2 node suite for a four-cable camera robot (CCPR): model, sim and CAN '
+                'driver.',
     license='Apache-2.0',
     python_requires='>=3.10',
     entry_points={

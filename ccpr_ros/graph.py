@@ -30,9 +30,10 @@ on, as it does without the recorder.
 
 Start order: the plant first (it publishes the state the others wait for), then the controller,
 then the reference chain, then the operator's nodes. Stop order is the reverse: the operator's
-nodes and the planner first, so nothing new is asked for; the controller holds the last setpoint until it stops; the plant or driver last, so that no
-controller ever outlives the plant's ability to hold, and the plant still gets to stop its motors
-(its ``destroy_node`` disables the drives; a stopped controller trips its watchdog first).
+nodes and the planner first, so nothing new is asked for; the controller holds the last setpoint
+until it stops; the plant or driver last, so that no controller ever outlives the plant's ability
+to hold, and the plant still gets to stop its motors (its ``destroy_node`` disables the drives; a
+stopped controller trips its watchdog first).
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ CONTROL_NODES = ('pd_controller', 'inverse_kinematics', 'trajectory_generator')
 OPERATOR_NODES = ('look_at',)
 #: the gamepad bridge, after the operator's nodes, not critical: only with ``joy=True``
 JOY_NODE = 'teleop_joy'
-MANAGED = ('can_driver',)  # lifecycle nodes: bringup and the launch file configure and activate them
+#: lifecycle nodes: bringup and the launch file configure and activate them
+MANAGED = ('can_driver',)
 #: modes whose plant can run at another real-time factor (it then publishes the clock); every
 #: plant runs in lockstep (hardware with emulated drives only, ``ccpr_drive_emulator
 #: --lockstep``: can_driver refuses a real bus)

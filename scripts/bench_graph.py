@@ -10,10 +10,11 @@ Usage::
 Baseline: two processes exchange a ``JointState`` at the control rate, ``joint_states`` out
 (stamped with the send time) and ``motor_commands`` back with the same stamp, the loop shape of
 sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: the nodes of
-``ccpr_ros.graph`` (the four of the loop and look_at), each in its own process with the arguments ``ccpr_bringup sim`` gives them; sim_plant runs with
-its ``motor_commands`` callback wrapped to time the round trip where it happens (receive time
-minus the stamp of the ``joint_states`` it answers, which pd_controller copies). A probe
-process also records the same round trip from outside, for both.
+``ccpr_ros.graph`` (the four of the loop and look_at), each in its own process with the arguments
+``ccpr_bringup sim`` gives them; sim_plant runs with its ``motor_commands`` callback wrapped to
+time the round trip where it happens (receive time minus the stamp of the ``joint_states`` it
+answers, which pd_controller copies). A probe process also records the same round trip from
+outside, for both.
 
 Reported: achieved control rate (``joint_states`` stamps per second), round trip p50/p99,
 the host's CPU steal over the window (a VM whose neighbours take its CPUs measures them),

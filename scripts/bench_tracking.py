@@ -275,7 +275,8 @@ def report(r: dict) -> str:
         f"{100 * r['paused_fraction']:.0f} %; safety trips: {len(r['trips'])}",
         f"goals sent {r['goals']['sent']}, spacing p50 {r['goals']['spacing_p50_ms']:.1f} ms, "
         f"max {r['goals']['spacing_max_ms']:.1f} ms",
-        f"load average (1/5/15 min) before {', '.join(f'{x:.2f}' for x in r['load_average']['before'])}"
+        "load average (1/5/15 min) before "
+        f"{', '.join(f'{x:.2f}' for x in r['load_average']['before'])}"
         f"; after {', '.join(f'{x:.2f}' for x in r['load_average']['after'])}; {r['cpus']} CPUs",
     ]
     lines += [f'graph: {w}' for w in r['warnings'][:8]]

@@ -257,7 +257,8 @@ class CameraParams:
 
 @dataclasses.dataclass(frozen=True)
 class Rig:
-    """Every constant of the rig, validated. Build with :func:`rig_from_params` or :func:`load_rig`."""
+    """Every constant of the rig, validated. Build with :func:`rig_from_params` or
+    :func:`load_rig`."""
 
     joints: tuple[str, ...]
     cables: tuple[str, ...]

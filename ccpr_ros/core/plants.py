@@ -29,13 +29,13 @@ force ON the carrier).
 
 Integration: classical RK4 with the fixed step ``plant.step`` in numba kernels
 (:mod:`ccpr_ros.core._kernels`). Stability at the configured rope (EA = 1e5 N, 5 kg): the
-eigenvalues of the closed loop linearised at rest (PD of eq. 20 included) have
-``|lambda|max`` = 201 rad/s at the paper's start point (188 at the box centre, 167 at the end
-point): the carrier on the rope springs, with the ropes nearly horizontal there. So
-``|lambda|max h`` = 0.20 at the default h = 1 ms, far inside RK4's stability limit of 2.8; the slowest mode
-(carrier swing, Re = -0.9 1/s) is lightly damped. The paper model has no rope spring; its
-stiffest pole is the PD loop, ``|lambda|max`` = 140 rad/s, ``|lambda|max h`` = 0.14.
-``tests/core/test_plants.py`` halves the step along the paper's move (changes below 1e-7 m).
+eigenvalues of the closed loop linearised at rest (PD of eq. 20 included) have ``|lambda|max`` =
+201 rad/s at the paper's start point (188 at the box centre, 167 at the end point): the carrier on
+the rope springs, with the ropes nearly horizontal there. So ``|lambda|max h`` = 0.20 at the
+default h = 1 ms, far inside RK4's stability limit of 2.8; the slowest mode (carrier swing, Re =
+-0.9 1/s) is lightly damped. The paper model has no rope spring; its stiffest pole is the PD loop,
+``|lambda|max`` = 140 rad/s, ``|lambda|max h`` = 0.14. ``tests/core/test_plants.py`` halves the
+step along the paper's move (changes below 1e-7 m).
 """
 
 from __future__ import annotations

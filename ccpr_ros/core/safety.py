@@ -21,18 +21,19 @@ torque) and which ropes are slack. It trips on
 
 What a trip does: with the state known, a **controlled stop** that does not rely on anything
 upstream: the supervisor brakes the carrier along its current motion at
-``safety.braking_deceleration`` (and ``safety.braking_jerk``) to rest (:class:`BrakingStop`), maps that reference through the
-inverse kinematics to the winches and closes the PD law of eq. 20 itself, then holds. The PD
-takes over bumplessly (:meth:`SafetySupervisor.output`): on top of eq. 20 it applies the inertia
-and back-EMF terms of eq. 3 along the braking reference and the load voltage ``S M`` that was
-holding the carrier when it took over (what the last applied voltages leave after the PD and
-those terms), bounded to what ropes pulling with ``[0, rope.tension_max]`` need. Without it a
-PD-only controller's holding voltage (its error times ``kp``) would vanish at the switch, the
-carrier would drop into its ropes until the error built up again, and the ropes would ring: the
-stop's peak tension was 1.9 x the static one at 0.56 m depth; with it, 1.4 x. Without a
-trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop). Every trip
-names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands then blend
-in from the supervisor's hold over ``safety.enable_ramp`` (as after :meth:`set_enabled`).
+``safety.braking_deceleration`` (and ``safety.braking_jerk``) to rest (:class:`BrakingStop`), maps
+that reference through the inverse kinematics to the winches and closes the PD law of eq. 20
+itself, then holds. The PD takes over bumplessly (:meth:`SafetySupervisor.output`): on top of eq.
+20 it applies the inertia and back-EMF terms of eq. 3 along the braking reference and the load
+voltage ``S M`` that was holding the carrier when it took over (what the last applied voltages
+leave after the PD and those terms), bounded to what ropes pulling with ``[0, rope.tension_max]``
+need. Without it a PD-only controller's holding voltage (its error times ``kp``) would vanish at
+the switch, the carrier would drop into its ropes until the error built up again, and the ropes
+would ring: the stop's peak tension was 1.9 x the static one at 0.56 m depth; with it, 1.4 x.
+Without a trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop).
+Every trip names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands
+then blend in from the supervisor's hold over ``safety.enable_ramp`` (as after
+:meth:`set_enabled`).
 
 Times: ``t`` is the plant's (control) time, in which the stop, the slack timers and the ramp
 run; the command watchdog runs on a separate clock given by the adapter (the wall clock for a

@@ -50,7 +50,8 @@ def paper_rope_forces(p: np.ndarray, force: np.ndarray, rig: Rig) -> np.ndarray:
 
 
 def structure_matrix(p: np.ndarray, rig: Rig) -> np.ndarray:
-    """W with ``W T`` = force of the four ropes on the carrier; columns ``-u_i``, shape (..., 3, 4)."""
+    """W with ``W T`` = force of the four ropes on the carrier; columns ``-u_i``, shape
+    (..., 3, 4)."""
     return -np.swapaxes(rope_directions(p, rig.anchors), -1, -2)
 
 

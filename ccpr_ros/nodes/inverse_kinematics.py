@@ -76,8 +76,8 @@ class InverseKinematicsNode(Node):
         if reason is None and not speed <= self._max_speed:
             reason = f'speed {speed:.4g} m/s exceeds safety.max_speed = {self._max_speed:g} m/s'
         if reason is not None:
-            self._refuse('outside the envelope', f'refused carrier_setpoint {np.round(p, 4).tolist()} '
-                         f'm, holding the last good one: {reason}')
+            self._refuse('outside the envelope', f'refused carrier_setpoint '
+                         f'{np.round(p, 4).tolist()} m, holding the last good one: {reason}')
             if self._held is not None:
                 zero = np.zeros(len(self._held))
                 self._pub.publish(self._writer.write(msg.header.stamp, self._held, zero, zero))

@@ -31,8 +31,9 @@ Clocking (parameters of the ``sim_plant`` section):
   ``pd_controller.setpoint_wait``) for the reference of the same instant on a loaded host.
 
 Safety: every command and every state goes through the safety supervisor
-(:class:`~ccpr_ros.core.safety.SafetySupervisor`, with :class:`~ccpr_ros.supervision.SupervisorAdapter`
-for the graph), the last stage before the motors, as in can_driver:
+(:class:`~ccpr_ros.core.safety.SafetySupervisor`, with
+:class:`~ccpr_ros.supervision.SupervisorAdapter` for the graph), the last stage before the motors,
+as in can_driver:
 
 * a command is applied only if it is well formed (names, lengths, finite), answers a state this
   plant published within ``command_timeout`` (its stamp; a stamp in the future or unknown is

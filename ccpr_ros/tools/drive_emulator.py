@@ -130,8 +130,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f'{elapsed:7.1f} s  injected {kind.value} into drive {node}', flush=True)
             states = ', '.join(f'{nid}: {d.state.value}' for nid, d in emulator.drives.items())
             p = emulator.position()
-            print(f'{elapsed:7.1f} s  syncs {emulator.syncs}  plant time {emulator.plant.time:.3f} '
-                  f's  carrier [{p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}] m  {states}', flush=True)
+            print(f'{elapsed:7.1f} s  syncs {emulator.syncs}  plant time '
+                  f'{emulator.plant.time:.3f} s  carrier [{p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}] '
+                  f'm  {states}', flush=True)
     except KeyboardInterrupt:
         pass
     finally:

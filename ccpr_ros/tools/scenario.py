@@ -62,8 +62,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='memory limit of each local:N worker (default: %(default)s)')
     parser.add_argument('--batch', type=int, default=BATCH_SIZE,
                         help='variants per batch / cluster task (default: %(default)s)')
-    parser.add_argument('--params-file', help='rig parameter file (default: the shipped ccpr.yaml)')
-    parser.add_argument('--out', default='out/scenario', help='output folder (default: %(default)s)')
+    parser.add_argument('--params-file',
+                        help='rig parameter file (default: the shipped ccpr.yaml)')
+    parser.add_argument('--out', default='out/scenario',
+                        help='output folder (default: %(default)s)')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     return parser
 

@@ -29,7 +29,8 @@ def test_frame_lengths_match_davis_et_al():
 @pytest.mark.parametrize('mode', list(Mode))
 def test_shipped_layout_is_below_half_the_bus_at_500_hz(mode):
     profile = load_profile()
-    load = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size, profile.tpdo[mode][0].size)
+    load = cyclic_bus_load(500.0, 1_000_000, 4, profile.rpdo[mode].size,
+                           profile.tpdo[mode][0].size)
     assert load.frames_per_cycle == 9
     assert load.worst_case <= 0.5
     # 975 worst-case bits per 2 ms cycle for both the 4+8 and the 6+6 byte layouts

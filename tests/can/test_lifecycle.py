@@ -37,8 +37,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from ccpr_ros.core.can.cia402 import State as DriveState  # noqa: E402
-from ccpr_ros.core.can.emulator import (DriveOptions, EmulatedRig, NMT_PRE_OPERATIONAL,  # noqa: E402
-                                        NMT_STOPPED)
+from ccpr_ros.core.can.emulator import (  # noqa: E402
+    DriveOptions, EmulatedRig, NMT_PRE_OPERATIONAL, NMT_STOPPED)
 from ccpr_ros.core.can.profile import load_profile  # noqa: E402
 from ccpr_ros.core.can.settings import load_can_settings  # noqa: E402
 from ccpr_ros.core.config import load_rig  # noqa: E402

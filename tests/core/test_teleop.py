@@ -93,7 +93,8 @@ def test_commands_within_speed_and_acceleration_and_the_dead_man_stops_smoothly(
     assert speed[(t > 0.5) & (t < 1.0)] == pytest.approx(LIM.max_speed)  # clipped to v_max
     # last command at 0.98 s: it holds until 0.98 + 0.25 s, then brakes at a_max to rest
     release = 0.98 + 0.25
-    assert speed[t < release - DT].min() >= 0.0 and speed[np.argmax(t >= release) - 1] >= LIM.max_speed - LIM.max_acceleration * DT * TOL
+    assert speed[t < release - DT].min() >= 0.0
+    assert speed[np.argmax(t >= release) - 1] >= LIM.max_speed - LIM.max_acceleration * DT * TOL
     braking = speed[t >= release + DT]
     assert np.all(np.diff(braking) <= 1e-12)
     stopped = release + LIM.max_speed / LIM.max_acceleration

@@ -82,7 +82,8 @@ def test_paper_move_with_configured_limits(limits):
 
 
 def test_paper_move_with_the_proposed_half_second_ramp():
-    # doc/model.md (the paper gives no timing): t_a = t_d = 0.5 s gives T = 1.0392 / 0.417 + 0.5 = 2.99 s.
+    # doc/model.md (the paper gives no timing): t_a = t_d = 0.5 s gives
+    # T = 1.0392 / 0.417 + 0.5 = 2.99 s.
     move = TrapezoidalMove(START, END, 0.417, 0.834)
     assert move.accel_time == pytest.approx(0.5, abs=1e-12)
     assert move.duration == pytest.approx(2.99, abs=0.005)

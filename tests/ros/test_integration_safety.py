@@ -670,7 +670,8 @@ def test_a_stalled_plant_resumes_without_a_chase(real_time_graph):
     figures = assert_safe(monitor, resumed_graph, rig, 1.1 * rig.trajectory.max_speed)
     t, p = monitor.between(monitor.positions, resumed_graph)
     static = max(static_tension(q, rig) for q in p[::50])
-    print(f'stall: the reference was {ahead * 1e3:.1f} mm ahead after {time.monotonic() - stopped:.1f} s; '
+    print(f'stall: the reference was {ahead * 1e3:.1f} mm ahead after '
+          f'{time.monotonic() - stopped:.1f} s; '
           f'after the resume {figures}, static up to {static:.1f} N')
     assert figures['peak tension [N]'] <= 1.5 * static
     assert monitor.state == 'following'

@@ -332,7 +332,8 @@ def test_every_motion_node_shuts_the_launch_down_and_the_others_do_not(monkeypat
     args = bringup.parse_args(['hardware', '--record', folder])
     clock = graph.clock_topic(args.namespace) if graph.sim_clock(
         args.lockstep, args.real_time_factor) else None
-    assert [sys.executable, *graph.recorder_arguments(args.record, clock)] == recorder.kwargs['cmd']
+    command = [sys.executable, *graph.recorder_arguments(args.record, clock)]
+    assert command == recorder.kwargs['cmd']
     assert not launch(monkeypatch).processes  # record:= empty: no recorder
 
 

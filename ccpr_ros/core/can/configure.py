@@ -267,7 +267,7 @@ def _configure_pdo(who: str, plan: PdoPlan, config: DriveConfig) -> Plan:
         got_entries.append((yield read(f'{name} mapping', plan.mapping, sub, 'I')))
     if (got_cob & (PDO_NOT_VALID | 0x7FF), got_trans, tuple(got_entries)) != \
             (plan.cob_id, SYNCHRONOUS, want):
-        raise DriveError(f'{who}: {name} reads back COB-ID 0x{got_cob:X}, type {got_trans}, mapping '
-                         f'{[hex(e) for e in got_entries]}; wrote COB-ID 0x{plan.cob_id:X}, '
-                         f'type {SYNCHRONOUS}, mapping {[hex(e) for e in want]}')
+        raise DriveError(f'{who}: {name} reads back COB-ID 0x{got_cob:X}, type {got_trans}, '
+                         f'mapping {[hex(e) for e in got_entries]}; wrote COB-ID '
+                         f'0x{plan.cob_id:X}, type {SYNCHRONOUS}, mapping {[hex(e) for e in want]}')
     return True
