@@ -207,7 +207,6 @@ def _assert_replayed_all(recorded: list, replayed: list) -> None:
 def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetre(tmp_path):
     from geometry_msgs.msg import TwistStamped
 
-    from ccpr_ros import qos
     namespace = f'replay{os.getpid()}'
     recorded, replayed = tmp_path / 'recorded', tmp_path / 'replayed'
     # 1. fly the session on one lockstep graph, recorded
@@ -240,10 +239,13 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
                         client_name='watch') as (graph, client):
         track_b = Track(client)
         # the client's idle command publishers have the recorder subscribe to the commands
-        # before the replay sends them
-        recorder = start_recorder(replayed, namespace, client, graph, client.node.create_publisher(
-            TwistStamped, 'cmd_vel', qos.COMMAND_PUB))
+        # before the replay sends them; the trajectory generator counts them before the replay
+        # notes its counts (else it would take their match for its own)
+        recorder = start_recorder(replayed, namespace, client, graph, client.command_publisher(
+            TwistStamped, 'cmd_vel'))
         try:
+            client.spin_until(client.commands_heard, 30.0, 'the trajectory generator on cmd_vel',
+                              check=graph.failed)
             wait_graph(client, graph, 0.5)
             replay = subprocess.Popen(
                 [sys.executable, '-m', 'ccpr_ros.tools.replay', str(recorded), '--namespace',
