@@ -150,7 +150,8 @@ class ConsumerMatch:
             for entry in msg.status:
                 if entry.name.startswith(prefix):
                     for kv in entry.values:
-                        if kv.key.startswith(PUBLISHERS_ON):
+                        if kv.key.startswith(PUBLISHERS_ON) and kv.value.isdigit():
+                            # (a value that is no count, from any other publisher: ignored)
                             self.counts[kv.key[len(PUBLISHERS_ON):]] = int(kv.value)
         self._sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics,
                                              qos.DIAGNOSTICS_PUB)

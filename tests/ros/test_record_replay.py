@@ -117,6 +117,15 @@ def test_the_trajectory_generator_reports_the_publishers_it_has_matched(ros, tmp
         match = ConsumerMatch(sender, 'trajectory_generator')
         assert ros.spin_until(match.heard, 30.0), log.read_text()
         assert match.counts == {'carrier_goal': 0, 'cmd_vel': 0, 'carrier_path': 0}
+        # a status of that name whose value is no count changes nothing (and raises nothing)
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        rogue = sender.create_publisher(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS_PUB)
+        assert ros.spin_until(lambda: rogue.get_subscription_count() >= 1, 10.0)  # ours
+        rogue.publish(DiagnosticArray(status=[DiagnosticStatus(
+            name=f'{namespace}/trajectory_generator: goals',
+            values=[KeyValue(key='publishers on carrier_goal', value='-1e9')])]))
+        ros.spin_for(0.5)
+        assert match.counts['carrier_goal'] == 0
         publishers = []
         for msg_type, topic in ((PointStamped, 'carrier_goal'), (PointStamped, 'carrier_goal'),
                                 (TwistStamped, 'cmd_vel')):
