@@ -18,7 +18,7 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-cluster.txt setup.p
 	@echo 'building tf2_msgs from its definition (no wheel exists; rosidl generators, cmake) ...'
 	bash scripts/build_interfaces.sh $(VENV)
 	@echo 'compiling the plant kernels (numba, cached on disk; about a minute the first time) ...'
-	$(VENV)/bin/python -c 'from ccpr_ros.core.simulation import compile_kernels; compile_kernels()'
+	$(VENV)/bin/python -c 'from ccpr_ros.core.studies.simulation import compile_kernels; compile_kernels()'
 	touch $(STAMP)
 
 # The simulated rig doing the paper's move: figures, summary and a recording under out/demo.

@@ -13,7 +13,7 @@ On a ROS 2 Jazzy machine::
 ``mode`` picks the plant or driver: ``sim_plant`` (sim), ``sim_can`` (can_driver against four
 emulated CiA 402 drives on a virtual bus) or ``can_driver`` (hardware, SocketCAN: ``ip link set
 can0 up type can bitrate 1000000`` first). The nodes, their parameters and their remappings are
-the table in ``ccpr_ros.graph``, which ``ccpr_bringup`` (the same graph without ``ros2
+the table in ``ccpr_ros.ros.graph``, which ``ccpr_bringup`` (the same graph without ``ros2
 launch``) reads too. In lockstep the plant publishes the graph's clock on ``/<namespace>/clock``
 and every other node runs on ``use_sim_time``, reading it there.
 
@@ -40,10 +40,10 @@ from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 from launch_ros.substitutions import FindPackageShare
 
-from ccpr_ros import graph
+from ccpr_ros.ros import graph
 
 PACKAGE = 'ccpr_ros'
-#: the launch argument that names each shipped config file a plant reads (ccpr_ros.graph)
+#: the launch argument that names each shipped config file a plant reads (ccpr_ros.ros.graph)
 CONFIG_FILE_ARGUMENTS = {'can_bus.yaml': 'can_bus_file'}
 
 
@@ -76,7 +76,7 @@ def _arguments():
                               description='log level of every node'),
         DeclareLaunchArgument('record', default_value='',
                               description='bag folder to record every topic to (MCAP, python '
-                              '-m ccpr_ros.recording; must not exist or be empty); empty: '
+                              '-m ccpr_ros.ros.recording; must not exist or be empty); empty: '
                               'no recording'),
         DeclareLaunchArgument('joy', default_value='false', choices=['true', 'false'],
                               description='also start teleop_joy: a gamepad (sensor_msgs/Joy '

@@ -41,11 +41,11 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 120))
 import rclpy  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 
-from ccpr_ros.core.can.emulator import EmulatedRig  # noqa: E402
-from ccpr_ros.core.can.master import CanMaster  # noqa: E402
-from ccpr_ros.core.can.profile import load_profile  # noqa: E402
-from ccpr_ros.core.can.settings import load_can_settings  # noqa: E402
-from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.core.drives.emulator import EmulatedRig  # noqa: E402
+from ccpr_ros.core.drives.master import CanMaster  # noqa: E402
+from ccpr_ros.core.drives.profile import load_profile  # noqa: E402
+from ccpr_ros.core.drives.settings import load_can_settings  # noqa: E402
+from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.common import LoopThread, make_executor  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""Random stick episodes in the headless closed loop (core/trajectory/stick_episodes.py).
+"""Random stick episodes in the headless closed loop (core/studies/stick_episodes.py).
 
     .venv/bin/python scripts/bench_fences.py [--episodes 10000] [--batch 250] [--seed 0]
 
@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 
-from ccpr_ros.core.config import load_rig
-from ccpr_ros.core.trajectory.fences import Fences
-from ccpr_ros.core.trajectory.stick_episodes import EpisodeStats, run_episodes
-from ccpr_ros.core.trajectory.teleop import teleop_step
-from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck
+from ccpr_ros.core.rig.config import load_rig
+from ccpr_ros.core.motion.fences import Fences
+from ccpr_ros.core.studies.stick_episodes import EpisodeStats, run_episodes
+from ccpr_ros.core.motion.teleop import teleop_step
+from ccpr_ros.core.motion.tension import HoldGuard, TensionCheck
 
 KEEP_OUT = [1.2, 0.4, -0.8, 1.6, 0.8, -0.5]  # one keep-out box in the middle of the workspace
 

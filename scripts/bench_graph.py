@@ -10,7 +10,7 @@ Usage::
 Baseline: two processes exchange a ``JointState`` at the control rate, ``joint_states`` out
 (stamped with the send time) and ``motor_commands`` back with the same stamp, the loop shape of
 sim_plant <-> pd_controller with the project's QoS profiles and executor. Graph: the nodes of
-``ccpr_ros.graph`` (the four of the loop and look_at), each in its own process with the arguments
+``ccpr_ros.ros.graph`` (the four of the loop and look_at), each in its own process with the arguments
 ``ccpr_bringup sim`` gives them; sim_plant runs with its ``motor_commands`` callback wrapped to
 time the round trip where it happens (receive time minus the stamp of the ``joint_states`` it
 answers, which pd_controller copies). A probe process also records the same round trip from
@@ -177,7 +177,7 @@ def role_plant(args) -> None:
     """Ping-pong plant: timer publishes joint_states; measures the round trip itself."""
     from sensor_msgs.msg import JointState
 
-    from ccpr_ros import qos
+    from ccpr_ros.ros import qos
     rclpy, node, executor = _ros_setup('bench_plant', args.namespace)
     names = ['winch_1', 'winch_2', 'winch_3', 'winch_4']
     pub = node.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
@@ -204,7 +204,7 @@ def role_echo(args) -> None:
     """Ping-pong controller: answers each joint_states with motor_commands, same stamp."""
     from sensor_msgs.msg import JointState
 
-    from ccpr_ros import qos
+    from ccpr_ros.ros import qos
     rclpy, node, executor = _ros_setup('bench_echo', args.namespace)
     pub = node.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
 
@@ -420,7 +420,7 @@ def run_graph(rate: float, duration: float, domain: int, warmup: float, folder: 
     else:
         nodes = {'sim_plant': _spawn([sys.executable, str(Path(__file__).resolve()), '--role',
                                       'sim_plant', '--out', str(rtt_file), *ros_args], env)}
-        from ccpr_ros.graph import graph_nodes, PLANTS
+        from ccpr_ros.ros.graph import graph_nodes, PLANTS
         # the rest of the table ccpr_bringup sim starts (look_at too), in reverse start order
         for name in [n.name for n in reversed(graph_nodes('sim'))][:-1]:
             assert name != PLANTS['sim']

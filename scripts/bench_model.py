@@ -32,15 +32,15 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ccpr_ros.core import _kernels as K
-from ccpr_ros.core import kinematics
-from ccpr_ros.core.config import load_rig, Rig
-from ccpr_ros.core.control import PdController
-from ccpr_ros.core.disturbance import disturbance_from_rig
-from ccpr_ros.core.plants import (elastic_derivative_numpy, make_plant, pack_params,
-                                  paper_derivative_numpy)
-from ccpr_ros.core.simulation import simulate, simulate_batch
-from ccpr_ros.core.scenario import load_scenario, reference, run_sweep
+from ccpr_ros.core.model import _kernels as K
+from ccpr_ros.core.model import kinematics
+from ccpr_ros.core.rig.config import load_rig, Rig
+from ccpr_ros.core.control.pd import PdController
+from ccpr_ros.core.model.disturbance import disturbance_from_rig
+from ccpr_ros.core.model.plants import (elastic_derivative_numpy, make_plant, pack_params,
+                                        paper_derivative_numpy)
+from ccpr_ros.core.studies.simulation import simulate, simulate_batch
+from ccpr_ros.core.studies.scenario import load_scenario, reference, run_sweep
 
 START = np.array([1.8, 0.3, -0.3])
 MODELS = ('paper', 'elastic')

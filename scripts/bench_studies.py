@@ -33,10 +33,10 @@ import time
 
 import numpy as np
 
-from ccpr_ros.core import statics, workspace
-from ccpr_ros.core.cluster import dask_client
-from ccpr_ros.core.config import load_rig
-from ccpr_ros.core.scenario import load_scenario, stream_sweep, variant_row
+from ccpr_ros.core.model import statics, workspace
+from ccpr_ros.core.studies.cluster import dask_client
+from ccpr_ros.core.rig.config import load_rig
+from ccpr_ros.core.studies.scenario import load_scenario, stream_sweep, variant_row
 
 PAPER = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'paper.yaml'
 
@@ -139,7 +139,7 @@ def bench_workspace() -> None:
         print(f'  {name:18s} {best:6.2f} s ({best / feasible.size * 1e9:5.0f} ns a point, '
               f'{len(dist.forces)} force(s)), {100 * feasible.mean():5.1f} % feasible')
     code = ('import numpy as np, psutil\n'
-            'from ccpr_ros.core import workspace\nfrom ccpr_ros.core.config import load_rig\n'
+            'from ccpr_ros.core import workspace\nfrom ccpr_ros.core.rig.config import load_rig\n'
             'rig = load_rig()\nworkspace.map_slab(rig, np.zeros(1), np.zeros(1), -np.ones(1), '
             'np.zeros((1, 3)))\n'
             'before = psutil.Process().memory_info().rss\n'

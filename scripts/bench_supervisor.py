@@ -19,12 +19,13 @@ import time
 
 import numpy as np
 
-from ccpr_ros.core import kinematics, safety
-from ccpr_ros.core.config import load_rig
-from ccpr_ros.core.control import PdController
-from ccpr_ros.core.plants import make_plant, warm_up
-from ccpr_ros.core.sim_readout import rope_tensions
-from ccpr_ros.core.trajectory import TrapezoidalMove
+from ccpr_ros.core.model import kinematics
+from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.rig.config import load_rig
+from ccpr_ros.core.control.pd import PdController
+from ccpr_ros.core.model.plants import make_plant, warm_up
+from ccpr_ros.core.model.readout import rope_tensions
+from ccpr_ros.core.motion import TrapezoidalMove
 
 
 def percentiles(samples: list[float]) -> str:

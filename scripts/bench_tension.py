@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """Random goal sequences through the rope check in the headless elastic closed loop
-(core/trajectory/goal_sequences.py), and the cost of the check.
+(core/studies/goal_sequences.py), and the cost of the check.
 
     .venv/bin/python scripts/bench_tension.py [--sequences 1000] [--set key=value ...]
 
@@ -19,11 +19,12 @@ import time
 
 import numpy as np
 
-from ccpr_ros.core.config import load_rig, parse_value
-from ccpr_ros.core.statics import disturbance_margin, required_rope_force, tension_distribution
-from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
-from ccpr_ros.core.trajectory.goal_sequences import run_sequences, SequenceStats
-from ccpr_ros.core.trajectory.tension import HoldGuard, TensionCheck
+from ccpr_ros.core.rig.config import load_rig, parse_value
+from ccpr_ros.core.model.statics import (disturbance_margin, required_rope_force,
+                                         tension_distribution)
+from ccpr_ros.core.motion import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.studies.goal_sequences import run_sequences, SequenceStats
+from ccpr_ros.core.motion.tension import HoldGuard, TensionCheck
 
 
 def costs(rig) -> None:

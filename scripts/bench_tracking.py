@@ -7,7 +7,7 @@ Usage::
     .venv/bin/python scripts/bench_tracking.py                  # 12 s of circling, elastic model
     .venv/bin/python scripts/bench_tracking.py --duration 30 --json out/bench_tracking.json
 
-The graph is ``ccpr_bringup sim`` (every node of ``ccpr_ros.graph`` in its own process, on the
+The graph is ``ccpr_bringup sim`` (every node of ``ccpr_ros.ros.graph`` in its own process, on the
 wall clock; elastic model, no wind), in a namespace of its own, DDS on localhost. A client in
 this process plays the subject: it circles at 0.25 m/s on a radius of 0.25 m around the box's
 centre and sends its position on ``carrier_goal`` at 20 Hz, each goal stamped with the instant
@@ -104,7 +104,7 @@ def peak_acceleration(t: np.ndarray, p: np.ndarray, window: float) -> float:
 
 def measure(duration: float, settle: float, quiet: bool = False, raw: str | None = None) -> dict:
     """Bring up the real-time graph, fly the circling subject, return the figures."""
-    from ccpr_ros.core.config import load_rig
+    from ccpr_ros.core.rig.config import load_rig
     from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_params_file
 
     rig = load_rig()

@@ -52,9 +52,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ccpr_ros.core.config import load_rig, Rig
-from ccpr_ros.core.scenario import load_scenario, run_sweep, Scenario
-from ccpr_ros.core.trajectory import TrapezoidalMove
+from ccpr_ros.core.rig.config import load_rig, Rig
+from ccpr_ros.core.studies.scenario import load_scenario, run_sweep, Scenario
+from ccpr_ros.core.motion import TrapezoidalMove
 
 PAPER = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'paper.yaml'
 
@@ -261,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     client_cm = None
     client = None
     if args.dask:
-        from ccpr_ros.core.cluster import dask_client
+        from ccpr_ros.core.studies.cluster import dask_client
         client_cm = dask_client(args.dask)
         client = client_cm.__enter__()
     start = time.perf_counter()

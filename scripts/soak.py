@@ -32,9 +32,9 @@ os.environ.setdefault('ROS_DOMAIN_ID', '77')
 
 import numpy as np  # noqa: E402
 
-from ccpr_ros.core.config import load_rig  # noqa: E402
-from ccpr_ros.core.goal_check import goal_rejection  # noqa: E402
-from ccpr_ros.core.safety import Envelope  # noqa: E402
+from ccpr_ros.core.rig.config import load_rig  # noqa: E402
+from ccpr_ros.core.motion.goal_check import goal_rejection  # noqa: E402
+from ccpr_ros.core.safety.supervisor import Envelope  # noqa: E402
 from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
                                  write_params_file)
 
@@ -146,7 +146,7 @@ def inject(kind: str, rng, client: GraphClient, graph: Graph, rogue, rig) -> str
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
     from std_srvs.srv import SetBool
-    from ccpr_ros import conversions, qos
+    from ccpr_ros.ros import conversions, qos
     if kind == 'kill':
         name = str(rng.choice(NODES[:3]))
         graph.kill_node(name)

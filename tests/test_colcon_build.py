@@ -18,8 +18,9 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
+from tests import REPO_ROOT  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 PACKAGE = 'ccpr_ros'
 COLCON = Path(sys.executable).with_name('colcon')
 
@@ -66,7 +67,7 @@ def test_colcon_test_runs_pytest_and_reports_results(install):
     """``colcon test`` picks pytest (the test extras) and ``colcon test-result`` counts the
     tests it ran: a fast subset here (the kinematics tests of the core)."""
     colcon, ws = _colcon(), install.parent
-    subset = ['tests/core/test_kinematics.py', '-q', '-p', 'no:cacheprovider']
+    subset = ['tests/core/model/test_kinematics.py', '-q', '-p', 'no:cacheprovider']
     result = subprocess.run(
         [colcon, 'test', '--base-paths', str(ws / 'src'), '--packages-select', PACKAGE,
          '--build-base', str(ws / 'build'), '--install-base', str(install),
@@ -125,7 +126,7 @@ def test_installed_package_imports(install):
     site = next((install / PACKAGE / 'lib').glob('python3*/site-packages'))
     env = dict(os.environ, PYTHONPATH=str(site),
                AMENT_PREFIX_PATH=str(install / PACKAGE))
-    script = ('import ccpr_ros, ccpr_ros.core.config as c;'
+    script = ('import ccpr_ros, ccpr_ros.core.rig.config as c;'
               'print(ccpr_ros.__file__); print(c.default_config_path())')
     result = subprocess.run([sys.executable, '-c', script], env=env,
                             capture_output=True, text=True, timeout=60, cwd='/')

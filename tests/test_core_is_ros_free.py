@@ -17,10 +17,11 @@ import subprocess
 import sys
 
 import pytest
+from tests import REPO_ROOT  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 CORE = REPO / 'ccpr_ros' / 'core'
-CAN_LAYER = CORE / 'can'
+CAN_LAYER = CORE / 'drives'
 
 # Top-level package names that only exist on a ROS machine or in the ROS wheels.
 ROS_PACKAGES = ('rclpy', 'rcl', 'rmw', 'rcutils', 'rosidl', 'ament', 'launch', 'tf2',
@@ -61,7 +62,7 @@ def is_ros(module: str) -> bool:
 
 def test_core_has_files():
     files = core_files()
-    assert CORE / 'config.py' in files and len(files) >= 3, files
+    assert CORE / 'rig' / 'config.py' in files and len(files) >= 3, files
 
 
 @pytest.mark.parametrize('path', core_files(), ids=lambda p: str(p.relative_to(CORE)))
@@ -77,7 +78,7 @@ def test_can_libraries_only_in_can_layer(path: Path):
         return
     bad = [f'{path.relative_to(REPO)}:{line}: import {mod}'
            for line, mod in imported_roots(path) if mod.split('.')[0] in CAN_PACKAGES]
-    assert not bad, 'python-can/canopen belong in ccpr_ros/core/can/ only:\n' + '\n'.join(bad)
+    assert not bad, 'python-can/canopen belong in ccpr_ros/core/drives/ only:\n' + '\n'.join(bad)
 
 
 def test_checker_catches_ros_imports():
@@ -86,7 +87,7 @@ def test_checker_catches_ros_imports():
                 'ament_index_python', 'rosidl_runtime_py', 'rcl_interfaces.msg',
                 'example_interfaces'):
         assert is_ros(mod), mod
-    for mod in ('numpy', 'scipy.linalg', 'ccpr_ros.core.kinematics', 'yaml', 'ruckig',
+    for mod in ('numpy', 'scipy.linalg', 'ccpr_ros.core.model.kinematics', 'yaml', 'ruckig',
                 'msgspec'):
         assert not is_ros(mod), mod
 

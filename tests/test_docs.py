@@ -8,10 +8,11 @@ from __future__ import annotations
 from pathlib import Path
 import re
 import subprocess
+from tests import REPO_ROOT  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 #: tests that read the public data beside the repository (../shared/data) and skip without it
-READS_SHARED_DATA = {'tests/test_package_xml.py', 'tests/can/test_eds.py'}
+READS_SHARED_DATA = {'tests/test_package_xml.py', 'tests/core/drives/test_eds.py'}
 OUTSIDE = re.compile(r'\.\./shared|shared/(research|seed|data)|DESIGN\.md|paper_model\.md|'
                      r'(?<!doc/)\bperformance\.md')
 DOC_REFERENCE = re.compile(r'doc/(\w+)\.md(?:,? *(?:section )?"([^"]+)")?')

@@ -2,7 +2,7 @@
 """The shipped viewer configs: config/foxglove_layout.json is what ``ccpr_foxglove
 --write-layout`` writes (so the two cannot drift), and config/ccpr.rviz shows the same topics in
 the rig's frame. That a running graph offers every topic the layout reads is checked against a
-real graph in tests/ros/test_integration_live_view.py."""
+real graph in tests/integration/test_live_view.py."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ccpr_ros.core.config import load_rig
+from ccpr_ros.core.rig.config import load_rig
+from tests import REPO_ROOT  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 
 
 def layout_topics(document: dict) -> dict[str, set[str]]:

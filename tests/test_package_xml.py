@@ -15,8 +15,9 @@ import xml.etree.ElementTree as ET
 
 import pytest
 import yaml
+from tests import REPO_ROOT  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 ROSDISTRO = REPO.parent / 'shared' / 'data' / 'rosdistro'
 DEPEND_TAGS = ('depend', 'build_depend', 'build_export_depend', 'buildtool_depend',
                'exec_depend', 'test_depend', 'doc_depend')

@@ -2,5 +2,5 @@
 """The ROS-free CCPR core: kinematics, statics, trajectories, actuator, control, plants, scenarios.
 
 Nothing under this package imports rclpy or a message package (a test enforces it); python-can
-and canopen appear only in :mod:`ccpr_ros.core.can`.
+and canopen appear only in :mod:`ccpr_ros.core.drives`.
 """

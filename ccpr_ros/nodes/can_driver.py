@@ -11,7 +11,7 @@ themselves from ``winch_setpoint`` (trajectory_msgs/JointTrajectory).
 A managed (lifecycle) node, as ros2_canopen's driver is:
 
 * **configure**: open the bus, boot the drives (NMT reset, checks, PDO mapping, heartbeats, the
-  drive-side fail-safe; :meth:`~ccpr_ros.core.can.master.CanMaster.boot`); a failure says why
+  drive-side fail-safe; :meth:`~ccpr_ros.core.drives.master.CanMaster.boot`); a failure says why
   in the log and in diagnostics, and the node stays unconfigured;
 * **activate**: SYNC runs at the control rate (a loop thread on a deadline grid of its own,
   :class:`~ccpr_ros.nodes.common.LoopThread`, with the master behind a lock); ``~/enable`` is
@@ -26,7 +26,7 @@ A managed (lifecycle) node, as ros2_canopen's driver is:
 
 ``lockstep: true`` (``ccpr_bringup hardware --lockstep``; emulated drives only, i.e.
 ``ccpr_drive_emulator --lockstep`` on ``udp_multicast``, ``virtual`` or a vcan channel): the
-driver runs on the simulated clock of :class:`~ccpr_ros.core.can.master.CanMaster` (one
+driver runs on the simulated clock of :class:`~ccpr_ros.core.drives.master.CanMaster` (one
 control period per SYNC, counted by the drives too) and publishes it on ``/clock`` before each
 state, as sim_plant's lockstep does: one CAN cycle for each valid ``motor_commands`` message
 that answers the latest ``joint_states``, each waiting for the drives' answers. Until states
@@ -37,9 +37,9 @@ again after that time (a lost sample) and the driver's heartbeat tells the drive
 controller silent for ``can.lockstep_timeout`` of wall time while the drives are enabled has
 died (the command watchdog), and the cycles go on so that the supervisor's stop plays out.
 
-All protocol logic is :class:`ccpr_ros.core.can.master.CanMaster`; every command and state
-passes through its :class:`~ccpr_ros.core.safety.SafetySupervisor`, with
-:class:`~ccpr_ros.supervision.SupervisorAdapter` for the graph (command source, ``safety_state``,
+All protocol logic is :class:`ccpr_ros.core.drives.master.CanMaster`; every command and state
+passes through its :class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`, with
+:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph (command source, ``safety_state``,
 throttled logs), as in sim_plant. Before ``~/set_home`` the winch angles are relative (encoder
 counts since power-on), so the state topics are published only after homing.
 """
@@ -60,18 +60,18 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
-from ccpr_ros.core import safety
-from ccpr_ros.core.can.master import cable_estimate, CanMaster
-from ccpr_ros.core.can.settings import CAN_PARAMETERS, CanSettings, default_can_bus_path, \
-    settings_from_params, shipped_can_defaults
-from ccpr_ros.core.config import ParamSpec, Rig
-from ccpr_ros.core.errors import CcprError, ConfigError
-from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.lifecycle import refuse_unavailable_transitions
+from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
+from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.drives.master import cable_estimate, CanMaster
+from ccpr_ros.core.drives.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
+                                           settings_from_params, shipped_can_defaults)
+from ccpr_ros.core.rig.config import ParamSpec, Rig
+from ccpr_ros.core.rig.errors import CcprError, ConfigError
+from ccpr_ros.core.rig.loop_monitor import LoopMonitor
+from ccpr_ros.ros.lifecycle import refuse_unavailable_transitions
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.supervision import SupervisorAdapter
-from ccpr_ros.tf import RigTf
+from ccpr_ros.ros.supervision import SupervisorAdapter
+from ccpr_ros.ros.tf import RigTf
 
 NAME = 'can_driver'
 MARKERS_PERIOD = 0.1  # [s] markers are for viewers only
@@ -146,7 +146,7 @@ class CanDriverNode(LifecycleNode):
         # world -> carrier by forward kinematics at can.tf_rate_hz of the state stamps, and the
         # static camera mount once (transient local), as sim_plant
         self._tf = RigTf(self, rig, rate_hz=self._settings.tf_rate_hz)
-        # The loop topics travel as bytes (ccpr_ros.wire), as between sim_plant and the controller.
+        # The loop topics travel as bytes (ccpr_ros.ros.wire), as between sim_plant and the controller.
         self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
         self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
         self._position_writer = wire.PointStampedWriter(rig.world_frame)

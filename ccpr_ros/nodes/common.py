@@ -1,7 +1,7 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """What every node's ``main()`` does: init, build the node, spin, shut down cleanly.
 
-A node whose parameters are refused by the core raises :class:`~ccpr_ros.core.errors.CcprError`
+A node whose parameters are refused by the core raises :class:`~ccpr_ros.core.rig.errors.CcprError`
 from its constructor; :func:`run` then logs one FATAL line naming the key and returns exit code
 :data:`EXIT_BAD_CONFIG`, without a traceback. So does a node whose fully-qualified name is
 already taken on the graph (:func:`claim_name`): two plants or two controllers under one name
@@ -28,8 +28,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from ccpr_ros.core.errors import CcprError
-from ccpr_ros.realtime import use_fifo
+from ccpr_ros.core.rig.errors import CcprError
+from ccpr_ros.ros.realtime import use_fifo
 
 #: ``CCPR_EXECUTOR=single`` spins with rclpy's SingleThreadedExecutor instead of the default
 #: EventsExecutor (rclpy.experimental). Measured on this 2-core host: a 500 Hz timer costs 4x
@@ -118,7 +118,7 @@ class LoopThread:
 
 
 def request_realtime(node: Node, priority: int) -> bool:
-    """SCHED_FIFO for every thread of the node's process (:func:`ccpr_ros.realtime.use_fifo`),
+    """SCHED_FIFO for every thread of the node's process (:func:`ccpr_ros.ros.realtime.use_fifo`),
     logged; a refusal is a warning, not an error. Returns whether it took effect."""
     if priority == 0:
         return False

@@ -2,15 +2,15 @@
 """inverse_kinematics: ``carrier_setpoint`` (p, p_dot, p_ddot) -> ``winch_setpoint`` (theta refs).
 
 Each setpoint is converted as it arrives (no timer): theta = l / R, theta_dot = J p_dot (eq. 1),
-theta_ddot = J p_ddot + J_dot p_dot (:mod:`ccpr_ros.core.kinematics`). With elastic ropes
+theta_ddot = J p_ddot + J_dot p_dot (:mod:`ccpr_ros.core.model.kinematics`). With elastic ropes
 (``plant.model: elastic``, the physical rig) the references are shortened by the ropes' stretch
 under the centred tensions of ``m (p_ddot + g e_z)``
-(:func:`~ccpr_ros.core.statics.elastic_winch_reference`, the same closed form as the headless
+(:func:`~ccpr_ros.core.model.statics.elastic_winch_reference`, the same closed form as the headless
 studies), so the carrier rests where it is sent (the rigid inverse kinematics of the paper
 leaves it up to 30 mm low where the ropes are nearly horizontal). The output keeps the
 input's stamp, so the age of a reference can be traced from the trajectory generator onwards.
 A setpoint with the wrong joint, frame or a non-finite value is dropped and counted; one outside
-the safety envelope (:class:`~ccpr_ros.core.safety.Envelope`) or faster than ``safety.max_speed``
+the safety envelope (:class:`~ccpr_ros.core.safety.supervisor.Envelope`) or faster than ``safety.max_speed``
 is refused and the last good position is held (published with zero rate, stamped like the
 refused input, so the controller neither goes stale nor follows it). Refusals are logged at
 most once a second per cause.
@@ -24,15 +24,15 @@ import numpy as np
 from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos, wire
-from ccpr_ros.core import kinematics
-from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.safety import Envelope
-from ccpr_ros.core.statics import elastic_winch_reference
-from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.core.memory import release_library_pages
+from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
+from ccpr_ros.core.model import kinematics
+from ccpr_ros.core.rig.errors import ConfigError
+from ccpr_ros.core.safety.supervisor import Envelope
+from ccpr_ros.core.model.statics import elastic_winch_reference
+from ccpr_ros.core.rig.loop_monitor import LoopMonitor
+from ccpr_ros.core.rig.memory import release_library_pages
 from ccpr_ros.nodes.common import run
-from ccpr_ros.supervision import ThrottledLog
+from ccpr_ros.ros.supervision import ThrottledLog
 
 NAME = 'inverse_kinematics'
 
@@ -52,7 +52,7 @@ class InverseKinematicsNode(Node):
         self._max_speed = self._rig.safety.max_speed
         self._held = None  # the last good winch angles [rad]
         self._log = ThrottledLog(self.get_logger())
-        # Both loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        # Both loop topics travel as bytes (ccpr_ros.ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointTrajectoryWriter(self._rig.joints)
         self._pub = self.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
         self.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint', self._on_setpoint,

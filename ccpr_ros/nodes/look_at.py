@@ -4,7 +4,7 @@
 Inputs: ``camera_target`` (geometry_msgs/PointStamped in ``world``: the subject) and
 ``carrier_position``. Outputs, at ``rate_hz`` while there is a target: ``camera_head``
 (sensor_msgs/JointState ``camera_pan``, ``camera_tilt`` [rad], within the head's limits) and the
-camera frame ``camera_mount -> camera`` on ``/tf`` (:mod:`ccpr_ros.core.frames`). A target in
+camera frame ``camera_mount -> camera`` on ``/tf`` (:mod:`ccpr_ros.core.model.frames`). A target in
 another frame or not finite is refused with an error and the last one kept.
 """
 
@@ -18,11 +18,11 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from ccpr_ros import conversions, params, qos, wire
-from ccpr_ros.core import frames
-from ccpr_ros.core.node_config import check_node_params
+from ccpr_ros.ros import conversions, params, qos, wire
+from ccpr_ros.core.model import frames
+from ccpr_ros.ros.node_settings import check_node_params
 from ccpr_ros.nodes.common import run
-from ccpr_ros.tf import RigTf
+from ccpr_ros.ros.tf import RigTf
 
 NAME = 'look_at'
 

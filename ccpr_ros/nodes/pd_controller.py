@@ -26,10 +26,10 @@ the sample is answered with the latest setpoint, and waiting resumes with the ne
 A watchdog timer reports an ERROR when ``joint_states`` stop for ``state_timeout``; as commands
 are only sent in answer to a state, commanding stops with them. Gains (``control.kp``,
 ``control.kd``) and ``control.feedforward`` may change live, within the range in which the
-sampled closed loop is stable at this rate (:mod:`ccpr_ros.core.stability`; the node also
+sampled closed loop is stable at this rate (:mod:`ccpr_ros.core.control.stability`; the node also
 refuses to start with unstable gains).
 
-Checks on the inputs (:mod:`ccpr_ros.core.safety`): a ``joint_states`` sample whose winches
+Checks on the inputs (:mod:`ccpr_ros.core.safety.supervisor`): a ``joint_states`` sample whose winches
 moved more than their motors can turn them since the last accepted one is refused (not
 answered); a ``winch_setpoint`` that puts the carrier outside the safety envelope, fits no
 carrier position, or asks a rope speed above ``safety.max_speed`` is refused and the last good
@@ -50,17 +50,17 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos, wire
-from ccpr_ros.core import safety
-from ccpr_ros.core.control import PdController
-from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.joint_feedforward import winch_feedforward
-from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.core.memory import release_library_pages
-from ccpr_ros.core.node_config import pd_settings
-from ccpr_ros.core.stability import gain_problem
+from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
+from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.control.pd import PdController
+from ccpr_ros.core.rig.errors import ConfigError
+from ccpr_ros.core.control.feedforward import winch_feedforward
+from ccpr_ros.core.rig.loop_monitor import LoopMonitor
+from ccpr_ros.core.rig.memory import release_library_pages
+from ccpr_ros.ros.node_settings import pd_settings
+from ccpr_ros.core.control.stability import gain_problem
 from ccpr_ros.nodes.common import run
-from ccpr_ros.supervision import foreign_publishers, ThrottledLog
+from ccpr_ros.ros.supervision import foreign_publishers, ThrottledLog
 
 NAME = 'pd_controller'
 _WAIT_REPORTED = 0.25  # [s] a wait for winch_setpoint this long is a stall worth a WARN
@@ -118,7 +118,7 @@ class PdControllerNode(Node):
         self._last_state_wall: float | None = None
         self._longest_state_gap = 0.0  # [s] wall, this diagnostics window
 
-        # The loop topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        # The loop topics travel as bytes (ccpr_ros.ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointStateWriter(self._rig.joints, ('effort',))
         self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,

@@ -1,9 +1,9 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """sim_can: can_driver with four emulated CiA 402 drives and the plant, in one process.
 
-The real driver logic (:class:`~ccpr_ros.core.can.master.CanMaster`: boot by SDO, PDOs, SYNC,
+The real driver logic (:class:`~ccpr_ros.core.drives.master.CanMaster`: boot by SDO, PDOs, SYNC,
 heartbeats, CiA 402, the safety supervisor) talks over python-can's in-process ``virtual`` bus to
-an :class:`~ccpr_ros.core.can.emulator.EmulatedRig`: four drive emulators whose motor, gear and
+an :class:`~ccpr_ros.core.drives.emulator.EmulatedRig`: four drive emulators whose motor, gear and
 winch are the core actuator model, moving one ``plant.model`` plant. Each cycle runs the
 master and then the emulator on the SYNC it just sent, synchronously (no thread wake-ups in the
 loop), so the state published is the drives' answer to that SYNC. The supervisor checks the
@@ -42,15 +42,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from rclpy.lifecycle import TransitionCallbackReturn
 
-from ccpr_ros import conversions, qos
-from ccpr_ros.core import safety
-from ccpr_ros.core.can.emulator import EmulatedRig
-from ccpr_ros.core.can.master import CanMaster
-from ccpr_ros.core.can.profile import load_profile
-from ccpr_ros.core.can.settings import CanSettings
-from ccpr_ros.core.config import Rig
-from ccpr_ros.core.disturbance import disturbance_from_rig
-from ccpr_ros.core.sim_readout import rope_tensions
+from ccpr_ros.ros import conversions, qos
+from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.drives.emulator import EmulatedRig
+from ccpr_ros.core.drives.master import CanMaster
+from ccpr_ros.core.drives.profile import load_profile
+from ccpr_ros.core.drives.settings import CanSettings
+from ccpr_ros.core.rig.config import Rig
+from ccpr_ros.core.model.disturbance import disturbance_from_rig
+from ccpr_ros.core.model.readout import rope_tensions
 from ccpr_ros.nodes.can_driver import CanDriverNode
 from ccpr_ros.nodes.common import run
 

@@ -3,7 +3,7 @@
 
 A drop-in replacement for can_driver (same topics, QoS and services). The plant model is
 ``plant.model`` (``elastic`` by default, ``paper`` selectable;
-:func:`~ccpr_ros.core.plants.make_plant`), integrated with its fixed RK4 step, one control
+:func:`~ccpr_ros.core.model.plants.make_plant`), integrated with its fixed RK4 step, one control
 period per tick with the last valid voltages held (ZOH). It starts at rest in static
 equilibrium at ``initial_position`` and, until the first command arrives, holds the equilibrium
 voltages (like a brake), so nothing moves before a controller is up.
@@ -31,8 +31,8 @@ Clocking (parameters of the ``sim_plant`` section):
   ``pd_controller.setpoint_wait``) for the reference of the same instant on a loaded host.
 
 Safety: every command and every state goes through the safety supervisor
-(:class:`~ccpr_ros.core.safety.SafetySupervisor`, with
-:class:`~ccpr_ros.supervision.SupervisorAdapter` for the graph), the last stage before the motors,
+(:class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`, with
+:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph), the last stage before the motors,
 as in can_driver:
 
 * a command is applied only if it is well formed (names, lengths, finite), answers a state this
@@ -70,17 +70,17 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros import conversions, diagnostics, markers, params, qos, wire
-from ccpr_ros.core import safety
-from ccpr_ros.core.disturbance import disturbance_from_rig
-from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.core.node_config import sim_plant_settings
-from ccpr_ros.core.plants import make_plant, warm_up
-from ccpr_ros.core.sim_readout import cable_readout, rope_tensions
+from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
+from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.model.disturbance import disturbance_from_rig
+from ccpr_ros.core.rig.errors import ConfigError
+from ccpr_ros.core.rig.loop_monitor import LoopMonitor
+from ccpr_ros.ros.node_settings import sim_plant_settings
+from ccpr_ros.core.model.plants import make_plant, warm_up
+from ccpr_ros.core.model.readout import cable_readout, rope_tensions
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.supervision import log_result, SupervisorAdapter
-from ccpr_ros.tf import RigTf
+from ccpr_ros.ros.supervision import log_result, SupervisorAdapter
+from ccpr_ros.ros.tf import RigTf
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -144,7 +144,7 @@ class SimPlantNode(Node):
         self._tf = RigTf(self, rig, rate_hz=settings.tf_rate_hz)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
                            if settings.publish_clock else None)
-        # The loop topics travel as bytes (ccpr_ros.wire): rclpy's message conversion costs more
+        # The loop topics travel as bytes (ccpr_ros.ros.wire): rclpy's message conversion costs more
         # than the plant step.
         self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
         self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))

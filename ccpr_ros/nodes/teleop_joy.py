@@ -18,8 +18,8 @@ from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
-from ccpr_ros import params, qos
-from ccpr_ros.core.node_config import teleop_joy_settings
+from ccpr_ros.ros import params, qos
+from ccpr_ros.ros.node_settings import teleop_joy_settings
 from ccpr_ros.nodes.common import run
 
 NAME = 'teleop_joy'

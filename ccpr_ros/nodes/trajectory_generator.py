@@ -4,8 +4,8 @@
 It starts by holding where the carrier is (first ``carrier_position``, or forward kinematics of
 the first ``joint_states``) and publishes nothing before that, so the first setpoint never jumps.
 From rest a goal is the paper's straight trapezoid; a goal arriving while moving is planned from
-the current reference state (:class:`~ccpr_ros.core.trajectory.OnlinePlanner`). Stamped goals
-are a stream (:meth:`~ccpr_ros.core.trajectory.OnlinePlanner.track`): the subject's velocity
+the current reference state (:class:`~ccpr_ros.core.motion.OnlinePlanner`). Stamped goals
+are a stream (:meth:`~ccpr_ros.core.motion.OnlinePlanner.track`): the subject's velocity
 and acceleration are estimated from the stamps and the reference is planned onto its predicted
 moving state, so it follows a moving subject without lag (``goal_status``: 'tracking ...'); a
 single goal, a far jump, an unstamped or repeated stamp or a subject that stands is an
@@ -13,7 +13,7 @@ ordinary move.
 
 A goal is refused, and the current motion kept, if it is not in ``world``, not finite, outside
 the workspace or where no static tension distribution holds the carrier
-(:func:`~ccpr_ros.core.goal_check.goal_rejection`).
+(:func:`~ccpr_ros.core.motion.goal_check.goal_rejection`).
 
 Under sim time (a lockstep graph) a ``carrier_goal``, ``carrier_path`` or ``cmd_vel`` takes
 effect at the first tick at or after its stamp plus ``command_delay`` (0.05 s), not at the tick
@@ -66,21 +66,21 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from ccpr_ros import conversions, diagnostics, params, qos, wire
-from ccpr_ros.core import kinematics
-from ccpr_ros.core.errors import ConfigError
-from ccpr_ros.core.goal_check import goal_rejection
-from ccpr_ros.core.loop_monitor import LoopMonitor
-from ccpr_ros.core.memory import release_library_pages
-from ccpr_ros.core.node_config import trajectory_settings
-from ccpr_ros.core.trajectory import OnlinePlanner, TrajectoryError
-from ccpr_ros.core.trajectory._kernels import compile_all
-from ccpr_ros.core.trajectory.commands import effect_time
-from ccpr_ros.core.trajectory.fences import Fences
-from ccpr_ros.core.trajectory.teleop import TeleopSettings
-from ccpr_ros.core.trajectory.tension import TensionCheck
+from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
+from ccpr_ros.core.model import kinematics
+from ccpr_ros.core.rig.errors import ConfigError
+from ccpr_ros.core.motion.goal_check import goal_rejection
+from ccpr_ros.core.rig.loop_monitor import LoopMonitor
+from ccpr_ros.core.rig.memory import release_library_pages
+from ccpr_ros.ros.node_settings import trajectory_settings
+from ccpr_ros.core.motion import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.motion._kernels import compile_all
+from ccpr_ros.core.motion.commands import effect_time
+from ccpr_ros.core.motion.fences import Fences
+from ccpr_ros.core.motion.teleop import TeleopSettings
+from ccpr_ros.core.motion.tension import TensionCheck
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.supervision import ThrottledLog
+from ccpr_ros.ros.supervision import ThrottledLog
 
 NAME = 'trajectory_generator'
 _FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
@@ -153,7 +153,7 @@ class TrajectoryGeneratorNode(Node):
         # from the executor thread (re-entrant: a pending goal is taken while starting).
         self._lock = threading.RLock()
 
-        # The 500 Hz topics travel as bytes (ccpr_ros.wire): cheaper than rclpy's conversion.
+        # The 500 Hz topics travel as bytes (ccpr_ros.ros.wire): cheaper than rclpy's conversion.
         self._setpoint_writer = wire.MultiDOFJointTrajectoryWriter(conversions.CARRIER_JOINT,
                                                                    self._rig.world_frame)
         self._setpoint_pub = self.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint',
@@ -254,7 +254,7 @@ class TrajectoryGeneratorNode(Node):
         with self._lock:
             if self._planner is not None:
                 return
-            # The rope and motor check of every plan (core/trajectory/tension.py), for the
+            # The rope and motor check of every plan (core/motion/tension.py), for the
             # configured plant model: with elastic ropes goal plans are also jerk-limited.
             self._check = TensionCheck(self._rig) if self._settings.rope_check else None
             self._planner = OnlinePlanner(

@@ -9,14 +9,14 @@
     ccpr_bringup sim_can ...     # sim_can (drives emulated on virtual CAN) instead of sim_plant
     ccpr_bringup hardware ...    # can_driver (SocketCAN) instead of sim_plant
 
-The graph of each mode is the table in :mod:`ccpr_ros.graph`, which ``launch/ccpr.launch.py``
+The graph of each mode is the table in :mod:`ccpr_ros.ros.graph`, which ``launch/ccpr.launch.py``
 reads too. By default every node runs in its own process (``python -m ccpr_ros.nodes.<name>``,
 what the console scripts run); ``--single-process`` builds them all in this process on one
 executor.
 
 bringup owns its children. SIGINT, SIGTERM or SIGHUP stop them one after another, in the reverse
 of the start order (the operator's nodes, planner, inverse kinematics, controller, then the
-plant or driver: see :mod:`ccpr_ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if a
+plant or driver: see :mod:`ccpr_ros.ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if a
 node of the motion chain exits on its own, the others are stopped too, the one that died is
 named and the exit code is non-zero. If
 bringup itself is killed outright, the kernel SIGTERMs every node
@@ -46,8 +46,8 @@ from typing import Any, Sequence
 
 import yaml
 
-from ccpr_ros import graph
-from ccpr_ros.core.config import default_config_dir, default_config_path
+from ccpr_ros.ros import graph
+from ccpr_ros.core.rig.config import default_config_dir, default_config_path
 from ccpr_ros.tools import children
 
 _STOP_GRACE = 5.0  # [s] after SIGTERM before SIGKILL, per node
@@ -88,7 +88,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         'too), repeatable')
     parser.add_argument('--record', metavar='DIR',
                         help='also record every topic to the MCAP bag folder DIR (python -m '
-                        'ccpr_ros.recording; it must not exist or be empty)')
+                        'ccpr_ros.ros.recording; it must not exist or be empty)')
     parser.add_argument('--joy', action='store_true',
                         help='also run teleop_joy: a gamepad (sensor_msgs/Joy on joy, e.g. '
                         'from the joy package\'s joy_node) flies the carrier through cmd_vel')
@@ -132,7 +132,7 @@ def node_overrides(args: argparse.Namespace, name: str) -> dict[str, Any]:
 
 
 def overrides_fd(args: argparse.Namespace) -> int:
-    """bringup's overrides (:func:`ccpr_ros.graph.overrides_document`) in an in-memory file,
+    """bringup's overrides (:func:`ccpr_ros.ros.graph.overrides_document`) in an in-memory file,
     read by the nodes as ``/proc/self/fd/<fd>``."""
     return children.memory_file('ccpr_bringup_overrides',
                                 yaml.safe_dump(graph.overrides_document(graph_nodes(args))))
@@ -191,7 +191,7 @@ def run_processes(args: argparse.Namespace) -> int:
             fd = -1
             for node in nodes:  # a lifecycle node: configure, then activate it
                 if node.name in graph.MANAGED and not stop.signal_name:
-                    from ccpr_ros.lifecycle import bring_up
+                    from ccpr_ros.ros.lifecycle import bring_up
                     problem = bring_up(node.name, args.namespace)
                     if problem is not None:
                         _say(f'{problem}; stopping the others')
@@ -245,7 +245,7 @@ def run_single_process(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from ccpr_ros.core.errors import CcprError
+    from ccpr_ros.core.rig.errors import CcprError
     from ccpr_ros.nodes.common import (begin_cleanup, claim_name, drop_probes, EXIT_BAD_CONFIG,
                                        init, make_executor, spin)
 
@@ -273,7 +273,7 @@ def run_single_process(args: argparse.Namespace) -> int:
             nodes.append(node)
             executor.add_node(node)
             if name in graph.MANAGED:  # a lifecycle node: configure, then activate it
-                from ccpr_ros.lifecycle import bring_up_in_process
+                from ccpr_ros.ros.lifecycle import bring_up_in_process
                 problem = bring_up_in_process(node)
                 if problem is not None:
                     _say(problem)
@@ -301,10 +301,10 @@ def check_parameters(args: argparse.Namespace) -> str | None:
 
     :returns: the core's message naming the bad key, or ``None``.
     """
-    from ccpr_ros.core.config import PRESETS, rig_from_params, SPEC_BY_KEY
-    from ccpr_ros.core.errors import CcprError
-    from ccpr_ros.core.node_config import NODE_PARAMETERS, check_spec_value
-    from ccpr_ros.params import file_sections, shipped_rig_defaults
+    from ccpr_ros.core.rig.config import PRESETS, rig_from_params, SPEC_BY_KEY
+    from ccpr_ros.core.rig.errors import CcprError
+    from ccpr_ros.ros.node_settings import NODE_PARAMETERS, check_spec_value
+    from ccpr_ros.ros.params import file_sections, shipped_rig_defaults
 
     try:
         sections: dict[str, dict[str, Any]] = {}

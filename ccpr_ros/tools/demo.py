@@ -37,8 +37,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from ccpr_ros.graph import (clock_topic, graph_nodes, GraphNode, normalized_namespace,
-                            overrides_document, recorder_arguments)
+from ccpr_ros.ros.graph import (clock_topic, graph_nodes, GraphNode, normalized_namespace,
+                                overrides_document, recorder_arguments)
 from ccpr_ros.tools import children
 
 
@@ -89,7 +89,7 @@ def write_params_file(path: Path, overrides: Mapping[str, Any],
                       node_overrides: Mapping[str, Mapping[str, Any]] | None = None,
                       source: Path | None = None) -> Path:
     """Copy a ROS parameter file with some flat keys changed (``disturbance.wind.enabled``)."""
-    from ccpr_ros.core.config import default_config_path
+    from ccpr_ros.core.rig.config import default_config_path
 
     doc = yaml.safe_load((source or default_config_path()).read_text())
 
@@ -121,7 +121,7 @@ class Graph:
     session, SIGTERMed by the kernel if this process dies).
 
     ``bringup=True`` runs ``ccpr_bringup sim`` (one process for the graph); otherwise each node
-    is started directly (``ros2 run``-style, with the arguments of :mod:`ccpr_ros.graph`), so a
+    is started directly (``ros2 run``-style, with the arguments of :mod:`ccpr_ros.ros.graph`), so a
     test can kill and restart one node. ``lockstep``: the plant in lockstep, every node on the
     graph's clock (``/<namespace>/clock``).
     """
@@ -154,7 +154,7 @@ class Graph:
     def node_command(self, name: str, overrides_file: str | None = None,
                      extra: Sequence[str] = ()) -> list[str]:
         """The command line of one node (``overrides_file``: its
-        :func:`~ccpr_ros.graph.overrides_document`, after the parameter file)."""
+        :func:`~ccpr_ros.ros.graph.overrides_document`, after the parameter file)."""
         node = next(n for n in self.nodes() if n.name == name)
         files = [self.params_file] + ([overrides_file] if overrides_file else [])
         return [executable(name), '--ros-args', '-r',
@@ -210,7 +210,7 @@ class Graph:
 
     def stop(self, timeout: float = 10.0) -> dict[str, int]:
         """SIGINT the processes one after another in the reverse of the start order (the plant
-        last, see :mod:`ccpr_ros.graph`), each SIGKILLed after ``timeout``; their exit codes."""
+        last, see :mod:`ccpr_ros.ros.graph`), each SIGKILLed after ``timeout``; their exit codes."""
         codes = children.stop_in_order(reversed(list(self.processes.items())), signal.SIGINT,
                                        timeout)
         self.processes.clear()
@@ -254,7 +254,7 @@ class Phases:
 class GraphClient:
     """A node in this process that watches the graph and sends goals.
 
-    ``use_sim_time``: on the graph's clock (``/<namespace>/clock``, see :mod:`ccpr_ros.graph`).
+    ``use_sim_time``: on the graph's clock (``/<namespace>/clock``, see :mod:`ccpr_ros.ros.graph`).
     rclpy installs no signal handlers for it: Ctrl-C stays with the owner of the process.
     """
 
@@ -267,8 +267,8 @@ class GraphClient:
         from rclpy.signals import SignalHandlerOptions
         from geometry_msgs.msg import PointStamped
 
-        from ccpr_ros import qos
-        from ccpr_ros.diagnostics import ConsumerMatch
+        from ccpr_ros.ros import qos
+        from ccpr_ros.ros.diagnostics import ConsumerMatch
         from ccpr_ros.tools.goto import GoalStatusListener
 
         self._rclpy = rclpy
@@ -293,14 +293,14 @@ class GraphClient:
     def command_publisher(self, msg_type: Any, topic: str) -> Any:
         """A publisher of the trajectory generator's ``topic`` (relative), which
         :meth:`commands_heard` waits for."""
-        from ccpr_ros import qos
+        from ccpr_ros.ros import qos
         self.consumer.expect(topic)
         return self.node.create_publisher(msg_type, topic, qos.COMMAND_PUB)
 
     def commands_heard(self) -> bool:
         """Whether the trajectory generator has matched each of :meth:`command_publisher`'s
         publishers, as it reports (its ``/diagnostics``), and they it: a command sent before
-        would be lost to it (:class:`ccpr_ros.diagnostics.ConsumerMatch`)."""
+        would be lost to it (:class:`ccpr_ros.ros.diagnostics.ConsumerMatch`)."""
         return self.consumer.matched() and self.goal_pub.get_subscription_count() > 0
 
     def _on_position(self, msg: Any) -> None:
@@ -316,7 +316,7 @@ class GraphClient:
         """Count ``motor_commands`` (raw, not deserialized) until :meth:`loop_closed` holds."""
         from sensor_msgs.msg import JointState
 
-        from ccpr_ros import qos
+        from ccpr_ros.ros import qos
         self._commands: list[float] = []
         self._command_sub = self.node.create_subscription(
             JointState, 'motor_commands', lambda _: self._commands.append(time.monotonic()),
@@ -360,7 +360,7 @@ class GraphClient:
         """Keep the stamp of the newest ``carrier_setpoint`` until :meth:`reference_live`."""
         from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-        from ccpr_ros import qos
+        from ccpr_ros.ros import qos
         self._setpoint_stamp = 0
 
         def on_setpoint(msg: Any) -> None:
@@ -383,7 +383,7 @@ class GraphClient:
         """Follow the ``pd_controller``'s ``/diagnostics`` until :meth:`controller_tracking`."""
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from ccpr_ros import qos
+        from ccpr_ros.ros import qos
         self._controller_mode: str | None = None
         name = f'{self.node.get_namespace().strip("/")}/pd_controller: control loop'
 
@@ -472,9 +472,9 @@ def _clean_outputs(out: Path) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The demo; returns the process exit code."""
-    from ccpr_ros import recording
-    from ccpr_ros.core.config import default_config_dir, load_rig
-    from ccpr_ros.core.scenario import load_scenario, scenario_rig
+    from ccpr_ros.ros import recording
+    from ccpr_ros.core.rig.config import default_config_dir, load_rig
+    from ccpr_ros.core.studies.scenario import load_scenario, scenario_rig
     from ccpr_ros.tools.goto import move_time, Progress
 
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -645,8 +645,8 @@ def _outputs_from_recording(out: Path, rig: Any, ns: str, model: str, start_ns: 
     :raises ValueError: if the recording lacks the time series (a topic has no messages).
     :raises FileNotFoundError: if there is no recording.
     """
-    from ccpr_ros import recording
-    from ccpr_ros.core import report
+    from ccpr_ros.ros import recording
+    from ccpr_ros.core.studies import report
 
     counts = recording.topic_summary(out / 'recording')
     total = sum(n for _, n in counts.values())
@@ -678,7 +678,7 @@ def _interrupt(signum, frame) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ccpr_demo``; returns the process exit code."""
-    from ccpr_ros.core.errors import CcprError
+    from ccpr_ros.core.rig.errors import CcprError
 
     args = _parser().parse_args(argv)
     for sig in children.STOP_SIGNALS:

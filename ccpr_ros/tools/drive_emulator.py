@@ -35,13 +35,13 @@ import threading
 import time
 from typing import Sequence
 
-from ccpr_ros.core.can.emulator import EmulatedRig, Injection
-from ccpr_ros.core.can.master import open_bus
-from ccpr_ros.core.can.profile import load_profile
-from ccpr_ros.core.can.settings import load_can_settings
-from ccpr_ros.core.config import load_rig, parse_value
-from ccpr_ros.core.disturbance import disturbance_from_rig
-from ccpr_ros.core.errors import CcprError
+from ccpr_ros.core.drives.emulator import EmulatedRig, Injection
+from ccpr_ros.core.drives.master import open_bus
+from ccpr_ros.core.drives.profile import load_profile
+from ccpr_ros.core.drives.settings import load_can_settings
+from ccpr_ros.core.rig.config import load_rig, parse_value
+from ccpr_ros.core.model.disturbance import disturbance_from_rig
+from ccpr_ros.core.rig.errors import CcprError
 
 _KINDS = {i.name.lower(): i for i in Injection}
 

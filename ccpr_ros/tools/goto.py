@@ -80,7 +80,7 @@ class GoalStatusListener:
     def __init__(self, node) -> None:
         from diagnostic_msgs.msg import DiagnosticStatus
 
-        from ccpr_ros import qos
+        from ccpr_ros.ros import qos
         self._stamp: str | None = None
         self.state: str | None = None
         self.message = ''
@@ -166,7 +166,7 @@ def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | Non
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from ccpr_ros.core.config import load_rig
+    from ccpr_ros.core.rig.config import load_rig
 
     rig = load_rig(params_file)
     tolerance = rig.trajectory.goal_tolerance
@@ -182,8 +182,8 @@ def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | Non
     try:
         from geometry_msgs.msg import PointStamped
 
-        from ccpr_ros import qos
-        from ccpr_ros.diagnostics import ConsumerMatch
+        from ccpr_ros.ros import qos
+        from ccpr_ros.ros.diagnostics import ConsumerMatch
 
         latest: dict[str, np.ndarray] = {}
 
@@ -270,8 +270,8 @@ def goal_point(point: Sequence[float | None], preset: str | None, params_file: s
     :raises CcprError: for a preset that does not exist (naming those that do), or for both
         or neither of a point and a preset.
     """
-    from ccpr_ros.core.config import load_rig
-    from ccpr_ros.core.errors import ConfigError
+    from ccpr_ros.core.rig.config import load_rig
+    from ccpr_ros.core.rig.errors import ConfigError
     given = [v for v in point if v is not None]
     if preset is None:
         if len(given) != 3:
@@ -289,7 +289,7 @@ def goal_point(point: Sequence[float | None], preset: str | None, params_file: s
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ccpr_goto``; returns the process exit code."""
     args = _parser().parse_args(argv)
-    from ccpr_ros.core.errors import CcprError
+    from ccpr_ros.core.rig.errors import CcprError
     try:
         point = goal_point((args.X, args.Y, args.Z), args.preset, args.params_file)
         return goto(point, namespace=args.namespace, timeout=args.timeout,

@@ -47,9 +47,9 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from ccpr_ros import qos, wire
-from ccpr_ros.core.errors import CcprError
-from ccpr_ros.recording import message_class, message_definition, subscription_qos
+from ccpr_ros.ros import qos, wire
+from ccpr_ros.core.rig.errors import CcprError
+from ccpr_ros.ros.recording import message_class, message_definition, subscription_qos
 
 #: topics a Foxglove client may publish, relative to the namespace
 CLIENT_TOPICS = ('carrier_goal', 'clicked_point')

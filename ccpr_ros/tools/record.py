@@ -3,7 +3,7 @@
 
 Records the commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``, ``camera_target``) with
 their stamps and the carrier they moved (``carrier_position``, ``carrier_setpoint``) to a ROS 2
-bag in MCAP format (:mod:`ccpr_ros.recording`: ``ros2 bag``, Foxglove and PlotJuggler open it),
+bag in MCAP format (:mod:`ccpr_ros.ros.recording`: ``ros2 bag``, Foxglove and PlotJuggler open it),
 until Ctrl-C. A graph on sim time (``ccpr_bringup --lockstep`` or another real-time factor) is
 recorded with ``--use-sim-time``: the log times are then the graph's clock
 (``/<namespace>/clock``), and ``ccpr_replay --use-sim-time`` replays on that clock, so the
@@ -51,8 +51,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="log on the graph's clock /<namespace>/clock (a lockstep graph, or "
                         'one at another real-time factor)')
     args = parser.parse_args(argv)
-    from ccpr_ros.graph import clock_topic
-    from ccpr_ros.recording import record
+    from ccpr_ros.ros.graph import clock_topic
+    from ccpr_ros.ros.recording import record
     try:
         folder = record(args.folder, topics(args.namespace, not args.commands_only),
                         ready_file=args.ready_file, use_sim_time=args.use_sim_time,

@@ -10,7 +10,7 @@ trajectory generator, a recorder) and the trajectory generator reports on ``/dia
 has matched them too (a command sent before that would be lost to it; a graph without one is waited
 for ``--wait`` seconds, with a warning), keeps every command in their history for a subscriber that
 falls behind, and leaves once all are acknowledged. The same commands give the same reference
-(``ccpr_ros.core.trajectory.commands``). ``--use-sim-time`` paces the replay on the graph's clock
+(``ccpr_ros.core.motion.commands``). ``--use-sim-time`` paces the replay on the graph's clock
 (``/<namespace>/clock``) and moves the stamps into it: for a graph on sim time (lockstep), whose
 clock runs at whatever pace the host allows, with a recording made with ``ccpr_record
 --use-sim-time``; a stamped command then goes out half a second before its moved stamp and the
@@ -42,7 +42,7 @@ def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
     """The recorded commands: ``(relative topic, log time [ns], CDR bytes, type)``, in order."""
     from mcap.reader import make_reader
 
-    from ccpr_ros.recording import bag_file
+    from ccpr_ros.ros.recording import bag_file
     prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
     wanted = {f'{prefix}/{name}': name for name in COMMAND_TOPICS}
     out = []
@@ -63,9 +63,9 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
     from rclpy.qos import QoSProfile
     from rclpy.serialization import deserialize_message
 
-    from ccpr_ros import conversions, diagnostics, qos
-    from ccpr_ros.graph import clock_topic
-    from ccpr_ros.recording import message_class
+    from ccpr_ros.ros import conversions, diagnostics, qos
+    from ccpr_ros.ros.graph import clock_topic
+    from ccpr_ros.ros.recording import message_class
 
     messages = load(folder, namespace)
     if not messages:

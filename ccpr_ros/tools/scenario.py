@@ -26,13 +26,13 @@ import tempfile
 import time
 from typing import Any
 
-from ccpr_ros.core import montecarlo, report
-from ccpr_ros.core.config import load_rig, Rig
-from ccpr_ros.core.errors import CcprError, ScenarioError
-from ccpr_ros.core.scenario import (apply_sets, BATCH_SIZE, check_sweep, check_variants,
-                                    load_scenario, MODELS, run_scenario, Scenario, scenario_rig,
-                                    scenario_variants, stream_sweep, sweep_key_values,
-                                    variant_row)
+from ccpr_ros.core.studies import montecarlo, report
+from ccpr_ros.core.rig.config import load_rig, Rig
+from ccpr_ros.core.rig.errors import CcprError, ScenarioError
+from ccpr_ros.core.studies.scenario import (apply_sets, BATCH_SIZE, check_sweep, check_variants,
+                                            load_scenario, MODELS, run_scenario, Scenario,
+                                            scenario_rig, scenario_variants, stream_sweep,
+                                            sweep_key_values, variant_row)
 
 
 class OutputError(CcprError):
@@ -96,7 +96,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Scenario, Rig]:
     if args.batch < 1:
         raise ScenarioError(f'--batch must be >= 1, got {args.batch}')
     if args.dask is not None:
-        from ccpr_ros.core.cluster import parse_dask
+        from ccpr_ros.core.studies.cluster import parse_dask
         parse_dask(args.dask)  # refuse a malformed spec before anything runs
         if not (scenario.sweep or scenario.montecarlo):
             raise ScenarioError('--dask runs sweeps and Monte-Carlo: give a sweep: or '
@@ -176,7 +176,7 @@ def _run_sweep(args: argparse.Namespace, scenario: Scenario, rig: Rig, out: Path
         with contextlib.ExitStack() as stack:
             client = None
             if args.dask:
-                from ccpr_ros.core.cluster import dask_client
+                from ccpr_ros.core.studies.cluster import dask_client
                 client = stack.enter_context(dask_client(args.dask, args.worker_memory))
             bar = stack.enter_context(tqdm(total=count, unit='run', desc=scenario.name,
                                            file=sys.stderr))

@@ -34,9 +34,9 @@ import time
 
 import numpy as np
 
-from ccpr_ros.core import workspace
-from ccpr_ros.core.config import load_rig, parse_value, Rig
-from ccpr_ros.core.errors import CcprError, ConfigError
+from ccpr_ros.core.model import workspace
+from ccpr_ros.core.rig.config import load_rig, parse_value, Rig
+from ccpr_ros.core.rig.errors import CcprError, ConfigError
 from ccpr_ros.tools.scenario import output_dir, OutputError
 
 CLOUD_TOPIC = '/ccpr/workspace_cloud'
@@ -99,7 +99,7 @@ def write_cloud_bag(folder: Path, points: np.ndarray, margin: np.ndarray, frame:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import PointCloud2, PointField
 
-    from ccpr_ros.recording import BagWriter
+    from ccpr_ros.ros.recording import BagWriter
 
     msg = PointCloud2()
     msg.header.frame_id = frame
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         dist = workspace.parse_disturbance(args.disturbance, rig)
         x, y, z = workspace.grid_axes(rig, args.resolution)
         if args.dask:
-            from ccpr_ros.core.cluster import parse_dask
+            from ccpr_ros.core.studies.cluster import parse_dask
             parse_dask(args.dask)
         out = output_dir(args.out)
     except CcprError as exc:
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.ExitStack() as stack:
             client = None
             if args.dask:
-                from ccpr_ros.core.cluster import dask_client
+                from ccpr_ros.core.studies.cluster import dask_client
                 client = stack.enter_context(dask_client(args.dask))
             start = time.perf_counter()
             feasible, margin = workspace.feasibility_map(rig, x, y, z, dist, client)

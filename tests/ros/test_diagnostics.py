@@ -22,17 +22,18 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 import yaml  # noqa: E402
 
-from ccpr_ros.core.can.emulator import EmulatedRig  # noqa: E402
-from ccpr_ros.core.can.profile import load_profile  # noqa: E402
-from ccpr_ros.core.can.settings import load_can_settings  # noqa: E402
-from ccpr_ros.core.config import load_rig  # noqa: E402
+from ccpr_ros.core.drives.emulator import EmulatedRig  # noqa: E402
+from ccpr_ros.core.drives.profile import load_profile  # noqa: E402
+from ccpr_ros.core.drives.settings import load_can_settings  # noqa: E402
+from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.nodes.can_driver import CanDriverNode  # noqa: E402
 from ccpr_ros.nodes.inverse_kinematics import InverseKinematicsNode  # noqa: E402
 from ccpr_ros.nodes.pd_controller import PdControllerNode  # noqa: E402
 from ccpr_ros.nodes.sim_plant import SimPlantNode  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
+from tests import REPO_ROOT  # noqa: E402
 
-AGGREGATOR = Path(__file__).resolve().parents[2] / 'config' / 'diagnostic_aggregator.yaml'
+AGGREGATOR = REPO_ROOT / 'config' / 'diagnostic_aggregator.yaml'
 KNOWN_TYPES = {'diagnostic_aggregator/GenericAnalyzer', 'diagnostic_aggregator/AnalyzerGroup'}
 
 

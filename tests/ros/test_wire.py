@@ -1,5 +1,5 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""ccpr_ros.wire against rclpy's own serialization: every shape reads back what rclpy wrote, and
+"""ccpr_ros.ros.wire against rclpy's own serialization: every shape reads back what rclpy wrote, and
 rclpy reads back what wire wrote."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import (JointTrajectory, JointTrajectoryPoint, MultiDOFJointTrajectory,
                                  MultiDOFJointTrajectoryPoint)
 
-from ccpr_ros import conversions, wire
+from ccpr_ros.ros import conversions, wire
 
 # Shapes vary what moves the alignment: string lengths (0 to 8 bytes, multi-byte UTF-8), the
 # number of names, empty and non-empty double sequences in every position, several points.
