@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from ccpr_ros.core.model import kinematics
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.rig.config import load_rig
 from ccpr_ros.core.control.pd import PdController
 from ccpr_ros.core.model.plants import make_plant, warm_up
@@ -46,7 +46,7 @@ def main() -> None:
     plant.reset(start)
     pd = PdController.from_rig(rig)
     sup = safety.SafetySupervisor(rig, watchdog_timeout=0.1)
-    gate = safety.CommandGate(0.1, period)
+    gate = checks.CommandGate(0.1, period)
     times = {'check': [], 'output': [], 'gate': [], 'plant step': [], 'stop: check + output': []}
     state = plant.state
     for k in range(args.ticks):

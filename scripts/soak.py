@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.core.motion.goal_check import goal_rejection  # noqa: E402
-from ccpr_ros.core.safety.supervisor import Envelope  # noqa: E402
+from ccpr_ros.core.safety.envelope import Envelope  # noqa: E402
 from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
                                  write_params_file)
 

@@ -61,7 +61,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.drives.master import cable_estimate, CanMaster
 from ccpr_ros.core.drives.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
                                            settings_from_params, shipped_can_defaults)
@@ -163,7 +163,7 @@ class CanDriverNode(LifecycleNode):
             source or ('inverse_kinematics' if master.uses_setpoint else 'pd_controller'),
             enabling=self._enabling)
         self._lock = self._safety.lock  # the master and the supervisor behind one lock
-        self._gate = safety.CommandGate(self._settings.command_timeout, rig.control.period)
+        self._gate = checks.CommandGate(self._settings.command_timeout, rig.control.period)
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
         self._markers_timer = self.create_timer(MARKERS_PERIOD, self._publish_markers,
                                                 clock=self._steady)

@@ -27,7 +27,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core.model import kinematics
 from ccpr_ros.core.rig.errors import ConfigError
-from ccpr_ros.core.safety.supervisor import Envelope
+from ccpr_ros.core.safety.envelope import Envelope
 from ccpr_ros.core.model.statics import elastic_winch_reference
 from ccpr_ros.core.rig.loop_monitor import LoopMonitor
 from ccpr_ros.core.rig.memory import release_library_pages

@@ -51,7 +51,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.control.pd import PdController
 from ccpr_ros.core.rig.errors import ConfigError
 from ccpr_ros.core.control.feedforward import winch_feedforward
@@ -83,8 +83,8 @@ class PdControllerNode(Node):
             raise ConfigError(problem)
         release_library_pages('libllvmlite')  # the check loaded the model's compiled kernels
         self._controller = PdController.from_rig(self._rig)
-        self._jumps = safety.StateJumpCheck(self._rig)
-        self._setpoint_check = safety.SetpointCheck(self._rig)
+        self._jumps = checks.StateJumpCheck(self._rig)
+        self._setpoint_check = checks.SetpointCheck(self._rig)
         self._log = ThrottledLog(self.get_logger())
         self._foreign_states: list[str] = []
         n = len(self._rig.joints)

@@ -43,7 +43,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import TransitionCallbackReturn
 
 from ccpr_ros.ros import conversions, qos
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.drives.emulator import EmulatedRig
 from ccpr_ros.core.drives.master import CanMaster
 from ccpr_ros.core.drives.profile import load_profile
@@ -171,7 +171,7 @@ class SimCanNode(CanDriverNode):
         except conversions.MessageError as exc:
             self._safety.log('warning', 'disturbance', f'ignored {exc}')
             return
-        reason = safety.disturbance_rejection(force, self._rig)
+        reason = checks.disturbance_rejection(force, self._rig)
         if reason is not None:
             self._safety.log('warning', 'disturbance', f'refused disturbance, keeping '
                              f'{self._extra_force.tolist()} N: {reason}')

@@ -71,7 +71,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.model.disturbance import disturbance_from_rig
 from ccpr_ros.core.rig.errors import ConfigError
 from ccpr_ros.core.rig.loop_monitor import LoopMonitor
@@ -156,7 +156,7 @@ class SimPlantNode(Node):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self._supervisor = safety.SafetySupervisor(rig, self._watchdog_timeout()[1])
-        self._gate = safety.CommandGate(settings.command_timeout, self._period)
+        self._gate = checks.CommandGate(settings.command_timeout, self._period)
         self._safety = SupervisorAdapter(self, self._supervisor, 'motor_commands',
                                          settings.command_source)
         if not settings.start_enabled:
@@ -229,7 +229,7 @@ class SimPlantNode(Node):
         except conversions.MessageError as exc:
             self._reject('disturbance', f'ignored {exc}')
             return
-        reason = safety.disturbance_rejection(force, self._rig)
+        reason = checks.disturbance_rejection(force, self._rig)
         if reason is not None:
             self._reject('disturbance', f'refused disturbance, keeping '
                          f'{self._extra_force.tolist()} N: {reason}')
@@ -318,7 +318,7 @@ class SimPlantNode(Node):
                            hold=plant.hold_voltage)
             plant.locked = sup.brakes
         state = plant.step(u, periods * self._period, self._force)
-        problem = safety.state_problem(state.theta, state.theta_dot, state.position,
+        problem = checks.state_problem(state.theta, state.theta_dot, state.position,
                                        state.velocity, self._rig)
         if problem is not None:
             # The numbers ran away (a force no rig survives, an integrator blow-up): put the

@@ -22,7 +22,7 @@ pytest.importorskip('rclpy')
 
 from ccpr_ros.core.model import kinematics  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
-from ccpr_ros.core.safety.supervisor import Envelope  # noqa: E402
+from ccpr_ros.core.safety.envelope import Envelope  # noqa: E402
 from ccpr_ros.core.model.statics import required_rope_force, tension_distribution  # noqa: E402
 from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
                                  write_params_file)

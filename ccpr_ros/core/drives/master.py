@@ -51,7 +51,7 @@ import can
 import numpy as np
 
 from ccpr_ros.core.model import kinematics
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.model.actuator import ActuatorModel
 from ccpr_ros.core.drives import cia402
 from ccpr_ros.core.drives.busload import BusLoad, cyclic_bus_load
@@ -936,7 +936,7 @@ class CanMaster:
         fk = self.carrier_position()
         if fk is not None:
             fb = self._feedback
-            problem = safety.state_problem(fb.theta, fb.theta_dot, fk[0], self.carrier_velocity,
+            problem = checks.state_problem(fb.theta, fb.theta_dot, fk[0], self.carrier_velocity,
                                            self.rig)
             if problem is not None:
                 self._trip(None, safety.STATE, f'implausible drive feedback: {problem}')

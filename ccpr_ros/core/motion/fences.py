@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ccpr_ros.core.rig.config import Rig
-from ccpr_ros.core.safety.supervisor import Envelope
+from ccpr_ros.core.safety.envelope import Envelope
 from ccpr_ros.core.motion import _kernels as _k
 
 _TINY = 1e-12

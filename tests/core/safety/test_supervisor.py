@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from ccpr_ros.core.model import kinematics
-from ccpr_ros.core.safety import supervisor as safety
+from ccpr_ros.core.safety import braking, checks, supervisor as safety
 from ccpr_ros.core.rig.config import load_rig
 from ccpr_ros.core.control.pd import PdController
 from ccpr_ros.core.rig.errors import ConfigError
 from ccpr_ros.core.model.plants import make_plant
-from ccpr_ros.core.safety.supervisor import (CommandGate, Envelope, SafetySupervisor,
-                                             SetpointCheck, State, StateJumpCheck)
+from ccpr_ros.core.safety.checks import CommandGate, SetpointCheck, StateJumpCheck
+from ccpr_ros.core.safety.envelope import Envelope
+from ccpr_ros.core.safety.supervisor import SafetySupervisor, State
 from ccpr_ros.core.model.readout import rope_tensions
 from ccpr_ros.core.model.statics import (elastic_winch_reference, required_rope_force,
                                          tension_distribution)
@@ -87,17 +88,17 @@ def test_config_keeps_the_workspace_inside_the_envelope(rig):
 def test_stopping_point_is_the_braking_distance():
     p = (1.0, 0.5, -0.5)
     v = (0.3, -0.4, 0.0)  # 0.5 m/s
-    q = safety.stopping_point(p, v, 2.5)
+    q = braking.stopping_point(p, v, 2.5)
     assert np.linalg.norm(np.subtract(q, p)) == pytest.approx(0.5 ** 2 / 5.0)
     assert np.cross(np.subtract(q, p), v) == pytest.approx(np.zeros(3), abs=1e-15)
     # with the jerk limit: half a ramp time more at the initial speed
-    q = safety.stopping_point(p, v, 2.5, 25.0)
+    q = braking.stopping_point(p, v, 2.5, 25.0)
     assert np.linalg.norm(np.subtract(q, p)) == pytest.approx(0.05 + 0.5 * 0.1 / 2)
 
 
 @pytest.mark.parametrize('speed', [0.4, 0.1, 0.02])
 def test_jerk_limited_stop_integrates_to_its_stopping_distance(speed):
-    stop = safety.BrakingStop([1.0, 0.5, -0.5], [0.0, 0.0, -speed], 2.5, t0=0.0, jerk=25.0)
+    stop = braking.BrakingStop([1.0, 0.5, -0.5], [0.0, 0.0, -speed], 2.5, t0=0.0, jerk=25.0)
     t = np.linspace(0.0, stop.duration + 0.05, 20001)
     samples = [stop.sample(tk) for tk in t]
     p = np.array([s[0] for s in samples])
@@ -111,12 +112,12 @@ def test_jerk_limited_stop_integrates_to_its_stopping_distance(speed):
     assert np.abs(a).max() <= 2.5 + 1e-12
     assert np.abs(np.diff(a[:, 2]) / np.diff(t)).max() <= 25.0 * 1.001
     assert np.all(v[:, 2] <= 1e-15)  # never reverses
-    assert p[-1, 2] == pytest.approx(-0.5 - safety.stopping_distance(speed, 2.5, 25.0),
+    assert p[-1, 2] == pytest.approx(-0.5 - braking.stopping_distance(speed, 2.5, 25.0),
                                      abs=1e-12)
 
 
 def test_braking_stop_kinematics():
-    stop = safety.BrakingStop([1.0, 0.5, -0.5], [0.0, 0.4, 0.0], 2.0, t0=3.0)
+    stop = braking.BrakingStop([1.0, 0.5, -0.5], [0.0, 0.4, 0.0], 2.0, t0=3.0)
     assert stop.duration == pytest.approx(0.2)
     t = 3.0 + np.linspace(0.0, 0.3, 301)
     samples = [stop.sample(tk) for tk in t]
@@ -178,11 +179,11 @@ def test_setpoint_check(rig):
 
 
 def test_disturbance_rejection(rig):
-    assert safety.disturbance_rejection([6.0, 5.0, -5.0], rig) is None
-    assert 'safety.max_disturbance = 10 N' in safety.disturbance_rejection([1e6, 0, 0], rig)
+    assert checks.disturbance_rejection([6.0, 5.0, -5.0], rig) is None
+    assert 'safety.max_disturbance = 10 N' in checks.disturbance_rejection([1e6, 0, 0], rig)
     # finite components whose norm overflows are above the limit, and say so
-    assert 'safety.max_disturbance' in safety.disturbance_rejection([1e308, 1e308, 0.0], rig)
-    assert 'not finite' in safety.disturbance_rejection([float('nan'), 0.0, 0.0], rig)
+    assert 'safety.max_disturbance' in checks.disturbance_rejection([1e308, 1e308, 0.0], rig)
+    assert 'not finite' in checks.disturbance_rejection([float('nan'), 0.0, 0.0], rig)
 
 
 def test_what_the_ropes_hold_near_the_middle_of_the_box(rig):
@@ -252,7 +253,7 @@ def test_controlled_stop_brakes_within_its_deceleration_and_holds(rig, model):
     assert speed[settled].max() < 0.1 * np.linalg.norm(v0)
     # It stops close to where braking at the deceleration takes it (the PD's lag adds a few mm)
     speed0 = np.linalg.norm(v0)
-    expected = CENTRE + v0 / speed0 * safety.stopping_distance(
+    expected = CENTRE + v0 / speed0 * braking.stopping_distance(
         speed0, rig.safety.braking_deceleration, rig.safety.braking_jerk)
     assert np.linalg.norm(p[-1] - expected) < 0.01
     if model == 'elastic':
@@ -319,7 +320,7 @@ def test_the_supervisor_takes_over_a_moving_carrier_bumplessly(rig, how, depth, 
     assert sup.state is (State.DISABLED if how == 'disable' else State.HOLDING)
     # at rest where braking takes it: 0.3 m/s at 2.5 m/s^2 and 25 m/s^3 needs 33 mm; the
     # elastic carrier settles within a few mm of that on its ropes
-    stop = safety.stopping_distance(0.3, rig.safety.braking_deceleration,
+    stop = braking.stopping_distance(0.3, rig.safety.braking_deceleration,
                                     rig.safety.braking_jerk)
     assert abs(np.linalg.norm(p[-1] - at_trip) - stop) < 0.006
     assert np.linalg.norm(p[-1] - p[-50]) < 1e-3  # still over the last 0.1 s
@@ -402,7 +403,7 @@ def test_braking_distance_trips_before_the_wall(rig):
     sup.command_applied(0.0)
     theta = kinematics.winch_angles(CENTRE, rig)
     v = np.array([0.5, 0.0, 0.0])
-    distance = safety.stopping_distance(0.5, rig.safety.braking_deceleration,
+    distance = braking.stopping_distance(0.5, rig.safety.braking_deceleration,
                                         rig.safety.braking_jerk)
     just_fits = np.array([env.high[0] - distance - 1e-4, 0.6, -0.6])
     sup.check(0.0, theta, just_fits, v)
@@ -413,9 +414,9 @@ def test_braking_distance_trips_before_the_wall(rig):
 
 def test_state_problem(rig):
     theta = kinematics.winch_angles(CENTRE, rig)
-    assert safety.state_problem(theta, np.zeros(4), CENTRE, np.zeros(3), rig) is None
-    assert 'not finite' in safety.state_problem(theta, np.zeros(4), [0, np.nan, 0], np.zeros(3),
+    assert checks.state_problem(theta, np.zeros(4), CENTRE, np.zeros(3), rig) is None
+    assert 'not finite' in checks.state_problem(theta, np.zeros(4), [0, np.nan, 0], np.zeros(3),
                                                 rig)
-    assert 'out of the box' in safety.state_problem(theta, np.zeros(4), [243.0, 0.6, -0.6],
+    assert 'out of the box' in checks.state_problem(theta, np.zeros(4), [243.0, 0.6, -0.6],
                                                     np.zeros(3), rig)
-    assert 'speed' in safety.state_problem(theta, np.zeros(4), CENTRE, [0, 0, 100.0], rig)
+    assert 'speed' in checks.state_problem(theta, np.zeros(4), CENTRE, [0, 0, 100.0], rig)
