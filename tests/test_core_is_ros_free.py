@@ -109,3 +109,38 @@ def test_importing_core_leaves_rclpy_out():
     assert result.returncode == 0, result.stderr
     loaded = json.loads(result.stdout.strip().splitlines()[-1])
     assert loaded == [], f'importing the core pulled in ROS modules: {loaded}'
+
+
+def test_no_import_cycle_in_the_package():
+    """No module of ccpr_ros imports, directly or through others, a module that imports it."""
+    package = REPO / 'ccpr_ros'
+    names = {'.'.join(p.relative_to(REPO).with_suffix('').parts).removesuffix('.__init__'): p
+             for p in package.rglob('*.py')}
+    graph = {}
+    for name, path in names.items():
+        tree = ast.parse(path.read_text(), filename=str(path))
+        deps = set()
+        for node in ast.walk(tree):  # deferred imports too: a cycle hidden in a function is one
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                submodules = {f'{node.module}.{a.name}' for a in node.names} & names.keys()
+                # `from package import submodule` needs the submodule, not the whole package
+                deps.update(submodules if len(submodules) == len(node.names) else
+                            submodules | {node.module})
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+        graph[name] = {d for d in deps if d in names and d != name}
+    cycles, state = [], {}
+
+    def visit(node, stack):
+        state[node] = 'open'
+        for dep in graph[node]:
+            if state.get(dep) == 'open':
+                cycles.append(stack[stack.index(dep):] + [dep])
+            elif dep not in state:
+                visit(dep, stack + [dep])
+        state[node] = 'done'
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name, [name])
+    assert not cycles, 'import cycles:\n' + '\n'.join(' -> '.join(c) for c in cycles)

@@ -19,6 +19,7 @@ import numpy as np
 
 from ccpr_ros.core.rig.config import Rig
 from ccpr_ros.core.rig.errors import WorkspaceError
+from ccpr_ros.core.model.region import Region
 
 _MIN_LENGTH = 1e-9  # [m] guards the division by a rope length at an anchor
 
@@ -154,45 +155,12 @@ def forward_kinematics(theta: np.ndarray, rig: Rig, guess: np.ndarray | None = N
 
 
 def workspace_violation(p: np.ndarray, rig: Rig) -> str | None:
-    """Say which workspace limit a single point breaks, or ``None`` if it is inside.
-
-    The workspace is the box shrunk by ``workspace.margin`` (so also below the anchor plane by
-    the margin) and at least ``workspace.anchor_clearance`` from every anchor.
-    """
+    """Say which limit of the goal workspace (:meth:`Region.goal_workspace`) a single point
+    breaks, or ``None`` if it is inside."""
     p = np.asarray(p, dtype=float)
     if p.shape != (3,):
         return f'position must have 3 coordinates, got shape {p.shape}'
-    if not np.all(np.isfinite(p)):
-        return f'position {p.tolist()} is not finite'
-    m = rig.workspace_margin
-    lows = (m, m, -rig.box[2] + m)
-    highs = (rig.box[0] - m, rig.box[1] - m, -m)
-    for axis, name in enumerate('xyz'):
-        if not lows[axis] <= p[axis] <= highs[axis]:
-            where = 'below the anchor plane' if axis == 2 else 'inside the box'
-            return (f'{name} = {p[axis]:.4g} m is outside [{lows[axis]:.4g}, {highs[axis]:.4g}] m '
-                    f'({where}, margin {m} m)')
-    distances = rope_lengths(p, rig.anchors)
-    i = int(np.argmin(distances))
-    if distances[i] < rig.anchor_clearance:
-        return (f'{distances[i]:.4g} m from the anchor of {rig.cables[i]}, '
-                f'closer than workspace.anchor_clearance = {rig.anchor_clearance} m')
-    for k, (low, high) in enumerate(keep_out_boxes(rig)):
-        if np.all(p >= low) and np.all(p <= high):
-            return (f'inside keep-out box {k} of safety.keep_out (grown by the planning '
-                    f'clearance to {np.round(low, 4).tolist()} .. {np.round(high, 4).tolist()} m)')
-    return None
-
-
-def keep_out_boxes(rig: Rig) -> np.ndarray:
-    """The ``safety.keep_out`` boxes as goals must avoid them, shape (K, 2, 3) [m]: grown by
-    ``workspace.margin - safety.envelope_margin``, the band by which the goal workspace stays
-    inside the safety envelope at the box walls too."""
-    grow = rig.workspace_margin - rig.safety.envelope_margin
-    boxes = np.array(rig.safety.keep_out, dtype=float).reshape(-1, 2, 3)
-    boxes[:, 0] -= grow
-    boxes[:, 1] += grow
-    return boxes
+    return Region.goal_workspace(rig).violation(p.tolist())
 
 
 def check_workspace(p: np.ndarray, rig: Rig) -> None:
@@ -203,16 +171,8 @@ def check_workspace(p: np.ndarray, rig: Rig) -> None:
 
 
 def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
-    """Vectorised workspace test, shape ``(...)`` of bool."""
-    p = np.asarray(p, dtype=float)
-    m = rig.workspace_margin
-    lows = np.array([m, m, -rig.box[2] + m])
-    highs = np.array([rig.box[0] - m, rig.box[1] - m, -m])
-    inside = np.all((p >= lows) & (p <= highs) & np.isfinite(p), axis=-1)
-    inside &= np.all(rope_lengths(p, rig.anchors) >= rig.anchor_clearance, axis=-1)
-    for low, high in keep_out_boxes(rig):
-        inside &= ~np.all((p >= low) & (p <= high), axis=-1)
-    return inside
+    """Vectorised goal-workspace test, shape ``(...)`` of bool."""
+    return Region.goal_workspace(rig).contains(p)
 
 
 def refine_position(lengths, anchors, guess, iterations: int = 12, tol: float = 1e-7

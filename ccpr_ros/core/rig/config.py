@@ -22,6 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from ccpr_ros.core.model.region import Region
 from ccpr_ros.core.rig.errors import ConfigError
 
 N_WINCHES = 4
@@ -635,12 +636,11 @@ def check_presets(presets: Mapping[str, Any], rig: Rig) -> dict[str, np.ndarray]
 
     :raises ConfigError: naming the preset, the bad value and what would be valid.
     """
-    from ccpr_ros.core.model.kinematics import workspace_violation  # kinematics imports this module
     checked = {}
     for name, value in presets.items():
         spec = ParamSpec(PRESETS + name, 'float_list', 'named goal', length=3)
         point = check_spec_value(spec, value)
-        reason = workspace_violation(point, rig)
+        reason = Region.goal_workspace(rig).violation(point.tolist())
         if reason is not None:
             raise ConfigError(f'{PRESETS}{name} = {point.tolist()} is outside the goal '
                               f'workspace: {reason}')
