@@ -1,7 +1,8 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """can_driver: the four Heinzmann drives on CAN (CANopen, CiA 402), a drop-in for sim_plant.
 
-Same topics, types, QoS and services as sim_plant: ``motor_commands`` in (effort = PD voltage
+Same topics, types, QoS and services as sim_plant (both are one
+:class:`~ccpr_ros.ros.plant_face.PlantFace`): ``motor_commands`` in (effort = PD voltage
 u [V]); ``joint_states`` (winch theta [rad], theta_dot [rad/s], effort = drum torque [N m]),
 ``cable_states`` and ``carrier_position`` (forward kinematics) out; ``safety_state``;
 ``~/enable`` (std_srvs/SetBool), ``~/reset_faults`` (std_srvs/Trigger), plus ``~/set_home``
@@ -39,9 +40,9 @@ died (the command watchdog), and the cycles go on so that the supervisor's stop 
 
 All protocol logic is :class:`ccpr_ros.core.drives.master.CanMaster`; every command and state
 passes through its :class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`, with
-:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph (command source, ``safety_state``,
-throttled logs), as in sim_plant. Before ``~/set_home`` the winch angles are relative (encoder
-counts since power-on), so the state topics are published only after homing.
+:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph (command source,
+``safety_state``, throttled logs), as in sim_plant. Before ``~/set_home`` the winch angles are
+relative (encoder counts since power-on), so the state topics are published only after homing.
 """
 
 from __future__ import annotations
@@ -49,19 +50,15 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from geometry_msgs.msg import PointStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from sensor_msgs.msg import JointState
-from rosgraph_msgs.msg import Clock as ClockMsg
-from std_srvs.srv import SetBool, Trigger
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
-from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
-from ccpr_ros.core.safety import checks, supervisor as safety
+from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
+from ccpr_ros.core.safety import supervisor as safety
 from ccpr_ros.core.drives.master import cable_estimate, CanMaster
 from ccpr_ros.core.drives.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
                                            settings_from_params, shipped_can_defaults)
@@ -70,8 +67,7 @@ from ccpr_ros.core.rig.errors import CcprError, ConfigError
 from ccpr_ros.core.rig.loop_monitor import LoopMonitor
 from ccpr_ros.ros.lifecycle import refuse_unavailable_transitions
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.ros.supervision import SupervisorAdapter
-from ccpr_ros.ros.tf import RigTf
+from ccpr_ros.ros.plant_face import PlantFace
 
 NAME = 'can_driver'
 MARKERS_PERIOD = 0.1  # [s] markers are for viewers only
@@ -132,41 +128,28 @@ class CanDriverNode(LifecycleNode):
         self._kick = None  # lockstep: the timer that cycles when no command does
         self._last_cycle = time.monotonic()
         self._published_stamp = -1  # [ns] lockstep: stamp of the latest joint_states
-        self._last_state: tuple[bytes, bytes | None] | None = None  # lockstep: to send again
         self._state_out = False  # lockstep: the latest cycle published a state
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB) \
-            if self._lockstep else None
         self._transition_error = ''
         self._trips_seen = 0
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
-        self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
-        self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
-                                                   qos.STATE_PUB)
-        self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
-        # world -> carrier by forward kinematics at can.tf_rate_hz of the state stamps, and the
-        # static camera mount once (transient local), as sim_plant
-        self._tf = RigTf(self, rig, rate_hz=self._settings.tf_rate_hz)
-        # The loop topics travel as bytes (ccpr_ros.ros.wire), as between sim_plant and the controller.
-        self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
-        self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
-        self._position_writer = wire.PointStampedWriter(rig.world_frame)
-        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
-                                 raw=True)
+        # the drives' state on the topics sim_plant publishes (carrier and tf by forward
+        # kinematics), the master's supervisor on safety_state; lockstep: the drives' clock
+        topic = 'winch_setpoint' if master.uses_setpoint else 'motor_commands'
+        self._face = PlantFace(
+            self, rig, master.supervisor,
+            command_source=source or ('inverse_kinematics' if master.uses_setpoint
+                                      else 'pd_controller'),
+            command_timeout=self._settings.command_timeout, on_command=self._on_command,
+            enable=self._enable, reset_faults=self._reset_faults,
+            cable_readout=self._cable_estimate, statuses=self._statuses,
+            markers_period=MARKERS_PERIOD, on_markers=self._publish_markers,
+            tf_rate_hz=self._settings.tf_rate_hz, clock=self._lockstep,
+            supervised_topic=topic, enabling=self._enabling)
+        self._safety, self._gate = self._face.safety, self._face.gate
+        self._lock = self._safety.lock  # the master and the supervisor behind one lock
+        self._diagnostics = self._face.diagnostics
         self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
                                  qos.LOOP_SUB, raw=True)
-        self.create_service(SetBool, '~/enable', self._on_enable)
-        self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self.create_service(Trigger, '~/set_home', self._on_set_home)
-        topic = 'winch_setpoint' if master.uses_setpoint else 'motor_commands'
-        self._safety = SupervisorAdapter(
-            self, master.supervisor, topic,
-            source or ('inverse_kinematics' if master.uses_setpoint else 'pd_controller'),
-            enabling=self._enabling)
-        self._lock = self._safety.lock  # the master and the supervisor behind one lock
-        self._gate = checks.CommandGate(self._settings.command_timeout, rig.control.period)
-        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._statuses)
-        self._markers_timer = self.create_timer(MARKERS_PERIOD, self._publish_markers,
-                                                clock=self._steady)
         self.get_logger().info(f'{master.bus_load.describe()}; unconfigured: the configure '
                                f'transition boots the drives')
 
@@ -316,23 +299,16 @@ class CanDriverNode(LifecycleNode):
         return msg
 
     def _take_command(self, data: bytes) -> wire.JointState | None:
-        try:
-            msg = wire.read_joint_state(data)
-            u = conversions.motor_voltages(msg, self._rig.joints)
-        except conversions.MessageError as exc:
-            self._safety.log('warning', 'malformed', f'dropped motor_commands (never applied): '
-                             f'{exc}')
+        command = self._face.read_command(data)
+        if command is None:
             return None
+        msg, u = command
         if self._master.uses_setpoint:
             return msg  # csp/csv: the drives follow winch_setpoint; the voltages are unused
-        stamp = conversions.nanoseconds(msg.header.stamp)
         with self._lock:
-            reason = self._gate.rejection(stamp)
-            if reason is None:
-                self._master.set_voltage_command(u)
-        if reason is not None:
-            self._safety.log('warning', 'stamp', f'ignored motor_commands: {reason}')
-            return None
+            if not self._face.admits(conversions.nanoseconds(msg.header.stamp)):
+                return None
+            self._master.set_voltage_command(u)
         return msg
 
     def _on_setpoint(self, data: bytes) -> None:
@@ -357,30 +333,18 @@ class CanDriverNode(LifecycleNode):
         if reason is not None:
             self._safety.log('warning', 'stamp', f'ignored winch_setpoint: {reason}')
 
-    def _on_enable(self, request: SetBool.Request, response: SetBool.Response
-                   ) -> SetBool.Response:
-        if request.data and not self.active:
+    def _enable(self, on: bool) -> tuple[bool, str]:
+        """``~/enable`` (under the lock): allowed once the node is active."""
+        if on and not self.active:
             why = f'; {self._transition_error}' if self._transition_error else ''
-            response.success = False
-            response.message = (f'cannot enable: {self.get_name()} is not active (lifecycle '
-                                f'state {self._state_machine.current_state[1]}): configure '
-                                f'and activate it first{why}')
-        else:
-            with self._lock:
-                response.success, response.message = self._master.request_enable(
-                    bool(request.data))
-        self._safety.after_tick()
-        self._log(response.success, f'~/enable {bool(request.data)}: {response.message}')
-        return response
+            return False, (f'cannot enable: {self.get_name()} is not active (lifecycle state '
+                           f'{self._state_machine.current_state[1]}): configure and activate '
+                           f'it first{why}')
+        return self._master.request_enable(on)
 
-    def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
-                         ) -> Trigger.Response:
-        blocked = self._safety.reset_blocker()
-        with self._lock:
-            response.success, response.message = self._master.reset_faults(blocked)
-        self._safety.after_tick()
-        self._log(response.success, f'~/reset_faults: {response.message}')
-        return response
+    def _reset_faults(self, blocked: str | None) -> tuple[bool, str]:
+        """``~/reset_faults`` (under the lock), refused while ``blocked`` says why."""
+        return self._master.reset_faults(blocked)
 
     def _on_set_home(self, request: Trigger.Request, response: Trigger.Response
                      ) -> Trigger.Response:
@@ -410,13 +374,10 @@ class CanDriverNode(LifecycleNode):
         self._safety.after_tick()
         if not waiting:
             self._lockstep_cycle()
-        elif self._last_state is not None:  # a lost sample: send the state again
-            self._joint_pub.publish(self._last_state[0])
-            if self._last_state[1] is not None:
-                self._position_pub.publish(self._last_state[1])
+        else:  # a lost sample: send the state again
+            self._face.resend_state()
 
     def _on_tick(self) -> None:
-        rig = self._rig
         with self._lock:
             feedback = self._master.cycle()
             fk = self._master.carrier_position() if feedback is not None else None
@@ -424,24 +385,14 @@ class CanDriverNode(LifecycleNode):
             if feedback is not None and feedback.homed:
                 self._gate.published(conversions.nanoseconds(stamp))
         self._monitor.tick(time.monotonic())
-        if self._clock_pub is not None:  # the graph's time first, then the state at that time
-            self._clock_pub.publish(ClockMsg(clock=stamp))
         self._state_out = feedback is not None and feedback.homed
-        if self._state_out:
-            joint = self._joint_writer.write(stamp, feedback.theta, feedback.theta_dot,
-                                             feedback.torque)
-            self._joint_pub.publish(joint)
-            if self._cable_pub.get_subscription_count() > 0:  # nobody listening: skip the work
-                lengths, rates, tensions = cable_estimate(feedback, rig, self._master.actuator)
-                self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates,
-                                                                 tensions))
-            position = self._position_writer.write(stamp, fk[0]) if fk is not None else None
-            if position is not None:
-                self._position_pub.publish(position)
-                self._tf.carrier(stamp, fk[0])
+        if self._state_out:  # lockstep: the graph's time first, then the state at that time
+            self._face.publish_state(stamp, feedback.theta, feedback.theta_dot, feedback.torque,
+                                     fk[0] if fk is not None else None, feedback)
             if self._lockstep:
                 self._published_stamp = conversions.nanoseconds(stamp)
-                self._last_state = (joint, position)
+        else:
+            self._face.publish_clock(stamp)
         self._safety.after_tick()
         trips = len(self._master.faults)
         if trips != self._trips_seen:
@@ -455,9 +406,12 @@ class CanDriverNode(LifecycleNode):
             feedback = self._master.feedback
         if fk is None or feedback is None:
             return
-        _, _, tensions = cable_estimate(feedback, self._rig, self._master.actuator)
-        self._markers_pub.publish(markers.rig_markers(
-            self._rig, fk[0], np.nan_to_num(tensions), self.get_clock().now().to_msg()))
+        _, _, tensions = self._cable_estimate(feedback)
+        self._face.publish_markers(fk[0], np.nan_to_num(tensions),
+                                   self.get_clock().now().to_msg())
+
+    def _cable_estimate(self, feedback):
+        return cable_estimate(feedback, self._rig, self._master.actuator)
 
     # -- diagnostics ----------------------------------------------------------------------------
 

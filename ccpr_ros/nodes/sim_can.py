@@ -36,14 +36,11 @@ import tempfile
 from typing import Any
 
 import can
-from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 
 from rclpy.lifecycle import TransitionCallbackReturn
 
-from ccpr_ros.ros import conversions, qos
-from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.drives.emulator import EmulatedRig
 from ccpr_ros.core.drives.master import CanMaster
 from ccpr_ros.core.drives.profile import load_profile
@@ -69,8 +66,7 @@ class SimCanNode(CanDriverNode):
         self._auto_start = False
         self._tick_timer = None
         super().__init__(NAME, **kwargs)
-        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
-                                 qos.STATE_SUB)
+        self._face.subscribe_disturbance(self._on_disturbance)
         # sim_plant has no lifecycle to drive: come up by itself
         for name, transition in (('configure', self.trigger_configure),
                                  ('activate', self.trigger_activate)):
@@ -165,17 +161,8 @@ class SimCanNode(CanDriverNode):
         # start_enabled: the automatic enable is pending until the controller answers steadily
         return getattr(self, '_auto_start', False) or super()._enabling()
 
-    def _on_disturbance(self, msg: WrenchStamped) -> None:
-        try:
-            force = conversions.disturbance_force(msg, self._rig.world_frame)
-        except conversions.MessageError as exc:
-            self._safety.log('warning', 'disturbance', f'ignored {exc}')
-            return
-        reason = checks.disturbance_rejection(force, self._rig)
-        if reason is not None:
-            self._safety.log('warning', 'disturbance', f'refused disturbance, keeping '
-                             f'{self._extra_force.tolist()} N: {reason}')
-            return
+    def _on_disturbance(self, force: np.ndarray) -> None:
+        """A force from the ``disturbance`` topic, within the limit (the face checked it)."""
         self._extra_force = force
 
     def destroy_node(self) -> None:

@@ -1,7 +1,8 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """sim_plant: ``motor_commands`` -> simulated rig -> ``joint_states`` and ground truth.
 
-A drop-in replacement for can_driver (same topics, QoS and services). The plant model is
+A drop-in replacement for can_driver (same topics, QoS and services: one
+:class:`~ccpr_ros.ros.plant_face.PlantFace`, also taking ``disturbance``). The plant model is
 ``plant.model`` (``elastic`` by default, ``paper`` selectable;
 :func:`~ccpr_ros.core.model.plants.make_plant`), integrated with its fixed RK4 step, one control
 period per tick with the last valid voltages held (ZOH). It starts at rest in static
@@ -32,8 +33,8 @@ Clocking (parameters of the ``sim_plant`` section):
 
 Safety: every command and every state goes through the safety supervisor
 (:class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`, with
-:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph), the last stage before the motors,
-as in can_driver:
+:class:`~ccpr_ros.ros.supervision.SupervisorAdapter` for the graph), the last stage before the
+motors, as in can_driver:
 
 * a command is applied only if it is well formed (names, lengths, finite), answers a state this
   plant published within ``command_timeout`` (its stamp; a stamp in the future or unknown is
@@ -61,16 +62,11 @@ import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
-from std_srvs.srv import SetBool, Trigger
-from visualization_msgs.msg import MarkerArray
 
-from ccpr_ros.ros import conversions, diagnostics, markers, params, qos, wire
+from ccpr_ros.ros import conversions, diagnostics, params
 from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.model.disturbance import disturbance_from_rig
 from ccpr_ros.core.rig.errors import ConfigError
@@ -79,8 +75,7 @@ from ccpr_ros.ros.node_settings import sim_plant_settings
 from ccpr_ros.core.model.plants import make_plant, warm_up
 from ccpr_ros.core.model.readout import cable_readout, rope_tensions
 from ccpr_ros.nodes.common import LoopThread, run
-from ccpr_ros.ros.supervision import log_result, SupervisorAdapter
-from ccpr_ros.ros.tf import RigTf
+from ccpr_ros.ros.plant_face import PlantFace
 
 NAME = 'sim_plant'
 _MAX_CATCH_UP = 10  # control periods a late tick may step at once; beyond, simulated time slips
@@ -134,31 +129,19 @@ class SimPlantNode(Node):
         self._ros_offset = 0  # [ns] ROS time minus monotonic time, while on the grid
         self._overruns = 0  # periods skipped because the host fell more than _MAX_CATCH_UP behind
 
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
-        self._cable_pub = self.create_publisher(JointState, 'cable_states', qos.STATE_PUB)
-        self._position_pub = self.create_publisher(PointStamped, 'carrier_position',
-                                                   qos.STATE_PUB)
-        self._markers_pub = self.create_publisher(MarkerArray, 'markers', qos.STATE_PUB)
-        # world -> carrier (the plant's carrier) at tf_rate_hz of the state stamps, and the
-        # static camera mount once (transient local)
-        self._tf = RigTf(self, rig, rate_hz=settings.tf_rate_hz)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
-                           if settings.publish_clock else None)
-        # The loop topics travel as bytes (ccpr_ros.ros.wire): rclpy's message conversion costs more
-        # than the plant step.
-        self._joint_writer = wire.JointStateWriter(rig.joints, ('position', 'velocity', 'effort'))
-        self._cable_writer = wire.JointStateWriter(rig.cables, ('position', 'velocity', 'effort'))
-        self._position_writer = wire.PointStampedWriter(rig.world_frame)
-        self.create_subscription(JointState, 'motor_commands', self._on_command, qos.LOOP_SUB,
-                                 raw=True)
-        self.create_subscription(WrenchStamped, 'disturbance', self._on_disturbance,
-                                 qos.STATE_SUB)
-        self.create_service(SetBool, '~/enable', self._on_enable)
-        self.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self._supervisor = safety.SafetySupervisor(rig, self._watchdog_timeout()[1])
-        self._gate = checks.CommandGate(settings.command_timeout, self._period)
-        self._safety = SupervisorAdapter(self, self._supervisor, 'motor_commands',
-                                         settings.command_source)
+        # the plant's carrier on the state topics and tf, the supervisor on safety_state
+        self._face = PlantFace(
+            self, rig, self._supervisor, command_source=settings.command_source,
+            command_timeout=settings.command_timeout, on_command=self._on_command,
+            enable=self._enable, reset_faults=self._reset_faults,
+            cable_readout=self._cable_readout, statuses=self._statuses,
+            markers_period=1.0 / settings.markers_rate_hz, on_markers=self._publish_markers,
+            tf_rate_hz=settings.tf_rate_hz, clock=settings.publish_clock,
+            hardware_id=f'{self._model} plant model')
+        self._face.subscribe_disturbance(self._on_disturbance)
+        self._safety, self._gate = self._face.safety, self._face.gate
+        self._diagnostics = self._face.diagnostics
         if not settings.start_enabled:
             self._supervisor.set_enabled(False, 0.0)
         self._loop: LoopThread | None = None
@@ -172,15 +155,11 @@ class SimPlantNode(Node):
             self._loop = LoopThread(
                 self, 'sim_plant loop', period, self._on_tick,
                 deadline=lambda: self._wall_start + (self._ticks_done + 1) * period)
-        self._markers_timer = self.create_timer(1.0 / settings.markers_rate_hz,
-                                                self._publish_markers, clock=self._steady)
-        self._diagnostics = diagnostics.DiagnosticsPublisher(
-            self, self._statuses, hardware_id=f'{self._model} plant model')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'{self._model} plant at {settings.initial_position.tolist()}, '
             f"{'lockstep' if settings.lockstep else f'real time x{settings.real_time_factor}'}"
-            f"{', publishing /clock' if self._clock_pub else ''}, "
+            f"{', publishing /clock' if self._face.publishes_clock else ''}, "
             f"{'enabled' if settings.start_enabled else 'disabled'}")
         self._publish_state()
         if self._loop is not None:
@@ -192,17 +171,13 @@ class SimPlantNode(Node):
     # -- inputs --------------------------------------------------------------------------------
 
     def _on_command(self, data: bytes) -> None:
-        try:
-            msg = wire.read_joint_state(data)
-            u = conversions.motor_voltages(msg, self._rig.joints)
-        except conversions.MessageError as exc:
-            self._reject('malformed', f'dropped motor_commands (never applied): {exc}')
+        command = self._face.read_command(data)
+        if command is None:
             return
+        msg, u = command
         stamp = conversions.nanoseconds(msg.header.stamp)
         with self._safety.lock:
-            reason = self._gate.rejection(stamp)
-            if reason is not None:
-                self._reject('stamp', f'ignored motor_commands: {reason}')
+            if not self._face.admits(stamp):
                 return
             self._u = u
             self._supervisor.command_applied(self._plant.time)
@@ -210,7 +185,7 @@ class SimPlantNode(Node):
         self._commands += 1
         # The command carries the stamp of the joint_states it answers: the loop's round trip.
         delay = self.get_clock().now().nanoseconds - stamp
-        if self._clock_pub is None and 0 <= delay < 10**9:
+        if not self._face.publishes_clock and 0 <= delay < 10**9:
             self._delays.append(delay * 1e-9)
         if self._settings.lockstep:
             # One step per state: a second answer to the same (re-sent) state must not advance
@@ -220,42 +195,18 @@ class SimPlantNode(Node):
             else:
                 self._late_answers += 1
 
-    def _reject(self, cause: str, text: str) -> None:
-        self._safety.log('warning', cause, text)
-
-    def _on_disturbance(self, msg: WrenchStamped) -> None:
-        try:
-            force = conversions.disturbance_force(msg, self._rig.world_frame)
-        except conversions.MessageError as exc:
-            self._reject('disturbance', f'ignored {exc}')
-            return
-        reason = checks.disturbance_rejection(force, self._rig)
-        if reason is not None:
-            self._reject('disturbance', f'refused disturbance, keeping '
-                         f'{self._extra_force.tolist()} N: {reason}')
-            return
+    def _on_disturbance(self, force: np.ndarray) -> None:
+        """A force from the ``disturbance`` topic, within the limit (the face checked it)."""
         self._extra_force = force
         self._force = self._wind if not np.any(force) else _TotalForce(self._wind, force)
 
-    def _on_enable(self, request: SetBool.Request, response: SetBool.Response
-                   ) -> SetBool.Response:
-        with self._safety.lock:
-            response.success, response.message = self._supervisor.set_enabled(
-                bool(request.data), self._plant.time)
-        self._safety.after_tick()
-        log_result(self.get_logger(), response.success,
-                   f'~/enable {bool(request.data)}: {response.message}')
-        return response
+    def _enable(self, on: bool) -> tuple[bool, str]:
+        """``~/enable`` (under the lock): the winch brakes off (true) or on."""
+        return self._supervisor.set_enabled(on, self._plant.time)
 
-    def _on_reset_faults(self, request: Trigger.Request, response: Trigger.Response
-                         ) -> Trigger.Response:
-        blocked = self._safety.reset_blocker()
-        with self._safety.lock:
-            response.success, response.message = self._supervisor.reset(self._plant.time,
-                                                                        blocked)
-        self._safety.after_tick()
-        log_result(self.get_logger(), response.success, f'~/reset_faults: {response.message}')
-        return response
+    def _reset_faults(self, blocked: str | None) -> tuple[bool, str]:
+        """``~/reset_faults`` (under the lock), refused while ``blocked`` says why."""
+        return self._supervisor.reset(self._plant.time, blocked)
 
     # -- stepping ------------------------------------------------------------------------------
 
@@ -341,7 +292,7 @@ class SimPlantNode(Node):
     # -- outputs --------------------------------------------------------------------------------
 
     def _stamp(self):
-        if self._clock_pub is not None:
+        if self._face.publishes_clock:
             return conversions.time_msg(self._plant.time)
         if not self._on_grid:
             return self.get_clock().now().to_msg()
@@ -364,26 +315,21 @@ class SimPlantNode(Node):
         return self.get_clock().now().nanoseconds - mono
 
     def _publish_state(self) -> None:
-        rig, state = self._rig, self._state
+        state = self._state
         stamp = self._stamp()
         self._published_stamp = conversions.nanoseconds(stamp)
         with self._safety.lock:
             self._gate.published(self._published_stamp)
             self._supervisor.state_published(time.monotonic())
-        if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=stamp))
-        self._joint_pub.publish(self._joint_writer.write(stamp, state.theta, state.theta_dot,
-                                                         state.winch_torque))
-        if self._cable_pub.get_subscription_count() > 0:  # 2 us to ask, ~60 us to build and send
-            lengths, rates, tensions = cable_readout(state, rig, self._model)
-            self._cable_pub.publish(self._cable_writer.write(stamp, lengths, rates, tensions))
-        self._position_pub.publish(self._position_writer.write(stamp, state.position))
-        self._tf.carrier(stamp, state.position)
+        self._face.publish_state(stamp, state.theta, state.theta_dot, state.winch_torque,
+                                 state.position, state)
+
+    def _cable_readout(self, state):
+        return cable_readout(state, self._rig, self._model)
 
     def _publish_markers(self) -> None:
         _, _, tensions = cable_readout(self._state, self._rig, self._model)
-        self._markers_pub.publish(markers.rig_markers(self._rig, self._state.position, tensions,
-                                                      self._stamp()))
+        self._face.publish_markers(self._state.position, tensions, self._stamp())
 
     def _on_set_parameters(self, parameters):
         try:
