@@ -88,7 +88,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         'too), repeatable')
     parser.add_argument('--record', metavar='DIR',
                         help='also record every topic to the MCAP bag folder DIR (python -m '
-                        'ccpr_ros.ros.recording; it must not exist or be empty)')
+                        'ccpr_ros.ros.bag.recorder; it must not exist or be empty)')
     parser.add_argument('--joy', action='store_true',
                         help='also run teleop_joy: a gamepad (sensor_msgs/Joy on joy, e.g. '
                         'from the joy package\'s joy_node) flies the carrier through cmd_vel')
@@ -246,8 +246,8 @@ def run_single_process(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from ccpr_ros.core.rig.errors import CcprError
-    from ccpr_ros.nodes.common import (begin_cleanup, claim_name, drop_probes, EXIT_BAD_CONFIG,
-                                       init, make_executor, spin)
+    from ccpr_ros.nodes.common import begin_cleanup, EXIT_BAD_CONFIG, init, make_executor, spin
+    from ccpr_ros.ros.name_claim import claim_name, drop_probes
 
     graph_nodes_ = graph_nodes(args)
     # Before rclpy starts its threads (a fork with threads running is best avoided).
