@@ -76,7 +76,7 @@ def _arguments():
                               description='log level of every node'),
         DeclareLaunchArgument('record', default_value='',
                               description='bag folder to record every topic to (MCAP, python '
-                              '-m ccpr_ros.ros.recording; must not exist or be empty); empty: '
+                              '-m ccpr_ros.ros.bag.recorder; must not exist or be empty); empty: '
                               'no recording'),
         DeclareLaunchArgument('joy', default_value='false', choices=['true', 'false'],
                               description='also start teleop_joy: a gamepad (sensor_msgs/Joy '

@@ -105,7 +105,7 @@ def peak_acceleration(t: np.ndarray, p: np.ndarray, window: float) -> float:
 def measure(duration: float, settle: float, quiet: bool = False, raw: str | None = None) -> dict:
     """Bring up the real-time graph, fly the circling subject, return the figures."""
     from ccpr_ros.core.rig.config import load_rig
-    from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_params_file
+    from ccpr_ros.tools.graph_session import Graph, GraphClient, ros_environment, write_params_file
 
     rig = load_rig()
     centre = np.array([rig.box[0] / 2, rig.box[1] / 2, -rig.box[2] / 2])

@@ -35,8 +35,8 @@ import numpy as np  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.core.motion.goal_check import goal_rejection  # noqa: E402
 from ccpr_ros.core.safety.envelope import Envelope  # noqa: E402
-from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
-                                 write_params_file)
+from ccpr_ros.tools.graph_session import (Graph, GraphClient, ros_environment,  # noqa: E402
+                                          write_params_file)
 
 FAULTS = ('kill', 'sigstop', 'rogue', 'disturbance', 'disable', 'stale_stamps')
 NODES = ('pd_controller', 'trajectory_generator', 'inverse_kinematics', 'sim_plant')

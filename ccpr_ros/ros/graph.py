@@ -58,8 +58,9 @@ MANAGED = ('can_driver',)
 REAL_TIME_FACTOR_MODES = ('sim',)
 #: shipped config files a plant reads before the user's parameter files
 PLANT_CONFIG_FILES = {'sim_can': ('can_bus.yaml',), 'hardware': ('can_bus.yaml',)}
-#: the recorder (``python -m ccpr_ros.ros.recording FOLDER``); not critical: the rig runs on without
-RECORDER_MODULE = 'ccpr_ros.ros.recording'
+#: the recorder (``python -m ccpr_ros.ros.bag.recorder FOLDER``); not critical: the rig runs on
+#: without it
+RECORDER_MODULE = 'ccpr_ros.ros.bag.recorder'
 DEFAULT_NAMESPACE = 'ccpr'
 
 

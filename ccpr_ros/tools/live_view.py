@@ -49,7 +49,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ccpr_ros.ros import qos, wire
 from ccpr_ros.core.rig.errors import CcprError
-from ccpr_ros.ros.recording import message_class, message_definition, subscription_qos
+from ccpr_ros.ros.bag.recorder import subscription_qos
+from ccpr_ros.ros.bag.schema import message_class, message_definition
 
 #: topics a Foxglove client may publish, relative to the namespace
 CLIENT_TOPICS = ('carrier_goal', 'clicked_point')
@@ -353,7 +354,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'wrote {args.write_layout}')
         return 0
     return run(node_name(args.port), lambda: LiveViewNode(args.host, args.port,
-                                                     namespace=args.namespace), argv)
+                                                     namespace=args.namespace), argv,
+               parse_command_line=False)
 
 
 if __name__ == '__main__':

@@ -3,8 +3,8 @@
 
 Records the commands (``carrier_goal``, ``carrier_path``, ``cmd_vel``, ``camera_target``) with
 their stamps and the carrier they moved (``carrier_position``, ``carrier_setpoint``) to a ROS 2
-bag in MCAP format (:mod:`ccpr_ros.ros.recording`: ``ros2 bag``, Foxglove and PlotJuggler open it),
-until Ctrl-C. A graph on sim time (``ccpr_bringup --lockstep`` or another real-time factor) is
+bag in MCAP format (:mod:`ccpr_ros.ros.bag.recorder`: ``ros2 bag``, Foxglove and PlotJuggler open
+it), until Ctrl-C. A graph on sim time (``ccpr_bringup --lockstep`` or another real-time factor) is
 recorded with ``--use-sim-time``: the log times are then the graph's clock
 (``/<namespace>/clock``), and ``ccpr_replay --use-sim-time`` replays on that clock, so the
 commands keep their spacing in the graph's time however fast the lockstep graph runs. Exit
@@ -52,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         'one at another real-time factor)')
     args = parser.parse_args(argv)
     from ccpr_ros.ros.graph import clock_topic
-    from ccpr_ros.ros.recording import record
+    from ccpr_ros.ros.bag.recorder import record
     try:
         folder = record(args.folder, topics(args.namespace, not args.commands_only),
                         ready_file=args.ready_file, use_sim_time=args.use_sim_time,

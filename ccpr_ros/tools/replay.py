@@ -42,7 +42,7 @@ def load(folder: str, namespace: str) -> list[tuple[str, int, bytes, str]]:
     """The recorded commands: ``(relative topic, log time [ns], CDR bytes, type)``, in order."""
     from mcap.reader import make_reader
 
-    from ccpr_ros.ros.recording import bag_file
+    from ccpr_ros.ros.bag.rosbag2 import bag_file
     prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
     wanted = {f'{prefix}/{name}': name for name in COMMAND_TOPICS}
     out = []
@@ -65,7 +65,7 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
 
     from ccpr_ros.ros import conversions, diagnostics, qos
     from ccpr_ros.ros.graph import clock_topic
-    from ccpr_ros.ros.recording import message_class
+    from ccpr_ros.ros.bag.schema import message_class
 
     messages = load(folder, namespace)
     if not messages:

@@ -99,7 +99,7 @@ def write_cloud_bag(folder: Path, points: np.ndarray, margin: np.ndarray, frame:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import PointCloud2, PointField
 
-    from ccpr_ros.ros.recording import BagWriter
+    from ccpr_ros.ros.bag.rosbag2 import BagWriter
 
     msg = PointCloud2()
     msg.header.frame_id = frame

@@ -31,7 +31,7 @@ pytest.importorskip('rclpy')
 from ccpr_ros.core.studies import report  # noqa: E402
 from ccpr_ros.core.rig.config import default_config_dir, load_rig  # noqa: E402
 from ccpr_ros.core.studies.scenario import load_scenario, run_scenario, scenario_rig  # noqa: E402
-from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
+from ccpr_ros.tools.graph_session import GraphClient, ros_environment  # noqa: E402
 from tests.support.graph import lockstep_graph  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -301,7 +301,7 @@ def test_follows_a_goal_stream_on_a_moving_circle(graph):
 # --- ccpr_goto -----------------------------------------------------------------------------------
 
 def _goto(namespace: str, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    from ccpr_ros.tools.demo import executable
+    from ccpr_ros.tools.graph_session import executable
     return subprocess.run([executable('ccpr_goto'), *args, '--namespace', namespace],
                           env=ros_environment(), capture_output=True, text=True,
                           timeout=timeout)

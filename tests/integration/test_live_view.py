@@ -37,7 +37,7 @@ from geometry_msgs.msg import PointStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from ccpr_ros.tools.demo import executable, ros_environment, stop_process  # noqa: E402
+from ccpr_ros.tools.graph_session import executable, ros_environment, stop_process  # noqa: E402
 from ccpr_ros.tools.live_view import layout_json  # noqa: E402
 from tests.support.graph import lockstep_graph  # noqa: E402
 from tests.test_live_view_config import layout_topics  # noqa: E402

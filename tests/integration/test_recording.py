@@ -3,12 +3,14 @@
 
 A scripted publisher sends the six topics of the control loop with values that are known
 functions of the sample index, plus a best-effort topic, a latched (transient-local) one and one
-stamped at the instant of sending; ``python -m ccpr_ros.ros.recording`` records the graph. The bag
-must hold every message as the publisher serialized it, be a rosbag2 (Jazzy, metadata version 9)
-bag that the ``mcap`` library and ``rosbags`` both read, carry the installed type hashes and the
-publishers' QoS, time stamp as ``ros2 bag record`` does (on wall and on sim time), and rebuild the
-time series the publisher encoded. A recorder killed with SIGKILL must leave a bag of everything
-but its last flush; ``ccpr_demo`` must say so when its recorder dies and keep what it recorded.
+stamped at the instant of sending; ``python -m ccpr_ros.ros.bag.recorder`` records the graph. The
+bag must hold every message as the publisher serialized it, be a rosbag2 (Jazzy, metadata
+version 9) bag that the ``mcap`` library and ``rosbags`` both read, carry the installed type
+hashes and the publishers' QoS, time stamp as ``ros2 bag record`` does (on wall and on sim time),
+and rebuild (:mod:`ccpr_ros.core.studies.timeseries` of :mod:`ccpr_ros.ros.bag.reader`'s
+messages) the time series the publisher encoded. A recorder killed with SIGKILL must leave a
+bag of everything but its last flush; ``ccpr_demo`` must say so when its recorder dies and keep
+what it recorded.
 """
 
 from __future__ import annotations
@@ -35,12 +37,21 @@ import yaml  # noqa: E402
 
 pytest.importorskip('rclpy')
 
-from ccpr_ros.ros import recording  # noqa: E402
-from ccpr_ros.core.studies import report  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
-from ccpr_ros.tools.demo import ros_environment, stop_process  # noqa: E402
+from ccpr_ros.core.studies import report, timeseries  # noqa: E402
+from ccpr_ros.ros.bag.reader import read_messages, topic_summary  # noqa: E402
+from ccpr_ros.ros.bag.rosbag2 import bag_file, BagWriter  # noqa: E402
+from ccpr_ros.ros.bag.schema import DELIMITER, message_definition  # noqa: E402
+from ccpr_ros.tools.graph_session import ros_environment, stop_process  # noqa: E402
 
 pytestmark = [pytest.mark.ros]
+
+
+def read_timeseries(folder, *args, **kwargs) -> dict:
+    """The report's time series from a bag, as ``ccpr_demo`` builds it."""
+    return timeseries.from_messages(read_messages(folder), *args,
+                                    source=f'recording {folder}', **kwargs)
+
 
 RATE = 100.0  # [Hz]
 PUBLISHER = r'''
@@ -129,8 +140,9 @@ def bag(tmp_path_factory):
     try:
         time.sleep(1.0)  # the latched message is out before the recorder exists
         recorder = subprocess.Popen(
-            [sys.executable, '-m', 'ccpr_ros.ros.recording', str(folder / 'bag'), '--ready-file',
-             str(ready)], env=env, stderr=subprocess.PIPE, text=True, start_new_session=True)
+            [sys.executable, '-m', 'ccpr_ros.ros.bag.recorder', str(folder / 'bag'),
+             '--ready-file', str(ready)], env=env, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
         deadline = time.monotonic() + 60.0
         while not ready.exists():
             assert time.monotonic() < deadline, 'the recorder did not start'
@@ -176,7 +188,7 @@ def test_bag_layout_and_metadata(bag):
                           'message_count', 'topics_with_message_count', 'compression_format',
                           'compression_mode', 'relative_file_paths', 'files', 'custom_data',
                           'ros_distro']  # rosbag2's order
-    summary = recording.topic_summary(folder)
+    summary = topic_summary(folder)
     counts = {name: t['message_count'] for name, t in _topics(info).items()}
     assert counts == {topic: n for topic, (_, n) in summary.items()}
     assert info['message_count'] == sum(counts.values()) == info['files'][0]['message_count']
@@ -222,7 +234,7 @@ def test_channels_and_schemas_as_rosbag2_writes_them(bag):
 
     folder, namespace, _ = bag
     topics = _topics(_info(folder))
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         reader = make_reader(stream)
         assert reader.get_header().profile == 'ros2'
         summary = reader.get_summary()
@@ -234,7 +246,7 @@ def test_channels_and_schemas_as_rosbag2_writes_them(bag):
         schema = summary.schemas[channel.schema_id]
         assert channel.message_encoding == 'cdr'
         assert (schema.name, schema.encoding) == (meta['type'], 'ros2msg')
-        assert schema.data.decode() == recording.message_definition(meta['type'])
+        assert schema.data.decode() == message_definition(meta['type'])
         assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
         assert channel.metadata['topic_type_hash'] == meta['type_description_hash']
         assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == \
@@ -246,11 +258,11 @@ def _summary_statistics(folder: Path):
     CRC on the raw bytes."""
     from mcap.reader import make_reader
 
-    data = recording.bag_file(folder).read_bytes()
+    data = bag_file(folder).read_bytes()
     assert data[-8:] == b'\x89MCAP0\r\n' and data[-37] == 0x02  # footer, magic
     summary_start, _, crc = struct.unpack('<QQI', data[-28:-8])
     assert 0 < summary_start and crc == zlib.crc32(data[summary_start:-12])
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         return make_reader(stream).get_summary().statistics
 
 
@@ -274,7 +286,7 @@ def test_log_and_publish_time(bag):
     from mcap_ros2.decoder import DecoderFactory
 
     folder, namespace, _ = bag
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         rows = [(msg.stamp.sec * 10**9 + msg.stamp.nanosec, m.publish_time, m.log_time)
                 for _, _, m, msg in reader.iter_decoded_messages(topics=[f'/{namespace}/sent'])]
@@ -302,7 +314,7 @@ def test_rosbags_reads_the_bag(bag):
                 positions.append(list(msg.position))
     assert decoded == _info(folder)['message_count']
     ours = [list(m.position) for _, _, m in
-            recording.read_messages(folder, [f'/{namespace}/joint_states'])]
+            read_messages(folder, [f'/{namespace}/joint_states'])]
     assert positions == ours and len(ours) >= 50
 
 
@@ -313,21 +325,21 @@ def test_messages_are_the_publishers_bytes(bag):
     from sensor_msgs.msg import JointState
 
     folder, namespace, _ = bag
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         reader = make_reader(stream)
         checked = 0
         for _, channel, message in reader.iter_messages(topics=[f'/{namespace}/joint_states']):
             msg = deserialize_message(message.data, JointState)
             assert list(msg.name) == ['winch_4', 'winch_3', 'winch_2', 'winch_1']
             checked += 1
-    decoded = [m for _, _, m in recording.read_messages(folder, [f'/{namespace}/joint_states'])]
+    decoded = [m for _, _, m in read_messages(folder, [f'/{namespace}/joint_states'])]
     assert checked == len(decoded) > 0
     assert list(decoded[0].name) == ['winch_4', 'winch_3', 'winch_2', 'winch_1']
 
 
 def test_schemas_are_self_contained():
-    text = recording.message_definition('trajectory_msgs/msg/MultiDOFJointTrajectory')
-    sections = text.split(recording.DELIMITER + '\n')
+    text = message_definition('trajectory_msgs/msg/MultiDOFJointTrajectory')
+    sections = text.split(DELIMITER + '\n')
     names = [s.splitlines()[0] for s in sections[1:]]
     assert names[0].startswith('MSG: ')
     for dep in ('std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/Transform',
@@ -341,7 +353,7 @@ def test_schemas_are_self_contained():
 def test_timeseries_from_the_recording(bag):
     folder, namespace, t0 = bag
     rig = load_rig()
-    ts = recording.read_timeseries(folder, rig, namespace)
+    ts = read_timeseries(folder, rig, namespace)
     assert list(ts) == list(report.COLUMNS)
     t = ts['t']
     assert np.allclose(np.diff(t), 1.0 / RATE, atol=1e-9)
@@ -361,13 +373,13 @@ def test_timeseries_from_the_recording(bag):
     assert not ts['slack_1'].any() and ts['slack_2'].all() and ts['slack_3'].all()
     assert not ts['slack_4'].any()
     # For the paper model force_i is its F_i = -tension, as ccpr_scenario writes it.
-    paper = recording.read_timeseries(folder, rig.replace({'plant.model': 'paper'}), namespace)
+    paper = read_timeseries(folder, rig.replace({'plant.model': 'paper'}), namespace)
     np.testing.assert_allclose(paper['force_1'], -(10.0 + tt), atol=1e-9)
     np.testing.assert_array_equal(paper['slack_2'], ts['slack_2'])
     # A window in header-stamp time: t = 0 at start_ns.
     start = t0 + round((first + 0.1) * RATE) * int(1e9 / RATE)  # a publication stamp
-    window = recording.read_timeseries(folder, rig, namespace, start_ns=start,
-                                       end_ns=start + int(0.3e9) + 1000)
+    window = read_timeseries(folder, rig, namespace, start_ns=start,
+                             end_ns=start + int(0.3e9) + 1000)
     assert window['t'][0] == pytest.approx(0.0, abs=1e-9)
     assert window['t'][-1] == pytest.approx(0.3, abs=1e-9)
 
@@ -375,15 +387,15 @@ def test_timeseries_from_the_recording(bag):
 def test_missing_topics_are_named(bag, tmp_path):
     folder, _, _ = bag
     with pytest.raises(ValueError, match='no messages on'):
-        recording.read_timeseries(folder, load_rig(), 'elsewhere')
+        read_timeseries(folder, load_rig(), 'elsewhere')
     with pytest.raises(FileNotFoundError):
-        recording.bag_file(tmp_path)
+        bag_file(tmp_path)
 
 
 def test_recording_folder_must_be_new(bag):
     folder, _, _ = bag
     with pytest.raises(FileExistsError):
-        recording.BagWriter(folder)
+        BagWriter(folder)
     assert Path(folder / 'bag_0.mcap').stat().st_size > 0
 
 
@@ -399,7 +411,7 @@ def test_message_definition_is_rosbag2s_layout():
     expected = (msg('sensor_msgs', 'JointState') + line + 'MSG: std_msgs/Header\n'
                 + msg('std_msgs', 'Header') + line + 'MSG: builtin_interfaces/Time\n'
                 + msg('builtin_interfaces', 'Time'))
-    assert recording.message_definition('sensor_msgs/msg/JointState') == expected
+    assert message_definition('sensor_msgs/msg/JointState') == expected
 
 
 # --- sim time ------------------------------------------------------------------------------------
@@ -453,7 +465,7 @@ def _record_for(folder: Path, publisher_args: list[str], recorder_args: list[str
                                  stderr=subprocess.DEVNULL, start_new_session=True)
     ready = folder / 'ready'
     recorder = subprocess.Popen(
-        [sys.executable, '-m', 'ccpr_ros.ros.recording', str(folder / 'bag'), '--ready-file',
+        [sys.executable, '-m', 'ccpr_ros.ros.bag.recorder', str(folder / 'bag'), '--ready-file',
          str(ready)] + recorder_args, env=env, stderr=(folder / 'recorder.log').open('w'),
         start_new_session=True)
     try:
@@ -496,14 +508,14 @@ def test_sim_time_log_time_is_the_graphs_clock(sim_bag):
 
     folder, namespace, wall_start, wall_end = sim_bag
     rows = {'clock': [], 'stamped': []}
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, message, msg in reader.iter_decoded_messages():
             name = channel.topic.rsplit('/', 1)[-1]
             stamp = msg.clock if name == 'clock' else msg.stamp
             rows[name].append((stamp.sec * 10**9 + stamp.nanosec, message.log_time,
                                message.publish_time))
-    assert set(recording.topic_summary(folder)) == {f'/{namespace}/clock',
+    assert set(topic_summary(folder)) == {f'/{namespace}/clock',
                                                     f'/{namespace}/stamped'}
     clock = np.array(rows['clock'], dtype=np.int64)
     stamped = np.array(rows['stamped'], dtype=np.int64)
@@ -584,7 +596,7 @@ def test_killed_recorder_leaves_a_bag_both_readers_decode(killed_bag):
     ours = [f'/{namespace}/topic_{i}' for i in range(CRASH_TOPICS)]
     by_mcap: dict[str, list[int]] = {}
     total = 0
-    with recording.bag_file(folder).open('rb') as stream:
+    with bag_file(folder).open('rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()], validate_crcs=True)
         for _, channel, _, msg in reader.iter_decoded_messages():
             total += 1
@@ -609,7 +621,7 @@ def test_killed_recorder_loses_at_most_the_last_flush(killed_bag):
     gap (flushes are 0.5 s apart; 1 s is left for what the executor had not taken yet)."""
     folder, namespace, killed, sent = killed_bag
     ticks: dict[str, set[int]] = {}
-    for topic, _, msg in recording.read_messages(folder):
+    for topic, _, msg in read_messages(folder):
         if topic.startswith(f'/{namespace}/topic_'):
             ticks.setdefault(topic, set()).add(int(msg.position[0]))
     assert len(ticks) == CRASH_TOPICS
@@ -631,9 +643,9 @@ def test_a_write_cut_short_keeps_the_flushes_before(tmp_path):
 
     store = get_typestore(Stores.ROS2_JAZZY)
     String = store.types['std_msgs/msg/String']
-    writer = recording.BagWriter(tmp_path / 'bag')
+    writer = BagWriter(tmp_path / 'bag')
     writer.add_topic('/chatter', 'std_msgs/msg/String', [], '')
-    path = recording.bag_file(tmp_path / 'bag')
+    path = bag_file(tmp_path / 'bag')
     snapshots = []
     for flush in range(3):
         for k in range(200 * flush, 200 * flush + 200):
@@ -648,10 +660,10 @@ def test_a_write_cut_short_keeps_the_flushes_before(tmp_path):
     for cut in [new_from + 1, new_from + 9, len(before) - 1, len(before) + 10,
                 len(after) - 1] + [rng.randrange(new_from, len(after)) for _ in range(20)]:
         path.write_bytes(after[:cut] + before[cut:])
-        got = [msg.data for _, _, msg in recording.read_messages(tmp_path / 'bag')]
+        got = [msg.data for _, _, msg in read_messages(tmp_path / 'bag')]
         assert got[:400] == [f'message {k}' for k in range(400)], cut
         assert len(got) in (400, 600), (cut, len(got))
-        assert sum(n for _, n in recording.topic_summary(path).values()) == len(got)
+        assert sum(n for _, n in topic_summary(path).values()) == len(got)
 
 
 # --- ccpr_demo with a dead recorder --------------------------------------------------------------
@@ -679,7 +691,7 @@ def _newest_log_time(folder: Path, topic: str) -> int | None:
 
     for _ in range(10):
         try:
-            data = io.BytesIO(recording.bag_file(folder).read_bytes())
+            data = io.BytesIO(bag_file(folder).read_bytes())
             for _, _, message in make_reader(data).iter_messages(topics=[topic], reverse=True):
                 return message.log_time
             return None
@@ -716,7 +728,7 @@ def test_demo_reports_a_dead_recorder_and_keeps_its_recording(tmp_path):
             if goal is not None and states is not None and states >= goal + 0.5e9:
                 break
             time.sleep(0.1)
-        recorders = _processes_with(f'ccpr_ros.ros.recording {out / "recording"}')
+        recorders = _processes_with(f'ccpr_ros.ros.bag.recorder {out / "recording"}')
         assert len(recorders) == 1, recorders
         os.kill(recorders[0], signal.SIGKILL)
         stdout, stderr = demo.communicate(timeout=240)  # as the full demo test allows

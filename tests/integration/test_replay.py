@@ -37,8 +37,8 @@ import pytest  # noqa: E402
 pytest.importorskip('rclpy')
 
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
-from ccpr_ros.ros.recording import read_messages  # noqa: E402
-from ccpr_ros.tools.demo import GraphClient, ros_environment  # noqa: E402
+from ccpr_ros.ros.bag.reader import read_messages  # noqa: E402
+from ccpr_ros.tools.graph_session import GraphClient, ros_environment  # noqa: E402
 from tests.support.graph import lockstep_graph  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -24,8 +24,8 @@ from ccpr_ros.core.model import kinematics  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.core.safety.envelope import Envelope  # noqa: E402
 from ccpr_ros.core.model.statics import required_rope_force, tension_distribution  # noqa: E402
-from ccpr_ros.tools.demo import (Graph, GraphClient, ros_environment,  # noqa: E402
-                                 write_params_file)
+from ccpr_ros.tools.graph_session import (Graph, GraphClient, ros_environment,  # noqa: E402
+                                          write_params_file)
 from tests.support.graph import lockstep_graph  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

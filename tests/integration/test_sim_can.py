@@ -26,7 +26,7 @@ import pytest  # noqa: E402
 pytest.importorskip('rclpy')
 
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
-from ccpr_ros.tools.demo import executable, GraphClient, ros_environment  # noqa: E402
+from ccpr_ros.tools.graph_session import executable, GraphClient, ros_environment  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -46,7 +46,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 
 from ccpr_ros.ros import conversions, wire  # noqa: E402
 from ccpr_ros.core.rig.config import default_config_path, load_rig  # noqa: E402
-from ccpr_ros.tools.demo import executable, GraphClient, ros_environment  # noqa: E402
+from ccpr_ros.tools.graph_session import executable, GraphClient, ros_environment  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

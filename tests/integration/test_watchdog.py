@@ -19,8 +19,8 @@ pytest.importorskip('rclpy')
 
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.ros.realtime import thread_policies  # noqa: E402
-from ccpr_ros.tools.demo import (executable, GraphClient, ros_environment,  # noqa: E402
-                                 write_params_file)
+from ccpr_ros.tools.graph_session import (executable, GraphClient, ros_environment,  # noqa: E402
+                                          write_params_file)
 from tests.support.graph import lockstep_graph as open_lockstep_graph  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

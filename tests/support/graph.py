@@ -10,7 +10,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ccpr_ros.tools.demo import Graph, GraphClient, ros_environment, write_params_file
+from ccpr_ros.tools.graph_session import Graph, GraphClient, ros_environment, write_params_file
 
 
 @contextlib.contextmanager

@@ -35,7 +35,7 @@ pytest.importorskip('rclpy')
 
 from ccpr_ros.ros import graph  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
-from ccpr_ros.tools.demo import executable, GraphClient, ros_environment  # noqa: E402
+from ccpr_ros.tools.graph_session import executable, GraphClient, ros_environment  # noqa: E402
 from tests.support.graph import lockstep_graphs  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -195,7 +195,7 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
         position_topic = f'/{namespace}/carrier_position'
         recorded = 0
         if record:
-            from ccpr_ros.ros.recording import topic_summary
+            from ccpr_ros.ros.bag.reader import topic_summary
 
             # the recorder finds topics as they appear (on a loaded host, after the graph is
             # up): the stop comes once its bag, complete after every flush, holds the carrier
@@ -303,7 +303,7 @@ def test_a_signal_to_the_demo_stops_the_recorder_and_the_graph(sig, tmp_path):
                                          if demo.poll() is not None else None))
         pids = descendants(demo.pid)
         # the recorder, ccpr_bringup and its nodes
-        names = sorted(node_name(p) or ('recorder' if 'ccpr_ros.ros.recording' in
+        names = sorted(node_name(p) or ('recorder' if 'ccpr_ros.ros.bag.recorder' in
                                         Path(f'/proc/{p}/cmdline').read_text() else 'bringup')
                        for p in pids)
         assert names == sorted([*STOP_ORDER, 'recorder', 'bringup'])

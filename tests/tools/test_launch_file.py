@@ -328,7 +328,7 @@ def test_every_motion_node_shuts_the_launch_down_and_the_others_do_not(monkeypat
         'look_at', 'teleop_joy'}
     # The recorder: the same command as ccpr_bringup --record, started first, not critical.
     (recorder,) = launched.processes
-    assert recorder.kwargs['cmd'] == [sys.executable, '-m', 'ccpr_ros.ros.recording', folder]
+    assert recorder.kwargs['cmd'] == [sys.executable, '-m', 'ccpr_ros.ros.bag.recorder', folder]
     assert launched.actions.index(recorder) < launched.actions.index(launched.nodes[0])
     args = bringup.parse_args(['hardware', '--record', folder])
     clock = graph.clock_topic(args.namespace) if graph.sim_clock(
