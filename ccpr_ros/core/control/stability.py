@@ -11,10 +11,10 @@ the largest eigenvalue modulus: below 1 the loop is stable there. :func:`gain_pr
 the centre and the eight corners of the goal workspace, where the ropes are shortest, longest
 and most horizontal.
 
-The shipped rig (K_lp 600 V/rad, K_lv 10 V s/rad, 500 Hz) has spectral radii of 0.9954-0.9966
-over those points (the carrier's lightly damped swing on its ropes dominates); with K_lv = 10
-the loop goes unstable between K_lp = 1.30e4 and 1.35e4 V/rad, with K_lp = 600 between K_lv = 60
-and 65 V s/rad. The nine points take about 4 ms, so a live parameter change can afford it.
+The carrier's lightly damped swing on its ropes dominates the spectral radius; the shipped
+gains' radii and where the loop goes unstable are in doc/model.md, "Control (eq. 20)". The nine
+points are cheap enough to check on every live parameter change (doc/performance.md, "Costs in
+the code").
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ def spectral_radius(rig: Rig, kp: np.ndarray, kd: np.ndarray, position: np.ndarr
     u_offset = np.where(kp > 0.0, 0.0, hold)
     nsteps = int(round(rig.control.period / rig.plant.step))
     scale = np.repeat(_STEPS, (4, 4, 3, 3))
-    # The compiled RK4 of the plant directly (Plant.step also builds its outputs: 30x slower).
+    # The compiled RK4 of the plant directly: Plant.step also builds its outputs, which would
+    # cost many times the integration here (doc/performance.md, "Costs in the code").
     par, grid = plant.par, np.zeros((2 * nsteps + 1, 3))
     u_in, u, sat = np.empty(4), np.empty(4), np.zeros(4, dtype=bool)
     work, force, slack = np.empty((5, 14)), np.empty(4), np.zeros(4, dtype=bool)

@@ -178,8 +178,9 @@ def in_workspace(p: np.ndarray, rig: Rig) -> np.ndarray:
 def refine_position(lengths, anchors, guess, iterations: int = 12, tol: float = 1e-7
                     ) -> tuple[tuple[float, float, float], float]:
     """Least-squares carrier position from four rope lengths, warm-started: Gauss-Newton steps
-    of :func:`forward_kinematics` in plain floats (about 8 us per step; from the previous
-    position at the control rate two or three steps converge) until a step is below ``tol``.
+    of :func:`forward_kinematics` in plain floats (cheap enough for every control tick, and from
+    the previous position at the control rate a few steps converge; doc/performance.md, "Costs
+    in the code") until a step is below ``tol``.
 
     :returns: ``(position, rms length mismatch [m])`` at the last iterate.
     """

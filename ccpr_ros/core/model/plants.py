@@ -28,14 +28,13 @@ its tension is a unilateral spring-damper
 force ON the carrier).
 
 Integration: classical RK4 with the fixed step ``plant.step`` in numba kernels
-(:mod:`ccpr_ros.core.model._kernels`). Stability at the configured rope (EA = 1e5 N, 5 kg): the
-eigenvalues of the closed loop linearised at rest (PD of eq. 20 included) have ``|lambda|max`` =
-201 rad/s at the paper's start point (188 at the box centre, 167 at the end point): the carrier on
-the rope springs, with the ropes nearly horizontal there. So ``|lambda|max h`` = 0.20 at the
-default h = 1 ms, far inside RK4's stability limit of 2.8; the slowest mode (carrier swing, Re =
--0.9 1/s) is lightly damped. The paper model has no rope spring; its stiffest pole is the PD loop,
-``|lambda|max`` = 140 rad/s, ``|lambda|max h`` = 0.14. ``tests/core/model/test_plants.py`` halves the
-step along the paper's move (changes below 1e-7 m).
+(:mod:`ccpr_ros.core.model._kernels`). The step must keep ``|lambda|max h`` far inside RK4's
+stability limit of 2.8 for the stiffest pole of the closed loop linearised at rest (PD of eq. 20
+included): in the elastic model the carrier on the rope springs, stiffest where the ropes are
+nearly horizontal; in the paper model, which has no rope spring, the PD loop. The poles and
+their ``|lambda|max h`` at the default step: doc/model.md, "Integration".
+``tests/core/model/test_plants.py`` halves the step along the paper's move (changes below
+1e-7 m).
 """
 
 from __future__ import annotations
@@ -318,11 +317,12 @@ def make_plant(name: str, rig: Rig, locked_winches: bool = False) -> Plant:
 def warm_up(name: str, rig: Rig, release_compiler: bool = True) -> None:
     """Load a model's compiled kernels before a real-time loop starts.
 
-    The first step of a process loads the machine code from numba's disk cache (about 0.5 s,
-    or compiles it on a fresh checkout); done inside a control loop that stalls it long enough
-    to trip heartbeat and command watchdogs. This steps a throwaway plant once.
+    The first step of a process loads the machine code from numba's disk cache (or compiles it
+    on a fresh checkout); done inside a control loop that stalls it long enough to trip
+    heartbeat and command watchdogs (how long: doc/performance.md, "Costs in the code"). This
+    steps a throwaway plant once.
 
-    :param release_compiler: then give back the ~65 MB of LLVM pages that loading touched
+    :param release_compiler: then give back the LLVM pages that loading touched
         (:func:`ccpr_ros.core.rig.memory.release_library_pages`), for a process that only steps
         loaded kernels from now on; False where more kernels compile next.
     """

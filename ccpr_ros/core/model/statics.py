@@ -396,7 +396,8 @@ def feasible_tension_interval(p: Sequence[float], rope_force: Sequence[float], r
                               tension_max: float | None = None) -> TensionInterval:
     """The rope tensions within ``[tension_min, tension_max]`` that hold the carrier at ``p``.
 
-    Closed form, about 5 us a call: the planner may call it every control tick.
+    Closed form, so the planner may call it every control tick (its cost: doc/performance.md,
+    "Costs in the code").
 
     :param p: carrier position [m] (3,).
     :param rope_force: the force the ropes must exert on the carrier [N] (3,):

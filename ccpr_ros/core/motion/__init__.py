@@ -38,8 +38,8 @@ With a jerk limit (``max_jerk > 0``; the paper's setting is 0) the boxes are siz
 velocity that the current acceleration still adds before jerk removes it (``a^2 / 2j``). If no
 candidate box can contain the state, the goal waits (:attr:`OnlinePlanner.waiting`): the
 current plan, which holds the limits, goes on and the goal is tried again every few steps, at
-the latest from rest. Over 1000 random re-plans with j = 1, 5 and 50 m/s^3 no goal had to wait
-and the sampled path speed, acceleration and jerk never exceeded their limits.
+the latest from rest (how rarely a goal waits: doc/motion.md, "Where the planner's constants
+come from").
 
 Modules: :mod:`.trapezoid` (the closed-form straight move), :mod:`.segments` (the pieces a plan
 is made of), :mod:`.ruckig_planner` (plans from a moving state), :mod:`.online` (the re-planner

@@ -16,8 +16,9 @@ from ccpr_ros.core.rig.errors import CcprError
 _DOF = 3
 _TINY = 1e-12  # [m, m/s, m/s^2] a state component below this counts as zero (rounding noise)
 # Shares of the remaining velocity and acceleration budget given to the along-track axis when
-# the plan also has to turn the carrier; the fastest of the 2 x 2 combinations wins. Over 300
-# random re-plans a 10 x 10 grid was 1.4 % faster on average (9 % at worst) at 12 x the cost.
+# the plan also has to turn the carrier; the fastest of the 2 x 2 combinations wins (a finer
+# grid buys little speed for many more ruckig calls; the figures: doc/motion.md,
+# "Where the planner's constants come from").
 _ALONG_SHARES = (0.85, 0.5)
 # Relative slack before a state counts as beyond the limits (rounding of |v| at cruise).
 _OVERLOAD_TOL = 1e-9
@@ -33,7 +34,8 @@ _LOCAL = threading.local()
 
 
 def _ruckig() -> Ruckig:
-    """One ruckig calculator per thread (it keeps scratch memory; building one costs ~25 us)."""
+    """One ruckig calculator per thread (it keeps scratch memory, and building one costs more
+    than a plan's share of a control tick: doc/performance.md, "Costs in the code")."""
     otg = getattr(_LOCAL, 'otg', None)
     if otg is None:
         otg = _LOCAL.otg = Ruckig(_DOF)
@@ -85,6 +87,7 @@ def check_limits(limits: TrajectoryLimits) -> TrajectoryLimits:
 
 
 def _norm(vector: np.ndarray) -> float:
-    # math on three floats: np.linalg.norm costs ~5 us a call, which adds up over 27 plans.
+    # math on three floats: np.linalg.norm's call overhead is many times the arithmetic, and a
+    # re-plan takes dozens of norms (doc/performance.md, "Costs in the code").
     x, y, z = vector
     return math.sqrt(x * x + y * y + z * z)

@@ -311,8 +311,8 @@ def brake_is_safe(p, v, a, dt, limits, fence, anchors, boxes, floor, guard, most
     within ``most_steps``) keep the speed limit and the fences, and, with a guard, whether the
     ropes hold the carrier at the state, at every step of the brake (with its acceleration)
     and where it comes to rest: every step, so that the brake's own step, taken unchecked when
-    nothing better passes, is safe by the same simulation (checked every 20 ms, a brake's
-    acceleration peak between two checks left the reference 0.79 N below the floor).
+    nothing better passes, is safe by the same simulation (checked at sparser samples, a
+    brake's acceleration peak can fall between two of them: doc/motion.md, "The stick").
 
     :param floor: (F,) the least distance each fence may come to [m]: 0 (never beyond it), or,
         for a reference that is already beyond one (teleop started at a carrier that lags its

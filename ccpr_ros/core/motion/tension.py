@@ -58,9 +58,8 @@ times per move. With the elastic plant (``plant.model: elastic``) and the PD of 
 feedforward, a step of the rope acceleration ``Delta l_dd`` must first build the motor's
 ``G Delta l_dd / R`` volts out of a winch error ``G Delta l_dd / (R k_p)``, a rope-length error
 of ``G Delta l_dd / k_p``: ``EA / L`` times that is 7 N per m/s^2 at L = 1.5 m, before the
-ringing it starts. In the closed loop that dipped ropes up to 7.4 N below their quasi-static
-tensions 24-34 ms after a step (position error 0.2-0.4 mm), past the 5 N floor: 59 of 43
-million samples below ``t_min`` over 1,000 goal sequences. So a check for the elastic plant
+ringing it starts, enough to take a rope past the planning floor (what the goal-sequence
+benchmark saw: doc/motion.md, "Only motions the ropes can hold"). So a check for the elastic plant
 also limits the jerk of the goal plans it passes (:attr:`TensionCheck.jerk` =
 ``trajectory.elastic_jerk``, 20 m/s^3 as shipped; :func:`checked_limits`): the steps become
 ramps of 83 ms. The paper model's ropes are rigid, its tensions the quasi-static ones: its

@@ -135,7 +135,8 @@ class TrapezoidalMove:
         return p, ds[..., None] * d, dds[..., None] * d
 
     def _sample_scalar(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        # Same formulas as path() without array machinery: ~10x faster per control step.
+        # Same formulas as path() without array machinery, which dominates the cost of one
+        # sample per control step (doc/performance.md, "Costs in the code").
         if not math.isfinite(t):
             raise TrajectoryError(f'sample times must be finite, got {t}')
         a, t_a, T, v_p, L = self._a_max, self._t_a, self._duration, self._peak, self._length

@@ -2,7 +2,8 @@
 """Give back the resident memory a process touched only to start.
 
 numba loads its kernels through LLVM: loading them, and compiling numba's runtime helpers,
-touches about 70 MB of libllvmlite's code and read-only data. After that the kernels run as
+touches tens of megabytes of libllvmlite's code and read-only data (doc/performance.md, "Costs in
+the code"). After that the kernels run as
 machine code of their own and LLVM is not entered again (unless a new signature has to be
 compiled). Those pages stay mapped and count in the process's resident set until the kernel
 reclaims them under memory pressure. ``MADV_DONTNEED`` on the read-only, never-written,

@@ -29,7 +29,7 @@ voltage ``S M`` that was holding the carrier when it took over (what the last ap
 leave after the PD and those terms), bounded to what ropes pulling with ``[0, rope.tension_max]``
 need. Without it a PD-only controller's holding voltage (its error times ``kp``) would vanish at
 the switch, the carrier would drop into its ropes until the error built up again, and the ropes
-would ring: the stop's peak tension was 1.9 x the static one at 0.56 m depth; with it, 1.4 x.
+would ring (the peak tensions with and without it: doc/safety.md, "What a trip does").
 Without a trustworthy state (non-finite) it holds the winches (brakes; the drives quick-stop).
 Every trip names its cause, latches, and clears only by :meth:`SafetySupervisor.reset`; commands
 then blend in from the supervisor's hold over ``safety.enable_ramp`` (as after

@@ -16,8 +16,9 @@ What keeps a sweep going and its memory bounded:
   is released on the cluster as soon as the client has it, so neither the workers nor the
   scheduler queue the whole sweep;
 * a LocalCluster worker has a memory limit (``memory_limit``, default 2 GiB: its nanny
-  restarts it above 95 %); one batch of :data:`~ccpr_ros.core.studies.scenario.BATCH_SIZE` paper runs
-  needs about 60 MB on top of the ~250 MB of a worker with the compiled kernels loaded.
+  restarts it above 95 %), far above what one batch of
+  :data:`~ccpr_ros.core.studies.scenario.BATCH_SIZE` paper runs and a worker with the compiled
+  kernels loaded hold (doc/studies.md, "Sweeps on a cluster (Dask)").
 """
 
 from __future__ import annotations

@@ -374,7 +374,7 @@ def check_variants(scenario: Scenario, rig: Rig, variants: Iterable[Mapping[str,
                    progress: Callable[[int], None] | None = None) -> int:
     """Build (and drop) every variant's rig, so that a bad one stops the sweep before it starts.
 
-    About 0.1 ms a variant, 2 % of a run of the paper's scenario.
+    Cheap next to the runs themselves (doc/studies.md, "Sweeps").
 
     :returns: the number of variants.
     :raises ScenarioError: naming the variant (its index and values) and the bad key.
