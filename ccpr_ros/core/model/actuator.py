@@ -114,7 +114,7 @@ class ActuatorModel:
         if self.current_limit > 0.0:
             lo, hi = self.voltage_window(np.zeros_like(u) if theta_dot is None else theta_dot)
             u_sat = np.maximum(np.minimum(u, hi), lo)
-        # minimum/maximum rather than np.clip: a third of the cost on 4 values, at 500 Hz
+        # minimum/maximum rather than np.clip: cheaper on 4 values, at 500 Hz (doc/performance.md)
         u_sat = np.minimum(np.maximum(u_sat, -self.voltage_limit), self.voltage_limit)
         return u_sat, u_sat != u
 

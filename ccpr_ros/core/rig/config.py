@@ -28,9 +28,9 @@ from ccpr_ros.core.rig.errors import ConfigError
 N_WINCHES = 4
 _WILDCARD = '/**'
 _ANCHOR_TOL = 1e-9  # [m] anchors must sit on the box's top corners to this accuracy
-MAX_KP = 2.0e4  # [V/rad] static bound of K_lp (the winch loop of the shipped rig: unstable
-#                 above 1.3e4 at 500 Hz with K_lv = 10)
-MAX_KD = 200.0  # [V s/rad] static bound of K_lv (unstable above about 65 at 500 Hz)
+MAX_KP = 2.0e4  # [V/rad] static bound of K_lp, above where the shipped rig's sampled loop goes
+#                 unstable (doc/model.md, "Control (eq. 20)"); control.stability is the live one
+MAX_KD = 200.0  # [V s/rad] static bound of K_lv, likewise above the shipped rig's unstable gains
 
 
 @dataclasses.dataclass(frozen=True)

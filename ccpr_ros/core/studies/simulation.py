@@ -275,8 +275,8 @@ def compile_kernels() -> None:
         simulate_batch([rig, rig], model, t, theta, np.zeros_like(theta), None, None, p0)
     from ccpr_ros.core.motion._kernels import compile_all
     compile_all()  # teleoperation, fences and rope margins
-    # The rope and motor check of a plan (a cold compile made trajectory_generator's first
-    # checked goal take 1.2 s on a fresh checkout)
+    # The rope and motor check of a plan, so that trajectory_generator's first checked goal
+    # does not wait for a compile (doc/performance.md, "Tracking a moving subject in real time")
     from ccpr_ros.core.motion import OnlinePlanner
     from ccpr_ros.core.motion.tension import TensionCheck
     planner = OnlinePlanner(rig.control.period, rig.trajectory, p0, check=TensionCheck(rig))
