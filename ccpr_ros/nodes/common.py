@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import textwrap
 import threading
 import time
 import traceback
@@ -170,8 +171,93 @@ def spin(executor) -> None:
         executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
 
 
-def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Run one node until Ctrl-C, SIGTERM, SIGHUP or shutdown; return the process exit code."""
+#: nodes that declare the ``can.*`` keys of ``config/can_bus.yaml``
+CAN_NODES = ('can_driver', 'sim_can')
+#: nodes that declare no rig parameter
+RIGLESS_NODES = ('teleop_joy',)
+HELP_FLAGS = ('-h', '--help')
+
+
+def node_help(name: str, factory: Callable[[], Node]) -> str:
+    """The ``--help`` text of the node ``name``: its purpose (the first paragraph of its
+    module's docstring), its parameters and the ROS arguments it takes."""
+    from ccpr_ros.core.rig.config import SPEC_BY_KEY
+    from ccpr_ros.ros.node_settings import NODE_PARAMETERS, rig_keys
+
+    module = sys.modules.get(getattr(factory, '__module__', ''), None)
+    doc = (getattr(module, '__doc__', None) or '').strip()
+    purpose = ' '.join(doc.split('\n\n', 1)[0].split()) if doc else f'The {name} node.'
+    lines = [f'usage: {name} [-h] [--ros-args ROS_ARGUMENTS ...]', '',
+             textwrap.fill(purpose, 99), '',
+             'parameters (ROS parameters; defaults from the shipped config/ccpr.yaml; set with',
+             '--params-file FILE or -p KEY:=VALUE; ros2 param list shows them on a running node):']
+    settings = NODE_PARAMETERS.get(name, ())
+    if settings:
+        lines.append(f'  node settings (section /**/{name}):')
+        width = max(len(spec.key) for spec in settings)
+        lines += [textwrap.fill(f'{spec.kind}: {spec.description}', 99,
+                                initial_indent=f'    {spec.key:<{width}}  ',
+                                subsequent_indent=' ' * (width + 6)) for spec in settings]
+    if name not in RIGLESS_NODES:
+        keys = rig_keys(name, SPEC_BY_KEY)
+        which = ('every rig key' if len(keys) == len(SPEC_BY_KEY)
+                 else 'the rig keys it uses')
+        lines.append(f'  rig parameters (section /**): {which}, {len(keys)} of them '
+                     '(doc/design.md, config/ccpr.yaml)')
+    if name in CAN_NODES:
+        lines.append('  CAN bus: the can.* keys of the shipped config/can_bus.yaml (interface, '
+                     'channel, node ids, scales)')
+    lines += ['', 'ROS arguments (after --ros-args):',
+              '  -r __ns:=/NAMESPACE    the graph\'s namespace (ccpr_bringup and the launch '
+              'file use /ccpr)',
+              f'  -r __node:=NAME        another node name (default {name})',
+              '  --params-file FILE     a ROS parameter file (e.g. config/ccpr.yaml)',
+              '  -p KEY:=VALUE          one parameter',
+              '  --log-level LEVEL      debug, info, warn, error or fatal', '',
+              f'example: ros2 run ccpr_ros {name} --ros-args -r __ns:=/ccpr --params-file '
+              'config/ccpr.yaml', '',
+              f'exit codes: 0 stopped (Ctrl-C, SIGTERM, SIGHUP); {EXIT_BAD_CONFIG} a bad '
+              'argument or parameter, or the node name is taken']
+    return '\n'.join(lines)
+
+
+def command_line(name: str, factory: Callable[[], Node],
+                 args: Sequence[str] | None = None) -> int | None:
+    """What a node's command line asks for before anything starts: ``--help`` (printed, 0), a
+    bad argument (one line on stderr, :data:`EXIT_BAD_CONFIG`), or ``None``: run the node.
+    Arguments before ``--ros-args`` are the node's own; it has none but ``-h``/``--help``."""
+    from rclpy.utilities import remove_ros_args
+    argv = list(sys.argv if args is None else args)
+    try:
+        plain = remove_ros_args(argv)[1:]
+    except Exception as exc:  # noqa: BLE001 (rclpy's RCLInvalidROSArgsError and kin)
+        reason = str(exc).split(', at ', 1)[0]
+        print(f'{name}: error: bad ROS arguments {argv[1:]}: {reason}', file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if any(item in HELP_FLAGS for item in plain):
+        print(node_help(name, factory))
+        return 0
+    if plain:
+        print(f'{name}: error: unrecognized arguments: {" ".join(plain)} (the node takes only '
+              f'-h/--help and ROS arguments after --ros-args; see {name} --help)',
+              file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    return None
+
+
+def run(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None,
+        parse_command_line: bool = True) -> int:
+    """Run one node until Ctrl-C, SIGTERM, SIGHUP or shutdown; return the process exit code.
+
+    :param args: the process's arguments (``sys.argv`` by default, program name first).
+    :param parse_command_line: answer ``--help`` and refuse other non-ROS arguments
+        (:func:`command_line`) before anything starts; ``False`` for a caller that parsed its
+        own arguments.
+    """
+    if parse_command_line:
+        code = command_line(name, factory, args)
+        if code is not None:
+            return code
     init(args)
     try:
         taken = claim_name(name)

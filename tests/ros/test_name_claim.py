@@ -18,7 +18,7 @@ pytest.importorskip('rclpy')
 from rclpy.node import Node  # noqa: E402
 
 from ccpr_ros.ros.name_claim import HIDDEN_PREFIX  # noqa: E402
-from ccpr_ros.tools.demo import ros_environment  # noqa: E402
+from ccpr_ros.tools.graph_session import ros_environment  # noqa: E402
 
 
 def _node(namespace: str, name: str = 'look_at', env=None) -> subprocess.Popen:
