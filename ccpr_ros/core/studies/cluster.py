@@ -3,9 +3,9 @@
 
 ``--dask local:N`` starts a LocalCluster of N worker processes on this machine (one thread each,
 loopback only); ``--dask ADDRESS`` (``tcp://host:8786``) connects to a running scheduler whose
-workers run the same ccpr_ros (README: "Sweeps on a cluster"). Only small things travel: the
-scenario and the rig once (scattered to every worker), then per task a batch of variant values
-out and a batch of summary rows back.
+workers run the same ccpr_ros (doc/studies.md, "Sweeps on a cluster (Dask)"). Only small things
+travel: the scenario and the rig once (scattered to every worker), then per task a batch of
+variant values out and a batch of summary rows back.
 
 What keeps a sweep going and its memory bounded:
 
@@ -83,7 +83,7 @@ def dask_client(spec: str, memory_limit: str = DEFAULT_MEMORY_LIMIT,
             cluster.close()
         raise ClusterError(f'--dask {spec}: cannot reach a Dask scheduler ({exc}); start one '
                            'with `dask scheduler` and workers with `dask worker ADDRESS` '
-                           '(README: sweeps on a cluster)') from None
+                           '(doc/studies.md, "Sweeps on a cluster (Dask)")') from None
     try:
         yield client
     finally:
