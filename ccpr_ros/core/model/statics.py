@@ -113,7 +113,8 @@ def elastic_winch_reference(p: np.ndarray, v: np.ndarray, a: np.ndarray, rig: Ri
     tensions ``T`` of ``m (p_dd + g e_z)`` (:func:`tension_distribution`) that is
     ``L0 = l / (1 + T / EA)``, so ``theta = L0 / R``. The plain IK (``theta = l / R``) leaves
     every rope unstretched: an elastic carrier commanded that way sags until they have
-    stretched (up to 30 mm where the ropes are nearly horizontal), and its own compliance picks
+    stretched (most where the ropes are nearly horizontal: doc/safety.md, "Limits of what is
+    covered"), and its own compliance picks
     the distribution, which near the walls leaves a rope below ``t_min`` at rest. The rates
     and accelerations are those of the rigid reference scaled the same way (the tension rate's
     share, ``l T_d / EA``, is below 1e-3 of them). Used by ``inverse_kinematics`` at 500 Hz and

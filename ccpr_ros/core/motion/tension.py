@@ -34,8 +34,9 @@ inertial forces ``s^2`` times smaller, motor speeds ``s`` times. From rest that 
 moving state (a goal that supersedes one under way, a path's next leg, a chase that became an
 ordinary move) the state is not ``(p, s v, s^2 a)``, and planning the scaled limits from it
 would brake the current velocity at ``a_max s^2``: a braking distance ``1/s^2`` times longer
-(at ``s = 0.1`` and 0.3 m/s, 2.7 m instead of 27 mm: a path leg flew 25 cm past its corner to
-where no tensions hold). So a scaled plan is two phases
+(at ``s = 0.1`` and 0.3 m/s, 2.7 m instead of 27 mm: far past a path's corner, where the ropes
+may not hold the carrier; doc/motion.md, "Only motions the ropes can hold"). So a scaled plan is
+two phases
 (:func:`~ccpr_ros.core.motion.ruckig_planner._plan_scaled`):
 
 1. *absorb the current motion at the full limits*: the velocity changed along itself to
