@@ -41,6 +41,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
+import yaml
+
 #: the plant or driver of each mode
 PLANTS = {'sim': 'sim_plant', 'sim_can': 'sim_can', 'hardware': 'can_driver'}
 MODES = tuple(PLANTS)
@@ -152,6 +154,19 @@ def overrides_document(nodes: Iterable[GraphNode]) -> dict[str, Any]:
     document = {f'/**/{node.name}': {'ros__parameters': dict(node.parameters)}
                 for node in nodes if node.parameters}
     return document or {'/**': {'ros__parameters': {}}}
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """Writes a value shared by several sections out in full each time: rcl's parameter file
+    parser refuses YAML anchors and aliases ("Will not support aliasing")."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def parameter_file_text(document: Mapping[str, Any]) -> str:
+    """A ROS parameter file document (e.g. :func:`overrides_document`) as YAML that rcl reads."""
+    return yaml.dump(dict(document), Dumper=_NoAliasDumper, sort_keys=False)
 
 
 def recorder_arguments(folder: str, clock: str | None = None) -> list[str]:

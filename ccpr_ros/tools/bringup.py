@@ -104,6 +104,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     for item in args.set:
         if '=' not in item:
             parser.error(f'--set takes KEY:=VALUE, got {item!r}')
+        key, text = _split_set(item)
+        try:
+            yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            problem = ' '.join(str(exc).split())
+            parser.error(f'--set {key}: cannot parse {text!r} as a YAML value: {problem}')
     return args
 
 
@@ -115,8 +121,56 @@ def _split_set(item: str) -> tuple[str, str]:
 
 
 def set_parameters(args: argparse.Namespace) -> dict[str, Any]:
-    """The ``--set`` items, values parsed as YAML (as ROS reads ``-p``)."""
-    return {key: yaml.safe_load(text) for key, text in map(_split_set, args.set)}
+    """The ``--set`` items, values parsed as YAML (as ROS reads ``-p``); whole numbers given to
+    a floating-point parameter (``1`` or ``[1, 0.9, -0.9]``) become floats, as rcl would
+    otherwise type them as integers, which the node's declaration refuses."""
+    return {key: _as_declared(key, yaml.safe_load(text))
+            for key, text in map(_split_set, args.set)}
+
+
+def _parameter_spec(key: str):
+    """The spec of ``key`` in any node's table (rig, node settings, CAN bus), else ``None``."""
+    from ccpr_ros.core.drives.settings import CAN_SPEC_BY_KEY
+    from ccpr_ros.core.rig.config import SPEC_BY_KEY
+    from ccpr_ros.ros.node_settings import NODE_PARAMETERS
+    for table in (SPEC_BY_KEY, CAN_SPEC_BY_KEY):
+        if key in table:
+            return table[key]
+    return next((spec for specs in NODE_PARAMETERS.values() for spec in specs
+                 if spec.key == key), None)
+
+
+def _as_declared(key: str, value: Any) -> Any:
+    spec = _parameter_spec(key)
+    kind = spec.kind if spec is not None else ''
+
+    def number(item: Any) -> Any:
+        return float(item) if isinstance(item, int) and not isinstance(item, bool) else item
+
+    if kind == 'float':
+        return number(value)
+    if kind == 'float_list' and isinstance(value, list):
+        return [number(item) for item in value]
+    return value
+
+
+#: parameters a node declares besides its spec tables (can_driver.py, sim_can.py)
+_DRIVER_PARAMETERS = ('command_source', 'lockstep')
+OWN_PARAMETERS = {'can_driver': _DRIVER_PARAMETERS,
+                  'sim_can': (*_DRIVER_PARAMETERS, 'start_enabled')}
+
+
+def undeclared(keys: Sequence[str], node_names: Sequence[str]) -> list[str]:
+    """The keys no node of ``node_names`` declares: not a rig key (every node reads the whole
+    rig), nor a preset or a CAN bus key, nor one of the nodes' own settings."""
+    from ccpr_ros.core.rig.config import PRESETS, SPEC_BY_KEY
+    from ccpr_ros.ros.node_settings import NODE_PARAMETERS
+    known = {'use_sim_time', *SPEC_BY_KEY}
+    for name in node_names:
+        known.update(spec.key for spec in NODE_PARAMETERS.get(name, ()))
+        known.update(OWN_PARAMETERS.get(name, ()))
+    return sorted(key for key in keys
+                  if key not in known and not key.startswith(('can.', PRESETS)))
 
 
 def graph_nodes(args: argparse.Namespace) -> list[graph.GraphNode]:
@@ -135,7 +189,8 @@ def overrides_fd(args: argparse.Namespace) -> int:
     """bringup's overrides (:func:`ccpr_ros.ros.graph.overrides_document`) in an in-memory file,
     read by the nodes as ``/proc/self/fd/<fd>``."""
     return children.memory_file('ccpr_bringup_overrides',
-                                yaml.safe_dump(graph.overrides_document(graph_nodes(args))))
+                                graph.parameter_file_text(
+                                    graph.overrides_document(graph_nodes(args))))
 
 
 def ros_arguments(args: argparse.Namespace, node: graph.GraphNode, overrides_file: str,
@@ -316,10 +371,10 @@ def check_parameters(args: argparse.Namespace) -> str | None:
         given = {**sections.get('/**', {}), **set_parameters(args)}
         if args.model:
             given['plant.model'] = args.model
-        unknown = sorted(k for k in given if k not in SPEC_BY_KEY and k != 'use_sim_time'
-                         and not k.startswith(('can.', PRESETS)))
+        unknown = undeclared(list(given), [node.name for node in graph_nodes(args)])
         if unknown:
-            _say(f'warning: the parameter files set unknown parameters {unknown} (ignored)')
+            _say(f'warning: unknown parameters {unknown} (ignored): no node of the '
+                 f'{args.mode} graph declares them')
         # named goals are checked with the rig (3 finite numbers inside the workspace)
         params.update({k: v for k, v in given.items()
                        if k in SPEC_BY_KEY or k.startswith(PRESETS)})

@@ -177,3 +177,66 @@ def test_real_time_loop_nodes_ask_for_sched_fifo():
         _, rest = proc.communicate(timeout=30.0)
     if not permitted:
         assert 'refused by the OS' in ''.join(lines) + rest
+
+
+# -- --set takes every value type --------------------------------------------------------------
+
+def _overrides_text(args) -> str:
+    from ccpr_ros.ros import graph
+    return graph.parameter_file_text(graph.overrides_document(bringup.graph_nodes(args)))
+
+
+def test_set_a_list_writes_a_file_rcl_reads_and_the_node_gets_the_list(tmp_path, capsys):
+    """--set of a list shared by every node's section: no YAML aliases (rcl refuses them), the
+    list reaches the node's declared parameter; whole numbers of a float list become floats."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from ccpr_ros.ros import params
+
+    args = bringup.parse_args(['sim', '--set', 'initial_position:=[1.2,0.9,-0.9]',
+                               '--set', 'carrier.mass:=2', '--set', 'world_frame:=world',
+                               '--set', 'disturbance.wind.enabled:=false'])
+    text = _overrides_text(args)
+    assert '&id' not in text and '*id' not in text, text  # no anchors, no aliases
+    path = tmp_path / 'overrides.yaml'
+    path.write_text(text)
+    assert bringup.node_overrides(args, 'sim_plant')['carrier.mass'] == 2.0
+    context = Context()
+    # rcl parses the file here (a file with aliases: "Couldn't parse params file")
+    rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context)
+    try:
+        node = Node('sim_plant', namespace='ccpr', context=context)
+        settings = params.declare_node_settings(node, 'sim_plant')
+        assert settings['initial_position'] == [1.2, 0.9, -0.9]
+        rig = params.declare_rig(node)
+        assert rig.carrier_mass == 2.0
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    ints = bringup.parse_args(['sim', '--set', 'initial_position:=[1,1,-1]'])
+    assert bringup.node_overrides(ints, 'sim_plant')['initial_position'] == [1.0, 1.0, -1.0]
+    assert bringup.check_parameters(ints) is None
+    assert bringup.check_parameters(args) is None
+    assert 'unknown' not in capsys.readouterr().err
+
+
+def test_set_warns_only_about_keys_no_node_of_the_graph_declares(capsys):
+    args = bringup.parse_args(['sim', '--set', 'initial_position:=[1.2,0.9,-0.9]',
+                               '--set', 'no_such.key:=1', '--set', 'path_step:=0.05'])
+    assert bringup.check_parameters(args) is None
+    err = capsys.readouterr().err
+    assert "unknown parameters ['no_such.key'] (ignored): no node of the sim graph" in err, err
+    hardware = bringup.parse_args(['hardware', '--set', 'initial_position:=[1.2,0.9,-0.9]',
+                                   '--set', 'lockstep:=false'])
+    assert bringup.check_parameters(hardware) is None
+    assert "unknown parameters ['initial_position']" in capsys.readouterr().err
+
+
+def test_set_with_a_value_yaml_cannot_read_is_refused(capsys):
+    with pytest.raises(SystemExit) as stop:
+        bringup.parse_args(['sim', '--set', 'initial_position:=[1.2,0.9'])
+    assert stop.value.code == 2
+    assert "--set initial_position: cannot parse '[1.2,0.9' as a YAML value" \
+        in capsys.readouterr().err
