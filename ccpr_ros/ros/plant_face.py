@@ -111,6 +111,8 @@ class PlantFace:
         self.tf = RigTf(node, rig, rate_hz=tf_rate_hz)
         self._clock_pub = (node.create_publisher(ClockMsg, '/clock', qos.CLOCK_PUB)
                            if clock else None)
+        #: whether the node publishes ``/clock`` (it runs the graph's time)
+        self.publishes_clock = clock
         self._joint_writer = wire.JointStateWriter(rig.joints, _STATE_FIELDS)
         self._cable_writer = wire.JointStateWriter(rig.cables, _STATE_FIELDS)
         self._position_writer = wire.PointStampedWriter(rig.world_frame)
@@ -131,11 +133,6 @@ class PlantFace:
                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics = diagnostics.DiagnosticsPublisher(node, statuses,
                                                             hardware_id=hardware_id)
-
-    @property
-    def publishes_clock(self) -> bool:
-        """Whether the node publishes ``/clock`` (it runs the graph's time)."""
-        return self._clock_pub is not None
 
     # -- in -------------------------------------------------------------------------------------
 
