@@ -59,9 +59,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.core.safety import supervisor as safety
-from ccpr_ros.core.drives.master import cable_estimate, CanMaster
+from ccpr_ros.core.drives.master import CanMaster
 from ccpr_ros.core.drives.settings import (CAN_PARAMETERS, CanSettings, default_can_bus_path,
                                            settings_from_params, shipped_can_defaults)
+from ccpr_ros.core.model.winch_readout import cable_estimate
 from ccpr_ros.core.rig.config import ParamSpec, Rig
 from ccpr_ros.core.rig.errors import CcprError, ConfigError
 from ccpr_ros.core.rig.loop_monitor import LoopMonitor
@@ -380,7 +381,7 @@ class CanDriverNode(LifecycleNode):
     def _on_tick(self) -> None:
         with self._lock:
             feedback = self._master.cycle()
-            fk = self._master.carrier_position() if feedback is not None else None
+            fk = self._master.readout.carrier_position(feedback)
             stamp = self._stamp()
             if feedback is not None and feedback.homed:
                 self._gate.published(conversions.nanoseconds(stamp))
@@ -402,8 +403,8 @@ class CanDriverNode(LifecycleNode):
 
     def _publish_markers(self) -> None:
         with self._lock:
-            fk = self._master.carrier_position()
             feedback = self._master.feedback
+            fk = self._master.readout.carrier_position(feedback)
         if fk is None or feedback is None:
             return
         _, _, tensions = self._cable_estimate(feedback)

@@ -226,7 +226,7 @@ def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controll
         assert sim._emulator.plant.time == pytest.approx(master.clock(), abs=1e-9)
         # the carrier holds at the home position through it all
         home = sim._settings.home_position
-        assert np.linalg.norm(master.carrier_position()[0] - home) < 3e-3
+        assert np.linalg.norm(master.readout.carrier_position(master.feedback)[0] - home) < 3e-3
         # TF: world -> carrier by forward kinematics, the carrier_position of the same stamp,
         # at can.tf_rate_hz of the state stamps; carrier -> camera_mount on /tf_static for a
         # late subscriber of the standard tf2_msgs type (transient local)

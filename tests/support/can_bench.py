@@ -95,6 +95,10 @@ class CanBench:
                 return k
         return cycles
 
+    def carrier_position(self):
+        """The master's forward kinematics of its latest feedback: ``(position, residual)``."""
+        return self.master.readout.carrier_position(self.master.feedback)
+
     def states(self):
         return [d.state for d in self.emulator.drives.values()]
 

@@ -37,7 +37,7 @@ MODE_BY_NAME = {'csp': Mode.CSP, 'csv': Mode.CSV, 'cst': Mode.CST}
 SUPPORTED_MODE_BIT = {Mode.CSP: 7, Mode.CSV: 8, Mode.CST: 9}
 
 # Controlword commands (bits 0-3 and 7); bit 8 (halt) is never set by this driver, because
-# some drives refuse a mode change with halt set (ros2_canopen issue 234).
+# some drives refuse a mode change with halt set (doc/safety.md, "Drive layer: evidence").
 CW_DISABLE_VOLTAGE = 0x0000
 CW_QUICK_STOP = 0x0002
 CW_SHUTDOWN = 0x0006

@@ -25,6 +25,7 @@ import struct
 from typing import Callable
 
 import can
+import numpy as np
 from canopen.emcy import EmcyError
 import canopen.nmt
 
@@ -280,3 +281,44 @@ class FrameDecoder:
         elif state != NMT_OPERATIONAL and previous == NMT_OPERATIONAL:
             self._fault(drive, 'drive left Operational', f'reports NMT state '
                         f'{nmt_state_name(state)}')
+
+
+class CycleFrames:
+    """What the master sends each cycle: one RPDO per drive (controlword and target), SYNC, and
+    its own heartbeat when due. The messages are built once and reused: every interface copies
+    or packs a message on send.
+
+    :param heartbeat_period: the master's heartbeat period [s] (``can.heartbeat.master``).
+    """
+
+    def __init__(self, layout: PdoLayout, target: str, node_ids: tuple[int, ...],
+                 master_node_id: int, heartbeat_period: float) -> None:
+        self._codec = layout.struct
+        self._target_slot = layout.names.index(target)
+        self._values = [0] * len(layout.objects)
+        self.rpdos = [can.Message(arbitration_id=RPDO_BASES[0] + nid, data=bytes(layout.size),
+                                  is_extended_id=False) for nid in node_ids]
+        self.sync = can.Message(arbitration_id=SYNC_ID, data=b'', is_extended_id=False)
+        self.heartbeat = can.Message(arbitration_id=0x700 + master_node_id, data=b'\x05',
+                                     is_extended_id=False)  # operational
+        self._heartbeat_period = heartbeat_period
+        self._last_heartbeat = -float('inf')
+        self.last_rpdo_send: float | None = None  # time.monotonic() of the last RPDO sent
+        self.last_sync_send: float | None = None  # time.monotonic() of the last SYNC sent
+        self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
+        self.sync_times = np.full(64, np.nan)  # clock time of SYNC k at k % 64
+
+    def frames(self, words: list[int], targets, now: float) -> list[can.Message]:
+        """This cycle's frames, in the order they go out: RPDOs, SYNC, heartbeat if due."""
+        values, slot, codec = self._values, self._target_slot, self._codec
+        frames = []
+        for word, target, msg in zip(words, targets, self.rpdos):
+            values[0] = word
+            values[slot] = int(target)
+            msg.data = bytearray(codec.pack(*values))
+            frames.append(msg)
+        frames.append(self.sync)
+        if now - self._last_heartbeat >= self._heartbeat_period - 1e-9:
+            self._last_heartbeat = now
+            frames.append(self.heartbeat)
+        return frames

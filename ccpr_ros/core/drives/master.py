@@ -8,8 +8,14 @@ The parts, along CANopen's own seams:
   the drive-side fail-safe 0x6007/0x1029), as non-blocking plans with retries;
 * :mod:`.frames`: decoding of what the drives send (TPDO, EMCY, heartbeat, SDO answers, bus
   error frames) and its classification (a warning is reported, a fault stops);
+* :mod:`.drive402`: one :class:`~.drive402.Drive402` per drive: its phase (an explicit state
+  machine, one table), its SDO job, its feedback and its faults;
+* :mod:`.boot`: network management (NMT, boot, configuration again after a reboot, park);
+* :mod:`.targets`: the command path (the latest command, the supervisor's say, device targets);
+* :mod:`ccpr_ros.core.model.winch_readout`: the carrier and the rope tensions from the feedback;
 * :mod:`ccpr_ros.core.safety.supervisor`: the one safety supervisor every plant runs on;
-* this module: the cycle and the drives' CiA 402 state machines, enable, reset and homing.
+* this module: the bus, SYNC, the cycle over the four drives and the joint decisions (enable
+  all, stop all, reset, homing, the supervisor's hook).
 
 One cycle (:meth:`CanMaster.cycle`, once per control period, never blocking): read every
 waiting frame, advance SDO jobs, check the drives (heartbeat, statusword, lost TPDOs, NMT,
@@ -50,52 +56,31 @@ from typing import Callable
 import can
 import numpy as np
 
-from ccpr_ros.core.model import kinematics
-from ccpr_ros.core.safety import checks, supervisor as safety
-from ccpr_ros.core.model.actuator import ActuatorModel
-from ccpr_ros.core.drives import cia402
+from ccpr_ros.core.drives.boot import DriveBoot, NMT_STOP
 from ccpr_ros.core.drives.busload import BusLoad, cyclic_bus_load
 from ccpr_ros.core.drives.cia402 import Goal, Mode, State
-from ccpr_ros.core.drives.configure import configure_drive, DriveConfig
-from ccpr_ros.core.drives.frames import (DriveStatus, FrameDecoder, NMT_OPERATIONAL, RPDO_BASES,
-                                         SYNC_ID)
+from ccpr_ros.core.drives.configure import DriveConfig
+from ccpr_ros.core.drives.drive402 import Cause, Drive402, Event, Phase
+from ccpr_ros.core.drives.frames import (CycleFrames, DriveStatus, FrameDecoder, NMT_OPERATIONAL,
+                                         RPDO_BASES, SYNC_ID)
 from ccpr_ros.core.drives.homing import home_offsets, load_home, save_home
 from ccpr_ros.core.drives.profile import DriveProfile, load_profile, TARGET_OF_MODE
-from ccpr_ros.core.drives.ramp import SetpointRamp
-from ccpr_ros.core.drives.sdo import read, SdoJob, write
+from ccpr_ros.core.drives.sdo import read
 from ccpr_ros.core.drives.settings import CanSettings
+from ccpr_ros.core.drives.targets import CommandPath
 from ccpr_ros.core.drives.units import DeviceUnits
+from ccpr_ros.core.model.actuator import ActuatorModel
+from ccpr_ros.core.model.winch_readout import CarrierReadout
 from ccpr_ros.core.rig.config import Rig
-from ccpr_ros.core.rig.errors import (CcprError, ConfigError, DriveError, DriveFaultError,
-                                      DriveTimeoutError)
+from ccpr_ros.core.rig.errors import CcprError, ConfigError, DriveError, DriveFaultError
+from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.safety.supervisor import SafetySupervisor
 
 logger = logging.getLogger(__name__)
 
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
-FAULT_RESET_CYCLES = 50  # cycles to keep trying a fault reset before giving up
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
 _BUS_FAILED = object()  # what _receive returns when the bus failed
-NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL, NMT_RESET = 0x01, 0x02, 0x80, 0x81
-SHUTDOWN_CYCLES = 250  # most cycles a clean shutdown or park may take (0.5 s at 500 Hz)
-# [s] low-pass of the tension estimate before the supervisor checks it: its acceleration term
-# is a second difference of encoder positions, sampled with SYNC jitter (spikes of 700 N were
-# seen at rest over udp_multicast); a real overload lasts longer than this
-TENSION_FILTER = 0.02
-
-
-class Cause:
-    """Causes of the trips the master finds (the supervisor's own are in core.safety)."""
-
-    HEARTBEAT = 'drive heartbeat lost'
-    DRIVE_FAULT = 'drive fault'
-    BUS_ERROR = 'CAN bus error'
-    TPDO_LOST = 'no TPDO'
-    NMT = 'drive left Operational'
-    REBOOT = 'drive rebooted'
-    LEFT_ENABLED = 'drive left Operation Enabled'
-    ENABLE = 'enable failed'
-    STOP = safety.REQUESTED
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +153,26 @@ def open_bus(settings: CanSettings) -> can.BusABC:
                          f'{exc}{hint}') from exc
 
 
+class _Tally:
+    """The master's running counts (:class:`Counters` is their snapshot)."""
+
+    def __init__(self) -> None:
+        self.cycles = 0
+        self.frames_in = 0
+        self.frames_out = 0
+        self.sdo_retries = 0
+
+
+class _SimulatedClock:
+    """Lockstep: the time of the latest SYNC [s], one control period per cycle."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
 class CanMaster:
     """The driver's protocol logic; ``can_driver`` and ``sim_can`` call it and convert messages.
 
@@ -196,17 +201,14 @@ class CanMaster:
         self.profile = profile if profile is not None else load_profile(
             settings.drive_profile or None)
         self.mode: Mode = settings.mode
-        self.node_ids = tuple(settings.node_ids)
-        # an EDS must hold every object the chosen mode uses; it also gives the PDO counts
-        self.dictionary = self.profile.object_dictionary(self.node_ids[0], self.mode) \
-            if self.profile.eds else None
-        self.rpdo_layout = self.profile.rpdo[self.mode]
-        self.tpdo_layouts = self.profile.tpdo[self.mode]
+        node_ids = self.node_ids
+        rpdo_layout = self.profile.rpdo[self.mode]
+        tpdo_layouts = self.profile.tpdo[self.mode]
         heartbeats = 1.0 / settings.master_heartbeat_period + \
-            len(self.node_ids) / settings.drive_heartbeat_period
+            len(node_ids) / settings.drive_heartbeat_period
         self.bus_load: BusLoad = cyclic_bus_load(rig.control.rate_hz, settings.bitrate,
-                                                 len(self.node_ids), self.rpdo_layout.size,
-                                                 tuple(t.size for t in self.tpdo_layouts),
+                                                 len(node_ids), rpdo_layout.size,
+                                                 tuple(t.size for t in tpdo_layouts),
                                                  heartbeats)
         if self.bus_load.worst_case > settings.max_bus_load:
             raise ConfigError(f'{self.bus_load.describe()} exceeds can.max_bus_load = '
@@ -214,91 +216,45 @@ class CanMaster:
                               f'can.bitrate or shorten the PDOs in {self.profile.path}')
         self.period = rig.control.period
         self.lockstep = lockstep
-        self._sim_time = 0.0  # [s] lockstep: the time of the latest SYNC
         if lockstep:
-            clock = boot_clock = self._lockstep_time
+            clock = boot_clock = _SimulatedClock()
         self.clock = clock
         self.boot_clock = boot_clock
-        # the command watchdog's clock: in lockstep the simulated clock waits for the controller,
-        # so a dead one is found on the wall clock (as sim_plant's lockstep_timeout)
-        self._watchdog_clock = time.monotonic if lockstep else clock
         self.after_sync = after_sync
         self.truth = truth
-        self.units = DeviceUnits.from_settings(settings, rig)
-        self.actuator = ActuatorModel.from_rig(rig)
+        units = DeviceUnits.from_settings(settings, rig)
         self.supervisor = SafetySupervisor(
             rig, settings.lockstep_timeout if lockstep else settings.command_timeout)
         self.supervisor.set_enabled(False, 0.0)  # the drives start disabled
-        self.ramp = SetpointRamp(rig)
-        n = len(self.node_ids)
-        self.drives = [DriveStatus(nid, rig.joints[i]) for i, nid in enumerate(self.node_ids)]
-        self._index = {nid: i for i, nid in enumerate(self.node_ids)}
-        rpdo_ids = [RPDO_BASES[0] + nid for nid in self.node_ids]
-        own = {*rpdo_ids, SYNC_ID, 0x700 + settings.master_node_id, 0x000,
-               *(0x600 + nid for nid in self.node_ids)}
-        self.decoder = FrameDecoder(self.drives, self.tpdo_layouts, self.mode, own,
-                                    self._on_fault, self._on_warning, self._on_sdo)
-        self._rpdo_codec = self.rpdo_layout.struct
-        self._target_slot = self.rpdo_layout.names.index(TARGET_OF_MODE[self.mode])
-        self._rpdo_values = [0] * len(self.rpdo_layout.objects)
-        self._rpdo_msgs = [can.Message(arbitration_id=cob, data=bytes(self.rpdo_layout.size),
-                                       is_extended_id=False) for cob in rpdo_ids]
-        self._sync_msg = can.Message(arbitration_id=SYNC_ID, data=b'', is_extended_id=False)
-        self._heartbeat_msg = can.Message(arbitration_id=0x700 + settings.master_node_id,
-                                          data=b'\x05', is_extended_id=False)  # operational
+        actuator = ActuatorModel.from_rig(rig)
+        self.commands = CommandPath(rig, settings, units, actuator, self.supervisor, clock)
+        self.readout = CarrierReadout(rig, settings.home_position, actuator, self.period)
+        ones = np.ones(len(node_ids))
+        scales = zip(units.position_from_dev(ones).tolist(),
+                     units.velocity_from_dev(ones).tolist(), units.torque_from_dev(ones).tolist())
+        self.nodes = [Drive402(DriveStatus(nid, rig.joints[i]), next(scales), tpdo_layouts[0].size)
+                      for i, nid in enumerate(node_ids)]
+        own = {*(RPDO_BASES[0] + nid for nid in node_ids), SYNC_ID,
+               0x700 + settings.master_node_id, 0x000, *(0x600 + nid for nid in node_ids)}
+        self.decoder = FrameDecoder([n.status for n in self.nodes], tpdo_layouts, self.mode,
+                                    own, self._on_fault, self._on_warning, self._on_sdo)
+        self.out = CycleFrames(rpdo_layout, TARGET_OF_MODE[self.mode], node_ids,
+                               settings.master_node_id, settings.master_heartbeat_period)
+        self.network = DriveBoot(self)
         self._bus = bus
         self._owns_bus = bus is None
-        self.booted = False
-        self.booting = False
-        self.boot_error: str | None = None
-        self.configs: dict[int, DriveConfig] = {}
-        self._jobs: dict[int, tuple[str, SdoJob]] = {}
-        self._sdo_retries = 0
-        self.goal = Goal.DISABLED
-        self._enable_started: float | None = None
-        self._confirming = False  # ~/enable: reading 0x6061 of every drive first
-        self._active = False  # all drives in Operation Enabled: commands go through
-        self._reset_cycles = 0  # cycles left in which drives in Fault get the reset edge
-        self._reset_tried = False
-        self._reset_after_config: tuple[str | None] | None = None
-        self._disable_when_held = False
-        self._command: np.ndarray | None = None  # cst: voltages [V]
-        self._setpoint: tuple[np.ndarray, np.ndarray] | None = None  # csp/csv: theta, theta_dot
-        self._command_time: float | None = None
-        self._enable_time: float | None = None
-        self._following = False  # the supervisor let commands through in the last cycle
-        self._cycles = 0
-        self._frames_in = 0
-        self._frames_out = 0
-        self._last_master_heartbeat = -np.inf
-        self._count_scale = self.units.position_from_dev(np.ones(n)).tolist()
-        self._velocity_scale = self.units.velocity_from_dev(np.ones(n)).tolist()
-        self._torque_scale = self.units.torque_from_dev(np.ones(n)).tolist()
-        self._sync_times = np.full(64, np.nan)  # clock time of SYNC k at k % 64
-        self._raw = [0.0] * n
-        self._rate = [0.0] * n
-        self._accel = [0.0] * n
-        self._prev_sync = [-1] * n
-        self._theta_raw = np.zeros(n)
-        self._theta_dot = np.zeros(n)
-        self._fk_guess = settings.home_position.copy()
-        self._fk_cache: tuple[Feedback, tuple[np.ndarray, float]] | None = None
-        self.carrier_velocity = np.zeros(3)
-        self._tensions: np.ndarray | None = None  # filtered tension estimate [N]
-        self._tension_gain = 1.0 - np.exp(-self.period / TENSION_FILTER)
+        self.tally = _Tally()
+        self._theta_raw = np.zeros(len(node_ids))
+        self._feedback: Feedback | None = None
+        self._disable_when_held = False  # stop_and_disable: disable once the carrier is held
         self.home_message = ''
         self.offsets: np.ndarray | None = None
         try:
-            self.offsets = load_home(settings.home_file, self.node_ids)
+            self.offsets = load_home(settings.home_file, node_ids)
         except ConfigError as exc:
             self.home_message = str(exc)
-        self._feedback: Feedback | None = None
-        self._monitoring = False
-        self.last_rpdo_send: float | None = None  # time.monotonic() of the last RPDO sent
-        self.last_sync_send: float | None = None  # time.monotonic() of the last SYNC sent
-        self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
 
-    # ------------------------------------------------------------------ boot
+    # ------------------------------------------------------------------ the parts
     @property
     def bus(self) -> can.BusABC:
         """The python-can bus (opened on first use)."""
@@ -306,221 +262,116 @@ class CanMaster:
             self._bus = open_bus(self.settings)
         return self._bus
 
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        """The drives' CANopen node ids, in joint order."""
+        return tuple(self.settings.node_ids)
+
+    @property
+    def drives(self) -> list[DriveStatus]:
+        """What is known of each drive from its frames (the decoder keeps it up to date)."""
+        return self.decoder.drives
+
+    @property
+    def units(self) -> DeviceUnits:
+        """Device units of position, velocity and torque."""
+        return self.commands.units
+
+    @property
+    def actuator(self) -> ActuatorModel:
+        """The winch motor model."""
+        return self.commands.actuator
+
+    @property
+    def configs(self) -> dict[int, DriveConfig | DriveError]:
+        """What configuring each drive found (or the error), by node id."""
+        return {n.status.node_id: n.config for n in self.nodes if n.config is not None}
+
+    @property
+    def booted(self) -> bool:
+        """Whether the last boot completed."""
+        return self.network.booted
+
+    @property
+    def booting(self) -> bool:
+        """Whether a boot (or unpark) runs."""
+        return self.network.booting
+
+    @property
+    def boot_error(self) -> str | None:
+        """Why the last boot failed."""
+        return self.network.error
+
+    @property
+    def frames_in(self) -> int:
+        """Frames received so far."""
+        return self.tally.frames_in
+
     def boot(self) -> None:
-        """Reset, check and configure every drive, then start them (blocking; not a callback).
+        """Reset, check and configure every drive, then start them (blocking; not a callback):
+        :meth:`.boot.DriveBoot.boot`."""
+        self.network.boot()
 
-        NMT reset; wait for the boot-up of every drive sent after that reset
-        (``can.boot_timeout``); configure all drives in parallel (:mod:`.configure`); NMT start;
-        wait until every drive reports Operational.
+    def configure(self, node: Drive402) -> None:
+        """Start configuring one drive (boot, after a reboot, unpark)."""
+        node.start_configuration(self.profile, self.settings, self.network.dictionary,
+                                 self.send)
 
-        :raises DriveTimeoutError: naming every drive that sent no boot-up.
-        :raises DriveError: naming the drive and object that failed a check or an SDO.
-        """
-        self.booted = False
-        self.booting = True
-        try:
-            self._boot()
-        except CcprError as exc:
-            self.boot_error = str(exc)
-            raise
-        finally:
-            self.booting = False
-            self._jobs.clear()
-        self.boot_error = None
-        self.booted = True
-        logger.info('CAN boot complete: %s', self.bus_load.describe())
+    def forget_feedback(self) -> None:
+        """A new boot: nothing from before it is the winches' state."""
+        self._feedback = None
+        self.readout.restart()
 
-    def _boot(self) -> None:
-        settings = self.settings
-        where = f'{settings.interface}:{settings.channel}'
-        for i, drive in enumerate(self.drives):
-            self.drives[i] = DriveStatus(drive.node_id, drive.joint)
-        self.decoder.drives = self.drives
-        # nothing from before this boot is the winches' state (configure after a cleanup)
-        self._feedback = self._fk_cache = self._tensions = None
-        self._prev_sync = [-1] * len(self.drives)
-        self._monitoring = False
-        # A boot-up already waiting is stale (a drive that powered on before this reset):
-        # only those sent after our reset count.
-        self._drain_discard()
-        self.decoder.bootups.clear()
-        self._send(0x000, bytes([NMT_RESET, 0]))
-        self._boot_wait(self._all_booted, self.boot_clock() + settings.boot_timeout)
-        missing = [d for d in self.drives if d.nmt_state is None]
-        if missing:
-            names = ', '.join(f'node {d.node_id} ({d.joint})' for d in missing)
-            raise DriveTimeoutError(
-                f'no boot-up from drive {names} within {self._boot_limit("can.boot_timeout")} '
-                f'after NMT reset on {where}; check power, wiring, termination and the node id '
-                f'(can.node_ids = {list(self.node_ids)}). No drive was enabled.')
-        for i in range(len(self.drives)):
-            self._start_configuration(i)
-        seen = len(self.decoder.bootups)
-
-        def configured() -> bool:
-            # A second boot-up (its power-on one was still on its way as the reset went out, or
-            # it power-cycled): configure that drive again, from its last reset on.
-            nonlocal seen
-            for i in sorted({i for i, _ in self.decoder.bootups[seen:]}):
-                logger.info('%s sent another boot-up during the boot: configuring it again',
-                            self.drives[i].who)
-                self._start_configuration(i)
-            seen = len(self.decoder.bootups)
-            return not self._jobs
-
-        self._finish_jobs(configured)
-        failed = [self.configs.pop(nid) for nid in list(self.configs)
-                  if isinstance(self.configs[nid], DriveError)]
-        if failed:
-            raise failed[0]
-        for drive in self.drives:
-            drive.rebooted = False  # configured after its last boot-up (above)
-        self._send(0x000, bytes([NMT_START, 0]))
-        if self.lockstep:
-            # Their answers to the first SYNC confirm it (a drive sends PDOs in NMT Operational
-            # only); their heartbeat needs simulated time, which passes in SYNC cycles only.
-            for drive in self.drives:
-                drive.nmt_state = NMT_OPERATIONAL
-            return
-        deadline = self.boot_clock() + max(settings.boot_timeout,
-                                           3 * settings.drive_heartbeat_period)
-        while self.boot_clock() < deadline and any(
-                d.nmt_state != NMT_OPERATIONAL for d in self.drives):
-            self._boot_step()
-        late = [d.who for d in self.drives if d.nmt_state != NMT_OPERATIONAL]
-        if late:
-            raise DriveTimeoutError(f'{", ".join(late)} did not report NMT Operational after '
-                                    f'the NMT start on {where}')
-
-    def _lockstep_time(self) -> float:
-        return self._sim_time
-
-    def _boot_limit(self, key: str) -> str:
-        """The bound of a boot wait, for messages."""
-        if self.lockstep:
-            return (f'can.lockstep_timeout = {self.settings.lockstep_timeout:g} s of wall time '
-                    f'without a frame (lockstep: simulated time stands still in boot)')
-        return f'{key} = {getattr(self.settings, key[4:]):g} s'
-
-    def _boot_wait(self, done: Callable[[], bool], deadline: float) -> bool:
-        """Step boot until ``done()``; False once ``deadline`` [s of boot_clock] has passed, in
-        lockstep once no frame came for ``can.lockstep_timeout`` of wall time."""
-        frames, last = self._frames_in, time.monotonic()
-        while not done():
-            if self.lockstep:
-                if self._frames_in != frames:
-                    frames, last = self._frames_in, time.monotonic()
-                elif time.monotonic() - last > self.settings.lockstep_timeout:
-                    return False
-            elif self.boot_clock() >= deadline:
-                return False
-            self._boot_step()
-        return True
-
-    def _finish_jobs(self, done: Callable[[], bool] | None = None) -> None:
-        """Step boot until every SDO job has ended (each has its timeouts; in lockstep, where
-        they count simulated time that stands still in boot, the wall bound of
-        :meth:`_boot_wait`)."""
-        if not self._boot_wait(done or (lambda: not self._jobs), float('inf')):
-            names = ', '.join(job.who for _, job in self._jobs.values())
-            self._jobs.clear()
-            raise DriveTimeoutError(f'{names} sent no SDO answer within '
-                                    f'{self._boot_limit("can.sdo_timeout")}')
-
-    def _all_booted(self) -> bool:
-        seen = {i for i, _ in self.decoder.bootups}
-        return len(seen) == len(self.drives)
-
-    def _boot_step(self) -> None:
-        """One step of boot: serve an in-process emulator, read the bus, advance SDO jobs."""
-        if self.after_sync is not None:
-            self.after_sync()
-        self._drain(self.boot_clock(), wait=0.0 if self.after_sync is not None else 0.001)
-        self._poll_jobs(self.boot_clock())
-
-    def _drain_discard(self) -> None:
+    def discard_waiting(self) -> None:
+        """Drop every frame waiting on the bus (boot: stale boot-ups)."""
         for _ in range(MAX_FRAMES_PER_CYCLE):
             if self.bus.recv(0.0) is None:
                 return
 
-    def _start_configuration(self, i: int) -> None:
-        drive = self.drives[i]
-        plan = configure_drive(drive.who, drive.node_id, self.profile, self.settings,
-                               self.dictionary)
-        self._jobs[i] = ('configure', SdoJob(drive.node_id, drive.who, plan, self._send,
-                                             self.settings.sdo_timeout,
-                                             self.settings.sdo_retries))
-
-    def _poll_jobs(self, now: float) -> None:
-        for i, (purpose, job) in list(self._jobs.items()):
-            if not job.poll(now):
+    def poll_jobs(self, now: float) -> None:
+        """Advance every drive's SDO job; act on those that ended."""
+        for node in self.nodes:
+            ended = node.poll_job(now)
+            if ended is None:
                 continue
-            del self._jobs[i]
-            self._sdo_retries += job.retried
-            drive = self.drives[i]
+            purpose, job = ended
+            self.tally.sdo_retries += job.retried
             if purpose == 'configure':
-                self._configured(i, job)
+                self.network.configured(node, job)
             elif purpose == 'mode':
-                if job.error is not None or job.result != int(self.mode):
-                    why = job.error if job.error is not None else (
-                        f'{drive.who} shows mode {job.result} on 0x6061, not {int(self.mode)} '
-                        f'({self.mode.name}): it would ignore its targets')
-                    self._confirming = False
-                    self._trip(drive, Cause.ENABLE, str(why))
-                elif self._confirming and not any(p == 'mode' for p, _ in self._jobs.values()):
-                    self._confirming = False
-                    self.goal = Goal.ENABLED
-                    self._enable_started = now
+                self._mode_read(node, job, now)
 
-    def _configured(self, i: int, job: SdoJob) -> None:
-        drive = self.drives[i]
-        if job.error is not None:
-            self.configs[drive.node_id] = job.error
-            if not self.booting:
-                self._trip(drive, Cause.REBOOT, f'configuring it again failed: {job.error}')
-            return
-        config: DriveConfig = job.result
-        self.configs[drive.node_id] = config
-        for note in config.notes:
-            logger.warning(note)
-        if config.failsafe_missing and not self.settings.external_watchdog:
-            logger.warning('%s lacks %s: it will not be enabled (can.failsafe.external_watchdog '
-                           'is false)', drive.who, ' and '.join(config.failsafe_missing))
-        if not self.booting:  # configured again after a reboot: start it, then reset
-            self._send(0x000, bytes([NMT_START, drive.node_id]))
-            drive.nmt_state = NMT_OPERATIONAL
-            drive.rebooted = False
-            logger.info('%s configured again (%d SDO writes)', drive.who, config.writes)
-            if not any(d.rebooted for d in self.drives) and self._reset_after_config:
-                blocked = self._reset_after_config[0]
-                self._reset_after_config = None
-                ok, message = self._reset(blocked)
-                (logger.info if ok else logger.error)('~/reset_faults after re-configuration: '
-                                                      '%s', message)
+    def _mode_read(self, node: Drive402, job, now: float) -> None:
+        """~/enable read a drive's 0x6061: once every drive shows the mode, switch them on."""
+        mode = self.mode
+        if job.error is not None or job.result != int(mode):
+            why = job.error if job.error is not None else (
+                f'{node.who} shows mode {job.result} on 0x6061, not {int(mode)} ({mode.name}): '
+                f'it would ignore its targets')
+            self.trip(node.status, Cause.ENABLE, str(why))
+        elif node.phase is Phase.CONFIRMING:
+            node.fire(Event.MODE_CONFIRMED, now)
+            if all(n.phase is Phase.CONFIRMED for n in self.nodes):
+                self._fire_all(Event.SWITCH_ON, now)
+
+    def _fire_all(self, event: Event, now: float | None) -> None:
+        for node in self.nodes:
+            node.fire(event, now)
 
     # ------------------------------------------------------------------ commands
     def set_voltage_command(self, u: np.ndarray, now: float | None = None) -> None:
         """Latest valid PD voltages [V] (4,) from ``motor_commands`` (cst)."""
-        self._command = np.asarray(u, dtype=float).reshape(len(self.node_ids))
-        if self.mode is Mode.CST:  # in csp and csv the watchdog guards winch_setpoint
-            self._command_time = self.clock() if now is None else now
-            self.supervisor.command_applied(self._command_time)
+        self.commands.set_voltage(u, now)
 
     def set_setpoint(self, theta: np.ndarray, theta_dot: np.ndarray,
                      now: float | None = None) -> None:
         """Latest valid winch set-point [rad], [rad/s] (4,) from ``winch_setpoint`` (csp,
         csv)."""
-        self._setpoint = (np.asarray(theta, dtype=float).reshape(len(self.node_ids)),
-                          np.asarray(theta_dot, dtype=float).reshape(len(self.node_ids)))
-        if self.mode is not Mode.CST:
-            self._command_time = self.clock() if now is None else now
-            self.supervisor.command_applied(self._command_time)
+        self.commands.set_setpoint(theta, theta_dot, now)
 
     def command_age(self, now: float | None = None) -> float:
         """Seconds since the last command of the mode's stream (inf if none came yet)."""
-        if self._command_time is None:
-            return float('inf')
-        return (self.clock() if now is None else now) - self._command_time
+        return self.commands.age(now)
 
     @property
     def uses_setpoint(self) -> bool:
@@ -544,52 +395,54 @@ class CanMaster:
         now = self.clock()
         if not enable:
             sup.set_enabled(False, now)
-            self._confirming = False
-            self.goal = Goal.QUICK_STOP if sup.state is safety.State.FAULTED else Goal.DISABLED
-            self._active = False
-            self._enable_started = None
+            self._fire_all(Event.QUICK_STOP if sup.state is safety.State.FAULTED
+                           else Event.DISABLE, now)
             return True, 'disabling: quick stop, then disable voltage (brakes hold)'
-        if not self.booted:
-            return False, f'cannot enable: the drives did not boot: {self.boot_error}'
-        if sup.trips:
-            return False, 'cannot enable: faults latched (call ~/reset_faults): ' + \
-                sup.fault_text()
-        if self.offsets is None:
-            where = [round(float(v), 4) for v in self.settings.home_position]
-            extra = f' ({self.home_message})' if self.home_message else ''
-            return False, (f'cannot enable: winches not homed{extra}; place the carrier at '
-                           f'{where} m (can.homing.position) and call ~/set_home')
-        stale = [d.node_id for d in self.drives if d.sync_of_sample < 0]
-        if stale:
-            return False, f'cannot enable: no TPDO yet from drive(s) {stale}'
-        if not self.settings.external_watchdog:
-            missing = [f'{d.who} lacks {" and ".join(self.configs[d.node_id].failsafe_missing)}'
-                       for d in self.drives if isinstance(self.configs.get(d.node_id),
-                                                          DriveConfig)
-                       and self.configs[d.node_id].failsafe_missing]
-            if missing:
-                return False, (f'cannot enable: {"; ".join(missing)}: with this computer or the '
-                               f'bus gone it would keep its last target with nobody watching. '
-                               f'Set can.failsafe.external_watchdog: true only if another '
-                               f'watchdog stops the drives')
-        local = [d for d in self.drives if not d.remote]
-        if local:
-            return False, 'cannot enable: ' + '; '.join(
-                f'{d.who} is in local control (statusword 0x{d.statusword:04X}, bit 9 = 0): '
-                f'switch it to remote (fieldbus) control' for d in local)
-        if self._jobs:
-            return False, 'cannot enable: a drive is being configured, try again in a moment'
-        if self.goal is Goal.ENABLED or self._confirming:
-            return True, 'already enabled' if self._active else 'already enabling'
+        problem = self._enable_problem()
+        if problem is not None:
+            return False, f'cannot enable: {problem}'
+        if any(n.phase in (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING, Phase.ENABLED)
+               for n in self.nodes):
+            return True, 'already enabled' if self.enabled else 'already enabling'
         spec = self.profile.objects['modes_display']
-        for i, drive in enumerate(self.drives):
+        settings = self.settings
+        for node in self.nodes:
+            node.fire(Event.ENABLE, now)
             plan = _single_read('modes display', spec.index, spec.subindex, spec.code)
-            self._jobs[i] = ('mode', SdoJob(drive.node_id, drive.who, plan, self._send,
-                                            self.settings.sdo_timeout,
-                                            self.settings.sdo_retries))
-        self._confirming = True
-        self._active = False
+            node.start_job('mode', plan, self.send, settings.sdo_timeout, settings.sdo_retries)
         return True, 'enabling: mode confirmed on 0x6061, then the drives switch on'
+
+    def _enable_problem(self) -> str | None:
+        """Why the drives cannot be enabled now, or ``None``."""
+        sup, settings, drives = self.supervisor, self.settings, self.drives
+        if not self.booted:
+            return f'the drives did not boot: {self.boot_error}'
+        if sup.trips:
+            return 'faults latched (call ~/reset_faults): ' + sup.fault_text()
+        if self.offsets is None:
+            where = [round(float(v), 4) for v in settings.home_position]
+            extra = f' ({self.home_message})' if self.home_message else ''
+            return (f'winches not homed{extra}; place the carrier at {where} m '
+                    f'(can.homing.position) and call ~/set_home')
+        stale = [d.node_id for d in drives if d.sync_of_sample < 0]
+        if stale:
+            return f'no TPDO yet from drive(s) {stale}'
+        if not settings.external_watchdog:
+            missing = [f'{n.who} lacks {" and ".join(n.config.failsafe_missing)}'
+                       for n in self.nodes
+                       if isinstance(n.config, DriveConfig) and n.config.failsafe_missing]
+            if missing:
+                return (f'{"; ".join(missing)}: with this computer or the bus gone it would '
+                        f'keep its last target with nobody watching. Set '
+                        f'can.failsafe.external_watchdog: true only if another watchdog stops '
+                        f'the drives')
+        local = [d for d in drives if not d.remote]
+        if local:
+            return '; '.join(f'{d.who} is in local control (statusword 0x{d.statusword:04X}, '
+                             f'bit 9 = 0): switch it to remote (fieldbus) control' for d in local)
+        if self.configuring:
+            return 'a drive is being configured, try again in a moment'
+        return None
 
     def reset_faults(self, blocked: str | None = None) -> tuple[bool, str]:
         """``~/reset_faults``: clear the latched trips, fault-reset drives in Fault, configure
@@ -602,18 +455,20 @@ class CanMaster:
             return True, 'no faults latched'
         if blocked:
             return False, f'not reset: {blocked}'
-        rebooted = [i for i, d in enumerate(self.drives) if d.rebooted]
+        rebooted = [n for n in self.nodes if n.status.rebooted]
         if rebooted:
-            for i in rebooted:
-                if i not in self._jobs:
-                    self._start_configuration(i)
-            self._reset_after_config = (blocked,)
-            names = ', '.join(self.drives[i].who for i in rebooted)
+            for node in rebooted:
+                if node.job is None:
+                    self.configure(node)
+            self.network.reset_after_config = (blocked,)
+            names = ', '.join(n.who for n in rebooted)
             return True, (f'configuring {names} again (SDO, PDOs, heartbeats); the faults clear '
                           f'when that is done: {sup.fault_text()}')
-        return self._reset(blocked)
+        return self.reset_latched(blocked)
 
-    def _reset(self, blocked: str | None) -> tuple[bool, str]:
+    def reset_latched(self, blocked: str | None) -> tuple[bool, str]:
+        """Clear the supervisor's trips; after a trip without a usable state the drives are
+        disabled, and those in Fault get the fault-reset edge."""
         sup = self.supervisor
         now = self.clock()
         uncontrolled = any(not t.controlled for t in sup.trips)
@@ -622,19 +477,12 @@ class CanMaster:
         ok, message = sup.reset(now, blocked)
         if not ok:
             return ok, message
-        for drive in self.drives:
-            drive.consecutive_lost = 0
-            drive.pending_emcy = None
-            if self._monitoring:  # a heartbeat must arrive within a fresh timeout
-                drive.last_heartbeat = max(drive.last_heartbeat or now, now)
+        for node in self.nodes:
+            node.clear_faults(now, self.network.monitoring)
         if uncontrolled:
-            self.goal = Goal.DISABLED
-            self._active = False
-            self._enable_started = None
-            self._reset_cycles = FAULT_RESET_CYCLES
-            self._reset_tried = True
+            self._fire_all(Event.FAULT_RESET, now)
             return True, message + '; drives disabled: call ~/enable'
-        self._following = False  # csp/csv: the set-points ramp in again from the stop
+        self.commands.following = False  # csp/csv: the set-points ramp in again from the stop
         return True, message
 
     def set_home(self) -> tuple[bool, str]:
@@ -645,12 +493,12 @@ class CanMaster:
         the message says where the carrier seems to be and how to home anyway.
         """
         settings = self.settings
-        if self.goal is Goal.ENABLED or self._active:
+        if any(n.goal is Goal.ENABLED for n in self.nodes):
             return False, 'cannot set home while enabled: disable first'
         stale = [d.node_id for d in self.drives if d.sync_of_sample < 0]
         if stale:
             return False, f'cannot set home: no position yet from drive(s) {stale}'
-        fk = self.carrier_position()
+        fk = self.readout.carrier_position(self._feedback)
         if fk is not None and settings.home_file.is_file():
             gap = float(np.linalg.norm(fk[0] - settings.home_position))
             if gap > settings.home_tolerance:
@@ -668,7 +516,7 @@ class CanMaster:
             return False, f'cannot set home: {exc}'
         self.offsets = offsets
         self.home_message = ''
-        self._fk_guess = settings.home_position.copy()
+        self.readout.guess = settings.home_position.copy()
         self._feedback = None  # republish at once in absolute angles
         self._update_feedback()
         return True, (f'home set at {settings.home_position.tolist()} m; offsets '
@@ -678,7 +526,7 @@ class CanMaster:
         """Bring a moving carrier to rest with the supervisor's stop, then disable (lifecycle
         deactivate). Cycles must go on; :attr:`enabled` turns false when it is done."""
         sup = self.supervisor
-        if not self._active or sup.state is not safety.State.FOLLOWING:
+        if not self.enabled or sup.state is not safety.State.FOLLOWING:
             self.request_enable(False)
             return
         self._disable_when_held = True
@@ -694,22 +542,22 @@ class CanMaster:
 
         :returns: the latest feedback (``None`` until every drive has sent a TPDO).
         """
-        self._cycles += 1
-        if not self.booted:
+        self.tally.cycles += 1
+        if not self.network.booted:
             return None
         if self.lockstep:
-            self._sim_time += self.period  # the time of this cycle's SYNC
+            self.clock.t += self.period  # the time of this cycle's SYNC
         now = self.clock() if now is None else now
-        if not self._monitoring:
-            self._monitoring = True
+        if not self.network.monitoring:
+            self.network.monitoring = True
             for drive in self.drives:
                 drive.last_heartbeat = now
         if self.after_sync is not None:
             # an in-process emulator runs only when called: let it send what fell due since
             # the last cycle (heartbeats), as real drives would have while this process slept
             self.after_sync()
-        self._drain(now)
-        self._poll_jobs(now)
+        self.drain(now)
+        self.poll_jobs(now)
         self._check_drives(now)
         self._supervise(now)
         self._send_cycle(now)
@@ -718,7 +566,7 @@ class CanMaster:
                 self.after_sync()
             else:
                 self._await_answers(now)
-            self._drain(now)
+            self.drain(now)
             self._check_drives(now)
         return self._feedback
 
@@ -726,10 +574,11 @@ class CanMaster:
         """Lockstep: receive until every drive that answered the last SYNC has sent all its
         TPDOs answering this one (the drives' process sends what fell due at a SYNC before
         them, so it has all come too), for at most ``can.lockstep_timeout`` of wall time."""
-        want = len(self.tpdo_layouts)
+        want = len(self.profile.tpdo[self.mode])
         waiting = [d for d in self.drives if d.nmt_state == NMT_OPERATIONAL and not d.rebooted
                    and d.consecutive_lost == 0]
-        deadline = time.monotonic() + self.settings.lockstep_timeout
+        timeout = self.settings.lockstep_timeout
+        deadline = time.monotonic() + timeout
         while True:
             waiting = [d for d in waiting if d.answers < want]
             left = deadline - time.monotonic()
@@ -738,15 +587,16 @@ class CanMaster:
             if self._receive(left, now) is _BUS_FAILED:
                 return
         for drive in waiting:
-            self._trip(drive, Cause.TPDO_LOST, f'no TPDO answering SYNC {self.decoder.sync_no} '
-                       f'within can.lockstep_timeout = {self.settings.lockstep_timeout:g} s of '
-                       f'wall time (lockstep: the drives\' process died or stalled)')
+            self.trip(drive, Cause.TPDO_LOST, f'no TPDO answering SYNC {self.decoder.sync_no} '
+                      f'within can.lockstep_timeout = {timeout:g} s of wall time (lockstep: '
+                      f'the drives\' process died or stalled)')
 
     def keep_alive(self) -> None:
         """Lockstep, while the clock waits for the controller: the driver's heartbeat, without a
         SYNC, so that the emulated drives know the driver lives (they count time in SYNCs)."""
-        if self.booted and self._monitoring:
-            self._send(self._heartbeat_msg.arbitration_id, bytes(self._heartbeat_msg.data))
+        if self.network.booted and self.network.monitoring:
+            heartbeat = self.out.heartbeat
+            self.send(heartbeat.arbitration_id, bytes(heartbeat.data))
 
     def controller_gone(self) -> bool:
         """Lockstep, between cycles, while the clock waits for the controller's answer to the
@@ -767,11 +617,12 @@ class CanMaster:
             self._on_fault(None, Cause.BUS_ERROR, f'receive failed: {exc}')
             return _BUS_FAILED
         if msg is not None:
-            self._frames_in += 1
+            self.tally.frames_in += 1
             self.decoder.handle(msg, now)
         return msg
 
-    def _drain(self, now: float, wait: float = 0.0) -> None:
+    def drain(self, now: float, wait: float = 0.0) -> None:
+        """Handle every waiting frame (the first may be waited for ``wait`` s)."""
         decoder = self.decoder
         for _ in range(MAX_FRAMES_PER_CYCLE):
             msg = self._receive(wait, now)
@@ -785,12 +636,10 @@ class CanMaster:
             self._update_feedback()
 
     def _on_sdo(self, i: int, data: bytes) -> None:
-        entry = self._jobs.get(i)
-        if entry is not None:
-            entry[1].on_response(data)
+        self.nodes[i].on_sdo(data)
 
     def _on_fault(self, drive: DriveStatus | None, cause: str, detail: str) -> None:
-        if self.booting:
+        if self.network.booting:
             return  # boot reports what fails itself
         if cause == Cause.REBOOT and not self.settings.absolute_encoders \
                 and self.offsets is not None:
@@ -805,15 +654,15 @@ class CanMaster:
             detail += '; its position was lost (incremental encoder): home again'
         if drive is not None and cause == Cause.REBOOT:
             drive.sync_of_sample = -1
-        self._trip(drive, cause, detail)
+        self.trip(drive, cause, detail)
 
     def _on_warning(self, drive: DriveStatus, key: str, text: str) -> None:
         if drive.warnings.get(key) != text:
             logger.warning('%s: %s', drive.who, text)
         drive.warnings[key] = text
 
-    def _trip(self, drive: DriveStatus | None, cause: str, detail: str,
-              controlled: bool = False) -> None:
+    def trip(self, drive: DriveStatus | None, cause: str, detail: str,
+             controlled: bool = False) -> None:
         """Latch a trip; without a usable state, quick-stop every drive."""
         source = drive.who if drive is not None else 'CAN bus'
         if self.supervisor.trip(cause, detail, self.clock(), controlled=controlled,
@@ -821,259 +670,144 @@ class CanMaster:
             logger.error('%s: %s: %s', 'controlled stop' if controlled else
                          'quick stop of all drives', source, detail)
         if not controlled:
-            self._quick_stop()
-
-    def _quick_stop(self) -> None:
-        self.goal = Goal.QUICK_STOP
-        self._active = False
-        self._confirming = False
-        self._enable_started = None
+            self._fire_all(Event.QUICK_STOP, None)
 
     def _update_feedback(self) -> None:
         """Feedback from the newest TPDO of each drive (plain floats: this runs every cycle)."""
-        drives = self.drives
-        if any(d.sync_of_sample < 0 for d in drives):
+        nodes = self.nodes
+        if any(n.status.sync_of_sample < 0 for n in nodes):
             return
-        raw, rate, prev, accel = self._raw, self._rate, self._prev_sync, self._accel
-        times = self._sync_times
+        times, period = self.out.sync_times, self.period
         velocity = self.decoder.has_velocity
         changed = self._feedback is None
-        for i, drive in enumerate(drives):
-            sync = drive.sync_of_sample
-            if sync == prev[i]:
-                continue  # nothing newer from this drive
-            theta = drive.counts * self._count_scale[i]
-            if prev[i] >= 0:
-                # the measured time between the two SYNCs the samples answer (not the nominal
-                # period: SYNC jitter would go straight into theta_dot)
-                dt = times[sync % 64] - times[prev[i] % 64]
-                if not dt > 0.0 or sync - prev[i] >= 64:
-                    dt = (sync - prev[i]) * self.period
-                speed = drive.velocity_dev * self._velocity_scale[i] if velocity \
-                    else (theta - raw[i]) / dt
-                accel[i] = (speed - rate[i]) / dt
-                rate[i] = speed
-            elif velocity:
-                rate[i] = drive.velocity_dev * self._velocity_scale[i]
-            raw[i], prev[i] = theta, sync
-            changed = True
+        for node in nodes:
+            if node.take_sample(times, period, velocity):
+                changed = True
         if not changed:
             return
-        self._theta_raw = np.array(raw)
-        self._theta_dot = np.array(rate)
+        self._theta_raw = np.array([n.theta_raw for n in nodes])
         if self.decoder.has_torque:
-            torque = np.array([d.torque_dev * k for d, k in zip(drives, self._torque_scale)])
+            torque = np.array([n.status.torque_dev * n.torque_scale for n in nodes])
         else:
-            torque = np.full(len(drives), np.nan)
+            torque = np.full(len(nodes), np.nan)
         homed = self.offsets is not None
         theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
-        self._feedback = Feedback(theta=theta, theta_dot=self._theta_dot.copy(), torque=torque,
-                                  homed=homed, sync=max(prev), theta_ddot=np.array(accel))
+        self._feedback = Feedback(theta=theta, theta_dot=np.array([n.rate for n in nodes]),
+                                  torque=torque, homed=homed,
+                                  sync=max(n.prev_sync for n in nodes),
+                                  theta_ddot=np.array([n.accel for n in nodes]))
         if homed:
-            self.supervisor.state_published(self._watchdog_clock())
+            self.supervisor.state_published(self._watchdog_time())
 
-    def carrier_position(self) -> tuple[np.ndarray, float] | None:
-        """Carrier position [m] by forward kinematics of the latest winch angles, and the RMS
-        rope-length mismatch [m]; ``None`` before homing. Warm-started, about 0.1 ms."""
-        fb = self._feedback
-        if fb is None or not fb.homed:
-            return None
-        if self._fk_cache is not None and self._fk_cache[0] is fb:
-            return self._fk_cache[1]
-        fk = kinematics.forward_kinematics(fb.theta, self.rig, guess=self._fk_guess, tol=1e-9,
-                                           max_iterations=10)
-        if np.all(np.isfinite(fk.position)):
-            self._fk_guess = fk.position
-            # carrier velocity: the least-squares solution of theta_dot = J v (eq. 1)
-            jac = kinematics.jacobian(fk.position, self.rig)
-            self.carrier_velocity = np.linalg.lstsq(jac, fb.theta_dot, rcond=None)[0]
-        result = (fk.position, float(fk.residual))
-        self._fk_cache = (fb, result)
-        return result
+    def _watchdog_time(self) -> float:
+        """The command watchdog's clock: in lockstep the simulated clock waits for the
+        controller, so a dead one is found on the wall clock (as sim_plant's lockstep_timeout)."""
+        return time.monotonic() if self.lockstep else self.clock()
 
     def _check_drives(self, now: float) -> None:
-        """The drives' own conditions; each trips all drives (quick stop)."""
+        """The drives' own conditions (each trips all drives: quick stop), and the joint one:
+        every drive in Operation Enabled within :data:`ENABLE_TIMEOUT` of switching on."""
         settings = self.settings
-        timeout = settings.drive_heartbeat_timeout
-        enabled = self.goal is Goal.ENABLED
-        for drive in self.drives:
-            if drive.rebooted:
-                continue  # latched; configured again on ~/reset_faults
-            if drive.last_heartbeat is not None and now - drive.last_heartbeat > timeout:
-                self._trip(drive, Cause.HEARTBEAT, f'no heartbeat for '
-                           f'{now - drive.last_heartbeat:.3f} s (timeout {timeout:g} s)')
-            if drive.statusword & cia402.SW_FAULT:
-                if self._reset_cycles == 0:
-                    emcy = f'; last {drive.emcy[-1][1]}' if drive.emcy else ''
-                    self._trip(drive, Cause.DRIVE_FAULT,
-                               f'statusword 0x{drive.statusword:04X} has the fault bit set'
-                               + (' after a fault reset' if self._reset_tried else '') + emcy)
-            elif self._reset_cycles == 0:
-                self._reset_tried = False
-            if drive.consecutive_lost >= settings.max_lost_tpdo:
-                why = (f'; {drive.short_tpdo} frames were shorter than the '
-                       f'{self.tpdo_layouts[0].size} bytes mapped' if drive.short_tpdo else '')
-                self._trip(drive, Cause.TPDO_LOST, f'no valid TPDO for '
-                           f'{drive.consecutive_lost} SYNC cycles{why}')
-            if self._active and drive.state is not State.OPERATION_ENABLED:
-                self._trip(drive, Cause.LEFT_ENABLED, f'now in '
-                           f'{drive.state.value if drive.state else "an undefined state"} '
-                           f'(statusword 0x{drive.statusword:04X})')
-            if enabled and not drive.remote:
-                self._trip(drive, Cause.LEFT_ENABLED, f'switched to local control '
-                           f'(statusword 0x{drive.statusword:04X}, bit 9 = 0)')
-        if enabled and not self._active:
-            started = self._enable_started if self._enable_started is not None else now
+        lead = self.nodes[0]
+        enabling = lead.phase is Phase.ENABLING
+        enabled = enabling or lead.phase is Phase.ENABLED
+        for node in self.nodes:
+            for cause, detail in node.problems(now, settings.drive_heartbeat_timeout,
+                                               settings.max_lost_tpdo, enabled,
+                                               lambda: self.enabled):
+                self.trip(node.status, cause, detail)
+        if enabled and not self.enabled:
+            started = lead.since if lead.phase is Phase.ENABLING else now
             if now - started > ENABLE_TIMEOUT:
                 stuck = [f'{d.node_id}: {d.state.value if d.state else "unknown"}'
                          for d in self.drives if d.state is not State.OPERATION_ENABLED]
-                self._trip(None, Cause.ENABLE, f'not all drives reached Operation Enabled '
-                           f'within {ENABLE_TIMEOUT:g} s ({", ".join(stuck)})')
+                self.trip(None, Cause.ENABLE, f'not all drives reached Operation Enabled '
+                          f'within {ENABLE_TIMEOUT:g} s ({", ".join(stuck)})')
 
     def _supervise(self, now: float) -> None:
-        """The supervisor's checks of the carrier (once per cycle, from the newest sample)."""
+        """The supervisor's checks of the carrier (once per cycle, from the newest sample), and
+        what its state asks of the drives: a quick stop when it faulted, a disable once the
+        carrier is held after :meth:`stop_and_disable`."""
         sup = self.supervisor
-        fk = self.carrier_position()
+        fb = self._feedback
+        fk = self.readout.carrier_position(fb)
         if fk is not None:
-            fb = self._feedback
-            problem = checks.state_problem(fb.theta, fb.theta_dot, fk[0], self.carrier_velocity,
-                                           self.rig)
+            velocity = self.readout.velocity
+            problem = checks.state_problem(fb.theta, fb.theta_dot, fk[0], velocity, self.rig)
             if problem is not None:
-                self._trip(None, safety.STATE, f'implausible drive feedback: {problem}')
+                self.trip(None, safety.STATE, f'implausible drive feedback: {problem}')
             else:
                 tensions = slack = None
+                active = self.enabled
                 if self.truth is not None:
                     p, v, true_tensions, true_slack = self.truth()
                     sup.check(now, fb.theta, p, v, true_tensions, true_slack)
                 elif self.decoder.has_torque:
-                    estimate = cable_estimate(fb, self.rig, self.actuator)[2]
-                    if self._tensions is None or not self._active:
-                        self._tensions = estimate
-                    else:
-                        self._tensions += self._tension_gain * (estimate - self._tensions)
-                    tensions = self._tensions
+                    tensions = self.readout.tensions(fb, smooth=active)
                     slack = tensions < self.rig.rope.tension_min
-                sup.check(now, fb.theta, fk[0], self.carrier_velocity, tensions, slack,
-                          wall=self._watchdog_clock() if self._active else None)
-        if sup.state is safety.State.FAULTED and self.goal is not Goal.QUICK_STOP \
-                and self.goal is not Goal.DISABLED:
-            self._quick_stop()
+                sup.check(now, fb.theta, fk[0], velocity, tensions, slack,
+                          wall=self._watchdog_time() if active else None)
+        if sup.state is safety.State.FAULTED and any(n.goal is Goal.ENABLED for n in self.nodes):
+            self._fire_all(Event.QUICK_STOP, None)
         if self._disable_when_held and sup.state is safety.State.HOLDING:
             self._disable_when_held = False
             self.request_enable(False)
             sup.reset(now)
             logger.info('carrier stopped and held; drives disabled')
 
-    def _targets(self, now: float) -> np.ndarray:
-        """Device-unit targets: the supervisor's output while all drives are enabled, else hold
-        values (current position, zero speed or torque)."""
-        n = len(self.drives)
-        if not self._active or self.offsets is None:
-            if self.mode is Mode.CSP:
-                return self.units.position_to_dev(self._theta_raw)
-            return np.zeros(n, dtype=np.int64)
-        sup = self.supervisor
-        fb = self._feedback
-        theta, theta_dot = fb.theta, fb.theta_dot
-        fresh = self._command_time is not None and self._enable_time is not None \
-            and self._command_time >= self._enable_time
-        if self.mode is Mode.CST:
-            u = sup.output(now, self._command if fresh else None, theta, theta_dot)
-            u, _ = self.actuator.saturate(u, theta_dot)
-            return self.units.torque_to_dev(self.actuator.winch_torque(u, theta_dot))
-        following = sup.applies_commands
-        if following and not self._following:
-            self.ramp.start(theta, theta_dot)  # bumpless: from where the winches are
-        self._following = following
-        if following:
-            if fresh and self._setpoint is not None:
-                ref, dref = self.ramp.step(*self._setpoint)
-            else:
-                ref, dref = self.ramp.hold()
-        else:
-            ref, dref, _ = sup.stop_reference(now)
-        offsets = self.offsets
-        if self.mode is Mode.CSP:
-            return self.units.position_to_dev(ref - offsets)
-        error = ref - offsets - self._theta_raw
-        return self.units.velocity_to_dev(dref + self.settings.csv_position_gain * error)
-
     def _send_cycle(self, now: float) -> None:
         """Lost-TPDO bookkeeping, controlwords and targets, RPDOs, SYNC, master heartbeat."""
-        sync_no = self.decoder.sync_no
-        for drive in self.drives:
-            if sync_no > 0 and not drive.fresh and drive.nmt_state == NMT_OPERATIONAL \
-                    and not drive.rebooted:
-                drive.lost_tpdo += 1
-                drive.consecutive_lost += 1
-            elif drive.fresh:
-                drive.consecutive_lost = 0
-            drive.fresh = False
-            drive.answers = 0
-        if self.goal is Goal.ENABLED and not self._active and all(
+        decoder, nodes, out = self.decoder, self.nodes, self.out
+        for node in nodes:
+            node.count_answers(decoder.sync_no)
+        if nodes[0].phase is Phase.ENABLING and all(
                 d.state is State.OPERATION_ENABLED for d in self.drives):
             self._activate(now)
-        reset = self._reset_cycles > 0
-        if reset:
-            self._reset_cycles -= 1
-        targets = self._targets(now)
-        frames = []
-        values = self._rpdo_values
-        for i, drive in enumerate(self.drives):
-            if reset and drive.state is State.FAULT:
-                # rising edge on bit 7: 0 on even cycles, fault reset on odd ones
-                word = cia402.CW_FAULT_RESET if self._reset_cycles % 2 == 0 else 0
-            else:
-                word = cia402.next_controlword(drive.state, self.goal)
-            values[0] = word
-            values[self._target_slot] = int(targets[i])
-            msg = self._rpdo_msgs[i]  # reused: every interface copies or packs it on send
-            msg.data = bytearray(self._rpdo_codec.pack(*values))
-            frames.append(msg)
-        frames.append(self._sync_msg)
-        if now - self._last_master_heartbeat >= self.settings.master_heartbeat_period - 1e-9:
-            self._last_master_heartbeat = now
-            frames.append(self._heartbeat_msg)
+        active = self.enabled
+        if not active or self.offsets is None:
+            targets = self.commands.hold(self._theta_raw)
+        else:
+            targets = self.commands.targets(now, nodes[0].since, self._feedback,
+                                            self._theta_raw, self.offsets)
         bus = self.bus
-        for k, msg in enumerate(frames):
+        for k, msg in enumerate(out.frames([n.controlword(now) for n in nodes], targets, now)):
             try:
                 bus.send(msg)
             except (can.CanError, OSError) as exc:
-                self.decoder.bus_errors += 1
+                decoder.bus_errors += 1
                 self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{msg.arbitration_id:03X} '
                                f'failed: {exc}')
                 continue
-            self._frames_out += 1
+            self.tally.frames_out += 1
             if k == 0:
-                self.last_rpdo_send = time.monotonic()
-                self.last_rpdo_command_time = self._command_time if self._active else None
+                out.last_rpdo_send = time.monotonic()
+                out.last_rpdo_command_time = self.commands.time if active else None
             if msg.arbitration_id == SYNC_ID:
-                self.decoder.sync_no += 1
-                self._sync_times[self.decoder.sync_no % 64] = self.clock()
-                self.last_sync_send = time.monotonic()
+                decoder.sync_no += 1
+                out.sync_times[decoder.sync_no % 64] = self.clock()
+                out.last_sync_send = time.monotonic()
 
     def _activate(self, now: float) -> None:
-        """Every drive reached Operation Enabled: commands may go through."""
-        if self.uses_setpoint and self._setpoint is not None:
-            gap = np.abs(self._setpoint[0] - self._feedback.theta)
-            i = int(np.argmax(gap))
-            if gap[i] > self.settings.max_setpoint_jump:
-                self._trip(self.drives[i], Cause.ENABLE, f'winch_setpoint is {gap[i]:.3f} rad '
-                           f'from the winch (more than can.max_setpoint_jump = '
-                           f'{self.settings.max_setpoint_jump:g} rad)')
-                return
-        self._active = True
-        self._enable_time = now
-        self._following = False
+        """Every drive reached Operation Enabled: commands may go through, unless a set-point
+        is too far from its winch."""
+        jump = self.commands.setpoint_jump(self._feedback.theta)
+        limit = self.settings.max_setpoint_jump
+        if jump is not None and jump[1] > limit:
+            self.trip(self.drives[jump[0]], Cause.ENABLE, f'winch_setpoint is {jump[1]:.3f} rad '
+                      f'from the winch (more than can.max_setpoint_jump = {limit:g} rad)')
+            return
+        self._fire_all(Event.ACTIVATE, now)
+        self.commands.following = False
         self.supervisor.set_enabled(True, now)
 
-    def _send(self, can_id: int, data: bytes) -> None:
+    def send(self, can_id: int, data: bytes) -> None:
+        """Send one frame (NMT, SDO); in boot a failure raises, else it is a bus-error trip."""
         try:
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-            self._frames_out += 1
+            self.tally.frames_out += 1
         except (can.CanError, OSError) as exc:
             self.decoder.bus_errors += 1
-            if self.booting:
+            if self.network.booting:
                 raise DriveError(f'cannot send on {self.settings.interface}:'
                                  f'{self.settings.channel}: {exc}') from exc
             self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{can_id:03X} failed: {exc}')
@@ -1082,17 +816,18 @@ class CanMaster:
     @property
     def enabled(self) -> bool:
         """All drives in Operation Enabled and commands flowing."""
-        return self._active
+        return all(n.phase is Phase.ENABLED for n in self.nodes)
 
     @property
     def enabling(self) -> bool:
         """An enable was asked for and is under way (mode check, CiA 402 switch-on)."""
-        return (self._confirming or self.goal is Goal.ENABLED) and not self._active
+        return any(n.phase in (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING)
+                   for n in self.nodes)
 
     @property
     def configuring(self) -> bool:
-        """An SDO job (re-configuration, mode read) is running."""
-        return bool(self._jobs)
+        """An SDO job (configuration, mode read, park) is running."""
+        return any(n.job is not None for n in self.nodes)
 
     @property
     def feedback(self) -> Feedback | None:
@@ -1100,76 +835,48 @@ class CanMaster:
         return self._feedback
 
     @property
+    def last_rpdo_send(self) -> float | None:
+        """``time.monotonic()`` of the last RPDO sent."""
+        return self.out.last_rpdo_send
+
+    @property
+    def last_sync_send(self) -> float | None:
+        """``time.monotonic()`` of the last SYNC sent."""
+        return self.out.last_sync_send
+
+    @property
+    def last_rpdo_command_time(self) -> float | None:
+        """The command time the last RPDOs carry (``None`` while not enabled)."""
+        return self.out.last_rpdo_command_time
+
+    @property
     def counters(self) -> Counters:
         """Frame counters."""
-        d = self.decoder
-        return Counters(cycles=self._cycles, syncs=d.sync_no, frames_in=self._frames_in,
-                        frames_out=self._frames_out, malformed=d.malformed, unknown=d.unknown,
-                        bus_errors=d.bus_errors, sdo_retries=self._sdo_retries)
+        d, t = self.decoder, self.tally
+        return Counters(cycles=t.cycles, syncs=d.sync_no, frames_in=t.frames_in,
+                        frames_out=t.frames_out, malformed=d.malformed, unknown=d.unknown,
+                        bus_errors=d.bus_errors, sdo_retries=t.sdo_retries)
 
     # ------------------------------------------------------------------ shutdown
-    def _run_cycles(self, done: Callable[[], bool], limit: int = SHUTDOWN_CYCLES) -> bool:
-        """Cycle (the caller's thread; the loop must be stopped) until ``done()``."""
-        real = self.after_sync is None and not self.lockstep
-        for _ in range(limit):
-            if done():
-                return True
-            self.cycle()
-            if real:
-                time.sleep(self.period)
-        return done()
-
     def park(self) -> None:
-        """Disable, clear the drives' heartbeat consumer and put them in NMT pre-operational, so
-        that the driver may stop cycling without a drive faulting (lifecycle deactivate)."""
-        if not self.booted:
-            return
-        self.request_enable(False)
-        self._run_cycles(lambda: all(d.state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
-                                     for d in self.drives))
-        spec = self.profile.objects['heartbeat_consumer']
-        for i, drive in enumerate(self.drives):
-            plan = _single_write('heartbeat consumer', spec.index, spec.subindex, spec.code, 0)
-            self._jobs[i] = ('park', SdoJob(drive.node_id, drive.who, plan, self._send,
-                                            self.settings.sdo_timeout, 0))
-        self._run_cycles(lambda: not self._jobs)
-        self._jobs.clear()
-        self._send(0x000, bytes([NMT_PRE_OPERATIONAL, 0]))
-        for drive in self.drives:
-            drive.nmt_state = None
-        self._monitoring = False
+        """Disable and put the drives in NMT pre-operational (:meth:`.boot.DriveBoot.park`)."""
+        self.network.park()
 
     def unpark(self) -> None:
-        """Undo :meth:`park`: heartbeat consumers written again, NMT start (lifecycle
-        activate after a deactivate). Blocking, before the loop starts."""
-        if not self.booted or all(d.nmt_state is not None for d in self.drives):
-            return
-        for i in range(len(self.drives)):
-            self._start_configuration(i)
-        self.booting = True
-        try:
-            self._finish_jobs()
-        finally:
-            self.booting = False
-        failed = [c for c in self.configs.values() if isinstance(c, DriveError)]
-        if failed:
-            raise failed[0]
-        self._send(0x000, bytes([NMT_START, 0]))
-        for drive in self.drives:
-            drive.nmt_state = NMT_OPERATIONAL
-            drive.last_heartbeat = None
+        """Undo :meth:`park` (:meth:`.boot.DriveBoot.unpark`)."""
+        self.network.unpark()
 
     def shutdown(self) -> None:
         """A clean exit: stop and disable the drives (brakes hold), clear their heartbeat
         consumer, NMT stop, release the bus. The drives are left in Switch On Disabled and NMT
         Stopped, with no EMCY (the loop thread must be stopped first)."""
         try:
-            if self.booted and self._bus is not None:
-                self.park()
-                self._send(0x000, bytes([NMT_STOP, 0]))
+            if self.network.booted and self._bus is not None:
+                self.network.park()
+                self.send(0x000, bytes([NMT_STOP, 0]))
         except (can.CanError, OSError, CcprError) as exc:
             logger.warning('could not stop the drives cleanly on shutdown: %s', exc)
-        self.booted = False
+        self.network.booted = False
         if self._owns_bus and self._bus is not None:
             self._bus.shutdown()
         self._bus = None
@@ -1179,32 +886,10 @@ def _single_read(what: str, index: int, subindex: int, fmt: str):
     return (yield read(what, index, subindex, fmt))
 
 
-def _single_write(what: str, index: int, subindex: int, fmt: str, value: int):
-    return (yield write(what, index, subindex, fmt, value))
-
-
-def cable_estimate(feedback: Feedback, rig: Rig, actuator: ActuatorModel | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(lengths [m], rates [m/s], tensions [N])`` of the ropes from the winch feedback.
-
-    Lengths and rates are ``R theta`` and ``R theta_dot`` (theta = l / R after homing). The
-    tension follows from the drum's equation of motion (eq. 3 with eq. 4, ``M = -T R``): the
-    drum torque ``tau`` drives the reflected inertia ``J = G_v / S_v`` and friction
-    ``b = (L_v - k_e N) / S_v`` against the rope, ``T = (J theta_dd + b theta_d - tau) / R``
-    (during a move the inertia term is several times the tension); NaN where no torque is
-    measured (csp, csv).
-    """
-    r = rig.winch_radius
-    act = actuator if actuator is not None else ActuatorModel.from_rig(rig)
-    load = (act.G * feedback.theta_ddot + (act.L - act.emf) * feedback.theta_dot) / act.S
-    return r * feedback.theta, r * feedback.theta_dot, (load - feedback.torque) / r
-
-
 def raise_for(master: CanMaster) -> None:
     """Raise :class:`DriveFaultError` listing the latched faults (for scripts)."""
     if master.faults:
         raise DriveFaultError(master.supervisor.fault_text())
 
 
-__all__ = ['cable_estimate', 'CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Feedback',
-           'open_bus', 'raise_for']
+__all__ = ['CanMaster', 'Cause', 'Counters', 'DriveStatus', 'Feedback', 'open_bus', 'raise_for']

@@ -84,7 +84,7 @@ def test_hold_command_keeps_the_carrier_still(bench):
     # homed angles are l / R of the true carrier (the elastic ropes' stretch is in the offsets)
     np.testing.assert_allclose(fb.theta, winch_angles(bench.emulator.position(), bench.rig),
                                atol=1e-3)
-    position, residual = bench.master.carrier_position()
+    position, residual = bench.carrier_position()
     np.testing.assert_allclose(position, bench.emulator.position(), atol=1e-3)
 
 

@@ -58,7 +58,7 @@ def test_each_mode_moves_the_carrier_to_the_goal(make_bench, mode, tolerance):
     goal = bench.settings.home_position + STEP
     assert np.linalg.norm(final - goal) < tolerance
     # the forward kinematics of the drives' positions agree with the emulated carrier
-    np.testing.assert_allclose(bench.master.carrier_position()[0], final, atol=2e-3)
+    np.testing.assert_allclose(bench.carrier_position()[0], final, atol=2e-3)
 
 
 def test_csp_refuses_a_setpoint_far_from_the_winch(make_bench):

@@ -467,7 +467,7 @@ def test_set_home_refuses_a_carrier_far_from_the_homing_position(bench):
     assert not ok
     assert 'the saved home puts the carrier at [1.3, 0.3, -0.3] m, 0.500 m from' in message
     assert str(bench.settings.home_file) in message and 'delete' in message
-    assert np.linalg.norm(bench.master.carrier_position()[0] - elsewhere) < 1e-3  # unchanged
+    assert np.linalg.norm(bench.carrier_position()[0] - elsewhere) < 1e-3  # unchanged
     bench.settings.home_file.unlink()  # how to force a new home
     assert bench.master.set_home()[0]
-    assert np.linalg.norm(bench.master.carrier_position()[0] - home) < 1e-6
+    assert np.linalg.norm(bench.carrier_position()[0] - home) < 1e-6
