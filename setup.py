@@ -19,6 +19,7 @@ TOOLS = {
     'ccpr_foxglove': 'ccpr_ros.tools.live_view:main',
     'ccpr_record': 'ccpr_ros.tools.record:main',
     'ccpr_replay': 'ccpr_ros.tools.replay:main',
+    'ccpr_ctl': 'ccpr_ros.tools.ctl:main',
 }
 
 setup(
