@@ -15,7 +15,8 @@ answers to each SYNC and for the controller's answer to each state, so the run d
 depend on the host's load, and no timeout is widened: the shipped can_bus.yaml runs as is.
 
 The reference is the same move through ``ccpr_bringup sim_can --lockstep`` (the same driver and
-drives in one process on python-can's virtual bus), in the same test: the cross-process run
+drives in one process on python-can's virtual bus), in the same test and at the same time (both
+in lockstep: neither depends on the load the other adds): the cross-process run
 must track the plan as closely (max and RMS distance of the carrier from ``carrier_setpoint``
 at the same stamps).
 """
@@ -27,6 +28,7 @@ import os
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)
 
+import concurrent.futures  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -207,19 +209,24 @@ def _paper_move(tmp_path, name: str, mode: str, extra: list[str], drives: list[s
 
 
 def test_paper_move_with_driver_and_drives_in_separate_processes(tmp_path):
-    # the reference: the same driver and drives in one process (virtual CAN), in lockstep
-    reference, _ = _paper_move(tmp_path, 'simcan', 'sim_can', ['--set', 'start_enabled:=false'],
-                               None)
     channel = f'239.74.163.2:{30000 + os.getpid() % 30000}'
     can_bus = tmp_path / 'can_bus.yaml'
     can_bus.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'can': {
         'interface': 'udp_multicast', 'channel': channel,
         'homing': {'file': str(tmp_path / 'home.yaml')}}}}}))
-    watch, text = _paper_move(
-        tmp_path, 'udp', 'hardware',
-        ['--params-file', str(default_config_path()), '--params-file', str(can_bus)],
-        ['--interface', 'udp_multicast', '--channel', channel, '--model', 'paper', '--lockstep',
-         '--set', f'{WIND}=true', '--seconds', '900'])
+    # Both graphs at once, each with its own client (a context and executor per thread): each
+    # runs in lockstep, so the other one slows it down without changing what it does.
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        # the reference: the same driver and drives in one process (virtual CAN), in lockstep
+        simcan_run = pool.submit(_paper_move, tmp_path, 'simcan', 'sim_can',
+                                 ['--set', 'start_enabled:=false'], None)
+        udp_run = pool.submit(
+            _paper_move, tmp_path, 'udp', 'hardware',
+            ['--params-file', str(default_config_path()), '--params-file', str(can_bus)],
+            ['--interface', 'udp_multicast', '--channel', channel, '--model', 'paper',
+             '--lockstep', '--set', f'{WIND}=true', '--seconds', '900'])
+        watch, text = udp_run.result()
+        reference, _ = simcan_run.result()
     # no trip on either side, no drive lost its master, no TPDO lost or late
     for words in ('safety trip', 'quick stop', 'master heartbeat lost', 'lockstep_timeout'):
         assert words not in text, text[-3000:]
