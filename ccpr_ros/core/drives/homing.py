@@ -16,7 +16,7 @@ import yaml
 
 from ccpr_ros.core.model import kinematics
 from ccpr_ros.core.rig.config import Rig
-from ccpr_ros.core.rig.errors import ConfigError
+from ccpr_ros.core.rig.errors import CcprError, ConfigError
 from ccpr_ros.core.rig.files import load_yaml_file
 
 
@@ -62,3 +62,61 @@ def load_home(path: Path, node_ids: tuple[int, ...]) -> np.ndarray | None:
         raise ConfigError(f'{path} was written for drives {list(ids)}, not {list(node_ids)}; '
                           f'call ~/set_home again')
     return offsets
+
+
+class Home:
+    """The winch offsets in force (``None``: not homed), and why there are none.
+
+    :param settings: the CAN settings (``can.homing``: file, position, tolerance, encoder).
+    """
+
+    def __init__(self, settings, rig: Rig) -> None:
+        self.settings = settings
+        self.rig = rig
+        self.message = ''  # why the winches are not homed, if there is more to say
+        self.offsets: np.ndarray | None = None
+        try:
+            self.offsets = load_home(settings.home_file, tuple(settings.node_ids))
+        except ConfigError as exc:
+            self.message = str(exc)
+
+    def set(self, theta_raw: np.ndarray, carrier: np.ndarray | None) -> tuple[bool, str]:
+        """``~/set_home`` with the winches at ``theta_raw`` [rad]; ``carrier``: where the
+        offsets in force put the carrier [m] (``None`` if not homed). Refused when a saved home
+        puts it farther than ``can.homing.tolerance`` from the homing position (a wrong place,
+        or a slipped rope): the message says where it seems to be and how to home anyway."""
+        settings = self.settings
+        file, position = settings.home_file, settings.home_position
+        if carrier is not None and file.is_file():
+            gap = float(np.linalg.norm(carrier - position))
+            if gap > settings.home_tolerance:
+                return False, (
+                    f'cannot set home: the saved home puts the carrier at '
+                    f'{np.round(carrier, 3).tolist()} m, {gap:.3f} m from can.homing.position '
+                    f'{position.tolist()} m (more than can.homing.tolerance = '
+                    f'{settings.home_tolerance:g} m). Move the carrier to the homing position, '
+                    f'or, if the carrier is there and the saved home is wrong, delete '
+                    f'{file} and call ~/set_home again')
+        try:
+            offsets = home_offsets(theta_raw, position, self.rig)
+            save_home(file, offsets, position, tuple(settings.node_ids))
+        except (CcprError, OSError) as exc:
+            return False, f'cannot set home: {exc}'
+        self.offsets = offsets
+        self.message = ''
+        return True, (f'home set at {position.tolist()} m; offsets '
+                      f'{np.round(offsets, 4).tolist()} rad saved to {file}')
+
+    def lost(self, who: str) -> str:
+        """A drive power-cycled: with incremental encoders the home is gone (and its file, so
+        that a restart does not take it for good). What to add to the trip's detail."""
+        if self.settings.absolute_encoders or self.offsets is None:
+            return ''
+        self.offsets = None
+        self.message = f'{who} power-cycled and its incremental encoder lost the position: ' \
+            f'home again'
+        try:
+            self.settings.home_file.unlink()
+        except OSError:
+            pass
+        return '; its position was lost (incremental encoder): home again'

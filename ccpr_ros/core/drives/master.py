@@ -58,14 +58,14 @@ import numpy as np
 
 from ccpr_ros.core.drives.boot import DriveBoot, NMT_STOP
 from ccpr_ros.core.drives.busload import BusLoad, cyclic_bus_load
-from ccpr_ros.core.drives.cia402 import Goal, Mode, State
+from ccpr_ros.core.drives.cia402 import Mode
 from ccpr_ros.core.drives.configure import DriveConfig
-from ccpr_ros.core.drives.drive402 import Cause, Drive402, Event, Phase
+from ccpr_ros.core.drives.drive402 import Cause, Drive402, Event
+from ccpr_ros.core.drives.group import DriveGroup
 from ccpr_ros.core.drives.frames import (CycleFrames, DriveStatus, FrameDecoder, NMT_OPERATIONAL,
                                          RPDO_BASES, SYNC_ID)
-from ccpr_ros.core.drives.homing import home_offsets, load_home, save_home
+from ccpr_ros.core.drives.homing import Home
 from ccpr_ros.core.drives.profile import DriveProfile, load_profile, TARGET_OF_MODE
-from ccpr_ros.core.drives.sdo import read
 from ccpr_ros.core.drives.settings import CanSettings
 from ccpr_ros.core.drives.targets import CommandPath
 from ccpr_ros.core.drives.units import DeviceUnits
@@ -78,7 +78,6 @@ from ccpr_ros.core.safety.supervisor import SafetySupervisor
 
 logger = logging.getLogger(__name__)
 
-ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
 _BUS_FAILED = object()  # what _receive returns when the bus failed
 
@@ -232,11 +231,11 @@ class CanMaster:
         ones = np.ones(len(node_ids))
         scales = zip(units.position_from_dev(ones).tolist(),
                      units.velocity_from_dev(ones).tolist(), units.torque_from_dev(ones).tolist())
-        self.nodes = [Drive402(DriveStatus(nid, rig.joints[i]), next(scales), tpdo_layouts[0].size)
-                      for i, nid in enumerate(node_ids)]
+        self.nodes = DriveGroup([Drive402(DriveStatus(nid, rig.joints[i]), next(scales),
+                                          tpdo_layouts[0].size) for i, nid in enumerate(node_ids)])
         own = {*(RPDO_BASES[0] + nid for nid in node_ids), SYNC_ID,
                0x700 + settings.master_node_id, 0x000, *(0x600 + nid for nid in node_ids)}
-        self.decoder = FrameDecoder([n.status for n in self.nodes], tpdo_layouts, self.mode,
+        self.decoder = FrameDecoder(self.nodes.statuses, tpdo_layouts, self.mode,
                                     own, self._on_fault, self._on_warning, self._on_sdo)
         self.out = CycleFrames(rpdo_layout, TARGET_OF_MODE[self.mode], node_ids,
                                settings.master_node_id, settings.master_heartbeat_period)
@@ -247,12 +246,7 @@ class CanMaster:
         self._theta_raw = np.zeros(len(node_ids))
         self._feedback: Feedback | None = None
         self._disable_when_held = False  # stop_and_disable: disable once the carrier is held
-        self.home_message = ''
-        self.offsets: np.ndarray | None = None
-        try:
-            self.offsets = load_home(settings.home_file, node_ids)
-        except ConfigError as exc:
-            self.home_message = str(exc)
+        self.home = Home(settings, rig)
 
     # ------------------------------------------------------------------ the parts
     @property
@@ -271,6 +265,16 @@ class CanMaster:
     def drives(self) -> list[DriveStatus]:
         """What is known of each drive from its frames (the decoder keeps it up to date)."""
         return self.decoder.drives
+
+    @property
+    def offsets(self) -> np.ndarray | None:
+        """The winch offsets in force (``None``: not homed)."""
+        return self.home.offsets
+
+    @property
+    def home_message(self) -> str:
+        """Why the winches are not homed, if there is more to say."""
+        return self.home.message
 
     @property
     def units(self) -> DeviceUnits:
@@ -330,33 +334,20 @@ class CanMaster:
 
     def poll_jobs(self, now: float) -> None:
         """Advance every drive's SDO job; act on those that ended."""
-        for node in self.nodes:
-            ended = node.poll_job(now)
-            if ended is None:
-                continue
-            purpose, job = ended
+        for node, purpose, job in self.nodes.poll_jobs(now):
             self.tally.sdo_retries += job.retried
             if purpose == 'configure':
                 self.network.configured(node, job)
-            elif purpose == 'mode':
-                self._mode_read(node, job, now)
-
-    def _mode_read(self, node: Drive402, job, now: float) -> None:
-        """~/enable read a drive's 0x6061: once every drive shows the mode, switch them on."""
-        mode = self.mode
-        if job.error is not None or job.result != int(mode):
-            why = job.error if job.error is not None else (
-                f'{node.who} shows mode {job.result} on 0x6061, not {int(mode)} ({mode.name}): '
-                f'it would ignore its targets')
-            self.trip(node.status, Cause.ENABLE, str(why))
-        elif node.phase is Phase.CONFIRMING:
-            node.fire(Event.MODE_CONFIRMED, now)
-            if all(n.phase is Phase.CONFIRMED for n in self.nodes):
-                self._fire_all(Event.SWITCH_ON, now)
-
-    def _fire_all(self, event: Event, now: float | None) -> None:
-        for node in self.nodes:
-            node.fire(event, now)
+            elif purpose != 'mode':
+                continue
+            elif job.error is not None or job.result != int(self.mode):
+                mode = self.mode
+                why = job.error if job.error is not None else (
+                    f'{node.who} shows mode {job.result} on 0x6061, not {int(mode)} '
+                    f'({mode.name}): it would ignore its targets')
+                self.trip(node.status, Cause.ENABLE, str(why))
+            else:
+                self.nodes.mode_confirmed(node, now)
 
     # ------------------------------------------------------------------ commands
     def set_voltage_command(self, u: np.ndarray, now: float | None = None) -> None:
@@ -395,21 +386,17 @@ class CanMaster:
         now = self.clock()
         if not enable:
             sup.set_enabled(False, now)
-            self._fire_all(Event.QUICK_STOP if sup.state is safety.State.FAULTED
-                           else Event.DISABLE, now)
+            self.nodes.fire(Event.QUICK_STOP if sup.state is safety.State.FAULTED
+                            else Event.DISABLE, now)
             return True, 'disabling: quick stop, then disable voltage (brakes hold)'
         problem = self._enable_problem()
         if problem is not None:
             return False, f'cannot enable: {problem}'
-        if any(n.phase in (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING, Phase.ENABLED)
-               for n in self.nodes):
+        if self.nodes.enabling or self.nodes.enabled:
             return True, 'already enabled' if self.enabled else 'already enabling'
-        spec = self.profile.objects['modes_display']
         settings = self.settings
-        for node in self.nodes:
-            node.fire(Event.ENABLE, now)
-            plan = _single_read('modes display', spec.index, spec.subindex, spec.code)
-            node.start_job('mode', plan, self.send, settings.sdo_timeout, settings.sdo_retries)
+        self.nodes.start_enable(self.profile.objects['modes_display'], self.send,
+                                settings.sdo_timeout, settings.sdo_retries, now)
         return True, 'enabling: mode confirmed on 0x6061, then the drives switch on'
 
     def _enable_problem(self) -> str | None:
@@ -424,7 +411,7 @@ class CanMaster:
             extra = f' ({self.home_message})' if self.home_message else ''
             return (f'winches not homed{extra}; place the carrier at {where} m '
                     f'(can.homing.position) and call ~/set_home')
-        stale = [d.node_id for d in drives if d.sync_of_sample < 0]
+        stale = self.nodes.without_sample()
         if stale:
             return f'no TPDO yet from drive(s) {stale}'
         if not settings.external_watchdog:
@@ -480,7 +467,7 @@ class CanMaster:
         for node in self.nodes:
             node.clear_faults(now, self.network.monitoring)
         if uncontrolled:
-            self._fire_all(Event.FAULT_RESET, now)
+            self.nodes.fire(Event.FAULT_RESET, now)
             return True, message + '; drives disabled: call ~/enable'
         self.commands.following = False  # csp/csv: the set-points ramp in again from the stop
         return True, message
@@ -492,35 +479,18 @@ class CanMaster:
         ``can.homing.tolerance`` from the homing position (a wrong place, or a slipped rope):
         the message says where the carrier seems to be and how to home anyway.
         """
-        settings = self.settings
-        if any(n.goal is Goal.ENABLED for n in self.nodes):
+        if self.nodes.goal_enabled:
             return False, 'cannot set home while enabled: disable first'
-        stale = [d.node_id for d in self.drives if d.sync_of_sample < 0]
+        stale = self.nodes.without_sample()
         if stale:
             return False, f'cannot set home: no position yet from drive(s) {stale}'
         fk = self.readout.carrier_position(self._feedback)
-        if fk is not None and settings.home_file.is_file():
-            gap = float(np.linalg.norm(fk[0] - settings.home_position))
-            if gap > settings.home_tolerance:
-                return False, (
-                    f'cannot set home: the saved home puts the carrier at '
-                    f'{np.round(fk[0], 3).tolist()} m, {gap:.3f} m from can.homing.position '
-                    f'{settings.home_position.tolist()} m (more than can.homing.tolerance = '
-                    f'{settings.home_tolerance:g} m). Move the carrier to the homing position, '
-                    f'or, if the carrier is there and the saved home is wrong, delete '
-                    f'{settings.home_file} and call ~/set_home again')
-        try:
-            offsets = home_offsets(self._theta_raw, settings.home_position, self.rig)
-            save_home(settings.home_file, offsets, settings.home_position, self.node_ids)
-        except (CcprError, OSError) as exc:
-            return False, f'cannot set home: {exc}'
-        self.offsets = offsets
-        self.home_message = ''
-        self.readout.guess = settings.home_position.copy()
-        self._feedback = None  # republish at once in absolute angles
-        self._update_feedback()
-        return True, (f'home set at {settings.home_position.tolist()} m; offsets '
-                      f'{np.round(offsets, 4).tolist()} rad saved to {settings.home_file}')
+        ok, message = self.home.set(self._theta_raw, fk[0] if fk is not None else None)
+        if ok:
+            self.readout.guess = self.settings.home_position.copy()
+            self._feedback = None  # republish at once in absolute angles
+            self._update_feedback()
+        return ok, message
 
     def stop_and_disable(self) -> None:
         """Bring a moving carrier to rest with the supervisor's stop, then disable (lifecycle
@@ -641,18 +611,11 @@ class CanMaster:
     def _on_fault(self, drive: DriveStatus | None, cause: str, detail: str) -> None:
         if self.network.booting:
             return  # boot reports what fails itself
-        if cause == Cause.REBOOT and not self.settings.absolute_encoders \
-                and self.offsets is not None:
-            self.offsets = None
-            self._feedback = None
-            self.home_message = (f'{drive.who} power-cycled and its incremental encoder lost '
-                                 f'the position: home again')
-            try:
-                self.settings.home_file.unlink()
-            except OSError:
-                pass
-            detail += '; its position was lost (incremental encoder): home again'
-        if drive is not None and cause == Cause.REBOOT:
+        if cause == Cause.REBOOT:
+            lost = self.home.lost(drive.who)
+            if lost:
+                self._feedback = None
+                detail += lost
             drive.sync_of_sample = -1
         self.trip(drive, cause, detail)
 
@@ -670,7 +633,7 @@ class CanMaster:
             logger.error('%s: %s: %s', 'controlled stop' if controlled else
                          'quick stop of all drives', source, detail)
         if not controlled:
-            self._fire_all(Event.QUICK_STOP, None)
+            self.nodes.fire(Event.QUICK_STOP, None)
 
     def _update_feedback(self) -> None:
         """Feedback from the newest TPDO of each drive (plain floats: this runs every cycle)."""
@@ -679,10 +642,7 @@ class CanMaster:
             return
         times, period = self.out.sync_times, self.period
         velocity = self.decoder.has_velocity
-        changed = self._feedback is None
-        for node in nodes:
-            if node.take_sample(times, period, velocity):
-                changed = True
+        changed = nodes.take_samples(times, period, velocity) or self._feedback is None
         if not changed:
             return
         self._theta_raw = np.array([n.theta_raw for n in nodes])
@@ -690,8 +650,9 @@ class CanMaster:
             torque = np.array([n.status.torque_dev * n.torque_scale for n in nodes])
         else:
             torque = np.full(len(nodes), np.nan)
-        homed = self.offsets is not None
-        theta = self._theta_raw + self.offsets if homed else self._theta_raw.copy()
+        offsets = self.home.offsets
+        homed = offsets is not None
+        theta = self._theta_raw + offsets if homed else self._theta_raw.copy()
         self._feedback = Feedback(theta=theta, theta_dot=np.array([n.rate for n in nodes]),
                                   torque=torque, homed=homed,
                                   sync=max(n.prev_sync for n in nodes),
@@ -708,21 +669,15 @@ class CanMaster:
         """The drives' own conditions (each trips all drives: quick stop), and the joint one:
         every drive in Operation Enabled within :data:`ENABLE_TIMEOUT` of switching on."""
         settings = self.settings
-        lead = self.nodes[0]
-        enabling = lead.phase is Phase.ENABLING
-        enabled = enabling or lead.phase is Phase.ENABLED
+        enabled = self.nodes.goal_enabled
         for node in self.nodes:
             for cause, detail in node.problems(now, settings.drive_heartbeat_timeout,
                                                settings.max_lost_tpdo, enabled,
                                                lambda: self.enabled):
                 self.trip(node.status, cause, detail)
-        if enabled and not self.enabled:
-            started = lead.since if lead.phase is Phase.ENABLING else now
-            if now - started > ENABLE_TIMEOUT:
-                stuck = [f'{d.node_id}: {d.state.value if d.state else "unknown"}'
-                         for d in self.drives if d.state is not State.OPERATION_ENABLED]
-                self.trip(None, Cause.ENABLE, f'not all drives reached Operation Enabled '
-                          f'within {ENABLE_TIMEOUT:g} s ({", ".join(stuck)})')
+        overdue = self.nodes.enable_overdue(now)
+        if overdue is not None:
+            self.trip(None, Cause.ENABLE, overdue)
 
     def _supervise(self, now: float) -> None:
         """The supervisor's checks of the carrier (once per cycle, from the newest sample), and
@@ -747,8 +702,8 @@ class CanMaster:
                     slack = tensions < self.rig.rope.tension_min
                 sup.check(now, fb.theta, fk[0], velocity, tensions, slack,
                           wall=self._watchdog_time() if active else None)
-        if sup.state is safety.State.FAULTED and any(n.goal is Goal.ENABLED for n in self.nodes):
-            self._fire_all(Event.QUICK_STOP, None)
+        if sup.state is safety.State.FAULTED and self.nodes.goal_enabled:
+            self.nodes.fire(Event.QUICK_STOP, None)
         if self._disable_when_held and sup.state is safety.State.HOLDING:
             self._disable_when_held = False
             self.request_enable(False)
@@ -758,19 +713,18 @@ class CanMaster:
     def _send_cycle(self, now: float) -> None:
         """Lost-TPDO bookkeeping, controlwords and targets, RPDOs, SYNC, master heartbeat."""
         decoder, nodes, out = self.decoder, self.nodes, self.out
-        for node in nodes:
-            node.count_answers(decoder.sync_no)
-        if nodes[0].phase is Phase.ENABLING and all(
-                d.state is State.OPERATION_ENABLED for d in self.drives):
+        nodes.count_answers(decoder.sync_no)
+        if nodes.all_operation_enabled():
             self._activate(now)
         active = self.enabled
-        if not active or self.offsets is None:
+        offsets = self.home.offsets
+        if not active or offsets is None:
             targets = self.commands.hold(self._theta_raw)
         else:
-            targets = self.commands.targets(now, nodes[0].since, self._feedback,
-                                            self._theta_raw, self.offsets)
+            targets = self.commands.targets(now, nodes.enabled_since, self._feedback,
+                                            self._theta_raw, offsets)
         bus = self.bus
-        for k, msg in enumerate(out.frames([n.controlword(now) for n in nodes], targets, now)):
+        for k, msg in enumerate(out.frames(nodes.controlwords(now), targets, now)):
             try:
                 bus.send(msg)
             except (can.CanError, OSError) as exc:
@@ -796,7 +750,7 @@ class CanMaster:
             self.trip(self.drives[jump[0]], Cause.ENABLE, f'winch_setpoint is {jump[1]:.3f} rad '
                       f'from the winch (more than can.max_setpoint_jump = {limit:g} rad)')
             return
-        self._fire_all(Event.ACTIVATE, now)
+        self.nodes.fire(Event.ACTIVATE, now)
         self.commands.following = False
         self.supervisor.set_enabled(True, now)
 
@@ -816,18 +770,17 @@ class CanMaster:
     @property
     def enabled(self) -> bool:
         """All drives in Operation Enabled and commands flowing."""
-        return all(n.phase is Phase.ENABLED for n in self.nodes)
+        return self.nodes.enabled
 
     @property
     def enabling(self) -> bool:
         """An enable was asked for and is under way (mode check, CiA 402 switch-on)."""
-        return any(n.phase in (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING)
-                   for n in self.nodes)
+        return self.nodes.enabling
 
     @property
     def configuring(self) -> bool:
         """An SDO job (configuration, mode read, park) is running."""
-        return any(n.job is not None for n in self.nodes)
+        return self.nodes.configuring
 
     @property
     def feedback(self) -> Feedback | None:
@@ -880,10 +833,6 @@ class CanMaster:
         if self._owns_bus and self._bus is not None:
             self._bus.shutdown()
         self._bus = None
-
-
-def _single_read(what: str, index: int, subindex: int, fmt: str):
-    return (yield read(what, index, subindex, fmt))
 
 
 def raise_for(master: CanMaster) -> None:

@@ -1,0 +1,142 @@
+# Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
+"""The four drives of the rig, moved together: a cable robot cannot run on three ropes.
+
+Every phase change (:mod:`.drive402`) is fired on all drives at once; the enable switches them
+on only once every drive has confirmed its mode, and lets commands through only once every one
+is in Operation Enabled, within :data:`ENABLE_TIMEOUT`.
+"""
+
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from ccpr_ros.core.drives.cia402 import Goal, State
+from ccpr_ros.core.drives.drive402 import Drive402, Event, GOAL_OF, Phase
+from ccpr_ros.core.drives.frames import DriveStatus
+from ccpr_ros.core.drives.sdo import read, SdoJob
+
+ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
+_UNDER_WAY = (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING)
+
+
+class DriveGroup:
+    """The rig's :class:`~.drive402.Drive402` in joint order (iterable and indexable)."""
+
+    def __init__(self, nodes: list[Drive402]) -> None:
+        self.nodes = nodes
+        #: each drive's status, in one list the frame decoder writes to (renewed in place)
+        self.statuses: list[DriveStatus] = [n.status for n in nodes]
+
+    def __iter__(self) -> Iterator[Drive402]:
+        return iter(self.nodes)
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    def __getitem__(self, i: int) -> Drive402:
+        return self.nodes[i]
+
+    def renew(self) -> None:
+        """A new boot: fresh statuses (nothing from before it is the winches' state)."""
+        for i, node in enumerate(self.nodes):
+            self.statuses[i] = node.renew()
+
+    # ------------------------------------------------------------------ joint phase
+    def fire(self, event: Event, now: float | None) -> None:
+        """Fire ``event`` on every drive."""
+        for node in self.nodes:
+            node.fire(event, now)
+
+    @property
+    def enabled(self) -> bool:
+        """Every drive enabled: commands go through."""
+        return all(n.phase is Phase.ENABLED for n in self.nodes)
+
+    @property
+    def enabling(self) -> bool:
+        """An enable is under way (mode check, CiA 402 switch-on)."""
+        return any(n.phase in _UNDER_WAY for n in self.nodes)
+
+    @property
+    def goal_enabled(self) -> bool:
+        """The drives are to be in Operation Enabled (switching on or enabled)."""
+        return any(GOAL_OF[n.phase] is Goal.ENABLED for n in self.nodes)
+
+    @property
+    def configuring(self) -> bool:
+        """An SDO job (configuration, mode read, park) is running."""
+        return any(n.job is not None for n in self.nodes)
+
+    def without_sample(self) -> list[int]:
+        """Node ids of the drives that sent no TPDO yet."""
+        return [d.node_id for d in self.statuses if d.sync_of_sample < 0]
+
+    # ------------------------------------------------------------------ enable
+    def start_enable(self, spec, send, timeout: float, retries: int, now: float) -> None:
+        """~/enable: every drive reads its mode on 0x6061 (``spec``: modes display) first."""
+        for node in self.nodes:
+            node.fire(Event.ENABLE, now)
+            plan = _single_read('modes display', spec.index, spec.subindex, spec.code)
+            node.start_job('mode', plan, send, timeout, retries)
+
+    def mode_confirmed(self, node: Drive402, now: float) -> None:
+        """A drive showed its mode: once every drive has, switch them all on."""
+        if node.phase is not Phase.CONFIRMING:
+            return  # the enable was called off meanwhile
+        node.fire(Event.MODE_CONFIRMED, now)
+        if all(n.phase is Phase.CONFIRMED for n in self.nodes):
+            self.fire(Event.SWITCH_ON, now)
+
+    def all_operation_enabled(self) -> bool:
+        """Switching on, and every drive has reached Operation Enabled."""
+        return self.nodes[0].phase is Phase.ENABLING and all(
+            d.state is State.OPERATION_ENABLED for d in self.statuses)
+
+    def enable_overdue(self, now: float) -> str | None:
+        """What is stuck when the switch-on takes longer than :data:`ENABLE_TIMEOUT`."""
+        lead = self.nodes[0]
+        if lead.phase is not Phase.ENABLING or not now - lead.since > ENABLE_TIMEOUT:
+            return None
+        stuck = [f'{d.node_id}: {d.state.value if d.state else "unknown"}'
+                 for d in self.statuses if d.state is not State.OPERATION_ENABLED]
+        return (f'not all drives reached Operation Enabled within {ENABLE_TIMEOUT:g} s '
+                f'({", ".join(stuck)})')
+
+    @property
+    def enabled_since(self) -> float | None:
+        """When the drives were enabled (commands older than that are stale)."""
+        return self.nodes[0].since
+
+    # ------------------------------------------------------------------ each cycle
+    def poll_jobs(self, now: float) -> Iterator[tuple[Drive402, str, SdoJob]]:
+        """Advance every drive's SDO job: ``(drive, purpose, job)`` of those that ended."""
+        for node in self.nodes:
+            ended = node.poll_job(now)
+            if ended is not None:
+                yield node, ended[0], ended[1]
+
+    def count_answers(self, sync_no: int) -> None:
+        """Before a SYNC: each drive counts a TPDO missing for the last one."""
+        for node in self.nodes:
+            node.count_answers(sync_no)
+
+    def controlwords(self, now: float) -> list[int]:
+        """This cycle's controlword of each drive."""
+        return [n.controlword(now) for n in self.nodes]
+
+    def take_samples(self, sync_times: np.ndarray, period: float, has_velocity: bool) -> bool:
+        """Each drive takes its newest TPDO; whether any was new."""
+        changed = False
+        for node in self.nodes:
+            if node.take_sample(sync_times, period, has_velocity):
+                changed = True
+        return changed
+
+
+def _single_read(what: str, index: int, subindex: int, fmt: str):
+    return (yield read(what, index, subindex, fmt))
+
+
+__all__ = ['DriveGroup', 'ENABLE_TIMEOUT']
