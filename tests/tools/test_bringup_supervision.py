@@ -338,6 +338,7 @@ def test_a_second_graph_in_the_same_namespace_refuses_to_start(tmp_path):
     first = Bringup(tmp_path / 'a', 'sim', '--namespace', namespace, '--log-level', 'warn')
     client = GraphClient(namespace, name='twintest')
     others = []
+    signalled = set()
     try:
         graph_up(client, first)
         # ros2 node list: the graph's nodes by name (the start-up probes are gone)
@@ -385,13 +386,18 @@ def test_a_second_graph_in_the_same_namespace_refuses_to_start(tmp_path):
             graph_up(other_client, others[0], 'closed control loop in the other namespace')
         finally:
             other_client.close()
-        os.kill(others[0].proc.pid, signal.SIGTERM)
+        # both graphs stop at once (each stops its own nodes in turn)
+        for bringup in (others[0], first):
+            os.kill(bringup.proc.pid, signal.SIGTERM)
+            signalled.add(bringup)
         assert others[0].proc.wait(timeout=STOP_BOUND + 5) == 0
     finally:
         client.close()
         for bringup in (first, *others):
-            if bringup.proc.poll() is None:
+            if bringup.proc.poll() is None and bringup not in signalled:
                 os.kill(bringup.proc.pid, signal.SIGTERM)
+        for bringup in (first, *others):
+            if bringup.proc.poll() is None:
                 bringup.proc.wait(timeout=STOP_BOUND + 5)
             bringup.close()
 
@@ -449,8 +455,13 @@ class Stamps:
             'trajectory_generator': ('carrier_setpoint', MultiDOFJointTrajectory)}
         self.stamps: dict[str, list[int]] = {who: [] for who in (*self.sources, 'client')}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        for who, (topic, msg_type) in self.sources.items():
-            client.node.create_subscription(msg_type, topic, self._keeper(who), qos)
+        self._subscriptions = [client.node.create_subscription(msg_type, topic,
+                                                               self._keeper(who), qos)
+                               for who, (topic, msg_type) in self.sources.items()]
+
+    def matched(self) -> bool:
+        """Whether every source's publisher has been matched (its stamps are coming)."""
+        return all(sub.get_publisher_count() > 0 for sub in self._subscriptions)
 
     def _keeper(self, who: str):
         def keep(msg) -> None:
@@ -509,7 +520,10 @@ def test_two_lockstep_graphs_keep_their_own_clocks(tmp_path):
                 and np.linalg.norm(client.position - goals[key]) <= rig.trajectory.goal_tolerance
 
         try:
-            time.sleep(0.5)
+            deadline = time.monotonic() + 30.0
+            while not all(s.matched() for s in stamps.values()):
+                assert time.monotonic() < deadline, 'the stamps\' publishers not matched'
+                time.sleep(0.02)
             for key, client in clients.items():
                 client.send_goal(goals[key], rig.world_frame)
             deadline = time.monotonic() + 120.0
