@@ -64,15 +64,21 @@ class Recorder:
         self.setpoints: list[tuple[int, np.ndarray]] = []
         self.positions: list[tuple[int, np.ndarray]] = []
         self.statuses: list = []
-        client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint',
-                                        self._on_setpoint, deep)
-        client.node.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                        deep)
         from diagnostic_msgs.msg import DiagnosticStatus
 
         from ccpr_ros.ros import qos
-        client.node.create_subscription(DiagnosticStatus, 'trajectory_generator/goal_status',
-                                        self.statuses.append, qos.LATCHED)
+        self._subscriptions = [
+            client.node.create_subscription(MultiDOFJointTrajectory, 'carrier_setpoint',
+                                            self._on_setpoint, deep),
+            client.node.create_subscription(PointStamped, 'carrier_position',
+                                            self._on_position, deep),
+            client.node.create_subscription(DiagnosticStatus,
+                                            'trajectory_generator/goal_status',
+                                            self.statuses.append, qos.LATCHED)]
+
+    def matched(self) -> bool:
+        """Whether the graph's publisher of each topic has been matched."""
+        return all(sub.get_publisher_count() > 0 for sub in self._subscriptions)
 
     def _on_setpoint(self, msg) -> None:
         p = msg.points[0].transforms[0].translation
@@ -95,7 +101,8 @@ def graph(tmp_path_factory):
     with lockstep_graph(tmp_path_factory.mktemp('graph'), f'itest{os.getpid()}', START,
                         bringup=True, client_name='itest') as (graph, client):
         client.recorder = Recorder(client)
-        client.spin_for(0.5)
+        client.spin_until(client.recorder.matched, 30.0, 'the recorder matched',
+                          check=graph.failed)
         yield graph, client
 
 

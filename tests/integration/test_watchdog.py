@@ -42,8 +42,12 @@ class Watch:
 
         self.samples: list[tuple[float, np.ndarray]] = []
         deep = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-        client.node.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                        deep)
+        self._subscription = client.node.create_subscription(
+            PointStamped, 'carrier_position', self._on_position, deep)
+
+    def matched(self) -> bool:
+        """Whether the plant's carrier_position publisher has been matched."""
+        return self._subscription.get_publisher_count() > 0
 
     def _on_position(self, msg) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -71,7 +75,7 @@ def lockstep_graph(tmp_path_factory):
     with open_lockstep_graph(tmp_path_factory.mktemp('watchdog'), f'wtest{os.getpid()}', START,
                              bringup=False, client_name='wtest') as (graph, client):
         client.watch = Watch(client)
-        client.spin_for(0.5)
+        client.spin_until(client.watch.matched, 30.0, 'the watch matched', check=graph.failed)
         yield graph, client
 
 
