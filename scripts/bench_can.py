@@ -113,7 +113,7 @@ def _row(name: str, rig, master, emulator, seconds: float, driver) -> dict:
         t0 = time.perf_counter()
         master.cycle()
         costs.append(time.perf_counter() - t0 - emulator_time[0])
-        syncs.append(master.last_sync_send)
+        syncs.append(master.out.last_sync_send)
 
     steal0, total0 = _cpu_times()
     driver(tick, seconds)

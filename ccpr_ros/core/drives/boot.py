@@ -92,7 +92,7 @@ class DriveBoot:
                 f'after NMT reset on {where}; check power, wiring, termination and the node id '
                 f'(can.node_ids = {list(master.node_ids)}). No drive was enabled.')
         for node in nodes:
-            master.configure(node)
+            self.configure(node)
         seen = len(decoder.bootups)
 
         def configured() -> bool:
@@ -102,7 +102,7 @@ class DriveBoot:
             for i in sorted({i for i, _ in decoder.bootups[seen:]}):
                 logger.info('%s sent another boot-up during the boot: configuring it again',
                             nodes[i].who)
-                master.configure(nodes[i])
+                self.configure(nodes[i])
             seen = len(decoder.bootups)
             return not master.configuring
 
@@ -132,6 +132,11 @@ class DriveBoot:
             raise DriveTimeoutError(f'{", ".join(late)} did not report NMT Operational after '
                                     f'the NMT start on {where}')
 
+    def configure(self, node: Drive402) -> None:
+        """Start configuring one drive (boot, after a reboot, unpark)."""
+        master = self.master
+        node.start_configuration(master.profile, master.settings, self.dictionary, master.send)
+
     def _limit(self, key: str) -> str:
         """The bound of a boot wait, for messages."""
         settings = self.master.settings
@@ -144,11 +149,11 @@ class DriveBoot:
         """Step boot until ``done()``; False once ``deadline`` [s of boot_clock] has passed, in
         lockstep once no frame came for ``can.lockstep_timeout`` of wall time."""
         master = self.master
-        frames, last = master.frames_in, time.monotonic()
+        frames, last = master.tally.frames_in, time.monotonic()
         while not done():
             if master.lockstep:
-                if master.frames_in != frames:
-                    frames, last = master.frames_in, time.monotonic()
+                if master.tally.frames_in != frames:
+                    frames, last = master.tally.frames_in, time.monotonic()
                 elif time.monotonic() - last > master.settings.lockstep_timeout:
                     return False
             elif master.boot_clock() >= deadline:
@@ -242,7 +247,7 @@ class DriveBoot:
         if not self.booted or all(n.status.nmt_state is not None for n in master.nodes):
             return
         for node in master.nodes:
-            master.configure(node)
+            self.configure(node)
         self.booting = True
         try:
             self.finish_jobs()

@@ -89,3 +89,22 @@ def cyclic_bus_load(rate_hz: float, bitrate: int, drives: int, rpdo_bytes: int,
                    bits_worst_case=worst, nominal=(nominal * rate_hz + hb_nominal) / bitrate,
                    worst_case=(worst * rate_hz + hb_worst) / bitrate,
                    heartbeats_per_s=float(heartbeats_per_s))
+
+
+def checked_bus_load(rate_hz: float, settings, profile) -> BusLoad:
+    """The cyclic load of the mode's PDOs with SYNC and heartbeats at ``rate_hz``.
+
+    :param settings: the CAN settings (bitrate, node ids, heartbeats, ``can.max_bus_load``).
+    :param profile: the drive profile (the mode's PDO layouts).
+    :raises ConfigError: if its worst case exceeds ``can.max_bus_load``, saying what to change.
+    """
+    mode, count = settings.mode, len(settings.node_ids)
+    heartbeats = 1.0 / settings.master_heartbeat_period + \
+        count / settings.drive_heartbeat_period
+    load = cyclic_bus_load(rate_hz, settings.bitrate, count, profile.rpdo[mode].size,
+                           tuple(t.size for t in profile.tpdo[mode]), heartbeats)
+    if load.worst_case > settings.max_bus_load:
+        raise ConfigError(f'{load.describe()} exceeds can.max_bus_load = '
+                          f'{settings.max_bus_load:g}; lower control.rate_hz, raise '
+                          f'can.bitrate or shorten the PDOs in {profile.path}')
+    return load

@@ -8,17 +8,42 @@ is in Operation Enabled, within :data:`ENABLE_TIMEOUT`.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Iterator
 
 import numpy as np
 
 from ccpr_ros.core.drives.cia402 import Goal, State
+from ccpr_ros.core.drives.configure import DriveConfig
 from ccpr_ros.core.drives.drive402 import Drive402, Event, GOAL_OF, Phase
 from ccpr_ros.core.drives.frames import DriveStatus
 from ccpr_ros.core.drives.sdo import read, SdoJob
 
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 _UNDER_WAY = (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING)
+
+
+@dataclasses.dataclass(frozen=True)
+class Feedback:
+    """Winch state from the latest TPDOs, in SI.
+
+    :ivar theta: winch angles [rad] (absolute after homing, else encoder angles from power-on).
+    :ivar theta_dot: winch speeds [rad/s]: the drive's velocity actual (0x606C) where mapped,
+        else successive positions over the measured time between their SYNCs.
+    :ivar torque: drum torque [N m]: measured (torque actual, if mapped) else NaN.
+    :ivar homed: whether ``theta`` is absolute.
+    :ivar sync: number of the SYNC the newest sample belongs to.
+    :ivar theta_ddot: winch accelerations [rad/s^2] from successive speeds (for the tension
+        estimate).
+    """
+
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    torque: np.ndarray
+    homed: bool
+    sync: int
+    theta_ddot: np.ndarray
+
 
 
 class DriveGroup:
@@ -28,6 +53,7 @@ class DriveGroup:
         self.nodes = nodes
         #: each drive's status, in one list the frame decoder writes to (renewed in place)
         self.statuses: list[DriveStatus] = [n.status for n in nodes]
+        self.theta_raw = np.zeros(len(nodes))  # [rad] encoder angles of the newest samples
 
     def __iter__(self) -> Iterator[Drive402]:
         return iter(self.nodes)
@@ -74,6 +100,28 @@ class DriveGroup:
         return [d.node_id for d in self.statuses if d.sync_of_sample < 0]
 
     # ------------------------------------------------------------------ enable
+    def enable_problem(self, external_watchdog: bool) -> str | None:
+        """Why a drive cannot be enabled now, or ``None``."""
+        stale = self.without_sample()
+        if stale:
+            return f'no TPDO yet from drive(s) {stale}'
+        if not external_watchdog:
+            missing = [f'{n.who} lacks {" and ".join(n.config.failsafe_missing)}'
+                       for n in self.nodes
+                       if isinstance(n.config, DriveConfig) and n.config.failsafe_missing]
+            if missing:
+                return (f'{"; ".join(missing)}: with this computer or the bus gone it would '
+                        f'keep its last target with nobody watching. Set '
+                        f'can.failsafe.external_watchdog: true only if another watchdog stops '
+                        f'the drives')
+        local = [d for d in self.statuses if not d.remote]
+        if local:
+            return '; '.join(f'{d.who} is in local control (statusword 0x{d.statusword:04X}, '
+                             f'bit 9 = 0): switch it to remote (fieldbus) control' for d in local)
+        if self.configuring:
+            return 'a drive is being configured, try again in a moment'
+        return None
+
     def start_enable(self, spec, send, timeout: float, retries: int, now: float) -> None:
         """~/enable: every drive reads its mode on 0x6061 (``spec``: modes display) first."""
         for node in self.nodes:
@@ -126,17 +174,37 @@ class DriveGroup:
         """This cycle's controlword of each drive."""
         return [n.controlword(now) for n in self.nodes]
 
-    def take_samples(self, sync_times: np.ndarray, period: float, has_velocity: bool) -> bool:
-        """Each drive takes its newest TPDO; whether any was new."""
-        changed = False
-        for node in self.nodes:
-            if node.take_sample(sync_times, period, has_velocity):
+    def feedback(self, sync_times: np.ndarray, period: float, decoder, offsets: np.ndarray | None,
+                 renew: bool) -> Feedback | None:
+        """Feedback from each drive's newest TPDO (plain floats: this runs every cycle); None
+        when no drive sent a newer one (unless ``renew``) or one has sent none yet.
+
+        :param decoder: the frame decoder (which quantities the TPDOs carry).
+        :param offsets: the winch offsets (``None``: not homed, the angles stay raw).
+        """
+        nodes = self.nodes
+        if any(d.sync_of_sample < 0 for d in self.statuses):
+            return None
+        changed = renew
+        for node in nodes:
+            if node.take_sample(sync_times, period, decoder.has_velocity):
                 changed = True
-        return changed
+        if not changed:
+            return None
+        self.theta_raw = np.array([n.theta_raw for n in nodes])
+        if decoder.has_torque:
+            torque = np.array([n.status.torque_dev * n.torque_scale for n in nodes])
+        else:
+            torque = np.full(len(nodes), np.nan)
+        homed = offsets is not None
+        theta = self.theta_raw + offsets if homed else self.theta_raw.copy()
+        return Feedback(theta=theta, theta_dot=np.array([n.rate for n in nodes]), torque=torque,
+                        homed=homed, sync=max(n.prev_sync for n in nodes),
+                        theta_ddot=np.array([n.accel for n in nodes]))
 
 
 def _single_read(what: str, index: int, subindex: int, fmt: str):
     return (yield read(what, index, subindex, fmt))
 
 
-__all__ = ['DriveGroup', 'ENABLE_TIMEOUT']
+__all__ = ['DriveGroup', 'ENABLE_TIMEOUT', 'Feedback']

@@ -57,11 +57,11 @@ import can
 import numpy as np
 
 from ccpr_ros.core.drives.boot import DriveBoot, NMT_STOP
-from ccpr_ros.core.drives.busload import BusLoad, cyclic_bus_load
+from ccpr_ros.core.drives.busload import BusLoad, checked_bus_load
 from ccpr_ros.core.drives.cia402 import Mode
 from ccpr_ros.core.drives.configure import DriveConfig
 from ccpr_ros.core.drives.drive402 import Cause, Drive402, Event
-from ccpr_ros.core.drives.group import DriveGroup
+from ccpr_ros.core.drives.group import DriveGroup, Feedback
 from ccpr_ros.core.drives.frames import (CycleFrames, DriveStatus, FrameDecoder, NMT_OPERATIONAL,
                                          RPDO_BASES, SYNC_ID)
 from ccpr_ros.core.drives.homing import Home
@@ -72,7 +72,7 @@ from ccpr_ros.core.drives.units import DeviceUnits
 from ccpr_ros.core.model.actuator import ActuatorModel
 from ccpr_ros.core.model.winch_readout import CarrierReadout
 from ccpr_ros.core.rig.config import Rig
-from ccpr_ros.core.rig.errors import CcprError, ConfigError, DriveError, DriveFaultError
+from ccpr_ros.core.rig.errors import CcprError, DriveError, DriveFaultError
 from ccpr_ros.core.safety import checks, supervisor as safety
 from ccpr_ros.core.safety.supervisor import SafetySupervisor
 
@@ -80,28 +80,6 @@ logger = logging.getLogger(__name__)
 
 MAX_FRAMES_PER_CYCLE = 1000  # bound on one drain, so a babbling node cannot stall the loop
 _BUS_FAILED = object()  # what _receive returns when the bus failed
-
-
-@dataclasses.dataclass(frozen=True)
-class Feedback:
-    """Winch state from the latest TPDOs, in SI.
-
-    :ivar theta: winch angles [rad] (absolute after homing, else encoder angles from power-on).
-    :ivar theta_dot: winch speeds [rad/s]: the drive's velocity actual (0x606C) where mapped,
-        else successive positions over the measured time between their SYNCs.
-    :ivar torque: drum torque [N m]: measured (torque actual, if mapped) else NaN.
-    :ivar homed: whether ``theta`` is absolute.
-    :ivar sync: number of the SYNC the newest sample belongs to.
-    :ivar theta_ddot: winch accelerations [rad/s^2] from successive speeds (for the tension
-        estimate).
-    """
-
-    theta: np.ndarray
-    theta_dot: np.ndarray
-    torque: np.ndarray
-    homed: bool
-    sync: int
-    theta_ddot: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,16 +181,7 @@ class CanMaster:
         node_ids = self.node_ids
         rpdo_layout = self.profile.rpdo[self.mode]
         tpdo_layouts = self.profile.tpdo[self.mode]
-        heartbeats = 1.0 / settings.master_heartbeat_period + \
-            len(node_ids) / settings.drive_heartbeat_period
-        self.bus_load: BusLoad = cyclic_bus_load(rig.control.rate_hz, settings.bitrate,
-                                                 len(node_ids), rpdo_layout.size,
-                                                 tuple(t.size for t in tpdo_layouts),
-                                                 heartbeats)
-        if self.bus_load.worst_case > settings.max_bus_load:
-            raise ConfigError(f'{self.bus_load.describe()} exceeds can.max_bus_load = '
-                              f'{settings.max_bus_load:g}; lower control.rate_hz, raise '
-                              f'can.bitrate or shorten the PDOs in {self.profile.path}')
+        self.bus_load: BusLoad = checked_bus_load(rig.control.rate_hz, settings, self.profile)
         self.period = rig.control.period
         self.lockstep = lockstep
         if lockstep:
@@ -243,7 +212,6 @@ class CanMaster:
         self._bus = bus
         self._owns_bus = bus is None
         self.tally = _Tally()
-        self._theta_raw = np.zeros(len(node_ids))
         self._feedback: Feedback | None = None
         self._disable_when_held = False  # stop_and_disable: disable once the carrier is held
         self.home = Home(settings, rig)
@@ -306,20 +274,10 @@ class CanMaster:
         """Why the last boot failed."""
         return self.network.error
 
-    @property
-    def frames_in(self) -> int:
-        """Frames received so far."""
-        return self.tally.frames_in
-
     def boot(self) -> None:
         """Reset, check and configure every drive, then start them (blocking; not a callback):
         :meth:`.boot.DriveBoot.boot`."""
         self.network.boot()
-
-    def configure(self, node: Drive402) -> None:
-        """Start configuring one drive (boot, after a reboot, unpark)."""
-        node.start_configuration(self.profile, self.settings, self.network.dictionary,
-                                 self.send)
 
     def forget_feedback(self) -> None:
         """A new boot: nothing from before it is the winches' state."""
@@ -401,7 +359,7 @@ class CanMaster:
 
     def _enable_problem(self) -> str | None:
         """Why the drives cannot be enabled now, or ``None``."""
-        sup, settings, drives = self.supervisor, self.settings, self.drives
+        sup, settings = self.supervisor, self.settings
         if not self.booted:
             return f'the drives did not boot: {self.boot_error}'
         if sup.trips:
@@ -411,25 +369,7 @@ class CanMaster:
             extra = f' ({self.home_message})' if self.home_message else ''
             return (f'winches not homed{extra}; place the carrier at {where} m '
                     f'(can.homing.position) and call ~/set_home')
-        stale = self.nodes.without_sample()
-        if stale:
-            return f'no TPDO yet from drive(s) {stale}'
-        if not settings.external_watchdog:
-            missing = [f'{n.who} lacks {" and ".join(n.config.failsafe_missing)}'
-                       for n in self.nodes
-                       if isinstance(n.config, DriveConfig) and n.config.failsafe_missing]
-            if missing:
-                return (f'{"; ".join(missing)}: with this computer or the bus gone it would '
-                        f'keep its last target with nobody watching. Set '
-                        f'can.failsafe.external_watchdog: true only if another watchdog stops '
-                        f'the drives')
-        local = [d for d in drives if not d.remote]
-        if local:
-            return '; '.join(f'{d.who} is in local control (statusword 0x{d.statusword:04X}, '
-                             f'bit 9 = 0): switch it to remote (fieldbus) control' for d in local)
-        if self.configuring:
-            return 'a drive is being configured, try again in a moment'
-        return None
+        return self.nodes.enable_problem(settings.external_watchdog)
 
     def reset_faults(self, blocked: str | None = None) -> tuple[bool, str]:
         """``~/reset_faults``: clear the latched trips, fault-reset drives in Fault, configure
@@ -446,7 +386,7 @@ class CanMaster:
         if rebooted:
             for node in rebooted:
                 if node.job is None:
-                    self.configure(node)
+                    self.network.configure(node)
             self.network.reset_after_config = (blocked,)
             names = ', '.join(n.who for n in rebooted)
             return True, (f'configuring {names} again (SDO, PDOs, heartbeats); the faults clear '
@@ -485,7 +425,7 @@ class CanMaster:
         if stale:
             return False, f'cannot set home: no position yet from drive(s) {stale}'
         fk = self.readout.carrier_position(self._feedback)
-        ok, message = self.home.set(self._theta_raw, fk[0] if fk is not None else None)
+        ok, message = self.home.set(self.nodes.theta_raw, fk[0] if fk is not None else None)
         if ok:
             self.readout.guess = self.settings.home_position.copy()
             self._feedback = None  # republish at once in absolute angles
@@ -636,29 +576,13 @@ class CanMaster:
             self.nodes.fire(Event.QUICK_STOP, None)
 
     def _update_feedback(self) -> None:
-        """Feedback from the newest TPDO of each drive (plain floats: this runs every cycle)."""
-        nodes = self.nodes
-        if any(n.status.sync_of_sample < 0 for n in nodes):
-            return
-        times, period = self.out.sync_times, self.period
-        velocity = self.decoder.has_velocity
-        changed = nodes.take_samples(times, period, velocity) or self._feedback is None
-        if not changed:
-            return
-        self._theta_raw = np.array([n.theta_raw for n in nodes])
-        if self.decoder.has_torque:
-            torque = np.array([n.status.torque_dev * n.torque_scale for n in nodes])
-        else:
-            torque = np.full(len(nodes), np.nan)
-        offsets = self.home.offsets
-        homed = offsets is not None
-        theta = self._theta_raw + offsets if homed else self._theta_raw.copy()
-        self._feedback = Feedback(theta=theta, theta_dot=np.array([n.rate for n in nodes]),
-                                  torque=torque, homed=homed,
-                                  sync=max(n.prev_sync for n in nodes),
-                                  theta_ddot=np.array([n.accel for n in nodes]))
-        if homed:
-            self.supervisor.state_published(self._watchdog_time())
+        """Feedback from the newest TPDO of each drive; the supervisor hears of each sample."""
+        fb = self.nodes.feedback(self.out.sync_times, self.period, self.decoder,
+                                 self.home.offsets, renew=self._feedback is None)
+        if fb is not None:
+            self._feedback = fb
+            if fb.homed:
+                self.supervisor.state_published(self._watchdog_time())
 
     def _watchdog_time(self) -> float:
         """The command watchdog's clock: in lockstep the simulated clock waits for the
@@ -719,10 +643,10 @@ class CanMaster:
         active = self.enabled
         offsets = self.home.offsets
         if not active or offsets is None:
-            targets = self.commands.hold(self._theta_raw)
+            targets = self.commands.hold(self.nodes.theta_raw)
         else:
             targets = self.commands.targets(now, nodes.enabled_since, self._feedback,
-                                            self._theta_raw, offsets)
+                                            self.nodes.theta_raw, offsets)
         bus = self.bus
         for k, msg in enumerate(out.frames(nodes.controlwords(now), targets, now)):
             try:
@@ -786,21 +710,6 @@ class CanMaster:
     def feedback(self) -> Feedback | None:
         """Latest feedback (see :meth:`cycle`)."""
         return self._feedback
-
-    @property
-    def last_rpdo_send(self) -> float | None:
-        """``time.monotonic()`` of the last RPDO sent."""
-        return self.out.last_rpdo_send
-
-    @property
-    def last_sync_send(self) -> float | None:
-        """``time.monotonic()`` of the last SYNC sent."""
-        return self.out.last_sync_send
-
-    @property
-    def last_rpdo_command_time(self) -> float | None:
-        """The command time the last RPDOs carry (``None`` while not enabled)."""
-        return self.out.last_rpdo_command_time
 
     @property
     def counters(self) -> Counters:
