@@ -3,7 +3,8 @@
 
 ::
 
-    ccpr_foxglove [--namespace ccpr] [--host 127.0.0.1] [--port 8765]
+    ccpr_foxglove [--namespace ccpr] [--host 127.0.0.1] [--port 8765] [--allow-goals]
+                  [--allow-origin ORIGIN ...] [--max-clients 4]
     ccpr_foxglove --write-layout config/foxglove_layout.json
 
 In the Foxglove app: *Open connection* -> *Foxglove WebSocket* -> ``ws://127.0.0.1:8765``, then
@@ -17,11 +18,20 @@ goal publisher). What it serves:
   an idle live view costs the graph nothing;
 * ``<ns>/tracking_error`` (JSON: ``x``, ``y``, ``z``, ``norm`` [m]): ``carrier_position`` minus
   the ``carrier_setpoint`` reference of the same or the latest earlier stamp;
-* what a client publishes on ``<ns>/carrier_goal`` (passed on as it is) and on
-  ``<ns>/clicked_point`` (``geometry_msgs/PointStamped``, cdr). A clicked point becomes a goal at
-  the clicked x, y and the carrier's current depth: the 3D panel's *Publish point* and RViz's
-  *Publish Point* tool land on the plane z = 0 of the anchors, where no goal is valid. Any other
-  topic a client advertises is refused (the live view must not command the motors).
+* only with ``--allow-goals``: what a client publishes on ``<ns>/carrier_goal`` (passed on as it
+  is) and on ``<ns>/clicked_point`` (``geometry_msgs/PointStamped``, cdr). A clicked point becomes
+  a goal at the clicked x, y and the carrier's current depth: the 3D panel's *Publish point* and
+  RViz's *Publish Point* tool land on the plane z = 0 of the anchors, where no goal is valid. Any
+  other topic a client advertises is refused (the live view must not command the motors).
+  Without the option the live view is read-only: no client can move the rig.
+
+Who gets in (:mod:`ccpr_ros.tools.live_view_gate`, a checking proxy, as the SDK has no hook on
+the handshake): a client whose WebSocket ``Origin`` header is absent (the desktop app's main
+process, a script) or ``file://`` (the Foxglove and Lichtblick desktop apps' pages), or one named
+with ``--allow-origin`` (e.g. ``https://app.foxglove.dev`` for the web app); a web page from
+anywhere else is refused, so a page open on the operator's computer cannot drive the rig. At most
+``--max-clients`` (4) at once, 8 channels advertised and 256 subscriptions per client, 20 goals a
+second per client. A malformed client or DDS message is dropped and named, never ends the server.
 
 The WebSocket server listens on ``--host`` (loopback by default). DDS stays as configured by the
 environment (``ROS_AUTOMATIC_DISCOVERY_RANGE``, ``ROS_DOMAIN_ID``).
@@ -41,7 +51,6 @@ from typing import Any, Sequence
 
 import foxglove
 import foxglove.layouts as fl
-from foxglove.websocket import Capability
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -51,6 +60,7 @@ from ccpr_ros.ros import qos, wire
 from ccpr_ros.core.rig.errors import CcprError
 from ccpr_ros.ros.bag.recorder import subscription_qos
 from ccpr_ros.ros.bag.schema import message_class, message_definition
+from ccpr_ros.tools.live_view_gate import DEFAULT_ORIGINS, Gate
 
 #: topics a Foxglove client may publish, relative to the namespace
 CLIENT_TOPICS = ('carrier_goal', 'clicked_point')
@@ -67,6 +77,7 @@ TRACKING_SCHEMA = {
 _DISCOVERY_PERIOD = 0.5  # [s] between two looks for new topics
 _REQUEST_PERIOD = 0.05  # [s] between two looks at the clients' subscribe requests
 _SETPOINTS_KEPT = 64  # references kept to pair with positions by stamp (0.13 s at 500 Hz)
+MAX_SERVED_TOPICS = 512  # channels offered at most (the graph has ~30 topics)
 
 
 def layout(namespace: str = 'ccpr') -> fl.Layout:
@@ -156,9 +167,13 @@ def node_name(port: int) -> str:
 class LiveViewNode(Node):
     """The live-view node and its Foxglove WebSocket server (see the module docstring)."""
 
-    def __init__(self, host: str = '127.0.0.1', port: int = 8765, **kwargs: Any) -> None:
+    def __init__(self, host: str = '127.0.0.1', port: int = 8765, allow_goals: bool = False,
+                 origins: Sequence[str] = DEFAULT_ORIGINS, max_clients: int = 4,
+                 **kwargs: Any) -> None:
         # one server per port: two may watch the same graph (different ports, different names)
         super().__init__(node_name(port), **kwargs)
+        self.allow_goals = allow_goals
+        self.dropped: collections.Counter[str] = collections.Counter()  # malformed, by topic
         ns = self.get_namespace().rstrip('/')
         self._prefix = ns + '/'
         self._channels: dict[str, foxglove.Channel] = {}  # ROS topic -> channel
@@ -170,32 +185,52 @@ class LiveViewNode(Node):
         self._requests: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         # Written and read on the server's threads and the executor's: plain dict operations,
         # atomic under the GIL.
-        self._client_channels: dict[tuple[int, int], str] = {}  # (client, channel) -> name
-        self._position: bytes | None = None  # the latest carrier_position, undecoded
+        self._position: Any = None  # the latest carrier_position read (ros.wire)
         self._references = _Stamps()
         self._tracking_topic = ns + '/tracking_error'
         self._tracking = foxglove.Channel(self._tracking_topic, schema=TRACKING_SCHEMA)
         self._channel_topics[self._tracking.id()] = self._tracking_topic
-        self._goal_pubs = {name: self.create_publisher(PointStamped, name, qos.COMMAND_PUB)
-                            for name in CLIENT_TOPICS}
+        self._goal_pubs = ({name: self.create_publisher(PointStamped, name, qos.COMMAND_PUB)
+                            for name in CLIENT_TOPICS} if allow_goals else {})
         self.create_subscription(PointStamped, 'carrier_position', self._on_position,
                                  qos.LOOP_SUB, raw=True)
-        self.create_subscription(PointStamped, 'clicked_point', self._on_clicked_point,
-                                 qos.STATE_SUB)
+        if allow_goals:
+            self.create_subscription(PointStamped, 'clicked_point', self._on_clicked_point,
+                                     qos.STATE_SUB, raw=True)
+        # The SDK's server is read-only (no clientPublish) and serves the gate only, on a
+        # loopback port of its own; the gate checks every client (live_view_gate).
         try:
             self.server = foxglove.start_server(
-                name=f'ccpr_ros {ns or "/"}', host=host, port=port,
-                capabilities=[Capability.ClientPublish], supported_encodings=['cdr'],
-                server_listener=self)
+                name=f'ccpr_ros {ns or "/"}', host='127.0.0.1', port=0, capabilities=[],
+                supported_encodings=['cdr'], server_listener=self)
         except RuntimeError as exc:  # the SDK's error for a port in use or a bad address
+            raise CcprError(f'cannot start the Foxglove server: {exc}') from None
+        try:
+            self.gate = Gate(
+                host, port, self.server.port, allow_goals=allow_goals, origins=origins,
+                client_topics={self._prefix + name: GOAL_TYPE for name in CLIENT_TOPICS},
+                on_goal=self._on_client_goal, log=self._log, max_clients=max_clients)
+        except OSError as exc:  # a port in use or a bad address
+            self.server.stop()
             raise CcprError(f'cannot serve on {host}:{port}: {exc} (choose --port, or 0 for '
                             'any free port)') from None
         self.create_timer(_DISCOVERY_PERIOD, self.discover)
         self.create_timer(_REQUEST_PERIOD, self._serve_requests)
         self.get_logger().info(
-            f'Foxglove WebSocket server on ws://{host}:{self.server.port} for {ns or "/"} '
-            '(Foxglove app: Open connection -> Foxglove WebSocket; layout: '
-            'config/foxglove_layout.json)')
+            f'Foxglove WebSocket server on ws://{host}:{self.gate.port} for {ns or "/"} '
+            f'({"goals allowed" if allow_goals else "read-only"}; origins: none, '
+            f'{", ".join(origins)}; Foxglove app: Open connection -> Foxglove WebSocket; '
+            'layout: config/foxglove_layout.json)')
+
+    def _log(self, level: str, text: str) -> None:
+        getattr(self.get_logger(), level)(text)
+
+    def _malformed(self, topic: str, exc: Exception) -> None:
+        """A message that cannot be read is dropped; named on its first time and every 1000th."""
+        self.dropped[topic] += 1
+        if self.dropped[topic] == 1 or self.dropped[topic] % 1000 == 0:
+            self.get_logger().error(f'dropped a malformed {topic} message ({self.dropped[topic]}'
+                                    f' so far): {exc}')
 
     # -- ROS -> Foxglove -------------------------------------------------------------------------
 
@@ -207,6 +242,11 @@ class LiveViewNode(Node):
         """Advertise every served topic that has a publisher (other than this node)."""
         for topic, types in self.get_topic_names_and_types():
             if topic in self._channels or topic in self._refused or not self.served(topic):
+                continue
+            if len(self._channels) >= MAX_SERVED_TOPICS:
+                self.get_logger().warning(f'not serving {topic}: {MAX_SERVED_TOPICS} topics '
+                                          'served already')
+                self._refused.add(topic)
                 continue
             if not [p for p in self.get_publishers_info_by_topic(topic)
                     if p.node_name != self.get_name()]:
@@ -233,7 +273,10 @@ class LiveViewNode(Node):
             if action == 'subscribe':
                 self._watchers[topic] += 1
                 if topic not in self._ros_subs:
-                    self._subscribe(topic)
+                    try:
+                        self._subscribe(topic)
+                    except Exception as exc:  # noqa: BLE001 (a topic that cannot be taken)
+                        self.get_logger().error(f'cannot subscribe to {topic}: {exc}')
             else:
                 self._watchers[topic] -= 1
                 if self._watchers[topic] <= 0 and topic in self._ros_subs:
@@ -257,15 +300,23 @@ class LiveViewNode(Node):
             raw=True)
 
     def _on_setpoint(self, data: bytes) -> None:
-        msg = wire.read_multi_dof_joint_trajectory(data)
-        t = msg.points[0].transforms[0].translation
+        try:
+            msg = wire.read_multi_dof_joint_trajectory(data)
+            t = msg.points[0].transforms[0].translation
+        except (CcprError, IndexError, ValueError) as exc:
+            self._malformed('carrier_setpoint', exc)
+            return
         self._references.add(_stamp_ns(msg.header), (t.x, t.y, t.z))
 
     def _on_position(self, data: bytes) -> None:
-        self._position = data
+        try:
+            msg = wire.read_point_stamped(data)
+        except (CcprError, ValueError) as exc:
+            self._malformed('carrier_position', exc)
+            return
+        self._position = msg  # only a position that could be read
         if self._tracking_topic not in self._ros_subs:
             return
-        msg = wire.read_point_stamped(data)
         reference = self._references.at(_stamp_ns(msg.header))
         if reference is None:
             return
@@ -277,11 +328,19 @@ class LiveViewNode(Node):
 
     # -- clicked points -> goals -----------------------------------------------------------------
 
-    def _on_clicked_point(self, msg: PointStamped) -> None:
+    def _on_clicked_point(self, data: bytes) -> None:
+        try:
+            msg = deserialize_message(data, PointStamped)
+        except Exception as exc:  # noqa: BLE001 (whatever is wrong with the bytes: drop them)
+            self._malformed('clicked_point', exc)
+            return
         if self._position is None:
             self.get_logger().warning('clicked point ignored: no carrier_position yet')
             return
-        msg.point.z = wire.read_point_stamped(self._position).point.z
+        if not all(map(math.isfinite, (msg.point.x, msg.point.y))):
+            self.get_logger().warning('clicked point ignored: not finite')
+            return
+        msg.point.z = self._position.point.z
         self._goal_pubs['carrier_goal'].publish(msg)
         self.get_logger().info(
             f'clicked point -> carrier_goal [{msg.point.x:.3f}, {msg.point.y:.3f}, '
@@ -295,39 +354,31 @@ class LiveViewNode(Node):
     def on_unsubscribe(self, client, channel) -> None:
         self._requests.put(('unsubscribe', self._channel_topics.get(channel.id, channel.topic)))
 
-    def on_client_advertise(self, client, channel) -> None:
-        name = (channel.topic[len(self._prefix):] if channel.topic.startswith(self._prefix)
-                else None)
-        if name not in CLIENT_TOPICS:
-            problem = f'only {[self._prefix + t for t in CLIENT_TOPICS]} may be published'
-        elif channel.encoding != 'cdr' or channel.schema_name != GOAL_TYPE:
-            problem = f'needs {GOAL_TYPE} in cdr, got {channel.schema_name} in {channel.encoding}'
-        else:
-            self._client_channels[(client.id, channel.id)] = name
-            return
-        text = f'refused client channel {channel.topic}: {problem}'
-        self.get_logger().warning(text)
-        self.server.publish_status(text, foxglove.StatusLevel.Warning)
+    # -- client goals (the gate's thread; only with allow_goals) ---------------------------------
 
-    def on_client_unadvertise(self, client, client_channel_id: int) -> None:
-        self._client_channels.pop((client.id, client_channel_id), None)
-
-    def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
-        name = self._client_channels.get((client.id, client_channel_id))
-        if name is None:
+    def _on_client_goal(self, topic: str, data: bytes) -> None:
+        name = topic[len(self._prefix):]
+        if name not in self._goal_pubs:
             return
         try:  # check the bytes before they reach the graph, then pass them on as they came
             deserialize_message(data, PointStamped)
         except Exception as exc:  # noqa: BLE001 (whatever is wrong with the payload: drop it)
-            self.server.publish_status(f'dropped a bad {name} message: {exc}',
-                                       foxglove.StatusLevel.Warning)
+            self._malformed(f'client {name}', exc)
             return
         self._goal_pubs[name].publish(data)
 
     def destroy_node(self) -> None:
-        """Stop the WebSocket server with the node."""
+        """Stop the WebSocket servers with the node."""
+        self.gate.stop()
         self.server.stop()
         super().destroy_node()
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be at least 1, got {value}')
+    return value
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -336,6 +387,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--host', default='127.0.0.1',
                         help='address the WebSocket server listens on (127.0.0.1)')
     parser.add_argument('--port', type=int, default=8765, help='WebSocket port (8765; 0: any)')
+    parser.add_argument('--allow-goals', action='store_true',
+                        help='let clients publish carrier_goal and clicked_point (default: '
+                        'read-only; any client let in can then move the rig)')
+    parser.add_argument('--allow-origin', action='append', default=[], metavar='ORIGIN',
+                        help='also let in WebSocket clients with this Origin header, e.g. '
+                        'https://app.foxglove.dev (default: none but no header and file://)')
+    parser.add_argument('--max-clients', type=_positive, default=4,
+                        help='clients connected at once (4)')
     parser.add_argument('--write-layout', metavar='PATH', type=Path,
                         help='write the Foxglove layout for --namespace to PATH and exit')
     return parser.parse_args(argv)
@@ -353,9 +412,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.write_layout.write_text(layout_json(args.namespace))
         print(f'wrote {args.write_layout}')
         return 0
-    return run(node_name(args.port), lambda: LiveViewNode(args.host, args.port,
-                                                     namespace=args.namespace), argv,
-               parse_command_line=False)
+    origins = list(DEFAULT_ORIGINS) + args.allow_origin
+    return run(node_name(args.port), lambda: LiveViewNode(
+        args.host, args.port, args.allow_goals, origins, args.max_clients,
+        namespace=args.namespace), argv, parse_command_line=False)
 
 
 if __name__ == '__main__':

@@ -6,7 +6,7 @@ Foxglove protocol (``foxglove.sdk.v1``) as the Foxglove app does:
   arrives (CDR with the advertised ``ros2msg`` definition; JSON);
 * it publishes a clicked point, which the graph takes as a goal at the carrier's depth
   (goal_status accepted, the carrier moves towards it), and a topic it may not publish
-  (``motor_commands``) is refused.
+  (``motor_commands``) is refused (the live view runs with ``--allow-goals``).
 
 The graph runs in lockstep (sim time), so what it does does not depend on the host's load.
 """
@@ -57,7 +57,8 @@ class LiveView:
 
     def __init__(self) -> None:
         self.process = subprocess.Popen(
-            [executable('ccpr_foxglove'), '--namespace', NAMESPACE, '--port', '0'],
+            [executable('ccpr_foxglove'), '--namespace', NAMESPACE, '--port', '0',
+             '--allow-goals'],  # the test publishes a clicked point
             env=ros_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             text=True, start_new_session=True)
         self.log: list[str] = []
