@@ -27,9 +27,11 @@ import os
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 200 + 20)  # as tests/conftest.py
 
+import contextlib  # noqa: E402
 from pathlib import Path  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+from typing import Iterator  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -62,16 +64,28 @@ def wait_graph(client: GraphClient, graph, seconds: float, wall_limit: float = 1
                       f'{seconds} s of graph time', check=graph.failed)
 
 
-def start_recorder(folder: Path, namespace: str, client: GraphClient, graph,
-                   sticks) -> subprocess.Popen:
-    """``ccpr_record --use-sim-time`` in a process of its own, once it reads the graph's
-    clock, carrier_position and carrier_setpoint and the client's command publishers
-    (``carrier_goal`` and ``sticks`` on ``cmd_vel``)."""
-    ready = folder.with_suffix('.ready')
+@contextlib.contextmanager
+def launched_recorder(folder: Path, namespace: str) -> Iterator[subprocess.Popen]:
+    """``ccpr_record --use-sim-time`` in a process of its own, started with the graph (it finds
+    the graph's topics as they appear), killed on the way out if it is still running."""
     recorder = subprocess.Popen(
         [sys.executable, '-m', 'ccpr_ros.tools.record', str(folder), '--namespace', namespace,
-         '--use-sim-time', '--ready-file', str(ready)], env=ros_environment(),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         '--use-sim-time', '--ready-file', str(folder.with_suffix('.ready'))],
+        env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield recorder
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate(timeout=30)
+
+
+def start_recorder(recorder: subprocess.Popen, folder: Path, namespace: str,
+                   client: GraphClient, graph, sticks) -> subprocess.Popen:
+    """Wait until the recorder of ``folder`` reads the graph's clock, carrier_position and
+    carrier_setpoint and the client's command publishers (``carrier_goal`` and ``sticks`` on
+    ``cmd_vel``)."""
+    ready = folder.with_suffix('.ready')
     topics = [f'/{namespace}/{name}' for name in ('carrier_position', 'carrier_setpoint',
                                                   'clock')]
     client.spin_until(lambda: ready.exists() and client.subscribed(topics, 'ccpr_recorder'),
@@ -210,11 +224,12 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     namespace = f'replay{os.getpid()}'
     recorded, replayed = tmp_path / 'recorded', tmp_path / 'replayed'
     # 1. fly the session on one lockstep graph, recorded
-    with lockstep_graph(tmp_path / 'a', namespace, START, bringup=True,
-                        client_name='fly') as (graph, client):
+    with launched_recorder(recorded, namespace) as recorder, \
+            lockstep_graph(tmp_path / 'a', namespace, START, bringup=True,
+                           client_name='fly') as (graph, client):
         sticks = client.command_publisher(TwistStamped, 'cmd_vel')
         track_a = Track(client)
-        recorder = start_recorder(recorded, namespace, client, graph, sticks)
+        start_recorder(recorder, recorded, namespace, client, graph, sticks)
         try:
             client.spin_until(lambda: client.commands_heard() and sticks.get_subscription_count(),
                               30.0, 'the trajectory generator on cmd_vel', check=graph.failed)
@@ -235,13 +250,14 @@ def test_a_replayed_session_repeats_the_recorded_carrier_path_within_a_millimetr
     assert len(shared) > 0.5 * len(track_a.positions)
     assert all(in_bag[t] == track_a.positions[t] for t in shared)
     # 2. replay it on a fresh one (recorded too: the replayed commands)
-    with lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
-                        client_name='watch') as (graph, client):
+    with launched_recorder(replayed, namespace) as recorder, \
+            lockstep_graph(tmp_path / 'b', namespace, START, bringup=True,
+                           client_name='watch') as (graph, client):
         track_b = Track(client)
         # the client's idle command publishers have the recorder subscribe to the commands
         # before the replay sends them; the trajectory generator counts them before the replay
         # notes its counts (else it would take their match for its own)
-        recorder = start_recorder(replayed, namespace, client, graph, client.command_publisher(
+        start_recorder(recorder, replayed, namespace, client, graph, client.command_publisher(
             TwistStamped, 'cmd_vel'))
         try:
             client.spin_until(client.commands_heard, 30.0, 'the trajectory generator on cmd_vel',
