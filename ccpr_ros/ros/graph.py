@@ -64,6 +64,23 @@ PLANT_CONFIG_FILES = {'sim_can': ('can_bus.yaml',), 'hardware': ('can_bus.yaml',
 #: without it
 RECORDER_MODULE = 'ccpr_ros.ros.bag.recorder'
 DEFAULT_NAMESPACE = 'ccpr'
+#: the one legitimate publisher of each internal topic of the loop and of the safety path
+#: (relative names in the graph's namespace): every subscriber ignores any other publisher
+#: (:mod:`ccpr_ros.ros.source_guard`). The plant's topics name the three plant nodes, of
+#: which a graph runs one. ``/diagnostics`` has a publisher per node; the counts senders read
+#: (``publishers on <topic>``, :class:`~ccpr_ros.ros.diagnostics.ConsumerMatch`) are trusted
+#: from the trajectory generator only.
+TOPIC_SOURCES: dict[str, tuple[str, ...]] = {
+    'carrier_position': tuple(PLANTS.values()),
+    'joint_states': tuple(PLANTS.values()),
+    'cable_states': tuple(PLANTS.values()),
+    'safety_state': tuple(PLANTS.values()),
+    'carrier_setpoint': ('trajectory_generator',),
+    'winch_setpoint': ('inverse_kinematics',),
+    'motor_commands': ('pd_controller',),
+    'trajectory_generator/goal_status': ('trajectory_generator',),
+    '/diagnostics': ('trajectory_generator',),
+}
 
 
 @dataclass(frozen=True)
