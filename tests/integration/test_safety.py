@@ -260,7 +260,7 @@ def test_a_rogue_motor_commands_publisher_stops_the_rig(rig_graph, rogue):
         result = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
         if result.success or time.monotonic() > deadline:
             break
-        client.spin_for(0.5)
+        client.spin_for(0.1)
     assert result.success, result.message
     client.spin_until(lambda: monitor.state == 'following', 30.0, 'following again',
                       check=graph.failed)
@@ -374,7 +374,7 @@ def test_a_safety_trip_aborts_a_path_which_does_not_resume_after_the_reset(rig_g
             result = call(client, graph, Trigger, 'sim_plant/reset_faults', Trigger.Request())
             if result.success or time.monotonic() > deadline:
                 break
-            client.spin_for(0.5)
+            client.spin_for(0.1)
         assert result.success, result.message
         client.spin_until(lambda: monitor.state == 'following', 30.0, 'following again',
                           check=graph.failed)

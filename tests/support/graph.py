@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 from pathlib import Path
 import sys
@@ -55,5 +56,7 @@ def lockstep_graphs(folder: Path, namespaces: list[str], start: np.ndarray, brin
     finally:
         for client in clients:
             client.close()
-        for graph in graphs:
-            graph.stop()
+        # the graphs at once (each stops its nodes one after another)
+        with concurrent.futures.ThreadPoolExecutor(max(len(graphs), 1)) as pool:
+            for stopped in [pool.submit(graph.stop) for graph in graphs]:
+                stopped.result()
