@@ -22,9 +22,9 @@ at most :data:`TWIN_WAIT` (a sample the twin never gets is never delivered).
 Which GIDs are legitimate: the endpoints that ``get_publishers_info_by_topic`` lists under the
 legitimate node's name, asked every :data:`REFRESH_PERIOD` of steady time and at once (at most
 every :data:`UNKNOWN_REFRESH_PERIOD` per GID) when a message comes from a GID not yet known by
-name, so the hot path is a set lookup of 16 bytes. A node that takes the legitimate name in a second DDS
-participant is an impostor: the participant trusted before stays trusted, and with none
-trusted before, neither is trusted (the topic falls silent, which the loop's watchdogs
+name, so the hot path is a set lookup of 16 bytes. A node that takes the legitimate name in a
+second DDS participant is an impostor: the participant trusted before stays trusted, and with
+none trusted before, neither is trusted (the topic falls silent, which the loop's watchdogs
 handle) and both are named. An endpoint rmw has not yet matched to a node name is never
 trusted; it is named as an intruder once it has stayed nameless for :data:`UNNAMED_GRACE`.
 
