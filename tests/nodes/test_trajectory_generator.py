@@ -22,6 +22,7 @@ from ccpr_ros.ros import conversions, diagnostics, qos  # noqa: E402
 from ccpr_ros.core.model import kinematics  # noqa: E402
 from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.core.motion import OnlinePlanner  # noqa: E402
+from ccpr_ros.core.motion.goal_session import GoalState  # noqa: E402
 from ccpr_ros.core.motion.tension import TensionCheck  # noqa: E402
 from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa: E402
 
@@ -137,13 +138,14 @@ def test_rejects_each_bad_goal_class_and_keeps_the_motion(ros, generator, follow
     for k, (kind, msg) in enumerate(bad.items(), start=1):
         seen = len(statuses)
         goals.publish(msg)
-        assert ros.spin_until(lambda: node._rejected == k and len(statuses) > seen), kind
+        assert ros.spin_until(lambda: node._session.counts.rejected == k
+                              and len(statuses) > seen), kind
         assert _values(statuses[-1])['state'] == 'rejected'
         assert statuses[-1].level == DiagnosticStatus.ERROR
         assert words[kind] in statuses[-1].message, statuses[-1].message
-        np.testing.assert_allclose(node._planner.target, GOAL)
+        np.testing.assert_allclose(node._session.planner.target, GOAL)
     # the accepted motion goes on and arrives at GOAL
-    assert ros.spin_until(lambda: node._state == 'reached' and not np.any(
+    assert ros.spin_until(lambda: node._session.state is GoalState.REACHED and not np.any(
         _reference(setpoints[-1])[1]), timeout=6.0)
     p, v, _ = _reference(setpoints[-1])
     np.testing.assert_allclose(p, GOAL, atol=1e-9)
@@ -157,15 +159,15 @@ def test_stop_decelerates_and_holds(ros, generator, follower):
     rig = load_rig()
     node, setpoints, statuses, _, position, goals = generator
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.2)
+    assert ros.spin_until(lambda: node._session.planner is not None and np.linalg.norm(
+        node._session.planner.state.velocity) > 0.2)
     client = ros.probe.create_client(Trigger, 'trajectory_generator/stop')
     assert ros.spin_until(client.service_is_ready)
     future = client.call_async(Trigger.Request())
     assert ros.spin_until(future.done)
     assert future.result().success
     n = len(setpoints)
-    assert ros.spin_until(lambda: node._state == 'stopped' and not np.any(
+    assert ros.spin_until(lambda: node._session.state is GoalState.STOPPED and not np.any(
         _reference(setpoints[-1])[1]), timeout=3.0)
     refs = [_reference(m) for m in setpoints[n:]]
     accels = [np.linalg.norm(a) for _, _, a in refs]
@@ -199,17 +201,17 @@ def test_a_live_limit_applies_from_the_next_goal(ros, generator, follower):
     rig = load_rig()
     node, setpoints, statuses, _, _, goals = generator
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
     result = node.set_parameters([Parameter('trajectory.max_speed', value=0.2)])[0]
     assert result.successful and node._rig.trajectory.max_speed == pytest.approx(0.2)
     n = len(setpoints)
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
+    assert ros.spin_until(lambda: node._session.state is GoalState.REACHED, timeout=6.0)
     speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
     assert max(speeds) == pytest.approx(rig.trajectory.max_speed, rel=1e-6)  # the old plan
     goals.publish(_goal(START))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
     n = len(setpoints)
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=8.0)
+    assert ros.spin_until(lambda: node._session.state is GoalState.REACHED, timeout=8.0)
     speeds = [np.linalg.norm(_reference(m)[1]) for m in setpoints[n:]]
     assert max(speeds) == pytest.approx(0.2, rel=1e-6)
 
@@ -226,14 +228,14 @@ def test_a_plant_that_stops_following_aborts_the_goal_and_holds_at_the_carrier(
     plant = ros.probe.create_publisher(DiagnosticStatus, 'safety_state', qos.LATCHED)
     plant.publish(_safety_state('following'))
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.2)
+    assert ros.spin_until(lambda: node._session.planner is not None and np.linalg.norm(
+        node._session.planner.state.velocity) > 0.2)
     # The plant's supervisor stops the carrier: it stands still 2 cm off the reference.
     follower.running = False
     here = _reference(setpoints[-1])[0] + [0.02, 0.0, 0.0]
     plant.publish(_safety_state('stopping'))
     assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'aborted')
-    assert node._state == 'aborted' and 'stopping' in statuses[-1].message
+    assert node._session.state is GoalState.ABORTED and 'stopping' in statuses[-1].message
     for _ in range(20):
         position.publish(conversions.point_stamped(here, 'world', conversions.time_msg(0)))
         ros.spin_for(0.01)
@@ -245,9 +247,9 @@ def test_a_plant_that_stops_following_aborts_the_goal_and_holds_at_the_carrier(
     assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'rejected')
     assert 'does not follow' in statuses[-1].message
     plant.publish(_safety_state('following'))
-    assert ros.spin_until(lambda: node._plant_state == 'following')
+    assert ros.spin_until(lambda: node._session.plant_state == 'following')
     goals.publish(_goal(START))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
     first = _reference(setpoints[-1])[0]
     assert np.linalg.norm(first - here) < 1e-4
 
@@ -255,29 +257,31 @@ def test_a_plant_that_stops_following_aborts_the_goal_and_holds_at_the_carrier(
 def test_a_stall_pauses_the_plan_and_it_resumes(ros, generator, follower):
     node, setpoints, statuses, _, position, goals = generator
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._planner is not None and np.linalg.norm(
-        node._planner.state.velocity) > 0.2)
+    assert ros.spin_until(lambda: node._session.planner is not None and np.linalg.norm(
+        node._session.planner.state.velocity) > 0.2)
     follower.running = False  # carrier_position stops: the plant stalled
     last_carrier = _reference(setpoints[-1])[0]
     ros.spin_for(0.3)
-    frozen = node._planner.state.position.copy()
+    frozen = node._session.planner.state.position.copy()
     ros.spin_for(0.3)
-    np.testing.assert_array_equal(node._planner.state.position, frozen)
+    np.testing.assert_array_equal(node._session.planner.state.position, frozen)
     # a stall under way (on a loaded host the follower may also have missed state_timeout once
     # before, counted as a stall of its own: so not "exactly one")
-    assert node._stalled_since is not None and node._stalls >= 1 and node._state == 'accepted'
+    session = node._session
+    assert session.stalled_since is not None and session.counts.stalls >= 1 \
+        and session.state is GoalState.ACCEPTED
     # The plan waited for the plant: the reference is at most a few periods' travel (it may run
     # 5 periods ahead of the newest state, plus the follower's own 5 ms) past the carrier.
     rig = load_rig()
     ahead = np.linalg.norm(frozen - last_carrier)
     assert ahead <= rig.trajectory.max_speed * 10 * rig.control.period, ahead
     follower.running = True
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=6.0)
+    assert ros.spin_until(lambda: node._session.state is GoalState.REACHED, timeout=6.0)
 
 
 def test_reached_means_the_carrier_is_there(ros, generator, follower):
     node, setpoints, statuses, _, position, goals = generator
-    node._settings = dataclasses.replace(node._settings, arrival_timeout=0.3)
+    node._session.settings = dataclasses.replace(node._session.settings, arrival_timeout=0.3)
     follower.offset = np.array([0.0, 0.0, 0.012])  # a carrier that sags 12 mm
     goals.publish(_goal(GOAL))
     assert ros.spin_until(lambda: _values(statuses[-1])['state'] == 'failed', timeout=6.0)
@@ -290,7 +294,7 @@ def test_a_flood_of_bad_goals_logs_a_line_a_second(ros, generator, follower):
     for k in range(2000):
         goals.publish(_goal(np.array([1.0, 0.6, -1.5 - 1e-4 * k])))
         ros.executor.spin_once(timeout_sec=0.0)
-    assert ros.spin_until(lambda: node._rejected > 1000)
+    assert ros.spin_until(lambda: node._session.counts.rejected > 1000)
     assert node._log.lines <= 5
     ros.spin_for(0.2)
     assert len(setpoints) - start > 20  # the reference kept ticking
@@ -298,11 +302,11 @@ def test_a_flood_of_bad_goals_logs_a_line_a_second(ros, generator, follower):
 
 def test_restarts_from_the_carrier_when_left_behind(ros, generator):
     node, setpoints, statuses, _, position, goals = generator
-    limit = node._settings.replan_error
+    limit = node._session.settings.replan_error
     position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
     assert ros.spin_until(lambda: len(setpoints) > 0)
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
 
     # the carrier does not follow (a dead controller): it stays at START, reported at the
     # control rate like a plant's (a position on every spin, ~8 kHz from this thread, starves
@@ -314,13 +318,14 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
         if time.monotonic() - published[0] >= period:
             published[0] = time.monotonic()
             position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
-        return node._replans >= 1
+        return node._session.counts.replans >= 1
     assert ros.spin_until(left_behind, timeout=5.0)
-    with node._lock:  # the loop thread may be restarting again (reset, then the checked plan)
-        ref, target, state = node._planner.state, node._planner.target, node._state
+    session = node._session
+    with session.lock:  # the loop thread may be restarting again (reset, then the checked plan)
+        ref, target, state = session.planner.state, session.planner.target, session.state
     assert np.linalg.norm(ref.position - START) < 0.5 * limit
     np.testing.assert_allclose(target, GOAL)  # still heading for the goal
-    assert state == 'accepted'
+    assert state is GoalState.ACCEPTED
 
 
 def test_under_sim_time_every_clock_sample_is_a_tick(ros):
@@ -335,9 +340,9 @@ def test_under_sim_time_every_clock_sample_is_a_tick(ros):
                           and position.get_subscription_count() > 0
                           and goals.get_subscription_count() > 0)
     position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
     period = rig.control.period
     times = [1.0, 1.0 + period, 1.0 + period, 1.0 + 4 * period]  # a re-sent and a late sample
     for k, t in enumerate(times):
@@ -398,15 +403,15 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
         return centre + 0.25 * np.array([np.cos(t), np.sin(t), 0.0])  # 0.25 m/s on r 0.25 m
 
     position.publish(conversions.point_stamped(subject(0.0), 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     t0, gaps, speeds = 10.0, [], []
     for k in range(1500):  # 3 s
         t = t0 + k * period
         if k % 25 == 0:
-            accepted = node._accepted
+            accepted = node._session.counts.accepted
             goals.publish(conversions.point_stamped(subject(k * period), 'world',
                                                     conversions.time_msg(t)))
-            assert ros.spin_until(lambda: node._accepted == accepted + 1)
+            assert ros.spin_until(lambda: node._session.counts.accepted == accepted + 1)
         count = len(setpoints)
         clock.publish(conversions.clock_msg(t))
         assert ros.spin_until(lambda: len(setpoints) > count)
@@ -422,8 +427,8 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
     far = np.array([0.6, 0.6, -0.6])
     goals.publish(conversions.point_stamped(far, 'world', conversions.time_msg(t + period)))
     assert ros.spin_until(lambda: 'moving to' in statuses[-1].message)
-    assert not node._planner.subject.moving
-    np.testing.assert_allclose(node._planner.target, far)
+    assert not node._session.planner.subject.moving
+    np.testing.assert_allclose(node._session.planner.target, far)
 
 
 def _lockstep_generator(ros, overrides=SIM_TIME):
@@ -462,7 +467,7 @@ def test_under_sim_time_a_command_takes_effect_at_its_stamp_plus_command_delay(r
     assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
     ends = [np.array([1.5, 0.6, -0.6]), np.array([1.55, 0.6, -0.6])]
     position.publish(conversions.point_stamped(ends[0], 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     k = 0
     held = tick(10.0)[0]
 
@@ -474,10 +479,10 @@ def test_under_sim_time_a_command_takes_effect_at_its_stamp_plus_command_delay(r
         now = 10.0 + k * period
         stamp = None if stamp_after is None else now + stamp_after
         msg = conversions.point_stamped(ends[1], 'world', conversions.time_msg(stamp or 0.0))
-        waiting, late = len(node._scheduled), node._late_commands
+        waiting, late = node._session.scheduled, node._session.counts.late_commands
         goals.publish(msg)
-        assert ros.spin_until(lambda: len(node._scheduled) > waiting
-                              or node._late_commands > late)
+        assert ros.spin_until(lambda: node._session.scheduled > waiting
+                              or node._session.counts.late_commands > late)
         for _ in range(500):
             k += 1
             if np.linalg.norm(tick(10.0 + k * period)[0] - held) > 1e-9:
@@ -504,10 +509,10 @@ def test_under_sim_time_a_command_takes_effect_at_its_stamp_plus_command_delay(r
     # unstamped and stamped 5 s ahead: from the arrival (a tick, so half a tick sooner)
     assert departure(None) == pytest.approx(on_time - 0.001, abs=1e-6)
     assert departure(4.999) == pytest.approx(on_time - 5.0, abs=1e-6)
-    assert node._late_commands == 0
+    assert node._session.counts.late_commands == 0
     late = departure(-0.101)  # 0.101 s after its stamp: taken at once, counted
     assert late <= 0.101 + 3 * period
-    assert node._late_commands == 1
+    assert node._session.counts.late_commands == 1
     goals_diag = {s.name: s for s in node._diagnostics.publish().status}
     assert _values(goals_diag['trajectory_generator: goals'])['commands late (sim time)'] == '1'
 
@@ -537,12 +542,12 @@ def test_cmd_vel_flies_within_the_limits_stops_on_the_dead_man_and_yields_to_a_g
                           and goals.get_subscription_count() > 0)
     start = np.array([1.5, 0.6, -0.6])
     position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     for bad, words in (([0.1, 0.0, 0.0], "frame_id 'map'"), ([np.nan, 0.0, 0.0], 'not finite')):
-        rejected = node._rejected
+        rejected = node._session.counts.rejected
         sticks.publish(_twist(bad, 'map' if 'frame' in words else 'world'))
-        assert ros.spin_until(lambda: node._rejected == rejected + 1)
-        assert words in node._last_rejection and node._state == 'holding'
+        assert ros.spin_until(lambda: node._session.counts.rejected == rejected + 1)
+        assert words in node._session.last_rejection and node._session.state is GoalState.HOLDING
     command = np.array([0.1, -0.05, 0.02])
     t, track = 5.0, []
 
@@ -550,14 +555,14 @@ def test_cmd_vel_flies_within_the_limits_stops_on_the_dead_man_and_yields_to_a_g
         nonlocal t
         for k in range(int(round(seconds / period))):
             if stick is not None and k % 25 == 0:
-                received = node._cmd_vels
+                received = node._session.counts.cmd_vels
                 sticks.publish(_twist(stick))
-                assert ros.spin_until(lambda: node._cmd_vels == received + 1)
+                assert ros.spin_until(lambda: node._session.counts.cmd_vels == received + 1)
             t += period
             track.append(tick(t))
 
     fly(1.0, command)
-    assert node._state == 'teleop'
+    assert node._session.state is GoalState.TELEOP
     assert ros.spin_until(lambda: 'teleop: cmd_vel drives' in statuses[-1].message)
     p, v, a = (np.array(x) for x in zip(*track))
     np.testing.assert_allclose(v[-1], command, atol=1e-9)  # at the commanded velocity
@@ -571,28 +576,28 @@ def test_cmd_vel_flies_within_the_limits_stops_on_the_dead_man_and_yields_to_a_g
     dead = int(round((0.25 - 0.05) / period))  # (the last cmd_vel came 0.05 s before)
     assert np.abs(v[:dead - 1] - command).max() <= 1e-9  # still flying until then
     assert speed[dead + 5] < speed[dead - 2] - 1e-4  # then braking (jerk-limited)
-    assert speed[-1] == 0.0 and node._state == 'stopped'
+    assert speed[-1] == 0.0 and node._session.state is GoalState.STOPPED
     assert ros.spin_until(lambda: 'teleop ended' in statuses[-1].message)
     # a goal supersedes teleop, and cmd_vel the goal
     fly(0.2, command)
     goals.publish(conversions.point_stamped([1.2, 0.6, -0.6], 'world', conversions.time_msg(0)))
     assert ros.spin_until(lambda: 'teleop superseded' in statuses[-1].message)
-    assert node._state == 'accepted'
+    assert node._session.state is GoalState.ACCEPTED
     fly(0.1, command)
-    assert node._state == 'teleop'
+    assert node._session.state is GoalState.TELEOP
     assert ros.spin_until(lambda: 'goal under way is superseded' in statuses[-1].message)
     # the plant stops following: teleop ends at the carrier and the pushed stick waits
     safety.publish(_safety_state('stopped'))
-    assert ros.spin_until(lambda: node._state == 'aborted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ABORTED)
     safety.publish(_safety_state('following'))
-    assert ros.spin_until(lambda: node._plant_state == 'following')
+    assert ros.spin_until(lambda: node._session.plant_state == 'following')
     here = track[-1][0]
     fly(0.5, command)
-    assert node._state == 'aborted' and not node._planner.teleoperated
+    assert node._session.state is GoalState.ABORTED and not node._session.planner.teleoperated
     np.testing.assert_allclose(track[-1][0], here, atol=1e-12)  # did not move
     fly(0.1, [0.0, 0.0, 0.0])  # released: the stick drives again
     fly(0.3, command)
-    assert node._state == 'teleop' and np.linalg.norm(track[-1][0] - here) > 0.01
+    assert node._session.state is GoalState.TELEOP and np.linalg.norm(track[-1][0] - here) > 0.01
 
 
 def test_carrier_path_is_flown_through_without_stopping_and_bad_paths_are_refused(ros):
@@ -609,28 +614,30 @@ def test_carrier_path_is_flown_through_without_stopping_and_bad_paths_are_refuse
                           and goals.get_subscription_count() > 0)
     start = np.array([1.0, 0.6, -0.6])
     position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     waypoints = np.array([[1.3, 0.6, -0.6], [1.3, 0.8, -0.6], [1.6, 0.8, -0.5]])
     stamp = conversions.time_msg(0)
     for msg, words in ((conversions.path_msg(waypoints, 'map', stamp), "frame 'map'"),
                        (conversions.path_msg(np.vstack([waypoints, [1.5, 0.6, 0.5]]),
                                              'world', stamp), 'waypoint 3 [1.5, 0.6, 0.5]')):
-        rejected = node._rejected
+        rejected = node._session.counts.rejected
         paths.publish(msg)
-        assert ros.spin_until(lambda: node._rejected == rejected + 1)
-        assert words in node._last_rejection, node._last_rejection
-        assert node._state == 'holding' and node._planner.path is None  # nothing changed
+        assert ros.spin_until(lambda: node._session.counts.rejected == rejected + 1)
+        assert words in node._session.last_rejection, node._session.last_rejection
+        assert node._session.state is GoalState.HOLDING \
+            and node._session.planner.path is None  # nothing changed
     paths.publish(conversions.path_msg(waypoints, 'world', stamp))
-    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED
+                          and node._session.planner.path is not None)
     assert ros.spin_until(lambda: 'following a path of 3 waypoints (once, blend 0.05 m)'
                           in statuses[-1].message)
     t, track = 5.0, []
     for _ in range(int(6.0 / period)):
         t += period
         track.append(tick(t))
-        if node._state == 'reached':
+        if node._session.state is GoalState.REACHED:
             break
-    assert node._state == 'reached'
+    assert node._session.state is GoalState.REACHED
     p, v, a = (np.array(x) for x in zip(*track))
     np.testing.assert_allclose(p[-1], waypoints[-1], atol=1e-9)
     assert np.linalg.norm(v, axis=1).max() <= lim.max_speed * (1 + 1e-9)
@@ -648,7 +655,7 @@ def test_carrier_path_is_flown_through_without_stopping_and_bad_paths_are_refuse
         tick(t)
     goals.publish(conversions.point_stamped([1.2, 0.6, -0.6], 'world', conversions.time_msg(0)))
     assert ros.spin_until(lambda: 'path superseded' in statuses[-1].message)
-    assert node._planner.path is None
+    assert node._session.planner.path is None
 
 
 @pytest.mark.parametrize('mode, back', [('loop', 0), ('ping-pong', 1)])
@@ -668,9 +675,9 @@ def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode,
                           and paths.get_subscription_count() > 0)
     waypoints = np.array([[1.0, 0.6, -0.6], [1.3, 0.6, -0.6], [1.3, 0.8, -0.6]])
     position.publish(conversions.point_stamped(waypoints[0], 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._state == 'path')
+    assert ros.spin_until(lambda: node._session.state is GoalState.PATH)
     t, seen = 5.0, []
     for _ in range(int(6.0 / rig.control.period)):
         t += rig.control.period
@@ -679,12 +686,12 @@ def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode,
         assert ros.spin_until(lambda: len(setpoints) > count)
         p = _reference(setpoints[-1])[0]
         position.publish(conversions.point_stamped(p, 'world', conversions.time_msg(t)))
-        if not seen or seen[-1] != node._planner.path.index:
-            seen.append(node._planner.path.index)
+        if not seen or seen[-1] != node._session.planner.path.index:
+            seen.append(node._session.planner.path.index)
         if len(seen) >= 4:
             break
     assert seen[:4] == [1, 2, back, 1 if back == 0 else 0], seen
-    assert node._state == 'path' and not node._planner.done
+    assert node._session.state is GoalState.PATH and not node._session.planner.done
 
 
 # -- the rope and motor check in the node (core/motion/tension.py) -------------------------
@@ -696,7 +703,7 @@ def _fly(node, tick, t, seconds, until=None):
     for _ in range(int(round(seconds / load_rig().control.period))):
         t += load_rig().control.period
         track.append(tick(t))
-        scales.append(node._planner.scale)
+        scales.append(node._session.planner.scale)
         if until is not None and until():
             break
     p, v, a = (np.array(x) for x in zip(*track))
@@ -727,17 +734,18 @@ def test_a_goal_the_motors_cannot_fly_at_full_speed_is_flown_time_scaled(ros):
     assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
     assert node.set_parameters([Parameter('trajectory.max_speed', value=0.417)])[0].successful
     position.publish(conversions.point_stamped(START, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     goals.publish(_goal(GOAL))
-    assert ros.spin_until(lambda: node._state == 'accepted')
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED)
     assert ros.spin_until(lambda: 'moving to' in statuses[-1].message)
-    scale = node._planner.scale
+    scale = node._session.planner.scale
     assert 0.5 < scale < 0.9, scale
     assert f'slowed to {scale:.2f} of the limits' in statuses[-1].message
-    _, p, v, a, _ = _fly(node, tick, 5.0, 8.0, until=lambda: node._state == 'reached')
-    assert node._state == 'reached'
+    _, p, v, a, _ = _fly(node, tick, 5.0, 8.0,
+                         until=lambda: node._session.state is GoalState.REACHED)
+    assert node._session.state is GoalState.REACHED
     np.testing.assert_allclose(p[-1], GOAL, atol=1e-9)
-    lim, jerk = rig.trajectory, node._check.jerk
+    lim, jerk = rig.trajectory, node._session.check.jerk
     assert jerk == rig.trajectory.elastic_jerk > 0.0  # the shipped plant is elastic
     assert np.linalg.norm(v, axis=1).max() <= 0.417 * scale * (1 + 1e-9)
     assert np.linalg.norm(a, axis=1).max() <= lim.max_acceleration * scale ** 2 * (1 + 1e-6)
@@ -765,12 +773,14 @@ def test_a_path_with_blended_legs_is_flown_with_the_check_inside_the_envelope(ro
     assert ros.spin_until(lambda: paths.get_subscription_count() > 0)
     start = np.array([1.0, 0.6, -0.6])
     position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     waypoints = np.array([[1.3, 0.6, -0.6], [1.3, 0.8, -0.6], [1.6, 0.8, -0.5]])
     paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
-    _, p, v, a, scales = _fly(node, tick, 5.0, 10.0, until=lambda: node._state == 'reached')
-    assert node._state == 'reached', statuses[-1].message
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED
+                          and node._session.planner.path is not None)
+    _, p, v, a, scales = _fly(node, tick, 5.0, 10.0,
+                              until=lambda: node._session.state is GoalState.REACHED)
+    assert node._session.state is GoalState.REACHED, statuses[-1].message
     np.testing.assert_allclose(p[-1], waypoints[-1], atol=1e-9)
     assert p[:, 1].max() <= 0.8 + 0.005, p[:, 1].max()  # (was 1.052 m)
     assert p[:, 0].max() <= 1.6 + 1e-9 and p[:, 2].max() <= -0.5 + 1e-9
@@ -779,7 +789,7 @@ def test_a_path_with_blended_legs_is_flown_with_the_check_inside_the_envelope(ro
         # re-plan brakes nearly to rest in the corner: doc/motion.md, "Paths")
         assert np.linalg.norm(p - waypoints[k], axis=1).min() <= 0.05
     assert scales.min() < 1.0  # a leg was slowed (its motors: eq. 3 within 80 % of U_max)
-    result = node._check.check(p, v, a)
+    result = node._session.check.check(p, v, a)
     assert result.ok, result.reason
     assert Fences(rig).penetration(p).max() <= 0.0  # inside the planner's fences
     lim = rig.trajectory
@@ -795,7 +805,7 @@ def test_a_goal_the_ropes_cannot_hold_at_rest_is_refused_naming_it(ros):
     assert ros.spin_until(lambda: goals.get_subscription_count() > 0)
     start = np.array([1.5, 0.6, -0.6])
     position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._planner is not None)
+    assert ros.spin_until(lambda: node._session.planner is not None)
     bad = [1.5, 1.1, -0.6]
     goals.publish(_goal(bad))
     assert ros.spin_until(lambda: statuses and _values(statuses[-1]).get('state') == 'rejected')
@@ -807,7 +817,7 @@ def test_a_goal_the_ropes_cannot_hold_at_rest_is_refused_naming_it(ros):
     assert [float(values[k]) for k in 'xyz'] == bad
     _, p, v, _, _ = _fly(node, tick, 5.0, 0.2)
     np.testing.assert_allclose(p, np.tile(start, (len(p), 1)), atol=1e-12)
-    assert node._state == 'holding' and node._planner.done
+    assert node._session.state is GoalState.HOLDING and node._session.planner.done
 
 
 def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
@@ -824,9 +834,11 @@ def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
     waypoints = np.array([[1.5, 0.4, -0.45], [1.5, 0.7, -0.55], [1.2, 0.7, -0.6]])
     first = len(setpoints)
     paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
-    assert ros.spin_until(lambda: node._state == 'accepted' and node._planner.path is not None)
-    assert ros.spin_until(lambda: node._state == 'reached', timeout=30.0), statuses[-1].message
-    assert node._legs_ahead == 2  # both legs after the first, none planned in the loop
+    assert ros.spin_until(lambda: node._session.state is GoalState.ACCEPTED
+                          and node._session.planner.path is not None)
+    assert ros.spin_until(lambda: node._session.state is GoalState.REACHED,
+                          timeout=30.0), statuses[-1].message
+    assert node._session.counts.legs_ahead == 2  # both legs after the first, none in the loop
     samples = [_reference(m)[0] for m in setpoints[first:]]
     stamps = np.array([conversions.seconds(m.header.stamp) for m in setpoints[first:]])
     steps = np.linalg.norm(np.diff(samples, axis=0), axis=1)
