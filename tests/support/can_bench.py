@@ -1,5 +1,6 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
-"""The CAN bench fixtures (``bench``, ``make_bench``): the real canopen stack on a python-can virtual bus.
+"""The CAN bench fixtures (``bench``, ``make_bench``): the real canopen stack on a python-can
+virtual bus.
 
 Every test gets its own virtual channel, its own homing file and a stepped clock, and steps the
 master and the emulated drives in turn (no thread anywhere), so timing is deterministic:

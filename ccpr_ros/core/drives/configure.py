@@ -269,5 +269,6 @@ def _configure_pdo(who: str, plan: PdoPlan, config: DriveConfig) -> Plan:
             (plan.cob_id, SYNCHRONOUS, want):
         raise DriveError(f'{who}: {name} reads back COB-ID 0x{got_cob:X}, type {got_trans}, '
                          f'mapping {[hex(e) for e in got_entries]}; wrote COB-ID '
-                         f'0x{plan.cob_id:X}, type {SYNCHRONOUS}, mapping {[hex(e) for e in want]}')
+                         f'0x{plan.cob_id:X}, type {SYNCHRONOUS}, mapping '
+                         f'{[hex(e) for e in want]}')
     return True

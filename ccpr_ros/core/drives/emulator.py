@@ -14,12 +14,13 @@ accepted but not taken, slow or lost SDO answers, no 0x1016 or 0x6007, a boot-up
 after the NMT reset, fewer PDOs, no quick-stop option 6, an incremental or absolute encoder.
 
 The motor, gear and winch of every drive are the core actuator model, and the four of them drive
-one core plant (:func:`ccpr_ros.core.model.plants.make_plant`). :class:`EmulatedRig` keeps the plant at
-the time of its clock: each :meth:`EmulatedRig.service` steps it on the grid of plant steps up to
-now (the drives' inner loops re-evaluated once per control period), so SYNC jitter moves the
-carrier as it would move a real one, and the drives keep acting when no SYNC comes (a dead master).
-Thread wake-ups cost 0.3-3 ms on small VMs (doc/performance.md, "Threads"), so tests and
-``sim_can`` call :meth:`EmulatedRig.service` right after the master's cycle;
+one core plant (:func:`ccpr_ros.core.model.plants.make_plant`). :class:`EmulatedRig` keeps the
+plant at the time of its clock: each :meth:`EmulatedRig.service` steps it on the grid of plant
+steps up to now (the drives' inner loops re-evaluated once per control period), so SYNC jitter
+moves the carrier as it would move a real one, and the drives keep acting when no SYNC comes (a
+dead master).
+A thread wakes too late for the control period on small VMs (doc/performance.md, "Threads"), so
+tests and ``sim_can`` call :meth:`EmulatedRig.service` right after the master's cycle;
 :meth:`EmulatedRig.start` runs the same loop in a thread for the stand-alone
 ``ccpr_drive_emulator``.
 

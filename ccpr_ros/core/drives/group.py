@@ -76,19 +76,27 @@ class DriveGroup:
             node.fire(event, now)
 
     @property
+    def phase(self) -> Phase:
+        """The drives' joint phase. Every event but a drive's own mode confirmation is fired on
+        all drives at once, so they share their phase, but for one drive confirmed while another
+        still confirms (both under way to enabled, with the same goal); the first drive's phase
+        says it (cheap: this is asked several times per cycle)."""
+        return self.nodes[0].phase
+
+    @property
     def enabled(self) -> bool:
         """Every drive enabled: commands go through."""
-        return all(n.phase is Phase.ENABLED for n in self.nodes)
+        return self.nodes[0].phase is Phase.ENABLED
 
     @property
     def enabling(self) -> bool:
         """An enable is under way (mode check, CiA 402 switch-on)."""
-        return any(n.phase in _UNDER_WAY for n in self.nodes)
+        return self.nodes[0].phase in _UNDER_WAY
 
     @property
     def goal_enabled(self) -> bool:
         """The drives are to be in Operation Enabled (switching on or enabled)."""
-        return any(GOAL_OF[n.phase] is Goal.ENABLED for n in self.nodes)
+        return GOAL_OF[self.nodes[0].phase] is Goal.ENABLED
 
     @property
     def configuring(self) -> bool:

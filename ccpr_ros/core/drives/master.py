@@ -597,7 +597,7 @@ class CanMaster:
         for node in self.nodes:
             for cause, detail in node.problems(now, settings.drive_heartbeat_timeout,
                                                settings.max_lost_tpdo, enabled,
-                                               lambda: self.enabled):
+                                               self._is_enabled):
                 self.trip(node.status, cause, detail)
         overdue = self.nodes.enable_overdue(now)
         if overdue is not None:
@@ -691,6 +691,9 @@ class CanMaster:
             self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{can_id:03X} failed: {exc}')
 
     # ------------------------------------------------------------------ status
+    def _is_enabled(self) -> bool:
+        return self.nodes.enabled
+
     @property
     def enabled(self) -> bool:
         """All drives in Operation Enabled and commands flowing."""
