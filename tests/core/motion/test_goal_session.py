@@ -294,14 +294,15 @@ def test_left_behind_the_plan_restarts_at_the_carrier_without_a_jump():
     flight.plant = 'stuck'
     flight.fly(2.0, until=lambda: flight.session.counts.replans == 1)
     before, after = flight.references[-2], flight.references[-1]
-    # 5 cm at 0.3 m/s after the 0.18 s of acceleration: restarted 0.26-0.36 s in (the speed
-    # is measured over a 0.05-0.1 s window)
-    t_restart = len(flight.references) * PERIOD
-    assert 0.26 <= t_restart <= 0.36, t_restart
-    assert np.linalg.norm(before.position - START) > 0.05
-    jump = np.linalg.norm(after.position - START)  # the reference is where the carrier is
-    assert jump < 0.5 * A_MAX * PERIOD ** 2 + 1e-12, jump  # one tick from rest: 3.3 um
-    assert np.linalg.norm(after.velocity) <= A_MAX * PERIOD + 1e-12
+    # the first tick with the reference more than 5 cm ahead (0.26 s in: 0.18 s accelerating,
+    # then 0.3 m/s) at which the carrier's speed over a 0.05-0.1 s window says it stands
+    assert len(flight.references) * PERIOD == pytest.approx(0.26, abs=PERIOD / 2)
+    assert np.linalg.norm(before.position - START) == pytest.approx(0.0504, abs=1e-4)
+    # the restarted reference is on the carrier, one tick from rest along the trapezoid:
+    # a dt^2 / 2 = 3.3 um from it (from 50.4 mm the tick before), at a dt = 3.3 mm/s
+    gap = np.linalg.norm(after.position - START)
+    assert gap == pytest.approx(0.5 * A_MAX * PERIOD ** 2, rel=1e-6), gap
+    assert np.linalg.norm(after.velocity) == pytest.approx(A_MAX * PERIOD, rel=1e-6)
     assert flight.state is GoalState.ACCEPTED
     np.testing.assert_allclose(flight.session.planner.target, GOAL)
     warning = flight.logs()[-1]
@@ -310,10 +311,13 @@ def test_left_behind_the_plan_restarts_at_the_carrier_without_a_jump():
                                  '[1.2, 0.9, -0.9]')
     flight.plant = 'follow'  # the controller is back
     restarted = len(flight.references)
-    flight.fly(6.0, until=lambda: flight.state is GoalState.REACHED)
+    flown = flight.fly(6.0, until=lambda: flight.state is GoalState.REACHED)
+    # the whole move again, from the carrier (3.644 s, less the restart tick: 3.642 s)
+    assert flown == pytest.approx(_trapezoid_duration(np.linalg.norm(GOAL - START)) - PERIOD,
+                                  abs=PERIOD)
     refs = flight.references[restarted - 1:]
     steps = np.linalg.norm(np.diff([r.position for r in refs], axis=0), axis=1)
-    assert steps.max() <= V_MAX * PERIOD * (1 + 1e-9)
+    assert steps.max() <= V_MAX * PERIOD * (1 + 1e-9)  # 0.6 mm a tick at most: no jump
     assert flight.session.counts.replans == 1
     np.testing.assert_allclose(flight.carrier, GOAL, atol=1e-9)
 
