@@ -20,6 +20,7 @@ TOOLS = {
     'ccpr_record': 'ccpr_ros.tools.record:main',
     'ccpr_replay': 'ccpr_ros.tools.replay:main',
     'ccpr_ctl': 'ccpr_ros.tools.ctl:main',
+    'ccpr_preflight': 'ccpr_ros.tools.preflight:main',
 }
 
 setup(
