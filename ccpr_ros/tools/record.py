@@ -7,8 +7,13 @@ bag in MCAP format (:mod:`ccpr_ros.ros.bag.recorder`: ``ros2 bag``, Foxglove and
 it), until Ctrl-C. A graph on sim time (``ccpr_bringup --lockstep`` or another real-time factor) is
 recorded with ``--use-sim-time``: the log times are then the graph's clock
 (``/<namespace>/clock``), and ``ccpr_replay --use-sim-time`` replays on that clock, so the
-commands keep their spacing in the graph's time however fast the lockstep graph runs. Exit
-codes: 0 recorded, 2 bad arguments (an existing, non-empty folder).
+commands keep their spacing in the graph's time however fast the lockstep graph runs.
+
+Free space is checked before the first write and after every flush (``--min-free``, 100 MB). When
+the disk fills or turns read-only, or less than that is left, the recording stops at once with one
+line, and the bag holds, whole and indexed, what was written before. Exit codes: 0 recorded,
+1 cannot write there (a read-only folder, too little free space at the start), 2 bad arguments (an
+existing, non-empty folder), 3 stopped early by the disk (the bag is whole).
 
 Examples::
 
@@ -50,16 +55,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--use-sim-time', action='store_true',
                         help="log on the graph's clock /<namespace>/clock (a lockstep graph, or "
                         'one at another real-time factor)')
+    parser.add_argument('--min-free', type=float, default=100.0, metavar='MB',
+                        help='stop recording when less is free on the disk (default: 100 MB)')
     args = parser.parse_args(argv)
     from ccpr_ros.ros.graph import clock_topic
-    from ccpr_ros.ros.bag.recorder import record
+    from ccpr_ros.ros.bag.recorder import EXIT_STOPPED, record, RecordingStopped
+    if not args.min_free >= 0:
+        print(f'ccpr_record: error: --min-free must be >= 0 MB, got {args.min_free}',
+              file=sys.stderr)
+        return 2
     try:
         folder = record(args.folder, topics(args.namespace, not args.commands_only),
                         ready_file=args.ready_file, use_sim_time=args.use_sim_time,
-                        clock_topic=clock_topic(args.namespace))
+                        clock_topic=clock_topic(args.namespace),
+                        min_free=int(args.min_free * 2**20))
     except FileExistsError as exc:
         print(f'ccpr_record: error: {exc}', file=sys.stderr)
         return 2
+    except RecordingStopped as exc:
+        print(f'ccpr_record: {exc}', file=sys.stderr)
+        return EXIT_STOPPED
+    except OSError as exc:
+        print(f'ccpr_record: error: cannot record to {args.folder}: {exc}', file=sys.stderr)
+        return 1
     print(f'recorded {folder}', file=sys.stderr)
     return 0
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 import struct
@@ -26,6 +27,17 @@ _MESSAGE_OPCODE = 0x05
 _NO_TIME = 2**64
 
 
+@dataclasses.dataclass(frozen=True)
+class Written:
+    """What the file holds as of its last whole flush (what its summary indexes)."""
+
+    message_count: int = 0
+    first_time: int = _NO_TIME  # [ns] log time
+    last_time: int = -1
+    channel_counts: Mapping[int, int] = dataclasses.field(default_factory=dict)
+    channel_count: int = 0  # channels 1 .. channel_count are in the file
+
+
 class McapFile:
     """A chunked MCAP file that is complete, summary and footer included, after every flush.
 
@@ -36,6 +48,11 @@ class McapFile:
     the footer in one ``pwrite`` at the offset where the previous summary began. The file is thus
     a whole indexed MCAP at every instant but during that one system call. The records are
     serialized by :mod:`mcap.records`, but for the message records.
+
+    A flush that fails (``ENOSPC``, ``EROFS``, any ``OSError``) puts back the previous trailer
+    and length, so the file stays the whole MCAP of the last flush that succeeded (:attr:`written`;
+    its summary indexes nothing that is not in the file), and raises the error; the file then
+    takes no more messages (:attr:`failed`).
 
     Not thread-safe: :class:`ccpr_ros.ros.bag.rosbag2.BagWriter` serializes the calls.
     """
@@ -66,6 +83,9 @@ class McapFile:
         self.first_time, self.last_time = _NO_TIME, -1  # log times, over the flushed chunks
         self._dirty = True
         self.closed = False
+        self.failed: OSError | None = None
+        self.written = Written()
+        self._trailer_bytes = b''  # the trailer in the file, from self._data_end on
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         from mcap.records import Schema
@@ -122,29 +142,59 @@ class McapFile:
         self._dirty = True
 
     def flush(self) -> None:
-        """Write what came since the last flush, with a new summary and footer."""
-        if not self._dirty:
+        """Write what came since the last flush, with a new summary and footer.
+
+        :raises OSError: if the write fails; the file is then as after the previous flush.
+        """
+        if not self._dirty or self.failed is not None:
             return
         data = bytearray(self._pending.end())
         if self._chunk_indexes:
             data += self._close_chunk(self._data_end + len(data))
         data_end = self._data_end + len(data)
-        data += self._trailer(data_end)
+        trailer = self._trailer(data_end)
+        data += trailer
+        try:
+            self._write_at(data, self._data_end)
+        except OSError as exc:
+            self.failed = exc
+            self._restore()
+            raise
+        self._data_end = data_end
+        self._trailer_bytes = trailer
+        self._dirty = False
+        self.written = Written(self.message_count, self.first_time, self.last_time,
+                               dict(self.channel_counts), self.channel_count)
+
+    def _write_at(self, data: bytes | bytearray, offset: int) -> None:
         view = memoryview(data)
-        offset = self._data_end
         while view:
             written = os.pwrite(self._fd, view, offset)
             view, offset = view[written:], offset + written
         os.ftruncate(self._fd, offset)  # a longer old trailer never survives behind the footer
-        self._data_end = data_end
-        self._dirty = False
+
+    def _restore(self) -> None:
+        """The previous trailer back where it was (its blocks are the file's already, so it fits
+        on a full disk) and the file cut to its length: the last whole flush again."""
+        try:
+            if self._data_end:
+                self._write_at(self._trailer_bytes, self._data_end)
+            else:  # nothing whole yet: an empty file (a reader refuses it as not a bag)
+                os.ftruncate(self._fd, 0)
+        except OSError:
+            pass  # a torn tail: readers take it in file order up to the first torn record
 
     def close(self) -> None:
-        """Flush and close the file (it is complete either way)."""
+        """Flush and close the file (it is complete either way).
+
+        :raises OSError: if the last flush fails (the file is then as after the one before).
+        """
         if not self.closed:
-            self.flush()
-            os.close(self._fd)
-            self.closed = True
+            try:
+                self.flush()
+            finally:
+                os.close(self._fd)
+                self.closed = True
 
     def _close_chunk(self, chunk_offset: int) -> bytes:
         """The open chunk and its message indexes as file bytes starting at ``chunk_offset``."""

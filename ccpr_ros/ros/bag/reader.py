@@ -2,7 +2,9 @@
 """Messages and topic counts from a bag's MCAP file, without ROS (mcap, mcap_ros2).
 
 A whole file is read through its summary, in log-time order; a file cut short inside a write
-(the recorder killed during a flush) is read from the start up to its first torn record.
+(the recorder killed during a flush) is read from the start up to its first torn record. A path
+that is not a regular file, or a file that does not start as MCAP, is refused
+(:class:`~ccpr_ros.ros.bag.rosbag2.NotABagError`) before anything is read from it.
 """
 
 from __future__ import annotations
@@ -13,7 +15,11 @@ import struct
 from typing import Any, Iterable, Iterator
 import zlib
 
-from ccpr_ros.ros.bag.rosbag2 import bag_file
+from ccpr_ros.ros.bag.rosbag2 import bag_file, NotABagError
+
+#: what reading a damaged MCAP raises (mcap's own errors, and what its parsers let through)
+READ_ERRORS: tuple[type[Exception], ...] = (EOFError, struct.error, ValueError, RuntimeError,
+                                             KeyError, IndexError, OverflowError)
 
 
 def _summary_is_whole(stream: Any) -> bool:
@@ -50,7 +56,9 @@ def _messages(path: str | Path, topics: Iterable[str] | None = None, decode: boo
 
     factories = [DecoderFactory()] if decode else []
     wanted = list(topics) if topics is not None else None
-    with bag_file(path).open('rb') as stream:
+    file = bag_file(path)
+    with file.open('rb') as stream:
+        _check_magic(file, stream)
         whole = _summary_is_whole(stream)
         stream.seek(0)
         if whole:
@@ -63,10 +71,41 @@ def _messages(path: str | Path, topics: Iterable[str] | None = None, decode: boo
                    ((s, c, m, None) for s, c, m in reader.iter_messages(wanted, **order)))
         try:
             yield from records
-        except (McapError, EOFError, struct.error, ValueError, RuntimeError):
+        except (McapError,) + READ_ERRORS:
             if whole:
                 raise
             # the torn write: nothing after it is whole
+
+
+def _check_magic(file: Path, stream: Any) -> None:
+    from mcap.writer import MCAP0_MAGIC
+
+    start = stream.read(len(MCAP0_MAGIC))
+    stream.seek(0)
+    if start != MCAP0_MAGIC:
+        raise NotABagError(f'{file} is not an MCAP file (it starts with {start[:8]!r})')
+
+
+def is_whole(path: str | Path) -> bool:
+    """Whether the bag's MCAP file ends in a summary whose CRC checks (else it is read in file
+    order up to its first torn record)."""
+    file = bag_file(path)
+    with file.open('rb') as stream:
+        _check_magic(file, stream)
+        return _summary_is_whole(stream)
+
+
+def raw_messages(path: str | Path, topics: Iterable[str] | None = None
+                 ) -> Iterator[tuple[str, str, int, bytes]]:
+    """Yield ``(topic, type, log_time_ns, CDR bytes)``, one message at a time (log-time order;
+    file order for a file cut short in a write). Nothing is decoded, nothing kept.
+
+    :raises NotABagError: if the path is not a bag.
+    :raises mcap.exceptions.McapError: (or one of :data:`READ_ERRORS`) if a whole file's records
+        cannot be read.
+    """
+    for schema, channel, message, _ in _messages(path, topics, decode=False):
+        yield channel.topic, schema.name if schema else '', message.log_time, message.data
 
 
 def read_messages(path: str | Path, topics: Iterable[str] | None = None
@@ -82,7 +121,9 @@ def topic_summary(path: str | Path) -> dict[str, tuple[str, int]]:
     if the file was cut short in a write)."""
     from mcap.reader import make_reader
 
-    with bag_file(path).open('rb') as stream:
+    file = bag_file(path)
+    with file.open('rb') as stream:
+        _check_magic(file, stream)
         if _summary_is_whole(stream):
             stream.seek(0)
             summary = make_reader(stream).get_summary()

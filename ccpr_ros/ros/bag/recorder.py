@@ -14,6 +14,11 @@ footer go to the file in one write, and ``metadata.yaml`` is replaced to match, 
 killed at any instant leaves a complete bag of all it had taken before its last flush. A clean
 stop (SIGINT, SIGTERM, SIGHUP) first writes what the middleware had received by then::
 
+Bounded: free space is checked before the first write and after every flush; below
+``--min-free`` (100 MB), or on a write the disk refuses (``ENOSPC``, ``EROFS``, any ``OSError``),
+the recording stops at once (:class:`RecordingStopped`) with the bag of the last whole flush: its
+summary and ``metadata.yaml`` index only what is in the file::
+
     python -m ccpr_ros.ros.bag.recorder out/recording       # until Ctrl-C / SIGTERM / SIGHUP
     python -m ccpr_ros.ros.bag.recorder out/recording --use-sim-time --clock-topic /clock
     ros2 bag info out/recording                          # on a ROS machine
@@ -22,8 +27,10 @@ stop (SIGINT, SIGTERM, SIGHUP) first writes what the middleware had received by 
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 from pathlib import Path
+import shutil
 import signal
 import sys
 import threading
@@ -39,6 +46,36 @@ FLUSH_PERIOD = 0.5  # [s] between writes to disk: a crash loses this and the exe
 DRAIN_LIMIT = 10.0  # [s] at most spent at a stop on messages received before it
 DRAIN_QUIET = 0.5   # [s] without such a message: the backlog is done
 NOT_STOPPED = 2**64  # [ns] GraphRecorder.stop_ns until a stop: after every receive time
+EXIT_STOPPED = 3  # the disk filled or turned read-only: the bag holds what was written before
+MIN_FREE = 100 * 2**20  # [bytes] free on the recording's file system, else the recording stops
+
+
+class RecordingStopped(Exception):
+    """The recording stopped before it was asked to (the disk full or read-only, or its free
+    space below the limit); the bag is whole and holds what was flushed before.
+
+    :ivar folder: the bag.
+    :ivar messages: how many messages it holds.
+    """
+
+    def __init__(self, text: str, folder: Path, messages: int) -> None:
+        super().__init__(text)
+        self.folder, self.messages = folder, messages
+
+
+def free_bytes(folder: str | Path) -> int:
+    """Bytes free for an unprivileged writer on the file system of ``folder`` (or of its
+    nearest existing parent)."""
+    path = Path(folder).absolute()
+    while not path.exists():
+        path = path.parent
+    return shutil.disk_usage(path).free
+
+
+def _describe(exc: OSError) -> str:
+    names = {errno.ENOSPC: 'the disk is full', errno.EROFS: 'the file system is read-only',
+             errno.EDQUOT: 'the disk quota is used up'}
+    return names.get(exc.errno, exc.strerror or str(exc))
 
 
 def subscription_qos(profiles: Sequence[Any]) -> Any:
@@ -163,7 +200,8 @@ class GraphRecorder:
 def record(folder: str | Path, topics: Iterable[str] | None = None,
            stop: threading.Event | None = None, ready_file: str | Path | None = None,
            use_sim_time: bool = False, clock_topic: str = '/clock',
-           flush_period: float = FLUSH_PERIOD, drain_limit: float = DRAIN_LIMIT) -> Path:
+           flush_period: float = FLUSH_PERIOD, drain_limit: float = DRAIN_LIMIT,
+           min_free: int = MIN_FREE) -> Path:
     """Record until ``stop`` is set or SIGINT/SIGTERM/SIGHUP arrives; return the bag folder.
 
     At the stop, what the middleware had received by then but the executor had not yet taken
@@ -173,6 +211,11 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     :param ready_file: written (with the pid) once the first message is recorded.
     :param flush_period: wall-clock seconds between writes to disk (a crash loses at most this,
         plus what the executor had not yet taken).
+    :param min_free: bytes that must stay free on the folder's file system (checked before the
+        first write and after every flush).
+    :raises RecordingStopped: when the disk fills, turns read-only or falls below ``min_free``
+        (after the bag is closed: whole, with what was flushed before).
+    :raises OSError: when the folder cannot be made or written at the start.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -182,9 +225,16 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
         raise ValueError(f'flush period must be > 0 s, got {flush_period!r}')
     if not clock_topic.startswith('/'):
         raise ValueError(f'clock topic {clock_topic!r} must be fully qualified (start with /)')
+    if min_free < 0:
+        raise ValueError(f'min free space must be >= 0 bytes, got {min_free!r}')
+    free = free_bytes(folder)
+    if free < min_free:
+        raise OSError(errno.ENOSPC, f'{free / 2**20:.1f} MB free on the file system of {folder}, '
+                      f'less than the {min_free / 2**20:.1f} MB the recording keeps free')
     stop = stop or threading.Event()
     hurry = threading.Event()
     writer = BagWriter(folder)
+    stopped: str | None = None
     rclpy.init(args=['--ros-args', '--disable-rosout-logs'],
                signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(RECORDER_NODE, start_parameter_services=False)
@@ -196,16 +246,24 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     next_flush = time.monotonic() + flush_period
 
     def spin() -> None:
-        nonlocal next_flush
+        nonlocal next_flush, stopped
         executor.spin_once(timeout_sec=min(0.1, flush_period))
         if time.monotonic() >= next_flush:
-            writer.flush()
+            try:
+                writer.flush()
+            except OSError as exc:
+                stopped = f'{_describe(exc)} ({exc})'
+                return
+            free = free_bytes(writer.folder)
+            if free < min_free:
+                stopped = (f'{free / 2**20:.1f} MB left free, less than the '
+                           f'{min_free / 2**20:.1f} MB the recording keeps free')
             next_flush = time.monotonic() + flush_period
 
     try:
         recorder = GraphRecorder(node, writer, topics, use_sim_time=use_sim_time,
                                  clock_topic=clock_topic)
-        while not stop.is_set() and rclpy.ok():
+        while not stop.is_set() and rclpy.ok() and stopped is None:
             spin()
             if ready_file and writer.message_count:
                 Path(ready_file).write_text(str(os.getpid()))
@@ -214,7 +272,8 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
         recorder.stop_ns = time.time_ns()
         deadline = time.monotonic() + drain_limit
         count, quiet_since = writer.message_count, time.monotonic()
-        while not hurry.is_set() and rclpy.ok() and time.monotonic() < deadline:
+        while (not hurry.is_set() and rclpy.ok() and time.monotonic() < deadline
+               and stopped is None):
             spin()
             if writer.message_count != count:
                 count, quiet_since = writer.message_count, time.monotonic()
@@ -225,10 +284,17 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
     finally:
         try:
             writer.close()
+        except OSError as exc:
+            stopped = stopped or f'{_describe(exc)} ({exc})'
         finally:
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown()
+    if stopped is not None:
+        raise RecordingStopped(
+            f'stopped recording: {stopped}; {writer.folder} is a whole bag of the '
+            f'{writer.written_count} messages written before', writer.folder,
+            writer.written_count)
     return writer.folder
 
 
@@ -247,14 +313,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--flush-period', type=float, default=FLUSH_PERIOD,
                         help='seconds between writes to disk; a crash loses at most about this '
                              '(default: %(default)s)')
+    parser.add_argument('--min-free', type=float, default=MIN_FREE / 2**20, metavar='MB',
+                        help='stop when less is free on the disk (default: %(default)g MB)')
     args = parser.parse_args(argv)
     try:
         folder = record(args.folder, args.topics, ready_file=args.ready_file,
                         use_sim_time=args.use_sim_time, clock_topic=args.clock_topic,
-                        flush_period=args.flush_period)
+                        flush_period=args.flush_period, min_free=int(args.min_free * 2**20))
     except (FileExistsError, ValueError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except RecordingStopped as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return EXIT_STOPPED
     except OSError as exc:
         print(f'error: cannot write the recording: {exc}', file=sys.stderr)
         return 1

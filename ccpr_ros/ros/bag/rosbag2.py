@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+import stat
 import threading
 from typing import Any, Sequence
 
@@ -65,7 +66,10 @@ class BagWriter:
 
     The MCAP file and ``metadata.yaml`` exist from the start; :meth:`flush` (call it at least
     every second) writes the messages so far and replaces ``metadata.yaml`` to match, so the
-    folder is a complete bag after every flush. Thread-safe.
+    folder is a complete bag after every flush. A flush that fails (a full disk, a file system
+    gone read-only) raises the ``OSError`` and leaves the bag of the flush before
+    (:class:`~ccpr_ros.ros.bag.mcap_file.McapFile`); the writer then takes no more messages and
+    :attr:`written_count` says how many the bag holds. Thread-safe.
     """
 
     def __init__(self, folder: str | Path, compression: str = 'lz4') -> None:
@@ -114,7 +118,7 @@ class BagWriter:
         :param publish_time: when the publisher sent it [ns, the publisher's clock].
         """
         with self._lock:
-            if self._mcap.closed:
+            if self._mcap.closed or self._mcap.failed is not None:
                 return
             entry = self.topics[topic]
             self._mcap.add_message(entry.channel, log_time, publish_time, data, entry.count)
@@ -122,22 +126,46 @@ class BagWriter:
 
     @property
     def message_count(self) -> int:
+        """Messages taken (written or not yet)."""
         return self._mcap.message_count
 
+    @property
+    def written_count(self) -> int:
+        """Messages in the file as of its last whole flush."""
+        return self._mcap.written.message_count
+
+    @property
+    def failed(self) -> OSError | None:
+        """The error that stopped the file, if one did."""
+        return self._mcap.failed
+
     def flush(self) -> None:
-        """Write the messages so far (a complete MCAP) and the matching ``metadata.yaml``."""
+        """Write the messages so far (a complete MCAP) and the matching ``metadata.yaml``.
+
+        :raises OSError: if either cannot be written (the bag is then that of the flush before).
+        """
         with self._lock:
-            if self._mcap.closed:
+            if self._mcap.closed or self._mcap.failed is not None:
                 return
             self._mcap.flush()
             self._write_metadata()
 
     def close(self) -> Path:
-        """Flush and close; return the folder."""
+        """Flush and close; return the folder.
+
+        :raises OSError: if the last flush fails (the bag is then that of the flush before; the
+            metadata is still written to match it if the disk takes it).
+        """
         with self._lock:
             if not self._mcap.closed:
-                self._mcap.close()
-                self._write_metadata()
+                try:
+                    self._mcap.close()
+                finally:
+                    try:
+                        self._write_metadata()
+                    except OSError:
+                        if self._mcap.failed is None:
+                            raise
         return self.folder
 
     def _write_metadata(self) -> None:
@@ -148,11 +176,11 @@ class BagWriter:
 
     def _metadata(self) -> dict:
         """``metadata.yaml`` as rosbag2 on Jazzy writes it (keys in its order)."""
-        # Written right after a flush, under the lock: the counts and times are the file's.
-        mcap = self._mcap
-        count = mcap.message_count
-        first = mcap.first_time if count else 0
-        duration = mcap.last_time - first if count else 0
+        # What the file holds as of its last whole flush, never what was only taken.
+        written = self._mcap.written
+        count = written.message_count
+        first = written.first_time if count else 0
+        duration = written.last_time - first if count else 0
         return {'rosbag2_bagfile_information': {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
@@ -164,8 +192,8 @@ class BagWriter:
                                     'serialization_format': 'cdr',
                                     'offered_qos_profiles': t.qos,
                                     'type_description_hash': t.type_hash},
-                 'message_count': t.count}
-                for t in self.topics.values()],
+                 'message_count': written.channel_counts.get(t.channel, 0)}
+                for t in self.topics.values() if t.channel <= written.channel_count],
             'compression_format': '',
             'compression_mode': '',
             'relative_file_paths': [self.file_name],
@@ -179,13 +207,25 @@ class BagWriter:
 
 
 
-def bag_file(path: str | Path) -> Path:
-    """The MCAP file of a bag folder (or ``path`` itself if it is a file)."""
-    path = Path(path)
-    if path.is_file():
-        return path
-    files = sorted(path.glob('*.mcap'))
-    if not files:
-        raise FileNotFoundError(f'no .mcap file in {path}')
-    return files[0]
+class NotABagError(ValueError):
+    """A path that is no bag: not a regular file (a FIFO would block its reader), not MCAP."""
 
+
+def bag_file(path: str | Path) -> Path:
+    """The MCAP file of a bag folder (or ``path`` itself if it is a file).
+
+    :raises FileNotFoundError: if there is none.
+    :raises NotABagError: if it is not a regular file (a FIFO, a device, a socket: reading one
+        could block for ever).
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob('*.mcap'))
+        if not files:
+            raise FileNotFoundError(f'no .mcap file in {path}')
+        path = files[0]
+    elif not path.exists():
+        raise FileNotFoundError(f'no .mcap file in {path}')
+    if not stat.S_ISREG(path.stat().st_mode):
+        raise NotABagError(f'{path} is not a regular file (a FIFO, device or socket?): not a bag')
+    return path
