@@ -14,10 +14,13 @@ from ccpr_ros.core.rig.config import load_rig  # noqa: E402
 from ccpr_ros.core.model.statics import elastic_winch_reference  # noqa: E402
 from ccpr_ros.nodes.inverse_kinematics import InverseKinematicsNode  # noqa: E402
 
+#: the probe node plays the trajectory generator and the plant
+PROBE = {'carrier_setpoint': 'probe', 'carrier_position': 'probe'}
+
 
 def test_winch_setpoint_equals_core_ik(ros):
     rig = load_rig()
-    node = ros.add(InverseKinematicsNode(context=ros.context))
+    node = ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context))
     out = ros.listen(JointTrajectory, 'winch_setpoint')
     pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and node.count_publishers(
@@ -47,7 +50,7 @@ def test_winch_setpoint_equals_core_ik(ros):
 
 def test_bad_setpoint_is_dropped_and_counted(ros):
     rig = load_rig()
-    node = ros.add(InverseKinematicsNode(context=ros.context))
+    node = ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context))
     out = ros.listen(JointTrajectory, 'winch_setpoint')
     pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
@@ -67,7 +70,7 @@ def test_bad_setpoint_is_dropped_and_counted(ros):
 ])
 def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, p, v, words):
     rig = load_rig()
-    node = ros.add(InverseKinematicsNode(context=ros.context))
+    node = ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context))
     out = ros.listen(JointTrajectory, 'winch_setpoint')
     pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
@@ -92,7 +95,7 @@ def test_paper_model_ropes_are_rigid(ros):
     """With the paper's rigid ropes (plant.model paper) the reference is eq. 1-2 unchanged."""
     from rclpy.parameter import Parameter
     rig = load_rig()
-    ros.add(InverseKinematicsNode(context=ros.context, parameter_overrides=[
+    ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context, parameter_overrides=[
         Parameter('plant.model', value='paper')]))
     out = ros.listen(JointTrajectory, 'winch_setpoint')
     pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
@@ -103,6 +106,64 @@ def test_paper_model_ropes_are_rigid(ros):
     assert ros.spin_until(lambda: len(out) == 1)
     np.testing.assert_allclose(out[0].points[0].positions, kinematics.winch_angles(p, rig),
                                atol=1e-12)
+
+
+def test_a_jump_is_refused_and_a_restart_at_the_measured_carrier_accepted(ros):
+    from geometry_msgs.msg import PointStamped
+    from ccpr_ros.ros import qos
+    rig = load_rig()
+    node = ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    pub = ros.probe.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0
+                          and position.get_subscription_count() > 0)
+    zero = np.zeros(3)
+    good = np.array([1.4, 0.5, -0.7])
+
+    def send(p, t):
+        pub.publish(conversions.carrier_setpoint_msg(np.asarray(p), zero, zero, rig.world_frame,
+                                                     conversions.time_msg(t)))
+        count = len(out)
+        assert ros.spin_until(lambda: len(out) == count + 1)
+        return out[-1].points[0].positions
+
+    send(good, 1.0)
+    send(good + [0.001, 0.0, 0.0], 1.002)  # 0.5 m/s: within the limit
+    # 0.85 m away inside the envelope (a fake reference): refused, the last good held
+    held = send(good + [0.85, 0.0, 0.0], 1.004)
+    assert node._dropped == 1 and 'jumps 849.0 mm' in node._last_error, node._last_error
+    np.testing.assert_allclose(held, elastic_winch_reference(good + [0.001, 0.0, 0.0], zero,
+                                                             zero, rig)[0], atol=1e-12)
+    # the carrier was pushed 0.2 m: the generator restarts there, which is accepted
+    carrier = good + [0.0, 0.2, 0.0]
+    position.publish(conversions.point_stamped(carrier, rig.world_frame,
+                                               conversions.time_msg(1.006)))
+    assert ros.spin_until(lambda: node._measured is not None)
+    restarted = send(carrier + [0.005, 0.0, 0.0], 1.006)
+    assert node._dropped == 1
+    np.testing.assert_allclose(restarted, elastic_winch_reference(
+        carrier + [0.005, 0.0, 0.0], zero, zero, rig)[0], atol=1e-12)
+
+
+def test_a_carrier_setpoint_from_another_node_is_ignored_and_named(ros):
+    from rclpy.node import Node
+    rig = load_rig()
+    node = ros.add(InverseKinematicsNode(sources=PROBE, context=ros.context))
+    out = ros.listen(JointTrajectory, 'winch_setpoint')
+    rogue = ros.add(Node('rogue', context=ros.context))
+    pub = rogue.create_publisher(MultiDOFJointTrajectory, 'carrier_setpoint', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    for k in range(5):
+        pub.publish(conversions.carrier_setpoint_msg(np.array([1.4, 0.5, -0.7]), np.zeros(3),
+                                                     np.zeros(3), rig.world_frame,
+                                                     conversions.time_msg(1.0 + k * 0.002)))
+        ros.spin_for(0.01)
+    assert ros.spin_until(lambda: node.sources.ignored('carrier_setpoint') == 5)
+    assert out == []
+    assert [name.split(' ')[0] for name in node.sources.intruders()] == ['/rogue']
+    status = [s for s in node._statuses() if s[0] == 'sources'][0]
+    assert status[1] == b'\x02' and '/rogue (GID ' in status[2]
 
 
 def test_the_stretch_makes_the_elastic_carrier_rest_where_it_is_sent():
