@@ -10,9 +10,9 @@ studies), so the carrier rests where it is sent (the rigid inverse kinematics of
 leaves it up to 30 mm low where the ropes are nearly horizontal). The output keeps the
 input's stamp, so the age of a reference can be traced from the trajectory generator onwards.
 A setpoint with the wrong joint, frame or a non-finite value is dropped and counted; one outside
-the safety envelope (:class:`~ccpr_ros.core.safety.supervisor.Envelope`) or faster than ``safety.max_speed``
-is refused and the last good position is held (published with zero rate, stamped like the
-refused input, so the controller neither goes stale nor follows it). So is one that jumps
+the safety envelope (:class:`~ccpr_ros.core.safety.envelope.Envelope`) or faster than
+``safety.max_speed`` is refused and the last good position is held (published with zero rate,
+stamped like the refused input, so the controller neither goes stale nor follows it). So is one that jumps
 from the last good one further than ``safety.max_speed`` allows in the time between their
 stamps (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), unless it restarts at the
 measured carrier (``carrier_position``, the trajectory generator's hold and restart). Refusals
