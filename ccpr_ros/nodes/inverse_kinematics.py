@@ -12,9 +12,9 @@ input's stamp, so the age of a reference can be traced from the trajectory gener
 A setpoint with the wrong joint, frame or a non-finite value is dropped and counted; one outside
 the safety envelope (:class:`~ccpr_ros.core.safety.envelope.Envelope`) or faster than
 ``safety.max_speed`` is refused and the last good position is held (published with zero rate,
-stamped like the refused input, so the controller neither goes stale nor follows it). So is one that jumps
-from the last good one further than ``safety.max_speed`` allows in the time between their
-stamps (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), unless it restarts at the
+stamped like the refused input, so the controller neither goes stale nor follows it). So is
+one that jumps from the last good one further than ``safety.max_speed`` allows in the time
+between their stamps (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), unless it restarts at the
 measured carrier (``carrier_position``, the trajectory generator's hold and restart). Refusals
 are logged at most once a second per cause and shown on ``/diagnostics``.
 
