@@ -14,8 +14,8 @@ the safety envelope (:class:`~ccpr_ros.core.safety.envelope.Envelope`) or faster
 ``safety.max_speed`` is refused and the last good position is held (published with zero rate,
 stamped like the refused input, so the controller neither goes stale nor follows it). So is
 one that jumps from the last good one further than ``safety.max_speed`` allows in the time
-between their stamps (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), unless it restarts at the
-measured carrier (``carrier_position``, the trajectory generator's hold and restart). Refusals
+between their stamps (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), unless it restarts at
+the measured carrier (``carrier_position``, the trajectory generator's hold and restart). Refusals
 are logged at most once a second per cause and shown on ``/diagnostics``.
 
 Both inputs come from their one legitimate publisher only (:mod:`ccpr_ros.ros.source_guard`:
