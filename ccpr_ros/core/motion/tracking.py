@@ -10,9 +10,9 @@ last ``window`` seconds (at most :data:`_WINDOW_GOALS`), evaluated at the newest
 through two goals, a parabola through three or more. A parabola has no lag on a constant
 acceleration, and on a circle of radius r at speed v (jerk v^3 / r^2) its bias over a 0.2 s
 window is below 0.1 mm. The window is short (0.2 s, five goals at 20 Hz) so that a subject
-that starts braking is seen within a few goals: braking at 1 m/s^2 from 0.25 m/s the carrier
-overshoots the stop by 2.6 mm with 0.2 s, 6.6 mm with 0.3 s. Three rules keep it from inventing
-motion:
+that starts braking is seen within a few goals: a longer window overshoots a braking subject's
+stop more (doc/motion.md, "Where the planner's constants come from"). Three rules keep it from
+inventing motion:
 
 * *a single goal or a new start*: a stamp that is not later than the previous one (0, say, from
   ``ros2 topic pub``), or a gap longer than ``max_gap``, starts over: one goal, at rest;
