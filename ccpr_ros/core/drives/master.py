@@ -591,7 +591,7 @@ class CanMaster:
 
     def _check_drives(self, now: float) -> None:
         """The drives' own conditions (each trips all drives: quick stop), and the joint one:
-        every drive in Operation Enabled within :data:`ENABLE_TIMEOUT` of switching on."""
+        every drive in Operation Enabled within :data:`.group.ENABLE_TIMEOUT` of switching on."""
         settings = self.settings
         enabled = self.nodes.goal_enabled
         for node in self.nodes:
