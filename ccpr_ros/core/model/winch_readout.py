@@ -55,7 +55,7 @@ class CarrierReadout:
     """Carrier position, velocity and filtered rope tensions from one stream of feedback.
 
     The forward kinematics is warm-started from the last solution and computed once per sample
-    (about 0.1 ms), however often it is asked for.
+    (its cost: doc/performance.md, "Costs in the code"), however often it is asked for.
 
     :param guess: where the carrier is believed to be at first (the homing position) [m].
     :param period: control period [s] (for the tension filter).
