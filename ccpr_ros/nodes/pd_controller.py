@@ -29,18 +29,25 @@ are only sent in answer to a state, commanding stops with them. Gains (``control
 sampled closed loop is stable at this rate (:mod:`ccpr_ros.core.control.stability`; the node also
 refuses to start with unstable gains).
 
-Checks on the inputs (:mod:`ccpr_ros.core.safety.supervisor`): a ``joint_states`` sample whose winches
-moved more than their motors can turn them since the last accepted one is refused (not
+Checks on the inputs (:mod:`ccpr_ros.core.safety.checks`): a ``joint_states`` sample whose
+winches moved more than their motors can turn them since the last accepted one is refused (not
 answered); a ``winch_setpoint`` that puts the carrier outside the safety envelope, fits no
 carrier position, or asks a rope speed above ``safety.max_speed`` is refused and the last good
-one is held (its position, zero rate). Any publisher of ``joint_states`` other than the plant
-(sim_plant, sim_can or can_driver in this namespace) is reported as an ERROR. Refusals are
-logged at most once a second per cause.
+one is held (its position, zero rate). So is one that moves a rope from the last good one
+further than ``safety.max_speed`` allows in the time between their stamps, unless it restarts
+at the measured state (:class:`~ccpr_ros.core.safety.continuity.StepLimit`), and one further
+than :data:`MAX_LEAD` of rope from the measured state (no tracking error is that large).
+Refusals are logged at most once a second per cause and shown on ``/diagnostics``.
+
+Both inputs come from their one legitimate publisher only (:mod:`ccpr_ros.ros.source_guard`:
+``joint_states`` from the plant, sim_plant, sim_can or can_driver in this namespace;
+``winch_setpoint`` from inverse_kinematics); any other publisher is ignored and named once as an
+ERROR and on ``/diagnostics`` (``sources``).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import time
 
@@ -51,7 +58,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
-from ccpr_ros.core.safety import checks, supervisor as safety
+from ccpr_ros.core.safety import checks
+from ccpr_ros.core.safety.continuity import RESTART_ALLOWANCE, rope_step, StepLimit
 from ccpr_ros.core.control.pd import PdController
 from ccpr_ros.core.rig.errors import ConfigError
 from ccpr_ros.core.control.feedforward import winch_feedforward
@@ -60,17 +68,23 @@ from ccpr_ros.core.rig.memory import release_library_pages
 from ccpr_ros.ros.node_settings import pd_settings
 from ccpr_ros.core.control.stability import gain_problem
 from ccpr_ros.nodes.common import run
-from ccpr_ros.ros.supervision import foreign_publishers, ThrottledLog
+from ccpr_ros.ros.source_guard import SourceGuard
+from ccpr_ros.ros.supervision import ThrottledLog
 
 NAME = 'pd_controller'
 _WAIT_REPORTED = 0.25  # [s] a wait for winch_setpoint this long is a stall worth a WARN
-_PLANTS = ('sim_plant', 'sim_can', 'can_driver')  # who may publish joint_states
+#: [m] the most rope a set-point may ask beyond the measured state: more than any tracking
+#: error of the rig (millimetres), less than a fabricated reference that would slacken a rope
+MAX_LEAD = 0.1
 
 
 class PdControllerNode(Node):
     """Answer each joint state with the PD voltage of eq. 20 per winch."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, sources: Mapping[str, Sequence[str] | str] | None = None,
+                 **kwargs: Any) -> None:
+        """:param sources: who may publish the inputs, for tests (``SourceGuard``); default
+        the graph table."""
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self, NAME)
         self._settings = pd_settings(params.declare_node_settings(self, NAME))
@@ -86,7 +100,11 @@ class PdControllerNode(Node):
         self._jumps = checks.StateJumpCheck(self._rig)
         self._setpoint_check = checks.SetpointCheck(self._rig)
         self._log = ThrottledLog(self.get_logger())
-        self._foreign_states: list[str] = []
+        # the references are shortened by the ropes' stretch: a restart may differ by it too
+        self._steps = StepLimit.from_rig(self._rig, RESTART_ALLOWANCE
+                                         + self._setpoint_check.consistency)
+        self._last_good: tuple[np.ndarray, int] | None = None  # (theta [rad], stamp [ns])
+        self._measured: tuple[np.ndarray, int] | None = None  # accepted joint_states
         n = len(self._rig.joints)
         self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._setpoint_time: int | None = None  # [ns] node clock at reception
@@ -121,13 +139,12 @@ class PdControllerNode(Node):
         # The loop topics travel as bytes (ccpr_ros.ros.wire): cheaper than rclpy's conversion.
         self._writer = wire.JointStateWriter(self._rig.joints, ('effort',))
         self._pub = self.create_publisher(JointState, 'motor_commands', qos.COMMAND_PUB)
-        self.create_subscription(JointTrajectory, 'winch_setpoint', self._on_setpoint,
-                                 qos.LOOP_SUB, raw=True)
-        self.create_subscription(JointState, 'joint_states', self._on_state, qos.LOOP_SUB,
-                                 raw=True)
+        self.sources = SourceGuard(self, sources)
+        self.sources.subscribe(JointTrajectory, 'winch_setpoint', self._on_setpoint,
+                               qos.LOOP_SUB, raw=True)
+        self.sources.subscribe(JointState, 'joint_states', self._on_state, qos.LOOP_SUB,
+                               raw=True)
         self._watchdog = self.create_timer(self._settings.state_timeout / 2.0, self._on_watchdog)
-        self._source_timer = self.create_timer(
-            0.5, self._check_state_sources, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self._sync:
             self._sync_timer = self.create_timer(self._settings.setpoint_wait / 5.0,
                                                  self._on_sync_timer,
@@ -144,17 +161,23 @@ class PdControllerNode(Node):
         except conversions.MessageError as exc:
             self._drop('winch_setpoint', exc)
             return
+        stamp = conversions.nanoseconds(msg.header.stamp)
         reason = self._setpoint_check.rejection(setpoint[0], setpoint[1])
+        cause = 'setpoint outside the envelope'
+        if reason is None:
+            reason, cause = self._jump(setpoint[0], stamp), 'setpoint jump'
         if reason is not None:
             self._drop('winch_setpoint', f'refused, holding the last good one: {reason}',
-                       cause='setpoint outside the envelope')
+                       cause=cause)
             if self._setpoint is None:
                 return
             # hold the last good position (zero rate), as fresh as this message
             setpoint = (self._setpoint[0], self._zero, self._zero)
+        else:
+            self._last_good = (setpoint[0], stamp)
         self._setpoint = setpoint
         self._setpoint_time = self.get_clock().now().nanoseconds
-        self._setpoint_stamp = conversions.nanoseconds(msg.header.stamp)
+        self._setpoint_stamp = stamp
         if self._setpoint_stamp >= self._state_stamp:
             self._stream = True
         if self._pending is not None \
@@ -185,6 +208,7 @@ class PdControllerNode(Node):
                        cause='implausible joint_states')
             return
         now = self._last_state_time = self.get_clock().now().nanoseconds
+        self._measured = (theta, stamp)
         if self._state_stale:
             self._state_stale = False
             self.get_logger().info('joint_states resumed: commanding again')
@@ -275,13 +299,21 @@ class PdControllerNode(Node):
         self._last_error = str(exc)
         self._log('warning', cause or f'malformed {topic}', f'dropped {topic}: {exc}')
 
-    def _check_state_sources(self) -> None:
-        """Name any publisher of joint_states that is not this namespace's plant."""
-        foreign = foreign_publishers(self, 'joint_states', _PLANTS)
-        if foreign and foreign != self._foreign_states:
-            self.get_logger().error(f'foreign publishers on joint_states: {", ".join(foreign)}; '
-                                    f'implausible samples are refused')
-        self._foreign_states = foreign
+    def _jump(self, theta: np.ndarray, stamp: int) -> str | None:
+        """Why the winch set-point ``theta`` stamped ``stamp`` [ns] jumps too far from the last
+        good one (and from the measured state), or lies too far from the measured state."""
+        radius = self._rig.winch_radius
+        measured = None
+        if self._measured is not None:
+            measured = rope_step(theta, self._measured[0], radius)
+            if measured > MAX_LEAD + self._setpoint_check.consistency:
+                return (f'it lies {measured * 1e3:.1f} mm of rope from the measured state (at '
+                        f'most {MAX_LEAD * 1e3:g} mm + the stretch)')
+        if self._last_good is None:
+            return None
+        return self._steps.rejection(
+            rope_step(theta, self._last_good[0], radius), (stamp - self._last_good[1]) * 1e-9,
+            measured, 0.0 if self._measured is None else (stamp - self._measured[1]) * 1e-9)
 
     def _on_set_parameters(self, parameters):
         try:
@@ -338,11 +370,7 @@ class PdControllerNode(Node):
                         f'(lockstep: the plant stalled)')
         self._longest_state_gap = 0.0
         yield 'control loop', level, message, values
-        if self._foreign_states:
-            yield ('state source', diagnostics.ERROR, 'foreign publishers on joint_states: '
-                   + ', '.join(self._foreign_states), {})
-        else:
-            yield 'state source', diagnostics.OK, 'the plant only', {}
+        yield from self.sources.statuses()
 
         for i, joint in enumerate(self._rig.joints):
             saturated = bool(self._saturated_now[i])

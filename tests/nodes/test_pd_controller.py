@@ -18,10 +18,12 @@ from ccpr_ros.nodes.pd_controller import PdControllerNode  # noqa: E402
 
 P = np.array([1.5, 0.6, -0.6])
 THETA = kinematics.winch_angles(P, load_rig())  # winch angles of a carrier in the box
+#: the probe node plays the plant and inverse_kinematics
+PROBE = {'joint_states': 'probe', 'winch_setpoint': 'probe'}
 
 
 def _setup(ros, **overrides):
-    node = ros.add(PdControllerNode(context=ros.context, parameter_overrides=[
+    node = ros.add(PdControllerNode(sources=PROBE, context=ros.context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()]))
     commands = ros.listen(JointState, 'motor_commands')
     setpoints = ros.probe.create_publisher(JointTrajectory, 'winch_setpoint', qos.COMMAND_PUB)
@@ -238,6 +240,54 @@ def test_setpoints_outside_the_envelope_are_refused_and_the_last_good_held(ros, 
     np.testing.assert_allclose(rate_ref, 0.0)  # held: no rate
 
 
+def test_a_consistent_setpoint_far_away_is_refused_as_a_jump_and_the_last_good_held(ros):
+    """A fabricated winch_setpoint 0.7 m away, inside the envelope and consistent (four angles
+    of one carrier position): refused, as is one far from the measured state."""
+    rig = load_rig()
+    node, commands, setpoints, states = _setup(ros)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, THETA, np.zeros(4),
+                                                     np.zeros(4), conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._setpoint is not None)
+    far = kinematics.winch_angles(P + [0.7, 0.0, 0.0], rig)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, far, np.zeros(4), np.zeros(4),
+                                                     conversions.time_msg(0.002)))
+    assert ros.spin_until(lambda: node._log.counts.get('setpoint jump') == 1)
+    assert 'jumps' in node._last_error and 'safety.max_speed' in node._last_error
+    np.testing.assert_allclose(node._setpoint[0], THETA)
+    np.testing.assert_allclose(node._setpoint[1], 0.0)
+    # a measured state, then a set-point of a carrier 0.3 m away, 10 s later (as continuous
+    # as the widest window allows, but far from the measured state)
+    states.publish(_state(rig.joints, THETA, np.zeros(4), 0.004))
+    assert ros.spin_until(lambda: len(commands) == 1)
+    lead = kinematics.winch_angles(P + [0.3, 0.0, 0.0], rig)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, lead, np.zeros(4), np.zeros(4),
+                                                     conversions.time_msg(10.0)))
+    assert ros.spin_until(lambda: node._log.counts.get('setpoint jump') == 2)
+    assert 'from the measured state' in node._last_error, node._last_error
+    # the plant's own reference, a step at the speed limit from the last good one: followed
+    step = kinematics.winch_angles(P + [0.001, 0.0, 0.0], rig)
+    setpoints.publish(conversions.winch_setpoint_msg(rig.joints, step, np.zeros(4), np.zeros(4),
+                                                     conversions.time_msg(0.006)))
+    assert ros.spin_until(lambda: np.allclose(node._setpoint[0], step))
+    assert node._log.counts.get('setpoint jump') == 2
+
+
+def test_joint_states_from_another_node_are_ignored_and_named(ros):
+    from rclpy.node import Node
+    rig = load_rig()
+    node, commands, _, _ = _setup(ros)
+    rogue = ros.add(Node('rogue', context=ros.context))
+    fake = rogue.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
+    assert ros.spin_until(lambda: fake.get_subscription_count() > 0)
+    for k in range(5):
+        fake.publish(_state(rig.joints, THETA, np.zeros(4), 1.0 + 0.002 * k))
+        ros.spin_for(0.01)
+    assert ros.spin_until(lambda: node.sources.ignored('joint_states') == 5)
+    assert commands == []  # never answered
+    status = [s for s in node._statuses() if s[0] == 'sources'][0]
+    assert status[1] == b'\x02' and '/rogue (GID ' in status[2], status
+
+
 def test_unstable_gains_are_refused_live_and_at_start(ros):
     from ccpr_ros.core.rig.errors import ConfigError
     node, _, _, _ = _setup(ros)
@@ -255,5 +305,5 @@ def test_unstable_gains_are_refused_live_and_at_start(ros):
     result = node.set_parameters([Parameter('use_sim_time', value=True)])[0]
     assert not result.successful and 'read-only' in result.reason
     with pytest.raises(ConfigError, match='unstable at 500 Hz'):
-        PdControllerNode(context=ros.context, parameter_overrides=[
+        PdControllerNode(sources=PROBE, context=ros.context, parameter_overrides=[
             Parameter('control.kd', value=[70.0] * 4)])
