@@ -37,7 +37,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <!-- pip rules (rosdep runs pip for these; see README for Noble's PEP 668) -->
+  <!-- pip rules (rosdep runs pip for these; see doc/operation.md, "On a ROS 2 Jazzy machine", for Noble's PEP 668) -->
   <exec_depend>canopen-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
 

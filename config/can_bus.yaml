@@ -37,7 +37,7 @@
         communication_error: 0              # 0x1029:1 where the drive has it: 0 = NMT pre-operational (stop using PDOs), 1 = no change, 2 = NMT stopped
         external_watchdog: false            # true ONLY if the rig has another watchdog that stops the drives when this PC dies (safety relay on STO, ...)
       units:
-        # assumed until the real drive's parameters are read (see README "CAN hardware"):
+        # assumed until the real drive's parameters are read (see doc/hardware.md, "Check on the real drive before the first run"):
         counts_per_rev: 16384               # encoder counts per motor revolution (after quadrature); 0x6064 unit
         velocity_units_per_rps: 16384.0     # device velocity units (0x60FF, 0x606C) per motor rev/s; = counts/s here
         rated_torque: 0.5                   # [N m] motor rated torque (0x6076); 0x6071/0x6077 are per mille of it

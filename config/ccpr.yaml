@@ -110,7 +110,7 @@
       # dips a rope up to 12 N below its quasi-static tension. 1,000 stick episodes
       # (scripts/bench_fences.py): jerk 0 with a 10 N floor, 113 rope samples below t_min
       # (least 0 N); jerk 20 with 5 N: 0 (least 5.2 N); with 3 N: 133 (10,000 with a keep-out
-      # box: 11 in the half that had 89, least 4.74 N: README). The floor costs goals:
+      # box: 11 in the half that had 89, least 4.74 N: doc/motion.md). The floor costs goals:
       # of 300 random goals it refuses 11 % at 0 N, 26 % at 5 N, 41 % at 10 N.
       teleop_jerk: 20.0                     # [m/s^3] jerk limit of cmd_vel teleoperation (0 = unlimited)
       elastic_jerk: 20.0                    # [m/s^3] jerk limit of rope-checked goal and path plans with plant.model elastic (0 = max_jerk): the trapezoid's acceleration steps dip a rope up to 7.4 N below its quasi-static tension (PD lag and ringing; 59 samples below t_min in 1,000 goal sequences), 20 m/s^3 (MEASURED, scripts/bench_tension.py)

@@ -1,6 +1,7 @@
 # ccpr_ros: the motor drive's object dictionary and PDO layout (CANopen CiA 301 / CiA 402).
 # Heinzmann does not publish the object dictionary of its drives, so these are the standard
-# CiA 402 objects. Check each one on the real drive before the first run (README "CAN hardware").
+# CiA 402 objects. Check each one on the real drive before the first run (doc/hardware.md,
+# "Check on the real drive before the first run").
 # Set `eds` to the drive's EDS file to use its object dictionary instead (canopen reads EDS/DCF);
 # the object indices below must still name the objects the driver uses. With an EDS, only the
 # objects the chosen can.mode uses must be in it (the error lists what each mode lacks); the

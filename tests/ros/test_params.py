@@ -1,7 +1,7 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """Parameters as a ROS user meets them: one-sided ranges open to infinity in the descriptor, and
 how rcl ranks ``--params-file`` sections against ``-p`` (measured with real nodes and rcl's own
-argument parsing, as README's "Parameters on the command line" says)."""
+argument parsing, as doc/operation.md, "Parameters on the command line" says)."""
 
 from __future__ import annotations
 
