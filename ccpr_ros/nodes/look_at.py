@@ -5,12 +5,14 @@ Inputs: ``camera_target`` (geometry_msgs/PointStamped in ``world``: the subject)
 ``carrier_position``. Outputs, at ``rate_hz`` while there is a target: ``camera_head``
 (sensor_msgs/JointState ``camera_pan``, ``camera_tilt`` [rad], within the head's limits) and the
 camera frame ``camera_mount -> camera`` on ``/tf`` (:mod:`ccpr_ros.core.model.frames`). A target in
-another frame or not finite is refused with an error and the last one kept.
+another frame or not finite is refused with an error and the last one kept. The carrier comes
+from the plant only (:mod:`ccpr_ros.ros.source_guard`): any other publisher of
+``carrier_position`` is ignored and named.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
@@ -21,6 +23,7 @@ from sensor_msgs.msg import JointState
 from ccpr_ros.ros import conversions, params, qos, wire
 from ccpr_ros.core.model import frames
 from ccpr_ros.ros.node_settings import check_node_params
+from ccpr_ros.ros.source_guard import SourceGuard
 from ccpr_ros.nodes.common import run
 from ccpr_ros.ros.tf import RigTf
 
@@ -30,7 +33,10 @@ NAME = 'look_at'
 class LookAtNode(Node):
     """``camera_target`` + ``carrier_position`` -> ``camera_head`` and the camera in TF."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, sources: Mapping[str, Sequence[str] | str] | None = None,
+                 **kwargs: Any) -> None:
+        """:param sources: who may publish ``carrier_position``, for tests (``SourceGuard``);
+        default the graph table."""
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self)
         settings = check_node_params(NAME, params.declare_node_settings(self, NAME))
@@ -41,8 +47,9 @@ class LookAtNode(Node):
         self._head_pub = self.create_publisher(JointState, 'camera_head', qos.STATE_PUB)
         self._tf = RigTf(self, self._rig, static=False)
         self.create_subscription(PointStamped, 'camera_target', self._on_target, qos.GOAL_SUB)
-        self.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                 qos.LOOP_SUB, raw=True)
+        self.sources = SourceGuard(self, sources)
+        self.sources.subscribe(PointStamped, 'carrier_position', self._on_position,
+                               qos.LOOP_SUB, raw=True)
 
     def _on_target(self, msg: PointStamped) -> None:
         p = conversions.vector(msg.point)

@@ -136,10 +136,16 @@ class ConsumerMatch:
     another publisher of the same topic to leave at that moment, :meth:`matched` would wait on;
     a sender gives up at its deadline and says so.)
 
+    Only the consumer's own ``/diagnostics`` publisher is heard
+    (:class:`~ccpr_ros.ros.source_guard.SourceGuard`): any other node may publish a status of the
+    consumer's name (``publishers on carrier_goal: 1000`` would make every sender wait out its
+    deadline) and is ignored and named.
+
     :param consumer: the name of the node that takes the commands, in ``node``'s namespace.
     """
 
     def __init__(self, node: Node, consumer: str = 'trajectory_generator') -> None:
+        from ccpr_ros.ros.source_guard import SourceGuard
         namespace = node.get_namespace().strip('/')
         self.consumer = f'{namespace}/{consumer}' if namespace else consumer
         self.counts: dict[str, int] = {}  # topic: matched publishers, the newest report
@@ -153,8 +159,10 @@ class ConsumerMatch:
                         if kv.key.startswith(PUBLISHERS_ON) and kv.value.isdigit():
                             # (a value that is no count, from any other publisher: ignored)
                             self.counts[kv.key[len(PUBLISHERS_ON):]] = int(kv.value)
-        self._sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics,
-                                             qos.DIAGNOSTICS_PUB)
+        #: the guard of the subscription (who was ignored: :meth:`SourceGuard.intruders`)
+        self.sources = SourceGuard(node, {'/diagnostics': consumer})
+        self._sub = self.sources.subscribe(DiagnosticArray, '/diagnostics', on_diagnostics,
+                                           qos.DIAGNOSTICS_PUB)
 
     def heard(self) -> bool:
         """Whether the consumer has reported its counts."""

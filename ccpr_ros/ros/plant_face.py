@@ -19,7 +19,8 @@ master) to it:
 * in: ``motor_commands`` (sensor_msgs/JointState, effort = PD voltage u [V];
   :data:`~ccpr_ros.ros.qos.LOOP_SUB`, raw CDR read by :mod:`ccpr_ros.ros.wire`), checked by
   :meth:`PlantFace.read_command` (names, lengths, finite) and :meth:`PlantFace.admits` (the stamp
-  answers a state this plant published, :class:`~ccpr_ros.core.safety.checks.CommandGate`);
+  answers a state this plant published, :class:`~ccpr_ros.core.safety.checks.CommandGate`),
+  from the command source only (:mod:`ccpr_ros.ros.source_guard`);
   optionally ``disturbance`` (geometry_msgs/WrenchStamped, the simulated plants);
 * services ``~/enable`` (std_srvs/SetBool) and ``~/reset_faults`` (std_srvs/Trigger), each
   calling the node's action under the supervisor's lock and logging the answer.
@@ -46,6 +47,7 @@ from ccpr_ros.core.rig.config import Rig
 from ccpr_ros.core.safety import checks
 from ccpr_ros.core.safety.supervisor import SafetySupervisor
 from ccpr_ros.ros import conversions, diagnostics, markers, qos, wire
+from ccpr_ros.ros.source_guard import SourceGuard
 from ccpr_ros.ros.supervision import log_result, SupervisorAdapter
 from ccpr_ros.ros.tf import RigTf
 
@@ -119,7 +121,10 @@ class PlantFace:
         #: the serialized ``joint_states`` and ``carrier_position`` (None: not sent) last sent
         self.sent_joint: bytes | None = None
         self.sent_position: bytes | None = None
-        self.command_subscription = node.create_subscription(
+        # only the command source's messages reach on_command (source_guard); the supervisor
+        # also trips on any other publisher of the command topic (stricter: the plant's input)
+        self.sources = SourceGuard(node, {COMMAND_TOPIC: command_source})
+        self.command_subscription = self.sources.subscribe(
             JointState, COMMAND_TOPIC, on_command, qos.LOOP_SUB, raw=True)
         self._disturbance_subscription = None
         self.disturbance = np.zeros(3)  # [N] the held force from the disturbance topic
@@ -127,6 +132,7 @@ class PlantFace:
         node.create_service(Trigger, '~/reset_faults', self._on_reset_faults)
         self.safety = SupervisorAdapter(node, supervisor, supervised_topic, command_source,
                                         enabling=enabling)
+        self.safety.sources = self.sources
         self.lock = self.safety.lock
         self.gate = checks.CommandGate(command_timeout, rig.control.period)
         self._markers_timer = node.create_timer(markers_period, on_markers,

@@ -152,9 +152,12 @@ class _GidReader:
         return taken
 
     def destroy(self) -> None:
-        if self._buffer.buffer:
-            self._rcl.fini(ctypes.byref(self._buffer))
-        self.handle.destroy_when_not_in_use()
+        """Release the reader and its buffer (again: nothing)."""
+        if self.handle is None:
+            return
+        self._rcl.fini(ctypes.byref(self._buffer))
+        handle, self.handle = self.handle, None
+        handle.destroy_when_not_in_use()
 
 
 # -- the guard ----------------------------------------------------------------------------------
@@ -226,8 +229,11 @@ class GuardedSubscription:
             self._callback(data if self._raw else deserialize_message(data, self._msg_type))
 
     def destroy(self) -> None:
+        """Unsubscribe (the subscription and its twin)."""
+        self._guard.forget(self)
         self._guard.node.destroy_subscription(self.subscription)
-        self._twin.destroy()
+        with self._lock:
+            self._twin.destroy()
 
 
 class SourceGuard:
@@ -385,6 +391,11 @@ class SourceGuard:
                    values)
         else:
             yield 'sources', diagnostics.OK, 'every topic from its own publisher only', values
+
+    def forget(self, subscription: GuardedSubscription) -> None:
+        """Stop guarding a subscription being destroyed."""
+        if subscription in self._subscriptions:
+            self._subscriptions.remove(subscription)
 
     def destroy(self) -> None:
         """Release the twin readers (also at the context's shutdown)."""

@@ -1,20 +1,22 @@
 # Copyright 2026 The ccpr_ros authors. Licensed under the Apache License, Version 2.0.
 """The ROS side of the safety supervisor, shared by sim_plant, sim_can and can_driver.
 
-The checks and the stop are the core's :class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`; this
-adapter adds what needs the graph:
+The checks and the stop are the core's
+:class:`~ccpr_ros.core.safety.supervisor.SafetySupervisor`; this adapter adds what needs the
+graph:
 
 * ``safety_state`` (diagnostic_msgs/DiagnosticStatus, latched): the supervisor's state for the
   rest of the graph (``values``: ``state`` = waiting | following | disabled | stopping | holding
   | faulted, ``enabled``, ``trips``). The trajectory generator holds its reference at the
   carrier whenever the plant does not follow commands, so nothing runs ahead of a stopped rig.
 * The command source: only the configured controller node (``command_source``, default
-  ``pd_controller`` in the plant's namespace) may publish the command topic. rclpy 7.1 gives no
-  publisher GID with a message, so the graph is asked (4 Hz): any other publisher, or two of
-  that name, trips a controlled stop that ``~/reset_faults`` clears only once it has gone. Until
-  discovery shows a newcomer, every command must still answer a state this plant published
-  (:class:`~ccpr_ros.core.safety.supervisor.CommandGate`), which a publisher that does not listen to the
-  states cannot do.
+  ``pd_controller`` in the plant's namespace) may publish the command topic. Its messages are
+  the only ones the plant reads (:mod:`ccpr_ros.ros.source_guard`, the rule of every internal
+  topic, by publisher GID); the plant's input is stricter still: the graph is asked (4 Hz), and
+  any other publisher, or two of that name, trips a controlled stop that ``~/reset_faults``
+  clears only once it has gone. Every command must also answer a state this plant published
+  (:class:`~ccpr_ros.core.safety.checks.CommandGate`), which a publisher that does not listen
+  to the states cannot do.
 * Rejections logged at most once a second per cause, with the count in between.
 """
 
@@ -47,16 +49,6 @@ def log_result(logger, ok: bool, text: str) -> None:
         logger.info(text)
     else:
         logger.error(text)
-
-
-def foreign_publishers(node: Node, topic: str, allowed: tuple[str, ...]) -> list[str]:
-    """Fully qualified names of the nodes publishing ``topic`` that are not one of ``allowed``
-    (node names relative to ``node``'s namespace)."""
-    ns = node.get_namespace().rstrip('/')
-    expected = {name if name.startswith('/') else f'{ns}/{name}' for name in allowed}
-    names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-             for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))}
-    return sorted(name for name in names - expected if _UNKNOWN not in name)
 
 
 class ThrottledLog:
@@ -115,6 +107,8 @@ class SupervisorAdapter:
         self.expected_source = command_source if command_source.startswith('/') \
             else f'{ns}/{command_source}'
         self.foreign: list[str] = []
+        #: the command topic's source guard (its ignored messages show in 'command source')
+        self.sources: Any = None
         self._unnamed_since: float | None = None
         self._reported_trips = 0
         self._published: tuple | None = None
@@ -239,10 +233,15 @@ class SupervisorAdapter:
             level = diagnostics.worst((level, diagnostics.WARN))
             message += f'; refused since the last report: {refused}'
         yield 'safety', level, message, values
-        if self.foreign:
-            yield ('command source', diagnostics.ERROR,
-                   f'foreign publishers on {self._topic}: {", ".join(self.foreign)}',
-                   {'expected': self.expected_source})
+        values = {'expected': self.expected_source}
+        ignored = self.sources.intruders() if self.sources is not None else []
+        if self.sources is not None:
+            values['ignored messages'] = self.sources.ignored(self._topic)
+        if self.foreign or ignored:
+            text = f'foreign publishers on {self._topic}: {", ".join(self.foreign)}' \
+                if self.foreign else 'no foreign publisher now'
+            if ignored:
+                text += f'; ignored commands from {", ".join(ignored)}'
+            yield 'command source', diagnostics.ERROR, text, values
         else:
-            yield ('command source', diagnostics.OK, f'{self.expected_source} only',
-                   {'expected': self.expected_source})
+            yield 'command source', diagnostics.OK, f'{self.expected_source} only', values

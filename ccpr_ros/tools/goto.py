@@ -74,19 +74,24 @@ class GoalStatusListener:
     """Follows ``trajectory_generator/goal_status`` for one goal (matched by its stamp).
 
     The status is latched, so a status about an older goal arrives first; it is ignored because
-    its ``stamp`` value differs.
+    its ``stamp`` value differs. Only the trajectory generator's own status is heard
+    (:class:`~ccpr_ros.ros.source_guard.SourceGuard`): a "rejected" from any other node is
+    ignored and named.
     """
 
     def __init__(self, node) -> None:
         from diagnostic_msgs.msg import DiagnosticStatus
 
         from ccpr_ros.ros import qos
+        from ccpr_ros.ros.source_guard import SourceGuard
         self._stamp: str | None = None
         self.state: str | None = None
         self.message = ''
         self.available = False
         self.topic = node.resolve_topic_name('trajectory_generator/goal_status')
-        node.create_subscription(DiagnosticStatus, self.topic, self._on_status, qos.LATCHED)
+        self.sources = SourceGuard(node)
+        self.sources.subscribe(DiagnosticStatus, self.topic, self._on_status, qos.LATCHED,
+                               source_topic='trajectory_generator/goal_status')
 
     def expect(self, goal) -> None:
         """Listen for the status of ``goal`` (a PointStamped about to be published)."""
@@ -190,7 +195,8 @@ def goto(goal: Sequence[float], *, namespace: str = 'ccpr', timeout: float | Non
         def on_position(msg: PointStamped) -> None:
             latest['p'] = np.array([msg.point.x, msg.point.y, msg.point.z])
 
-        node.create_subscription(PointStamped, 'carrier_position', on_position, qos.STATE_SUB)
+        from ccpr_ros.ros.source_guard import SourceGuard
+        SourceGuard(node).subscribe(PointStamped, 'carrier_position', on_position, qos.STATE_SUB)
         status = GoalStatusListener(node)
         # the goal goes out once the trajectory generator reports that it has matched this
         # publisher (a goal sent before would be lost to it): its count is heard first

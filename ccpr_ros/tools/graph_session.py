@@ -213,6 +213,7 @@ class GraphClient:
 
         from ccpr_ros.ros import qos
         from ccpr_ros.ros.diagnostics import ConsumerMatch
+        from ccpr_ros.ros.source_guard import SourceGuard
         from ccpr_ros.tools.goto import GoalStatusListener
 
         self._rclpy = rclpy
@@ -230,8 +231,11 @@ class GraphClient:
         self.positions: list[tuple[float, np.ndarray]] = []
         self.consumer = ConsumerMatch(self.node)
         self.goal_pub = self.command_publisher(PointStamped, 'carrier_goal')
-        self.node.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                      qos.STATE_SUB)
+        # every topic it reads from its one legitimate publisher only (an intruder's fake
+        # carrier must not fake what a test measures)
+        self.sources = SourceGuard(self.node)
+        self.sources.subscribe(PointStamped, 'carrier_position', self._on_position,
+                               qos.STATE_SUB)
         self.status = GoalStatusListener(self.node)
 
     def command_publisher(self, msg_type: Any, topic: str) -> Any:
@@ -262,7 +266,7 @@ class GraphClient:
 
         from ccpr_ros.ros import qos
         self._commands: list[float] = []
-        self._command_sub = self.node.create_subscription(
+        self._command_sub = self.sources.subscribe(
             JointState, 'motor_commands', lambda _: self._commands.append(time.monotonic()),
             qos.LOOP_SUB, raw=True)
 
@@ -277,7 +281,7 @@ class GraphClient:
         closed = (self.position is not None and len(self._commands) >= count
                   and now - self._commands[0] <= window)
         if closed:
-            self.node.destroy_subscription(self._command_sub)
+            self._command_sub.destroy()
         return closed
 
     def spin_until(self, condition, timeout: float, what: str, check=None,
@@ -309,7 +313,7 @@ class GraphClient:
 
         def on_setpoint(msg: Any) -> None:
             self._setpoint_stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        self._setpoint_sub = self.node.create_subscription(
+        self._setpoint_sub = self.sources.subscribe(
             MultiDOFJointTrajectory, 'carrier_setpoint', on_setpoint, qos.LOOP_SUB)
 
     def reference_live(self, lag: float = 0.02) -> bool:
@@ -320,7 +324,7 @@ class GraphClient:
         """
         live = self._setpoint_stamp > 0 and self.now_ns() - self._setpoint_stamp <= lag * 1e9
         if live:
-            self.node.destroy_subscription(self._setpoint_sub)
+            self._setpoint_sub.destroy()
         return live
 
     def watch_controller(self) -> None:
@@ -328,6 +332,7 @@ class GraphClient:
         from diagnostic_msgs.msg import DiagnosticArray
 
         from ccpr_ros.ros import qos
+        from ccpr_ros.ros.source_guard import SourceGuard
         self._controller_mode: str | None = None
         name = f'{self.node.get_namespace().strip("/")}/pd_controller: control loop'
 
@@ -336,7 +341,7 @@ class GraphClient:
                 if status.name == name:
                     self._controller_mode = next(
                         (kv.value for kv in status.values if kv.key == 'mode'), None)
-        self._controller_sub = self.node.create_subscription(
+        self._controller_sub = SourceGuard(self.node, {'/diagnostics': 'pd_controller'}).subscribe(
             DiagnosticArray, '/diagnostics', on_diagnostics, qos.DIAGNOSTICS_PUB)
 
     def controller_tracking(self) -> bool:
@@ -348,7 +353,7 @@ class GraphClient:
         """
         tracking = self._controller_mode == 'tracking'
         if tracking:
-            self.node.destroy_subscription(self._controller_sub)
+            self._controller_sub.destroy()
         return tracking
 
     def subscribed(self, topics: Sequence[str], node_name: str) -> bool:

@@ -70,7 +70,8 @@ def test_a_standard_subscriber_receives_tf_and_the_late_static_mount(ros):
 
 def test_look_at_aims_the_head_from_the_carrier(ros):
     rig = load_rig()
-    node = ros.add(LookAtNode(context=ros.context))
+    # the probe plays the plant
+    node = ros.add(LookAtNode(sources={'carrier_position': 'probe'}, context=ros.context))
     head = ros.listen(JointState, 'camera_head')
     tf = ros.listen(TFMessage, '/tf', TF_QOS)
     target = ros.probe.create_publisher(PointStamped, 'camera_target', 10)

@@ -103,10 +103,13 @@ def test_creates_the_plant_topics_services_and_qos(ros):
     subscribed = _names_and_types(node.get_subscriber_names_and_types_by_node('plant', '/'))
     assert subscribed['/motor_commands'] == ['sensor_msgs/msg/JointState']
     assert '/disturbance' not in subscribed  # only once a simulated plant asks for it
-    (sub,) = [i for i in node.get_subscriptions_info_by_topic('/motor_commands')
-              if i.node_name == 'plant']
-    assert sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-    assert sub.qos_profile.durability == DurabilityPolicy.VOLATILE
+    # the subscription and the source guard's twin reader (ccpr_ros/ros/source_guard.py)
+    subs = [i for i in node.get_subscriptions_info_by_topic('/motor_commands')
+            if i.node_name == 'plant']
+    assert len(subs) == 2
+    for sub in subs:
+        assert sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        assert sub.qos_profile.durability == DurabilityPolicy.VOLATILE
     services = _names_and_types(node.get_service_names_and_types_by_node('plant', '/'))
     assert services['/plant/enable'] == ['std_srvs/srv/SetBool']
     assert services['/plant/reset_faults'] == ['std_srvs/srv/Trigger']
