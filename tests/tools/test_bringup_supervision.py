@@ -174,14 +174,37 @@ def assert_nobody_answers(client: GraphClient) -> None:
 
 # -- stop signals ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
-                         ids=lambda s: signal.Signals(s).name)
-def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
+# SIGTERM first: its graph has a recorder, which subscribes to every topic of the domain, so it
+# must not start beside the case before it (whose carrier_goal must lose every subscriber)
+STOP_SIGNALS = [signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGKILL]
+
+
+def signal_case_bringup(sig: int, folder: Path) -> Bringup:
+    """The graph of the stop-signal case ``sig``: ``ccpr_bringup sim`` in a namespace of its
+    own, with ``--record FOLDER/bag`` for SIGTERM."""
+    record = ['--record', str(folder / 'bag')] if sig == signal.SIGTERM else []
+    return Bringup(folder, 'sim', '--namespace', f'sig{sig}x{os.getpid()}', '--log-level',
+                   'warn', *record)
+
+
+@pytest.fixture(scope='module')
+def started_ahead():
+    """{signal: Bringup} of the stop-signal cases whose graph the case before has started (once
+    its own graph is gone); any left unused are killed at the end."""
+    ahead: dict[int, Bringup] = {}
+    yield ahead
+    for bringup in ahead.values():
+        bringup.close()
+
+
+@pytest.mark.parametrize('sig', STOP_SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_a_signal_to_bringup_stops_every_node(sig, tmp_path, tmp_path_factory, started_ahead):
     """SIGTERM also with ``--record``: the recorder, started first, is stopped last and leaves a
     readable bag."""
     namespace = f'sig{sig}x{os.getpid()}'
-    record = ['--record', str(tmp_path / 'bag')] if sig == signal.SIGTERM else []
-    bringup = Bringup(tmp_path, 'sim', '--namespace', namespace, '--log-level', 'warn', *record)
+    bringup = started_ahead.pop(sig, None) or signal_case_bringup(sig, tmp_path)
+    folder = bringup.log_path.parent
+    record = sig == signal.SIGTERM
     client = GraphClient(namespace, name='sigtest')
     expected = [*STOP_ORDER, *(['recorder'] if record else [])]
     try:
@@ -204,7 +227,7 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
                 assert time.monotonic() < deadline, 'no carrier_position in the bag after 60 s'
                 time.sleep(0.2)
                 try:
-                    recorded = topic_summary(tmp_path / 'bag').get(position_topic, ('', 0))[1]
+                    recorded = topic_summary(folder / 'bag').get(position_topic, ('', 0))[1]
                 except Exception:  # noqa: BLE001 (not there yet, or read in mid-write)
                     pass
         os.kill(bringup.proc.pid, sig)
@@ -225,9 +248,15 @@ def test_a_signal_to_bringup_stops_every_node(sig, tmp_path):
             assert 'did not stop' not in text and 'all nodes stopped' in text
         assert not with_marker(f'__ns:=/{namespace}')
         assert sorted(bringup.tmp.iterdir()) == []
+        later = STOP_SIGNALS[STOP_SIGNALS.index(sig) + 1:]
+        if later and later[0] != signal.SIGTERM and later[0] not in started_ahead:
+            # the next case's graph starts while this one checks that nobody answers (its own
+            # graph is gone: the start-up cannot slow down its stop)
+            started_ahead[later[0]] = signal_case_bringup(later[0],
+                                                          tmp_path_factory.mktemp('ahead'))
         assert_nobody_answers(client)
         if record:  # stopped cleanly: nothing it had is lost
-            assert topic_summary(tmp_path / 'bag')[position_topic][1] >= recorded
+            assert topic_summary(folder / 'bag')[position_topic][1] >= recorded
     finally:
         client.close()
         bringup.close()
