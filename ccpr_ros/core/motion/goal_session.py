@@ -214,6 +214,70 @@ def _rounded(p: np.ndarray) -> list:
     return np.round(p, 4).tolist()
 
 
+class CommandSchedule:
+    """Sim time: commands held until the tick they take effect at, in the order they came."""
+
+    def __init__(self) -> None:
+        self._held: list[tuple[int, int, Any]] = []  # a heap of (tick [ns], order, item)
+        self._count = 0
+
+    def __len__(self) -> int:
+        return len(self._held)
+
+    def hold(self, tick: int, item: Any) -> None:
+        heapq.heappush(self._held, (tick, self._count, item))
+        self._count += 1
+
+    def due(self, t: int) -> list[Any]:
+        """The items due at the tick ``t`` [ns], taken out."""
+        due = []
+        while self._held and self._held[0][0] <= t:
+            due.append(heapq.heappop(self._held)[2])
+        return due
+
+
+class LeftBehindCheck:
+    """Whether a carrier that has (nearly) stopped was left behind by the reference.
+
+    A carrier that moves is driven: a controller catching up (after a restart, or a gust)
+    closes the gap itself, and a plan restarted at rest under a moving carrier would only be
+    overtaken. So the carrier's speed is measured over a window of :data:`SPEED_WINDOW` to
+    twice that, and only one slower than :data:`STILL` of ``max_speed`` with the reference more
+    than the limit away counts; at most once per :data:`REPLAN_HOLDOFF`.
+    """
+
+    def __init__(self) -> None:
+        self._last_restart: int | None = None  # [ns]
+        self._speed_from: tuple[int, np.ndarray] | None = None  # [ns], [m]
+
+    def holding_off(self, now: int) -> bool:
+        """Whether a restart came less than :data:`REPLAN_HOLDOFF` before ``now`` [ns]."""
+        return self._last_restart is not None \
+            and (now - self._last_restart) * 1e-9 < REPLAN_HOLDOFF
+
+    def forget_speed(self) -> None:
+        """Measure the speed afresh (the positions before a gap say nothing of it)."""
+        self._speed_from = None
+
+    def check(self, now: int, measured: np.ndarray, reference: np.ndarray, limit: float,
+              max_speed: float) -> float | None:
+        """The reference's distance from the carrier [m] if the plan must restart from it
+        (then counted as a restart at ``now`` [ns]), else None."""
+        before = self._speed_from
+        age = (now - before[0]) * 1e-9 if before is not None else np.inf
+        if age > 2 * SPEED_WINDOW:
+            self._speed_from = (now, measured)
+        if not SPEED_WINDOW <= age <= 2 * SPEED_WINDOW:
+            return None  # no speed over a window long enough yet
+        if np.linalg.norm(measured - before[1]) / age > STILL * max_speed:
+            return None
+        error = float(np.linalg.norm(reference - measured))
+        if error <= limit:
+            return None
+        self._last_restart = now
+        return error
+
+
 class GoalSession:
     """The goal session: commands in, the reference and what to report out.
 
@@ -248,8 +312,7 @@ class GoalSession:
         self.monitor = LoopMonitor(rig.control.period)
         self.last_tick: int | None = None  # [ns] at the last tick
         self._measured_time: int | None = None  # [ns] at the last carrier_position
-        self._last_replan: int | None = None  # [ns]
-        self._moving_check: tuple[int, np.ndarray] | None = None  # [ns], [m]: speed reference
+        self._left_behind = LeftBehindCheck()
         self._first_joint_states: float | None = None  # [s] monotonic
         self.stalled_since: int | None = None  # [ns] when the stall began
         self._plan_end: int | None = None  # [ns] when the current plan came to rest
@@ -260,8 +323,7 @@ class GoalSession:
         self._path_error: str | None = None  # the last path_error reported
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] at the last cmd_vel
-        self._scheduled: list[tuple[int, int, Any]] = []  # sim time: (tick [ns], order, item)
-        self._scheduled_count = 0
+        self._scheduled = CommandSchedule()  # sim time: commands waiting for their tick
         # The loop ticks the planner; commands and parameters change it from other threads
         # (re-entrant: a pending goal is taken while starting).
         self.lock = threading.RLock()
@@ -395,8 +457,7 @@ class GoalSession:
         if tick <= arrival:
             self.counts.late_commands += 1
             return False
-        heapq.heappush(self._scheduled, (tick, self._scheduled_count, item))
-        self._scheduled_count += 1
+        self._scheduled.hold(tick, item)
         return True
 
     @property
@@ -409,10 +470,7 @@ class GoalSession:
         instant already ticked); else the commands due at it, to take before :meth:`tick`."""
         if self.last_tick is not None and t - self.last_tick < self.rig.control.period * 0.5e9:
             return None
-        due = []
-        while self._scheduled and self._scheduled[0][0] <= t:
-            due.append(heapq.heappop(self._scheduled)[2])
-        return due
+        return self._scheduled.due(t)
 
     def goal(self, command: GoalCommand) -> list[Output]:
         """A goal: refused (the motion kept), kept until the carrier is located or the plant
@@ -794,7 +852,7 @@ class GoalSession:
         """The state is back after a stall: go on, from the carrier if they came apart."""
         stalled = (now - self.stalled_since) * 1e-9
         self.stalled_since = None
-        self._moving_check = None
+        self._left_behind.forget_speed()
         measured = self._measured()
         if measured is None:
             return []
@@ -836,26 +894,15 @@ class GoalSession:
         if limit == 0.0 or self._measured_time is None \
                 or (now - self._measured_time) * 1e-9 > FRESH:
             return []
-        if self._last_replan is not None and (now - self._last_replan) * 1e-9 < REPLAN_HOLDOFF:
+        if self._left_behind.holding_off(now):
             return []
         measured = self._measured()
         if measured is None:
             return []
-        # A carrier that moves is driven: a controller catching up (after a restart, or a gust)
-        # closes the gap itself, and a plan restarted at rest under a moving carrier would only
-        # be overtaken. Only a carrier that has nearly stopped was left behind.
-        before = self._moving_check
-        age = (now - before[0]) * 1e-9 if before is not None else np.inf
-        if age > 2 * SPEED_WINDOW:
-            self._moving_check = (now, measured)
-        if not SPEED_WINDOW <= age <= 2 * SPEED_WINDOW:
-            return []  # no speed over a window long enough yet
-        if np.linalg.norm(measured - before[1]) / age > STILL * self.rig.trajectory.max_speed:
+        error = self._left_behind.check(now, measured, self.planner.state.position, limit,
+                                        self.rig.trajectory.max_speed)
+        if error is None:
             return []
-        error = float(np.linalg.norm(self.planner.state.position - measured))
-        if error <= limit:
-            return []
-        self._last_replan = now
         self.counts.replans += 1
         self.planner.reset(measured)
         goal = self._goal if self.state in (GoalState.ACCEPTED, GoalState.REACHED) else None

@@ -406,3 +406,19 @@ def test_under_sim_time_a_command_waits_for_its_stamp_plus_command_delay():
     assert flight.session.clock_sample(now) is None  # a re-sent instant is no tick
     assert not flight.session.schedule(now - NS // 5, 'late')  # 0.2 s old: take it now
     assert flight.session.counts.late_commands == 1
+
+
+def test_a_moving_carrier_is_not_left_behind_and_restarts_are_held_off_0_2_s():
+    from ccpr_ros.core.motion.goal_session import LeftBehindCheck
+    check, ms = LeftBehindCheck(), NS // 1000
+    reference = START + [0.1, 0.0, 0.0]  # 10 cm ahead (replan_error 5 cm)
+    # a carrier catching up at 0.2 m/s (over 0.25 x 0.3 m/s): driven, not left behind
+    assert check.check(0, START, reference, 0.05, V_MAX) is None  # no speed yet
+    moved = START + [0.2 * 0.06, 0.0, 0.0]
+    assert check.check(60 * ms, moved, reference, 0.05, V_MAX) is None
+    # standing (0.01 m/s over the next 60 ms): left behind, by the reference's distance
+    check.forget_speed()
+    assert check.check(200 * ms, moved, reference, 0.05, V_MAX) is None
+    error = check.check(260 * ms, moved + [0.0006, 0.0, 0.0], reference, 0.05, V_MAX)
+    assert error == pytest.approx(0.1 - 0.012 - 0.0006, abs=1e-12)
+    assert check.holding_off(260 * ms + 199 * ms) and not check.holding_off(260 * ms + 200 * ms)
