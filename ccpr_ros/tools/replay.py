@@ -253,7 +253,8 @@ def replay(folder: str, namespace: str = 'ccpr', speed: float = 1.0, wait: float
         if found.stamps is not None:
             for stamp in found.stamps:
                 if not 0 <= stamp + offset <= _MAX_STAMP:
-                    print(f'ccpr_replay: error: the stamp {stamp * 1e-9:.9f} s cannot be moved '
+                    sec, nanosec = divmod(stamp, 1_000_000_000)
+                    print(f'ccpr_replay: error: the stamp {sec}.{nanosec:09d} s cannot be moved '
                           f'by {offset * 1e-9:+.3f} s (to the replay\'s clock): a ROS time\'s '
                           f'seconds must lie in 0 .. {2**31 - 1}; nothing was sent',
                           file=sys.stderr)

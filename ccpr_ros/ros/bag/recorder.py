@@ -63,13 +63,18 @@ class RecordingStopped(Exception):
         self.folder, self.messages = folder, messages
 
 
-def free_bytes(folder: str | Path) -> int:
-    """Bytes free for an unprivileged writer on the file system of ``folder`` (or of its
-    nearest existing parent)."""
+def _existing(folder: str | Path) -> Path:
+    """``folder`` or its nearest existing parent."""
     path = Path(folder).absolute()
     while not path.exists():
         path = path.parent
-    return shutil.disk_usage(path).free
+    return path
+
+
+def free_bytes(folder: str | Path) -> int:
+    """Bytes free for an unprivileged writer on the file system of ``folder`` (or of its
+    nearest existing parent)."""
+    return shutil.disk_usage(_existing(folder)).free
 
 
 def _describe(exc: OSError) -> str:
@@ -227,6 +232,9 @@ def record(folder: str | Path, topics: Iterable[str] | None = None,
         raise ValueError(f'clock topic {clock_topic!r} must be fully qualified (start with /)')
     if min_free < 0:
         raise ValueError(f'min free space must be >= 0 bytes, got {min_free!r}')
+    system = _existing(folder)
+    if os.statvfs(system).f_flag & os.ST_RDONLY:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(folder))
     free = free_bytes(folder)
     if free < min_free:
         raise OSError(errno.ENOSPC, f'{free / 2**20:.1f} MB free on the file system of {folder}, '
