@@ -362,7 +362,8 @@ class OnlinePlanner:
         if self._check is not None and not estimate.moving:
             return self._set_checked_target(estimate.position)
         try:
-            plan = plan_to_subject(self._p, self._v, self._a, estimate, now, self._limits)
+            plan = plan_to_subject(self._p, self._v, self._a, estimate, now, self._limits,
+                                   self._fences)
         except _Deferred:
             return self.time_to_go  # jerk limit: the current plan goes on; the next goal retries
         if self._check is not None:

@@ -36,6 +36,15 @@ each new goal refreshes both. A subject faster than its share is followed at tha
 pulls away). With a jerk limit the predicted path has no acceleration piece and its stop is a
 jerk-limited ruckig stop (an acceleration step would break the jerk limit); the correction then
 does all the turning, with more lag.
+
+**The fences** (``fences``, :class:`~ccpr_ros.core.motion.fences.Fences`): a subject that runs
+toward the edge of the workspace is predicted to coast on and stop beyond it, and the plan
+onto it would take the reference out of the envelope. So every plan that could reach a fence
+within its duration at the speed limit is sampled (every :data:`_FENCE_SAMPLE` seconds and at
+its end) before it is used: one that crosses a fence is
+replaced by the ordinary move to the subject's latest position held inside the fences (the
+goal itself passed the workspace check), and if that one crosses too (the reference already
+heads at the fence), by the stop within the limits, whichever of the three goes least beyond.
 """
 
 from __future__ import annotations
@@ -48,7 +57,7 @@ import numpy as np
 
 from ccpr_ros.core.rig.config import TrajectoryLimits
 from ccpr_ros.core.motion._common import _DOF, _norm, _number, _vector3, TrajectoryError
-from ccpr_ros.core.motion.ruckig_planner import _plan
+from ccpr_ros.core.motion.ruckig_planner import _Deferred, _plan
 from ccpr_ros.core.motion.segments import _Brake, _Chain
 
 _WINDOW_GOALS = 8  # most goals in one fit (the window usually bounds it first)
@@ -58,6 +67,10 @@ _STOP_SHARE = 0.25  # of a_max at least for the subject's predicted stop
 _ACCEL_PERIODS = 1.5  # goal periods the subject keeps its estimated acceleration
 _COAST_PERIODS = 2.5  # goal periods the subject is predicted to coast before it stops
 _COAST_RANGE = (0.05, 0.5)  # [s] bounds of that coast
+#: [s] how densely a tracking plan is checked against the fences: at most v_max x 20 ms
+#: (10 mm at 0.5 m/s) between two samples, half of it missed at worst, well inside the band
+#: between the fences and the envelope (fences.planning_clearance)
+_FENCE_SAMPLE = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,15 +226,63 @@ def coast_time(estimate: SubjectEstimate) -> float:
     return min(max(_COAST_PERIODS * estimate.period, lo), hi)
 
 
+def beyond_fences(plan: Any, fences: Any, step: float = _FENCE_SAMPLE,
+                  max_speed: float | None = None) -> float:
+    """How far a plan goes beyond the fences at most [m] (0: never), sampled every ``step``
+    seconds and at its end. With ``max_speed`` (the plan's speed limit) the samples far from
+    every fence are further apart: from a point ``d`` from the nearest fence the plan cannot
+    reach one within ``d / max_speed`` seconds."""
+    worst, t = 0.0, 0.0
+    while True:
+        d = float(fences.distances(plan.sample(t)[0])[0].min())
+        worst = max(worst, -d)
+        if t >= plan.duration:
+            return worst
+        ahead = step if max_speed is None else max(step, d / max_speed)
+        t = min(plan.duration, t + ahead)
+
+
+def _inside(fences: Any, p: np.ndarray) -> np.ndarray:
+    """``p`` held inside the fences' box (the goal check keeps goals off anchors and out of
+    keep-out boxes)."""
+    return np.clip(p, fences.low, fences.high)
+
+
 def plan_to_subject(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
-                    estimate: SubjectEstimate, now: float, limits: TrajectoryLimits) -> Any:
+                    estimate: SubjectEstimate, now: float, limits: TrajectoryLimits,
+                    fences: Any = None) -> Any:
     """The reference from the current state onto the subject's moving state (module docstring).
 
     :param now: the time of the current reference state, in the goals' clock [s].
+    :param fences: the planner's fences (:class:`~ccpr_ros.core.motion.fences.Fences`); with
+        them no plan crosses a fence if any plan can avoid it (module docstring).
     :returns: a plan segment (``duration``, ``end``, ``sample``); for a subject at rest, the
         ordinary plan to it.
     :raises TrajectoryError: when ruckig finds no correction (see :func:`_plan`).
     """
+    plan = _plan_to_subject(position, velocity, acceleration, estimate, now, limits)
+    if fences is None:
+        return plan
+    best, worst = plan, beyond_fences(plan, fences, max_speed=limits.max_speed)
+    if worst == 0.0:
+        return plan
+    for fallback in (lambda: _plan(position, velocity, acceleration,
+                                   _inside(fences, estimate.position), limits),
+                     lambda: _plan(position, velocity, acceleration, None, limits)):
+        try:
+            candidate = fallback()
+        except (_Deferred, TrajectoryError):  # no such plan now: the next candidate
+            continue
+        beyond = beyond_fences(candidate, fences, max_speed=limits.max_speed)
+        if beyond < worst:
+            best, worst = candidate, beyond
+        if beyond == 0.0:
+            break
+    return best
+
+
+def _plan_to_subject(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                     estimate: SubjectEstimate, now: float, limits: TrajectoryLimits) -> Any:
     if not estimate.moving:
         return _plan(position, velocity, acceleration, estimate.position, limits)
     v_max, a_max = limits.max_speed, limits.max_acceleration
@@ -260,5 +321,5 @@ def plan_to_subject(position: np.ndarray, velocity: np.ndarray, acceleration: np
     return _Tracking(subject, correction)
 
 
-__all__ = ['plan_to_subject', 'SubjectEstimate', 'SubjectFilter', 'subject_path',
+__all__ = ['beyond_fences', 'plan_to_subject', 'SubjectEstimate', 'SubjectFilter', 'subject_path',
            'TrackingSettings', 'TrajectoryError', 'coast_time']

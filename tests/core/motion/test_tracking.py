@@ -164,3 +164,71 @@ def test_filter_is_exact_on_a_parabola_and_starts_over_on_jumps_and_gaps():
     assert not f.add(est.position + [0.01, 0, 0], 11.10).moving  # the same point: it stands
     with pytest.raises(TrajectoryError, match='stamp'):
         f.add(est.position, float('nan'))
+
+
+def _streams_leaving_the_workspace(count: int, seed: int = 22):
+    """Random subjects that run out of the goal workspace: a start inside it, a direction
+    (down toward the floor in half of them), a speed up to the subject's share of v_max and a
+    sideways acceleration; goals at 20 Hz while the subject is inside the workspace (the goal
+    check refuses the rest)."""
+    from ccpr_ros.core.model.kinematics import in_workspace
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array([0.5, 0.3, -1.0]), np.array([2.5, 0.9, -0.3])
+    streams = []
+    while len(streams) < count:
+        start = lo + rng.random(3) * (hi - lo)
+        if not in_workspace(start, RIG):
+            continue
+        u = rng.normal(size=3)
+        if len(streams) % 2:
+            u[2] = -abs(u[2]) - 1.0
+        u /= np.linalg.norm(u)
+        speed = rng.uniform(0.15, 0.45)
+        side = np.cross(u, rng.normal(size=3))
+        side *= rng.uniform(0.0, 0.4) / max(np.linalg.norm(side), 1e-9)
+
+        def subject(t, start=start, u=u, speed=speed, side=side):
+            return start + u * speed * t + 0.5 * side * t * t
+        stop = next(k * GOAL_EVERY * DT for k in range(1, 400)
+                    if not in_workspace(subject(k * GOAL_EVERY * DT), RIG))
+        streams.append((subject, stop))
+    return streams
+
+
+def _excursion(subject, stop: float, fences) -> tuple[float, object]:
+    """[m] how far the reference goes beyond the safety envelope, and the flight."""
+    from ccpr_ros.core.motion.fences import Fences, planning_clearance
+    envelope = Fences(RIG, grow=planning_clearance(RIG))  # the fences at the envelope itself
+    planner = OnlinePlanner(DT, RIG.trajectory, subject(0.0), fences=fences)
+    ref = {'p': [], 'v': [], 'a': []}
+    for k in range(int(round((stop + 5.0) / DT))):  # until the reference rests
+        t = k * DT
+        if k % GOAL_EVERY == 0 and t < stop:
+            planner.track(subject(t), t, now=t)
+        elif t >= stop and planner.done:
+            break
+        state = planner.update()
+        for key, value in zip('pva', (state.position, state.velocity, state.acceleration)):
+            ref[key].append(value)
+    track = {key: np.array(value) for key, value in ref.items()}
+    return float(envelope.penetration(track['p']).max()), track
+
+
+def test_subject_streams_that_leave_the_workspace_keep_the_reference_inside_the_envelope():
+    """40 random subject streams run out of the workspace. Without the fences the prediction
+    coasts on and the reference leaves the envelope in some of them; with the planner's fences
+    no reference sample of any stream lies outside it, and the limits hold."""
+    from ccpr_ros.core.motion.fences import Fences
+    fences = Fences(RIG)
+    before, after = [], []
+    for subject, stop in _streams_leaving_the_workspace(40):
+        before.append(_excursion(subject, stop, None)[0])
+        beyond, track = _excursion(subject, stop, fences)
+        after.append(beyond)
+        assert_within(track, RIG.trajectory)
+    before, after = np.array(before), np.array(after)
+    print(f'beyond the envelope without fences: {int((before > 0).sum())} of 40 streams, up to '
+          f'{before.max() * 1e3:.1f} mm; with: {int((after > 0).sum())} of 40, up to '
+          f'{after.max() * 1e3:.1f} mm')
+    assert (before > 0).sum() >= 1  # the case exists
+    assert after.max() == 0.0
