@@ -40,6 +40,7 @@ import threading
 import time
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -47,7 +48,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.type_support import check_is_valid_msg_type
 
-from ccpr_ros.ros import diagnostics
+from ccpr_ros.ros.graph import TOPIC_SOURCES
 
 REFRESH_PERIOD = 0.5  # [s] steady: how often the graph is asked who publishes each topic
 UNKNOWN_REFRESH_PERIOD = 0.05  # [s] the soonest the graph is asked again for an unknown GID
@@ -249,7 +250,6 @@ class SourceGuard:
 
     def __init__(self, node: Node,
                  sources: Mapping[str, Sequence[str] | str] | None = None) -> None:
-        from ccpr_ros.ros.graph import TOPIC_SOURCES
         self.node = node
         self._table = {**TOPIC_SOURCES, **{topic: (names,) if isinstance(names, str)
                                            else tuple(names)
@@ -373,7 +373,7 @@ class SourceGuard:
         sources = self._topics.get(self.node.resolve_topic_name(topic))
         return 0 if sources is None else sources.ignored
 
-    def statuses(self) -> Iterator[diagnostics.StatusTuple]:
+    def statuses(self) -> Iterator[tuple[str, bytes, str, dict[str, Any]]]:
         """One ``sources`` status: ERROR naming every intruder, else OK."""
         values: dict[str, Any] = {}
         problems = []
@@ -387,10 +387,11 @@ class SourceGuard:
             if sources.ambiguous:
                 problems.append(sources.ambiguous)
         if problems:
-            yield ('sources', diagnostics.ERROR, 'intruders ignored: ' + '; '.join(problems),
-                   values)
+            yield ('sources', DiagnosticStatus.ERROR,
+                   'intruders ignored: ' + '; '.join(problems), values)
         else:
-            yield 'sources', diagnostics.OK, 'every topic from its own publisher only', values
+            yield ('sources', DiagnosticStatus.OK, 'every topic from its own publisher only',
+                   values)
 
     def forget(self, subscription: GuardedSubscription) -> None:
         """Stop guarding a subscription being destroyed."""
