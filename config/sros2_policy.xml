@@ -425,7 +425,7 @@
         </profile>
       </profiles>
     </enclave>
-    <enclave path="/ccpr/ccpr_recorder">  <!-- ccpr_record, the recorder of ccpr_bringup: reads the graph -->
+    <enclave path="/ccpr/recorder">  <!-- ccpr_record, the recorder of ccpr_bringup: reads the graph -->
       <profiles>
         <profile ns="/ccpr" node="ccpr_recorder">
           <topics publish="ALLOW">

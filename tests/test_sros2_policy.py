@@ -73,7 +73,7 @@ def test_every_node_of_the_graph_has_an_enclave_of_its_own():
         assert enclaves[f'{NAMESPACE}/{node}']['nodes'] == {node}
     # and the tools that talk to the graph
     assert {'/ccpr/operator', '/ccpr/ccpr_bringup', '/ccpr/ccpr_foxglove',
-            '/ccpr/ccpr_recorder'} <= set(enclaves)
+            '/ccpr/recorder'} <= set(enclaves)
 
 
 def test_each_internal_topic_has_exactly_the_publishers_of_the_graph_table():
@@ -108,10 +108,10 @@ def test_the_loop_topics_are_published_by_no_tool():
     enclaves = _policy()
     loop = {_resolve(t, '') for t in graph.TOPIC_SOURCES if t != '/diagnostics'}
     for path in ('/ccpr/operator', '/ccpr/ccpr_bringup', '/ccpr/ccpr_foxglove',
-                 '/ccpr/ccpr_recorder'):
+                 '/ccpr/recorder'):
         assert not enclaves[path]['publish'] & loop, path
     # the live view and the recorder only read: nothing they publish reaches a node
-    for path in ('/ccpr/ccpr_foxglove', '/ccpr/ccpr_recorder'):
+    for path in ('/ccpr/ccpr_foxglove', '/ccpr/recorder'):
         assert enclaves[path]['publish'] <= INFRASTRUCTURE, enclaves[path]['publish']
     # the operator's commands reach the trajectory generator and look_at only
     commands = enclaves['/ccpr/operator']['publish'] - INFRASTRUCTURE

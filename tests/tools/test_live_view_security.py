@@ -230,19 +230,28 @@ def test_clients_beyond_the_limit_are_refused(with_goals):
 
 
 def test_bad_client_frames_end_only_that_client(with_goals):
-    async def garbage() -> None:
+    async def garbage() -> tuple[list[str], bool]:
         ws = await _connect(with_goals.port)
         await ws.send('not json {')
         await ws.send(json.dumps({'op': 'callService', 'serviceId': 1}))
         await ws.send(bytes([0x02, 1, 2]))  # a service call opcode
         await ws.send(bytes([MESSAGE_DATA]) + struct.pack('<I', 1) + b'\x00' * 3)
+        statuses = await _statuses(ws, 1.0)
+        dropped = False
         try:
             await ws.send(b'x' * (2 << 20))  # above the 1 MiB bound: the client is dropped
-            await asyncio.wait_for(ws.recv(), 5.0)
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                await asyncio.wait_for(ws.recv(), deadline - time.monotonic())
         except websockets.exceptions.ConnectionClosed:
+            dropped = True
+        except asyncio.TimeoutError:
             pass
         await ws.close()
-    asyncio.run(garbage())
+        return statuses, dropped
+    statuses, dropped = asyncio.run(garbage())
+    assert len(statuses) == 4, statuses  # each refused, by name
+    assert dropped
     assert _status_code(with_goals.port, None) == 101
     assert with_goals.process.poll() is None
 
