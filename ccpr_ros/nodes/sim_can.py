@@ -35,12 +35,12 @@ import os
 import tempfile
 from typing import Any
 
-import can
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 
 from rclpy.lifecycle import TransitionCallbackReturn
 
+from ccpr_ros.core.drives.bus import open_bus
 from ccpr_ros.core.drives.emulator import EmulatedRig
 from ccpr_ros.core.drives.master import CanMaster
 from ccpr_ros.core.drives.profile import load_profile
@@ -93,10 +93,10 @@ class SimCanNode(CanDriverNode):
             base = wind.force(t) if wind is not None else np.zeros(3)
             return base + self._extra_force
 
-        self._emulator = EmulatedRig(rig, settings, profile,
-                                     can.Bus(interface='virtual', channel=settings.channel),
-                                     force=force, lockstep=self._lockstep)
-        self._master_bus = can.Bus(interface='virtual', channel=settings.channel)
+        # one bus each on the private virtual channel (the overrides above), opened as every bus
+        self._emulator = EmulatedRig(rig, settings, profile, open_bus(settings), force=force,
+                                     lockstep=self._lockstep)
+        self._master_bus = open_bus(settings)
         plant = self._emulator.plant
 
         def truth():
@@ -141,9 +141,9 @@ class SimCanNode(CanDriverNode):
             master = self._master
             if master.feedback is None:
                 return
-            if master.offsets is None:
+            if master.home.offsets is None:
                 ok, message = master.set_home()
-            elif master.command_age() < self._settings.command_timeout / 2:
+            elif master.commands.age() < self._settings.command_timeout / 2:
                 # Enable once a controller has answered steadily for a while (not at its
                 # first command: processes still starting up can stall it past the watchdog).
                 now = master.clock()

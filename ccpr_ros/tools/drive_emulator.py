@@ -36,7 +36,7 @@ import time
 from typing import Sequence
 
 from ccpr_ros.core.drives.emulator import EmulatedRig, Injection
-from ccpr_ros.core.drives.master import open_bus
+from ccpr_ros.core.drives.bus import open_bus
 from ccpr_ros.core.drives.profile import load_profile
 from ccpr_ros.core.drives.settings import load_can_settings
 from ccpr_ros.core.rig.config import load_rig, parse_value

@@ -16,6 +16,10 @@ master drains each cycle, and classifies what it sees (CiA 301 / CiA 402):
   counts as lost.
 * **heartbeat**: NMT state; a boot-up (0x00) while running means the drive was reset or
   power-cycled.
+* **foreign frames**: a frame with an identifier only this master sends (an RPDO, SYNC, NMT,
+  an SDO request, its heartbeat) that is not its own echo comes from another master on the
+  bus: a fault naming the sender (:func:`.bus.frame_origin`). With the kernel producing SYNC
+  (:mod:`.sync`), SYNC frames are the kernel's and count the cycle instead.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from canopen.emcy import EmcyError
 import canopen.nmt
 
 from ccpr_ros.core.drives import cia402
+from ccpr_ros.core.drives.bus import ECHOES
 from ccpr_ros.core.drives.cia402 import Mode, State
 from ccpr_ros.core.drives.profile import PdoLayout
 
@@ -48,6 +53,7 @@ SW_REMOTE = 1 << 9
 SW_FOLLOWS = 1 << 12  # csp/csv/cst: the drive follows the command value
 SW_FOLLOWING_ERROR = 1 << 13  # csp
 _EMCY = struct.Struct('<HB5s')
+FOREIGN = 'foreign frame'  # the trip's cause
 
 
 def nmt_state_name(state: int) -> str:
@@ -105,6 +111,8 @@ class DriveStatus:
     answers: int = 0  # TPDO frames since the last SYNC (lockstep: all of them answer it)
     sync_of_sample: int = -1
     rebooted: bool = False  # sent a boot-up while running: needs configuring again
+    late_cycles: int = 0  # its RPDO went out more than 1.5 periods after the previous one
+    late_rpdo: int = 0  # SYNCs that found no new RPDO of it (kernel SYNC: the loop was late)
 
     @property
     def who(self) -> str:
@@ -136,8 +144,8 @@ class FrameDecoder:
     :param fault: ``fault(drive or None, cause, detail)`` for what stops the rig.
     :param warn: ``warn(drive, key, text)`` for what is only reported.
     :param sdo: ``sdo(drive_index, data)`` for the answers of the drives' SDO servers.
-    :param own_ids: identifiers this master sends (an echoing bus such as udp_multicast hands
-        them back; they are skipped, not counted as unknown).
+    :param own_ids: identifiers this master sends: from anyone but itself, a fault
+        (a bus that hands them back unmarked, :data:`.bus.ECHOES`: skipped as echoes).
     """
 
     def __init__(self, drives: list[DriveStatus], tpdo_layouts: tuple[PdoLayout, ...],
@@ -164,10 +172,14 @@ class FrameDecoder:
         self.unknown = 0
         self.bus_errors = 0
         self.echoes = 0
+        self.foreign = 0  # frames of another master (see the module docstring)
+        self.foreign_senders: dict[str, int] = {}  # sender -> frames (the first 16 senders)
+        self.kernel_sync = False  # the kernel sends SYNC: each one received counts the cycle
+        self.on_sync: Callable[[], None] | None = None  # kernel SYNC: called on each
         self.bootups: list[tuple[int, float]] = []  # (drive index, time) during boot
 
-    def handle(self, msg: can.Message, now: float) -> None:
-        """Decode one frame."""
+    def handle(self, msg: can.Message, now: float, sender: str | None = None) -> None:
+        """Decode one frame; ``sender``: :func:`.bus.frame_origin` of the bus."""
         if msg.is_error_frame:
             self.bus_errors += 1
             what = bus_error(msg)
@@ -177,7 +189,7 @@ class FrameDecoder:
         entry = self._rx.get(msg.arbitration_id)
         if entry is None or msg.is_remote_frame or msg.is_extended_id:
             if msg.arbitration_id in self._own and not msg.is_extended_id:
-                self.echoes += 1
+                self._own_id(msg, sender)
             else:
                 self.unknown += 1
             return
@@ -194,6 +206,43 @@ class FrameDecoder:
             self.malformed += 1
         else:
             self._heartbeat(drive, i, data[0] & 0x7F, now)
+
+    def _own_id(self, msg: can.Message, sender: str | None) -> None:
+        """A frame with an identifier this master sends: its echo, the kernel's SYNC, or
+        another master's frame (a fault naming it and the sender)."""
+        can_id = msg.arbitration_id
+        if sender == ECHOES:
+            self.echoes += 1
+            return
+        if can_id == SYNC_ID and self.kernel_sync:
+            self.sync_no += 1
+            if self.on_sync is not None:
+                self.on_sync()
+            return
+        self.foreign += 1
+        who = sender or 'another node on the bus'
+        if who in self.foreign_senders or len(self.foreign_senders) < 16:
+            self.foreign_senders[who] = self.foreign_senders.get(who, 0) + 1
+        drive, what = self._own_kind(can_id, bytes(msg.data))
+        self._fault(drive, FOREIGN, f'{what} (0x{can_id:03X}, data {bytes(msg.data).hex() or "-"}'
+                    f') from {who}: another master sends on this bus what only this driver may')
+
+    def _own_kind(self, can_id: int, data: bytes) -> tuple[DriveStatus | None, str]:
+        """The drive a frame of the master's is for (or None) and what it is."""
+        by_id = {d.node_id: d for d in self.drives}
+        if can_id == SYNC_ID:
+            return None, 'SYNC'
+        if can_id == 0x000:
+            target = data[1] if len(data) > 1 else 0
+            return by_id.get(target), f'NMT command to node {target or "all"}'
+        for k, base in enumerate(RPDO_BASES):
+            if can_id - base in by_id:
+                drive = by_id[can_id - base]
+                return drive, f'RPDO{k + 1} of {drive.who}'
+        if can_id - 0x600 in by_id:
+            drive = by_id[can_id - 0x600]
+            return drive, f'SDO request to {drive.who}'
+        return None, 'the master\'s heartbeat'
 
     def _tpdo(self, drive: DriveStatus, slots: _TpdoSlots, data) -> None:
         drive.answers += 1
@@ -308,8 +357,10 @@ class CycleFrames:
         self.last_rpdo_command_time: float | None = None  # command time the last RPDOs carry
         self.sync_times = np.full(64, np.nan)  # clock time of SYNC k at k % 64
 
-    def frames(self, words: list[int], targets, now: float) -> list[can.Message]:
-        """This cycle's frames, in the order they go out: RPDOs, SYNC, heartbeat if due."""
+    def frames(self, words: list[int], targets, now: float,
+               sync: bool = True) -> list[can.Message]:
+        """This cycle's frames, in the order they go out: RPDOs, SYNC (unless the kernel sends
+        it: ``sync`` false), heartbeat if due."""
         values, slot, codec = self._values, self._target_slot, self._codec
         frames = []
         for word, target, msg in zip(words, targets, self.rpdos):
@@ -317,7 +368,8 @@ class CycleFrames:
             values[slot] = int(target)
             msg.data = bytearray(codec.pack(*values))
             frames.append(msg)
-        frames.append(self.sync)
+        if sync:
+            frames.append(self.sync)
         if now - self._last_heartbeat >= self._heartbeat_period - 1e-9:
             self._last_heartbeat = now
             frames.append(self.heartbeat)

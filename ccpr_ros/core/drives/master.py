@@ -57,6 +57,7 @@ import can
 import numpy as np
 
 from ccpr_ros.core.drives.boot import DriveBoot, NMT_STOP
+from ccpr_ros.core.drives.bus import frame_origin, open_bus
 from ccpr_ros.core.drives.busload import BusLoad, checked_bus_load
 from ccpr_ros.core.drives.cia402 import Mode
 from ccpr_ros.core.drives.configure import DriveConfig
@@ -67,6 +68,7 @@ from ccpr_ros.core.drives.frames import (CycleFrames, DriveStatus, FrameDecoder,
 from ccpr_ros.core.drives.homing import Home
 from ccpr_ros.core.drives.profile import DriveProfile, load_profile, TARGET_OF_MODE
 from ccpr_ros.core.drives.settings import CanSettings
+from ccpr_ros.core.drives.sync import SyncProducer
 from ccpr_ros.core.drives.targets import CommandPath
 from ccpr_ros.core.drives.units import DeviceUnits
 from ccpr_ros.core.model.actuator import ActuatorModel
@@ -94,40 +96,6 @@ class Counters:
     unknown: int
     bus_errors: int
     sdo_retries: int
-
-
-def open_bus(settings: CanSettings) -> can.BusABC:
-    """Open the configured python-can bus, saying clearly what is wrong if it cannot be used.
-
-    :raises DriveError: if the interface is missing, down or cannot be opened.
-    """
-    ch, rate = settings.channel, settings.bitrate
-    up_hint = f'sudo ip link set {ch} up type can bitrate {rate}'
-    kwargs = {}
-    if settings.interface == 'socketcan':
-        sysfs = Path('/sys/class/net') / ch
-        if not sysfs.exists():
-            raise DriveError(f'CAN interface {ch!r} does not exist (ip link show {ch}): plug in '
-                             f'the adapter or load its kernel module, then run: {up_hint}')
-        try:
-            flags = int((sysfs / 'flags').read_text().strip(), 16)
-        except (OSError, ValueError):
-            flags = 1
-        if not flags & 0x1:  # IFF_UP
-            raise DriveError(f'CAN interface {ch!r} is down: run {up_hint}')
-    if settings.interface == 'udp_multicast':
-        # emulated drives in other processes: loopback only (hop limit 0 never leaves this
-        # host); 'GROUP:PORT' picks a port, so that two rigs on one host do not hear each other
-        kwargs['hop_limit'] = 0
-        group, sep, port = ch.rpartition(':')
-        if sep and port.isdigit() and '.' in group:
-            ch, kwargs['port'] = group, int(port)
-    try:
-        return can.Bus(interface=settings.interface, channel=ch, bitrate=rate, **kwargs)
-    except (can.CanError, OSError, ImportError, ValueError, NotImplementedError) as exc:
-        hint = f'; run {up_hint}' if settings.interface == 'socketcan' else ''
-        raise DriveError(f'cannot open CAN interface {settings.interface!r} channel {ch!r}: '
-                         f'{exc}{hint}') from exc
 
 
 class _Tally:
@@ -202,13 +170,14 @@ class CanMaster:
                      units.velocity_from_dev(ones).tolist(), units.torque_from_dev(ones).tolist())
         self.nodes = DriveGroup([Drive402(DriveStatus(nid, rig.joints[i]), next(scales),
                                           tpdo_layouts[0].size) for i, nid in enumerate(node_ids)])
-        own = {*(RPDO_BASES[0] + nid for nid in node_ids), SYNC_ID,
+        own = {*(base + nid for base in RPDO_BASES for nid in node_ids), SYNC_ID,
                0x700 + settings.master_node_id, 0x000, *(0x600 + nid for nid in node_ids)}
         self.decoder = FrameDecoder(self.nodes.statuses, tpdo_layouts, self.mode,
                                     own, self._on_fault, self._on_warning, self._on_sdo)
         self.out = CycleFrames(rpdo_layout, TARGET_OF_MODE[self.mode], node_ids,
                                settings.master_node_id, settings.master_heartbeat_period)
         self.network = DriveBoot(self)
+        self.sync = SyncProducer(self.period)
         self._bus = bus
         self._owns_bus = bus is None
         self.tally = _Tally()
@@ -528,7 +497,7 @@ class CanMaster:
             return _BUS_FAILED
         if msg is not None:
             self.tally.frames_in += 1
-            self.decoder.handle(msg, now)
+            self.decoder.handle(msg, now, frame_origin(self.bus))
         return msg
 
     def drain(self, now: float, wait: float = 0.0) -> None:
@@ -648,7 +617,9 @@ class CanMaster:
             targets = self.commands.targets(now, nodes.enabled_since, self._feedback,
                                             self.nodes.theta_raw, offsets)
         bus = self.bus
-        for k, msg in enumerate(out.frames(nodes.controlwords(now), targets, now)):
+        frames = out.frames(nodes.controlwords(now), targets, now, self.sync.in_cycle(self))
+        self.sync.rpdos_sent(now, decoder.sync_no, self.drives)
+        for k, msg in enumerate(frames):
             try:
                 bus.send(msg)
             except (can.CanError, OSError) as exc:
@@ -742,6 +713,7 @@ class CanMaster:
         except (can.CanError, OSError, CcprError) as exc:
             logger.warning('could not stop the drives cleanly on shutdown: %s', exc)
         self.network.booted = False
+        self.sync.stop()
         if self._owns_bus and self._bus is not None:
             self._bus.shutdown()
         self._bus = None
