@@ -158,7 +158,7 @@ class CanDriverNode(LifecycleNode):
 
     def _enabling(self) -> bool:
         """Whether the drives are being enabled (the graph then sees the plant ``waiting``)."""
-        return self._master.enabling
+        return self._master.nodes.enabling
 
     def _setting_overrides(self) -> dict[str, Any]:
         return {}
@@ -228,7 +228,7 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().info(
                 f'{len(settings.node_ids)} drives booted on {settings.interface}:'
                 f'{settings.channel}, mode {settings.mode.name}'
-                + ('' if master.offsets is not None else
+                + ('' if master.home.offsets is not None else
                    f'; not homed: call ~/set_home with the carrier at '
                    f'{settings.home_position.tolist()} m'))
         result = self._transition('configure', configure)
@@ -369,7 +369,8 @@ class CanDriverNode(LifecycleNode):
             # a state is out: its answer advances the clock, unless the controller is gone or
             # the drives are being enabled (the driver's own sequence: no controller answers
             # a plant that is not yet following, so waiting for one would stall it for good)
-            waiting = self._state_out and not master.enabling and not master.controller_gone()
+            waiting = (self._state_out and not master.nodes.enabling
+                       and not master.controller_gone())
             if waiting:
                 master.keep_alive()
         self._safety.after_tick()
@@ -412,7 +413,7 @@ class CanDriverNode(LifecycleNode):
                                    self.get_clock().now().to_msg())
 
     def _cable_estimate(self, feedback):
-        return cable_estimate(feedback, self._rig, self._master.actuator)
+        return cable_estimate(feedback, self._rig, self._master.commands.actuator)
 
     # -- diagnostics ----------------------------------------------------------------------------
 
@@ -436,8 +437,8 @@ class CanDriverNode(LifecycleNode):
         bus_values.update(diagnostics.loop_values(self._monitor.take(), self._rig.control.rate_hz))
         if self._loop is not None and self._loop.error:
             yield 'CAN bus', diagnostics.ERROR, f'SYNC loop died: {self._loop.error}', bus_values
-        elif not master.booted:
-            why = self._transition_error or master.boot_error or 'not configured yet'
+        elif not master.network.booted:
+            why = self._transition_error or master.network.error or 'not configured yet'
             yield 'CAN bus', diagnostics.ERROR, f'not booted: {why}', bus_values
         elif any(t.source == 'CAN bus' for t in master.faults):
             text = '; '.join(t.describe() for t in master.faults if t.source == 'CAN bus')
@@ -445,16 +446,16 @@ class CanDriverNode(LifecycleNode):
         else:
             yield 'CAN bus', diagnostics.OK, master.bus_load.describe(), bus_values
         yield from self._safety.statuses()
-        if master.offsets is None:
+        if master.home.offsets is None:
             yield ('homing', diagnostics.WARN, 'not homed: call ~/set_home with the carrier at '
                    f'{settings.home_position.tolist()} m'
-                   + (f' ({master.home_message})' if master.home_message else ''), {})
+                   + (f' ({master.home.message})' if master.home.message else ''), {})
         else:
             yield 'homing', diagnostics.OK, f'homed ({settings.home_file})', {}
         now = master.clock()
         for drive in master.drives:
             faults = master.faults_of(drive)
-            config = master.configs.get(drive.node_id)
+            config = master.nodes.configs.get(drive.node_id)
             values = {'statusword': f'0x{drive.statusword:04X}',
                       'state': drive.state.value if drive.state else 'unknown',
                       'NMT state': drive.nmt_state,

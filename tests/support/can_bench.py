@@ -70,7 +70,7 @@ class CanBench:
         return master
 
     def _service(self, master: CanMaster) -> None:
-        if master.booting or not master.booted:
+        if master.network.booting or not master.network.booted:
             self.clock.t += 0.001  # boot, park and shutdown step the clock by 1 ms
         self.emulator.service()
 

@@ -45,7 +45,7 @@ class DriveBoot:
         self.reset_after_config: tuple[str | None] | None = None
         # an EDS must hold every object the chosen mode uses; it also gives the PDO counts
         profile = master.profile
-        self.dictionary = profile.object_dictionary(master.node_ids[0], master.mode) \
+        self.dictionary = profile.object_dictionary(master.settings.node_ids[0], master.mode) \
             if profile.eds else None
 
     def boot(self) -> None:
@@ -90,7 +90,7 @@ class DriveBoot:
             raise DriveTimeoutError(
                 f'no boot-up from drive {names} within {self._limit("can.boot_timeout")} '
                 f'after NMT reset on {where}; check power, wiring, termination and the node id '
-                f'(can.node_ids = {list(master.node_ids)}). No drive was enabled.')
+                f'(can.node_ids = {list(master.settings.node_ids)}). No drive was enabled.')
         for node in nodes:
             self.configure(node)
         seen = len(decoder.bootups)
@@ -104,7 +104,7 @@ class DriveBoot:
                             nodes[i].who)
                 self.configure(nodes[i])
             seen = len(decoder.bootups)
-            return not master.configuring
+            return not master.nodes.configuring
 
         self.finish_jobs(configured)
         failed = [n.config for n in nodes if isinstance(n.config, DriveError)]
@@ -165,7 +165,7 @@ class DriveBoot:
         """Step boot until every SDO job has ended (each has its timeouts; in lockstep, where
         they count simulated time that stands still in boot, the wall bound of :meth:`wait`)."""
         master = self.master
-        if not self.wait(done or (lambda: not master.configuring), float('inf')):
+        if not self.wait(done or (lambda: not master.nodes.configuring), float('inf')):
             names = ', '.join(n.job[1].who for n in master.nodes if n.job is not None)
             for node in master.nodes:
                 node.job = None
@@ -202,7 +202,7 @@ class DriveBoot:
         if not any(n.status.rebooted for n in master.nodes) and self.reset_after_config:
             blocked = self.reset_after_config[0]
             self.reset_after_config = None
-            ok, message = master.reset_latched(blocked)
+            ok, message = master.enable_sequence.reset_latched(blocked)
             (logger.info if ok else logger.error)('~/reset_faults after re-configuration: '
                                                   '%s', message)
 
@@ -232,7 +232,7 @@ class DriveBoot:
         for node in master.nodes:
             plan = _single_write('heartbeat consumer', spec.index, spec.subindex, spec.code, 0)
             node.start_job('park', plan, master.send, master.settings.sdo_timeout, 0)
-        self.run_cycles(lambda: not master.configuring)
+        self.run_cycles(lambda: not master.nodes.configuring)
         for node in master.nodes:
             node.job = None
         master.send(0x000, bytes([NMT_PRE_OPERATIONAL, 0]))

@@ -18,6 +18,7 @@ from ccpr_ros.core.drives.configure import DriveConfig
 from ccpr_ros.core.drives.drive402 import Drive402, Event, GOAL_OF, Phase
 from ccpr_ros.core.drives.frames import DriveStatus
 from ccpr_ros.core.drives.sdo import read, SdoJob
+from ccpr_ros.core.rig.errors import DriveError
 
 ENABLE_TIMEOUT = 1.0  # [s] all drives must reach Operation Enabled this soon after ~/enable
 _UNDER_WAY = (Phase.CONFIRMING, Phase.CONFIRMED, Phase.ENABLING)
@@ -54,6 +55,16 @@ class DriveGroup:
         #: each drive's status, in one list the frame decoder writes to (renewed in place)
         self.statuses: list[DriveStatus] = [n.status for n in nodes]
         self.theta_raw = np.zeros(len(nodes))  # [rad] encoder angles of the newest samples
+
+    @classmethod
+    def of(cls, node_ids: tuple[int, ...], joints, units, tpdo_size: int) -> DriveGroup:
+        """One :class:`~.drive402.Drive402` per node id, for the joint of the same place, with
+        its :class:`~.units.DeviceUnits` scales (position, velocity, torque per device unit)."""
+        ones = np.ones(len(node_ids))
+        scales = zip(units.position_from_dev(ones).tolist(),
+                     units.velocity_from_dev(ones).tolist(), units.torque_from_dev(ones).tolist())
+        return cls([Drive402(DriveStatus(nid, joints[i]), next(scales), tpdo_size)
+                    for i, nid in enumerate(node_ids)])
 
     def __iter__(self) -> Iterator[Drive402]:
         return iter(self.nodes)
@@ -102,6 +113,11 @@ class DriveGroup:
     def configuring(self) -> bool:
         """An SDO job (configuration, mode read, park) is running."""
         return any(n.job is not None for n in self.nodes)
+
+    @property
+    def configs(self) -> dict[int, DriveConfig | DriveError]:
+        """What configuring each drive found (or the error), by node id."""
+        return {n.status.node_id: n.config for n in self.nodes if n.config is not None}
 
     def without_sample(self) -> list[int]:
         """Node ids of the drives that sent no TPDO yet."""

@@ -60,8 +60,8 @@ from ccpr_ros.core.drives.boot import DriveBoot, NMT_STOP
 from ccpr_ros.core.drives.bus import frame_origin, open_bus
 from ccpr_ros.core.drives.busload import BusLoad, checked_bus_load
 from ccpr_ros.core.drives.cia402 import Mode
-from ccpr_ros.core.drives.configure import DriveConfig
-from ccpr_ros.core.drives.drive402 import Cause, Drive402, Event
+from ccpr_ros.core.drives.drive402 import Cause, Event
+from ccpr_ros.core.drives.enabling import EnableSequence
 from ccpr_ros.core.drives.group import DriveGroup, Feedback
 from ccpr_ros.core.drives.frames import (CycleFrames, DriveStatus, FrameDecoder, NMT_OPERATIONAL,
                                          RPDO_BASES, SYNC_ID)
@@ -69,13 +69,14 @@ from ccpr_ros.core.drives.homing import Home
 from ccpr_ros.core.drives.profile import DriveProfile, load_profile, TARGET_OF_MODE
 from ccpr_ros.core.drives.settings import CanSettings
 from ccpr_ros.core.drives.sync import SyncProducer
+from ccpr_ros.core.drives.supervisor_hook import SupervisorHook
 from ccpr_ros.core.drives.targets import CommandPath
 from ccpr_ros.core.drives.units import DeviceUnits
 from ccpr_ros.core.model.actuator import ActuatorModel
 from ccpr_ros.core.model.winch_readout import CarrierReadout
 from ccpr_ros.core.rig.config import Rig
 from ccpr_ros.core.rig.errors import CcprError, DriveError, DriveFaultError
-from ccpr_ros.core.safety import checks, supervisor as safety
+from ccpr_ros.core.safety import supervisor as safety
 from ccpr_ros.core.safety.supervisor import SafetySupervisor
 
 logger = logging.getLogger(__name__)
@@ -106,6 +107,13 @@ class _Tally:
         self.frames_in = 0
         self.frames_out = 0
         self.sdo_retries = 0
+
+    def counters(self, decoder: FrameDecoder) -> Counters:
+        """The counts now, with the decoder's."""
+        return Counters(cycles=self.cycles, syncs=decoder.sync_no, frames_in=self.frames_in,
+                        frames_out=self.frames_out, malformed=decoder.malformed,
+                        unknown=decoder.unknown, bus_errors=decoder.bus_errors,
+                        sdo_retries=self.sdo_retries)
 
 
 class _SimulatedClock:
@@ -146,7 +154,7 @@ class CanMaster:
         self.profile = profile if profile is not None else load_profile(
             settings.drive_profile or None)
         self.mode: Mode = settings.mode
-        node_ids = self.node_ids
+        node_ids = tuple(settings.node_ids)
         rpdo_layout = self.profile.rpdo[self.mode]
         tpdo_layouts = self.profile.tpdo[self.mode]
         self.bus_load: BusLoad = checked_bus_load(rig.control.rate_hz, settings, self.profile)
@@ -157,7 +165,6 @@ class CanMaster:
         self.clock = clock
         self.boot_clock = boot_clock
         self.after_sync = after_sync
-        self.truth = truth
         units = DeviceUnits.from_settings(settings, rig)
         self.supervisor = SafetySupervisor(
             rig, settings.lockstep_timeout if lockstep else settings.command_timeout)
@@ -165,11 +172,8 @@ class CanMaster:
         actuator = ActuatorModel.from_rig(rig)
         self.commands = CommandPath(rig, settings, units, actuator, self.supervisor, clock)
         self.readout = CarrierReadout(rig, settings.home_position, actuator, self.period)
-        ones = np.ones(len(node_ids))
-        scales = zip(units.position_from_dev(ones).tolist(),
-                     units.velocity_from_dev(ones).tolist(), units.torque_from_dev(ones).tolist())
-        self.nodes = DriveGroup([Drive402(DriveStatus(nid, rig.joints[i]), next(scales),
-                                          tpdo_layouts[0].size) for i, nid in enumerate(node_ids)])
+        self.hook = SupervisorHook(rig, self.supervisor, self.readout, clock, lockstep, truth)
+        self.nodes = DriveGroup.of(node_ids, rig.joints, units, tpdo_layouts[0].size)
         own = {*(base + nid for base in RPDO_BASES for nid in node_ids), SYNC_ID,
                0x700 + settings.master_node_id, 0x000, *(0x600 + nid for nid in node_ids)}
         self.decoder = FrameDecoder(self.nodes.statuses, tpdo_layouts, self.mode,
@@ -182,8 +186,8 @@ class CanMaster:
         self._owns_bus = bus is None
         self.tally = _Tally()
         self._feedback: Feedback | None = None
-        self._disable_when_held = False  # stop_and_disable: disable once the carrier is held
         self.home = Home(settings, rig)
+        self.enable_sequence = EnableSequence(self)
 
     # ------------------------------------------------------------------ the parts
     @property
@@ -194,54 +198,9 @@ class CanMaster:
         return self._bus
 
     @property
-    def node_ids(self) -> tuple[int, ...]:
-        """The drives' CANopen node ids, in joint order."""
-        return tuple(self.settings.node_ids)
-
-    @property
     def drives(self) -> list[DriveStatus]:
         """What is known of each drive from its frames (the decoder keeps it up to date)."""
         return self.decoder.drives
-
-    @property
-    def offsets(self) -> np.ndarray | None:
-        """The winch offsets in force (``None``: not homed)."""
-        return self.home.offsets
-
-    @property
-    def home_message(self) -> str:
-        """Why the winches are not homed, if there is more to say."""
-        return self.home.message
-
-    @property
-    def units(self) -> DeviceUnits:
-        """Device units of position, velocity and torque."""
-        return self.commands.units
-
-    @property
-    def actuator(self) -> ActuatorModel:
-        """The winch motor model."""
-        return self.commands.actuator
-
-    @property
-    def configs(self) -> dict[int, DriveConfig | DriveError]:
-        """What configuring each drive found (or the error), by node id."""
-        return {n.status.node_id: n.config for n in self.nodes if n.config is not None}
-
-    @property
-    def booted(self) -> bool:
-        """Whether the last boot completed."""
-        return self.network.booted
-
-    @property
-    def booting(self) -> bool:
-        """Whether a boot (or unpark) runs."""
-        return self.network.booting
-
-    @property
-    def boot_error(self) -> str | None:
-        """Why the last boot failed."""
-        return self.network.error
 
     def boot(self) -> None:
         """Reset, check and configure every drive, then start them (blocking; not a callback):
@@ -265,16 +224,8 @@ class CanMaster:
             self.tally.sdo_retries += job.retried
             if purpose == 'configure':
                 self.network.configured(node, job)
-            elif purpose != 'mode':
-                continue
-            elif job.error is not None or job.result != int(self.mode):
-                mode = self.mode
-                why = job.error if job.error is not None else (
-                    f'{node.who} shows mode {job.result} on 0x6061, not {int(mode)} '
-                    f'({mode.name}): it would ignore its targets')
-                self.trip(node.status, Cause.ENABLE, str(why))
-            else:
-                self.nodes.mode_confirmed(node, now)
+            elif purpose == 'mode':
+                self.enable_sequence.mode_checked(node, job, now)
 
     # ------------------------------------------------------------------ commands
     def set_voltage_command(self, u: np.ndarray, now: float | None = None) -> None:
@@ -286,10 +237,6 @@ class CanMaster:
         """Latest valid winch set-point [rad], [rad/s] (4,) from ``winch_setpoint`` (csp,
         csv)."""
         self.commands.set_setpoint(theta, theta_dot, now)
-
-    def command_age(self, now: float | None = None) -> float:
-        """Seconds since the last command of the mode's stream (inf if none came yet)."""
-        return self.commands.age(now)
 
     @property
     def uses_setpoint(self) -> bool:
@@ -306,80 +253,13 @@ class CanMaster:
         return [t for t in self.supervisor.trips if t.source == drive.who]
 
     def request_enable(self, enable: bool) -> tuple[bool, str]:
-        """``~/enable``: start enabling (mode confirmed on 0x6061, switch on, enable operation)
-        or disabling (quick stop, disable voltage, brakes). Returns at once; :meth:`cycle`
-        walks the drives through the transitions."""
-        sup = self.supervisor
-        now = self.clock()
-        if not enable:
-            sup.set_enabled(False, now)
-            self.nodes.fire(Event.QUICK_STOP if sup.state is safety.State.FAULTED
-                            else Event.DISABLE, now)
-            return True, 'disabling: quick stop, then disable voltage (brakes hold)'
-        problem = self._enable_problem()
-        if problem is not None:
-            return False, f'cannot enable: {problem}'
-        if self.nodes.enabling or self.nodes.enabled:
-            return True, 'already enabled' if self.enabled else 'already enabling'
-        settings = self.settings
-        self.nodes.start_enable(self.profile.objects['modes_display'], self.send,
-                                settings.sdo_timeout, settings.sdo_retries, now)
-        return True, 'enabling: mode confirmed on 0x6061, then the drives switch on'
-
-    def _enable_problem(self) -> str | None:
-        """Why the drives cannot be enabled now, or ``None``."""
-        sup, settings = self.supervisor, self.settings
-        if not self.booted:
-            return f'the drives did not boot: {self.boot_error}'
-        if sup.trips:
-            return 'faults latched (call ~/reset_faults): ' + sup.fault_text()
-        if self.offsets is None:
-            where = [round(float(v), 4) for v in settings.home_position]
-            extra = f' ({self.home_message})' if self.home_message else ''
-            return (f'winches not homed{extra}; place the carrier at {where} m '
-                    f'(can.homing.position) and call ~/set_home')
-        return self.nodes.enable_problem(settings.external_watchdog)
+        """``~/enable`` (:meth:`.enabling.EnableSequence.request`); :meth:`cycle` walks the
+        drives through the transitions."""
+        return self.enable_sequence.request(enable)
 
     def reset_faults(self, blocked: str | None = None) -> tuple[bool, str]:
-        """``~/reset_faults``: clear the latched trips, fault-reset drives in Fault, configure
-        a drive that rebooted again. With nothing latched, nothing changes.
-
-        :param blocked: why the adapter knows a cause persists (a foreign publisher).
-        """
-        sup = self.supervisor
-        if not sup.trips:
-            return True, 'no faults latched'
-        if blocked:
-            return False, f'not reset: {blocked}'
-        rebooted = [n for n in self.nodes if n.status.rebooted]
-        if rebooted:
-            for node in rebooted:
-                if node.job is None:
-                    self.network.configure(node)
-            self.network.reset_after_config = (blocked,)
-            names = ', '.join(n.who for n in rebooted)
-            return True, (f'configuring {names} again (SDO, PDOs, heartbeats); the faults clear '
-                          f'when that is done: {sup.fault_text()}')
-        return self.reset_latched(blocked)
-
-    def reset_latched(self, blocked: str | None) -> tuple[bool, str]:
-        """Clear the supervisor's trips; after a trip without a usable state the drives are
-        disabled, and those in Fault get the fault-reset edge."""
-        sup = self.supervisor
-        now = self.clock()
-        uncontrolled = any(not t.controlled for t in sup.trips)
-        if uncontrolled:
-            sup.set_enabled(False, now)
-        ok, message = sup.reset(now, blocked)
-        if not ok:
-            return ok, message
-        for node in self.nodes:
-            node.clear_faults(now, self.network.monitoring)
-        if uncontrolled:
-            self.nodes.fire(Event.FAULT_RESET, now)
-            return True, message + '; drives disabled: call ~/enable'
-        self.commands.following = False  # csp/csv: the set-points ramp in again from the stop
-        return True, message
+        """``~/reset_faults`` (:meth:`.enabling.EnableSequence.reset_faults`)."""
+        return self.enable_sequence.reset_faults(blocked)
 
     def set_home(self) -> tuple[bool, str]:
         """``~/set_home``: record winch offsets with the carrier at ``can.homing.position``.
@@ -402,14 +282,8 @@ class CanMaster:
         return ok, message
 
     def stop_and_disable(self) -> None:
-        """Bring a moving carrier to rest with the supervisor's stop, then disable (lifecycle
-        deactivate). Cycles must go on; :attr:`enabled` turns false when it is done."""
-        sup = self.supervisor
-        if not self.enabled or sup.state is not safety.State.FOLLOWING:
-            self.request_enable(False)
-            return
-        self._disable_when_held = True
-        sup.trip(Cause.STOP, 'controlled stop before disabling', self.clock(), source='driver')
+        """Stop the carrier, then disable (:meth:`.enabling.EnableSequence.stop_and_disable`)."""
+        self.enable_sequence.stop_and_disable()
 
     # ------------------------------------------------------------------ the cycle
     def cycle(self, now: float | None = None) -> Feedback | None:
@@ -550,13 +424,7 @@ class CanMaster:
                                  self.home.offsets, renew=self._feedback is None)
         if fb is not None:
             self._feedback = fb
-            if fb.homed:
-                self.supervisor.state_published(self._watchdog_time())
-
-    def _watchdog_time(self) -> float:
-        """The command watchdog's clock: in lockstep the simulated clock waits for the
-        controller, so a dead one is found on the wall clock (as sim_plant's lockstep_timeout)."""
-        return time.monotonic() if self.lockstep else self.clock()
+            self.hook.sampled(fb)
 
     def _check_drives(self, now: float) -> None:
         """The drives' own conditions (each trips all drives: quick stop), and the joint one:
@@ -566,42 +434,23 @@ class CanMaster:
         for node in self.nodes:
             for cause, detail in node.problems(now, settings.drive_heartbeat_timeout,
                                                settings.max_lost_tpdo, enabled,
-                                               self._is_enabled):
+                                               lambda: self.nodes.enabled):
                 self.trip(node.status, cause, detail)
         overdue = self.nodes.enable_overdue(now)
         if overdue is not None:
             self.trip(None, Cause.ENABLE, overdue)
 
     def _supervise(self, now: float) -> None:
-        """The supervisor's checks of the carrier (once per cycle, from the newest sample), and
-        what its state asks of the drives: a quick stop when it faulted, a disable once the
+        """The supervisor's checks of the carrier (:class:`.supervisor_hook.SupervisorHook`),
+        and what its state asks of the drives: a quick stop when it faulted, a disable once the
         carrier is held after :meth:`stop_and_disable`."""
-        sup = self.supervisor
-        fb = self._feedback
-        fk = self.readout.carrier_position(fb)
-        if fk is not None:
-            velocity = self.readout.velocity
-            problem = checks.state_problem(fb.theta, fb.theta_dot, fk[0], velocity, self.rig)
-            if problem is not None:
-                self.trip(None, safety.STATE, f'implausible drive feedback: {problem}')
-            else:
-                tensions = slack = None
-                active = self.enabled
-                if self.truth is not None:
-                    p, v, true_tensions, true_slack = self.truth()
-                    sup.check(now, fb.theta, p, v, true_tensions, true_slack)
-                elif self.decoder.has_torque:
-                    tensions = self.readout.tensions(fb, smooth=active)
-                    slack = tensions < self.rig.rope.tension_min
-                sup.check(now, fb.theta, fk[0], velocity, tensions, slack,
-                          wall=self._watchdog_time() if active else None)
-        if sup.state is safety.State.FAULTED and self.nodes.goal_enabled:
+        problem = self.hook.check(now, self._feedback, self.nodes.enabled,
+                                  self.decoder.has_torque)
+        if problem is not None:
+            self.trip(None, safety.STATE, f'implausible drive feedback: {problem}')
+        if self.supervisor.state is safety.State.FAULTED and self.nodes.goal_enabled:
             self.nodes.fire(Event.QUICK_STOP, None)
-        if self._disable_when_held and sup.state is safety.State.HOLDING:
-            self._disable_when_held = False
-            self.request_enable(False)
-            sup.reset(now)
-            logger.info('carrier stopped and held; drives disabled')
+        self.enable_sequence.disable_if_held(now)
 
     def _send_cycle(self, now: float) -> None:
         """Lost-TPDO bookkeeping, controlwords and targets, RPDOs, SYNC, master heartbeat."""
@@ -662,23 +511,10 @@ class CanMaster:
             self._on_fault(None, Cause.BUS_ERROR, f'send of 0x{can_id:03X} failed: {exc}')
 
     # ------------------------------------------------------------------ status
-    def _is_enabled(self) -> bool:
-        return self.nodes.enabled
-
     @property
     def enabled(self) -> bool:
         """All drives in Operation Enabled and commands flowing."""
         return self.nodes.enabled
-
-    @property
-    def enabling(self) -> bool:
-        """An enable was asked for and is under way (mode check, CiA 402 switch-on)."""
-        return self.nodes.enabling
-
-    @property
-    def configuring(self) -> bool:
-        """An SDO job (configuration, mode read, park) is running."""
-        return self.nodes.configuring
 
     @property
     def feedback(self) -> Feedback | None:
@@ -688,10 +524,7 @@ class CanMaster:
     @property
     def counters(self) -> Counters:
         """Frame counters."""
-        d, t = self.decoder, self.tally
-        return Counters(cycles=t.cycles, syncs=d.sync_no, frames_in=t.frames_in,
-                        frames_out=t.frames_out, malformed=d.malformed, unknown=d.unknown,
-                        bus_errors=d.bus_errors, sdo_retries=t.sdo_retries)
+        return self.tally.counters(self.decoder)
 
     # ------------------------------------------------------------------ shutdown
     def park(self) -> None:

@@ -198,12 +198,12 @@ def test_enable_walks_each_drive_through_the_table(bench):
     assert ok, message
     assert all(n.phase is Phase.CONFIRMING and n.job[0] == 'mode' for n in bench.master.nodes)
     assert bench.master.request_enable(True)[1].endswith('being configured, try again in a moment')
-    bench.run(20, until=lambda: bench.master.enabling and not bench.master.configuring)
+    bench.run(20, until=lambda: bench.master.nodes.enabling and not bench.master.nodes.configuring)
     assert bench.master.request_enable(True) == (True, 'already enabling')
     phases = []
     bench.run(20, until=lambda: phases.append({n.phase for n in bench.master.nodes})
               or bench.master.enabled)
-    assert bench.master.enabled and not bench.master.enabling
+    assert bench.master.enabled and not bench.master.nodes.enabling
     # the drives share one phase after every cycle (the group's, its first drive's)
     assert all(len(p) == 1 for p in phases) and bench.master.nodes.phase is Phase.ENABLED
     for nid in (1, 2, 3, 4):

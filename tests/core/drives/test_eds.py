@@ -59,7 +59,7 @@ def test_a_drive_with_the_test_drives_eds_boots_in_csp(make_bench):
     enable for the missing fail-safe, and enables where can_bus.yaml names another watchdog."""
     bench = make_bench(profile=_profile(ROSI), overrides={'can.mode': 'csp'})
     bench.boot()
-    assert all('0x6007' in bench.master.configs[n].failsafe_missing[0] for n in (1, 2, 3, 4))
+    assert all('0x6007' in bench.master.nodes.configs[n].failsafe_missing[0] for n in (1, 2, 3, 4))
     bench.run(3)
     assert bench.master.set_home()[0]
     ok, message = bench.master.request_enable(True)

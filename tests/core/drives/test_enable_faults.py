@@ -39,9 +39,9 @@ def test_enable_reaches_operation_enabled_without_a_stale_target(bench):
     assert bench.master.enabled
     # until a fresh command, the supervisor holds the carrier where it was (its own PD), and
     # the stale 20 V command never reaches a drive
-    stale = bench.master.units.torque_to_dev(bench.emulator.actuator.winch_torque(
+    stale = bench.master.commands.units.torque_to_dev(bench.emulator.actuator.winch_torque(
         np.full(4, 20.0), np.zeros(4)))
-    hold = bench.master.units.torque_to_dev(bench.emulator.actuator.winch_torque(
+    hold = bench.master.commands.units.torque_to_dev(bench.emulator.actuator.winch_torque(
         bench.hold(), np.zeros(4)))
     assert np.max(np.abs(np.array(seen) - hold)) < 0.1 * np.min(np.abs(stale - hold))
     # [m] the PD hold (no gravity feed-forward) sags by u_hold / kp at the winches
@@ -52,7 +52,7 @@ def test_enable_reaches_operation_enabled_without_a_stale_target(bench):
     speed = bench.master.feedback.theta_dot  # what the next cycle converts with
     bench.run(1)
     act = bench.emulator.actuator
-    want = bench.master.units.torque_to_dev(act.winch_torque(bench.hold(), speed))
+    want = bench.master.commands.units.torque_to_dev(act.winch_torque(bench.hold(), speed))
     got = [d.targets['target_torque'] for d in bench.emulator.drives.values()]
     assert np.max(np.abs(np.array(got) - want)) <= 2
 

@@ -108,7 +108,7 @@ def test_homing_survives_a_driver_restart(bench):
     before = bench.master.feedback.theta
     bench.master.shutdown()
     restarted = bench.new_master()
-    assert restarted.offsets is not None
+    assert restarted.home.offsets is not None
     bench.master = restarted
     bench.boot()
     bench.run(3)
@@ -163,7 +163,7 @@ def test_cst_through_can_behaves_like_the_voltage_plant(bench):
     twin = make_plant(rig.plant.model, rig)
     twin.set_state(theta=state.theta, theta_dot=state.theta_dot, position=state.position,
                    velocity=state.velocity)
-    to_abs = bench.master.offsets - bench.emulator.theta_zero  # theta = plant theta + to_abs
+    to_abs = bench.master.home.offsets - bench.emulator.theta_zero  # theta = plant theta + to_abs
     fb = bench.master.feedback
     last, before = fb.theta.copy(), fb.theta - fb.theta_dot * period
     t0 = bench.clock.t

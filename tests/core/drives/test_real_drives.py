@@ -71,8 +71,9 @@ def test_1_b_a_drive_without_consumer_or_abort_option_is_refused_at_enable(make_
     bench = make_bench(options={2: DriveOptions(no_heartbeat_consumer=True),
                                 3: DriveOptions(no_abort_connection=True)})
     bench.boot()  # boot works: what is missing is known, nothing moved yet
-    assert bench.master.configs[2].failsafe_missing[0].startswith('heartbeat consumer 0x1016')
-    assert bench.master.configs[3].failsafe_missing[0].startswith('abort connection option')
+    configs = bench.master.nodes.configs
+    assert configs[2].failsafe_missing[0].startswith('heartbeat consumer 0x1016')
+    assert configs[3].failsafe_missing[0].startswith('abort connection option')
     bench.run(3)
     assert bench.master.set_home()[0]
     ok, message = bench.master.request_enable(True)
@@ -117,7 +118,7 @@ def test_3_a_fixed_mapping_is_accepted_when_it_is_the_wanted_one(make_bench):
     emulated = bench.emulator.drives[1]
     assert emulated.node.object_dictionary[0x1A00][1].access_type == 'ro'
     # read first, written only where different: drive 1 needed fewer writes than the others
-    writes = {nid: c.writes for nid, c in bench.master.configs.items()}
+    writes = {nid: c.writes for nid, c in bench.master.nodes.configs.items()}
     assert writes[1] < writes[2] == writes[3] == writes[4]
     bench.home_and_enable()
     bench.run(50)
@@ -205,8 +206,8 @@ def test_4_c_a_drive_in_local_control_is_named(make_bench):
 def test_4_d_quick_stop_option_6_only_where_supported(make_bench, caplog):
     bench = make_bench(options={2: DriveOptions(quick_stop_options=(0, 1, 2, 3, 4, 5))})
     bench.boot()
-    assert bench.master.configs[1].quick_stop_option == 6
-    assert bench.master.configs[2].quick_stop_option == 2  # the drive's own value
+    assert bench.master.nodes.configs[1].quick_stop_option == 6
+    assert bench.master.nodes.configs[2].quick_stop_option == 2  # the drive's own value
     note = next(r.getMessage() for r in caplog.records if 'refuses quick-stop option 6'
                 in r.getMessage())
     assert 'drive 2 (winch_2)' in note and '0x06090030' in note
@@ -260,10 +261,10 @@ def test_5_csp_position_targets_never_step_more_than_the_winch_limit(make_bench)
         targets.append(bench.emulator.drives[2].targets.get('target_position', 0))
     rig = bench.rig
     per_sync = rig.limits.max_speed / rig.winch_radius * bench.period  # [rad]
-    counts = per_sync / bench.master.units.rad_per_count
+    counts = per_sync / bench.master.commands.units.rad_per_count
     steps = np.abs(np.diff(targets[5:]))
     assert steps.max() <= counts + 1  # old driver: 9779 counts in one SYNC
-    assert steps.max() < 0.05 * 0.15 / bench.master.units.rad_per_count
+    assert steps.max() < 0.05 * 0.15 / bench.master.commands.units.rad_per_count
 
 
 # -- 6: velocity over the measured SYNC-to-SYNC time --------------------------------------------
@@ -309,7 +310,7 @@ def test_6_velocity_actual_is_used_when_mapped(make_bench, tmp_path):
     bench.run(300)
     fb = bench.master.feedback
     true = bench.emulator.plant.state.theta_dot
-    resolution = bench.master.units.velocity_from_dev(np.ones(4))[0]
+    resolution = bench.master.commands.units.velocity_from_dev(np.ones(4))[0]
     assert np.abs(fb.theta_dot - true).max() <= resolution + 1e-9  # the drive's own value
 
 
@@ -342,7 +343,7 @@ def test_9_a_rebooted_drive_is_configured_again_on_reset(make_bench):
     trip = next(f for f in bench.master.faults if f.cause == Cause.REBOOT)
     assert trip.source == 'drive 3 (winch_3)' and not trip.controlled
     assert 'incremental encoder' in trip.detail and 'home again' in trip.detail
-    assert bench.master.offsets is None and not bench.settings.home_file.exists()
+    assert bench.master.home.offsets is None and not bench.settings.home_file.exists()
     assert all(s in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED) for s in bench.states())
     ok, message = bench.master.reset_faults()
     assert ok and 'configuring drive 3 (winch_3) again' in message
@@ -367,7 +368,7 @@ def test_9_b_an_absolute_encoder_keeps_the_home_through_a_power_cycle(make_bench
     before = bench.master.feedback.theta.copy()
     bench.emulator.inject(3, Injection.POWER_CYCLE)
     bench.run(10)
-    assert bench.master.offsets is not None
+    assert bench.master.home.offsets is not None
     assert bench.master.reset_faults()[0]
     bench.run(200, until=lambda: not bench.master.faults)
     assert not bench.master.faults
@@ -390,7 +391,7 @@ def test_10_b_a_slow_answer_past_the_timeout_is_retried_not_failed(make_bench):
     bench = make_bench(options={4: DriveOptions(sdo_delay=0.4)})  # > can.sdo_timeout = 0.3
     bench.boot()
     assert bench.master.counters.sdo_retries > 0
-    assert bench.master.configs[4].writes > 0
+    assert bench.master.nodes.configs[4].writes > 0
 
 
 def test_10_c_a_drive_that_never_answers_is_named_with_the_object(make_bench):
