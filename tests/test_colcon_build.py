@@ -80,7 +80,7 @@ def test_colcon_test_runs_pytest_and_reports_results(install):
     suite = junit if junit.tag == 'testsuite' else junit.find('testsuite')
     counts = {k: int(suite.get(k)) for k in ('tests', 'failures', 'errors', 'skipped')}
     assert counts['tests'] >= 10 and counts['failures'] == counts['errors'] == 0, counts
-    assert all(case.get('classname', '').startswith(f'{PACKAGE}.tests.core.test_kinematics')
+    assert all(case.get('classname', '').startswith(f'{PACKAGE}.tests.core.model.test_kinematics')
                for case in suite.iter('testcase'))  # --junit-prefix: the package's own tests
     summary = subprocess.run(
         [colcon, 'test-result', '--test-result-base', str(ws / 'build' / PACKAGE)],
