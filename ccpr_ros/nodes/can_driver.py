@@ -433,7 +433,10 @@ class CanDriverNode(LifecycleNode):
             'frames in': counters.frames_in, 'frames out': counters.frames_out,
             'ignored malformed frames': counters.malformed,
             'ignored unknown ids': counters.unknown, 'bus errors': counters.bus_errors,
-            'SDO retries': counters.sdo_retries}
+            'SDO retries': counters.sdo_retries, 'SYNC producer': master.sync.describe(),
+            'foreign frames': master.decoder.foreign,
+            'foreign senders': ', '.join(f'{who} ({n})' for who, n in
+                                         master.decoder.foreign_senders.items())}
         bus_values.update(diagnostics.loop_values(self._monitor.take(), self._rig.control.rate_hz))
         if self._loop is not None and self._loop.error:
             yield 'CAN bus', diagnostics.ERROR, f'SYNC loop died: {self._loop.error}', bus_values
@@ -462,7 +465,8 @@ class CanDriverNode(LifecycleNode):
                       'heartbeat age [s]': (now - drive.last_heartbeat
                                             if drive.last_heartbeat is not None else -1.0),
                       'TPDOs': drive.tpdos, 'lost TPDOs': drive.lost_tpdo,
-                      'late TPDOs': drive.late_tpdo,
+                      'late TPDOs': drive.late_tpdo, 'late cycles': drive.late_cycles,
+                      'late RPDOs': drive.late_rpdo,
                       'EMCY': ', '.join(text for _, text in drive.emcy[-3:])}
             if config is not None and not isinstance(config, Exception):
                 values['quick stop option'] = config.quick_stop_option

@@ -159,6 +159,14 @@ def test_services_home_enable_and_a_fault_on_diagnostics(graph):
     assert spin_until(watchdog_error)
     reset = call(Trigger, '/hw/can_driver/reset_faults', Trigger.Request())
     assert reset.success and 'command watchdog' in reset.message
+    # the bus's SYNC producer, foreign frames and each drive's cycle timing are on /diagnostics
+    latest = {s.name: {v.key: v.value for v in s.values} for s in diagnostics[-1].status}
+    bus = next(v for name, v in latest.items() if name.endswith('CAN bus'))
+    assert 'the driver loop sends SYNC' in bus['SYNC producer'], bus
+    assert bus['foreign frames'] == '0' and bus['foreign senders'] == ''
+    drive = next(v for name, v in latest.items() if 'drive 1' in name)
+    assert {'lost TPDOs', 'late TPDOs', 'late cycles', 'late RPDOs'} <= set(drive), drive
+    assert drive['late RPDOs'] == '0'  # the loop sends SYNC after the RPDOs: none by construction
 
 
 def test_sim_can_lockstep_steps_once_per_command_and_waits_for_a_silent_controller():

@@ -211,13 +211,13 @@ class FrameDecoder:
         """A frame with an identifier this master sends: its echo, the kernel's SYNC, or
         another master's frame (a fault naming it and the sender)."""
         can_id = msg.arbitration_id
-        if sender == ECHOES:
-            self.echoes += 1
-            return
         if can_id == SYNC_ID and self.kernel_sync:
             self.sync_no += 1
             if self.on_sync is not None:
                 self.on_sync()
+            return
+        if sender == ECHOES:
+            self.echoes += 1
             return
         self.foreign += 1
         who = sender or 'another node on the bus'
