@@ -116,6 +116,11 @@
       elastic_jerk: 20.0                    # [m/s^3] jerk limit of rope-checked goal and path plans with plant.model elastic (0 = max_jerk): the trapezoid's acceleration steps dip a rope up to 7.4 N below its quasi-static tension (PD lag and ringing; 59 samples below t_min in 1,000 goal sequences), 20 m/s^3 (MEASURED, scripts/bench_tension.py)
       goal_tolerance: 0.005                 # [m] distance at which a goal counts as reached
       tension_margin: 5.0                   # [N] planning floor: every plan keeps each rope this far above rope.tension_min (MEASURED: see above)
+      # Every waypoint of a carrier_path is checked like a goal (workspace, static tensions:
+      # about 0.3-0.4 ms each) before the path is taken, in the planning thread: 1,000 are checked
+      # in about 0.4 s; at legs of twice path_blend (0.1 m) that is 100 m of path. 50,000 took
+      # 10.8 s of checking and starved the reference loop (doc/motion.md, "Paths").
+      max_path_waypoints: 1000              # most waypoints of a carrier_path; a longer one is refused, naming its count and this limit
 
     control:
       rate_hz: 500.0                        # [Hz] PD rate; what a 1 Mbit/s CAN bus carries for 4 drives

@@ -64,6 +64,7 @@ STILL = 0.25  # a carrier slower than this fraction of max_speed has been left b
 LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
 STATE_LEAD = 5  # periods: how far the plan's time may run ahead of the plant's newest state
 PREFER_POSITION = 0.3  # [s] joint_states locate the carrier only if no carrier_position came
+CHECK_CHUNK = 20  # path waypoints checked between two yields of the GIL (real time)
 PLAN_TRIES = 3  # plans off the loop before one under the lock (GoalSession._plan_off_loop)
 # [ns] sim time: a command stamped at most this far ahead of the clock is held to its stamp
 # (a replay sends ahead so that it is not late); one further ahead counts from its arrival
@@ -539,30 +540,47 @@ class GoalSession:
 
     def path(self, points: np.ndarray, frames: list[str], frame: str, stamp: int
              ) -> list[Output]:
-        """A path (``points`` (N, 3) [m], each pose's frame, '' for the path's ``frame``):
-        every waypoint must be a goal the session would accept, else the path is refused naming
-        the first bad one and nothing changes; else a :class:`PlanJob`."""
+        """A path (``points`` (N, 3) [m], each pose's frame, '' for the path's ``frame``): one
+        with no waypoints or more than ``trajectory.max_path_waypoints`` is refused at once;
+        else a :class:`PlanJob` that checks every waypoint as a goal (off the loop: the
+        planning thread in real time) and refuses the path naming the first bad one, nothing
+        changed, or plans it."""
         reason = None
+        limit = self.rig.trajectory.max_path_waypoints
         if not len(points):
             reason = 'it has no waypoints'
-        for k, (pose_frame, p) in enumerate(zip(frames, points)):
-            pose_frame = pose_frame or frame
-            why = goal_rejection(p, pose_frame if pose_frame == frame else
-                                 f'{pose_frame} (the path is in {frame})', self.rig)
-            if why is not None:
-                reason = f'waypoint {k} {_rounded(p)}: {why}'
-                break
-        if reason is None and self.planner is None:
-            reason = 'the carrier position is unknown'
+        elif len(points) > limit:
+            reason = (f'it has {len(points)} waypoints, more than trajectory.max_path_waypoints '
+                      f'({limit})')
+        elif self.planner is None:  # nothing to plan: a bad waypoint is named first, as ever
+            reason = self._waypoint_rejection(points, frames, frame) \
+                or 'the carrier position is unknown'
         if reason is not None:
             return self._refuse_path(reason)
         with self.lock:
             self._seq += 1
             seq = self._seq
-        return [PlanJob(lambda: self._plan_path(points, frame, stamp, seq))]
+        return [PlanJob(lambda: self._plan_path(points, frames, frame, stamp, seq))]
 
-    def _plan_path(self, points: np.ndarray, frame: str, stamp: int, seq: int
-                   ) -> list[Output]:
+    def _waypoint_rejection(self, points: np.ndarray, frames: list[str], frame: str
+                            ) -> str | None:
+        """Why the first bad waypoint would be refused as a goal, or None. In real time the
+        GIL is given up every :data:`CHECK_CHUNK` waypoints, so the loop thread ticks on."""
+        for k, (pose_frame, p) in enumerate(zip(frames, points)):
+            if self.realtime and k % CHECK_CHUNK == CHECK_CHUNK - 1:
+                time.sleep(0)
+            pose_frame = pose_frame or frame
+            why = goal_rejection(p, pose_frame if pose_frame == frame else
+                                 f'{pose_frame} (the path is in {frame})', self.rig)
+            if why is not None:
+                return f'waypoint {k} {_rounded(p)}: {why}'
+        return None
+
+    def _plan_path(self, points: np.ndarray, frames: list[str], frame: str, stamp: int,
+                   seq: int) -> list[Output]:
+        reason = self._waypoint_rejection(points, frames, frame)
+        if reason is not None:
+            return self._refuse_path(reason)
         was, settings = self.state, self.settings
         once = settings.path_mode == 'once'
 

@@ -119,6 +119,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _f('trajectory.tension_margin', 'planning floor above rope.tension_min [N]: every plan '
        'keeps the ropes this much tauter, for what a quasi-static check leaves out (the swing '
        'of an elastic carrier, tracking errors)', low=0.0),
+    ParamSpec('trajectory.max_path_waypoints', 'int', 'most waypoints a carrier_path may have '
+              '(each is checked like a goal before the path is taken; a longer one is refused)',
+              low=2, high=100_000),
     _f('control.rate_hz', 'control rate [Hz]', positive=True),
     ParamSpec('control.command_interface', 'str', 'quantity in motor_commands.effort',
               choices=('voltage',)),
@@ -180,6 +183,7 @@ class TrajectoryLimits:
     tension_margin: float = 0.0  # [N] planning floor above rope.tension_min (tension.py)
     teleop_jerk: float = 0.0  # [m/s^3] jerk limit of teleoperation, 0 = unlimited (teleop.py)
     elastic_jerk: float = 0.0  # [m/s^3] of checked goal plans, elastic plant (tension.py)
+    max_path_waypoints: int = 1000  # most waypoints of a carrier_path (goal_session.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,7 +598,8 @@ def _rig_from_params(params: Mapping[str, Any]) -> Rig:
             max_jerk=p['trajectory.max_jerk'], goal_tolerance=p['trajectory.goal_tolerance'],
             tension_margin=p['trajectory.tension_margin'],
             teleop_jerk=p['trajectory.teleop_jerk'],
-            elastic_jerk=p['trajectory.elastic_jerk']),
+            elastic_jerk=p['trajectory.elastic_jerk'],
+            max_path_waypoints=p['trajectory.max_path_waypoints']),
         control=ControlParams(
             rate_hz=p['control.rate_hz'], command_interface=p['control.command_interface'],
             kp=p['control.kp'], kd=p['control.kd'], feedforward=p['control.feedforward']),

@@ -422,3 +422,72 @@ def test_a_moving_carrier_is_not_left_behind_and_restarts_are_held_off_0_2_s():
     error = check.check(260 * ms, moved + [0.0006, 0.0, 0.0], reference, 0.05, V_MAX)
     assert error == pytest.approx(0.1 - 0.012 - 0.0006, abs=1e-12)
     assert check.holding_off(260 * ms + 199 * ms) and not check.holding_off(260 * ms + 200 * ms)
+
+
+def _circle_path(n: int) -> np.ndarray:
+    """``n`` waypoints around the middle of the box (r 0.25 m, 50 a turn)."""
+    angles = np.arange(n) * 2 * np.pi / 50
+    return np.array([1.5, 0.6, -0.6]) + 0.25 * np.c_[np.cos(angles), np.sin(angles),
+                                                      np.zeros(n)]
+
+
+def test_a_path_longer_than_max_path_waypoints_is_refused_naming_both_and_nothing_changes():
+    limit = RIG.trajectory.max_path_waypoints
+    assert limit == 1000
+    flight = Flight()
+    flight.goal(GOAL)
+    flight.fly(0.2)
+    before = flight.session.planner.target.copy()
+    points = _circle_path(limit + 1)
+    outs = flight.take(flight.session.path(points, [''] * len(points), 'world', 0))
+    assert not any(isinstance(o, PlanJob) for o in outs)  # refused before anything is checked
+    (status,) = [o for o in outs if isinstance(o, Status)]
+    assert status.message == ('rejected carrier_path: it has 1001 waypoints, more than '
+                              'trajectory.max_path_waypoints (1000)')
+    assert flight.state is GoalState.ACCEPTED and flight.session.counts.rejected == 1
+    np.testing.assert_array_equal(flight.session.planner.target, before)
+    points = _circle_path(limit)  # the maximum is taken
+    flight.take(flight.session.path(points, [''] * len(points), 'world', 0))
+    assert flight.state is GoalState.ACCEPTED and flight.session.planner.path is not None
+
+
+def test_checking_a_path_of_max_path_waypoints_does_not_starve_the_loop():
+    """Real threads: a loop thread ticks the session every 2 ms (500 Hz) while the planning
+    thread checks and plans a path of ``max_path_waypoints``; the loop keeps most of its rate
+    (doc/motion.md, "Paths": the figures)."""
+    import threading
+    import time
+    carrier = START.copy()
+    session = GoalSession(RIG, Settings(rope_check=True), realtime=True,
+                          measured=lambda: carrier, clock=time.monotonic_ns)
+    session.warm_up()
+    session.position_arrived()
+    points = _circle_path(RIG.trajectory.max_path_waypoints)
+    (job,) = session.path(points, [''] * len(points), 'world', 0)
+    ticks, done = [], threading.Event()
+
+    def loop() -> None:
+        deadline = time.monotonic()
+        while not done.is_set():
+            deadline += PERIOD
+            time.sleep(max(deadline - time.monotonic(), 0.0))
+            session.tick()
+            session.position_arrived()
+            ticks.append(time.monotonic())
+
+    thread = threading.Thread(target=loop)
+    thread.start()
+    time.sleep(0.1)
+    t0 = time.monotonic()
+    outs = job.run()
+    t1 = time.monotonic()
+    done.set()
+    thread.join()
+    assert any(isinstance(o, Status) and o.message.startswith('following a path of 1000')
+               for o in outs), outs
+    during = np.array([t for t in ticks if t0 <= t <= t1])
+    rate = len(during) / (t1 - t0)
+    gap = np.diff(during).max() if len(during) > 1 else t1 - t0
+    print(f'checked and planned 1000 waypoints in {t1 - t0:.3f} s: the loop ticked at '
+          f'{rate:.0f} Hz, longest gap {gap * 1e3:.1f} ms')
+    assert rate > 0.5 / PERIOD, f'{rate:.0f} Hz'
