@@ -86,6 +86,10 @@ def _arguments():
 
 def _shutdown_when_it_exits(action, name):
     def on_exit(event, context):
+        # Once the launch shuts down, every node exits: a Shutdown per node would shut
+        # launch_ros's ROS adapter (there with a LifecycleNode) down again, which raises.
+        if getattr(context, 'is_shutdown', False):
+            return None
         return [Shutdown(reason=f'{name} exited with code {event.returncode}')]
     return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
 

@@ -131,12 +131,13 @@ def test_real_launch_starts_the_graph_takes_a_goal_and_stops_on_ctrl_c(mode, ame
 
     namespace = f'launch{mode.replace("_", "")}{os.getpid()}'
     expected = {node.name for node in graph.graph_nodes(mode, namespace, lockstep=True)}
+    env = _environment(ament_prefix)
+    arguments = [f'mode:={mode}', 'lockstep:=true', f'namespace:={namespace}',
+                 'log_level:=warn']
     log = (tmp_path / 'launch.log').open('w+')
     launch = subprocess.Popen(
-        [sys.executable, '-c', RUNNER, str(LAUNCH_FILE), f'mode:={mode}', 'lockstep:=true',
-         f'namespace:={namespace}', 'log_level:=warn'],
-        env=_environment(ament_prefix), stdout=log, stderr=subprocess.STDOUT,
-        start_new_session=True)
+        [sys.executable, '-c', RUNNER, str(LAUNCH_FILE), *arguments],
+        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def output() -> str:
         log.flush()
@@ -189,6 +190,9 @@ def test_real_launch_starts_the_graph_takes_a_goal_and_stops_on_ctrl_c(mode, ame
     assert code == 0, text[-4000:]
     assert not left, f'processes left after Ctrl-C: {left}\n{text[-4000:]}'
     assert len(pids) >= len(expected), (pids, expected)
+    # one Shutdown, not one more per exiting node (with a LifecycleNode, launch_ros's ROS
+    # adapter raised on the second)
+    assert 'Caught exception in launch' not in text, text[-4000:]
     for name in expected:  # each node shut down on its own (exit code 0), none was killed
         assert f'[{name}-' in text, text[-4000:]
     assert text.count('process has finished cleanly') == len(expected), text[-4000:]
