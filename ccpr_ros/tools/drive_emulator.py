@@ -10,8 +10,9 @@
 
 Answers a can_driver in another process as the real drives would: boot-up, SDO, PDOs on SYNC,
 heartbeats, EMCY, the reactions of 0x6007 and 0x1029 to a lost driver. Between processes on one
-host without vcan, python-can's ``udp_multicast`` interface carries the frames over loopback
-(hop limit 0; ``GROUP:PORT`` as the channel); on Linux with vcan (``sudo modprobe vcan; sudo ip
+host without vcan, python-can's ``udp_multicast`` interface carries the frames, joined and sent
+on ``lo`` only (:mod:`ccpr_ros.core.drives.bus`; ``GROUP:PORT`` as the channel, an IPv4
+group); on Linux with vcan (``sudo modprobe vcan; sudo ip
 link add dev vcan0 type vcan; sudo ip link set up vcan0``) ``--interface socketcan --channel
 vcan0``. Give can_driver the same ``can.interface`` and ``can.channel``. The plant runs on the
 wall clock, stepped up to each SYNC. ``--lockstep`` (for ``ccpr_bringup hardware --lockstep``)

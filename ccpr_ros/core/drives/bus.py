@@ -192,7 +192,7 @@ class LoopbackMulticastBus(UdpMulticastBus):
             address = tuple(sender[:2])
             if address == self.own_address:
                 self.own_echoes += 1
-            elif not ipaddress.ip_address(address[0]).is_loopback:
+            elif not address[0].startswith('127.'):  # IPv4 only: 127.0.0.0/8 is loopback
                 self.refused += 1
                 if self.refused_from != address[0]:
                     logger.error('udp_multicast: refused a datagram from %s: loopback only',

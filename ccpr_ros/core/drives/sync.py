@@ -31,12 +31,8 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import TYPE_CHECKING
 
 import can
-
-if TYPE_CHECKING:  # pragma: no cover
-    from ccpr_ros.core.drives.master import CanMaster
 
 logger = logging.getLogger(__name__)
 
@@ -56,6 +52,9 @@ class SyncProducer:
     cycle timing (module docstring).
 
     :param period: the control period [s] (the SYNC period).
+
+    The ``master`` its methods take is the :class:`.master.CanMaster` (its bus, decoder, cycle
+    frames and clock; not imported here: the master imports this module).
     """
 
     def __init__(self, period: float) -> None:
@@ -67,13 +66,13 @@ class SyncProducer:
         self._last_send: float | None = None
         self._last_sync_no: int | None = None
 
-    def in_cycle(self, master: CanMaster) -> bool:
+    def in_cycle(self, master) -> bool:
         """Whether this cycle's frames include SYNC (chooses and starts the producer first)."""
         if self.kind is None:
             self._choose(master)
         return self.kind == LOOP
 
-    def _choose(self, master: CanMaster) -> None:
+    def _choose(self, master) -> None:
         bus = master.bus
         self.kind, self.why = LOOP, 'the driver loop sends SYNC after the RPDOs'
         if master.lockstep or master.after_sync is not None:
