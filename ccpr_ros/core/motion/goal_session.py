@@ -49,6 +49,7 @@ from ccpr_ros.core.motion._kernels import compile_all
 from ccpr_ros.core.motion.commands import effect_time
 from ccpr_ros.core.motion.fences import Fences
 from ccpr_ros.core.motion.goal_check import goal_rejection
+from ccpr_ros.core.motion.goal_stream import STALE_GOAL, StreamIntake
 from ccpr_ros.core.motion.teleop import TeleopSettings
 from ccpr_ros.core.motion.tension import TensionCheck
 from ccpr_ros.core.rig.config import Rig
@@ -209,6 +210,7 @@ class SessionCounts:
     legs_ahead: int = 0  # path legs planned ahead by the planning thread
     late_commands: int = 0  # sim time: commands that came after the tick they name
     cmd_vels: int = 0  # cmd_vel messages received
+    stale_goals: int = 0  # goals of a stream dropped as stale (goal_stream.py)
 
 
 def _rounded(p: np.ndarray) -> list:
@@ -325,6 +327,7 @@ class GoalSession:
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] at the last cmd_vel
         self._scheduled = CommandSchedule()  # sim time: commands waiting for their tick
+        self._stream = StreamIntake()  # which stamped goals of a stream are planned
         # The loop ticks the planner; commands and parameters change it from other threads
         # (re-entrant: a pending goal is taken while starting).
         self.lock = threading.RLock()
@@ -496,6 +499,11 @@ class GoalSession:
         # stamp, or a subject that stands is an ordinary move. ``now``: the time of the
         # reference state the plan starts from, in the goals' clock (ROS time).
         p = command.position
+        if not self._stream.take(command.stamp, self.last_tick):
+            self.counts.stale_goals = self._stream.dropped
+            return [Log('warning', f'goals of a stream stamped more than {STALE_GOAL:g} s '
+                                   f'before the tick they came at are dropped (a backlog): '
+                                   f'{self.counts.stale_goals} so far', throttle=1.0)]
         stamp = command.stamp * 1e-9
         superseded = ''
 
@@ -987,4 +995,5 @@ class GoalSession:
             'plans overtaken by the loop': counts.late_plans,
             'path legs planned ahead': counts.legs_ahead,
             'commands late (sim time)': counts.late_commands,
+            'stale goals dropped': counts.stale_goals,
             'plant': self.plant_state or 'unknown'}

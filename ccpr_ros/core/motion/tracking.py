@@ -11,8 +11,10 @@ through two goals, a parabola through three or more. A parabola has no lag on a 
 acceleration, and on a circle of radius r at speed v (jerk v^3 / r^2) its bias over a 0.2 s
 window is below 0.1 mm. The window is short (0.2 s, five goals at 20 Hz) so that a subject
 that starts braking is seen within a few goals: a longer window overshoots a braking subject's
-stop more (doc/motion.md, "Where the planner's constants come from"). Three rules keep it from
-inventing motion:
+stop more (doc/motion.md, "Where the planner's constants come from"). Everything here is by
+the stamps, not by when the goals arrive: goals that come in bursts (or with goals lost between)
+stretch the window to :data:`_SPAN_GAPS` times their longest recent stamp gap, which is also the
+goals' ``period`` the prediction coasts for. Three rules keep it from inventing motion:
 
 * *a single goal or a new start*: a stamp that is not later than the previous one (0, say, from
   ``ros2 topic pub``), or a gap longer than ``max_gap``, starts over: one goal, at rest;
@@ -67,6 +69,7 @@ _STOP_SHARE = 0.25  # of a_max at least for the subject's predicted stop
 _ACCEL_PERIODS = 1.5  # goal periods the subject keeps its estimated acceleration
 _COAST_PERIODS = 2.5  # goal periods the subject is predicted to coast before it stops
 _COAST_RANGE = (0.05, 0.5)  # [s] bounds of that coast
+_SPAN_GAPS = 1.5  # the fit's window spans at least this many of the longest recent stamp gaps
 #: [s] how densely a tracking plan is checked against the fences: at most v_max x 20 ms
 #: (10 mm at 0.5 m/s) between two samples, half of it missed at worst, well inside the band
 #: between the fences and the envelope (fences.planning_clearance)
@@ -94,8 +97,8 @@ class SubjectEstimate:
     """The subject at ``stamp``: position [m], velocity [m/s], acceleration [m/s^2].
 
     ``moving`` is false for a single goal, a jump, a stop: then velocity and acceleration are
-    zero and a plan to it is an ordinary move. ``period`` is the median time between the goals
-    fitted [s] (0 with one goal).
+    zero and a plan to it is an ordinary move. ``period`` is the longest time between the stamps
+    of the stream's last goals [s] (0 with one goal): the goals' spacing by their stamps.
     """
 
     stamp: float
@@ -116,11 +119,13 @@ class SubjectFilter:
     def __init__(self, settings: TrackingSettings | None = None) -> None:
         self.settings = settings or TrackingSettings()
         self._goals: deque[tuple[float, np.ndarray]] = deque(maxlen=_WINDOW_GOALS)
+        self._gaps: deque[float] = deque(maxlen=_WINDOW_GOALS)  # [s] between stamps
         self.estimate: SubjectEstimate | None = None
 
     def reset(self) -> None:
         """Forget every goal."""
         self._goals.clear()
+        self._gaps.clear()
         self.estimate = None
 
     def add(self, position: Any, stamp: float) -> SubjectEstimate:
@@ -132,13 +137,20 @@ class SubjectFilter:
         if last is None or stamp <= last.stamp or stamp - last.stamp > s.max_gap \
                 or _norm(p - last.at(stamp)[0]) > s.jump:
             self._goals.clear()
+            self._gaps.clear()
         elif _norm(p - self._goals[-1][1]) <= s.still:
             self._goals.clear()
+            self._gaps.clear()
             self._goals.append((stamp, p))
             self.estimate = self._at_rest(p, stamp)
             return self.estimate
+        else:
+            self._gaps.append(stamp - last.stamp)
         self._goals.append((stamp, p))
-        while len(self._goals) > 2 and stamp - self._goals[0][0] > s.window:
+        # goals that come in bursts (stamps 0.05 s apart every 0.3 s): the window spans the
+        # last gap between bursts too, so the fit sees more than one burst's chord
+        window = max(s.window, _SPAN_GAPS * self.spacing)
+        while len(self._goals) > 2 and stamp - self._goals[0][0] > window:
             self._goals.popleft()
         self.estimate = self._fit(stamp) if len(self._goals) >= 2 else self._at_rest(p, stamp)
         return self.estimate
@@ -156,8 +168,13 @@ class SubjectFilter:
         basis = np.vander(t, order + 1, increasing=True)
         coeffs, *_ = np.linalg.lstsq(basis, p, rcond=None)
         acceleration = 2.0 * coeffs[2] if order == 2 else np.zeros(_DOF)
-        return SubjectEstimate(stamp, coeffs[0], coeffs[1], acceleration, True,
-                               float(np.median(np.diff(t))))
+        return SubjectEstimate(stamp, coeffs[0], coeffs[1], acceleration, True, self.spacing)
+
+    @property
+    def spacing(self) -> float:
+        """The longest gap between the stamps of the stream's last goals [s] (0: one goal):
+        the time the next goal may take, by the stamps, however the goals arrived."""
+        return max(self._gaps, default=0.0)
 
 
 class _Coast:

@@ -491,3 +491,52 @@ def test_checking_a_path_of_max_path_waypoints_does_not_starve_the_loop():
     print(f'checked and planned 1000 waypoints in {t1 - t0:.3f} s: the loop ticked at '
           f'{rate:.0f} Hz, longest gap {gap * 1e3:.1f} ms')
     assert rate > 0.5 / PERIOD, f'{rate:.0f} Hz'
+
+
+def _circling_subject(t: float) -> np.ndarray:
+    """A subject circling at 0.25 m/s on a 0.25 m circle around the middle of the box."""
+    return np.array([1.5, 0.6, -0.6]) + 0.25 * np.array([np.cos(t), np.sin(t), 0.0])
+
+
+def _track_circling(delivery: str, seconds: float, settled: float) -> tuple[Flight, np.ndarray]:
+    """Stream the circling subject at 20 Hz, each goal stamped with its instant, delivered
+    ``even`` (each at its stamp), in ``bursts`` (the newest two every 0.3 s, the rest lost) or
+    as a 5 s ``backlog`` (the first 5 s of goals all at once at 5 s, then each at its stamp);
+    the reference's distance from the subject [m] at every tick after ``settled`` seconds."""
+    flight = Flight(start=_circling_subject(0.0))
+    t0, sent, gaps = flight.t / NS, 0, []
+    for i in range(1, int(round(seconds / PERIOD)) + 1):
+        t = i * PERIOD
+        if delivery == 'bursts':
+            due = [round(t / 0.05) - 1, round(t / 0.05)] if i % 150 == 0 else []
+        else:
+            due = []
+            while sent * 0.05 <= t - PERIOD + 1e-9 and (delivery == 'even' or t > 5.0):
+                due.append(sent)
+                sent += 1
+        for k in due:
+            flight.goal(_circling_subject(k * 0.05), stamp=t0 + k * 0.05)
+        ref = flight.tick()
+        if t > settled:
+            gaps.append(np.linalg.norm(ref.position - _circling_subject(t)))
+    return flight, np.array(gaps)
+
+
+@pytest.mark.parametrize('delivery, seconds, settled, p95', [
+    ('even', 3.0, 1.5, 0.5e-3), ('bursts', 8.0, 6.0, 6e-3), ('backlog', 17.0, 15.0, 0.5e-3)])
+def test_a_stamped_stream_is_tracked_however_its_goals_arrive(delivery, seconds, settled, p95):
+    """Stream and velocity are decided by the stamps: evenly, in bursts of two every 0.3 s or
+    after a 5 s backlog, every goal after the first is tracked as the stream (no 'accepted'
+    point goal), and once the carrier has caught up (at v_max - 0.25 m/s) the reference is
+    within the tracking figures of doc/motion.md; the backlog's stale goals are dropped and
+    counted."""
+    flight, gaps = _track_circling(delivery, seconds, settled)
+    print(f'{delivery}: p50 {np.percentile(gaps, 50) * 1e3:.2f} mm, p95 '
+          f'{np.percentile(gaps, 95) * 1e3:.2f} mm, max {gaps.max() * 1e3:.2f} mm')
+    assert np.percentile(gaps, 95) < p95, f'p95 {np.percentile(gaps, 95) * 1e3:.2f} mm'
+    points = [o.text for o in flight.logs() if ' accepted: ' in o.text]
+    assert len(points) == (2 if delivery == 'backlog' else 1), points  # each stream's first
+    assert flight.session.planner.subject.moving
+    stale = flight.session.counts.stale_goals
+    assert stale == (79 if delivery == 'backlog' else 0)  # stamped over 1 s before 5 s
+    assert flight.session.goals_report()[2]['stale goals dropped'] == stale

@@ -232,3 +232,18 @@ def test_subject_streams_that_leave_the_workspace_keep_the_reference_inside_the_
           f'{after.max() * 1e3:.1f} mm')
     assert (before > 0).sum() >= 1  # the case exists
     assert after.max() == 0.0
+
+
+def test_goals_in_bursts_are_fitted_by_their_stamps_across_the_bursts():
+    """Two goals every 0.25 s (stamps 0.05 s apart, the three between lost): the goals' spacing
+    is the longest stamp gap (0.2 s, so the coast covers the wait for the next burst) and the
+    fit spans the burst before, so it sees the parabola, not one burst's chord."""
+    f = SubjectFilter(TrackingSettings())
+    p0, v, a = np.array([1.0, 0.5, -0.5]), np.array([0.2, -0.1, 0.05]), np.array([0.3, 0.2, 0.0])
+    for burst in range(4):
+        for k in (5 * burst, 5 * burst + 1):
+            t = 0.05 * k
+            est = f.add(p0 + v * t + 0.5 * a * t ** 2, 10.0 + t)
+    assert est.moving and est.period == pytest.approx(0.2)
+    np.testing.assert_allclose(est.acceleration, a, atol=1e-7)
+    np.testing.assert_allclose(est.velocity, v + a * 0.8, atol=1e-9)
