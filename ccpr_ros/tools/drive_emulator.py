@@ -12,7 +12,8 @@ Answers a can_driver in another process as the real drives would: boot-up, SDO, 
 heartbeats, EMCY, the reactions of 0x6007 and 0x1029 to a lost driver. Between processes on one
 host without vcan, python-can's ``udp_multicast`` interface carries the frames, joined and sent
 on ``lo`` only (:mod:`ccpr_ros.core.drives.bus`; ``GROUP:PORT`` as the channel, an IPv4
-group); on Linux with vcan (``sudo modprobe vcan; sudo ip
+group; the emulated drives follow the first master that talks to them and ignore any other
+process, until it has been silent for 3 s); on Linux with vcan (``sudo modprobe vcan; sudo ip
 link add dev vcan0 type vcan; sudo ip link set up vcan0``) ``--interface socketcan --channel
 vcan0``. Give can_driver the same ``can.interface`` and ``can.channel``. The plant runs on the
 wall clock, stepped up to each SYNC. ``--lockstep`` (for ``ccpr_bringup hardware --lockstep``)
@@ -37,7 +38,7 @@ import time
 from typing import Sequence
 
 from ccpr_ros.core.drives.emulator import EmulatedRig, Injection
-from ccpr_ros.core.drives.bus import open_bus
+from ccpr_ros.core.drives.bus import LoopbackMulticastBus, open_bus
 from ccpr_ros.core.drives.profile import load_profile
 from ccpr_ros.core.drives.settings import load_can_settings
 from ccpr_ros.core.rig.config import load_rig, parse_value
@@ -104,6 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise CcprError(f'--node-ids {unknown} are not in can.node_ids '
                             f'{list(settings.node_ids)}')
         bus = open_bus(settings)
+        if isinstance(bus, LoopbackMulticastBus):  # a second process cannot drive the drives
+            bus.follow_one_master(ids or settings.node_ids)
     except (CcprError, OSError, ValueError) as exc:
         print(f'ccpr_drive_emulator: {exc}', file=sys.stderr)
         return 2

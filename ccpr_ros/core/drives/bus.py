@@ -23,6 +23,13 @@ it sends, so that any host on the LAN could send frames to the drives. Here:
   tell a frame of another process with one of its own identifiers (RPDO, SYNC, NMT) from an
   echo (:func:`frame_origin`, :class:`.frames.FrameDecoder`).
 
+The emulated drives' bus (``ccpr_drive_emulator``) can also follow one master
+(:meth:`LoopbackMulticastBus.follow_one_master`): the first sender of a master's frame (NMT,
+SYNC, RPDO, SDO request, the master's heartbeat) is the drives' master; the same frames from any
+other sender are dropped and named once in the log, until the master has stopped every node
+(its clean shutdown) or has been silent for ``release_after`` seconds (a driver that died). Real drives cannot do this (CAN frames
+carry no sender); on this bus it keeps a second process from driving the emulated rig.
+
 IPv6 groups are refused: this kernel, like most, has no IPv6 multicast route on ``lo`` (a send
 fails with "network is unreachable"), and the alternative, the LAN, is what must not be used.
 """
@@ -175,6 +182,46 @@ class LoopbackMulticastBus(UdpMulticastBus):
         self.own_echoes = 0  # own frames looped back (dropped)
         self.refused = 0  # datagrams from a non-loopback address (dropped)
         self.refused_from: str | None = None
+        self._drive_ids: frozenset[int] | None = None  # follow_one_master: the drives here
+        self._release_after = 0.0
+        self.master: tuple[str, int] | None = None  # follow_one_master: the drives' master
+        self._master_seen = 0.0
+        self.ignored: dict[str, int] = {}  # follow_one_master: sender -> master frames dropped
+
+    def follow_one_master(self, drive_ids, release_after: float = 3.0) -> None:
+        """Hand on master frames (NMT, SYNC, RPDO, SDO request, a heartbeat not of
+        ``drive_ids``) from one sender only: the first one, until it has been silent for
+        ``release_after`` seconds of wall time (module docstring)."""
+        self._drive_ids = frozenset(int(n) for n in drive_ids)
+        self._release_after = float(release_after)
+
+    def _from_a_master(self, can_id: int) -> bool:
+        base = can_id & 0x780
+        return (can_id in (0x000, 0x080) or base in (0x200, 0x300, 0x400, 0x500)
+                or 0x600 < can_id < 0x680
+                or (0x700 < can_id < 0x780 and can_id - 0x700 not in self._drive_ids))
+
+    def _follows(self, address: tuple[str, int], msg: can.Message) -> bool:
+        """follow_one_master: whether a frame of ``address`` is handed on."""
+        can_id = msg.arbitration_id
+        if self._drive_ids is None or not self._from_a_master(can_id):
+            return True
+        now = time.monotonic()
+        if self.master is None or now - self._master_seen > self._release_after:
+            if self.master != address:
+                logger.info('udp_multicast: the drives follow the master at %s:%d', *address)
+            self.master = address
+        if address == self.master:
+            self._master_seen = now
+            if can_id == 0x000 and bytes(msg.data[:2]) == b'\x02\x00':
+                self.master = None  # NMT stop of all nodes: the master's clean shutdown
+            return True
+        who = f'{address[0]}:{address[1]}'
+        if who not in self.ignored:
+            logger.error('udp_multicast: ignoring 0x%03X and every master frame from %s: the '
+                         'drives follow their master at %s:%d', can_id, who, *self.master)
+        self.ignored[who] = self.ignored.get(who, 0) + 1
+        return False
 
     @property
     def bound_to_lo(self) -> bool:
@@ -205,6 +252,8 @@ class LoopbackMulticastBus(UdpMulticastBus):
                     raise can.CanOperationError(f'could not unpack a frame from '
                                                 f'{address[0]}:{address[1]}: {exc}') from exc
                 if msg.is_fd and self._can_protocol is not can.CanProtocol.CAN_FD:
+                    continue
+                if not self._follows(address, msg):
                     continue
                 self.last_sender = f'{address[0]}:{address[1]}'
                 return msg, False

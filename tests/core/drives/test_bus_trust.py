@@ -5,7 +5,8 @@ The bus joins its group on ``lo`` only (``/proc/net/igmp``), sends on ``lo`` wit
 of 0, drops its own echoes and names the sender of every other frame; a second process that
 sends RPDOs and SYNC on the same channel is named by the master, which quick-stops the drives in
 the cycle that receives the frame (lockstep: the frames wait in the socket, so the bound is
-exact). All traffic here stays on loopback.
+exact), and the emulated drives, which follow one master on this bus, ignore it. All traffic
+here stays on loopback.
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 
 import can
 from can.interfaces.udp_multicast.utils import pack_message
+import numpy as np
 import pytest
 
 from ccpr_ros.core.drives.bus import (ECHOES, LoopbackMulticastBus, frame_origin,
@@ -28,6 +31,7 @@ from ccpr_ros.core.drives.frames import FOREIGN
 from ccpr_ros.core.drives.master import CanMaster
 from ccpr_ros.core.drives.profile import load_profile
 from ccpr_ros.core.drives.settings import load_can_settings
+from ccpr_ros.core.model.readout import rope_tensions
 from ccpr_ros.core.rig.config import load_rig
 from ccpr_ros.core.rig.errors import DriveError
 
@@ -128,7 +132,9 @@ class _UdpPair:
             'can.interface': 'udp_multicast', 'can.channel': f'{group}:{PORT}',
             'can.homing.file': str(tmp_path / 'home.yaml')})
         profile = load_profile()
-        self.emulator = EmulatedRig(self.rig, self.settings, profile, open_bus(self.settings),
+        drives_bus = open_bus(self.settings)
+        drives_bus.follow_one_master(self.settings.node_ids)  # as ccpr_drive_emulator does
+        self.emulator = EmulatedRig(self.rig, self.settings, profile, drives_bus,
                                     lockstep=True)
         self.master = CanMaster(self.rig, self.settings, profile, lockstep=True)
         self.emulator.start()
@@ -191,3 +197,97 @@ def test_the_emulator_tool_opens_its_bus_on_lo(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_the_emulated_drives_follow_one_master_until_it_stops_them_or_goes_silent():
+    group = _group(6)
+    master, intruder, drives = (LoopbackMulticastBus(group, PORT) for _ in range(3))
+    drives.follow_one_master((1, 2, 3, 4), release_after=2.0)
+    sync = can.Message(arbitration_id=0x080, data=b'', is_extended_id=False)
+    tpdo = can.Message(arbitration_id=0x181, data=bytes(6), is_extended_id=False)
+
+    def heard(sender, msg, wait=0.05):  # short: a wait is the master's silence too
+        sender.send(msg)
+        got = drives.recv(wait)
+        return got is not None and frame_origin(drives) == f'127.0.0.1:{sender.own_address[1]}'
+
+    try:
+        assert heard(master, sync)
+        assert not heard(intruder, sync) and not heard(intruder, can.Message(
+            arbitration_id=0x201, data=b'\x0f\x00\xe8\x03', is_extended_id=False))
+        assert heard(intruder, tpdo)  # what drives send is not a master's
+        assert drives.ignored == {f'127.0.0.1:{intruder.own_address[1]}': 2}
+        assert heard(master, can.Message(arbitration_id=0x000, data=b'\x02\x00',
+                                         is_extended_id=False))  # NMT stop all: released
+        assert heard(intruder, sync)  # the next master (a restarted driver)
+        assert not heard(master, sync)
+        time.sleep(2.1)  # the new master silent longer than release_after
+        assert heard(master, sync)
+    finally:
+        for bus in (master, intruder, drives):
+            bus.shutdown()
+
+
+_FLOOD = textwrap.dedent('''
+    import struct, sys, time
+    import can
+    from ccpr_ros.core.drives.bus import LoopbackMulticastBus
+    bus = LoopbackMulticastBus(sys.argv[1], int(sys.argv[2]))
+    print(bus.own_address[1], flush=True)
+    end = time.monotonic() + float(sys.argv[3])
+    k = 0
+    while time.monotonic() < end:  # enable operation and +-100 % torque on every drive, SYNC
+        torque = 1000 if (k // 50) % 2 == 0 else -1000
+        for nid in (1, 2, 3, 4):
+            bus.send(can.Message(arbitration_id=0x200 + nid,
+                                 data=struct.pack('<Hh', 0x000F, torque), is_extended_id=False))
+        bus.send(can.Message(arbitration_id=0x080, data=b'', is_extended_id=False))
+        k += 1
+        time.sleep(0.002)
+    bus.shutdown()
+    print(k, flush=True)
+''')
+
+
+def test_a_flooding_intruder_neither_moves_the_rig_nor_goes_unnamed(tmp_path):
+    """The attack of the issue: another process sends enable and +-100 % torque to every drive
+    and SYNC at 500 Hz for 1.5 s while the rig is enabled and held."""
+    group = _group(7)
+    pair = _UdpPair(tmp_path, group)
+    master, emulator = pair.master, pair.emulator
+    plant = emulator.plant
+    try:
+        master.boot()
+        for _ in range(3):
+            master.cycle()
+        assert master.set_home()[0] and master.request_enable(True)[0]
+        for _ in range(100):
+            master.set_voltage_command(plant.hold_voltage)
+            master.cycle()
+        assert master.enabled and not master.faults
+        start = plant.state.position.copy()
+        flood = subprocess.Popen([sys.executable, '-c', _FLOOD, group, str(PORT), '1.5'],
+                                 stdout=subprocess.PIPE, text=True)
+        port = int(flood.stdout.readline())
+        tensions, cycles, tripped_at = [], 0, None
+        while flood.poll() is None or cycles < 50:
+            master.set_voltage_command(plant.hold_voltage)
+            master.cycle()
+            cycles += 1
+            tensions.append(rope_tensions(plant.state, plant.name).max())
+            if tripped_at is None and master.faults:
+                tripped_at = cycles
+        sent = int(flood.stdout.read().split()[0])
+        moved = np.linalg.norm(plant.state.position - start)
+        sender = f'127.0.0.1:{port}'
+        print(f'intruder sent {sent} rounds (4 RPDOs + SYNC); master tripped in cycle '
+              f'{tripped_at}; drives ignored {emulator.bus.ignored.get(sender, 0)} frames; '
+              f'max tension {max(tensions):.1f} N; carrier moved {1e3 * moved:.2f} mm')
+        assert sent > 50
+        assert tripped_at == 1
+        assert master.faults[0].cause == FOREIGN and sender in master.faults[0].detail
+        assert emulator.bus.ignored[sender] >= sent  # nothing of it reached the drives
+        assert max(tensions) < pair.rig.rope.tension_max
+        assert moved < 0.005
+    finally:
+        pair.close()
