@@ -33,13 +33,10 @@ command methods, the planning thread :meth:`PlanJob.run` and :meth:`GoalSession.
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import heapq
-import re
 import threading
 import time
-from typing import Any, Callable, Protocol, Union
+from typing import Any, Callable
 
 import numpy as np
 
@@ -48,8 +45,15 @@ from ccpr_ros.core.motion import OnlinePlanner, TrajectoryError
 from ccpr_ros.core.motion._kernels import compile_all
 from ccpr_ros.core.motion.commands import effect_time
 from ccpr_ros.core.motion.fences import Fences
+from ccpr_ros.core.motion.following import (  # noqa: F401 (LeftBehindCheck: tests)
+    FRESH, LeftBehindCheck, RigFollowing)
+from ccpr_ros.core.motion.goal_book import GoalBook
 from ccpr_ros.core.motion.goal_check import goal_rejection
 from ccpr_ros.core.motion.goal_stream import STALE_GOAL, StreamIntake
+from ccpr_ros.core.motion.planning_job import OffLoopPlanning, Refused, Superseded
+from ccpr_ros.core.motion.session_outputs import (  # noqa: F401 (the session's vocabulary)
+    CarrierLocated, GoalCommand, GoalState, Level, Log, Output, PlanJob, PlannedPath, Reference,
+    rounded as _rounded, SessionCounts, SessionSettings, Status)
 from ccpr_ros.core.motion.teleop import TeleopSettings
 from ccpr_ros.core.motion.tension import TensionCheck
 from ccpr_ros.core.rig.config import Rig
@@ -58,163 +62,12 @@ from ccpr_ros.core.rig.memory import release_library_pages
 
 FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not locate the carrier
 MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
-REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
-FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
-SPEED_WINDOW = 0.05  # [s] over which the carrier's speed is measured (longer than a rope ring)
-STILL = 0.25  # a carrier slower than this fraction of max_speed has been left behind
 LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
-STATE_LEAD = 5  # periods: how far the plan's time may run ahead of the plant's newest state
 PREFER_POSITION = 0.3  # [s] joint_states locate the carrier only if no carrier_position came
 CHECK_CHUNK = 20  # path waypoints checked between two yields of the GIL (real time)
-PLAN_TRIES = 3  # plans off the loop before one under the lock (GoalSession._plan_off_loop)
 # [ns] sim time: a command stamped at most this far ahead of the clock is held to its stamp
 # (a replay sends ahead so that it is not late); one further ahead counts from its arrival
 STAMP_LEAD = 1_000_000_000
-_NUMBER = re.compile(r'[-+]?\d[\d.e+-]*')  # left out of a throttled log line's cause
-
-
-class GoalState(enum.Enum):
-    """The session's state: ``values['state']`` of ``~/goal_status`` (the value is the wire
-    string). ``rejected`` is only ever reported (a refused command keeps the state it found)."""
-
-    WAITING = 'waiting'  # the carrier position is not known yet
-    HOLDING = 'holding'  # located, no command yet
-    ACCEPTED = 'accepted'  # a goal (or a path flown once) is under way
-    REACHED = 'reached'
-    FAILED = 'failed'
-    REJECTED = 'rejected'
-    ABORTED = 'aborted'  # the plant stopped following, or a restart could not plan the goal
-    STOPPING = 'stopping'
-    STOPPED = 'stopped'
-    TELEOP = 'teleop'  # cmd_vel drives the carrier
-    PATH = 'path'  # a path flown in a loop or ping-pong
-
-
-class Level(enum.Enum):
-    """A status's severity (the node maps it to DiagnosticStatus levels)."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-
-
-class SessionSettings(Protocol):
-    """The node settings the session reads (``ros.node_settings.TrajectoryNodeSettings``)."""
-
-    path_step: float
-    replan_error: float
-    state_timeout: float
-    arrival_timeout: float
-    cmd_vel_timeout: float
-    path_mode: str
-    path_blend: float
-    rope_check: bool
-    command_delay: float
-
-
-@dataclasses.dataclass(frozen=True)
-class GoalCommand:
-    """A goal (a ``carrier_goal`` message): its position [m], frame and stamp [ns]."""
-
-    position: np.ndarray
-    frame_id: str
-    stamp: int
-
-
-@dataclasses.dataclass(frozen=True)
-class Status:
-    """A ``~/goal_status`` to publish: ``goal`` is the command it names (None: none yet)."""
-
-    level: Level
-    message: str
-    state: GoalState
-    goal: GoalCommand | None = None
-    duration: float = 0.0
-
-    def values(self) -> dict[str, Any]:
-        """The status's key/values: ``state``, ``duration``, and the goal's ``x``, ``y``,
-        ``z``, ``frame_id`` and ``stamp`` (``sec.nanosec``)."""
-        values: dict[str, Any] = {'state': self.state.value, 'duration': self.duration}
-        if self.goal is not None:
-            x, y, z = (float(c) for c in self.goal.position)
-            sec, nanosec = divmod(int(self.goal.stamp), 1_000_000_000)
-            values.update({'x': x, 'y': y, 'z': z, 'frame_id': self.goal.frame_id,
-                           'stamp': f'{sec}.{nanosec:09d}'})
-        return values
-
-
-@dataclasses.dataclass(frozen=True)
-class Log:
-    """A log line. ``cause``: throttled to a line a second per cause (counting the rest);
-    ``throttle``: a warning, at most one such line per that many seconds."""
-
-    level: str  # 'info' | 'warning' | 'error'
-    text: str
-    cause: str | None = None
-    throttle: float | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class Reference:
-    """The reference to publish at the tick ``stamp`` [ns]."""
-
-    stamp: int
-    position: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class PlannedPath:
-    """Positions along the rest of the plan, every ``path_step`` [m]."""
-
-    positions: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class CarrierLocated:
-    """The carrier was located: what only finds the start (joint_states) is not needed."""
-
-    position: np.ndarray
-    source: str
-
-
-@dataclasses.dataclass(frozen=True)
-class PlanJob:
-    """A command to plan: ``run()`` off the control loop in real time (a planning thread), at
-    once under sim time; it returns the outputs of the plan."""
-
-    run: Callable[[], list]
-
-
-Output = Union[Status, Log, Reference, PlannedPath, CarrierLocated, PlanJob]
-
-
-class _Refused(Exception):
-    """A command refused before it is planned (the reason is the message)."""
-
-
-class _Superseded(Exception):
-    """A goal or path that a later cmd_vel or stop superseded before it was planned."""
-
-
-@dataclasses.dataclass
-class SessionCounts:
-    """What the goals diagnostics count."""
-
-    accepted: int = 0
-    rejected: int = 0
-    replans: int = 0  # restarts from the carrier
-    stalls: int = 0
-    late_plans: int = 0  # plans the loop overtook (made again with a longer lead)
-    legs_ahead: int = 0  # path legs planned ahead by the planning thread
-    late_commands: int = 0  # sim time: commands that came after the tick they name
-    cmd_vels: int = 0  # cmd_vel messages received
-    stale_goals: int = 0  # goals of a stream dropped as stale (goal_stream.py)
-
-
-def _rounded(p: np.ndarray) -> list:
-    return np.round(p, 4).tolist()
 
 
 class CommandSchedule:
@@ -239,48 +92,6 @@ class CommandSchedule:
         return due
 
 
-class LeftBehindCheck:
-    """Whether a carrier that has (nearly) stopped was left behind by the reference.
-
-    A carrier that moves is driven: a controller catching up (after a restart, or a gust)
-    closes the gap itself, and a plan restarted at rest under a moving carrier would only be
-    overtaken. So the carrier's speed is measured over a window of :data:`SPEED_WINDOW` to
-    twice that, and only one slower than :data:`STILL` of ``max_speed`` with the reference more
-    than the limit away counts; at most once per :data:`REPLAN_HOLDOFF`.
-    """
-
-    def __init__(self) -> None:
-        self._last_restart: int | None = None  # [ns]
-        self._speed_from: tuple[int, np.ndarray] | None = None  # [ns], [m]
-
-    def holding_off(self, now: int) -> bool:
-        """Whether a restart came less than :data:`REPLAN_HOLDOFF` before ``now`` [ns]."""
-        return self._last_restart is not None \
-            and (now - self._last_restart) * 1e-9 < REPLAN_HOLDOFF
-
-    def forget_speed(self) -> None:
-        """Measure the speed afresh (the positions before a gap say nothing of it)."""
-        self._speed_from = None
-
-    def check(self, now: int, measured: np.ndarray, reference: np.ndarray, limit: float,
-              max_speed: float) -> float | None:
-        """The reference's distance from the carrier [m] if the plan must restart from it
-        (then counted as a restart at ``now`` [ns]), else None."""
-        before = self._speed_from
-        age = (now - before[0]) * 1e-9 if before is not None else np.inf
-        if age > 2 * SPEED_WINDOW:
-            self._speed_from = (now, measured)
-        if not SPEED_WINDOW <= age <= 2 * SPEED_WINDOW:
-            return None  # no speed over a window long enough yet
-        if np.linalg.norm(measured - before[1]) / age > STILL * max_speed:
-            return None
-        error = float(np.linalg.norm(reference - measured))
-        if error <= limit:
-            return None
-        self._last_restart = now
-        return error
-
-
 class GoalSession:
     """The goal session: commands in, the reference and what to report out.
 
@@ -300,30 +111,17 @@ class GoalSession:
                  perf_counter: Callable[[], float] = time.perf_counter) -> None:
         self.rig, self.settings, self.realtime = rig, settings, realtime
         self._measured, self._clock = measured, clock
-        self._monotonic, self._perf_counter = monotonic, perf_counter
+        self._monotonic = monotonic
         self.planner: OnlinePlanner | None = None
         self.check: TensionCheck | None = None
-        self.state = GoalState.WAITING
-        self.counts = SessionCounts()
-        self.last_rejection = ''
-        self._last_goal_rejected = False
+        self.book = GoalBook()  # the state, the goal under way, arrival, refusals, counts
         self._pending: GoalCommand | None = None  # a goal waiting for the carrier or the plant
-        self._goal: np.ndarray | None = None  # the goal under way [m]
-        self._goal_command: GoalCommand | None = None  # what the statuses name
         self.plant_state: str | None = None  # the plant supervisor's state; None: not known
         self._plant_message = ''
         self.monitor = LoopMonitor(rig.control.period)
         self.last_tick: int | None = None  # [ns] at the last tick
-        self._measured_time: int | None = None  # [ns] at the last carrier_position
-        self._left_behind = LeftBehindCheck()
+        self.following = RigFollowing(self)  # stalls, resumes, a reference left behind
         self._first_joint_states: float | None = None  # [s] monotonic
-        self.stalled_since: int | None = None  # [ns] when the stall began
-        self._plan_end: int | None = None  # [ns] when the current plan came to rest
-        self._plan_seconds = 0.005  # [s] how long a plan took lately (the lead of the next)
-        self._seq = 0  # commands received (goals, paths, cmd_vel, stop), in order
-        self._direct_seq = 0  # the last cmd_vel or stop taken (at once, on the executor)
-        self._legs_tried = None  # the leg the planning thread last planned ahead (or tried)
-        self._path_error: str | None = None  # the last path_error reported
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] at the last cmd_vel
         self._scheduled = CommandSchedule()  # sim time: commands waiting for their tick
@@ -331,6 +129,36 @@ class GoalSession:
         # The loop ticks the planner; commands and parameters change it from other threads
         # (re-entrant: a pending goal is taken while starting).
         self.lock = threading.RLock()
+        self.planning = OffLoopPlanning(self.lock, rig.control.period, realtime, perf_counter,
+                                        self.book.counts)
+
+    @property
+    def state(self) -> GoalState:
+        """The session's state (``goal_status``)."""
+        return self.book.state
+
+    @state.setter
+    def state(self, state: GoalState) -> None:
+        self.book.state = state
+
+    @property
+    def stalled_since(self) -> int | None:
+        """[ns] when the stall under way began (None: none)."""
+        return self.following.stalled_since
+
+    @property
+    def counts(self) -> SessionCounts:
+        """What the goals diagnostics count."""
+        return self.book.counts
+
+    @property
+    def last_rejection(self) -> str:
+        """Why the last command was refused ('' if none was)."""
+        return self.book.last_rejection
+
+    def carrier(self) -> np.ndarray | None:
+        """The newest measured carrier position [m], or None (none, or not usable)."""
+        return self._measured()
 
     def warm_up(self) -> None:
         """Load the compiled kernels (teleop, fences, rope statics) now, not in the first goal
@@ -346,7 +174,7 @@ class GoalSession:
     def waiting(self) -> list[Output]:
         """The status before the carrier is located."""
         return [Status(Level.WARN, 'waiting for carrier_position or joint_states', self.state,
-                       self._goal_command)]
+                       self.book.goal_command)]
 
     @property
     def located(self) -> bool:
@@ -355,7 +183,7 @@ class GoalSession:
 
     def position_arrived(self) -> list[Output]:
         """A carrier_position came (read by ``measured``): the first one locates the carrier."""
-        self._measured_time = self._clock()
+        self.following.measured_time = self._clock()
         if self.planner is None:
             p = self._measured()
             if p is not None:
@@ -392,7 +220,7 @@ class GoalSession:
             out: list[Output] = [
                 CarrierLocated(p, source),
                 Log('info', f'carrier at {_rounded(p)} ({source}): holding'),
-                self._status(Level.OK, f'holding at {_rounded(p)}')]
+                self.book.status(Level.OK, f'holding at {_rounded(p)}')]
             if self._pending is not None:
                 pending, self._pending = self._pending, None
                 out += self.goal(pending)  # refused if the plant does not follow
@@ -408,8 +236,8 @@ class GoalSession:
         out: list[Output] = []
         if state not in ('following', 'waiting') and self._pending is not None:
             pending, self._pending = self._pending, None
-            out += self._reject(pending, f'the plant does not follow commands ({state}: '
-                                         f'{message})')
+            out += self.book.reject(pending, f'the plant does not follow commands ({state}: '
+                                             f'{message})')
         if state != 'following':
             with self.lock:
                 out += self._abort(f'{name.split(":")[0]} does not follow commands: {message}')
@@ -438,11 +266,11 @@ class GoalSession:
         if self.state not in (GoalState.ACCEPTED, GoalState.STOPPING, GoalState.TELEOP,
                               GoalState.PATH):
             return []
-        goal, self._goal = self._goal, None
+        goal, self.book.goal = self.book.goal, None
         self.state = GoalState.ABORTED
         return [Log('error', f'goal {_rounded(goal) if goal is not None else ""} aborted: '
                              f'{reason}'),
-                self._status(Level.ERROR, f'aborted: {reason}')]
+                self.book.status(Level.ERROR, f'aborted: {reason}')]
 
     # -- commands -----------------------------------------------------------------------------
 
@@ -482,15 +310,14 @@ class GoalSession:
         p = command.position
         reason = goal_rejection(p, command.frame_id, self.rig)
         if reason is not None:
-            return self._reject(command, reason)
+            return self.book.reject(command, reason)
         with self.lock:
             if self.planner is None or self.plant_state == 'waiting':
                 self._pending = command
                 what = 'the carrier position is known' if self.planner is None else \
                     f'the plant follows commands ({self._plant_message})'
                 return [Log('info', f'goal {p.tolist()} waits until {what}')]
-            self._seq += 1
-            seq = self._seq
+            seq = self.planning.received()
         return [PlanJob(lambda: self._plan_goal(command, seq))]
 
     def _plan_goal(self, command: GoalCommand, seq: int) -> list[Output]:
@@ -514,37 +341,31 @@ class GoalSession:
             return planner.track(p, stamp, now=stamp if now is None else now)
 
         def commit(duration: float) -> None:
-            self._goal, self._goal_command = p, command
-            self._accept(GoalState.ACCEPTED)
+            self.book.goal, self.book.goal_command = p, command
+            self.book.accept(GoalState.ACCEPTED)
 
         try:
             duration, planned = self._plan_off_loop(plan, commit, seq)
-        except _Superseded:
+        except Superseded:
             return [Log('info', f'goal {_rounded(p)} superseded by a later command before it '
                                 f'was planned')]
-        except _Refused as exc:
-            return self._reject(command, str(exc))
+        except Refused as exc:
+            return self.book.reject(command, str(exc))
         except TrajectoryError as exc:
-            return self._reject(command, f'no trajectory to {p.tolist()}: {exc}')
+            return self.book.reject(command, f'no trajectory to {p.tolist()}: {exc}')
         subject = planned.subject
         out: list[Output] = []
         if subject is not None and subject.moving:  # up to 20 a second: no log line for each
             speed = np.round(subject.velocity, 3).tolist()
-            out.append(self._status(Level.OK, f'tracking a subject at {_rounded(p)} moving at '
-                                              f'{speed} m/s', duration=duration))
+            out.append(self.book.status(Level.OK, f'tracking a subject at {_rounded(p)} moving at '
+                                                  f'{speed} m/s', duration=duration))
         else:
             slowed = (f' (slowed to {planned.scale:.2f} of the limits: the ropes and motors '
                       f'hold it)' if planned.scale < 1.0 else '')
             out += [Log('info', f'goal {_rounded(p)} accepted: {duration:.3f} s{slowed}'),
-                    self._status(Level.OK, f'moving to {_rounded(p)}{superseded}{slowed}',
-                                 duration=duration)]
+                    self.book.status(Level.OK, f'moving to {_rounded(p)}{superseded}{slowed}',
+                                     duration=duration)]
         return out + [PlannedPath(self._path(planned))]
-
-    def _accept(self, state: GoalState) -> None:
-        self._plan_end = None
-        self.counts.accepted += 1
-        self._last_goal_rejected = False
-        self.state = state
 
     def path(self, points: np.ndarray, frames: list[str], frame: str, stamp: int
              ) -> list[Output]:
@@ -564,10 +385,9 @@ class GoalSession:
             reason = self._waypoint_rejection(points, frames, frame) \
                 or 'the carrier position is unknown'
         if reason is not None:
-            return self._refuse_path(reason)
+            return self.book.refuse_path(reason)
         with self.lock:
-            self._seq += 1
-            seq = self._seq
+            seq = self.planning.received()
         return [PlanJob(lambda: self._plan_path(points, frames, frame, stamp, seq))]
 
     def _waypoint_rejection(self, points: np.ndarray, frames: list[str], frame: str
@@ -588,29 +408,29 @@ class GoalSession:
                    seq: int) -> list[Output]:
         reason = self._waypoint_rejection(points, frames, frame)
         if reason is not None:
-            return self._refuse_path(reason)
+            return self.book.refuse_path(reason)
         was, settings = self.state, self.settings
         once = settings.path_mode == 'once'
 
         def commit(_: float) -> None:
-            self._goal = points[-1] if once else None
-            self._goal_command = GoalCommand(points[-1], frame, stamp)
-            self._accept(GoalState.ACCEPTED if once else GoalState.PATH)
+            self.book.goal = points[-1] if once else None
+            self.book.goal_command = GoalCommand(points[-1], frame, stamp)
+            self.book.accept(GoalState.ACCEPTED if once else GoalState.PATH)
 
         try:
             duration, _ = self._plan_off_loop(
                 lambda planner, now: planner.follow_path(points, settings.path_mode,
                                                          settings.path_blend), commit, seq)
-        except _Superseded:
+        except Superseded:
             return [Log('info', 'carrier_path superseded by a later command before it was '
                                 'planned')]
-        except (_Refused, TrajectoryError) as exc:
-            return self._refuse_path(str(exc))
+        except (Refused, TrajectoryError) as exc:
+            return self.book.refuse_path(str(exc))
         what = {GoalState.TELEOP: ' (teleop superseded)', GoalState.PATH: ' (path superseded)',
                 GoalState.ACCEPTED: ' (goal superseded)'}.get(was, '')
         text = (f'following a path of {len(points)} waypoints ({settings.path_mode}, '
                 f'blend {settings.path_blend:g} m){what}')
-        return [Log('info', text), self._status(Level.OK, text, duration=duration)]
+        return [Log('info', text), self.book.status(Level.OK, text, duration=duration)]
 
     def cmd_vel(self, v: np.ndarray, frame: str) -> list[Output]:
         """Teleoperation (:meth:`~OnlinePlanner.set_velocity`): the latest command wins over a
@@ -623,15 +443,15 @@ class GoalSession:
         self.counts.cmd_vels += 1
         world = self.rig.world_frame
         if frame != world:
-            return self._refuse_cmd_vel(f"frame_id {frame!r} (cmd_vel is taken in '{world}' "
-                                        f"only)")
+            return self.book.refuse_cmd_vel(f"frame_id {frame!r} (cmd_vel is taken in '{world}' "
+                                            f"only)")
         if not np.isfinite(v).all():
-            return self._refuse_cmd_vel(f'linear velocity {v.tolist()} is not finite')
+            return self.book.refuse_cmd_vel(f'linear velocity {v.tolist()} is not finite')
         with self.lock:
             if self.planner is None or not self._plant_follows() \
                     or self.plant_state == 'waiting':
-                return self._refuse_cmd_vel('the carrier position is unknown'
-                                            if self.planner is None else self._not_following())
+                return self.book.refuse_cmd_vel('the carrier position is unknown'
+                                                if self.planner is None else self._not_following())
             if self._teleop_held:
                 if v.any() and (gap is None or gap <= self.settings.cmd_vel_timeout):
                     return []  # still the stick of before the abort: release it first
@@ -646,14 +466,13 @@ class GoalSession:
                 GoalState.PATH: 'the path under way is superseded',
                 GoalState.STOPPING: 'the stop is superseded'}.get(was, 'from rest')
         return [Log('info', f'teleoperation (cmd_vel): {what}'),
-                self._status(Level.OK, f'teleop: cmd_vel drives the carrier ({what})')]
+                self.book.status(Level.OK, f'teleop: cmd_vel drives the carrier ({what})')]
 
     def _supersede_queued(self) -> None:
         """A command taken at once (cmd_vel, stop; hold the lock): a goal or path received
         before it, still being planned, is superseded."""
-        self._seq += 1
-        self._direct_seq = self._seq
-        self._goal = None
+        self.planning.supersede()
+        self.book.goal = None
 
     def stop(self) -> tuple[bool, str, list[Output]]:
         """Brake within the limits and hold: (success, the answer, outputs)."""
@@ -666,114 +485,24 @@ class GoalSession:
             path = self._path()
         message = f'stopping within the limits in {duration:.3f} s, then holding'
         return True, message, [Log('info', message),
-                               self._status(Level.OK, message, duration=duration),
+                               self.book.status(Level.OK, message, duration=duration),
                                PlannedPath(path)]
-
-    def _refuse_path(self, reason: str) -> list[Output]:
-        self.counts.rejected += 1
-        self.last_rejection = f'carrier_path: {reason}'
-        self._last_goal_rejected = True
-        return [Log('error', f'carrier_path refused, keeping the current motion: {reason}',
-                    cause='carrier_path ' + _NUMBER.sub('#', reason)),
-                self._status(Level.ERROR, f'rejected carrier_path: {reason}',
-                             state=GoalState.REJECTED)]
-
-    def _refuse_cmd_vel(self, reason: str) -> list[Output]:
-        self.counts.rejected += 1
-        self.last_rejection = f'cmd_vel: {reason}'
-        return [Log('error', f'cmd_vel refused, nothing changed: {reason}',
-                    cause='cmd_vel ' + _NUMBER.sub('#', reason))]
-
-    def _reject(self, command: GoalCommand, reason: str) -> list[Output]:
-        self.counts.rejected += 1
-        self.last_rejection = reason
-        self._last_goal_rejected = True
-        # at most a line a second per kind of reason (the numbers left out), however many come
-        return [Log('error', f'goal rejected, keeping the current motion: {reason}',
-                    cause=_NUMBER.sub('#', reason)),
-                Status(Level.ERROR, f'rejected: {reason}', GoalState.REJECTED, command)]
 
     # -- planning off the loop ----------------------------------------------------------------
 
     def _plan_off_loop(self, command, commit, seq: int) -> tuple[Any, OnlinePlanner]:
-        """Plan ``command(planner, now)`` without holding the lock the control loop waits on.
-
-        Under the lock: a :meth:`~OnlinePlanner.fork` of the planner. Without it: the fork is
-        stepped to where the loop will be once the plan is made (``lead`` ticks, from the
-        planning times seen so far; none under sim time, where ticks and goals take turns on
-        the executor) and takes the command there (the rope check and its time-scaling are most
-        of it). Under the lock again: the fork is scheduled to take over at that tick
-        (:meth:`~OnlinePlanner.schedule`, exact: the same steps from the same state) and
-        ``commit(result)`` records the goal. If the loop got there first, or the planner was
-        reset meanwhile (an abort, a restart from the carrier), it is done again with a longer
-        lead; the last try plans under the lock. ``now`` is the fork's tick in ROS time.
-
-        :raises _Refused: the plant does not follow commands (nothing changed).
-        :raises _Superseded: a later cmd_vel or stop was taken (nothing changed).
-        :raises TrajectoryError: the command refused (nothing changed).
-        """
-        period = self.rig.control.period
-        lead = int(np.ceil(2.0 * self._plan_seconds / period)) + 2 if self.realtime else 0
-        for attempt in range(PLAN_TRIES):
-            last = attempt == PLAN_TRIES - 1
-            if last:
-                self.lock.acquire()
-            try:
-                with self.lock:
-                    if self._direct_seq > seq:
-                        raise _Superseded()
-                    if not self._plant_follows() or self.plant_state == 'waiting':
-                        raise _Refused(self._not_following())
-                    plan = self.planner.fork()
-                    tick = self.last_tick
-                    ahead = plan.clock - self.planner.clock  # a fork of a scheduled one
-                t0 = self._perf_counter()
-                steps = 0 if last else lead
-                for _ in range(steps):
-                    plan.update()
-                at = plan.clock
-                now = None if tick is None else tick * 1e-9 + ahead + steps * period
-                result = command(plan, now)
-                took = self._perf_counter() - t0
-                self._plan_seconds = max(0.9 * self._plan_seconds + 0.1 * took, took)
-                with self.lock:
-                    if self._direct_seq > seq:
-                        raise _Superseded()
-                    if self.planner.schedule(plan, at):
-                        commit(result)
-                        return result, plan
-                    self.counts.late_plans += 1
-            finally:
-                if last:
-                    self.lock.release()
-            lead = 2 * lead + int(np.ceil(took / period))
-        raise TrajectoryError('the planner was reset while the goal was planned (an abort or a '
-                              'restart from the carrier): send it again')
+        """``command(planner, now)`` planned on a fork, off the loop's lock
+        (:meth:`OffLoopPlanning.plan`); refused while the plant does not follow."""
+        def refusal() -> str | None:
+            following = self._plant_follows() and self.plant_state != 'waiting'
+            return None if following else self._not_following()
+        return self.planning.plan(self.planner, lambda: self.last_tick, refusal, command, commit,
+                                  seq)
 
     def plan_leg_ahead(self) -> list[Output]:
-        """Plan a path's next leg ahead, off the loop (the planning thread, between commands).
-
-        If a path is flown and no fork is scheduled, a fork steps on to where the reference
-        enters the next waypoint's blend radius and plans the leg there
-        (:meth:`~OnlinePlanner.plan_next_leg`); it is scheduled to take over at that step. If
-        the loop gets there first (a leg shorter than its planning) it plans the leg itself, as
-        under sim time, where no planning thread runs.
-        """
-        with self.lock:
-            planner = self.planner
-            if planner is None or planner.path is None or planner.scheduled:
-                return []
-            plan = planner.fork()
-            key = (planner.generation, id(plan._segment), plan.path.index)
-            if key == self._legs_tried:
-                return []  # this leg is done with (the last one, or the loop planned it)
-        self._legs_tried = key
-        at = plan.plan_next_leg()
-        if at is None:
-            return []
-        with self.lock:
-            if planner.schedule(plan, at):
-                self.counts.legs_ahead += 1
+        """Plan a path's next leg ahead, off the loop (the planning thread, between commands:
+        :meth:`OffLoopPlanning.leg_ahead`)."""
+        self.planning.leg_ahead(self.planner)
         return []
 
     # -- the reference ------------------------------------------------------------------------
@@ -793,7 +522,7 @@ class GoalSession:
             if self.last_tick is not None:
                 periods = max(round((now - self.last_tick) * 1e-9 / self.rig.control.period), 1)
                 if self.realtime and periods > LATE_TICK:
-                    self._stall_began(self.last_tick)
+                    self.following.stall_began(self.last_tick)
                     periods = 1
             self.last_tick = now
             if not self._plant_follows():
@@ -801,146 +530,46 @@ class GoalSession:
                 # a goal that came meanwhile).
                 out += self._abort(self._not_following())
                 periods = 0
-            elif self.realtime and self._state_late(now):
+            elif self.realtime and self.following.state_late(now):
                 periods = 0  # the plan's time follows the plant's state, not the wall clock
-            elif self.stalled_since is not None:
-                out += self._resume(now)
+            elif self.following.stalled_since is not None:
+                out += self.following.resume(now)
             else:
-                out += self._restart_if_left_behind(now)
+                out += self.following.restart_if_left_behind(now)
             ref = self.planner.state
             for _ in range(min(periods, MAX_CATCH_UP)):
                 ref = self.planner.update()
             out.append(Reference(now, ref.position, ref.velocity, ref.acceleration))
             self.monitor.tick(now * 1e-9)
             error = self.planner.path_error
-            if error is not None and error != self._path_error \
+            if error is not None and error != self.book.path_error \
                     and self.state in (GoalState.ACCEPTED, GoalState.PATH):
                 # a leg the ropes cannot hold, from rest either: the path ends where it stands
-                self._path_error, self._goal, self.state = error, None, GoalState.FAILED
+                self.book.path_error, self.book.goal, self.state = error, None, GoalState.FAILED
                 out += [Log('error', f'carrier_path failed: {error}'),
-                        self._status(Level.ERROR, f'failed: carrier_path stopped at its last '
-                                                  f'safe waypoint: {error}')]
+                        self.book.status(Level.ERROR, f'failed: carrier_path stopped at its last '
+                                                      f'safe waypoint: {error}')]
             if not ref.done or periods == 0:
                 return out
             if self.state is GoalState.ACCEPTED:
                 out += self._check_arrival(now)
             elif self.state is GoalState.STOPPING:
                 self.state = GoalState.STOPPED
-                out.append(self._status(Level.OK, f'stopped at {_rounded(ref.position)}'))
+                out.append(self.book.status(Level.OK, f'stopped at {_rounded(ref.position)}'))
             elif self.state is GoalState.TELEOP and not self.planner.teleoperated:
                 self.state = GoalState.STOPPED
-                out.append(self._status(Level.OK, f'teleop ended (no cmd_vel for '
-                                                  f'{self.settings.cmd_vel_timeout:g} s): '
-                                                  f'stopped at {_rounded(ref.position)}'))
+                out.append(self.book.status(Level.OK, f'teleop ended (no cmd_vel for '
+                                                      f'{self.settings.cmd_vel_timeout:g} s): '
+                                                      f'stopped at {_rounded(ref.position)}'))
             return out
 
     def _check_arrival(self, now: int) -> list[Output]:
-        """The plan has ended: 'reached' once the measured carrier is at the goal (hold the
-        lock); 'failed' if it is not there ``arrival_timeout`` later."""
-        goal = self._goal
-        measured = self._measured()
-        fresh = self._measured_time is not None and (now - self._measured_time) * 1e-9 <= FRESH
-        if self._plan_end is None:
-            self._plan_end = now
-        distance = float(np.linalg.norm(measured - goal)) if measured is not None else 0.0
-        tolerance = self.rig.trajectory.goal_tolerance
-        if measured is None or not fresh or distance <= tolerance:
-            self.state = GoalState.REACHED
-            return [Log('info', f'goal {_rounded(goal)} reached'),
-                    self._status(Level.OK, f'reached {_rounded(goal)}')]
-        timeout = self.settings.arrival_timeout
-        if (now - self._plan_end) * 1e-9 > timeout:
-            self.state = GoalState.FAILED
-            text = (f'failed: the plan ended {timeout:g} s ago but the carrier is '
-                    f'{distance * 1e3:.1f} mm from the goal (trajectory.goal_tolerance '
-                    f'{tolerance * 1e3:g} mm)')
-            return [Log('error', f'goal {_rounded(goal)} {text}'),
-                    self._status(Level.ERROR, text)]
-        return []
-
-    def _state_late(self, now: int) -> bool:
-        """Whether the plant's newest state is more than a few periods old (real time): then
-        the plan waits for it, so the reference never runs more than that ahead of the rig;
-        older than ``state_timeout`` it is a stall (counted, and the resume checks the gap)."""
-        if self._measured_time is None:
-            return False
-        age = (now - self._measured_time) * 1e-9
-        if age > self.settings.state_timeout:
-            self._stall_began(self._measured_time)
-        return age > STATE_LEAD * self.rig.control.period
-
-    def _stall_began(self, since: int) -> None:
-        if self.stalled_since is None:
-            self.stalled_since = since
-            self.counts.stalls += 1
-
-    def _resume(self, now: int) -> list[Output]:
-        """The state is back after a stall: go on, from the carrier if they came apart."""
-        stalled = (now - self.stalled_since) * 1e-9
-        self.stalled_since = None
-        self._left_behind.forget_speed()
-        measured = self._measured()
-        if measured is None:
-            return []
-        gap = float(np.linalg.norm(self.planner.state.position - measured))
-        if gap <= max(self.settings.replan_error, self.rig.trajectory.goal_tolerance):
-            return [Log('info', f'stalled {stalled:.3f} s: the plan resumes '
-                                f'({gap * 1e3:.1f} mm from the carrier)')]
-        goal = self._goal if self.state is GoalState.ACCEPTED else None
-        self.planner.reset(measured)
-        out = self._retarget(goal) if goal is not None else []
-        if out:
-            return out
-        return [Log('warning', f'stalled {stalled:.3f} s with the reference {gap:.3f} m from '
-                               f'the carrier: the plan restarts from {_rounded(measured)}'
-                               + (f' to {_rounded(goal)}' if goal is not None else ', holding'))]
-
-    def _retarget(self, goal: np.ndarray) -> list[Output]:
-        """Plan the goal again from a restarted reference (hold the lock; the loop thread, so
-        under the lock: rare); one the rope check refuses from there ends as 'aborted' (the
-        outputs saying so; none if it is planned)."""
-        try:
-            self.planner.set_target(goal)
-        except TrajectoryError as exc:
-            self._goal, self.state = None, GoalState.ABORTED
-            return [Log('error', f'goal {_rounded(goal)} aborted: {exc}'),
-                    self._status(Level.ERROR, f'aborted: restarted from the carrier, the goal '
-                                              f'cannot be planned from there: {exc}')]
-        return []
-
-    def _restart_if_left_behind(self, now: int) -> list[Output]:
-        """Restart the plan from the measured carrier when the loop has let it fall far behind.
-
-        While a controller is dead the reference would run on to the goal; the restarted
-        controller would then chase it, saturated, faster than the trajectory limits allow.
-        Restarting the reference where the carrier is, towards the same goal, keeps every
-        resumed motion within the limits.
-        """
-        limit = self.settings.replan_error
-        if limit == 0.0 or self._measured_time is None \
-                or (now - self._measured_time) * 1e-9 > FRESH:
-            return []
-        if self._left_behind.holding_off(now):
-            return []
-        measured = self._measured()
-        if measured is None:
-            return []
-        error = self._left_behind.check(now, measured, self.planner.state.position, limit,
-                                        self.rig.trajectory.max_speed)
-        if error is None:
-            return []
-        self.counts.replans += 1
-        self.planner.reset(measured)
-        goal = self._goal if self.state in (GoalState.ACCEPTED, GoalState.REACHED) else None
-        out: list[Output] = []
-        if goal is not None:
-            out = self._retarget(goal)
-            if not out:
-                self.state = GoalState.ACCEPTED  # 'reached' is announced again on arrival
-        return out + [Log('warning', f'reference {error:.3f} m from the carrier (replan_error '
-                                     f'{limit} m): restarting the plan from {_rounded(measured)}'
-                                     + (f' to {_rounded(goal)}' if goal is not None
-                                        else ', holding'), throttle=1.0)]
+        """The plan has ended: 'reached' or 'failed' (:meth:`GoalBook.arrival`; hold the
+        lock)."""
+        measured_time = self.following.measured_time
+        fresh = measured_time is not None and (now - measured_time) * 1e-9 <= FRESH
+        return self.book.arrival(now, self._measured(), fresh, self.rig.trajectory.goal_tolerance,
+                                 self.settings.arrival_timeout)
 
     def _path(self, planner: OnlinePlanner | None = None) -> np.ndarray:
         """Positions along the rest of the plan, every ``path_step`` (hold the lock, or pass a
@@ -951,10 +580,6 @@ class GoalSession:
         times = np.append(np.arange(steps) * step, planner.time_to_go)
         positions, _, _ = planner.preview(times)
         return positions
-
-    def _status(self, level: Level, message: str, state: GoalState | None = None,
-                duration: float = 0.0) -> Status:
-        return Status(level, message, state or self.state, self._goal_command, duration)
 
     # -- parameters and diagnostics -------------------------------------------------------------
 
@@ -985,15 +610,4 @@ class GoalSession:
 
     def goals_report(self) -> tuple[Level, str, dict[str, Any]]:
         """The goals' level (WARN after a rejected goal or path), message and counts."""
-        level = Level.WARN if self._last_goal_rejected else Level.OK
-        counts = self.counts
-        message = (f'last rejection: {self.last_rejection}' if counts.rejected
-                   else 'no rejections')
-        return level, message, {
-            'accepted': counts.accepted, 'rejected': counts.rejected,
-            'restarts from the carrier': counts.replans, 'stalls': counts.stalls,
-            'plans overtaken by the loop': counts.late_plans,
-            'path legs planned ahead': counts.legs_ahead,
-            'commands late (sim time)': counts.late_commands,
-            'stale goals dropped': counts.stale_goals,
-            'plant': self.plant_state or 'unknown'}
+        return self.book.report(self.plant_state)

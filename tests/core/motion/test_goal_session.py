@@ -453,8 +453,8 @@ def test_a_path_longer_than_max_path_waypoints_is_refused_naming_both_and_nothin
 
 def test_checking_a_path_of_max_path_waypoints_does_not_starve_the_loop():
     """Real threads: a loop thread ticks the session every 2 ms (500 Hz) while the planning
-    thread checks and plans a path of ``max_path_waypoints``; the loop keeps most of its rate
-    (doc/motion.md, "Paths": the figures)."""
+    thread checks and plans a path of ``max_path_waypoints``; the loop keeps most of the rate
+    it had just before (doc/motion.md, "Paths": the figures)."""
     import threading
     import time
     carrier = START.copy()
@@ -478,6 +478,8 @@ def test_checking_a_path_of_max_path_waypoints_does_not_starve_the_loop():
     thread = threading.Thread(target=loop)
     thread.start()
     time.sleep(0.1)
+    before = time.monotonic()
+    time.sleep(0.5)  # the loop's own rate on this host now, nothing else in this process
     t0 = time.monotonic()
     outs = job.run()
     t1 = time.monotonic()
@@ -485,12 +487,14 @@ def test_checking_a_path_of_max_path_waypoints_does_not_starve_the_loop():
     thread.join()
     assert any(isinstance(o, Status) and o.message.startswith('following a path of 1000')
                for o in outs), outs
+    idle = sum(before <= t < t0 for t in ticks) / (t0 - before)
     during = np.array([t for t in ticks if t0 <= t <= t1])
     rate = len(during) / (t1 - t0)
     gap = np.diff(during).max() if len(during) > 1 else t1 - t0
     print(f'checked and planned 1000 waypoints in {t1 - t0:.3f} s: the loop ticked at '
-          f'{rate:.0f} Hz, longest gap {gap * 1e3:.1f} ms')
-    assert rate > 0.5 / PERIOD, f'{rate:.0f} Hz'
+          f'{rate:.0f} Hz (before: {idle:.0f} Hz), longest gap {gap * 1e3:.1f} ms')
+    # against its own rate just before, so that a loaded host does not decide it
+    assert rate > 0.6 * idle, f'{rate:.0f} Hz while checking, {idle:.0f} Hz before'
 
 
 def _circling_subject(t: float) -> np.ndarray:
