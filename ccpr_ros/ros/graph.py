@@ -39,6 +39,7 @@ stopped controller trips its watchdog first).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import re
 from typing import Any, Iterable, Mapping
 
 import yaml
@@ -100,6 +101,44 @@ class GraphNode:
 def normalized_namespace(namespace: str) -> str:
     """``/ccpr`` for ``ccpr``, ``/ccpr/``; ``/`` for an empty one."""
     return '/' + namespace.strip('/')
+
+
+#: rcl's rules for a namespace (rmw_validate_namespace): absolute, tokens of ASCII letters,
+#: digits and ``_`` not starting with a digit, no empty token; besides, no ``__`` (rcl's
+#: reserved tokens, ``__ns``, ``__node``, begin with it)
+_NAMESPACE = re.compile(r'/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?')
+#: the longest name rcl takes for a topic or service (RMW_TOPIC_MAX_NAME_LENGTH)
+TOPIC_NAME_MAX = 247
+#: the longest name below a node: its parameter service ``<node>/set_parameters_atomically``
+_LONGEST_NODE_NAME = max(len(name) for name in (
+    *PLANTS.values(), *CONTROL_NODES, *OPERATOR_NODES, JOY_NODE))
+NAMESPACE_MAX = TOPIC_NAME_MAX - len(f'/{"n" * _LONGEST_NODE_NAME}/set_parameters_atomically')
+
+
+def namespace_problem(namespace: str) -> str | None:
+    """Why rcl could not run the graph in ``namespace`` (as :func:`normalized_namespace`
+    makes it absolute), or ``None``: checked before any node starts, since rcl refuses such a
+    name only inside each node, with a traceback."""
+    ns = normalized_namespace(namespace)
+    if not _NAMESPACE.fullmatch(ns) or '__' in ns:
+        return (f'namespace {namespace!r} is not a ROS namespace: give names of ASCII letters, '
+                f"digits and '_' (not starting with a digit, no '__') separated by '/', "
+                f"e.g. 'ccpr' or 'rig_a/ccpr'")
+    if len(ns) > NAMESPACE_MAX:
+        return (f'namespace {namespace[:40]!r}... is {len(ns)} characters long: at most '
+                f'{NAMESPACE_MAX} leave room for the graph\'s names ({TOPIC_NAME_MAX} '
+                f'characters in rcl)')
+    return None
+
+
+def namespace_argument(text: str) -> str:
+    """argparse ``type`` of every tool's ``--namespace``: the value as given, once rcl could
+    take it (else argparse names the option and why, exit code 2)."""
+    import argparse
+    problem = namespace_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
 
 
 def clock_topic(namespace: str) -> str:

@@ -70,6 +70,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         'shipped ccpr.yaml; sim_can and hardware read the shipped can_bus.yaml '
                         'first, so add your own bus file here)')
     parser.add_argument('--namespace', default=graph.DEFAULT_NAMESPACE,
+                        type=graph.namespace_argument,
                         help='namespace of every node')
     parser.add_argument('--model', choices=('elastic', 'paper'),
                         help='plant.model (default: from the parameter file)')

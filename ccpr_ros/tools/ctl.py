@@ -56,6 +56,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         epilog='\n\n'.join(doc[1:]), formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('command', choices=COMMANDS, help='what to do (see below)')
     parser.add_argument('--namespace', default=graph.DEFAULT_NAMESPACE,
+                        type=graph.namespace_argument,
                         help=f'namespace of the graph ({graph.DEFAULT_NAMESPACE})')
     parser.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S',
                         help=f'seconds to wait for the graph and for each answer '

@@ -36,7 +36,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ccpr_ros.ros.graph import clock_topic, recorder_arguments
+from ccpr_ros.ros.graph import clock_topic, namespace_argument, recorder_arguments
 from ccpr_ros.tools import children
 from ccpr_ros.tools.graph_session import (Graph, GraphClient, ros_environment, stop_process,
                                           write_params_file)
@@ -97,7 +97,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='scenario YAML (default: the shipped scenarios/paper.yaml)')
     parser.add_argument('--model', choices=('paper', 'elastic'), default=None,
                         help="plant model (default: the scenario's)")
-    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--namespace', default='ccpr', type=namespace_argument,
+                        help='graph namespace (default: ccpr)')
     parser.add_argument('--settle', type=float, default=1.0,
                         help='seconds to run on after arrival (default: 1)')
     parser.add_argument('--timeout', type=float, default=30.0,

@@ -30,6 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
+from ccpr_ros.ros.graph import namespace_argument
+
 EXIT_ARRIVED = 0
 EXIT_REJECTED = 1
 EXIT_TIMEOUT = 3
@@ -47,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='go to a named goal of `presets:` in the rig file instead')
     parser.add_argument('--timeout', type=float, default=None,
                         help='seconds to wait for arrival (default: move time + 10 s)')
-    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--namespace', default='ccpr', type=namespace_argument,
+                        help='graph namespace (default: ccpr)')
     parser.add_argument('--params-file', default=None,
                         help='rig file for the tolerance and limits (default: shipped ccpr.yaml)')
     parser.add_argument('--frame', default=None, help='frame of the goal (default: world frame)')

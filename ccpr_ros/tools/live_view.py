@@ -60,6 +60,7 @@ from ccpr_ros.ros import qos, wire
 from ccpr_ros.core.rig.errors import CcprError
 from ccpr_ros.ros.bag.recorder import subscription_qos
 from ccpr_ros.ros.bag.schema import message_class, message_definition
+from ccpr_ros.ros.graph import namespace_argument
 from ccpr_ros.tools.live_view_gate import DEFAULT_ORIGINS, Gate
 
 #: topics a Foxglove client may publish, relative to the namespace
@@ -383,7 +384,8 @@ def _positive(text: str) -> int:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='ccpr_foxglove', description=__doc__.split('\n')[0])
-    parser.add_argument('--namespace', default='ccpr', help='namespace of the graph (ccpr)')
+    parser.add_argument('--namespace', default='ccpr', type=namespace_argument,
+                        help='namespace of the graph (ccpr)')
     parser.add_argument('--host', default='127.0.0.1',
                         help='address the WebSocket server listens on (127.0.0.1)')
     parser.add_argument('--port', type=int, default=8765, help='WebSocket port (8765; 0: any)')

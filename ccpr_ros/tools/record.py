@@ -29,6 +29,8 @@ import argparse
 import sys
 from typing import Sequence
 
+from ccpr_ros.ros.graph import namespace_argument
+
 #: Topics of the commands, relative to the namespace.
 COMMAND_TOPICS = ('carrier_goal', 'carrier_path', 'cmd_vel', 'camera_target')
 #: Topics of what the commands did, recorded alongside for comparison.
@@ -48,7 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split('\n\n', 1)[1])
     parser.add_argument('folder', help='bag folder to create (must not exist or be empty)')
-    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--namespace', default='ccpr', type=namespace_argument,
+                        help='graph namespace (default: ccpr)')
     parser.add_argument('--commands-only', action='store_true',
                         help='leave out carrier_position and carrier_setpoint')
     parser.add_argument('--ready-file', help='write the pid here once the first message is in')

@@ -38,6 +38,7 @@ import sys
 import time
 from typing import Iterator, Sequence
 
+from ccpr_ros.ros.graph import namespace_argument
 from ccpr_ros.tools.record import COMMAND_TOPICS
 
 EXIT_NO_GRAPH = 4
@@ -317,7 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ccpr_replay``."""
     parser = argparse.ArgumentParser(prog='ccpr_replay', description=__doc__.split('\n\n')[0])
     parser.add_argument('folder', help='a bag folder (or .mcap file) of ccpr_record')
-    parser.add_argument('--namespace', default='ccpr', help='graph namespace (default: ccpr)')
+    parser.add_argument('--namespace', default='ccpr', type=namespace_argument,
+                        help='graph namespace (default: ccpr)')
     parser.add_argument('--speed', type=float, default=1.0, help='replay speed (default 1)')
     parser.add_argument('--wait', type=float, default=10.0,
                         help='seconds to wait for subscribers (default 10)')

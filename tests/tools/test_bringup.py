@@ -240,3 +240,20 @@ def test_set_with_a_value_yaml_cannot_read_is_refused(capsys):
     assert stop.value.code == 2
     assert "--set initial_position: cannot parse '[1.2,0.9' as a YAML value" \
         in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('namespace', ['a b', 'ünï', '1ccpr', 'a//b', 'a__b'])
+def test_a_namespace_rcl_cannot_parse_is_refused_before_any_node_starts(namespace):
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, '-m', 'ccpr_ros.tools.bringup', 'sim',
+                           '--namespace', namespace], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert 'started' not in done.stderr and 'Traceback' not in done.stderr, done.stderr
+    refusal = [line for line in done.stderr.splitlines() if 'error:' in line]
+    assert len(refusal) == 1, done.stderr
+    assert f'--namespace: namespace {namespace!r} is not a ROS namespace' in refusal[0]
+    assert "ASCII letters, digits and '_'" in refusal[0]
+    assert time.monotonic() - start < 30.0
+    for valid in ('ccpr', '/rig_a/ccpr/', '/'):
+        assert bringup.parse_args(['sim', '--namespace', valid]).namespace == valid
