@@ -239,7 +239,7 @@ class CanDriverNode(LifecycleNode):
         """Start SYNC; ``~/enable`` is allowed from now on."""
         def activate() -> None:
             with self._lock:
-                self._master.unpark()
+                self._master.network.unpark()
             self._start_cycling()
         return self._transition('activate', activate)
 
@@ -254,7 +254,7 @@ class CanDriverNode(LifecycleNode):
                             DEACTIVATE_TIMEOUT)
             self._stop_cycling()
             with self._lock:
-                self._master.park()
+                self._master.network.park()
         return self._transition('deactivate', deactivate)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -457,7 +457,7 @@ class CanDriverNode(LifecycleNode):
             yield 'homing', diagnostics.OK, f'homed ({settings.home_file})', {}
         now = master.clock()
         for drive in master.drives:
-            faults = master.faults_of(drive)
+            faults = [t for t in master.faults if t.source == drive.who]
             config = master.nodes.configs.get(drive.node_id)
             values = {'statusword': f'0x{drive.statusword:04X}',
                       'state': drive.state.value if drive.state else 'unknown',

@@ -143,7 +143,7 @@ class SimCanNode(CanDriverNode):
                 return
             if master.home.offsets is None:
                 ok, message = master.set_home()
-            elif master.commands.age() < self._settings.command_timeout / 2:
+            elif master.commands.age(None) < self._settings.command_timeout / 2:
                 # Enable once a controller has answered steadily for a while (not at its
                 # first command: processes still starting up can stall it past the watchdog).
                 now = master.clock()

@@ -118,15 +118,45 @@ class _Pdo:
     syncs: int = 0
 
 
+@dataclasses.dataclass
+class _Heartbeats:
+    """The drive's heartbeat: the one it produces (0x1017) and the master's it consumes
+    (0x1016), in seconds of the emulator's clock."""
+
+    period: float = 0.0  # producer time (0: none)
+    consumer_id: int = 0  # the node whose heartbeat it watches
+    consumer_timeout: float = 0.0  # (0: not watched)
+    last_sent: float = -np.inf
+    master_seen: float | None = None  # the master's latest, while it is watched
+
+
+@dataclasses.dataclass
+class _Measured:
+    """The winch as the drive measures it (device units, sampled at each SYNC) and where its
+    brake holds it."""
+
+    position_counts: int = 0
+    velocity_units: int = 0
+    torque_permille: int = 0
+    hold_angle: float | None = None  # raw winch angle the brake holds [rad]
+
+
+@dataclasses.dataclass
+class _LateSdo:
+    """SDO answers held back by ``DriveOptions.sdo_delay``."""
+
+    due: list[tuple[float, int, bytes]] = dataclasses.field(default_factory=list)
+    asked_at: float = 0.0  # [s] when the request being answered came
+
+
 class DriveEmulator:
     """One emulated CiA 402 drive on one winch (index ``winch``, 0-based)."""
 
-    def __init__(self, node_id: int, winch: int, profile: DriveProfile, units: DeviceUnits,
+    def __init__(self, node_id: int, winch: int, profile: DriveProfile,
                  actuator: ActuatorModel, options: DriveOptions | None = None) -> None:
         self.node_id = node_id
         self.winch = winch
         self.profile = profile
-        self.units = units
         self.actuator = actuator
         self.options = options or DriveOptions()
         self.node = canopen.LocalNode(node_id, self._dictionary())
@@ -135,8 +165,7 @@ class DriveEmulator:
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         self._obj = {(o.index, o.subindex): o.name for o in profile.objects.values()}
-        self._sdo_out: list[tuple[float, int, bytes]] = []  # delayed answers
-        self._sdo_now = 0.0
+        self._late_sdo = _LateSdo()
         self.nmt_state = NMT_INITIALISING
         self.state = State.SWITCH_ON_DISABLED
         self.controlword = 0
@@ -146,13 +175,9 @@ class DriveEmulator:
         self.injections: set[Injection] = set()
         self.rpdos: list[_Pdo] = []
         self.tpdos: list[_Pdo] = []
-        self.position_counts = 0
-        self.velocity_units = 0
-        self.torque_permille = 0
+        self.measured = _Measured()
         self.warning = False
-        self.hold_angle: float | None = None  # raw winch angle the brake holds [rad]
-        self.last_heartbeat = -np.inf
-        self.master_heartbeat: float | None = None
+        self.heartbeat = _Heartbeats()
         self.boot_at: float | None = None  # [s] a pending boot-up (boot_delay)
         self.sent_emcy: list[int] = []
         self.malformed = 0
@@ -203,8 +228,9 @@ class DriveEmulator:
     def _live(self, name: str) -> int | None:
         if name == 'modes_display':
             return 0 if self.options.mode_not_taken else self.mode
-        return {'statusword': self.statusword, 'position_actual': self.position_counts,
-                'velocity_actual': self.velocity_units, 'torque_actual': self.torque_permille,
+        m = self.measured
+        return {'statusword': self.statusword, 'position_actual': m.position_counts,
+                'velocity_actual': m.velocity_units, 'torque_actual': m.torque_permille,
                 }.get(name)
 
     def _on_read(self, index: int, subindex: int, od) -> int | None:
@@ -235,11 +261,17 @@ class DriveEmulator:
             return None
         return obj[subindex].decode_raw(self.node.get_data(index, subindex))
 
+    @property
+    def consumer_timeout(self) -> float:
+        """The master heartbeat's timeout [s] (0x1016; 0: not watched)."""
+        return self.heartbeat.consumer_timeout
+
     def _refresh_heartbeat_settings(self) -> None:
-        self.heartbeat_period = (self.value(0x1017, 0) or 0) * 1e-3
+        heartbeat = self.heartbeat
+        heartbeat.period = (self.value(0x1017, 0) or 0) * 1e-3
         consumer = self.value(0x1016, 1) or 0
-        self.consumer_id = consumer >> 16 & 0x7F
-        self.consumer_timeout = (consumer & 0xFFFF) * 1e-3
+        heartbeat.consumer_id = consumer >> 16 & 0x7F
+        heartbeat.consumer_timeout = (consumer & 0xFFFF) * 1e-3
 
     # ------------------------------------------------------------------ SDO
     def on_sdo(self, data: bytes, now: float) -> None:
@@ -247,21 +279,23 @@ class DriveEmulator:
         if self.options.sdo_drop > 0:
             self.options.sdo_drop -= 1
             return
-        self._sdo_now = now
+        self._late_sdo.asked_at = now
         self.node.sdo.on_request(0x600 + self.node_id, data, now)
 
     def send_sdo_response(self, data: bytes) -> None:
         """The SDO server's answer: sent now, or after ``sdo_delay``."""
         delay = self.options.sdo_delay
         if delay > 0.0:
-            self._sdo_out.append((self._sdo_now + delay, 0x580 + self.node_id, bytes(data)))
+            late = self._late_sdo
+            late.due.append((late.asked_at + delay, 0x580 + self.node_id, bytes(data)))
         else:
             self._send(0x580 + self.node_id, data)
 
     def service_sdo(self, now: float) -> None:
         """Send the delayed SDO answers that are due."""
-        while self._sdo_out and self._sdo_out[0][0] <= now:
-            _, can_id, data = self._sdo_out.pop(0)
+        due = self._late_sdo.due
+        while due and due[0][0] <= now:
+            _, can_id, data = due.pop(0)
             self._send(can_id, data)
 
     # ------------------------------------------------------------------ NMT
@@ -273,7 +307,7 @@ class DriveEmulator:
             if command == 0x81:
                 self._factory()
             self.nmt_state = NMT_INITIALISING
-            self.master_heartbeat = None
+            self.heartbeat.master_seen = None
             self._refresh_heartbeat_settings()
             self.boot_at = now + self.options.boot_delay
             self.service_boot(now)
@@ -301,7 +335,7 @@ class DriveEmulator:
         self.warning = False
         self.injections.discard(Injection.DRIVE_FAULT)
         self.nmt_state = NMT_INITIALISING
-        self.master_heartbeat = None
+        self.heartbeat.master_seen = None
         self._refresh_heartbeat_settings()
         self.boot_at = now + self.options.boot_delay
         self.service_boot(now)
@@ -317,7 +351,7 @@ class DriveEmulator:
         if Injection.SILENCE not in self.injections:
             self._send(0x700 + self.node_id, b'\x00')
         self.nmt_state = NMT_PRE_OPERATIONAL
-        self.last_heartbeat = now
+        self.heartbeat.last_sent = now
 
     def _compile_pdos(self) -> None:
         """Build the PDO codecs from the mapping in the object dictionary (as written)."""
@@ -399,9 +433,9 @@ class DriveEmulator:
         :param target: this drive's targets in SI (``torque`` [N m] at the drum, ``velocity``
             [rad/s], ``position`` [rad] raw encoder angle).
         """
-        gains = self.profile.emulator
+        gains, measured = self.profile.emulator, self.measured
         if self.state is State.OPERATION_ENABLED:
-            self.hold_angle = None
+            measured.hold_angle = None
             if self.options.mode_not_taken or self.mode not in _CYCLIC:
                 return 0.0  # another mode with no target: no torque (the winch is free)
             if self.mode == Mode.CST:
@@ -415,12 +449,12 @@ class DriveEmulator:
         if self.state is State.QUICK_STOP_ACTIVE and self.quick_stop_option() <= 4 \
                 and abs(theta_dot) < 0.05:
             self.state = State.SWITCH_ON_DISABLED  # options 0-4: switch off once stopped
-        if self.hold_angle is None:
-            self.hold_angle = theta_raw
+        if measured.hold_angle is None:
+            measured.hold_angle = theta_raw
         damping = gains.get('quick_stop_damping' if self.state is State.QUICK_STOP_ACTIVE
                             else 'brake_damping', 20.0)
         # holding brake: hold where the winch was when operation stopped
-        return float(gains.get('brake_gain', 2000.0) * (self.hold_angle - theta_raw)
+        return float(gains.get('brake_gain', 2000.0) * (measured.hold_angle - theta_raw)
                      - damping * theta_dot)
 
     def transmit_tpdos(self) -> None:
@@ -448,16 +482,17 @@ class DriveEmulator:
         0x1029)."""
         self.service_boot(now)
         self.service_sdo(now)
-        period = self.heartbeat_period
-        if period > 0 and now - self.last_heartbeat >= period - 1e-9 \
+        heartbeat = self.heartbeat
+        period = heartbeat.period
+        if period > 0 and now - heartbeat.last_sent >= period - 1e-9 \
                 and self.nmt_state != NMT_INITIALISING:
-            self.last_heartbeat = now
+            heartbeat.last_sent = now
             if not self.injections & {Injection.SILENCE, Injection.HEARTBEAT_STOP}:
                 self._send(0x700 + self.node_id, bytes([self.nmt_state]))
-        timeout = self.consumer_timeout
-        if timeout > 0 and self.master_heartbeat is not None \
-                and now - self.master_heartbeat > timeout:
-            self.master_heartbeat = None  # report once; monitoring restarts on the next one
+        timeout = heartbeat.consumer_timeout
+        if timeout > 0 and heartbeat.master_seen is not None \
+                and now - heartbeat.master_seen > timeout:
+            heartbeat.master_seen = None  # report once; monitoring restarts on the next one
             self._master_lost(now)
 
     def _master_lost(self, now: float) -> None:
@@ -480,8 +515,9 @@ class DriveEmulator:
 
     def on_master_heartbeat(self, producer: int, now: float) -> None:
         """A heartbeat from ``producer``; counts if 0x1016 names it."""
-        if self.consumer_timeout > 0 and self.consumer_id == producer:
-            self.master_heartbeat = now
+        heartbeat = self.heartbeat
+        if heartbeat.consumer_timeout > 0 and heartbeat.consumer_id == producer:
+            heartbeat.master_seen = now
 
     def inject(self, what: Injection, now: float = 0.0, code: int = EMCY_GENERIC) -> None:
         """Inject a fault (see :class:`Injection`)."""
@@ -552,7 +588,7 @@ class EmulatedRig:
         self.drives: dict[int, DriveEmulator] = {}
         for nid in ids:
             winch = settings.node_ids.index(nid)
-            drive = DriveEmulator(nid, winch, profile, self.units, self.actuator,
+            drive = DriveEmulator(nid, winch, profile, self.actuator,
                                   (options or {}).get(nid))
             self.network.add_node(drive.node)
             self.network.unsubscribe(0, drive.node.nmt.on_command)
@@ -590,7 +626,7 @@ class EmulatedRig:
         consumes its heartbeat has died: from here on the clock is the wall's."""
         if self._master_seen is None or time.monotonic() - self._master_seen \
                 <= self.settings.lockstep_timeout or not any(
-                    d.master_heartbeat is not None and d.consumer_timeout > 0
+                    d.heartbeat.master_seen is not None and d.heartbeat.consumer_timeout > 0
                     for d in self.drives.values()):
             return
         logger.warning('no frame from the driver for %.1f s of wall time (can.lockstep_timeout): '
@@ -713,9 +749,10 @@ class EmulatedRig:
             i = drive.winch
             if drive.nmt_state == NMT_OPERATIONAL:
                 drive.on_sync()
-            drive.position_counts = int(counts[i])
-            drive.velocity_units = int(speed[i])
-            drive.torque_permille = int(permille[i])
+            measured = drive.measured
+            measured.position_counts = int(counts[i])
+            measured.velocity_units = int(speed[i])
+            measured.torque_permille = int(permille[i])
             drive.transmit_tpdos()
 
     # ------------------------------------------------------------------ thread mode

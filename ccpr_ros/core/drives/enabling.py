@@ -80,6 +80,21 @@ class EnableSequence:
         else:
             master.nodes.mode_confirmed(node, now)
 
+    def activate(self, now: float, feedback) -> None:
+        """Every drive reached Operation Enabled: commands may go through, unless a set-point
+        is too far from its winch (``feedback``: the latest, for the winch angles)."""
+        master = self.master
+        jump = master.commands.setpoint_jump(feedback.theta)
+        limit = master.settings.max_setpoint_jump
+        if jump is not None and jump[1] > limit:
+            master.trip(master.drives[jump[0]], Cause.ENABLE, f'winch_setpoint is '
+                        f'{jump[1]:.3f} rad from the winch (more than can.max_setpoint_jump = '
+                        f'{limit:g} rad)')
+            return
+        master.nodes.fire(Event.ACTIVATE, now)
+        master.commands.following = False
+        master.supervisor.set_enabled(True, now)
+
     def reset_faults(self, blocked: str | None = None) -> tuple[bool, str]:
         """``~/reset_faults``: clear the latched trips, fault-reset drives in Fault, configure
         a drive that rebooted again. With nothing latched, nothing changes.

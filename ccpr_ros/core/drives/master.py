@@ -10,12 +10,15 @@ The parts, along CANopen's own seams:
   error frames) and its classification (a warning is reported, a fault stops);
 * :mod:`.drive402`: one :class:`~.drive402.Drive402` per drive: its phase (an explicit state
   machine, one table), its SDO job, its feedback and its faults;
+* :mod:`.group`: the four drives moved together (joint phase, enable checks, feedback);
 * :mod:`.boot`: network management (NMT, boot, configuration again after a reboot, park);
+* :mod:`.enabling`: enable, disable, fault reset, the controlled stop before a disable;
 * :mod:`.targets`: the command path (the latest command, the supervisor's say, device targets);
 * :mod:`ccpr_ros.core.model.winch_readout`: the carrier and the rope tensions from the feedback;
-* :mod:`ccpr_ros.core.safety.supervisor`: the one safety supervisor every plant runs on;
-* this module: the bus, SYNC, the cycle over the four drives and the joint decisions (enable
-  all, stop all, reset, homing, the supervisor's hook).
+* :mod:`ccpr_ros.core.safety.supervisor`: the one safety supervisor every plant runs on, fed
+  from the feedback by :mod:`.supervisor_hook`;
+* this module: the bus, SYNC, the cycle over the four drives and the joint decisions (stop
+  all, homing, what a trip does to the drives).
 
 One cycle (:meth:`CanMaster.cycle`, once per control period, never blocking): read every
 waiting frame, advance SDO jobs, check the drives (heartbeat, statusword, lost TPDOs, NMT,
@@ -49,7 +52,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from pathlib import Path
 import time
 from typing import Callable
 
@@ -247,10 +249,6 @@ class CanMaster:
     def faults(self) -> list[safety.Trip]:
         """The latched trips (the supervisor's one list: drive faults and carrier checks)."""
         return self.supervisor.trips
-
-    def faults_of(self, drive: DriveStatus) -> list[safety.Trip]:
-        """The latched trips a drive caused."""
-        return [t for t in self.supervisor.trips if t.source == drive.who]
 
     def request_enable(self, enable: bool) -> tuple[bool, str]:
         """``~/enable`` (:meth:`.enabling.EnableSequence.request`); :meth:`cycle` walks the
@@ -457,7 +455,7 @@ class CanMaster:
         decoder, nodes, out = self.decoder, self.nodes, self.out
         nodes.count_answers(decoder.sync_no)
         if nodes.all_operation_enabled():
-            self._activate(now)
+            self.enable_sequence.activate(now, self._feedback)
         active = self.enabled
         offsets = self.home.offsets
         if not active or offsets is None:
@@ -484,19 +482,6 @@ class CanMaster:
                 decoder.sync_no += 1
                 out.sync_times[decoder.sync_no % 64] = self.clock()
                 out.last_sync_send = time.monotonic()
-
-    def _activate(self, now: float) -> None:
-        """Every drive reached Operation Enabled: commands may go through, unless a set-point
-        is too far from its winch."""
-        jump = self.commands.setpoint_jump(self._feedback.theta)
-        limit = self.settings.max_setpoint_jump
-        if jump is not None and jump[1] > limit:
-            self.trip(self.drives[jump[0]], Cause.ENABLE, f'winch_setpoint is {jump[1]:.3f} rad '
-                      f'from the winch (more than can.max_setpoint_jump = {limit:g} rad)')
-            return
-        self.nodes.fire(Event.ACTIVATE, now)
-        self.commands.following = False
-        self.supervisor.set_enabled(True, now)
 
     def send(self, can_id: int, data: bytes) -> None:
         """Send one frame (NMT, SDO); in boot a failure raises, else it is a bus-error trip."""
@@ -527,14 +512,6 @@ class CanMaster:
         return self.tally.counters(self.decoder)
 
     # ------------------------------------------------------------------ shutdown
-    def park(self) -> None:
-        """Disable and put the drives in NMT pre-operational (:meth:`.boot.DriveBoot.park`)."""
-        self.network.park()
-
-    def unpark(self) -> None:
-        """Undo :meth:`park` (:meth:`.boot.DriveBoot.unpark`)."""
-        self.network.unpark()
-
     def shutdown(self) -> None:
         """A clean exit: stop and disable the drives (brakes hold), clear their heartbeat
         consumer, NMT stop, release the bus. The drives are left in Switch On Disabled and NMT

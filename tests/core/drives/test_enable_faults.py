@@ -170,7 +170,7 @@ def test_heartbeat_loss_within_consumer_timeout_plus_one_cycle(bench):
     bench.run(30)
     drive = bench.emulator.drives[4]
     bench.emulator.inject(4, Injection.HEARTBEAT_STOP)
-    last = drive.last_heartbeat  # the last heartbeat it sent
+    last = drive.heartbeat.last_sent  # the last heartbeat it sent
     bench.run(500, until=lambda: bool(bench.master.faults))
     assert bench.clock.t - last <= bench.settings.drive_heartbeat_timeout + bench.period + 1e-9
     bench.run(2)

@@ -439,7 +439,8 @@ def test_11_b_a_boot_up_on_its_way_as_the_reset_goes_out_does_not_latch_a_reboot
     bench.home_and_enable()
     emulator.drives[2].inject(Injection.SILENCE)
     bench.run(master.settings.max_lost_tpdo + 2)
-    assert [t.cause for t in master.faults_of(master.drives[1])][:1] == [Cause.TPDO_LOST]
+    who = master.drives[1].who
+    assert [t.cause for t in master.faults if t.source == who][:1] == [Cause.TPDO_LOST]
 
 
 # -- issue 8: reset with nothing latched, set_home far from home --------------------------------
