@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import queue
 import threading
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, TwistStamped
@@ -67,6 +67,7 @@ from ccpr_ros.core.rig.errors import ConfigError
 from ccpr_ros.nodes.common import LoopThread, run
 from ccpr_ros.ros import conversions, diagnostics, params, qos, wire
 from ccpr_ros.ros.node_settings import trajectory_settings
+from ccpr_ros.ros.source_guard import SourceGuard
 from ccpr_ros.ros.supervision import ThrottledLog
 
 NAME = 'trajectory_generator'
@@ -81,7 +82,11 @@ class TrajectoryGeneratorNode(Node):
     messages, call the session and publish what it returns (:meth:`_emit`).
     """
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, sources: Mapping[str, Sequence[str] | str] | None = None,
+                 **kwargs: Any) -> None:
+        """:param sources: who may publish the plant's topics, for tests (``SourceGuard``);
+        default the graph table: the carrier, the winches and the supervisor's state come from
+        the plant only, any other publisher is ignored and named."""
         super().__init__(NAME, **kwargs)
         self._rig = params.declare_rig(self, NAME)
         sim_time = bool(self.get_parameter('use_sim_time').value)
@@ -108,13 +113,14 @@ class TrajectoryGeneratorNode(Node):
                                      qos.GOAL_SUB),
             self.create_subscription(Path, 'carrier_path', self._timed(self._on_path),
                                      qos.GOAL_SUB))
-        self.create_subscription(PointStamped, 'carrier_position', self._on_position,
-                                 qos.LOOP_SUB, raw=True)
-        self._joint_states_sub = self.create_subscription(JointState, 'joint_states',
-                                                          self._on_joint_states, qos.LOOP_SUB)
+        self.sources = SourceGuard(self, sources)
+        self.sources.subscribe(PointStamped, 'carrier_position', self._on_position,
+                               qos.LOOP_SUB, raw=True)
+        self._joint_states_sub = self.sources.subscribe(JointState, 'joint_states',
+                                                        self._on_joint_states, qos.LOOP_SUB)
         self.create_service(Trigger, '~/stop', self._on_stop)
-        self.create_subscription(DiagnosticStatus, 'safety_state', self._on_safety_state,
-                                 qos.LATCHED)
+        self.sources.subscribe(DiagnosticStatus, 'safety_state', self._on_safety_state,
+                               qos.LATCHED)
         self._jobs: queue.Queue | None = None  # real time: the planning thread's jobs
         if sim_time:
             # Under sim time every /clock sample is a tick: rclpy's sim-time timers fire late
@@ -158,7 +164,7 @@ class TrajectoryGeneratorNode(Node):
                 self._submit(out.run)
             elif isinstance(out, gs.CarrierLocated) and self._joint_states_sub is not None:
                 # joint_states only find the start; at 500 Hz they would cost CPU for nothing
-                self.destroy_subscription(self._joint_states_sub)
+                self._joint_states_sub.destroy()
                 self._joint_states_sub = None
 
     def _emit_in_order(self, call) -> None:
@@ -316,6 +322,7 @@ class TrajectoryGeneratorNode(Node):
         level, message, counts = self._session.goals_report()
         yield 'goals', _LEVELS[level], message, {
             **counts, **diagnostics.publisher_counts(self._command_subs)}
+        yield from self.sources.statuses()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -27,6 +27,9 @@ second DDS participant is an impostor: the participant trusted before stays trus
 none trusted before, neither is trusted (the topic falls silent, which the loop's watchdogs
 handle) and both are named. An endpoint rmw has not yet matched to a node name is never
 trusted; it is named as an intruder once it has stayed nameless for :data:`UNNAMED_GRACE`.
+On a topic every node publishes (:data:`SHARED_TOPICS`: ``/diagnostics``, whose counts are
+trusted from the trajectory generator alone) the graph's other nodes are ignored without being
+named; any other node is an intruder there too.
 
 The plant's command topic keeps its stricter rule on top
 (:class:`~ccpr_ros.ros.supervision.SupervisorAdapter`): a second publisher of
@@ -48,7 +51,8 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.type_support import check_is_valid_msg_type
 
-from ccpr_ros.ros.graph import TOPIC_SOURCES
+from ccpr_ros.ros.graph import (CONTROL_NODES, JOY_NODE, OPERATOR_NODES, PLANTS,
+                                TOPIC_SOURCES)
 
 REFRESH_PERIOD = 0.5  # [s] steady: how often the graph is asked who publishes each topic
 UNKNOWN_REFRESH_PERIOD = 0.05  # [s] the soonest the graph is asked again for an unknown GID
@@ -58,6 +62,10 @@ _UNKNOWN = '_NODE_NAME_UNKNOWN_'  # rmw's node name of an endpoint not yet match
 GID_SIZE = 16  # bytes of an rmw GID in Jazzy (RMW_GID_STORAGE_SIZE)
 _PREFIX = 12  # bytes of a GID naming the DDS participant (the RTPS GUID prefix)
 _TAKE_OK = 0  # RCL_RET_OK; RCL_RET_SUBSCRIPTION_TAKE_FAILED (401): nothing to take
+#: topics every node of the graph publishes (one node's content is trusted from it alone):
+#: the graph's other nodes are ignored there without being named as intruders
+SHARED_TOPICS = ('/diagnostics',)
+_GRAPH_NODES = (*PLANTS.values(), *CONTROL_NODES, *OPERATOR_NODES, JOY_NODE)
 
 
 def gid_text(gid: bytes) -> str:
@@ -145,6 +153,8 @@ class _GidReader:
     def take(self) -> list[tuple[bytes, bytes]]:
         """Every sample the twin holds: ``(publisher GID, serialized message)``, oldest first."""
         info, buffer, taken = self._info, self._buffer, []
+        if self.handle is None:  # destroyed (a callback may still be on its way)
+            return taken
         with self.handle:
             while self._rcl.take(self.handle.pointer, ctypes.byref(buffer),
                                  ctypes.byref(info), None) == _TAKE_OK:
@@ -166,9 +176,11 @@ class _GidReader:
 class _TopicSources:
     """Who may publish one topic, and whom its subscriptions have refused."""
 
-    def __init__(self, topic: str, allowed: tuple[str, ...]) -> None:
+    def __init__(self, topic: str, allowed: tuple[str, ...],
+                 bystanders: tuple[str, ...] = ()) -> None:
         self.topic = topic  # fully qualified
         self.allowed = allowed  # fully qualified node names
+        self.bystanders = bystanders  # publishers ignored but not intruders (shared topics)
         self.trusted: frozenset[bytes] = frozenset()
         self.pinned: bytes | None = None  # the trusted DDS participant (GID prefix)
         self.names: dict[bytes, str] = {}  # GID -> node of every publisher seen
@@ -224,6 +236,8 @@ class GuardedSubscription:
     def _on_message(self, _data: bytes) -> None:
         sources = self._sources
         for gid, data in self.take():
+            if self._twin.handle is None:  # a callback before destroyed the subscription
+                return
             if gid not in sources.trusted and not self._guard.admits_after_refresh(sources, gid):
                 sources.ignored += 1
                 continue
@@ -284,7 +298,9 @@ class SourceGuard:
         resolved = self.node.resolve_topic_name(topic)
         sources = self._topics.get(resolved)
         if sources is None:
-            sources = self._topics[resolved] = _TopicSources(resolved, allowed)
+            bystanders = tuple(self._absolute(name) for name in _GRAPH_NODES) \
+                if resolved in SHARED_TOPICS else ()
+            sources = self._topics[resolved] = _TopicSources(resolved, allowed, bystanders)
         subscription = GuardedSubscription(self, sources, msg_type, topic, callback,
                                            qos_profile, raw)
         self._subscriptions.append(subscription)
@@ -352,6 +368,8 @@ class SourceGuard:
             self._name_intruder(sources, gid, name)
 
     def _name_intruder(self, sources: _TopicSources, gid: bytes, name: str) -> None:
+        if name in sources.bystanders:
+            return
         sources.intruders[gid] = name
         allowed = ' or '.join(sources.allowed)
         self.node.get_logger().error(

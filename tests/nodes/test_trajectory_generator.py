@@ -29,6 +29,8 @@ from ccpr_ros.nodes.trajectory_generator import TrajectoryGeneratorNode  # noqa:
 # Under sim time these tests step the clock themselves and hand each command over between two
 # ticks: command_delay 0 takes it at its arrival (the delay has its own test)
 SIM_TIME = [Parameter('use_sim_time', value=True), Parameter('command_delay', value=0.0)]
+#: the probe node plays the plant
+PROBE = {'carrier_position': 'probe', 'joint_states': 'probe', 'safety_state': 'probe'}
 
 START = np.array([1.8, 0.3, -0.3])
 GOAL = np.array([1.2, 0.9, -0.9])
@@ -70,7 +72,7 @@ def follower(ros, generator):
 
 @pytest.fixture
 def generator(ros):
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context))
+    node = ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
     paths = ros.listen(Path, 'planned_path')
@@ -102,7 +104,7 @@ def test_waits_for_position_then_holds_without_jump(ros, generator):
 
 def test_starts_from_forward_kinematics_of_joint_states(ros):
     rig = load_rig()
-    ros.add(TrajectoryGeneratorNode(context=ros.context))
+    ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     states = ros.probe.create_publisher(JointState, 'joint_states', qos.STATE_PUB)
     assert ros.spin_until(lambda: states.get_subscription_count() > 0)
@@ -331,7 +333,8 @@ def test_restarts_from_the_carrier_when_left_behind(ros, generator):
 def test_under_sim_time_every_clock_sample_is_a_tick(ros):
     from rosgraph_msgs.msg import Clock
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=SIM_TIME))
+    node = ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context,
+                                           parameter_overrides=SIM_TIME))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
     position = ros.probe.create_publisher(PointStamped, 'carrier_position', qos.STATE_PUB)
@@ -388,7 +391,8 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
     speed within 10 %; then a far goal is an ordinary move that ends at rest on it."""
     from rosgraph_msgs.msg import Clock
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=SIM_TIME))
+    node = ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context,
+                                           parameter_overrides=SIM_TIME))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
@@ -434,7 +438,8 @@ def test_a_stream_of_stamped_goals_is_tracked_without_lag_in_lockstep(ros):
 def _lockstep_generator(ros, overrides=SIM_TIME):
     """A trajectory generator under sim time, ticked by ``tick(t)`` with a perfect plant."""
     from rosgraph_msgs.msg import Clock
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=overrides))
+    node = ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context,
+                                           parameter_overrides=overrides))
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     statuses = ros.listen(DiagnosticStatus, 'trajectory_generator/goal_status', qos.LATCHED)
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)
@@ -664,8 +669,9 @@ def test_carrier_path_loop_and_ping_pong_fly_on_until_another_command(ros, mode,
     one before it; neither ends, and the state says 'path' until a stop."""
     from rclpy.parameter import Parameter as P
     rig = load_rig()
-    node = ros.add(TrajectoryGeneratorNode(context=ros.context, parameter_overrides=[
-        *SIM_TIME, P('path_mode', value=mode)]))
+    node = ros.add(TrajectoryGeneratorNode(sources=PROBE, context=ros.context,
+                                           parameter_overrides=[
+                                               *SIM_TIME, P('path_mode', value=mode)]))
     from rosgraph_msgs.msg import Clock
     setpoints = ros.listen(MultiDOFJointTrajectory, 'carrier_setpoint')
     clock = ros.probe.create_publisher(Clock, '/clock', qos.CLOCK_PUB)

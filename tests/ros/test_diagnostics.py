@@ -141,6 +141,7 @@ def test_aggregator_sorts_every_status_into_one_analyzer(statuses):
                                            else '/CCPR/Rig/CAN bus')
             assert matched == [expected], (status.name, matched)
             count += 1
-    # planner, IK (setpoints, sources), PD (loop, sources, 4 winches), 2 plants (simulation,
-    # safety, command source, ropes), driver (CAN bus, safety, command source, homing, 4 drives)
-    assert count == 2 + 2 + 6 + 4 + 4 + 8
+    # planner (reference, goals, sources), IK (setpoints, sources), PD (loop, sources, 4
+    # winches), 2 plants (simulation, safety, command source, ropes), driver (CAN bus, safety,
+    # command source, homing, 4 drives)
+    assert count == 3 + 2 + 6 + 4 + 4 + 8
