@@ -369,9 +369,10 @@ class LiveViewNode(Node):
         self._goal_pubs[name].publish(data)
 
     def destroy_node(self) -> None:
-        """Stop the WebSocket servers with the node."""
-        self.gate.stop()
+        """Stop the WebSocket servers with the node (the SDK's first: its close frames reach the
+        clients through the gate)."""
         self.server.stop()
+        self.gate.stop()
         super().destroy_node()
 
 

@@ -196,7 +196,7 @@ class Gate:
                 asyncio.TimeoutError, ConnectionError, ValueError, OSError):
             pass
         except asyncio.CancelledError:
-            raise
+            pass  # the gate stops: the connection ends here (asyncio logs a cancelled handler)
         except Exception as exc:  # noqa: BLE001 (no client may end the gate)
             self._note('error', 'error', f'live view gate: {type(exc).__name__}: {exc}')
         finally:
