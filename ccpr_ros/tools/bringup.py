@@ -18,7 +18,10 @@ bringup owns its children. SIGINT, SIGTERM or SIGHUP stop them one after another
 of the start order (the operator's nodes, planner, inverse kinematics, controller, then the
 plant or driver: see :mod:`ccpr_ros.ros.graph`), each with SIGTERM and, after 5 s, SIGKILL; if a
 node of the motion chain exits on its own, the others are stopped too, the one that died is
-named and the exit code is non-zero. If
+named and the exit code is non-zero; so is a lifecycle driver that leaves ``active``
+(``hardware``: a ``shutdown`` of can_driver to ``finalized``, a ``deactivate``): bringup names
+it and its state, stops the graph in order and exits with code 1
+(:class:`ccpr_ros.ros.lifecycle.LifecycleWatch`). If
 bringup itself is killed outright, the kernel SIGTERMs every node
 (:mod:`ccpr_ros.tools.children`). The parameter overrides live in an anonymous in-memory file
 (``memfd``) the nodes read through ``/proc/self/fd``: nothing is left on disk, however bringup
@@ -230,6 +233,7 @@ def run_processes(args: argparse.Namespace) -> int:
     fd = overrides_fd(args)
     overrides_file = f'/proc/self/fd/{fd}'
     code = 0
+    watches: list[Any] = []  # the managed nodes' lifecycle states (ccpr_ros.ros.lifecycle)
     with children.StopRequest() as stop:
         try:
             if args.record:
@@ -254,9 +258,16 @@ def run_processes(args: argparse.Namespace) -> int:
                         code = 1
                         break
                     _say(f'{node.name} configured and active')
+                    from ccpr_ros.ros.lifecycle import LifecycleWatch
+                    watches.append(LifecycleWatch(node.name, args.namespace))
             critical = {node.name for node in nodes if node.critical}
             ended: set[str] = set()
             while not stop.signal_name and not code:
+                left = next((why for why in (watch.poll() for watch in watches) if why), None)
+                if left is not None:
+                    _say(f'{left}; stopping the graph')
+                    code = 1
+                    break
                 for name, process in processes.items():
                     if process.poll() is None or name in ended:
                         continue
@@ -275,6 +286,8 @@ def run_processes(args: argparse.Namespace) -> int:
         finally:
             if fd >= 0:
                 os.close(fd)
+            for watch in watches:
+                watch.close()
             # The graph in reverse start order, the recorder (started first) last.
             children.stop_in_order(reversed(processes.items()), signal.SIGTERM, _STOP_GRACE,
                                    _say)
