@@ -31,7 +31,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml', 'LICENSE', 'CHANGELOG.rst']),
         ('share/' + PACKAGE + '/config',
-         glob('config/*.yaml') + glob('config/*.json') + glob('config/*.rviz')),
+         glob('config/*.yaml') + glob('config/*.json') + glob('config/*.rviz')
+         + glob('config/*.xml')),
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],

@@ -114,8 +114,8 @@ def test_config_and_launch_installed(install):
         assert (share / 'config' / source.name).is_file(), source.name
     for source in sorted((REPO / 'config' / 'scenarios').glob('*.yaml')):
         assert (share / 'config' / 'scenarios' / source.name).is_file(), source.name
-    for extra in ('foxglove_layout.json', 'ccpr.rviz', 'diagnostic_aggregator.yaml'):
-        assert (share / 'config' / extra).is_file(), extra
+    for source in sorted(p for p in (REPO / 'config').iterdir() if p.is_file()):
+        assert (share / 'config' / source.name).is_file(), source.name  # layout, rviz, policy
     assert (share / 'LICENSE').is_file() and (share / 'CHANGELOG.rst').is_file()
     launch = sorted(p.name for p in (share / 'launch').glob('*.launch.py'))
     assert launch == ['ccpr.launch.py'], launch
