@@ -9,16 +9,13 @@ carrier (:class:`LeftBehindCheck`) restarts at the carrier towards the same goal
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
 from ccpr_ros.core.motion import TrajectoryError
 from ccpr_ros.core.motion.session_outputs import (GoalState, Level, Log, Output,
                                                   rounded as _rounded)
-
-if TYPE_CHECKING:
-    from ccpr_ros.core.motion.goal_session import GoalSession
 
 REPLAN_HOLDOFF = 0.2  # [s] between two restarts from the measured position
 FRESH = 0.1  # [s] a carrier_position older than this is not used to restart the plan
@@ -74,7 +71,7 @@ class RigFollowing:
     time, the stall under way, the left-behind check. ``session``: the session it watches for
     (its planner, goal and settings; the methods hold its lock)."""
 
-    def __init__(self, session: GoalSession) -> None:
+    def __init__(self, session: Any) -> None:  # the GoalSession (no import cycle)
         self._session = session
         self.measured_time: int | None = None  # [ns] at the last carrier_position
         self.stalled_since: int | None = None  # [ns] when the stall began

@@ -26,6 +26,12 @@ What the session decides:
   loop waits on, and the fork is scheduled to take over at the tick it was planned for;
 * sim time: a command takes effect at the tick its stamp plus ``command_delay`` names.
 
+Its jobs live beside it: the value types in :mod:`.session_outputs`; goals and paths from
+arrival to plan (which stamped goals of a stream are planned: :mod:`.goal_stream`) in
+:mod:`.goal_commands`; planning on forks off the loop in :mod:`.planning_job`; the state,
+arrival and refusals in :mod:`.goal_book`; stalls, resumes and a reference left behind in
+:mod:`.following`.
+
 Thread safety: :attr:`GoalSession.lock` (re-entrant) guards the planner; every public method
 takes it where it needs it. The control loop calls :meth:`GoalSession.tick`, the executor the
 command methods, the planning thread :meth:`PlanJob.run` and :meth:`GoalSession.plan_leg_ahead`.
@@ -41,7 +47,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ccpr_ros.core.model import kinematics
-from ccpr_ros.core.motion import OnlinePlanner, TrajectoryError
+from ccpr_ros.core.motion import OnlinePlanner
 from ccpr_ros.core.motion._kernels import compile_all
 from ccpr_ros.core.motion.commands import effect_time
 from ccpr_ros.core.motion.fences import Fences
@@ -49,8 +55,8 @@ from ccpr_ros.core.motion.following import (  # noqa: F401 (LeftBehindCheck: tes
     FRESH, LeftBehindCheck, RigFollowing)
 from ccpr_ros.core.motion.goal_book import GoalBook
 from ccpr_ros.core.motion.goal_check import goal_rejection
-from ccpr_ros.core.motion.goal_stream import STALE_GOAL, StreamIntake
-from ccpr_ros.core.motion.planning_job import OffLoopPlanning, Refused, Superseded
+from ccpr_ros.core.motion.goal_commands import PlannedCommands
+from ccpr_ros.core.motion.planning_job import OffLoopPlanning
 from ccpr_ros.core.motion.session_outputs import (  # noqa: F401 (the session's vocabulary)
     CarrierLocated, GoalCommand, GoalState, Level, Log, Output, PlanJob, PlannedPath, Reference,
     rounded as _rounded, SessionCounts, SessionSettings, Status)
@@ -64,7 +70,6 @@ FK_TOLERANCE = 1e-3  # [m] RMS rope mismatch above which joint_states do not loc
 MAX_CATCH_UP = 50  # control periods a late tick may make up for; beyond that the reference lags
 LATE_TICK = 25  # periods: a tick later than this is a stall of this node (no catching up)
 PREFER_POSITION = 0.3  # [s] joint_states locate the carrier only if no carrier_position came
-CHECK_CHUNK = 20  # path waypoints checked between two yields of the GIL (real time)
 # [ns] sim time: a command stamped at most this far ahead of the clock is held to its stamp
 # (a replay sends ahead so that it is not late); one further ahead counts from its arrival
 STAMP_LEAD = 1_000_000_000
@@ -115,9 +120,9 @@ class GoalSession:
         self.planner: OnlinePlanner | None = None
         self.check: TensionCheck | None = None
         self.book = GoalBook()  # the state, the goal under way, arrival, refusals, counts
-        self._pending: GoalCommand | None = None  # a goal waiting for the carrier or the plant
+        self.pending: GoalCommand | None = None  # a goal waiting for the carrier or the plant
         self.plant_state: str | None = None  # the plant supervisor's state; None: not known
-        self._plant_message = ''
+        self.plant_message = ''
         self.monitor = LoopMonitor(rig.control.period)
         self.last_tick: int | None = None  # [ns] at the last tick
         self.following = RigFollowing(self)  # stalls, resumes, a reference left behind
@@ -125,7 +130,7 @@ class GoalSession:
         self._teleop_held = False  # after an abort: cmd_vel waits for a zero or a new stick
         self._last_cmd_vel: int | None = None  # [ns] at the last cmd_vel
         self._scheduled = CommandSchedule()  # sim time: commands waiting for their tick
-        self._stream = StreamIntake()  # which stamped goals of a stream are planned
+        self.commands = PlannedCommands(self)  # goals (a stamped stream) and paths
         # The loop ticks the planner; commands and parameters change it from other threads
         # (re-entrant: a pending goal is taken while starting).
         self.lock = threading.RLock()
@@ -221,8 +226,8 @@ class GoalSession:
                 CarrierLocated(p, source),
                 Log('info', f'carrier at {_rounded(p)} ({source}): holding'),
                 self.book.status(Level.OK, f'holding at {_rounded(p)}')]
-            if self._pending is not None:
-                pending, self._pending = self._pending, None
+            if self.pending is not None:
+                pending, self.pending = self.pending, None
                 out += self.goal(pending)  # refused if the plant does not follow
             return out
 
@@ -232,10 +237,10 @@ class GoalSession:
         """The plant supervisor's ``safety_state`` (``state`` value, status name, message)."""
         if state == self.plant_state:
             return []
-        self.plant_state, self._plant_message = state, message
+        self.plant_state, self.plant_message = state, message
         out: list[Output] = []
-        if state not in ('following', 'waiting') and self._pending is not None:
-            pending, self._pending = self._pending, None
+        if state not in ('following', 'waiting') and self.pending is not None:
+            pending, self.pending = self.pending, None
             out += self.book.reject(pending, f'the plant does not follow commands ({state}: '
                                              f'{message})')
         if state != 'following':
@@ -245,16 +250,16 @@ class GoalSession:
             out.append(Log('info', 'the plant follows commands: the reference starts at the '
                                    'carrier'))
             with self.lock:
-                if self._pending is not None and self.planner is not None:
-                    pending, self._pending = self._pending, None
+                if self.pending is not None and self.planner is not None:
+                    pending, self.pending = self.pending, None
                     out += self.goal(pending)
         return out
 
-    def _plant_follows(self) -> bool:
+    def plant_follows(self) -> bool:
         return self.plant_state in (None, 'following')
 
-    def _not_following(self) -> str:
-        return f'the plant does not follow commands ({self.plant_state}: {self._plant_message})'
+    def not_following(self) -> str:
+        return f'the plant does not follow commands ({self.plant_state}: {self.plant_message})'
 
     def _abort(self, reason: str) -> list[Output]:
         """End the goal under way (hold the lock): the rig stopped without us."""
@@ -306,131 +311,13 @@ class GoalSession:
 
     def goal(self, command: GoalCommand) -> list[Output]:
         """A goal: refused (the motion kept), kept until the carrier is located or the plant
-        follows, or a :class:`PlanJob`."""
-        p = command.position
-        reason = goal_rejection(p, command.frame_id, self.rig)
-        if reason is not None:
-            return self.book.reject(command, reason)
-        with self.lock:
-            if self.planner is None or self.plant_state == 'waiting':
-                self._pending = command
-                what = 'the carrier position is known' if self.planner is None else \
-                    f'the plant follows commands ({self._plant_message})'
-                return [Log('info', f'goal {p.tolist()} waits until {what}')]
-            seq = self.planning.received()
-        return [PlanJob(lambda: self._plan_goal(command, seq))]
-
-    def _plan_goal(self, command: GoalCommand, seq: int) -> list[Output]:
-        # Stamped goals are a stream (OnlinePlanner.track): a subject that moves is tracked on
-        # its predicted moving state; a single goal, a far jump, a repeated or unstamped (0)
-        # stamp, or a subject that stands is an ordinary move. ``now``: the time of the
-        # reference state the plan starts from, in the goals' clock (ROS time).
-        p = command.position
-        if not self._stream.take(command.stamp, self.last_tick):
-            self.counts.stale_goals = self._stream.dropped
-            return [Log('warning', f'goals of a stream stamped more than {STALE_GOAL:g} s '
-                                   f'before the tick they came at are dropped (a backlog): '
-                                   f'{self.counts.stale_goals} so far', throttle=1.0)]
-        stamp = command.stamp * 1e-9
-        superseded = ''
-
-        def plan(planner: OnlinePlanner, now: float | None) -> float:
-            nonlocal superseded
-            superseded = (' (path superseded)' if planner.path is not None else
-                          ' (teleop superseded)' if self.state is GoalState.TELEOP else '')
-            return planner.track(p, stamp, now=stamp if now is None else now)
-
-        def commit(duration: float) -> None:
-            self.book.goal, self.book.goal_command = p, command
-            self.book.accept(GoalState.ACCEPTED)
-
-        try:
-            duration, planned = self._plan_off_loop(plan, commit, seq)
-        except Superseded:
-            return [Log('info', f'goal {_rounded(p)} superseded by a later command before it '
-                                f'was planned')]
-        except Refused as exc:
-            return self.book.reject(command, str(exc))
-        except TrajectoryError as exc:
-            return self.book.reject(command, f'no trajectory to {p.tolist()}: {exc}')
-        subject = planned.subject
-        out: list[Output] = []
-        if subject is not None and subject.moving:  # up to 20 a second: no log line for each
-            speed = np.round(subject.velocity, 3).tolist()
-            out.append(self.book.status(Level.OK, f'tracking a subject at {_rounded(p)} moving at '
-                                                  f'{speed} m/s', duration=duration))
-        else:
-            slowed = (f' (slowed to {planned.scale:.2f} of the limits: the ropes and motors '
-                      f'hold it)' if planned.scale < 1.0 else '')
-            out += [Log('info', f'goal {_rounded(p)} accepted: {duration:.3f} s{slowed}'),
-                    self.book.status(Level.OK, f'moving to {_rounded(p)}{superseded}{slowed}',
-                                     duration=duration)]
-        return out + [PlannedPath(self._path(planned))]
+        follows, or a :class:`PlanJob` (:meth:`PlannedCommands.goal`)."""
+        return self.commands.goal(command)
 
     def path(self, points: np.ndarray, frames: list[str], frame: str, stamp: int
              ) -> list[Output]:
-        """A path (``points`` (N, 3) [m], each pose's frame, '' for the path's ``frame``): one
-        with no waypoints or more than ``trajectory.max_path_waypoints`` is refused at once;
-        else a :class:`PlanJob` that checks every waypoint as a goal (off the loop: the
-        planning thread in real time) and refuses the path naming the first bad one, nothing
-        changed, or plans it."""
-        reason = None
-        limit = self.rig.trajectory.max_path_waypoints
-        if not len(points):
-            reason = 'it has no waypoints'
-        elif len(points) > limit:
-            reason = (f'it has {len(points)} waypoints, more than trajectory.max_path_waypoints '
-                      f'({limit})')
-        elif self.planner is None:  # nothing to plan: a bad waypoint is named first, as ever
-            reason = self._waypoint_rejection(points, frames, frame) \
-                or 'the carrier position is unknown'
-        if reason is not None:
-            return self.book.refuse_path(reason)
-        with self.lock:
-            seq = self.planning.received()
-        return [PlanJob(lambda: self._plan_path(points, frames, frame, stamp, seq))]
-
-    def _waypoint_rejection(self, points: np.ndarray, frames: list[str], frame: str
-                            ) -> str | None:
-        """Why the first bad waypoint would be refused as a goal, or None. In real time the
-        GIL is given up every :data:`CHECK_CHUNK` waypoints, so the loop thread ticks on."""
-        for k, (pose_frame, p) in enumerate(zip(frames, points)):
-            if self.realtime and k % CHECK_CHUNK == CHECK_CHUNK - 1:
-                time.sleep(0)
-            pose_frame = pose_frame or frame
-            why = goal_rejection(p, pose_frame if pose_frame == frame else
-                                 f'{pose_frame} (the path is in {frame})', self.rig)
-            if why is not None:
-                return f'waypoint {k} {_rounded(p)}: {why}'
-        return None
-
-    def _plan_path(self, points: np.ndarray, frames: list[str], frame: str, stamp: int,
-                   seq: int) -> list[Output]:
-        reason = self._waypoint_rejection(points, frames, frame)
-        if reason is not None:
-            return self.book.refuse_path(reason)
-        was, settings = self.state, self.settings
-        once = settings.path_mode == 'once'
-
-        def commit(_: float) -> None:
-            self.book.goal = points[-1] if once else None
-            self.book.goal_command = GoalCommand(points[-1], frame, stamp)
-            self.book.accept(GoalState.ACCEPTED if once else GoalState.PATH)
-
-        try:
-            duration, _ = self._plan_off_loop(
-                lambda planner, now: planner.follow_path(points, settings.path_mode,
-                                                         settings.path_blend), commit, seq)
-        except Superseded:
-            return [Log('info', 'carrier_path superseded by a later command before it was '
-                                'planned')]
-        except (Refused, TrajectoryError) as exc:
-            return self.book.refuse_path(str(exc))
-        what = {GoalState.TELEOP: ' (teleop superseded)', GoalState.PATH: ' (path superseded)',
-                GoalState.ACCEPTED: ' (goal superseded)'}.get(was, '')
-        text = (f'following a path of {len(points)} waypoints ({settings.path_mode}, '
-                f'blend {settings.path_blend:g} m){what}')
-        return [Log('info', text), self.book.status(Level.OK, text, duration=duration)]
+        """A carrier_path (:meth:`PlannedCommands.path`): refused, or a :class:`PlanJob`."""
+        return self.commands.path(points, frames, frame, stamp)
 
     def cmd_vel(self, v: np.ndarray, frame: str) -> list[Output]:
         """Teleoperation (:meth:`~OnlinePlanner.set_velocity`): the latest command wins over a
@@ -448,10 +335,10 @@ class GoalSession:
         if not np.isfinite(v).all():
             return self.book.refuse_cmd_vel(f'linear velocity {v.tolist()} is not finite')
         with self.lock:
-            if self.planner is None or not self._plant_follows() \
+            if self.planner is None or not self.plant_follows() \
                     or self.plant_state == 'waiting':
                 return self.book.refuse_cmd_vel('the carrier position is unknown'
-                                                if self.planner is None else self._not_following())
+                                                if self.planner is None else self.not_following())
             if self._teleop_held:
                 if v.any() and (gap is None or gap <= self.settings.cmd_vel_timeout):
                     return []  # still the stick of before the abort: release it first
@@ -482,7 +369,7 @@ class GoalSession:
             duration = self.planner.stop()
             self._supersede_queued()
             self.state = GoalState.STOPPING if duration > 0.0 else GoalState.STOPPED
-            path = self._path()
+            path = self.planned_path()
         message = f'stopping within the limits in {duration:.3f} s, then holding'
         return True, message, [Log('info', message),
                                self.book.status(Level.OK, message, duration=duration),
@@ -490,12 +377,12 @@ class GoalSession:
 
     # -- planning off the loop ----------------------------------------------------------------
 
-    def _plan_off_loop(self, command, commit, seq: int) -> tuple[Any, OnlinePlanner]:
+    def plan_off_loop(self, command, commit, seq: int) -> tuple[Any, OnlinePlanner]:
         """``command(planner, now)`` planned on a fork, off the loop's lock
         (:meth:`OffLoopPlanning.plan`); refused while the plant does not follow."""
         def refusal() -> str | None:
-            following = self._plant_follows() and self.plant_state != 'waiting'
-            return None if following else self._not_following()
+            following = self.plant_follows() and self.plant_state != 'waiting'
+            return None if following else self.not_following()
         return self.planning.plan(self.planner, lambda: self.last_tick, refusal, command, commit,
                                   seq)
 
@@ -525,10 +412,10 @@ class GoalSession:
                     self.following.stall_began(self.last_tick)
                     periods = 1
             self.last_tick = now
-            if not self._plant_follows():
+            if not self.plant_follows():
                 # The plant holds the carrier itself: hold the reference where it is (and end
                 # a goal that came meanwhile).
-                out += self._abort(self._not_following())
+                out += self._abort(self.not_following())
                 periods = 0
             elif self.realtime and self.following.state_late(now):
                 periods = 0  # the plan's time follows the plant's state, not the wall clock
@@ -571,7 +458,7 @@ class GoalSession:
         return self.book.arrival(now, self._measured(), fresh, self.rig.trajectory.goal_tolerance,
                                  self.settings.arrival_timeout)
 
-    def _path(self, planner: OnlinePlanner | None = None) -> np.ndarray:
+    def planned_path(self, planner: OnlinePlanner | None = None) -> np.ndarray:
         """Positions along the rest of the plan, every ``path_step`` (hold the lock, or pass a
         fork of the planner that nothing else steps)."""
         planner = planner or self.planner
