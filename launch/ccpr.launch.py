@@ -45,6 +45,11 @@ from ccpr_ros.ros import graph
 PACKAGE = 'ccpr_ros'
 #: the launch argument that names each shipped config file a plant reads (ccpr_ros.ros.graph)
 CONFIG_FILE_ARGUMENTS = {'can_bus.yaml': 'can_bus_file'}
+#: [s] from Ctrl-C (SIGINT) to launch's SIGTERM (launch argument ``sigterm_timeout``): a node's
+#: clean stop (the plant's or driver's stops the motors) may take up to its cleanup bound
+#: (ccpr_ros.nodes.common.CLEANUP_TIMEOUT, 10 s, after which it ends itself) on a busy
+#: computer, and launch's default of 5 s cut it short with SIGTERM and then SIGKILL
+STOP_TIMEOUT = '15'
 
 
 def _shipped(name):
@@ -78,6 +83,9 @@ def _arguments():
                               description='bag folder to record every topic to (MCAP, python '
                               '-m ccpr_ros.ros.bag.recorder; must not exist or be empty); empty: '
                               'no recording'),
+        DeclareLaunchArgument('sigterm_timeout', default_value=STOP_TIMEOUT,
+                              description='seconds from Ctrl-C to SIGTERM for each node (a '
+                              'node stops its motors cleanly within its 10 s cleanup bound)'),
         DeclareLaunchArgument('joy', default_value='false', choices=['true', 'false'],
                               description='also start teleop_joy: a gamepad (sensor_msgs/Joy '
                               'on <namespace>/joy) flies the carrier through cmd_vel'),
@@ -124,7 +132,8 @@ def _graph(context):
         action = kind(package=PACKAGE, executable=node.name, name=node.name,
                       namespace=namespace, parameters=parameters,
                       remappings=list(node.remappings),
-                      ros_arguments=['--log-level', value('log_level')], output='screen')
+                      ros_arguments=['--log-level', value('log_level')], output='screen',
+                      sigterm_timeout=LaunchConfiguration('sigterm_timeout'))
         actions.append(action)
         if node.critical:
             actions.append(_shutdown_when_it_exits(action, node.name))

@@ -175,7 +175,9 @@ def test_real_launch_starts_the_graph_takes_a_goal_and_stops_on_ctrl_c(mode, ame
         if client is not None:
             client.close()
         if launch.poll() is None:
-            launch.send_signal(signal.SIGINT)  # Ctrl-C
+            # Ctrl-C: the terminal signals the whole foreground process group, and launch,
+            # interrupted by SIGINT, relies on that (it sends the nodes SIGTERM only later)
+            os.killpg(launch.pid, signal.SIGINT)
         try:
             code = launch.wait(timeout=60)
         except subprocess.TimeoutExpired:
