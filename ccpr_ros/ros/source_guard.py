@@ -38,6 +38,7 @@ The plant's command topic keeps its stricter rule on top
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import threading
 import time
@@ -47,7 +48,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.type_support import check_is_valid_msg_type
 
@@ -58,6 +59,10 @@ REFRESH_PERIOD = 0.5  # [s] steady: how often the graph is asked who publishes e
 UNKNOWN_REFRESH_PERIOD = 0.05  # [s] the soonest the graph is asked again for an unknown GID
 UNNAMED_GRACE = 2.0  # [s] an endpoint may stay without a node name this long (discovery)
 TWIN_WAIT = 0.002  # [s] longest wait for the twin reader's copy of a sample
+#: samples the twin reader keeps at least: an intruder's flood must not push the legitimate
+#: publisher's samples out of a short history (a keep-last-1 loop subscription) before they
+#: are taken; of each batch the callback still gets only as many as the subscription keeps
+TWIN_DEPTH = 64
 _UNKNOWN = '_NODE_NAME_UNKNOWN_'  # rmw's node name of an endpoint not yet matched to its node
 GID_SIZE = 16  # bytes of an rmw GID in Jazzy (RMW_GID_STORAGE_SIZE)
 _PREFIX = 12  # bytes of a GID naming the DDS participant (the RTPS GUID prefix)
@@ -141,7 +146,7 @@ class _GidReader:
     def __init__(self, node: Node, msg_type: Any, topic: str, qos_profile: QoSProfile) -> None:
         self._rcl = _Rcl.get()
         check_is_valid_msg_type(msg_type)  # imports the type support
-        with node.handle:  # the same QoS: the twin keeps the samples the subscription keeps
+        with node.handle:
             self.handle = _rclpy.Subscription(node.handle, msg_type, topic,
                                               qos_profile.get_c_qos_profile())
         self._buffer = _SerializedMessage()
@@ -206,9 +211,17 @@ class GuardedSubscription:
         self._msg_type, self._callback, self._raw = msg_type, callback, raw
         self._lock = threading.Lock()
         self._owed = 0  # samples the subscription got that the twin has not given yet
-        self._twin = _GidReader(guard.node, msg_type, topic, qos_profile)
+        #: the newest samples of a batch the callback gets (keep-last depth; None: all)
+        self._keep = None if qos_profile.history is HistoryPolicy.KEEP_ALL \
+            else max(1, qos_profile.depth)
+        # both readers: the same QoS with a longer history (TWIN_DEPTH), so that each sample
+        # wakes the callback once and none is pushed out by a flood before it is taken
+        profile = copy.copy(qos_profile)
+        if profile.history is not HistoryPolicy.KEEP_ALL:
+            profile.depth = max(profile.depth, TWIN_DEPTH)
+        self._twin = _GidReader(guard.node, msg_type, topic, profile)
         self.subscription = guard.node.create_subscription(msg_type, topic, self._on_message,
-                                                           qos_profile, raw=True)
+                                                           profile, raw=True)
         self.topic_name = self.subscription.topic_name
 
     def get_publisher_count(self) -> int:
@@ -235,12 +248,17 @@ class GuardedSubscription:
 
     def _on_message(self, _data: bytes) -> None:
         sources = self._sources
+        legitimate = []
         for gid, data in self.take():
+            if gid in sources.trusted or self._guard.admits_after_refresh(sources, gid):
+                legitimate.append(data)
+            else:
+                sources.ignored += 1
+        if self._keep is not None:
+            legitimate = legitimate[-self._keep:]
+        for data in legitimate:
             if self._twin.handle is None:  # a callback before destroyed the subscription
                 return
-            if gid not in sources.trusted and not self._guard.admits_after_refresh(sources, gid):
-                sources.ignored += 1
-                continue
             self._callback(data if self._raw else deserialize_message(data, self._msg_type))
 
     def destroy(self) -> None:

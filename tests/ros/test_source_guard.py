@@ -91,3 +91,22 @@ def test_a_topic_without_a_named_publisher_is_refused(ros):
         assert "'chatter'" in str(exc) and 'carrier_position' in str(exc)
     else:
         raise AssertionError('no error')
+
+
+def test_a_flood_does_not_push_the_legitimate_sample_out_of_a_keep_last_1_history(ros):
+    node = ros.add(Node('listener', namespace='/g', context=ros.context))
+    guard = SourceGuard(node, {'chatter': 'talker'})
+    got: list = []
+    guard.subscribe(String, 'chatter', got.append, qos.LOOP_SUB)
+    talker = ros.add(Node('talker', namespace='/g', context=ros.context))
+    rogue = ros.add(Node('rogue', namespace='/g', context=ros.context))
+    good = talker.create_publisher(String, 'chatter', qos.STATE_PUB)
+    bad = rogue.create_publisher(String, 'chatter', qos.STATE_PUB)
+    assert ros.spin_until(lambda: node.count_publishers('/g/chatter') == 2)
+    bad.publish(String(data='warm-up'))  # the rogue named before the burst
+    assert ros.spin_until(lambda: guard.ignored('chatter') == 1)
+    good.publish(String(data='real'))
+    for _ in range(20):  # before the listener runs: a plain keep-last-1 reader keeps only these
+        bad.publish(String(data='flood'))
+    assert ros.spin_until(lambda: guard.ignored('chatter') == 21)
+    assert [m.data for m in got] == ['real']
