@@ -64,7 +64,7 @@ def test_presets_are_parameters_bringup_knows_and_checks(tmp_path, capsys):
     path = tmp_path / 'presets.yaml'
     path.write_text('/**:\n  ros__parameters:\n    presets:\n      nowhere: [9.0, 0.5, -0.5]\n')
     problem = bringup.check_parameters(bringup.parse_args(['sim', '--params-file', str(path)]))
-    assert 'presets.nowhere' in problem and 'x = 9 m is outside' in problem
+    assert 'presets.nowhere' in problem and 'x = 9.0000 m is outside the goal workspace' in problem
 
 
 def test_bad_parameter_file_is_refused_before_start(tmp_path):
