@@ -83,7 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     import logging
 
     from ccpr_ros.core.drives import preflight
-    from ccpr_ros.core.rig.errors import CcprError
+    from ccpr_ros.core.drives.bus import open_bus
+    from ccpr_ros.core.rig.errors import CcprError, DriveError
 
     # canopen warns at each SDO timeout; a missing drive is reported in the table instead
     logging.getLogger('canopen').setLevel(logging.ERROR)
@@ -96,8 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'ccpr_preflight: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
     try:
-        bus = preflight.open_bus(settings)
-    except preflight.BusUnavailable as exc:
+        bus = open_bus(settings)
+    except DriveError as exc:
         print(f'ccpr_preflight: {exc}', file=sys.stderr)
         return EXIT_NO_BUS
     try:

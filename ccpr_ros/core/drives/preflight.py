@@ -34,7 +34,6 @@ from ccpr_ros.core.drives.cia402 import Mode, SUPPORTED_MODE_BIT
 from ccpr_ros.core.drives.profile import DriveProfile
 from ccpr_ros.core.drives.sdo import abort_meaning, MISSING
 from ccpr_ros.core.drives.settings import CanSettings
-from ccpr_ros.core.rig.errors import DriveError
 
 #: (key, what, index, subindex, struct code) read from every drive, in this order; the CiA 402
 #: objects take their index from the drive profile where it names them
@@ -203,27 +202,6 @@ def judge(report: DriveReport, settings: CanSettings, profile: DriveProfile,
             report.notes.append(f'EDS match unchecked: the drive gave no {", ".join(unknown)}')
         else:
             report.eds = 'match'
-
-
-class BusUnavailable(DriveError):
-    """The bus of the settings cannot be opened."""
-
-
-def open_bus(settings: CanSettings) -> can.BusABC:
-    """The python-can bus of ``settings`` (the caller shuts it down).
-
-    :raises BusUnavailable: naming the bus, python-can's reason and, on SocketCAN, how to bring
-        the interface up.
-    """
-    options = {} if settings.interface == 'socketcan' else {'bitrate': settings.bitrate}
-    try:
-        return can.Bus(interface=settings.interface, channel=settings.channel, **options)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        hint = (f' (is it up? sudo ip link set {settings.channel} up type can bitrate '
-                f'{settings.bitrate}; doc/hardware.md)' if settings.interface == 'socketcan'
-                else '')
-        raise BusUnavailable(f'cannot open the bus {settings.interface}:{settings.channel}: '
-                             f'{exc}{hint}') from exc
 
 
 def scan(bus: can.BusABC, settings: CanSettings, profile: DriveProfile,

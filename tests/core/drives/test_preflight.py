@@ -164,7 +164,7 @@ def test_the_console_script_prints_the_table_and_json_with_exit_codes(drives, ca
     assert document['drives'][0]['values']['serial'] == 1001
     assert preflight_tool.main(['--interface', 'socketcan', '--channel', 'nosuchcan9',
                                 '--listen', '0']) == preflight_tool.EXIT_NO_BUS
-    assert 'cannot open the bus socketcan:nosuchcan9' in capsys.readouterr().err
+    assert "CAN interface 'nosuchcan9' does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit) as stop:
         preflight_tool.parse_args(['--eds', '/nonexistent.eds'])
     assert stop.value.code == 2
