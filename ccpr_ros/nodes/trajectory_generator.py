@@ -9,7 +9,11 @@ are a stream (:meth:`~ccpr_ros.core.motion.OnlinePlanner.track`): the subject's 
 and acceleration are estimated from the stamps and the reference is planned onto its predicted
 moving state, so it follows a moving subject without lag (``goal_status``: 'tracking ...'); a
 single goal, a far jump, an unstamped or repeated stamp or a subject that stands is an
-ordinary move.
+ordinary move. What is a stream is decided by the stamps, however the goals arrive (evenly, in
+bursts, as a backlog); a goal of a stream stamped more than 1 s before the tick it would be
+planned at is dropped (a backlog's stale samples; 'stale goals dropped' in diagnostics). A
+``carrier_path`` has at most ``trajectory.max_path_waypoints`` (1,000) waypoints, each checked
+as a goal in the planning thread, not on the executor.
 
 A goal is refused, and the current motion kept, if it is not in ``world``, not finite, outside
 the workspace or where no static tension distribution holds the carrier
