@@ -260,9 +260,10 @@ def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nda
 
 def attack(topic: str, rng, client: GraphClient, watch: Watch, context, namespace: str,
            name: str, envelope: Envelope,
-           durations: tuple[float, float]) -> tuple[float, int]:
+           durations: tuple[float, float]) -> tuple[float, int, int]:
     """Publish plausible messages on ``topic`` from a new node ``name`` for a random time;
-    returns (duration [s], messages sent)."""
+    returns (duration [s], messages sent, most subscriptions matched at a time: 0 if the rogue
+    was gone before DDS discovery matched it to any reader, this process's included)."""
     import rclpy
     msg_type, pub_qos, _ = _types()[topic]
     rogue = rclpy.create_node(name, namespace=namespace, context=context,
@@ -272,8 +273,9 @@ def attack(topic: str, rng, client: GraphClient, watch: Watch, context, namespac
         period = 1.0 / RATES.get(topic, LOOP_RATE)
         duration = float(rng.uniform(*durations))
         end = time.monotonic() + duration
-        sent = 0
+        sent = matched = 0
         while time.monotonic() < end:
+            matched = max(matched, pub.get_subscription_count())
             template = watch.latest.get(topic)
             if template is not None:
                 pub.publish(plausible(topic, template, rng, client.node.get_clock().now()
@@ -283,7 +285,7 @@ def attack(topic: str, rng, client: GraphClient, watch: Watch, context, namespac
         rogue.destroy_publisher(pub)
     finally:
         rogue.destroy_node()
-    return duration, sent
+    return duration, sent, matched
 
 
 def main(argv=None) -> int:
@@ -350,8 +352,8 @@ def main(argv=None) -> int:
             client.spin_until(lambda: client.now_ns() - t0 >= delay * 1e9, 60.0, 'the instant',
                               check=graph.failed)
             rogue_name = f'intruder_{run}'
-            duration, sent = attack(topic, rng, client, watch, context, namespace, rogue_name,
-                                    envelope, args.duration)
+            duration, sent, matched = attack(topic, rng, client, watch, context, namespace,
+                                             rogue_name, envelope, args.duration)
             named = named_within(client, watch, topic, f'/{namespace}/{rogue_name}')
             recovered = recover(client, graph, watch)
             if recovered and client.status.state not in ('reached', 'failed'):
@@ -362,7 +364,8 @@ def main(argv=None) -> int:
             peak = max(watch.tensions, default=0.0)
             deviation = float(segment_distance(p, start, goal).max()) if len(p) else 0.0
             row = {'run': run, 'topic': topic, 'goal': goal.round(3).tolist(), 'at': delay,
-                   'duration': duration, 'sent': sent, 'samples': len(p), 'breaches': breaches,
+                   'duration': duration, 'sent': sent, 'matched': matched, 'samples': len(p),
+                   'breaches': breaches,
                    'peak tension': peak, 'over': int(sum(t > rig.rope.tension_max
                                                          for t in watch.tensions)),
                    'named by': named, 'deviation': deviation, 'recovered': recovered,
@@ -402,12 +405,14 @@ def summary(rows: list[dict], tension_max: float, wall: float) -> int:
     breaches = sum(r['breaches'] for r in rows)
     over = sum(r['over'] for r in rows)
     unnamed = sum(not r['named by'] for r in rows)
+    unmatched = sum(not r['named by'] and not r.get('matched', 1) for r in rows)
     unrecovered = sum(not r['recovered'] for r in rows)
     samples = sum(r['samples'] for r in rows)
     print(f'\n{len(rows)} runs in {wall:.0f} s (wall): {breaches} envelope breaches in {samples} '
           f'samples, {over} tensions above {tension_max:g} N (highest '
           f'{max((r["peak tension"] for r in rows), default=0.0):.0f} N), {unnamed} intruders '
-          f'not named, {unrecovered} runs not recovered')
+          f'not named ({unmatched} of them gone before DDS matched them to any reader), '
+          f'{unrecovered} runs not recovered')
     print(f'random goals the trajectory generator refused (drawn again): '
           f'{REFUSED_GOALS["rejected"]}')
     print('service calls asked again (no answer in 10 s): '
