@@ -855,3 +855,24 @@ def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
     np.testing.assert_allclose(samples[-1], waypoints[-1], atol=1e-9)
     goals_diag = {s.name: s for s in node._diagnostics.publish().status}
     assert _values(goals_diag['trajectory_generator: goals'])['path legs planned ahead'] == '2'
+
+
+def test_a_path_over_max_path_waypoints_is_refused_naming_its_count_and_the_limit(ros):
+    """In lockstep: a carrier_path of trajectory.max_path_waypoints + 1 (1,001) waypoints is
+    refused at once, naming its count and the limit; the carrier holds, nothing changed."""
+    rig = load_rig()
+    node, statuses, position, tick = _lockstep_generator(ros)
+    paths = ros.probe.create_publisher(Path, 'carrier_path', qos.COMMAND_PUB)
+    assert ros.spin_until(lambda: paths.get_subscription_count() > 0)
+    start = np.array([1.5, 0.6, -0.6])
+    position.publish(conversions.point_stamped(start, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._session.planner is not None)
+    count = rig.trajectory.max_path_waypoints + 1
+    angles = np.arange(count) * 2 * np.pi / 50
+    waypoints = start + 0.25 * np.c_[np.cos(angles), np.sin(angles), np.zeros(count)]
+    paths.publish(conversions.path_msg(waypoints, 'world', conversions.time_msg(0)))
+    assert ros.spin_until(lambda: node._session.counts.rejected == 1)
+    assert node._session.last_rejection == ('carrier_path: it has 1001 waypoints, more than '
+                                            'trajectory.max_path_waypoints (1000)')
+    assert ros.spin_until(lambda: 'rejected carrier_path: it has 1001' in statuses[-1].message)
+    assert node._session.state is GoalState.HOLDING and node._session.planner.path is None
