@@ -12,8 +12,9 @@ hands the callback only its timestamps and sequence numbers, never ``publisher_g
 default executor here (rclpy.experimental's EventsExecutor) takes messages in C++, out of
 Python's reach (and fails on a callback that asks for the message info). So every guarded
 subscription has a twin reader on the same topic and QoS (an rcl subscription no executor
-waits on; both keep at least :data:`TWIN_DEPTH` samples) from which :class:`_GidReader` takes the samples with ``rcl_take_serialized_message``
-through ctypes, whose message info carries the GID. The executor's subscription only wakes
+waits on; both keep at least :data:`TWIN_DEPTH` samples) from which :class:`_GidReader`
+takes the samples with ``rcl_take_serialized_message`` through ctypes, whose message info
+carries the GID. The executor's subscription only wakes
 the node: each of its messages stands for one sample, and its callback takes what the twin
 holds and hands on the legitimate ones, in order (as many of the newest as the
 subscription's own depth keeps). Both readers get each sample from the same
