@@ -75,7 +75,8 @@ def test_an_impostor_in_another_participant_is_not_trusted(ros):
         # (the first may go out before the listener has matched the impostor's writer)
         assert ros.spin_until(lambda: guard.ignored('chatter') >= 1 and len(got) == 11)
         assert {m.data for m in got} == {'first', 'real'}
-        assert '2 DDS participants' in next(iter(guard.statuses()))[2]
+        # (named once discovery has matched the impostor's endpoint to its node name)
+        assert ros.spin_until(lambda: '2 DDS participants' in next(iter(guard.statuses()))[2])
         impostor.destroy_node()
         executor.shutdown()
     finally:
