@@ -425,7 +425,8 @@ def test_rogue_joint_states_do_not_steer_the_controller(rig_graph, rogue):
     rogue.destroy_publisher(pub)
     t, p = monitor.between(monitor.positions, before)
     assert np.linalg.norm(p - p[0], axis=1).max() < 2e-3
-    assert 'dropped joint_states: refused (not answered)' in _log(graph, 'pd_controller')
+    log = _log(graph, 'pd_controller')  # ignored by source (ros/source_guard.py), named
+    assert 'intruder on' in log and 'joint_states' in log and rogue.get_name() in log, log[-2000:]
     assert monitor.state == 'following'
 
 
@@ -460,8 +461,10 @@ def test_rogue_setpoints_outside_the_workspace_are_refused(rig_graph, rogue):
     assert np.linalg.norm(p - p[0], axis=1).max() < 2e-3
     _, tension = monitor.between(monitor.tensions, before)
     assert tension.max() <= 1.5 * static_tension(p[0], rig)
-    assert 'refused carrier_setpoint' in _log(graph, 'inverse_kinematics')
-    assert 'outside the envelope' in _log(graph, 'pd_controller')
+    for node, topic in (('inverse_kinematics', 'carrier_setpoint'),
+                        ('pd_controller', 'winch_setpoint')):  # ignored by source, named
+        log = _log(graph, node)
+        assert 'intruder on' in log and topic in log and rogue.get_name() in log, log[-2000:]
 
 
 def test_disable_then_enable_mid_move_is_bumpless(rig_graph):
