@@ -26,7 +26,7 @@ from ccpr_ros.core.safety.envelope import Envelope  # noqa: E402
 from ccpr_ros.core.model.statics import required_rope_force, tension_distribution  # noqa: E402
 from ccpr_ros.tools.graph_session import (Graph, GraphClient, ros_environment,  # noqa: E402
                                           write_params_file)
-from tests.support.graph import lockstep_graph  # noqa: E402
+from tests.support.graph import lockstep_graph, rogue_node  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -179,16 +179,8 @@ def rig_graph(tmp_path_factory):
 @pytest.fixture
 def rogue(rig_graph):
     """A node of its own (another context) in the graph's namespace, destroyed afterwards."""
-    import rclpy
-    from rclpy.context import Context
-    graph, _ = rig_graph
-    context = Context()
-    rclpy.init(args=['--ros-args', '--disable-rosout-logs'], context=context)
-    node = rclpy.create_node(f'rogue_{os.getpid()}', namespace=graph.namespace, context=context,
-                             start_parameter_services=False)
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
+    with rogue_node(rig_graph[0].namespace) as node:
+        yield node
 
 
 def _log(graph, name: str) -> str:

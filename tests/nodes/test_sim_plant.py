@@ -46,14 +46,6 @@ def _time(ns):
     return Time(sec=ns // 10**9, nanosec=ns % 10**9)
 
 
-def _call(ros, srv_type, name, request):
-    client = ros.probe.create_client(srv_type, name)
-    assert ros.spin_until(client.service_is_ready)
-    future = client.call_async(request)
-    assert ros.spin_until(future.done)
-    return future.result()
-
-
 def test_starts_at_rest_in_equilibrium(ros):
     rig = load_rig()
     node, _ = _setup(ros)
@@ -131,11 +123,11 @@ def test_watchdog_trips_a_controlled_stop_that_latches(ros):
     commands.publish(_answer(node, node._plant.hold_voltage))
     ros.spin_for(0.1)
     assert node._supervisor.state is State.HOLDING
-    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    result = ros.call(Trigger, 'sim_plant/reset_faults', Trigger.Request())
     assert result.success and 'command watchdog' in result.message
     assert node._supervisor.state is State.FOLLOWING
     # With nothing latched, a reset changes nothing.
-    again = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    again = ros.call(Trigger, 'sim_plant/reset_faults', Trigger.Request())
     assert again.success and again.message == 'no faults latched'
 
 
@@ -146,7 +138,7 @@ def _value(status, key):
 def test_disable_brakes_the_winches_and_enable_blends_in(ros):
     load_rig()
     node, commands = _setup(ros)
-    result = _call(ros, SetBool, 'sim_plant/enable', SetBool.Request(data=False))
+    result = ros.call(SetBool, 'sim_plant/enable', SetBool.Request(data=False))
     assert result.success
     commands.publish(_answer(node, [2.0, 2.0, 2.0, 2.0]))
     assert ros.spin_until(lambda: node._commands == 1)
@@ -157,7 +149,7 @@ def test_disable_brakes_the_winches_and_enable_blends_in(ros):
     theta = node._state.theta.copy()
     ros.spin_for(0.3)
     np.testing.assert_allclose(node._state.theta, theta, atol=1e-12)
-    result = _call(ros, SetBool, 'sim_plant/enable', SetBool.Request(data=True))
+    result = ros.call(SetBool, 'sim_plant/enable', SetBool.Request(data=True))
     assert result.success and node._supervisor.state is State.FOLLOWING
     assert ros.spin_until(lambda: not node._plant.locked)
 
@@ -179,11 +171,11 @@ def test_a_foreign_publisher_on_motor_commands_stops_the_rig(ros):
     statuses = {s.name: s for s in node._diagnostics.publish().status}
     assert statuses['sim_plant: command source'].level == DiagnosticStatus.ERROR
     assert '/rogue' in statuses['sim_plant: command source'].message
-    refused = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    refused = ros.call(Trigger, 'sim_plant/reset_faults', Trigger.Request())
     assert not refused.success and '/rogue' in refused.message
     rogue.destroy_publisher(rogue_pub)
     assert ros.spin_until(lambda: not node._safety.reset_blocker(), timeout=5.0)
-    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    result = ros.call(Trigger, 'sim_plant/reset_faults', Trigger.Request())
     assert result.success
 
 
@@ -201,7 +193,7 @@ def test_a_state_that_runs_away_is_restored_and_braked(ros):
     np.testing.assert_allclose(state.position, before, atol=1e-3)
     statuses = {s.name: s for s in node._diagnostics.publish().status}
     assert statuses['sim_plant: safety'].level == DiagnosticStatus.ERROR
-    result = _call(ros, Trigger, 'sim_plant/reset_faults', Trigger.Request())
+    result = ros.call(Trigger, 'sim_plant/reset_faults', Trigger.Request())
     assert result.success
     assert ros.spin_until(lambda: not node._plant.locked)
 

@@ -233,22 +233,14 @@ def test_commands_are_read_and_gated(ros):
     assert face.safety.log.counts['stamp'] == 2
 
 
-def _call(ros, srv_type, name, request):
-    client = ros.probe.create_client(srv_type, name)
-    assert ros.spin_until(client.service_is_ready)
-    future = client.call_async(request)
-    assert ros.spin_until(future.done)
-    return future.result()
-
-
 def test_services_call_the_node_under_the_lock(ros):
     plant = Plant(ros)
-    result = _call(ros, SetBool, '/plant/enable', SetBool.Request(data=True))
+    result = ros.call(SetBool, '/plant/enable', SetBool.Request(data=True))
     assert result.success and result.message == 'enabled True'
-    result = _call(ros, SetBool, '/plant/enable', SetBool.Request(data=False))
+    result = ros.call(SetBool, '/plant/enable', SetBool.Request(data=False))
     assert not result.success and result.message == 'enabled False'
     assert plant.enables == [True, False]
-    result = _call(ros, Trigger, '/plant/reset_faults', Trigger.Request())
+    result = ros.call(Trigger, '/plant/reset_faults', Trigger.Request())
     assert not result.success and result.message == 'nothing to reset'
     assert plant.resets == [None]  # no foreign publisher of motor_commands blocks it
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import os
 from pathlib import Path
 import sys
 from typing import Iterator
@@ -60,3 +61,20 @@ def lockstep_graphs(folder: Path, namespaces: list[str], start: np.ndarray, brin
         with concurrent.futures.ThreadPoolExecutor(max(len(graphs), 1)) as pool:
             for stopped in [pool.submit(graph.stop) for graph in graphs]:
                 stopped.result()
+
+
+@contextlib.contextmanager
+def rogue_node(namespace: str):
+    """A node of its own (another rclpy context) in ``namespace``: what another process on the
+    graph would be. Destroyed on leaving."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(args=['--ros-args', '--disable-rosout-logs'], context=context)
+    node = rclpy.create_node(f'rogue_{os.getpid()}', namespace=namespace, context=context,
+                             start_parameter_services=False)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

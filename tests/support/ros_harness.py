@@ -57,6 +57,14 @@ class Harness:
         self.probe.create_subscription(msg_type, topic, received.append, qos)
         return received
 
+    def call(self, srv_type, name: str, request):
+        """Call the service ``name`` from the probe, spinning until it answers."""
+        client = self.probe.create_client(srv_type, name)
+        assert self.spin_until(client.service_is_ready)
+        future = client.call_async(request)
+        assert self.spin_until(future.done)
+        return future.result()
+
     def close(self) -> None:
         self.executor.shutdown()
         for node in self.nodes:
