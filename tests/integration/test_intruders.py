@@ -309,6 +309,10 @@ def test_a_rogue_publisher_count_does_not_hold_a_sender(rig_graph, rogue):
               f'{highest}, intruders {match.sources.intruders()}')
         # the sender never believed the 1000 and went ahead once its own publisher was matched
         assert highest < 1000 and match.counts['carrier_goal'] >= 1
+        # named once discovery has its node name (a nameless writer is ignored, not named)
+        named = time.monotonic() + 30.0
+        while not match.sources.intruders() and time.monotonic() < named:
+            lie_and_spin()
         assert [name.split(' ')[0] for name in match.sources.intruders()] == [
             rogue.get_fully_qualified_name()]
         sender.destroy_publisher(goals)

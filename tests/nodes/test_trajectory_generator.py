@@ -845,6 +845,9 @@ def test_in_real_time_path_legs_are_planned_ahead_and_swapped_in_without_a_jump(
     assert ros.spin_until(lambda: node._session.state is GoalState.REACHED,
                           timeout=30.0), statuses[-1].message
     assert node._session.counts.legs_ahead == 2  # both legs after the first, none in the loop
+    # the setpoint at the last waypoint may still be on its way to the probe
+    ros.spin_until(lambda: np.allclose(_reference(setpoints[-1])[0], waypoints[-1], atol=1e-9),
+                   timeout=5.0)
     samples = [_reference(m)[0] for m in setpoints[first:]]
     stamps = np.array([conversions.seconds(m.header.stamp) for m in setpoints[first:]])
     steps = np.linalg.norm(np.diff(samples, axis=0), axis=1)
