@@ -112,7 +112,10 @@ def test_dev_zero_is_refused_at_once_with_bounded_memory(tmp_path):
             'resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))\n'
             'from ccpr_ros.tools.scenario import main\n'
             'code = main(sys.argv[1:])\n'
-            'print("maxrss_kb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n'
+            # the child's own peak (VmHWM starts anew at exec; ru_maxrss can carry the
+            # parent's peak over a vfork + exec)
+            'print("maxrss_kb", next(int(line.split()[1]) for line in open("/proc/self/status")\n'
+            '                         if line.startswith("VmHWM:")))\n'
             'sys.exit(code)\n')
     proc = subprocess.run([sys.executable, '-c', code, '/dev/zero', '--out', str(tmp_path / 'o')],
                           capture_output=True, text=True, timeout=120)
